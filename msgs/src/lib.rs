@@ -1,0 +1,49 @@
+//! ROS 2 messages used by uwrecon.
+//!
+//! Every message is a plain serde struct whose fields are in the order of its `.msg` file, so
+//! it serializes to the same CDR bytes as ros2-client / RustDDS put on the wire (they use the
+//! same `cdr-encoding` crate). Each type implements [`RosMessage`]: its ROS name
+//! (`sensor_msgs/msg/Image`), its DDS name (`sensor_msgs::msg::dds_::Image_`) and the full
+//! message definition as rosbag2 writes it into MCAP schemas.
+//!
+//! `uint8[]` payloads use `serde_bytes`, which cdr-encoding ≥ 0.11 encodes as a CDR sequence
+//! (u32 length, then the bytes) in one copy. (cdr-encoding 0.10 wrote no length prefix for
+//! `serialize_bytes`; the `wire_compat` tests pin the behaviour we rely on.)
+
+pub mod cdr;
+mod definitions;
+pub mod image_conv;
+pub mod types;
+
+pub use cdr::{decode, encode, CdrError, ENCAPSULATION_CDR_LE};
+pub use types::*;
+
+/// A ROS 2 message type with its names and rosbag2 message definition.
+pub trait RosMessage: serde::Serialize + serde::de::DeserializeOwned {
+    /// Full ROS name, e.g. `sensor_msgs/msg/Image`.
+    const ROS_NAME: &'static str;
+    /// Text of this type's own `.msg` file (no dependencies).
+    const MSG_TEXT: &'static str;
+
+    /// Appends the direct dependencies of this type as (ROS name, own `.msg` text, their
+    /// dependencies) in field order; used to build [`RosMessage::definition`].
+    fn dependencies() -> Vec<definitions::Dependency>;
+
+    /// Rough size in bytes of the serialized message, used to size the output buffer once.
+    fn size_hint(&self) -> usize {
+        256
+    }
+
+    /// DDS type name, e.g. `sensor_msgs::msg::dds_::Image_`.
+    fn dds_name() -> String {
+        definitions::dds_name(Self::ROS_NAME)
+    }
+
+    /// Full message definition as rosbag2 writes it: the type's own text, then each
+    /// dependency (depth first, each once) after a line of 80 `=` and `MSG: pkg/Type`.
+    fn definition() -> String {
+        definitions::full_definition(Self::MSG_TEXT, &Self::dependencies())
+    }
+}
+
+pub use definitions::{Dependency, dds_name, normalize_type_name};

@@ -1,0 +1,382 @@
+//! Streaming MCAP reader.
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder};
+use uw_msgs::{RosMessage, normalize_type_name};
+
+use crate::{BagError, MAX_RECORD_LEN, TopicQos};
+
+/// A channel (topic) of the bag.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelInfo {
+    /// MCAP channel id.
+    pub id: u16,
+    /// Topic name.
+    pub topic: String,
+    /// Message type, normalized to `pkg/msg/Type` (empty when the channel has no schema).
+    pub type_name: String,
+    /// Schema encoding (`ros2msg` for rosbag2 bags).
+    pub schema_encoding: String,
+    /// Schema text (the message definition).
+    pub schema_text: String,
+    /// Message encoding (`cdr` for rosbag2 bags).
+    pub message_encoding: String,
+    /// QoS recorded in `offered_qos_profiles`, when present and understood.
+    pub qos: Option<TopicQos>,
+}
+
+impl ChannelInfo {
+    fn from_mcap(ch: &mcap::Channel<'_>) -> Self {
+        let (type_name, schema_encoding, schema_text) = match &ch.schema {
+            Some(s) => (
+                normalize_type_name(&s.name),
+                s.encoding.clone(),
+                String::from_utf8_lossy(&s.data).into_owned(),
+            ),
+            None => (String::new(), String::new(), String::new()),
+        };
+        ChannelInfo {
+            id: ch.id,
+            topic: ch.topic.clone(),
+            type_name,
+            schema_encoding,
+            schema_text,
+            message_encoding: ch.message_encoding.clone(),
+            qos: ch.metadata.get("offered_qos_profiles").and_then(|t| TopicQos::from_rosbag2_yaml(t)),
+        }
+    }
+
+    /// True when messages are CDR with a ros2msg schema (what we can decode).
+    pub fn is_ros2_cdr(&self) -> bool {
+        self.message_encoding == "cdr" && (self.schema_encoding == "ros2msg" || self.schema_encoding == "ros2idl")
+    }
+}
+
+/// One message of the bag.
+#[derive(Debug, Clone)]
+pub struct BagMessage<'a> {
+    /// Its channel.
+    pub channel: Arc<ChannelInfo>,
+    /// Sequence number written by the recorder.
+    pub sequence: u32,
+    /// Log (receive) time in ns.
+    pub log_time: u64,
+    /// Publish time in ns.
+    pub publish_time: u64,
+    /// Serialized payload (CDR with encapsulation header for rosbag2 bags).
+    pub data: Cow<'a, [u8]>,
+}
+
+impl BagMessage<'_> {
+    /// Decodes the payload as `M`, checking the channel's type and encodings first.
+    pub fn decode<M: RosMessage>(&self) -> Result<M, BagError> {
+        let ch = &self.channel;
+        if !ch.is_ros2_cdr() {
+            return Err(BagError::Encoding {
+                topic: ch.topic.clone(),
+                message_encoding: ch.message_encoding.clone(),
+                schema_encoding: ch.schema_encoding.clone(),
+            });
+        }
+        if ch.type_name != M::ROS_NAME {
+            return Err(BagError::TypeMismatch { topic: ch.topic.clone(), expected: M::ROS_NAME, found: ch.type_name.clone() });
+        }
+        uw_msgs::decode(&self.data).map_err(|source| BagError::Decode {
+            topic: ch.topic.clone(),
+            log_time: self.log_time,
+            source,
+        })
+    }
+}
+
+/// Which messages to read.
+#[derive(Debug, Clone, Default)]
+pub struct ReadOptions {
+    /// Only these topics (all when `None`).
+    pub topics: Option<Vec<String>>,
+    /// Only messages with log time ≥ this (ns).
+    pub start: Option<u64>,
+    /// Only messages with log time < this (ns).
+    pub end: Option<u64>,
+}
+
+impl ReadOptions {
+    fn wants(&self, topic: &str, log_time: u64) -> bool {
+        self.topics.as_ref().is_none_or(|t| t.iter().any(|x| x == topic))
+            && self.start.is_none_or(|s| log_time >= s)
+            && self.end.is_none_or(|e| log_time < e)
+    }
+}
+
+/// Per-topic statistics of a bag, as `ros2 bag info` shows them.
+#[derive(Debug, Clone, Default)]
+pub struct BagInfo {
+    /// MCAP profile (`ros2` for rosbag2).
+    pub profile: String,
+    /// Size of the file in bytes.
+    pub file_size: u64,
+    /// Messages in all.
+    pub message_count: u64,
+    /// First log time (ns), if any message.
+    pub start_time: Option<u64>,
+    /// Last log time (ns), if any message.
+    pub end_time: Option<u64>,
+    /// Chunk compressions seen (`zstd`, `lz4`, `` for none).
+    pub compression: Vec<String>,
+    /// True when statistics came from the summary (no full scan).
+    pub indexed: bool,
+    /// Per topic: channel and message count, by topic name.
+    pub topics: BTreeMap<String, (ChannelInfo, u64)>,
+}
+
+impl BagInfo {
+    /// Duration between first and last message in seconds.
+    pub fn duration_secs(&self) -> f64 {
+        match (self.start_time, self.end_time) {
+            (Some(s), Some(e)) => (e.saturating_sub(s)) as f64 * 1e-9,
+            _ => 0.0,
+        }
+    }
+}
+
+/// An open bag (memory-mapped).
+pub struct BagReader {
+    path: PathBuf,
+    map: memmap2::Mmap,
+    summary: Option<mcap::Summary>,
+}
+
+impl std::fmt::Debug for BagReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BagReader").field("path", &self.path).field("indexed", &self.is_indexed()).finish()
+    }
+}
+
+impl BagReader {
+    /// Opens and maps a bag and reads its summary if it has a usable one.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let path = path.as_ref().to_path_buf();
+        let io = |source| BagError::Io { path: path.clone(), source };
+        let file = std::fs::File::open(&path).map_err(io)?;
+        // SAFETY: the map is read-only; a bag is not modified while we read it (a recorder
+        // writes to `.part` files and renames them when done).
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+        if !map.starts_with(mcap::MAGIC) {
+            return Err(BagError::Mcap {
+                path,
+                after_messages: 0,
+                last_time: None,
+                source: mcap::McapError::BadMagic,
+            });
+        }
+        // A missing or damaged summary is not fatal: we fall back to a linear scan.
+        let summary = match mcap::Summary::read(&map) {
+            Ok(s) => s.filter(|s| !s.chunk_indexes.is_empty()),
+            Err(e) => {
+                log::warn!("{}: summary unreadable ({e}); reading linearly", path.display());
+                None
+            }
+        };
+        Ok(BagReader { path, map, summary })
+    }
+
+    /// The file path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// True when reads go through the chunk index (log-time order, filtered seeks).
+    pub fn is_indexed(&self) -> bool {
+        self.summary.is_some()
+    }
+
+    /// Channels of the bag (from the summary, or from a scan of the whole file).
+    pub fn channels(&self) -> Result<Vec<Arc<ChannelInfo>>, BagError> {
+        Ok(self.info()?.topics.into_values().map(|(c, _)| Arc::new(c)).collect())
+    }
+
+    /// Statistics like `ros2 bag info`: from the summary when it has them, else by a scan.
+    pub fn info(&self) -> Result<BagInfo, BagError> {
+        let mut info = BagInfo { file_size: self.map.len() as u64, ..Default::default() };
+        info.profile = read_profile(&self.map).unwrap_or_default();
+        if let Some(summary) = &self.summary
+            && let Some(stats) = &summary.stats
+        {
+            info.indexed = true;
+            info.message_count = stats.message_count;
+            if stats.message_count > 0 {
+                info.start_time = Some(stats.message_start_time);
+                info.end_time = Some(stats.message_end_time);
+            }
+            let mut comp: Vec<String> = summary.chunk_indexes.iter().map(|c| c.compression.clone()).collect();
+            comp.sort();
+            comp.dedup();
+            info.compression = comp;
+            for (id, ch) in &summary.channels {
+                let count = stats.channel_message_counts.get(id).copied().unwrap_or(0);
+                info.topics.insert(ch.topic.clone(), (ChannelInfo::from_mcap(ch), count));
+            }
+            return Ok(info);
+        }
+        for msg in self.messages(&ReadOptions::default())? {
+            let msg = msg?;
+            info.message_count += 1;
+            info.start_time = Some(info.start_time.map_or(msg.log_time, |s| s.min(msg.log_time)));
+            info.end_time = Some(info.end_time.map_or(msg.log_time, |e| e.max(msg.log_time)));
+            let entry = info.topics.entry(msg.channel.topic.clone()).or_insert_with(|| ((*msg.channel).clone(), 0));
+            entry.1 += 1;
+        }
+        Ok(info)
+    }
+
+    /// Iterates over messages: log-time order through the index when there is one, else file
+    /// order. The iterator yields an error and then ends at the first damaged record.
+    pub fn messages(&self, options: &ReadOptions) -> Result<MessageIter<'_>, BagError> {
+        let inner = match &self.summary {
+            Some(summary) => {
+                let mut opts = IndexedReaderOptions::new()
+                    .with_order(ReadOrder::LogTime)
+                    .with_record_length_limit(MAX_RECORD_LEN);
+                if let Some(topics) = &options.topics {
+                    // mcap's reader treats "no matching channel" as "all channels": avoid it.
+                    if !summary.channels.values().any(|c| topics.contains(&c.topic)) {
+                        return Ok(MessageIter::empty(self, options));
+                    }
+                    opts = opts.include_topics(topics.clone());
+                }
+                if let Some(s) = options.start {
+                    opts = opts.log_time_on_or_after(s);
+                }
+                if let Some(e) = options.end {
+                    opts = opts.log_time_before(e);
+                }
+                let reader = IndexedReader::new_with_options(summary, opts).map_err(|e| self.mcap_err(0, None, e))?;
+                let channels = summary.channels.iter().map(|(id, c)| (*id, Arc::new(ChannelInfo::from_mcap(c)))).collect();
+                Inner::Indexed { reader: Box::new(reader), channels }
+            }
+            None => {
+                let stream = mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
+                    .map_err(|e| self.mcap_err(0, None, e))?;
+                Inner::Linear { stream, channels: HashMap::new() }
+            }
+        };
+        Ok(MessageIter { bag: self, options: options.clone(), inner, yielded: 0, last_time: None, done: false })
+    }
+
+    fn mcap_err(&self, after_messages: u64, last_time: Option<u64>, source: mcap::McapError) -> BagError {
+        BagError::Mcap { path: self.path.clone(), after_messages, last_time, source }
+    }
+}
+
+/// The profile from the MCAP header record.
+fn read_profile(map: &[u8]) -> Option<String> {
+    let mut reader = mcap::read::LinearReader::new_with_options(map, mcap::read::Options::IgnoreEndMagic.into()).ok()?;
+    match reader.next()? {
+        Ok(mcap::records::Record::Header(h)) => Some(h.profile),
+        _ => None,
+    }
+}
+
+enum Inner<'a> {
+    Indexed { reader: Box<IndexedReader>, channels: HashMap<u16, Arc<ChannelInfo>> },
+    Linear { stream: mcap::MessageStream<'a>, channels: HashMap<u16, Arc<ChannelInfo>> },
+    Empty,
+}
+
+/// Iterator over the messages of a bag; see [`BagReader::messages`].
+pub struct MessageIter<'a> {
+    bag: &'a BagReader,
+    options: ReadOptions,
+    inner: Inner<'a>,
+    yielded: u64,
+    last_time: Option<u64>,
+    done: bool,
+}
+
+impl<'a> MessageIter<'a> {
+    fn empty(bag: &'a BagReader, options: &ReadOptions) -> Self {
+        MessageIter { bag, options: options.clone(), inner: Inner::Empty, yielded: 0, last_time: None, done: true }
+    }
+
+    fn fail(&mut self, e: mcap::McapError) -> Option<Result<BagMessage<'a>, BagError>> {
+        self.done = true;
+        Some(Err(self.bag.mcap_err(self.yielded, self.last_time, e)))
+    }
+
+    fn next_raw(&mut self) -> Option<Result<BagMessage<'a>, BagError>> {
+        let map: &'a [u8] = &self.bag.map;
+        match &mut self.inner {
+            Inner::Empty => None,
+            Inner::Indexed { reader, channels } => loop {
+                let event = match reader.next_event()? {
+                    Ok(ev) => ev,
+                    Err(e) => return self.fail(e),
+                };
+                match event {
+                    IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                        let start = usize::try_from(offset).unwrap_or(usize::MAX);
+                        let Some(chunk) = start.checked_add(length).and_then(|end| map.get(start..end)) else {
+                            return self.fail(mcap::McapError::UnexpectedEof);
+                        };
+                        if let Err(e) = reader.insert_chunk_record_data(offset, chunk) {
+                            return self.fail(e);
+                        }
+                    }
+                    IndexedReadEvent::Message { header, data } => {
+                        let Some(channel) = channels.get(&header.channel_id).cloned() else {
+                            let e = mcap::McapError::UnknownChannel(header.sequence, header.channel_id);
+                            return self.fail(e);
+                        };
+                        return Some(Ok(BagMessage {
+                            channel,
+                            sequence: header.sequence,
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            data: Cow::Owned(data.to_vec()),
+                        }));
+                    }
+                }
+            },
+            Inner::Linear { stream, channels } => {
+                let msg = match stream.next()? {
+                    Ok(m) => m,
+                    Err(e) => return self.fail(e),
+                };
+                let channel = channels.entry(msg.channel.id).or_insert_with(|| Arc::new(ChannelInfo::from_mcap(&msg.channel))).clone();
+                Some(Ok(BagMessage {
+                    channel,
+                    sequence: msg.sequence,
+                    log_time: msg.log_time,
+                    publish_time: msg.publish_time,
+                    data: msg.data,
+                }))
+            }
+        }
+    }
+}
+
+impl<'a> Iterator for MessageIter<'a> {
+    type Item = Result<BagMessage<'a>, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        loop {
+            let item = self.next_raw()?;
+            match item {
+                Ok(m) if !self.options.wants(&m.channel.topic, m.log_time) => continue,
+                Ok(m) => {
+                    self.yielded += 1;
+                    self.last_time = Some(m.log_time);
+                    return Some(Ok(m));
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+}
