@@ -2,6 +2,12 @@
 use divan::counter::BytesCount;
 use uw_msgs::{Header, Image, Time, decode, encode};
 
+// The nodes and the CLI use mimalloc: glibc's malloc returns the pages of a freed multi-MB
+// buffer to the OS (heap trim) and faults them in again for the next frame, which costs more than
+// the copy itself. The codec is measured with the allocator it runs with.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     divan::main();
 }

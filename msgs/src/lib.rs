@@ -12,6 +12,7 @@
 
 pub mod cdr;
 mod definitions;
+pub mod geometry;
 pub mod image_conv;
 pub mod types;
 

@@ -5,7 +5,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use mcap::records::ChunkIndex;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use uw_msgs::{RosMessage, normalize_type_name};
 
 use crate::{BagError, MAX_RECORD_LEN, TopicQos};
@@ -238,25 +242,27 @@ impl BagReader {
     pub fn messages(&self, options: &ReadOptions) -> Result<MessageIter<'_>, BagError> {
         let inner = match &self.summary {
             Some(summary) => {
-                let mut opts = IndexedReaderOptions::new()
-                    .with_order(ReadOrder::LogTime)
-                    .with_record_length_limit(MAX_RECORD_LEN);
-                if let Some(topics) = &options.topics {
-                    // mcap's reader treats "no matching channel" as "all channels": avoid it.
-                    if !summary.channels.values().any(|c| topics.contains(&c.topic)) {
-                        return Ok(MessageIter::empty(self, options));
-                    }
-                    opts = opts.include_topics(topics.clone());
-                }
-                if let Some(s) = options.start {
-                    opts = opts.log_time_on_or_after(s);
-                }
-                if let Some(e) = options.end {
-                    opts = opts.log_time_before(e);
-                }
-                let reader = IndexedReader::new_with_options(summary, opts).map_err(|e| self.mcap_err(0, None, e))?;
-                let channels = summary.channels.iter().map(|(id, c)| (*id, Arc::new(ChannelInfo::from_mcap(c)))).collect();
-                Inner::Indexed { reader: Box::new(reader), channels }
+                let channels: HashMap<u16, Arc<ChannelInfo>> =
+                    summary.channels.iter().map(|(id, c)| (*id, Arc::new(ChannelInfo::from_mcap(c)))).collect();
+                let wanted: Option<Vec<u16>> = options
+                    .topics
+                    .as_ref()
+                    .map(|t| channels.values().filter(|c| t.contains(&c.topic)).map(|c| c.id).collect());
+                // Chunks that may hold wanted messages, in the order their messages begin.
+                let mut chunks: Vec<ChunkIndex> = summary
+                    .chunk_indexes
+                    .iter()
+                    .filter(|c| options.start.is_none_or(|s| c.message_end_time >= s))
+                    .filter(|c| options.end.is_none_or(|e| c.message_start_time < e))
+                    .filter(|c| match &wanted {
+                        None => true,
+                        // without message indexes we cannot tell which channels a chunk holds
+                        Some(ids) => c.message_index_offsets.is_empty() || ids.iter().any(|id| c.message_index_offsets.contains_key(id)),
+                    })
+                    .cloned()
+                    .collect();
+                chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
+                Inner::Indexed(Box::new(IndexedState { chunks, next_chunk: 0, pending: BinaryHeap::new(), order: 0, channels }))
             }
             None => {
                 let stream = mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
@@ -281,10 +287,113 @@ fn read_profile(map: &[u8]) -> Option<String> {
     }
 }
 
+/// A message decoded from a chunk, waiting for its turn in log-time order.
+struct Pending {
+    log_time: u64,
+    order: u64,
+    channel: Arc<ChannelInfo>,
+    sequence: u32,
+    publish_time: u64,
+    data: Vec<u8>,
+}
+
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        (self.log_time, self.order) == (other.log_time, other.order)
+    }
+}
+impl Eq for Pending {}
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (self.log_time, self.order).cmp(&(other.log_time, other.order))
+    }
+}
+
+/// Log-time merge over the chunk index: a chunk is decompressed (and its CRC checked) only
+/// when its first message is due, so only chunks whose time ranges overlap are held at once.
+struct IndexedState {
+    chunks: Vec<ChunkIndex>,
+    next_chunk: usize,
+    pending: BinaryHeap<Reverse<Pending>>,
+    order: u64,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+}
+
+impl IndexedState {
+    /// Decompresses one chunk record, checks its CRC and queues its messages.
+    fn load_chunk(&mut self, map: &[u8], index: &ChunkIndex) -> Result<(), mcap::McapError> {
+        let start = usize::try_from(index.chunk_start_offset).map_err(|_| mcap::McapError::UnexpectedEof)?;
+        let len = usize::try_from(index.chunk_length).map_err(|_| mcap::McapError::UnexpectedEof)?;
+        if len > MAX_RECORD_LEN || index.uncompressed_size > MAX_RECORD_LEN as u64 {
+            return Err(mcap::McapError::ChunkTooLarge(index.uncompressed_size.max(index.chunk_length)));
+        }
+        let record = start.checked_add(len).and_then(|end| map.get(start..end)).ok_or(mcap::McapError::UnexpectedEof)?;
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_validate_chunk_crcs(true)
+                .with_record_length_limit(MAX_RECORD_LEN),
+        );
+        let mut rest = record;
+        while let Some(event) = reader.next_event() {
+            match event? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let n = need.min(rest.len());
+                    reader.insert(n).copy_from_slice(&rest[..n]);
+                    reader.notify_read(n);
+                    rest = &rest[n..];
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    if let mcap::records::Record::Message { header, data } = mcap::read::parse_record(opcode, data)? {
+                        let channel = self
+                            .channels
+                            .get(&header.channel_id)
+                            .cloned()
+                            .ok_or(mcap::McapError::UnknownChannel(header.sequence, header.channel_id))?;
+                        self.order += 1;
+                        self.pending.push(Reverse(Pending {
+                            log_time: header.log_time,
+                            order: self.order,
+                            channel,
+                            sequence: header.sequence,
+                            publish_time: header.publish_time,
+                            data: data.into_owned(),
+                        }));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
+        loop {
+            let due = match (self.pending.peek(), self.chunks.get(self.next_chunk)) {
+                (_, None) => false,
+                (None, Some(_)) => true,
+                (Some(Reverse(p)), Some(c)) => c.message_start_time <= p.log_time,
+            };
+            if !due {
+                return self.pending.pop().map(|Reverse(p)| Ok(p));
+            }
+            let index = self.chunks[self.next_chunk].clone();
+            self.next_chunk += 1;
+            if let Err(e) = self.load_chunk(map, &index) {
+                return Some(Err(e));
+            }
+        }
+    }
+}
+
 enum Inner<'a> {
-    Indexed { reader: Box<IndexedReader>, channels: HashMap<u16, Arc<ChannelInfo>> },
+    Indexed(Box<IndexedState>),
     Linear { stream: mcap::MessageStream<'a>, channels: HashMap<u16, Arc<ChannelInfo>> },
-    Empty,
 }
 
 /// Iterator over the messages of a bag; see [`BagReader::messages`].
@@ -298,10 +407,6 @@ pub struct MessageIter<'a> {
 }
 
 impl<'a> MessageIter<'a> {
-    fn empty(bag: &'a BagReader, options: &ReadOptions) -> Self {
-        MessageIter { bag, options: options.clone(), inner: Inner::Empty, yielded: 0, last_time: None, done: true }
-    }
-
     fn fail(&mut self, e: mcap::McapError) -> Option<Result<BagMessage<'a>, BagError>> {
         self.done = true;
         Some(Err(self.bag.mcap_err(self.yielded, self.last_time, e)))
@@ -310,36 +415,15 @@ impl<'a> MessageIter<'a> {
     fn next_raw(&mut self) -> Option<Result<BagMessage<'a>, BagError>> {
         let map: &'a [u8] = &self.bag.map;
         match &mut self.inner {
-            Inner::Empty => None,
-            Inner::Indexed { reader, channels } => loop {
-                let event = match reader.next_event()? {
-                    Ok(ev) => ev,
-                    Err(e) => return self.fail(e),
-                };
-                match event {
-                    IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                        let start = usize::try_from(offset).unwrap_or(usize::MAX);
-                        let Some(chunk) = start.checked_add(length).and_then(|end| map.get(start..end)) else {
-                            return self.fail(mcap::McapError::UnexpectedEof);
-                        };
-                        if let Err(e) = reader.insert_chunk_record_data(offset, chunk) {
-                            return self.fail(e);
-                        }
-                    }
-                    IndexedReadEvent::Message { header, data } => {
-                        let Some(channel) = channels.get(&header.channel_id).cloned() else {
-                            let e = mcap::McapError::UnknownChannel(header.sequence, header.channel_id);
-                            return self.fail(e);
-                        };
-                        return Some(Ok(BagMessage {
-                            channel,
-                            sequence: header.sequence,
-                            log_time: header.log_time,
-                            publish_time: header.publish_time,
-                            data: Cow::Owned(data.to_vec()),
-                        }));
-                    }
-                }
+            Inner::Indexed(state) => match state.next(map)? {
+                Ok(p) => Some(Ok(BagMessage {
+                    channel: p.channel,
+                    sequence: p.sequence,
+                    log_time: p.log_time,
+                    publish_time: p.publish_time,
+                    data: Cow::Owned(p.data),
+                })),
+                Err(e) => self.fail(e),
             },
             Inner::Linear { stream, channels } => {
                 let msg = match stream.next()? {

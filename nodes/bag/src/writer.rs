@@ -139,6 +139,13 @@ impl BagWriter {
             .map_err(|source| BagError::Write { path, source })
     }
 
+    /// Closes the current chunk and hands everything written so far to the OS, so that a crash
+    /// after this loses nothing before it (a recorder calls this periodically).
+    pub fn flush(&mut self) -> Result<(), BagError> {
+        let path = self.part_path.clone();
+        self.writer()?.flush().map_err(|source| BagError::Write { path, source })
+    }
+
     /// Writes the summary, syncs the file and renames it into place.
     pub fn finish(mut self) -> Result<PathBuf, BagError> {
         let Some(mut writer) = self.inner.take() else {
@@ -161,12 +168,6 @@ impl BagWriter {
     }
 }
 
-impl Drop for BagWriter {
-    fn drop(&mut self) {
-        // An unfinished bag stays as `.part` (readable up to its last complete chunk by our
-        // linear reader); the target path is never touched.
-        if let Some(mut w) = self.inner.take() {
-            let _ = w.flush();
-        }
-    }
-}
+// Dropping a BagWriter without `finish` (an error path) lets mcap's writer complete the
+// `.part` file with its summary; the target path is never touched. A killed process leaves a
+// `.part` file readable up to its last complete chunk.

@@ -1,0 +1,742 @@
+//! Deterministic synthetic dives with ground truth.
+//!
+//! A textured seabed (a smooth height field with sand ripples and pebbles) carries rocks
+//! (spheres) and debris (boxes) that give parallax. An ROV flies a survey leg with sway, yaw and
+//! heave; a camera looks forward and down from a mount on `base_link`. Each frame is rendered by
+//! ray casting the water-free radiance `J` (albedo × sun and ambient light), then passed
+//! through the revised underwater image formation model (Akkaynak & Treibitz 2018):
+//!
+//! `I_c = J_c · exp(−β_D,c · r) + B∞_c · (1 − exp(−β_B,c · r))`, with `r` the range (distance
+//! along the ray) in metres,
+//!
+//! followed by a per-frame exposure gain (flicker), motion blur on some frames (a linear blur
+//! along a random direction, in image space) and Gaussian sensor noise. Values are display
+//! values in [0, 1] (no gamma curve is applied).
+//!
+//! The bag holds `/tf_static`, `/odom` (50 Hz, with small noise), `/camera/camera_info` and
+//! `/camera/image_raw` (rgb8) or `/camera/image_raw/compressed` (jpeg). Ground truth goes to a
+//! folder beside the bag (`NAME.gt/`, see [`write_dive`]).
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use uw_bag::{BagCompression, BagWriter, TopicQos, WriterOptions};
+use uw_msgs::image_conv::{Codec, rgb8_to_compressed, rgb8_to_image};
+use uw_msgs::{CameraInfo, Header, Odometry, TFMessage, Time};
+
+use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
+
+/// Parameters of a synthetic dive. Every default is what `uwrecon synth` uses.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SynthConfig {
+    /// Seed of every random choice (scene layout, noise, flicker, blur). Default 1.
+    pub seed: u64,
+    /// Length of the dive in seconds. Default 12.
+    pub duration: f64,
+    /// Camera frame rate in Hz. Default 10.
+    pub fps: f64,
+    /// Odometry rate in Hz. Default 50.
+    pub odom_rate: f64,
+    /// Image width in pixels. Default 320.
+    pub width: u32,
+    /// Image height in pixels. Default 240.
+    pub height: u32,
+    /// Publish `sensor_msgs/CompressedImage` (jpeg) instead of raw `Image`. Default false.
+    pub compressed: bool,
+    /// JPEG quality for compressed dives. Default 90.
+    pub jpeg_quality: u8,
+    /// Water parameters.
+    pub water: WaterParams,
+    /// Standard deviation of the relative exposure gain between frames. Default 0.06.
+    pub flicker: f64,
+    /// Fraction of frames with motion blur. Default 0.15.
+    pub blur_fraction: f64,
+    /// Sensor noise standard deviation (fraction of full scale). Default 0.008.
+    pub noise: f64,
+    /// Odometry position noise (m) and yaw noise (rad), standard deviations. Default 0.005, 0.002.
+    pub odom_noise: (f64, f64),
+    /// Time of the first message, seconds since the epoch. Default 1_700_000_000.
+    pub start_time: f64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            seed: 1,
+            duration: 12.0,
+            fps: 10.0,
+            odom_rate: 50.0,
+            width: 320,
+            height: 240,
+            compressed: false,
+            jpeg_quality: 90,
+            water: WaterParams::default(),
+            flicker: 0.06,
+            blur_fraction: 0.15,
+            noise: 0.008,
+            odom_noise: (0.005, 0.002),
+            start_time: 1_700_000_000.0,
+        }
+    }
+}
+
+/// Water of the image formation model, per channel (R, G, B).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct WaterParams {
+    /// Attenuation of the direct signal β_D (1/m).
+    pub beta_d: [f64; 3],
+    /// Backscatter coefficient β_B (1/m).
+    pub beta_b: [f64; 3],
+    /// Veiling light B∞ (radiance of water at infinite range, [0, 1]).
+    pub veiling_light: [f64; 3],
+    /// Range at which a ray that hits nothing ends (m): it sees B∞(1 − e^{−β_B·r}).
+    pub max_range: f64,
+}
+
+impl Default for WaterParams {
+    fn default() -> Self {
+        WaterParams { beta_d: [0.45, 0.11, 0.09], beta_b: [0.40, 0.18, 0.15], veiling_light: [0.07, 0.30, 0.38], max_range: 20.0 }
+    }
+}
+
+/// Deterministic random numbers (SplitMix64), stable across platforms and crate versions.
+#[derive(Debug, Clone)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator for `seed` and a stream id.
+    pub fn new(seed: u64, stream: u64) -> Self {
+        Rng(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+    }
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+    /// Standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+fn hash3(x: i64, y: i64, z: i64, seed: u64) -> f64 {
+    let mut h = seed ^ (x as u64).wrapping_mul(0x8DA6_B343) ^ (y as u64).wrapping_mul(0xD816_3841) ^ (z as u64).wrapping_mul(0xCB1A_B31F);
+    h = (h ^ (h >> 33)).wrapping_mul(0xFF51_AFD7_ED55_8CCD);
+    h = (h ^ (h >> 33)).wrapping_mul(0xC4CE_B9FE_1A85_EC53);
+    h ^= h >> 33;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Smooth value noise in [0, 1].
+fn value_noise(p: Vector3<f64>, seed: u64) -> f64 {
+    let f = p.map(f64::floor);
+    let t = p - f;
+    let s = t.map(|v| v * v * (3.0 - 2.0 * v));
+    let (ix, iy, iz) = (f.x as i64, f.y as i64, f.z as i64);
+    let mut acc = 0.0;
+    for dz in 0..2 {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let w = (if dx == 1 { s.x } else { 1.0 - s.x }) * (if dy == 1 { s.y } else { 1.0 - s.y }) * (if dz == 1 { s.z } else { 1.0 - s.z });
+                acc += w * hash3(ix + dx, iy + dy, iz + dz, seed);
+            }
+        }
+    }
+    acc
+}
+
+/// Fractal noise of `octaves` octaves in [0, 1].
+fn fbm(p: Vector3<f64>, octaves: u32, seed: u64) -> f64 {
+    let (mut sum, mut amp, mut norm, mut freq) = (0.0, 0.5, 0.0, 1.0);
+    for o in 0..octaves {
+        sum += amp * value_noise(p * freq, seed.wrapping_add(o as u64));
+        norm += amp;
+        amp *= 0.5;
+        freq *= 2.03;
+    }
+    sum / norm
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Material {
+    Seabed,
+    Rock(f64),
+    Debris(f64),
+}
+
+#[derive(Debug, Clone)]
+struct Sphere {
+    center: Point3<f64>,
+    radius: f64,
+    tint: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Boxy {
+    min: Point3<f64>,
+    max: Point3<f64>,
+    tint: f64,
+}
+
+/// The static scene: a seabed height field with rocks and debris.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    seed: u64,
+    rocks: Vec<Sphere>,
+    debris: Vec<Boxy>,
+}
+
+const SEABED_TOP: f64 = 0.25;
+
+impl Scene {
+    /// A scene laid out along the survey leg of `config`.
+    pub fn new(config: &SynthConfig) -> Self {
+        let mut rng = Rng::new(config.seed, 1);
+        let length = survey_speed() * config.duration + 6.0;
+        let mut rocks = Vec::new();
+        let n_rocks = (length * 1.6).ceil() as usize;
+        for _ in 0..n_rocks {
+            let x = rng.range(-1.0, length);
+            let y = rng.range(-2.5, 2.5);
+            let radius = rng.range(0.15, 0.55);
+            let center = Point3::new(x, y, seabed_height(x, y, config.seed) + radius * rng.range(0.1, 0.6));
+            rocks.push(Sphere { center, radius, tint: rng.uniform() });
+        }
+        let mut debris = Vec::new();
+        let n_debris = (length * 0.35).ceil() as usize;
+        for _ in 0..n_debris {
+            let x = rng.range(0.0, length);
+            let y = rng.range(-2.0, 2.0);
+            let (sx, sy, sz) = (rng.range(0.2, 0.9), rng.range(0.2, 0.6), rng.range(0.1, 0.5));
+            let z0 = seabed_height(x, y, config.seed) - 0.05;
+            debris.push(Boxy { min: Point3::new(x, y, z0), max: Point3::new(x + sx, y + sy, z0 + sz), tint: rng.uniform() });
+        }
+        Scene { seed: config.seed, rocks, debris }
+    }
+
+    /// First hit of the ray `o + t·d` (|d| = 1) within `max_t`: (t, normal, material).
+    fn intersect(&self, o: &Point3<f64>, d: &Vector3<f64>, max_t: f64) -> Option<(f64, Vector3<f64>, Material)> {
+        let mut best: Option<(f64, Vector3<f64>, Material)> = None;
+        let mut closest = max_t;
+        for s in &self.rocks {
+            let oc = o - s.center;
+            let b = oc.dot(d);
+            let c = oc.norm_squared() - s.radius * s.radius;
+            let disc = b * b - c;
+            if disc > 0.0 {
+                let t = -b - disc.sqrt();
+                if t > 1e-4 && t < closest {
+                    closest = t;
+                    let n = (o + d * t - s.center) / s.radius;
+                    best = Some((t, n, Material::Rock(s.tint)));
+                }
+            }
+        }
+        for bx in &self.debris {
+            let (mut t0, mut t1, mut axis) = (1e-4, closest, 0usize);
+            let mut sign = 1.0;
+            let mut hit = true;
+            for a in 0..3 {
+                let inv = 1.0 / d[a];
+                let (mut ta, mut tb) = ((bx.min[a] - o[a]) * inv, (bx.max[a] - o[a]) * inv);
+                let mut sgn = -1.0;
+                if ta > tb {
+                    std::mem::swap(&mut ta, &mut tb);
+                    sgn = 1.0;
+                }
+                if ta > t0 {
+                    t0 = ta;
+                    axis = a;
+                    sign = sgn;
+                }
+                t1 = t1.min(tb);
+                if t0 > t1 {
+                    hit = false;
+                    break;
+                }
+            }
+            if hit && t0 < closest {
+                closest = t0;
+                let mut n = Vector3::zeros();
+                n[axis] = sign;
+                best = Some((t0, n, Material::Debris(bx.tint)));
+            }
+        }
+        // Height field: march from where the ray enters the slab below SEABED_TOP, then bisect.
+        if d.z < -1e-6 || o.z <= SEABED_TOP {
+            let t_enter = if o.z > SEABED_TOP { (o.z - SEABED_TOP) / -d.z } else { 0.0 };
+            let step = 0.04;
+            let mut t_prev = t_enter;
+            let mut t = t_enter;
+            let above = |t: f64| {
+                let p = o + d * t;
+                p.z - seabed_height(p.x, p.y, self.seed)
+            };
+            let mut f_prev = above(t);
+            while t < closest {
+                t += step;
+                let f = above(t);
+                if f <= 0.0 && f_prev > 0.0 {
+                    let (mut lo, mut hi) = (t_prev, t);
+                    for _ in 0..20 {
+                        let mid = 0.5 * (lo + hi);
+                        if above(mid) > 0.0 { lo = mid } else { hi = mid }
+                    }
+                    let th = 0.5 * (lo + hi);
+                    if th < closest {
+                        let p = o + d * th;
+                        best = Some((th, seabed_normal(p.x, p.y, self.seed), Material::Seabed));
+                    }
+                    break;
+                }
+                // Below the seabed's lowest point and still going down: nothing further.
+                let p = o + d * t;
+                if p.z < -0.3 && d.z < 0.0 {
+                    break;
+                }
+                t_prev = t;
+                f_prev = f;
+            }
+        }
+        best
+    }
+
+    /// Water-free radiance at a surface point.
+    fn shade(&self, p: &Point3<f64>, n: &Vector3<f64>, m: Material) -> [f64; 3] {
+        let seed = self.seed;
+        let albedo = match m {
+            Material::Seabed => {
+                let grain = fbm(Vector3::new(p.x * 3.0, p.y * 3.0, 0.0), 5, seed);
+                let ripple = 0.5 + 0.5 * (p.x * 9.0 + 2.0 * fbm(Vector3::new(p.x, p.y, 7.0), 3, seed) * 3.0).sin();
+                let pebble = value_noise(Vector3::new(p.x * 14.0, p.y * 14.0, 3.0), seed ^ 0x55);
+                let base = [0.78, 0.68, 0.50];
+                let k = 0.55 + 0.35 * grain + 0.12 * ripple;
+                let mut a = base.map(|c| c * k);
+                if pebble > 0.84 {
+                    a = [0.25, 0.22, 0.20].map(|c| c * (0.8 + grain * 0.4));
+                }
+                if value_noise(Vector3::new(p.x * 1.3, p.y * 1.3, 11.0), seed) > 0.72 {
+                    // patches of green algae
+                    a = [a[0] * 0.45, a[1] * 0.9, a[2] * 0.4];
+                }
+                a
+            }
+            Material::Rock(tint) => {
+                let g = fbm(Vector3::new(p.x * 6.0, p.y * 6.0, p.z * 6.0), 5, seed ^ 0x77);
+                let base = [0.42 + 0.2 * tint, 0.38 + 0.05 * tint, 0.34 - 0.08 * tint];
+                base.map(|c| c * (0.5 + 0.8 * g))
+            }
+            Material::Debris(tint) => {
+                let stripes = if ((p.x + p.y) * 6.0).sin() > 0.6 { 0.6 } else { 1.0 };
+                let rust = fbm(Vector3::new(p.x * 8.0, p.y * 8.0, p.z * 8.0), 4, seed ^ 0x99);
+                let base = [0.75, 0.30 + 0.25 * tint, 0.12 + 0.1 * tint];
+                base.map(|c| c * stripes * (0.6 + 0.5 * rust))
+            }
+        };
+        let sun = Vector3::new(0.3, 0.2, 1.0).normalize();
+        let light = 0.35 + 0.65 * n.dot(&sun).max(0.0);
+        albedo.map(|a| (a * light).clamp(0.0, 1.0))
+    }
+}
+
+/// Seabed height (m) at (x, y): gentle undulation plus small dunes.
+fn seabed_height(x: f64, y: f64, seed: u64) -> f64 {
+    let phase = (seed % 1000) as f64 * 0.37;
+    0.12 * (0.7 * x + phase).sin() * (0.5 * y).cos() + 0.05 * (2.1 * x + 1.3 * y + phase).sin() + 0.03 * (3.7 * y - 0.9 * x).sin()
+}
+
+fn seabed_normal(x: f64, y: f64, seed: u64) -> Vector3<f64> {
+    let e = 1e-3;
+    let dx = (seabed_height(x + e, y, seed) - seabed_height(x - e, y, seed)) / (2.0 * e);
+    let dy = (seabed_height(x, y + e, seed) - seabed_height(x, y - e, seed)) / (2.0 * e);
+    Vector3::new(-dx, -dy, 1.0).normalize()
+}
+
+fn survey_speed() -> f64 {
+    0.25
+}
+
+/// Exact pose of base_link in odom at time `t` (seconds from the start of the dive): a survey
+/// leg along +x with sway, yaw and heave, slight roll and pitch.
+pub fn base_pose(t: f64) -> Isometry3<f64> {
+    let x = survey_speed() * t - 1.0;
+    let y = 0.35 * (0.4 * t).sin();
+    let z = 2.0 + 0.12 * (0.3 * t).sin();
+    let yaw = 0.18 * (0.25 * t + 0.5).sin();
+    let roll = 0.02 * (0.9 * t).sin();
+    let pitch = 0.03 * (0.6 * t).cos();
+    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
+}
+
+/// The camera mount: base_link → camera_optical_frame, 0.4 m forward and 0.2 m below the origin
+/// of base_link, looking forward and 50° down (optical axes: x right, y down, z forward).
+pub fn camera_mount() -> Isometry3<f64> {
+    let p = 50f64.to_radians();
+    let z = Vector3::new(p.cos(), 0.0, -p.sin());
+    let x = Vector3::new(0.0, -1.0, 0.0);
+    let y = z.cross(&x);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(Translation3::new(0.4, 0.0, -0.2), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+/// Pinhole intrinsics (fx, fy, cx, cy) used for a `width × height` dive: 64° horizontal FOV.
+pub fn intrinsics(width: u32, height: u32) -> (f64, f64, f64, f64) {
+    let f = 0.8 * width as f64;
+    (f, f, width as f64 / 2.0, height as f64 / 2.0)
+}
+
+/// One rendered frame: the observed image, the water-free radiance and the depth.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Observed rgb8 image (water, flicker, blur, noise).
+    pub observed: image::RgbImage,
+    /// Water-free radiance J as rgb8.
+    pub clean: image::RgbImage,
+    /// z-depth in the optical frame in metres (0 where the ray hit nothing).
+    pub depth: Vec<f32>,
+    /// Exposure gain applied to this frame.
+    pub gain: f64,
+    /// Blur length in pixels (0 when sharp).
+    pub blur: u32,
+}
+
+/// Renders frame `index` at camera pose `cam` (camera-to-world, optical axes).
+pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, index: u64) -> Frame {
+    let (w, h) = (config.width as usize, config.height as usize);
+    let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
+    let water = &config.water;
+    let origin = Point3::from(cam.translation.vector);
+    let rows: Vec<(Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f32>)> = (0..h)
+        .into_par_iter()
+        .map(|v| {
+            let mut obs = Vec::with_capacity(w);
+            let mut clean = Vec::with_capacity(w);
+            let mut depth = Vec::with_capacity(w);
+            for u in 0..w {
+                let dc = Vector3::new((u as f64 + 0.5 - cx) / fx, (v as f64 + 0.5 - cy) / fy, 1.0);
+                let dn = dc.normalize();
+                let d = cam.rotation * dn;
+                match scene.intersect(&origin, &d, water.max_range) {
+                    Some((t, n, m)) => {
+                        let j = scene.shade(&(origin + d * t), &n, m);
+                        let i: [f64; 3] = std::array::from_fn(|c| {
+                            j[c] * (-water.beta_d[c] * t).exp() + water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())
+                        });
+                        obs.push(i);
+                        clean.push(j);
+                        depth.push((t * dn.z) as f32);
+                    }
+                    None => {
+                        let t = water.max_range;
+                        obs.push(std::array::from_fn(|c| water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())));
+                        clean.push([0.0; 3]);
+                        depth.push(0.0);
+                    }
+                }
+            }
+            (obs, clean, depth)
+        })
+        .collect();
+    let mut obs: Vec<[f64; 3]> = Vec::with_capacity(w * h);
+    let mut clean = image::RgbImage::new(config.width, config.height);
+    let mut depth = Vec::with_capacity(w * h);
+    for (v, (o, c, d)) in rows.into_iter().enumerate() {
+        for (u, px) in c.iter().enumerate() {
+            clean.put_pixel(u as u32, v as u32, image::Rgb(px.map(to_u8)));
+        }
+        obs.extend(o);
+        depth.extend(d);
+    }
+    let mut rng = Rng::new(config.seed, 1000 + index);
+    let gain = (1.0 + config.flicker * rng.normal()).clamp(0.7, 1.3);
+    let blur = if rng.uniform() < config.blur_fraction { rng.range(4.0, 10.0) as u32 } else { 0 };
+    let angle = rng.range(0.0, std::f64::consts::PI);
+    let blurred = if blur > 0 { motion_blur(&obs, w, h, blur, angle) } else { obs };
+    let mut observed = image::RgbImage::new(config.width, config.height);
+    for (i, px) in blurred.iter().enumerate() {
+        let val = px.map(|c| to_u8(c * gain + config.noise * rng.normal()));
+        observed.put_pixel((i % w) as u32, (i / w) as u32, image::Rgb(val));
+    }
+    Frame { observed, clean, depth, gain, blur }
+}
+
+fn to_u8(v: f64) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+/// Averages `len` samples along direction `angle` (a linear motion-blur kernel).
+fn motion_blur(img: &[[f64; 3]], w: usize, h: usize, len: u32, angle: f64) -> Vec<[f64; 3]> {
+    let (dx, dy) = (angle.cos(), angle.sin());
+    let half = (len as f64 - 1.0) / 2.0;
+    let mut out = vec![[0.0; 3]; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0.0; 3];
+            for k in 0..len {
+                let s = k as f64 - half;
+                let sx = (x as f64 + s * dx).round().clamp(0.0, w as f64 - 1.0) as usize;
+                let sy = (y as f64 + s * dy).round().clamp(0.0, h as f64 - 1.0) as usize;
+                let p = img[sy * w + sx];
+                for c in 0..3 {
+                    acc[c] += p[c];
+                }
+            }
+            out[y * w + x] = acc.map(|a| a / len as f64);
+        }
+    }
+    out
+}
+
+/// Ground truth of one frame, as written to `NAME.gt/frames.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FrameTruth {
+    /// Frame index (matches `frame_%04d.png` of `uwrecon frames`).
+    pub index: usize,
+    /// Image stamp, ns since the epoch.
+    pub stamp_ns: u64,
+    /// Exact camera-to-world pose (optical axes) as a row-major 4×4 matrix in the odom frame.
+    pub camera_to_world: [[f64; 4]; 4],
+    /// Exact base_link pose in odom, row-major 4×4.
+    pub base_to_world: [[f64; 4]; 4],
+    /// Exposure gain applied.
+    pub gain: f64,
+    /// Motion-blur length in pixels (0 = sharp).
+    pub blur_px: u32,
+}
+
+/// Everything about the dive that is not per frame, as written to `NAME.gt/dive.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DiveTruth {
+    /// The configuration that made the dive.
+    pub config: SynthConfig,
+    /// Intrinsics fx, fy, cx, cy.
+    pub intrinsics: [f64; 4],
+    /// base_link → camera_optical_frame, row-major 4×4.
+    pub camera_mount: [[f64; 4]; 4],
+    /// How to read the other files.
+    pub notes: String,
+}
+
+fn matrix_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = iso.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+/// What [`write_dive`] wrote.
+#[derive(Debug, Clone)]
+pub struct DiveSummary {
+    /// The bag.
+    pub bag: PathBuf,
+    /// The ground-truth folder.
+    pub truth_dir: PathBuf,
+    /// Image frames written.
+    pub frames: usize,
+    /// Odometry messages written.
+    pub odometry: usize,
+}
+
+/// The ground-truth folder of a bag: `dive.mcap` → `dive.gt/`.
+pub fn truth_dir_for(bag: &Path) -> PathBuf {
+    let stem = bag.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "dive".into());
+    bag.with_file_name(format!("{stem}.gt"))
+}
+
+fn ns(t: f64) -> u64 {
+    (t * 1e9).round().max(0.0) as u64
+}
+
+/// Writes a synthetic dive to `bag` and its ground truth to `NAME.gt/` beside it:
+/// `dive.json` (config, intrinsics, mount, water), `frames.json` (exact poses per frame),
+/// `clean/frame_%04d.png` (water-free radiance) and `depth/frame_%04d.png` (16-bit z-depth in
+/// millimetres, 0 = no hit). Both are written under temporary names and renamed into place.
+pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummary> {
+    anyhow::ensure!(config.width >= 16 && config.height >= 16 && config.width <= 4096 && config.height <= 4096, "image size {}x{} out of range (16..=4096)", config.width, config.height);
+    anyhow::ensure!(config.duration > 0.0 && config.duration <= 3600.0, "duration {} s out of range (0, 3600]", config.duration);
+    anyhow::ensure!(config.fps > 0.0 && config.fps <= 120.0 && config.odom_rate > 0.0 && config.odom_rate <= 1000.0, "rates out of range");
+    let scene = Scene::new(config);
+    let truth_dir = truth_dir_for(bag);
+    let part_dir = truth_dir.with_extension("gt.part");
+    if part_dir.exists() {
+        std::fs::remove_dir_all(&part_dir)?;
+    }
+    std::fs::create_dir_all(part_dir.join("clean"))?;
+    std::fs::create_dir_all(part_dir.join("depth"))?;
+
+    let mut writer = BagWriter::create(bag, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(1 << 20) })?;
+    let image_topic = if config.compressed { "/camera/image_raw/compressed" } else { "/camera/image_raw" };
+    writer.add_topic::<TFMessage>("/tf_static", TopicQos::TransientLocal)?;
+    writer.add_topic::<Odometry>("/odom", TopicQos::Reliable)?;
+    writer.add_topic::<CameraInfo>("/camera/camera_info", TopicQos::SensorData)?;
+    if config.compressed {
+        writer.add_topic::<uw_msgs::CompressedImage>(image_topic, TopicQos::SensorData)?;
+    } else {
+        writer.add_topic::<uw_msgs::Image>(image_topic, TopicQos::SensorData)?;
+    }
+
+    let t0 = config.start_time;
+    let mount = camera_mount();
+    let tf = TFMessage {
+        transforms: vec![uw_msgs::TransformStamped {
+            header: Header { stamp: Time::from_nanos(ns(t0)), frame_id: "base_link".into() },
+            child_frame_id: "camera_optical_frame".into(),
+            transform: isometry_to_transform(&mount),
+        }],
+    };
+    writer.write("/tf_static", ns(t0), &tf)?;
+
+    // Odometry from 0.2 s before the first frame to 0.2 s after the last.
+    let lead = 0.2;
+    let n_odom = ((config.duration + 2.0 * lead) * config.odom_rate).ceil() as usize;
+    let n_frames = (config.duration * config.fps).floor().max(1.0) as usize;
+    let mut odom_rng = Rng::new(config.seed, 2);
+    let (pos_noise, yaw_noise) = config.odom_noise;
+    let mut odom_count = 0usize;
+    let mut next_odom = 0usize;
+    let mut frames = Vec::with_capacity(n_frames);
+    let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
+
+    let mut write_odom_until = |writer: &mut BagWriter, until: f64, next: &mut usize| -> anyhow::Result<()> {
+        while *next < n_odom {
+            let t = *next as f64 / config.odom_rate;
+            if t > until {
+                break;
+            }
+            let pose = base_pose(t - lead);
+            let dt = 1e-3;
+            let ahead = base_pose(t - lead + dt);
+            let vel_world = (ahead.translation.vector - pose.translation.vector) / dt;
+            let vel_body = pose.rotation.inverse() * vel_world;
+            let dq = pose.rotation.inverse() * ahead.rotation;
+            let ang_body = dq.scaled_axis() / dt;
+            let noisy = Isometry3::from_parts(
+                Translation3::from(pose.translation.vector + Vector3::new(odom_rng.normal(), odom_rng.normal(), odom_rng.normal()) * pos_noise),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_noise * odom_rng.normal()) * pose.rotation,
+            );
+            let mut cov = [0.0; 36];
+            for i in 0..3 {
+                cov[i * 7] = pos_noise * pos_noise;
+                cov[(i + 3) * 7] = yaw_noise * yaw_noise;
+            }
+            let stamp = ns(t0 + t);
+            let odom = Odometry {
+                header: Header { stamp: Time::from_nanos(stamp), frame_id: "odom".into() },
+                child_frame_id: "base_link".into(),
+                pose: uw_msgs::PoseWithCovariance { pose: isometry_to_pose(&noisy), covariance: cov },
+                twist: uw_msgs::TwistWithCovariance {
+                    twist: uw_msgs::Twist {
+                        linear: uw_msgs::Vector3 { x: vel_body.x, y: vel_body.y, z: vel_body.z },
+                        angular: uw_msgs::Vector3 { x: ang_body.x, y: ang_body.y, z: ang_body.z },
+                    },
+                    covariance: cov,
+                },
+            };
+            writer.write("/odom", stamp + 1_000_000, &odom)?;
+            *next += 1;
+        }
+        Ok(())
+    };
+
+    for k in 0..n_frames {
+        let t = lead + k as f64 / config.fps;
+        write_odom_until(&mut writer, t, &mut next_odom)?;
+        let base = base_pose(t - lead);
+        let cam = base * mount;
+        let frame = render_frame(&scene, config, &cam, k as u64);
+        let stamp = ns(t0 + t);
+        let header = Header { stamp: Time::from_nanos(stamp), frame_id: "camera_optical_frame".into() };
+        let info = CameraInfo::pinhole(header.clone(), config.width, config.height, fx, fy, cx, cy);
+        let log_time = stamp + 3_000_000;
+        writer.write("/camera/camera_info", log_time, &info)?;
+        if config.compressed {
+            let msg = rgb8_to_compressed(&frame.observed, Codec::Jpeg { quality: config.jpeg_quality }, header)?;
+            writer.write(image_topic, log_time, &msg)?;
+        } else {
+            writer.write(image_topic, log_time, &rgb8_to_image(&frame.observed, header))?;
+        }
+        frame.clean.save(part_dir.join(format!("clean/frame_{k:04}.png")))?;
+        let depth_mm: Vec<u16> = frame.depth.iter().map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
+        let depth_img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(config.width, config.height, depth_mm)
+            .ok_or_else(|| anyhow::anyhow!("depth buffer size"))?;
+        depth_img.save(part_dir.join(format!("depth/frame_{k:04}.png")))?;
+        frames.push(FrameTruth {
+            index: k,
+            stamp_ns: stamp,
+            camera_to_world: matrix_rows(&cam),
+            base_to_world: matrix_rows(&base),
+            gain: frame.gain,
+            blur_px: frame.blur,
+        });
+    }
+    write_odom_until(&mut writer, f64::INFINITY, &mut next_odom)?;
+    odom_count += next_odom;
+    let bag_path = writer.finish()?;
+
+    let dive = DiveTruth {
+        config: config.clone(),
+        intrinsics: [fx, fy, cx, cy],
+        camera_mount: matrix_rows(&mount),
+        notes: "Poses are exact (the bag's /odom has noise). Matrices are row-major 4x4 in the odom frame; \
+                camera_to_world uses optical axes (x right, y down, z forward). clean/ holds the water-free \
+                radiance J; depth/ the z-depth in mm (16-bit, 0 = no hit). The observed image is \
+                I = J*exp(-beta_d*r) + B_inf*(1-exp(-beta_b*r)), r the range along the ray, then gain, blur, noise."
+            .into(),
+    };
+    std::fs::write(part_dir.join("dive.json"), serde_json::to_string_pretty(&dive)?)?;
+    std::fs::write(part_dir.join("frames.json"), serde_json::to_string_pretty(&frames)?)?;
+    crate::fsutil::replace_dir(&part_dir, &truth_dir)?;
+    Ok(DiveSummary { bag: bag_path, truth_dir, frames: n_frames, odometry: odom_count })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mount_looks_forward_and_down() {
+        let m = camera_mount();
+        let z_axis = m.rotation * Vector3::z();
+        assert!(z_axis.x > 0.5 && z_axis.z < -0.7, "{z_axis}");
+        let y_axis = m.rotation * Vector3::y();
+        assert!(y_axis.z < 0.0, "image down points down: {y_axis}");
+        let x_axis = m.rotation * Vector3::x();
+        assert!((x_axis - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12, "image right is base right (−y)");
+    }
+
+    #[test]
+    fn water_tints_and_dims() {
+        let config = SynthConfig { width: 32, height: 24, ..Default::default() };
+        let scene = Scene::new(&config);
+        let f = render_frame(&scene, &config, &(base_pose(1.0) * camera_mount()), 0);
+        let mean = |img: &image::RgbImage, c: usize| img.pixels().map(|p| p[c] as f64).sum::<f64>() / (32.0 * 24.0);
+        // Water removes red and adds blue-green.
+        assert!(mean(&f.observed, 0) < 0.6 * mean(&f.clean, 0));
+        assert!(mean(&f.observed, 2) > mean(&f.observed, 0));
+        assert!(f.depth.iter().all(|d| *d > 0.5 && *d < 10.0), "every ray hits the seabed");
+    }
+
+    #[test]
+    fn deterministic() {
+        let config = SynthConfig { width: 24, height: 16, ..Default::default() };
+        let scene = Scene::new(&config);
+        let cam = base_pose(2.0) * camera_mount();
+        assert_eq!(render_frame(&scene, &config, &cam, 3).observed, render_frame(&scene, &config, &cam, 3).observed);
+        let other = SynthConfig { seed: 2, ..config.clone() };
+        assert_ne!(render_frame(&Scene::new(&other), &other, &cam, 3).observed, render_frame(&scene, &config, &cam, 3).observed);
+    }
+}
