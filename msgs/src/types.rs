@@ -1,4 +1,7 @@
 //! The message structs. Field order follows the `.msg` files exactly (it is the CDR order).
+//! Definition texts name every field type fully (`geometry_msgs/Point position`), without
+//! comments or default values, which is how rosbags and other tools generate them; the
+//! interop tests compare them with rosbags' generated definitions for ROS 2 Jazzy.
 
 use serde::{Deserialize, Serialize};
 
@@ -188,7 +191,7 @@ pub struct CameraInfo {
 ros_message!(
     CameraInfo,
     "sensor_msgs/msg/CameraInfo",
-    "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nRegionOfInterest roi\n",
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n",
     [Header, RegionOfInterest]
 );
 
@@ -240,7 +243,7 @@ pub struct Quaternion {
 ros_message!(
     Quaternion,
     "geometry_msgs/msg/Quaternion",
-    "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
     []
 );
 
@@ -259,7 +262,7 @@ pub struct Pose {
 ros_message!(
     Pose,
     "geometry_msgs/msg/Pose",
-    "Point position\nQuaternion orientation\n",
+    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
     [Point, Quaternion]
 );
 
@@ -272,7 +275,7 @@ pub struct PoseStamped {
 ros_message!(
     PoseStamped,
     "geometry_msgs/msg/PoseStamped",
-    "std_msgs/Header header\nPose pose\n",
+    "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
     [Header, Pose]
 );
 
@@ -286,7 +289,7 @@ pub struct PoseWithCovariance {
 ros_message!(
     PoseWithCovariance,
     "geometry_msgs/msg/PoseWithCovariance",
-    "Pose pose\nfloat64[36] covariance\n",
+    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
     [Pose]
 );
 
@@ -305,7 +308,7 @@ pub struct Twist {
 ros_message!(
     Twist,
     "geometry_msgs/msg/Twist",
-    "Vector3 linear\nVector3 angular\n",
+    "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
     [Vector3]
 );
 
@@ -319,7 +322,7 @@ pub struct TwistWithCovariance {
 ros_message!(
     TwistWithCovariance,
     "geometry_msgs/msg/TwistWithCovariance",
-    "Twist twist\nfloat64[36] covariance\n",
+    "geometry_msgs/Twist twist\nfloat64[36] covariance\n",
     [Twist]
 );
 
@@ -338,7 +341,7 @@ pub struct Transform {
 ros_message!(
     Transform,
     "geometry_msgs/msg/Transform",
-    "Vector3 translation\nQuaternion rotation\n",
+    "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
     [Vector3, Quaternion]
 );
 
@@ -352,7 +355,7 @@ pub struct TransformStamped {
 ros_message!(
     TransformStamped,
     "geometry_msgs/msg/TransformStamped",
-    "std_msgs/Header header\nstring child_frame_id\nTransform transform\n",
+    "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n",
     [Header, Transform]
 );
 

@@ -1,0 +1,177 @@
+//! Interop with real third-party tools: the official Python `mcap` + `mcap-ros2-support`
+//! packages and `rosbags` read our bags field by field, and we read theirs.
+use std::ffi::OsStr;
+
+use uw_bag::{BagReader, BagWriter, ReadOptions, TopicQos, WriterOptions};
+use uw_msgs::*;
+use uw_tests::{json_diff, message_to_json, run_python};
+
+fn header(sec: i32, frame: &str) -> Header {
+    Header { stamp: Time { sec, nanosec: 250 }, frame_id: frame.into() }
+}
+
+/// Writes expected.json: our reading of the bag, in log-time order.
+fn dump_expected(bag: &std::path::Path, out: &std::path::Path) {
+    let reader = BagReader::open(bag).unwrap();
+    let list: Vec<serde_json::Value> = reader
+        .messages(&ReadOptions::default())
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            serde_json::json!({
+                "topic": m.channel.topic,
+                "type": m.channel.type_name,
+                "log_time": m.log_time,
+                "message": message_to_json(&m).unwrap(),
+            })
+        })
+        .collect();
+    std::fs::write(out, serde_json::to_vec(&list).unwrap()).unwrap();
+}
+
+#[test]
+fn python_decodes_every_type_we_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("ours.mcap");
+    let mut w = BagWriter::create(&bag, &WriterOptions::default()).unwrap();
+    let image = Image {
+        header: header(1, "camera_optical_frame"),
+        height: 2,
+        width: 3,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: 9,
+        data: (0..18).collect(),
+    };
+    let info = CameraInfo::pinhole(header(1, "camera_optical_frame"), 640, 480, 500.5, 501.25, 320.0, 240.0);
+    let pose = Pose {
+        position: Point { x: 1.5, y: -2.0, z: 3.25 },
+        orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 },
+    };
+    let mut odom = Odometry { header: header(2, "odom"), child_frame_id: "base_link".into(), ..Default::default() };
+    odom.pose.pose = pose;
+    for (i, c) in odom.pose.covariance.iter_mut().enumerate() {
+        *c = i as f64 * 0.125;
+    }
+    odom.twist.twist.linear.x = 0.25;
+    odom.twist.covariance[35] = 9.0;
+    let tf = TFMessage {
+        transforms: vec![TransformStamped {
+            header: header(0, "base_link"),
+            child_frame_id: "camera_optical_frame".into(),
+            transform: Transform { translation: Vector3 { x: 0.4, y: 0.0, z: -0.2 }, rotation: Quaternion { x: 0.5, y: -0.5, z: 0.5, w: -0.5 } },
+        }],
+    };
+    let compressed = uw_msgs::image_conv::rgb8_to_compressed(
+        &image::RgbImage::from_fn(4, 4, |x, y| image::Rgb([x as u8 * 60, y as u8 * 60, 100])),
+        uw_msgs::image_conv::Codec::Png,
+        header(3, "camera_optical_frame"),
+    )
+    .unwrap();
+    let keyframe = Keyframe {
+        header: header(4, "odom"),
+        image: image.clone(),
+        camera_info: info.clone(),
+        camera_pose: pose,
+        sharpness: 123.5,
+        score: 0.75,
+        index: 7,
+    };
+    let status = TrainingStatus {
+        header: header(5, "odom"),
+        iterations: 12345,
+        loss: 0.0125,
+        psnr: 24.5,
+        keyframes: 9,
+        samples_per_second: 1.5e6,
+        backend: "cpu".into(),
+    };
+    w.add_topic::<Image>("/camera/image_raw", TopicQos::SensorData).unwrap();
+    w.add_topic::<CompressedImage>("/camera/image_raw/compressed", TopicQos::SensorData).unwrap();
+    w.add_topic::<CameraInfo>("/camera/camera_info", TopicQos::SensorData).unwrap();
+    w.add_topic::<Odometry>("/odom", TopicQos::Reliable).unwrap();
+    w.add_topic::<TFMessage>("/tf_static", TopicQos::TransientLocal).unwrap();
+    w.add_topic::<PoseStamped>("/nerf/render_request", TopicQos::Reliable).unwrap();
+    w.add_topic::<Keyframe>("/keyframes", TopicQos::Reliable).unwrap();
+    w.add_topic::<TrainingStatus>("/nerf/status", TopicQos::Reliable).unwrap();
+    w.write("/tf_static", 10, &tf).unwrap();
+    w.write("/camera/image_raw", 20, &image).unwrap();
+    w.write("/camera/image_raw/compressed", 25, &compressed).unwrap();
+    w.write("/camera/camera_info", 30, &info).unwrap();
+    w.write("/odom", 40, &odom).unwrap();
+    w.write("/nerf/render_request", 50, &PoseStamped { header: header(6, "odom"), pose }).unwrap();
+    w.write("/keyframes", 60, &keyframe).unwrap();
+    w.write("/nerf/status", 70, &status).unwrap();
+    w.finish().unwrap();
+    let expected = dir.path().join("expected.json");
+    dump_expected(&bag, &expected);
+    let out = run_python("check_our_bag.py", &[bag.as_os_str(), expected.as_os_str()]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("ok: 8 messages"));
+}
+
+#[test]
+fn python_decodes_a_synthetic_dive() {
+    let dir = tempfile::tempdir().unwrap();
+    for compressed in [false, true] {
+        let bag = dir.path().join(format!("dive_{compressed}.mcap"));
+        let config = uwrecon::synth::SynthConfig { width: 48, height: 32, duration: 1.0, compressed, ..Default::default() };
+        uwrecon::synth::write_dive(&config, &bag).unwrap();
+        let expected = dir.path().join("expected.json");
+        dump_expected(&bag, &expected);
+        run_python("check_our_bag.py", &[bag.as_os_str(), expected.as_os_str()]);
+    }
+}
+
+#[test]
+fn we_read_a_bag_written_by_mcap_ros2_with_real_definitions() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("theirs.mcap");
+    let out = run_python("write_bag.py", &[bag.as_os_str()]);
+    let expected: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let reader = BagReader::open(&bag).unwrap();
+    let got: Vec<_> = reader.messages(&ReadOptions::default()).unwrap().map(|m| m.unwrap()).collect();
+    assert_eq!(got.len(), expected.len());
+    for (m, e) in got.iter().zip(&expected) {
+        assert_eq!(m.channel.topic, e["topic"].as_str().unwrap());
+        assert_eq!(m.channel.type_name, e["type"].as_str().unwrap());
+        assert_eq!(m.log_time, e["log_time"].as_u64().unwrap());
+        let ours = message_to_json(m).unwrap();
+        if let Some(d) = json_diff(&ours, &e["message"], "$") {
+            panic!("{}: {d}", m.channel.topic);
+        }
+    }
+    // and the image in it converts (bgr8 with 1 byte of row padding)
+    let img: Image = got[0].decode().unwrap();
+    let rgb = uw_msgs::image_conv::image_to_rgb8(&img).unwrap();
+    assert_eq!(&rgb.as_raw()[..3], &[2, 1, 0]);
+}
+
+#[test]
+fn definitions_equal_rosbags_generated_ros2_definitions() {
+    let ours: Vec<(&str, String)> = vec![
+        (Time::ROS_NAME, Time::definition()),
+        (Header::ROS_NAME, Header::definition()),
+        (Image::ROS_NAME, Image::definition()),
+        (CompressedImage::ROS_NAME, CompressedImage::definition()),
+        (CameraInfo::ROS_NAME, CameraInfo::definition()),
+        (RegionOfInterest::ROS_NAME, RegionOfInterest::definition()),
+        (Point::ROS_NAME, Point::definition()),
+        (Vector3::ROS_NAME, Vector3::definition()),
+        (Quaternion::ROS_NAME, Quaternion::definition()),
+        (Pose::ROS_NAME, Pose::definition()),
+        (PoseStamped::ROS_NAME, PoseStamped::definition()),
+        (PoseWithCovariance::ROS_NAME, PoseWithCovariance::definition()),
+        (Twist::ROS_NAME, Twist::definition()),
+        (TwistWithCovariance::ROS_NAME, TwistWithCovariance::definition()),
+        (Transform::ROS_NAME, Transform::definition()),
+        (TransformStamped::ROS_NAME, TransformStamped::definition()),
+        (Odometry::ROS_NAME, Odometry::definition()),
+        (TFMessage::ROS_NAME, TFMessage::definition()),
+    ];
+    let names: Vec<&OsStr> = ours.iter().map(|(n, _)| OsStr::new(*n)).collect();
+    let out = run_python("msgdefs.py", &names);
+    let theirs: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    for (name, def) in &ours {
+        assert_eq!(def.trim_end(), theirs[*name].as_str().unwrap().trim_end(), "{name}");
+    }
+}
