@@ -135,6 +135,9 @@ pub struct BagInfo {
     pub indexed: bool,
     /// Per topic: channel and message count, by topic name.
     pub topics: BTreeMap<String, (ChannelInfo, u64)>,
+    /// Where a scan of an unindexed bag stopped at damage: the statistics cover what came
+    /// before it.
+    pub damage: Option<String>,
 }
 
 impl BagInfo {
@@ -180,6 +183,10 @@ impl BagReader {
         // A missing or damaged summary is not fatal: we fall back to a linear scan.
         let summary = match mcap::Summary::read(&map) {
             Ok(s) => s.filter(|s| !s.chunk_indexes.is_empty()),
+            Err(mcap::McapError::BadMagic) => {
+                log::info!("{}: no end magic (recording cut short?); reading linearly", path.display());
+                None
+            }
             Err(e) => {
                 log::warn!("{}: summary unreadable ({e}); reading linearly", path.display());
                 None
@@ -227,7 +234,13 @@ impl BagReader {
             return Ok(info);
         }
         for msg in self.messages(&ReadOptions::default())? {
-            let msg = msg?;
+            let msg = match msg {
+                Ok(m) => m,
+                Err(e) => {
+                    info.damage = Some(e.to_string());
+                    break;
+                }
+            };
             info.message_count += 1;
             info.start_time = Some(info.start_time.map_or(msg.log_time, |s| s.min(msg.log_time)));
             info.end_time = Some(info.end_time.map_or(msg.log_time, |e| e.max(msg.log_time)));

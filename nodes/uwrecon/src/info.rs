@@ -45,6 +45,8 @@ pub struct InfoReport {
     pub messages: u64,
     /// Topics, by name.
     pub topics: Vec<TopicReport>,
+    /// Damage found by the scan of an unindexed bag (statistics cover what came before it).
+    pub damage: Option<String>,
 }
 
 /// Builds the report of a bag.
@@ -74,6 +76,7 @@ pub fn report(bag: &BagReader) -> Result<InfoReport, uw_bag::BagError> {
         end_ns: info.end_time,
         messages: info.message_count,
         topics,
+        damage: info.damage.clone(),
     })
 }
 
@@ -121,6 +124,9 @@ pub fn render_text(r: &InfoReport) -> String {
     let _ = writeln!(s, "Messages:          {}", r.messages);
     let comp = if r.compression.is_empty() { "none".to_string() } else { r.compression.iter().map(|c| if c.is_empty() { "none" } else { c }).collect::<Vec<_>>().join(", ") };
     let _ = writeln!(s, "Compression:       {comp}");
+    if let Some(d) = &r.damage {
+        let _ = writeln!(s, "Damaged:           {d}");
+    }
     let width = r.topics.iter().map(|t| t.topic.len()).max().unwrap_or(0);
     for (i, t) in r.topics.iter().enumerate() {
         let head = if i == 0 { "Topic information: " } else { "                   " };

@@ -578,7 +578,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     std::fs::create_dir_all(part_dir.join("clean"))?;
     std::fs::create_dir_all(part_dir.join("depth"))?;
 
-    let mut writer = BagWriter::create(bag, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(1 << 20) })?;
+    let mut writer = BagWriter::create(bag, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(128 << 10) })?;
     let image_topic = if config.compressed { "/camera/image_raw/compressed" } else { "/camera/image_raw" };
     writer.add_topic::<TFMessage>("/tf_static", TopicQos::TransientLocal)?;
     writer.add_topic::<Odometry>("/odom", TopicQos::Reliable)?;

@@ -1,0 +1,179 @@
+//! The `uwrecon` binary end to end: synth → info → frames, ground-truth consistency, and bad
+//! input (clear errors, exit code 1, never a panic).
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn uwrecon(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_uwrecon")).args(args).env("RUST_LOG", "warn").output().expect("run uwrecon")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = uwrecon(args);
+    assert!(out.status.success(), "uwrecon {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Fails cleanly: exit code 1 (anyhow error), not 101 (panic), with `needle` in stderr.
+fn fails(args: &[&str], needle: &str) {
+    let out = uwrecon(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "uwrecon {args:?}: {err}");
+    assert!(err.contains(needle), "uwrecon {args:?}: {needle:?} not in {err}");
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn synth_info_frames_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    for compressed in [false, true] {
+        let bag = dir.path().join(format!("dive_{compressed}.mcap"));
+        let mut args = vec!["synth", "--out", s(&bag), "--duration", "1.5", "--size", "64x48", "--seed", "7"];
+        if compressed {
+            args.push("--compressed");
+        }
+        ok(&args);
+        let gt = dir.path().join(format!("dive_{compressed}.gt"));
+        assert!(gt.join("dive.json").exists() && gt.join("frames.json").exists());
+
+        let info: serde_json::Value = serde_json::from_str(&ok(&["info", s(&bag), "--json"])).unwrap();
+        let topics = info["topics"].as_array().unwrap();
+        let count = |name: &str| topics.iter().find(|t| t["topic"] == name).map(|t| t["count"].as_u64().unwrap());
+        let image_topic = if compressed { "/camera/image_raw/compressed" } else { "/camera/image_raw" };
+        assert_eq!(count(image_topic), Some(15));
+        assert_eq!(count("/camera/camera_info"), Some(15));
+        assert_eq!(count("/tf_static"), Some(1));
+        let odom = count("/odom").unwrap();
+        assert!((90..=96).contains(&odom), "{odom} odometry messages for 1.9 s at 50 Hz");
+        assert_eq!(info["profile"], "ros2");
+        let text = ok(&["info", s(&bag)]);
+        assert!(text.contains("nav_msgs/msg/Odometry") && text.contains("Count: 15"), "{text}");
+
+        let frames = dir.path().join(format!("frames_{compressed}"));
+        ok(&["frames", s(&bag), "--out", s(&frames)]);
+        let truth: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
+        assert_eq!(truth.len(), 15);
+        for k in 0..15 {
+            let f = image::open(frames.join(format!("frame_{k:04}.png"))).unwrap();
+            assert_eq!((f.width(), f.height()), (64, 48));
+            assert!(matches!(f, image::DynamicImage::ImageRgb8(_)));
+        }
+        assert!(!frames.join("frame_0015.png").exists());
+        if !compressed {
+            check_truth_explains_frames(&gt, &frames);
+        }
+    }
+}
+
+/// The ground truth must explain every sharp observed frame through the image formation model:
+/// I = gain · (J·e^{−β_D·r} + B∞·(1 − e^{−β_B·r})) + noise, r the range from the depth map.
+fn check_truth_explains_frames(gt: &Path, frames: &Path) {
+    let dive: serde_json::Value = serde_json::from_slice(&std::fs::read(gt.join("dive.json")).unwrap()).unwrap();
+    let truth: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
+    let w = &dive["config"]["water"];
+    let arr = |v: &serde_json::Value| -> [f64; 3] { std::array::from_fn(|i| v[i].as_f64().unwrap()) };
+    let (beta_d, beta_b, b_inf) = (arr(&w["beta_d"]), arr(&w["beta_b"]), arr(&w["veiling_light"]));
+    let k: [f64; 4] = std::array::from_fn(|i| dive["intrinsics"][i].as_f64().unwrap());
+    let mut checked = 0;
+    for t in &truth {
+        if t["blur_px"].as_u64().unwrap() != 0 {
+            continue;
+        }
+        let i = t["index"].as_u64().unwrap();
+        let gain = t["gain"].as_f64().unwrap();
+        let obs = image::open(frames.join(format!("frame_{i:04}.png"))).unwrap().to_rgb8();
+        let clean = image::open(gt.join(format!("clean/frame_{i:04}.png"))).unwrap().to_rgb8();
+        let depth = image::open(gt.join(format!("depth/frame_{i:04}.png"))).unwrap().to_luma16();
+        let mut err = 0.0;
+        for (x, y, o) in obs.enumerate_pixels() {
+            let z = depth.get_pixel(x, y)[0] as f64 / 1000.0;
+            assert!(z > 0.3, "pixel {x},{y} of frame {i} sees no seabed");
+            let (u, v) = ((x as f64 + 0.5 - k[2]) / k[0], (y as f64 + 0.5 - k[3]) / k[1]);
+            let r = z * (1.0 + u * u + v * v).sqrt();
+            for c in 0..3 {
+                let j = clean.get_pixel(x, y)[c] as f64 / 255.0;
+                let pred = gain * (j * (-beta_d[c] * r).exp() + b_inf[c] * (1.0 - (-beta_b[c] * r).exp()));
+                err += (pred * 255.0 - o[c] as f64).abs();
+            }
+        }
+        let mean = err / (obs.len() as f64);
+        // noise σ = 0.008 (2 levels) and 8-bit rounding of J and depth: ~2 levels on average
+        assert!(mean < 3.0, "frame {i}: mean error {mean:.2} levels");
+        checked += 1;
+    }
+    assert!(checked >= 8, "only {checked} sharp frames");
+}
+
+#[test]
+fn synth_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, c) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"), dir.path().join("c.mcap"));
+    for (p, seed) in [(&a, "3"), (&b, "3"), (&c, "4")] {
+        ok(&["synth", "--out", s(p), "--duration", "0.5", "--size", "32x24", "--seed", seed]);
+    }
+    // mcap writes its summary records in hash-map order, so compare content, not bytes
+    let content = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
+        let bag = uw_bag::BagReader::open(p).unwrap();
+        bag.messages(&Default::default()).unwrap().map(|m| m.unwrap()).map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned())).collect()
+    };
+    let (ra, rb, rc) = (content(&a), content(&b), content(&c));
+    assert_eq!(ra.len(), rb.len());
+    assert!(ra == rb, "same seed, same messages");
+    assert!(ra != rc, "another seed, another dive");
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"definitely not an MCAP file").unwrap();
+    fails(&["info", s(&junk)], "junk.mcap");
+    fails(&["frames", s(&junk), "--out", s(&dir.path().join("o"))], "junk.mcap");
+    fails(&["info", s(&dir.path().join("missing.mcap"))], "missing.mcap");
+    fails(&["synth", "--out", s(&dir.path().join("x.mcap")), "--size", "4x4"], "out of range");
+    let bad_size = uwrecon(&["synth", "--out", "x.mcap", "--size", "abc"]);
+    assert_eq!(bad_size.status.code(), Some(2), "clap usage error");
+
+    // a bag cut in half: the frames before the cut are written, then a clear error
+    let bag = dir.path().join("dive.mcap");
+    ok(&["synth", "--out", s(&bag), "--duration", "4", "--size", "64x48"]);
+    let bytes = std::fs::read(&bag).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out_dir = dir.path().join("cut_frames");
+    fails(&["frames", s(&cut), "--out", s(&out_dir)], "cut.mcap");
+    let written = std::fs::read_dir(&out_dir).unwrap().count();
+    assert!(written > 3 && written < 40, "{written} of 40 frames before the cut");
+    fails(&["frames", s(&bag), "--out", s(&out_dir), "--topic", "/odom"], "not an image topic");
+}
+
+#[test]
+fn frames_reports_undecodable_images_and_keeps_the_rest() {
+    use uw_bag::{BagWriter, TopicQos, WriterOptions};
+    use uw_msgs::{CompressedImage, Header, Image};
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("mixed.mcap");
+    let mut w = BagWriter::create(&bag, &WriterOptions::default()).unwrap();
+    w.add_topic::<CompressedImage>("/cam/compressed", TopicQos::SensorData).unwrap();
+    w.add_topic::<Image>("/cam/raw", TopicQos::SensorData).unwrap();
+    let good = uw_msgs::image_conv::rgb8_to_compressed(&image::RgbImage::new(8, 8), uw_msgs::image_conv::Codec::Jpeg { quality: 80 }, Header::default()).unwrap();
+    let mut corrupt = good.clone();
+    corrupt.data.truncate(corrupt.data.len() / 2);
+    let short = Image { height: 8, width: 8, encoding: "rgb8".into(), step: 24, data: vec![0; 100], ..Default::default() };
+    for (t, msg) in [(1, &good), (2, &corrupt), (3, &good)] {
+        w.write("/cam/compressed", t, msg).unwrap();
+    }
+    w.write("/cam/raw", 4, &short).unwrap();
+    w.finish().unwrap();
+    let out = dir.path().join("f");
+    fails(&["frames", s(&bag), "--out", s(&out)], "several image topics");
+    fails(&["frames", s(&bag), "--out", s(&out), "--topic", "/cam/compressed"], "1 of 3");
+    assert!(out.join("frame_0000.png").exists() && !out.join("frame_0001.png").exists() && out.join("frame_0002.png").exists());
+    let raw_out = dir.path().join("r");
+    let res = uwrecon(&["frames", s(&bag), "--out", s(&raw_out), "--topic", "/cam/raw"]);
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(res.status.code(), Some(1));
+    assert!(err.contains("/cam/raw") && err.contains("100 bytes"), "{err}");
+}
