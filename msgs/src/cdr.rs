@@ -34,8 +34,7 @@ pub fn encode<M: RosMessage>(msg: &M) -> Result<Vec<u8>, CdrError> {
     let mut out = Vec::with_capacity(msg.size_hint() + 4);
     out.extend_from_slice(&ENCAPSULATION_CDR_LE);
     let mut ser = CdrSerializer::<_, LittleEndian>::new(&mut out);
-    msg.serialize(&mut ser)
-        .map_err(|source| CdrError::Body { type_name: M::ROS_NAME, source })?;
+    msg.serialize(&mut ser).map_err(|source| CdrError::Body { type_name: M::ROS_NAME, source })?;
     Ok(out)
 }
 

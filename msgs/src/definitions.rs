@@ -86,9 +86,6 @@ mod tests {
         assert_eq!(dds_name("sensor_msgs/msg/Image"), "sensor_msgs::msg::dds_::Image_");
         assert_eq!(normalize_type_name("sensor_msgs/Image"), "sensor_msgs/msg/Image");
         assert_eq!(normalize_type_name("sensor_msgs/msg/Image"), "sensor_msgs/msg/Image");
-        assert_eq!(
-            normalize_type_name("sensor_msgs::msg::dds_::Image_"),
-            "sensor_msgs/msg/Image"
-        );
+        assert_eq!(normalize_type_name("sensor_msgs::msg::dds_::Image_"), "sensor_msgs/msg/Image");
     }
 }

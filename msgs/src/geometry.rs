@@ -64,7 +64,8 @@ mod tests {
 
     #[test]
     fn round_trip_and_checks() {
-        let iso = Isometry3::from_parts(Translation3::new(1.0, -2.0, 3.0), UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3));
+        let iso =
+            Isometry3::from_parts(Translation3::new(1.0, -2.0, 3.0), UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3));
         let back = pose_to_isometry(&isometry_to_pose(&iso)).unwrap();
         assert!((back.to_homogeneous() - iso.to_homogeneous()).norm() < 1e-12);
         let back = transform_to_isometry(&isometry_to_transform(&iso)).unwrap();

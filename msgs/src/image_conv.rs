@@ -132,12 +132,7 @@ fn validate(msg: &Image) -> Result<(PixelLayout, usize)> {
     }
     let needed = msg.step as u64 * height as u64;
     if (msg.data.len() as u64) < needed {
-        return Err(ImageConvError::DataTooShort {
-            len: msg.data.len(),
-            step: msg.step,
-            height,
-            needed,
-        });
+        return Err(ImageConvError::DataTooShort { len: msg.data.len(), step: msg.step, height, needed });
     }
     Ok((layout, row))
 }
@@ -362,7 +357,10 @@ pub fn is_image_type(type_name: &str) -> bool {
 }
 
 /// Decodes a CDR payload of a raw or compressed image message to its header and rgb8 pixels.
-pub fn decode_image_message(type_name: &str, payload: &[u8]) -> std::result::Result<(Header, RgbImage), ImageMessageError> {
+pub fn decode_image_message(
+    type_name: &str,
+    payload: &[u8],
+) -> std::result::Result<(Header, RgbImage), ImageMessageError> {
     let t = crate::normalize_type_name(type_name);
     if t == <Image as crate::RosMessage>::ROS_NAME {
         let msg: Image = crate::decode(payload)?;
@@ -408,7 +406,10 @@ mod tests {
     fn bad_inputs_are_errors() {
         assert!(matches!(image_to_rgb8(&raw("rgb8", 4, 2, 11, vec![0; 24])), Err(ImageConvError::StepTooSmall { .. })));
         assert!(matches!(image_to_rgb8(&raw("rgb8", 4, 2, 12, vec![0; 23])), Err(ImageConvError::DataTooShort { .. })));
-        assert!(matches!(image_to_rgb8(&raw("yuv422", 4, 2, 8, vec![0; 16])), Err(ImageConvError::UnsupportedEncoding(_))));
+        assert!(matches!(
+            image_to_rgb8(&raw("yuv422", 4, 2, 8, vec![0; 16])),
+            Err(ImageConvError::UnsupportedEncoding(_))
+        ));
         assert!(matches!(
             image_to_rgb8(&raw("rgb8", u32::MAX, u32::MAX, u32::MAX, vec![0; 16])),
             Err(ImageConvError::BadSize { .. })
@@ -437,7 +438,8 @@ mod tests {
         assert_eq!(compressed_to_rgb8(&png).unwrap(), src);
         let mut jpeg = rgb8_to_compressed(&src, Codec::Jpeg { quality: 95 }, Header::default()).unwrap();
         let back = compressed_to_rgb8(&jpeg).unwrap();
-        let err: i32 = back.as_raw().iter().zip(src.as_raw()).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+        let err: i32 =
+            back.as_raw().iter().zip(src.as_raw()).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
         assert!(err < 24, "jpeg error {err}");
         for f in ["", "jpeg", "bgr8; jpeg compressed bgr8", "JPG"] {
             jpeg.format = f.into();

@@ -16,7 +16,7 @@ pub mod geometry;
 pub mod image_conv;
 pub mod types;
 
-pub use cdr::{decode, encode, CdrError, ENCAPSULATION_CDR_LE};
+pub use cdr::{CdrError, ENCAPSULATION_CDR_LE, decode, encode};
 pub use types::*;
 
 /// A ROS 2 message type with its names and rosbag2 message definition.

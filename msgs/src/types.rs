@@ -90,12 +90,7 @@ pub struct Header {
     pub stamp: Time,
     pub frame_id: String,
 }
-ros_message!(
-    Header,
-    "std_msgs/msg/Header",
-    "builtin_interfaces/Time stamp\nstring frame_id\n",
-    [Time]
-);
+ros_message!(Header, "std_msgs/msg/Header", "builtin_interfaces/Time stamp\nstring frame_id\n", [Time]);
 
 /// sensor_msgs/Image.
 #[derive(Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -240,12 +235,7 @@ pub struct Quaternion {
     pub z: f64,
     pub w: f64,
 }
-ros_message!(
-    Quaternion,
-    "geometry_msgs/msg/Quaternion",
-    "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
-    []
-);
+ros_message!(Quaternion, "geometry_msgs/msg/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n", []);
 
 impl Default for Quaternion {
     fn default() -> Self {
@@ -379,12 +369,7 @@ ros_message!(
 pub struct TFMessage {
     pub transforms: Vec<TransformStamped>,
 }
-ros_message!(
-    TFMessage,
-    "tf2_msgs/msg/TFMessage",
-    "geometry_msgs/TransformStamped[] transforms\n",
-    [TransformStamped]
-);
+ros_message!(TFMessage, "tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n", [TransformStamped]);
 
 /// uw_msgs/Keyframe: an enhanced image with its camera pose in the odom frame.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -416,9 +401,4 @@ pub struct TrainingStatus {
     pub samples_per_second: f32,
     pub backend: String,
 }
-ros_message!(
-    TrainingStatus,
-    "uw_msgs/msg/TrainingStatus",
-    include_str!("../msg/TrainingStatus.msg"),
-    [Header]
-);
+ros_message!(TrainingStatus, "uw_msgs/msg/TrainingStatus", include_str!("../msg/TrainingStatus.msg"), [Header]);

@@ -49,7 +49,14 @@ struct ImageBytewise {
 
 #[test]
 fn bulk_bytes_equal_bytewise_sequence() {
-    let img = Image { data: (0..=255).collect(), width: 256, height: 1, step: 256, encoding: "mono8".into(), ..sample_image() };
+    let img = Image {
+        data: (0..=255).collect(),
+        width: 256,
+        height: 1,
+        step: 256,
+        encoding: "mono8".into(),
+        ..sample_image()
+    };
     let ours = encode(&img).unwrap();
     let bytewise = ImageBytewise {
         header: img.header.clone(),
@@ -75,7 +82,10 @@ fn odometry() -> Odometry {
         header: Header { stamp: Time { sec: 10, nanosec: 500 }, frame_id: "odom".into() },
         child_frame_id: "base_link".into(),
         pose: PoseWithCovariance {
-            pose: Pose { position: Point { x: 1.0, y: 2.0, z: -3.0 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 } },
+            pose: Pose {
+                position: Point { x: 1.0, y: 2.0, z: -3.0 },
+                orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 },
+            },
             covariance: cov,
         },
         twist: TwistWithCovariance {
@@ -155,7 +165,10 @@ fn absurd_lengths_are_errors_without_allocation() {
 #[test]
 fn encapsulation_header_is_checked() {
     assert!(matches!(decode::<Time>(&[0, 1]), Err(CdrError::TooShort(2))));
-    assert!(matches!(decode::<Time>(&[0, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]), Err(CdrError::UnsupportedEncapsulation(0, 3))));
+    assert!(matches!(
+        decode::<Time>(&[0, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+        Err(CdrError::UnsupportedEncapsulation(0, 3))
+    ));
     // big-endian CDR decodes too
     let be = [0x00, 0x00, 0x00, 0x00, 0, 0, 0, 7, 0, 0, 0, 9];
     assert_eq!(decode::<Time>(&be).unwrap(), Time { sec: 7, nanosec: 9 });
@@ -179,7 +192,34 @@ fn names_and_definitions() {
     assert_eq!(odom.matches("MSG: geometry_msgs/Pose\n").count(), 1);
     assert!(odom.contains("MSG: geometry_msgs/Vector3"));
     let kf = Keyframe::definition();
-    for dep in ["sensor_msgs/Image", "sensor_msgs/CameraInfo", "sensor_msgs/RegionOfInterest", "geometry_msgs/Pose", "geometry_msgs/Point"] {
+    for dep in [
+        "sensor_msgs/Image",
+        "sensor_msgs/CameraInfo",
+        "sensor_msgs/RegionOfInterest",
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point",
+    ] {
         assert_eq!(kf.matches(&format!("MSG: {dep}\n")).count(), 1, "{dep}");
     }
+}
+
+#[test]
+fn ros_package_builds_every_message_file() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cmake = std::fs::read_to_string(dir.join("CMakeLists.txt")).unwrap();
+    let package = std::fs::read_to_string(dir.join("package.xml")).unwrap();
+    assert!(package.contains("<name>uw_msgs</name>") && package.contains("rosidl_interface_packages"));
+    let mut files: Vec<String> = std::fs::read_dir(dir.join("msg"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".msg"))
+        .collect();
+    files.sort();
+    assert_eq!(files, ["Keyframe.msg", "TrainingStatus.msg"]);
+    for f in &files {
+        assert!(cmake.contains(&format!("\"msg/{f}\"")), "CMakeLists.txt does not build {f}");
+    }
+    // the Rust types carry exactly these texts
+    assert_eq!(Keyframe::MSG_TEXT, std::fs::read_to_string(dir.join("msg/Keyframe.msg")).unwrap());
+    assert_eq!(TrainingStatus::MSG_TEXT, std::fs::read_to_string(dir.join("msg/TrainingStatus.msg")).unwrap());
 }

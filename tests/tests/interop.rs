@@ -59,7 +59,10 @@ fn python_decodes_every_type_we_write() {
         transforms: vec![TransformStamped {
             header: header(0, "base_link"),
             child_frame_id: "camera_optical_frame".into(),
-            transform: Transform { translation: Vector3 { x: 0.4, y: 0.0, z: -0.2 }, rotation: Quaternion { x: 0.5, y: -0.5, z: 0.5, w: -0.5 } },
+            transform: Transform {
+                translation: Vector3 { x: 0.4, y: 0.0, z: -0.2 },
+                rotation: Quaternion { x: 0.5, y: -0.5, z: 0.5, w: -0.5 },
+            },
         }],
     };
     let compressed = uw_msgs::image_conv::rgb8_to_compressed(
@@ -114,7 +117,8 @@ fn python_decodes_a_synthetic_dive() {
     let dir = tempfile::tempdir().unwrap();
     for compressed in [false, true] {
         let bag = dir.path().join(format!("dive_{compressed}.mcap"));
-        let config = uwrecon::synth::SynthConfig { width: 48, height: 32, duration: 1.0, compressed, ..Default::default() };
+        let config =
+            uwrecon::synth::SynthConfig { width: 48, height: 32, duration: 1.0, compressed, ..Default::default() };
         uwrecon::synth::write_dive(&config, &bag).unwrap();
         let expected = dir.path().join("expected.json");
         dump_expected(&bag, &expected);

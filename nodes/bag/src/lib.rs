@@ -68,7 +68,9 @@ pub enum BagError {
         found: String,
     },
     /// A channel's encodings are not ros2msg/cdr.
-    #[error("topic {topic}: message encoding {message_encoding:?} / schema encoding {schema_encoding:?} is not cdr / ros2msg")]
+    #[error(
+        "topic {topic}: message encoding {message_encoding:?} / schema encoding {schema_encoding:?} is not cdr / ros2msg"
+    )]
     Encoding {
         /// Topic.
         topic: String,

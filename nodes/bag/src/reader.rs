@@ -36,11 +36,9 @@ pub struct ChannelInfo {
 impl ChannelInfo {
     fn from_mcap(ch: &mcap::Channel<'_>) -> Self {
         let (type_name, schema_encoding, schema_text) = match &ch.schema {
-            Some(s) => (
-                normalize_type_name(&s.name),
-                s.encoding.clone(),
-                String::from_utf8_lossy(&s.data).into_owned(),
-            ),
+            Some(s) => {
+                (normalize_type_name(&s.name), s.encoding.clone(), String::from_utf8_lossy(&s.data).into_owned())
+            }
             None => (String::new(), String::new(), String::new()),
         };
         ChannelInfo {
@@ -87,7 +85,11 @@ impl BagMessage<'_> {
             });
         }
         if ch.type_name != M::ROS_NAME {
-            return Err(BagError::TypeMismatch { topic: ch.topic.clone(), expected: M::ROS_NAME, found: ch.type_name.clone() });
+            return Err(BagError::TypeMismatch {
+                topic: ch.topic.clone(),
+                expected: M::ROS_NAME,
+                found: ch.type_name.clone(),
+            });
         }
         uw_msgs::decode(&self.data).map_err(|source| BagError::Decode {
             topic: ch.topic.clone(),
@@ -173,12 +175,7 @@ impl BagReader {
         // writes to `.part` files and renames them when done).
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
         if !map.starts_with(mcap::MAGIC) {
-            return Err(BagError::Mcap {
-                path,
-                after_messages: 0,
-                last_time: None,
-                source: mcap::McapError::BadMagic,
-            });
+            return Err(BagError::Mcap { path, after_messages: 0, last_time: None, source: mcap::McapError::BadMagic });
         }
         // A missing or damaged summary is not fatal: we fall back to a linear scan.
         let summary = match mcap::Summary::read(&map) {
@@ -270,17 +267,27 @@ impl BagReader {
                     .filter(|c| match &wanted {
                         None => true,
                         // without message indexes we cannot tell which channels a chunk holds
-                        Some(ids) => c.message_index_offsets.is_empty() || ids.iter().any(|id| c.message_index_offsets.contains_key(id)),
+                        Some(ids) => {
+                            c.message_index_offsets.is_empty()
+                                || ids.iter().any(|id| c.message_index_offsets.contains_key(id))
+                        }
                     })
                     .cloned()
                     .collect();
                 chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
-                Inner::Indexed(Box::new(IndexedState { chunks, next_chunk: 0, pending: BinaryHeap::new(), order: 0, channels }))
+                Inner::Indexed(Box::new(IndexedState {
+                    chunks,
+                    next_chunk: 0,
+                    pending: BinaryHeap::new(),
+                    order: 0,
+                    channels,
+                }))
             }
             None => {
-                let stream = mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
-                    .map_err(|e| self.mcap_err(0, None, e))?;
-                Inner::Linear { stream, channels: HashMap::new() }
+                let stream =
+                    mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
+                        .map_err(|e| self.mcap_err(0, None, e))?;
+                Inner::Linear { stream: Box::new(stream), channels: HashMap::new() }
             }
         };
         Ok(MessageIter { bag: self, options: options.clone(), inner, yielded: 0, last_time: None, done: false })
@@ -293,7 +300,8 @@ impl BagReader {
 
 /// The profile from the MCAP header record.
 fn read_profile(map: &[u8]) -> Option<String> {
-    let mut reader = mcap::read::LinearReader::new_with_options(map, mcap::read::Options::IgnoreEndMagic.into()).ok()?;
+    let mut reader =
+        mcap::read::LinearReader::new_with_options(map, mcap::read::Options::IgnoreEndMagic.into()).ok()?;
     match reader.next()? {
         Ok(mcap::records::Record::Header(h)) => Some(h.profile),
         _ => None,
@@ -345,7 +353,8 @@ impl IndexedState {
         if len > MAX_RECORD_LEN || index.uncompressed_size > MAX_RECORD_LEN as u64 {
             return Err(mcap::McapError::ChunkTooLarge(index.uncompressed_size.max(index.chunk_length)));
         }
-        let record = start.checked_add(len).and_then(|end| map.get(start..end)).ok_or(mcap::McapError::UnexpectedEof)?;
+        let record =
+            start.checked_add(len).and_then(|end| map.get(start..end)).ok_or(mcap::McapError::UnexpectedEof)?;
         let mut reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_skip_start_magic(true)
@@ -406,7 +415,7 @@ impl IndexedState {
 
 enum Inner<'a> {
     Indexed(Box<IndexedState>),
-    Linear { stream: mcap::MessageStream<'a>, channels: HashMap<u16, Arc<ChannelInfo>> },
+    Linear { stream: Box<mcap::MessageStream<'a>>, channels: HashMap<u16, Arc<ChannelInfo>> },
 }
 
 /// Iterator over the messages of a bag; see [`BagReader::messages`].
@@ -443,7 +452,10 @@ impl<'a> MessageIter<'a> {
                     Ok(m) => m,
                     Err(e) => return self.fail(e),
                 };
-                let channel = channels.entry(msg.channel.id).or_insert_with(|| Arc::new(ChannelInfo::from_mcap(&msg.channel))).clone();
+                let channel = channels
+                    .entry(msg.channel.id)
+                    .or_insert_with(|| Arc::new(ChannelInfo::from_mcap(&msg.channel)))
+                    .clone();
                 Some(Ok(BagMessage {
                     channel,
                     sequence: msg.sequence,

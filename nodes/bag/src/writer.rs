@@ -93,7 +93,13 @@ impl BagWriter {
     }
 
     /// Declares a topic by type name and message definition text.
-    pub fn add_topic_raw(&mut self, topic: &str, type_name: &str, definition: &str, qos: TopicQos) -> Result<u16, BagError> {
+    pub fn add_topic_raw(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        definition: &str,
+        qos: TopicQos,
+    ) -> Result<u16, BagError> {
         if let Some((id, ty)) = self.channels.get(topic) {
             if ty == type_name {
                 return Ok(*id);
@@ -124,19 +130,24 @@ impl BagWriter {
         if ty != M::ROS_NAME {
             return Err(BagError::TypeMismatch { topic: topic.into(), expected: M::ROS_NAME, found: ty });
         }
-        let payload = uw_msgs::encode(msg).map_err(|source| BagError::Decode { topic: topic.into(), log_time, source })?;
+        let payload =
+            uw_msgs::encode(msg).map_err(|source| BagError::Decode { topic: topic.into(), log_time, source })?;
         self.write_raw(id, log_time, log_time, &payload)
     }
 
     /// Writes an already serialized payload (CDR with encapsulation header) on a channel.
-    pub fn write_raw(&mut self, channel_id: u16, log_time: u64, publish_time: u64, payload: &[u8]) -> Result<(), BagError> {
+    pub fn write_raw(
+        &mut self,
+        channel_id: u16,
+        log_time: u64,
+        publish_time: u64,
+        payload: &[u8],
+    ) -> Result<(), BagError> {
         let seq = self.sequences.entry(channel_id).or_insert(0);
         *seq = seq.wrapping_add(1);
         let header = mcap::records::MessageHeader { channel_id, sequence: *seq, log_time, publish_time };
         let path = self.part_path.clone();
-        self.writer()?
-            .write_to_known_channel(&header, payload)
-            .map_err(|source| BagError::Write { path, source })
+        self.writer()?.write_to_known_channel(&header, payload).map_err(|source| BagError::Write { path, source })
     }
 
     /// Closes the current chunk and hands everything written so far to the OS, so that a crash

@@ -100,7 +100,12 @@ fn topic_and_time_filters() {
         write_sample(&path, opts);
         let bag = BagReader::open(&path).unwrap();
         let odom_only = ReadOptions { topics: Some(vec!["/odom".into()]), ..Default::default() };
-        let n = bag.messages(&odom_only).unwrap().map(|m| m.unwrap()).inspect(|m| assert_eq!(m.channel.topic, "/odom")).count();
+        let n = bag
+            .messages(&odom_only)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .inspect(|m| assert_eq!(m.channel.topic, "/odom"))
+            .count();
         assert_eq!(n, 100);
         let none = ReadOptions { topics: Some(vec!["/nope".into()]), ..Default::default() };
         assert_eq!(bag.messages(&none).unwrap().count(), 0);
@@ -168,7 +173,11 @@ fn corrupted_chunks_are_errors() {
         let bag = BagReader::open(&path).unwrap();
         let results: Vec<_> = bag.messages(&ReadOptions::default()).unwrap().collect();
         let errors = results.iter().filter(|r| r.is_err()).count();
-        let decoded_ok = results.iter().filter_map(|r| r.as_ref().ok()).filter(|m| m.decode::<Image>().is_ok() || m.decode::<Odometry>().is_ok()).count();
+        let decoded_ok = results
+            .iter()
+            .filter_map(|r| r.as_ref().ok())
+            .filter(|m| m.decode::<Image>().is_ok() || m.decode::<Odometry>().is_ok())
+            .count();
         assert!(errors == 1 || decoded_ok < 200, "{compression:?}: corruption unnoticed");
     }
 }
@@ -182,7 +191,9 @@ fn unknown_records_and_foreign_channels() {
             let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
             let mut w = mcap::WriteOptions::new().profile("ros2").use_chunks(chunked).create(file).unwrap();
             // a ROS channel, with the schema name written without /msg/ (as ROS 1 style tools do)
-            let s = w.add_schema("sensor_msgs/Image", "ros2msg", <Image as uw_msgs::RosMessage>::definition().as_bytes()).unwrap();
+            let s = w
+                .add_schema("sensor_msgs/Image", "ros2msg", <Image as uw_msgs::RosMessage>::definition().as_bytes())
+                .unwrap();
             let c = w.add_channel(s, "/camera/image_raw", "cdr", &BTreeMap::new()).unwrap();
             // a protobuf channel we cannot decode, and a channel with a wrong message encoding
             let p = w.add_schema("foxglove.CompressedImage", "protobuf", b"\x0a\x00").unwrap();
@@ -191,10 +202,27 @@ fn unknown_records_and_foreign_channels() {
             for k in 0..10u64 {
                 let t = k * 1000;
                 let payload = uw_msgs::encode(&image(t)).unwrap();
-                w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: c, sequence: k as u32, log_time: t, publish_time: t }, &payload).unwrap();
-                w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: pc, sequence: k as u32, log_time: t, publish_time: t }, b"\x08\x01").unwrap();
-                w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: jc, sequence: k as u32, log_time: t, publish_time: t }, b"{}").unwrap();
-                w.write_private_record(0x90, b"future record type", mcap::write::PrivateRecordOptions::IncludeInChunks.into()).unwrap();
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader { channel_id: c, sequence: k as u32, log_time: t, publish_time: t },
+                    &payload,
+                )
+                .unwrap();
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader { channel_id: pc, sequence: k as u32, log_time: t, publish_time: t },
+                    b"\x08\x01",
+                )
+                .unwrap();
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader { channel_id: jc, sequence: k as u32, log_time: t, publish_time: t },
+                    b"{}",
+                )
+                .unwrap();
+                w.write_private_record(
+                    0x90,
+                    b"future record type",
+                    mcap::write::PrivateRecordOptions::IncludeInChunks.into(),
+                )
+                .unwrap();
             }
             w.finish().unwrap();
         }
@@ -242,7 +270,8 @@ fn bad_payloads_name_topic_and_time() {
 fn unfinished_writer_leaves_a_readable_part_file() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("rec.mcap");
-    let mut w = BagWriter::create(&path, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(1000) }).unwrap();
+    let mut w =
+        BagWriter::create(&path, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(1000) }).unwrap();
     w.add_topic::<Odometry>("/odom", TopicQos::Reliable).unwrap();
     for k in 0..100 {
         w.write("/odom", k, &odom(k)).unwrap();

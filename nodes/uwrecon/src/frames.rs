@@ -34,7 +34,9 @@ pub fn choose_image_topic(bag: &BagReader, topic: Option<&str>) -> anyhow::Resul
     match topics.as_slice() {
         [] => anyhow::bail!("{}: no sensor_msgs/Image or CompressedImage topic in this bag", bag.path().display()),
         [(name, _, _)] => Ok(name.clone()),
-        _ => anyhow::bail!("{}: several image topics ({}); choose one with --topic", bag.path().display(), list(&topics)),
+        _ => {
+            anyhow::bail!("{}: several image topics ({}); choose one with --topic", bag.path().display(), list(&topics))
+        }
     }
 }
 
@@ -74,8 +76,10 @@ pub fn export_frames(bag: &BagReader, topic: &str, out: &Path) -> anyhow::Result
                     .map_err(|e| format!("topic {} message {i} (log time {} ns): {e}", msg.channel.topic, msg.log_time))
                     .and_then(|(_, rgb)| {
                         let mut png = Vec::new();
-                        rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).map_err(|e| e.to_string())?;
-                        crate::fsutil::write_atomic(&out.join(format!("frame_{i:04}.png")), &png).map_err(|e| e.to_string())
+                        rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                            .map_err(|e| e.to_string())?;
+                        crate::fsutil::write_atomic(&out.join(format!("frame_{i:04}.png")), &png)
+                            .map_err(|e| e.to_string())
                     });
                 (*i, r)
             })
@@ -97,7 +101,8 @@ pub fn export_frames(bag: &BagReader, topic: &str, out: &Path) -> anyhow::Result
             Err(e) => {
                 // keep every good frame before the damage, then report it
                 flush(&mut batch, &mut summary);
-                return Err(anyhow::Error::new(e).context(format!("{} frames written before the bag's damaged part", summary.written)));
+                return Err(anyhow::Error::new(e)
+                    .context(format!("{} frames written before the bag's damaged part", summary.written)));
             }
         };
         batch.push((index, msg));

@@ -114,15 +114,27 @@ fn human_size(bytes: u64) -> String {
 /// The report as text, laid out like `ros2 bag info`.
 pub fn render_text(r: &InfoReport) -> String {
     let mut s = String::new();
-    let stamp = |t: Option<u64>| t.map(|t| format!("{} ({}.{:09})", format_utc(t), t / 1_000_000_000, t % 1_000_000_000)).unwrap_or_else(|| "-".into());
+    let stamp = |t: Option<u64>| {
+        t.map(|t| format!("{} ({}.{:09})", format_utc(t), t / 1_000_000_000, t % 1_000_000_000))
+            .unwrap_or_else(|| "-".into())
+    };
     let _ = writeln!(s, "Files:             {}", r.path);
     let _ = writeln!(s, "Bag size:          {}", human_size(r.size_bytes));
-    let _ = writeln!(s, "Storage id:        mcap (profile {:?}{})", r.profile, if r.indexed { ", indexed" } else { ", no index: scanned" });
+    let _ = writeln!(
+        s,
+        "Storage id:        mcap (profile {:?}{})",
+        r.profile,
+        if r.indexed { ", indexed" } else { ", no index: scanned" }
+    );
     let _ = writeln!(s, "Duration:          {:.3}s", r.duration_s);
     let _ = writeln!(s, "Start:             {}", stamp(r.start_ns));
     let _ = writeln!(s, "End:               {}", stamp(r.end_ns));
     let _ = writeln!(s, "Messages:          {}", r.messages);
-    let comp = if r.compression.is_empty() { "none".to_string() } else { r.compression.iter().map(|c| if c.is_empty() { "none" } else { c }).collect::<Vec<_>>().join(", ") };
+    let comp = if r.compression.is_empty() {
+        "none".to_string()
+    } else {
+        r.compression.iter().map(|c| if c.is_empty() { "none" } else { c }).collect::<Vec<_>>().join(", ")
+    };
     let _ = writeln!(s, "Compression:       {comp}");
     if let Some(d) = &r.damage {
         let _ = writeln!(s, "Damaged:           {d}");

@@ -109,7 +109,11 @@ fn main() -> anyhow::Result<()> {
             let s = uwrecon::frames::export_frames(&reader, &topic, &out)?;
             println!("wrote {} frames of {} to {}", s.written, s.topic, s.out.display());
             if !s.failed.is_empty() {
-                anyhow::bail!("{} of {} image messages could not be decoded (see warnings above)", s.failed.len(), s.written + s.failed.len());
+                anyhow::bail!(
+                    "{} of {} image messages could not be decoded (see warnings above)",
+                    s.failed.len(),
+                    s.written + s.failed.len()
+                );
             }
         }
     }

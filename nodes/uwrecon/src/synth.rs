@@ -98,7 +98,12 @@ pub struct WaterParams {
 
 impl Default for WaterParams {
     fn default() -> Self {
-        WaterParams { beta_d: [0.45, 0.11, 0.09], beta_b: [0.40, 0.18, 0.15], veiling_light: [0.07, 0.30, 0.38], max_range: 20.0 }
+        WaterParams {
+            beta_d: [0.45, 0.11, 0.09],
+            beta_b: [0.40, 0.18, 0.15],
+            veiling_light: [0.07, 0.30, 0.38],
+            max_range: 20.0,
+        }
     }
 }
 
@@ -136,7 +141,10 @@ impl Rng {
 }
 
 fn hash3(x: i64, y: i64, z: i64, seed: u64) -> f64 {
-    let mut h = seed ^ (x as u64).wrapping_mul(0x8DA6_B343) ^ (y as u64).wrapping_mul(0xD816_3841) ^ (z as u64).wrapping_mul(0xCB1A_B31F);
+    let mut h = seed
+        ^ (x as u64).wrapping_mul(0x8DA6_B343)
+        ^ (y as u64).wrapping_mul(0xD816_3841)
+        ^ (z as u64).wrapping_mul(0xCB1A_B31F);
     h = (h ^ (h >> 33)).wrapping_mul(0xFF51_AFD7_ED55_8CCD);
     h = (h ^ (h >> 33)).wrapping_mul(0xC4CE_B9FE_1A85_EC53);
     h ^= h >> 33;
@@ -153,7 +161,9 @@ fn value_noise(p: Vector3<f64>, seed: u64) -> f64 {
     for dz in 0..2 {
         for dy in 0..2 {
             for dx in 0..2 {
-                let w = (if dx == 1 { s.x } else { 1.0 - s.x }) * (if dy == 1 { s.y } else { 1.0 - s.y }) * (if dz == 1 { s.z } else { 1.0 - s.z });
+                let w = (if dx == 1 { s.x } else { 1.0 - s.x })
+                    * (if dy == 1 { s.y } else { 1.0 - s.y })
+                    * (if dz == 1 { s.z } else { 1.0 - s.z });
                 acc += w * hash3(ix + dx, iy + dy, iz + dz, seed);
             }
         }
@@ -225,7 +235,11 @@ impl Scene {
             let y = rng.range(-2.0, 2.0);
             let (sx, sy, sz) = (rng.range(0.2, 0.9), rng.range(0.2, 0.6), rng.range(0.1, 0.5));
             let z0 = seabed_height(x, y, config.seed) - 0.05;
-            debris.push(Boxy { min: Point3::new(x, y, z0), max: Point3::new(x + sx, y + sy, z0 + sz), tint: rng.uniform() });
+            debris.push(Boxy {
+                min: Point3::new(x, y, z0),
+                max: Point3::new(x + sx, y + sy, z0 + sz),
+                tint: rng.uniform(),
+            });
         }
         Scene { seed: config.seed, rocks, debris }
     }
@@ -358,7 +372,9 @@ impl Scene {
 /// Seabed height (m) at (x, y): gentle undulation plus small dunes.
 fn seabed_height(x: f64, y: f64, seed: u64) -> f64 {
     let phase = (seed % 1000) as f64 * 0.37;
-    0.12 * (0.7 * x + phase).sin() * (0.5 * y).cos() + 0.05 * (2.1 * x + 1.3 * y + phase).sin() + 0.03 * (3.7 * y - 0.9 * x).sin()
+    0.12 * (0.7 * x + phase).sin() * (0.5 * y).cos()
+        + 0.05 * (2.1 * x + 1.3 * y + phase).sin()
+        + 0.03 * (3.7 * y - 0.9 * x).sin()
 }
 
 fn seabed_normal(x: f64, y: f64, seed: u64) -> Vector3<f64> {
@@ -422,7 +438,9 @@ pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, i
     let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
     let water = &config.water;
     let origin = Point3::from(cam.translation.vector);
-    let rows: Vec<(Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f32>)> = (0..h)
+    /// One rendered row: observed radiance, water-free radiance, z-depth.
+    type Row = (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f32>);
+    let rows: Vec<Row> = (0..h)
         .into_par_iter()
         .map(|v| {
             let mut obs = Vec::with_capacity(w);
@@ -436,7 +454,8 @@ pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, i
                     Some((t, n, m)) => {
                         let j = scene.shade(&(origin + d * t), &n, m);
                         let i: [f64; 3] = std::array::from_fn(|c| {
-                            j[c] * (-water.beta_d[c] * t).exp() + water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())
+                            j[c] * (-water.beta_d[c] * t).exp()
+                                + water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())
                         });
                         obs.push(i);
                         clean.push(j);
@@ -444,7 +463,9 @@ pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, i
                     }
                     None => {
                         let t = water.max_range;
-                        obs.push(std::array::from_fn(|c| water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())));
+                        obs.push(std::array::from_fn(|c| {
+                            water.veiling_light[c] * (1.0 - (-water.beta_b[c] * t).exp())
+                        }));
                         clean.push([0.0; 3]);
                         depth.push(0.0);
                     }
@@ -566,9 +587,21 @@ fn ns(t: f64) -> u64 {
 /// `clean/frame_%04d.png` (water-free radiance) and `depth/frame_%04d.png` (16-bit z-depth in
 /// millimetres, 0 = no hit). Both are written under temporary names and renamed into place.
 pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummary> {
-    anyhow::ensure!(config.width >= 16 && config.height >= 16 && config.width <= 4096 && config.height <= 4096, "image size {}x{} out of range (16..=4096)", config.width, config.height);
-    anyhow::ensure!(config.duration > 0.0 && config.duration <= 3600.0, "duration {} s out of range (0, 3600]", config.duration);
-    anyhow::ensure!(config.fps > 0.0 && config.fps <= 120.0 && config.odom_rate > 0.0 && config.odom_rate <= 1000.0, "rates out of range");
+    anyhow::ensure!(
+        config.width >= 16 && config.height >= 16 && config.width <= 4096 && config.height <= 4096,
+        "image size {}x{} out of range (16..=4096)",
+        config.width,
+        config.height
+    );
+    anyhow::ensure!(
+        config.duration > 0.0 && config.duration <= 3600.0,
+        "duration {} s out of range (0, 3600]",
+        config.duration
+    );
+    anyhow::ensure!(
+        config.fps > 0.0 && config.fps <= 120.0 && config.odom_rate > 0.0 && config.odom_rate <= 1000.0,
+        "rates out of range"
+    );
     let scene = Scene::new(config);
     let truth_dir = truth_dir_for(bag);
     let part_dir = truth_dir.with_extension("gt.part");
@@ -578,7 +611,8 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     std::fs::create_dir_all(part_dir.join("clean"))?;
     std::fs::create_dir_all(part_dir.join("depth"))?;
 
-    let mut writer = BagWriter::create(bag, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(128 << 10) })?;
+    let mut writer =
+        BagWriter::create(bag, &WriterOptions { compression: BagCompression::Zstd, chunk_size: Some(128 << 10) })?;
     let image_topic = if config.compressed { "/camera/image_raw/compressed" } else { "/camera/image_raw" };
     writer.add_topic::<TFMessage>("/tf_static", TopicQos::TransientLocal)?;
     writer.add_topic::<Odometry>("/odom", TopicQos::Reliable)?;
@@ -625,7 +659,10 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
             let dq = pose.rotation.inverse() * ahead.rotation;
             let ang_body = dq.scaled_axis() / dt;
             let noisy = Isometry3::from_parts(
-                Translation3::from(pose.translation.vector + Vector3::new(odom_rng.normal(), odom_rng.normal(), odom_rng.normal()) * pos_noise),
+                Translation3::from(
+                    pose.translation.vector
+                        + Vector3::new(odom_rng.normal(), odom_rng.normal(), odom_rng.normal()) * pos_noise,
+                ),
                 UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_noise * odom_rng.normal()) * pose.rotation,
             );
             let mut cov = [0.0; 36];
@@ -737,6 +774,9 @@ mod tests {
         let cam = base_pose(2.0) * camera_mount();
         assert_eq!(render_frame(&scene, &config, &cam, 3).observed, render_frame(&scene, &config, &cam, 3).observed);
         let other = SynthConfig { seed: 2, ..config.clone() };
-        assert_ne!(render_frame(&Scene::new(&other), &other, &cam, 3).observed, render_frame(&scene, &config, &cam, 3).observed);
+        assert_ne!(
+            render_frame(&Scene::new(&other), &other, &cam, 3).observed,
+            render_frame(&scene, &config, &cam, 3).observed
+        );
     }
 }

@@ -53,7 +53,8 @@ fn synth_info_frames_round_trip() {
 
         let frames = dir.path().join(format!("frames_{compressed}"));
         ok(&["frames", s(&bag), "--out", s(&frames)]);
-        let truth: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
+        let truth: Vec<serde_json::Value> =
+            serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
         assert_eq!(truth.len(), 15);
         for k in 0..15 {
             let f = image::open(frames.join(format!("frame_{k:04}.png"))).unwrap();
@@ -71,7 +72,8 @@ fn synth_info_frames_round_trip() {
 /// I = gain · (J·e^{−β_D·r} + B∞·(1 − e^{−β_B·r})) + noise, r the range from the depth map.
 fn check_truth_explains_frames(gt: &Path, frames: &Path) {
     let dive: serde_json::Value = serde_json::from_slice(&std::fs::read(gt.join("dive.json")).unwrap()).unwrap();
-    let truth: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
+    let truth: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(gt.join("frames.json")).unwrap()).unwrap();
     let w = &dive["config"]["water"];
     let arr = |v: &serde_json::Value| -> [f64; 3] { std::array::from_fn(|i| v[i].as_f64().unwrap()) };
     let (beta_d, beta_b, b_inf) = (arr(&w["beta_d"]), arr(&w["beta_b"]), arr(&w["veiling_light"]));
@@ -116,7 +118,11 @@ fn synth_is_deterministic() {
     // mcap writes its summary records in hash-map order, so compare content, not bytes
     let content = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
         let bag = uw_bag::BagReader::open(p).unwrap();
-        bag.messages(&Default::default()).unwrap().map(|m| m.unwrap()).map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned())).collect()
+        bag.messages(&Default::default())
+            .unwrap()
+            .map(|m| m.unwrap())
+            .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
+            .collect()
     };
     let (ra, rb, rc) = (content(&a), content(&b), content(&c));
     assert_eq!(ra.len(), rb.len());
@@ -158,10 +164,16 @@ fn frames_reports_undecodable_images_and_keeps_the_rest() {
     let mut w = BagWriter::create(&bag, &WriterOptions::default()).unwrap();
     w.add_topic::<CompressedImage>("/cam/compressed", TopicQos::SensorData).unwrap();
     w.add_topic::<Image>("/cam/raw", TopicQos::SensorData).unwrap();
-    let good = uw_msgs::image_conv::rgb8_to_compressed(&image::RgbImage::new(8, 8), uw_msgs::image_conv::Codec::Jpeg { quality: 80 }, Header::default()).unwrap();
+    let good = uw_msgs::image_conv::rgb8_to_compressed(
+        &image::RgbImage::new(8, 8),
+        uw_msgs::image_conv::Codec::Jpeg { quality: 80 },
+        Header::default(),
+    )
+    .unwrap();
     let mut corrupt = good.clone();
     corrupt.data.truncate(corrupt.data.len() / 2);
-    let short = Image { height: 8, width: 8, encoding: "rgb8".into(), step: 24, data: vec![0; 100], ..Default::default() };
+    let short =
+        Image { height: 8, width: 8, encoding: "rgb8".into(), step: 24, data: vec![0; 100], ..Default::default() };
     for (t, msg) in [(1, &good), (2, &corrupt), (3, &good)] {
         w.write("/cam/compressed", t, msg).unwrap();
     }
@@ -170,10 +182,41 @@ fn frames_reports_undecodable_images_and_keeps_the_rest() {
     let out = dir.path().join("f");
     fails(&["frames", s(&bag), "--out", s(&out)], "several image topics");
     fails(&["frames", s(&bag), "--out", s(&out), "--topic", "/cam/compressed"], "1 of 3");
-    assert!(out.join("frame_0000.png").exists() && !out.join("frame_0001.png").exists() && out.join("frame_0002.png").exists());
+    assert!(
+        out.join("frame_0000.png").exists()
+            && !out.join("frame_0001.png").exists()
+            && out.join("frame_0002.png").exists()
+    );
     let raw_out = dir.path().join("r");
     let res = uwrecon(&["frames", s(&bag), "--out", s(&raw_out), "--topic", "/cam/raw"]);
     let err = String::from_utf8_lossy(&res.stderr);
     assert_eq!(res.status.code(), Some(1));
     assert!(err.contains("/cam/raw") && err.contains("100 bytes"), "{err}");
+}
+
+#[test]
+fn bundled_bags_are_what_their_recipe_makes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let bundled = root.join("bags/dive_raw_small.mcap");
+    let dir = tempfile::tempdir().unwrap();
+    let again = dir.path().join("dive_raw_small.mcap");
+    // the command in bags/README.md
+    ok(&["synth", "--out", s(&again), "--size", "160x120", "--duration", "4", "--seed", "2"]);
+    let content = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
+        let bag = uw_bag::BagReader::open(p).unwrap();
+        bag.messages(&Default::default())
+            .unwrap()
+            .map(|m| m.unwrap())
+            .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
+            .collect()
+    };
+    let (a, b) = (content(&bundled), content(&again));
+    assert_eq!(a.len(), b.len());
+    assert!(a == b, "bags/dive_raw_small.mcap differs from what its recipe makes now: regenerate it");
+    // the jpeg dive reads and decodes
+    let jpeg = root.join("bags/dive_jpeg.mcap");
+    let info: serde_json::Value = serde_json::from_str(&ok(&["info", s(&jpeg), "--json"])).unwrap();
+    assert_eq!(info["messages"], 120 + 120 + 620 + 1);
+    let out = dir.path().join("frames");
+    assert!(ok(&["frames", s(&jpeg), "--out", s(&out)]).contains("wrote 120 frames"));
 }

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The test command: sets up what the tests need on a fresh Debian machine (Debian packages,
+# a Python venv with the test oracles) and runs every check: rustfmt, clippy, all tests.
+# Idempotent and quick when everything is already in place. CI (.ci/run) calls exactly this.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+
+# One cargo target directory outside the clone, reused between runs (and by CI).
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/uwrecon/target}"
+mkdir -p "$CARGO_TARGET_DIR"
+
+# Debian packages the tests need, installed only where missing.
+need_apt=()
+python3 -c 'import venv, ensurepip' 2>/dev/null || need_apt+=(python3-venv)
+command -v pkg-config >/dev/null || need_apt+=(pkg-config)
+if ((${#need_apt[@]})); then
+  echo "== installing Debian packages: ${need_apt[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+fi
+
+# Python venv with the test oracles, rebuilt when requirements.txt changes.
+req=tests/python/requirements.txt
+stamp=.venv/.requirements.sha256
+want=$(sha256sum "$req" | cut -d' ' -f1)
+if [[ ! -x .venv/bin/python || "$(cat "$stamp" 2>/dev/null)" != "$want" ]]; then
+  echo "== creating .venv with $(grep -v '^#' "$req" | tr '\n' ' ')"
+  rm -rf .venv
+  python3 -m venv .venv
+  .venv/bin/pip install -q --disable-pip-version-check -r "$req"
+  echo "$want" > "$stamp"
+fi
+export UW_PYTHON="$root/.venv/bin/python"
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy -D warnings"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "== cargo test"
+cargo test --workspace --locked
