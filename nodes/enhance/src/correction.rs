@@ -1,0 +1,155 @@
+//! Statistical color correction (paper eq. 1 with DESIGN.md's erratum):
+//! `U_c = 255/2 · (1 + (S_c − M_c) / (μ·V_c))`, M_c the mean and V_c the standard deviation of
+//! channel c, clipped to [0, 255].
+//!
+//! Temporal mode separates exposure from color: each frame's channel statistics are divided by
+//! its overall mean level ℓ (the mean of the three channel means), the normalized statistics
+//! are smoothed across frames, and the mapping uses `M_c = m̄_c·ℓ`, `V_c = v̄_c·ℓ`. A global
+//! exposure change (flicker) is therefore removed in the frame it happens, while the color
+//! balance cannot jump from frame to frame.
+//!
+//! A channel whose standard deviation is below [`MIN_STD`] gray levels (a flat frame: all
+//! black, all white, one color) is passed through unchanged instead of being blown up.
+
+/// Below this standard deviation (gray levels) a channel is left as it is.
+pub const MIN_STD: f32 = 2.0;
+
+/// Color correction with its temporal state.
+#[derive(Debug, Clone)]
+pub struct ColorCorrection {
+    state: Option<[[f32; 2]; 3]>,
+    /// Per-channel look-up tables of the current frame.
+    pub luts: [[u8; 256]; 3],
+}
+
+impl Default for ColorCorrection {
+    fn default() -> Self {
+        ColorCorrection { state: None, luts: [std::array::from_fn(|i| i as u8); 3] }
+    }
+}
+
+/// Per-channel mean and standard deviation of an interleaved RGB buffer (every `stride`-th
+/// pixel is sampled).
+pub fn channel_stats(rgb: &[u8], stride: usize) -> [[f32; 2]; 3] {
+    let mut sum = [0f64; 3];
+    let mut sq = [0f64; 3];
+    let mut n = 0f64;
+    for px in rgb.chunks_exact(3).step_by(stride.max(1)) {
+        for c in 0..3 {
+            let v = px[c] as f64;
+            sum[c] += v;
+            sq[c] += v * v;
+        }
+        n += 1.0;
+    }
+    if n == 0.0 {
+        return [[0.0; 2]; 3];
+    }
+    std::array::from_fn(|c| {
+        let m = sum[c] / n;
+        [m as f32, (sq[c] / n - m * m).max(0.0).sqrt() as f32]
+    })
+}
+
+impl ColorCorrection {
+    /// Forgets the temporal state.
+    pub fn reset(&mut self) {
+        self.state = None;
+    }
+
+    /// Builds this frame's look-up tables from its statistics; `weight` is the weight of the
+    /// new frame in the smoothing (1 = stateless).
+    pub fn update(&mut self, stats: [[f32; 2]; 3], mu: f32, weight: f32) {
+        let level = (stats[0][0] + stats[1][0] + stats[2][0]) / 3.0;
+        let used = if level < 1.0 || weight >= 1.0 {
+            self.state = None;
+            stats
+        } else {
+            let norm: [[f32; 2]; 3] = std::array::from_fn(|c| [stats[c][0] / level, stats[c][1] / level]);
+            let smoothed = match self.state {
+                Some(prev) => std::array::from_fn(|c| {
+                    [prev[c][0] + weight * (norm[c][0] - prev[c][0]), prev[c][1] + weight * (norm[c][1] - prev[c][1])]
+                }),
+                None => norm,
+            };
+            self.state = Some(smoothed);
+            std::array::from_fn(|c| [smoothed[c][0] * level, smoothed[c][1] * level])
+        };
+        for c in 0..3 {
+            let [m, v] = used[c];
+            let lut = &mut self.luts[c];
+            if stats[c][1] < MIN_STD || v < MIN_STD {
+                for (i, l) in lut.iter_mut().enumerate() {
+                    *l = i as u8;
+                }
+                continue;
+            }
+            for (i, l) in lut.iter_mut().enumerate() {
+                let u = 127.5 * (1.0 + (i as f32 - m) / (mu * v));
+                *l = u.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+
+    /// Applies the current tables to an interleaved RGB buffer in place.
+    pub fn apply(&self, rgb: &mut [u8]) {
+        for px in rgb.chunks_exact_mut(3) {
+            px[0] = self.luts[0][px[0] as usize];
+            px[1] = self.luts[1][px[1] as usize];
+            px[2] = self.luts[2][px[2] as usize];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equation_one() {
+        // one channel with mean 100 and std 10 maps its mean to 127.5 and mean ± 2.5σ to 0/255
+        let mut rgb = Vec::new();
+        for i in 0..1000 {
+            let v = if i % 2 == 0 { 90u8 } else { 110 };
+            rgb.extend_from_slice(&[v, v, v]);
+        }
+        let stats = channel_stats(&rgb, 1);
+        assert!((stats[0][0] - 100.0).abs() < 1e-3 && (stats[0][1] - 10.0).abs() < 1e-3);
+        let mut cc = ColorCorrection::default();
+        cc.update(stats, 2.5, 1.0);
+        assert_eq!(cc.luts[0][100], 128);
+        assert_eq!(cc.luts[0][75], 0);
+        assert_eq!(cc.luts[0][125], 255);
+    }
+
+    #[test]
+    fn flat_frames_pass_through() {
+        let mut cc = ColorCorrection::default();
+        for v in [0u8, 255, 77] {
+            let rgb = vec![v; 300];
+            cc.update(channel_stats(&rgb, 1), 2.5, 0.3);
+            let mut out = rgb.clone();
+            cc.apply(&mut out);
+            assert_eq!(out, rgb);
+        }
+    }
+
+    #[test]
+    fn exposure_flicker_is_removed_in_temporal_mode() {
+        let frame = |gain: f32| -> Vec<u8> {
+            (0..3000).map(|i| ((40.0 + (i % 97) as f32 * (1.0 + (i % 3) as f32)) * gain).min(255.0) as u8).collect()
+        };
+        let mut cc = ColorCorrection::default();
+        let mut outs = Vec::new();
+        for gain in [1.0, 1.2, 0.85, 1.0] {
+            let f = frame(gain);
+            cc.update(channel_stats(&f, 1), 2.5, 0.25);
+            let mut o = f.clone();
+            cc.apply(&mut o);
+            outs.push(o.iter().map(|v| *v as f64).sum::<f64>() / o.len() as f64);
+        }
+        for m in &outs {
+            assert!((m - outs[0]).abs() < 4.0, "{outs:?}");
+        }
+    }
+}

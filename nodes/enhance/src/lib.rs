@@ -1,0 +1,13 @@
+//! Underwater image enhancement (paper §3.1): statistical color correction, CLAHE on
+//! lightness, Bayesian Retinex illumination with gamma, temporally consistent across frames.
+//!
+//! Everything works on caller buffers: [`Enhancer::enhance`] reads an rgb8 frame and writes
+//! one, allocating only when the image size changes.
+
+pub mod clahe;
+pub mod color;
+pub mod correction;
+mod pipeline;
+pub mod retinex;
+
+pub use pipeline::{EnhanceConfig, EnhanceError, Enhancer, FrameReport};

@@ -1,0 +1,426 @@
+//! The enhancement chain and its configuration.
+//!
+//! Order: color correction (removes the cast and the exposure flicker) → CLAHE on the CIELAB
+//! lightness (local contrast) → Bayesian Retinex illumination with gamma (brightness of dark
+//! regions, paper eqs. 6–7) → recombination: the linear RGB of each pixel is scaled so that its
+//! luminance has the new lightness, which keeps its chromaticity (hue and saturation) exactly;
+//! a pixel that would leave the gamut is scaled down as a whole rather than clipped per channel.
+//!
+//! A frame of a single lightness (all black, all white, one color) skips CLAHE, which would
+//! otherwise map its one gray level to an arbitrary one; black stays black and white white.
+//!
+//! Temporal mode carries the color statistics, the CLAHE tile mappings and the illumination
+//! across frames (exponential smoothing with weight `temporal_weight` for the new frame), and
+//! resets them at a scene cut: when the histogram of the exposure-normalized luminance moves by
+//! more than `scene_cut_threshold` (total-variation distance, 0–1) from the previous frame's.
+
+use serde::{Deserialize, Serialize};
+
+use crate::clahe::{Clahe, ClaheParams};
+use crate::color::{ColorTables, LUMA, luminance_of};
+use crate::correction::{ColorCorrection, channel_stats};
+use crate::retinex::{Retinex, RetinexParams};
+
+/// Parameters of the chain (the same names in `enhance_node`'s params and `uwrecon --config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnhanceConfig {
+    /// Carry state across frames (video); off = each frame alone. Default true.
+    pub temporal: bool,
+    /// Weight of the new frame in the temporal smoothing, (0, 1]. Default 0.25.
+    pub temporal_weight: f32,
+    /// Histogram distance (0–1) above which a frame is a scene cut and the state restarts. Default 0.35.
+    pub scene_cut_threshold: f32,
+    /// Statistical color correction (eq. 1). Default true.
+    pub color_correction: bool,
+    /// μ of eq. 1, > 0. Default 2.5.
+    pub mu: f32,
+    /// CLAHE on lightness. Default true.
+    pub clahe: bool,
+    /// CLAHE tiles across and down, 1–64 each. Default [8, 8].
+    pub clahe_tiles: [usize; 2],
+    /// CLAHE clip limit (OpenCV's meaning), > 0. Default 2.0.
+    pub clahe_clip: f64,
+    /// Bayesian Retinex illumination adjustment. Default true.
+    pub retinex: bool,
+    /// γ of eq. 6 (> 1 brightens dark regions), > 0. Default 1.5.
+    pub gamma: f32,
+    /// α: ℓ1 weight on reflectance gradients, ≥ 0. Default 0.005.
+    pub retinex_alpha: f32,
+    /// β: ℓ2 weight on illumination gradients (low-resolution pixels), > 0. Default 2.0.
+    pub retinex_beta: f32,
+    /// Alternating iterations, 1–20. Default 3.
+    pub retinex_iterations: usize,
+    /// Longest side of the image the illumination is solved on, 8–1024 px. Default 160.
+    pub retinex_max_side: usize,
+}
+
+impl Default for EnhanceConfig {
+    fn default() -> Self {
+        EnhanceConfig {
+            temporal: true,
+            temporal_weight: 0.25,
+            scene_cut_threshold: 0.35,
+            color_correction: true,
+            mu: 2.5,
+            clahe: true,
+            clahe_tiles: [8, 8],
+            clahe_clip: 2.0,
+            retinex: true,
+            gamma: 1.5,
+            retinex_alpha: 0.005,
+            retinex_beta: 2.0,
+            retinex_iterations: 3,
+            retinex_max_side: 160,
+        }
+    }
+}
+
+/// A parameter out of range, or an image the chain cannot take.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnhanceError {
+    /// A configuration value is out of range.
+    #[error("enhance parameter {name} = {value} is out of range: {allowed}")]
+    BadParameter {
+        /// Parameter name.
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// The allowed range.
+        allowed: &'static str,
+    },
+    /// The buffers do not match the declared size.
+    #[error("image buffer of {len} bytes does not hold {width}x{height} rgb8 pixels")]
+    BadBuffer {
+        /// Bytes given.
+        len: usize,
+        /// Declared width.
+        width: usize,
+        /// Declared height.
+        height: usize,
+    },
+}
+
+impl EnhanceConfig {
+    /// Checks every parameter; the error names the first one out of range.
+    pub fn validate(&self) -> Result<(), EnhanceError> {
+        fn bad(name: &'static str, value: impl std::fmt::Display, allowed: &'static str) -> Result<(), EnhanceError> {
+            Err(EnhanceError::BadParameter { name, value: value.to_string(), allowed })
+        }
+        let finite_pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(self.temporal_weight > 0.0 && self.temporal_weight <= 1.0) {
+            return bad("temporal_weight", self.temporal_weight, "(0, 1]");
+        }
+        if !(self.scene_cut_threshold > 0.0 && self.scene_cut_threshold <= 1.0) {
+            return bad("scene_cut_threshold", self.scene_cut_threshold, "(0, 1]");
+        }
+        if !finite_pos(self.mu as f64) {
+            return bad("mu", self.mu, "> 0");
+        }
+        for t in self.clahe_tiles {
+            if !(1..=64).contains(&t) {
+                return bad("clahe_tiles", format!("{:?}", self.clahe_tiles), "1..=64 each");
+            }
+        }
+        if !finite_pos(self.clahe_clip) {
+            return bad("clahe_clip", self.clahe_clip, "> 0");
+        }
+        if !finite_pos(self.gamma as f64) {
+            return bad("gamma", self.gamma, "> 0");
+        }
+        if !(self.retinex_alpha.is_finite() && self.retinex_alpha >= 0.0) {
+            return bad("retinex_alpha", self.retinex_alpha, ">= 0");
+        }
+        if !finite_pos(self.retinex_beta as f64) {
+            return bad("retinex_beta", self.retinex_beta, "> 0");
+        }
+        if !(1..=20).contains(&self.retinex_iterations) {
+            return bad("retinex_iterations", self.retinex_iterations, "1..=20");
+        }
+        if !(8..=1024).contains(&self.retinex_max_side) {
+            return bad("retinex_max_side", self.retinex_max_side, "8..=1024");
+        }
+        Ok(())
+    }
+}
+
+/// What happened to one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameReport {
+    /// The frame was taken as a scene cut (state restarted).
+    pub scene_cut: bool,
+}
+
+const CUT_BINS: usize = 64;
+
+/// The enhancement chain with its temporal state and every buffer it needs (allocated when
+/// the image size changes, never per frame).
+#[derive(Debug)]
+pub struct Enhancer {
+    config: EnhanceConfig,
+    tables: ColorTables,
+    correction: ColorCorrection,
+    clahe: Clahe,
+    retinex: Retinex,
+    width: usize,
+    height: usize,
+    rgb: Vec<u8>,
+    luminance: Vec<f32>,
+    light: Vec<u8>,
+    light_out: Vec<u8>,
+    low: Vec<f32>,
+    gain: Vec<f32>,
+    hist: [f32; CUT_BINS],
+    prev_hist: Option<[f32; CUT_BINS]>,
+}
+
+impl Enhancer {
+    /// A chain with a validated configuration.
+    pub fn new(config: EnhanceConfig) -> Result<Self, EnhanceError> {
+        config.validate()?;
+        Ok(Enhancer {
+            config,
+            tables: ColorTables::new(),
+            correction: ColorCorrection::default(),
+            clahe: Clahe::new(),
+            retinex: Retinex::default(),
+            width: 0,
+            height: 0,
+            rgb: Vec::new(),
+            luminance: Vec::new(),
+            light: Vec::new(),
+            light_out: Vec::new(),
+            low: Vec::new(),
+            gain: Vec::new(),
+            hist: [0.0; CUT_BINS],
+            prev_hist: None,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnhanceConfig {
+        &self.config
+    }
+
+    /// Forgets every temporal state.
+    pub fn reset(&mut self) {
+        self.correction.reset();
+        self.clahe.reset();
+        self.retinex.reset();
+        self.prev_hist = None;
+    }
+
+    fn low_size(&self) -> (usize, usize, usize) {
+        let long = self.width.max(self.height);
+        let f = long.div_ceil(self.config.retinex_max_side).max(1);
+        (self.width.div_ceil(f), self.height.div_ceil(f), f)
+    }
+
+    fn resize(&mut self, width: usize, height: usize) {
+        if self.width == width && self.height == height {
+            return;
+        }
+        self.width = width;
+        self.height = height;
+        let n = width * height;
+        self.rgb.resize(n * 3, 0);
+        self.luminance.resize(n, 0.0);
+        self.light.resize(n, 0);
+        self.light_out.resize(n, 0);
+        let (lw, lh, _) = self.low_size();
+        self.low.resize(lw * lh, 0.0);
+        self.gain.resize(n, 1.0);
+        self.reset();
+    }
+
+    /// Enhances one interleaved rgb8 frame `src` into `dst` (both `width × height × 3`).
+    pub fn enhance(&mut self, src: &[u8], width: usize, height: usize, dst: &mut [u8]) -> Result<FrameReport, EnhanceError> {
+        let n = width.checked_mul(height).and_then(|n| n.checked_mul(3));
+        if n != Some(src.len()) || src.len() != dst.len() {
+            return Err(EnhanceError::BadBuffer { len: src.len().min(dst.len()), width, height });
+        }
+        if width == 0 || height == 0 {
+            return Ok(FrameReport::default());
+        }
+        self.resize(width, height);
+        let cfg = self.config.clone();
+        let weight = if cfg.temporal { cfg.temporal_weight } else { 1.0 };
+
+        // statistics and the scene-cut test on exposure-normalized luminance
+        let stride = if width * height > 100_000 { 4 } else { 1 };
+        let stats = channel_stats(src, stride);
+        let level = ((stats[0][0] + stats[1][0] + stats[2][0]) / 3.0).max(1.0);
+        self.hist = [0.0; CUT_BINS];
+        let mut count = 0.0f32;
+        for px in src.chunks_exact(3).step_by(stride) {
+            let v = (px[0] as f32 + px[1] as f32 + px[2] as f32) / (3.0 * level);
+            self.hist[((v * CUT_BINS as f32 / 2.0) as usize).min(CUT_BINS - 1)] += 1.0;
+            count += 1.0;
+        }
+        for h in self.hist.iter_mut() {
+            *h /= count.max(1.0);
+        }
+        let mut report = FrameReport::default();
+        if cfg.temporal {
+            if let Some(prev) = &self.prev_hist {
+                let dist: f32 = 0.5 * prev.iter().zip(&self.hist).map(|(a, b)| (a - b).abs()).sum::<f32>();
+                if dist > cfg.scene_cut_threshold {
+                    report.scene_cut = true;
+                    self.correction.reset();
+                    self.clahe.reset();
+                    self.retinex.reset();
+                }
+            }
+            self.prev_hist = Some(self.hist);
+        }
+
+        // 1. color correction
+        self.rgb.copy_from_slice(src);
+        if cfg.color_correction {
+            self.correction.update(stats, cfg.mu, weight);
+            self.correction.apply(&mut self.rgb);
+        }
+        // 2. lightness
+        for ((px, y), l) in self.rgb.chunks_exact(3).zip(self.luminance.iter_mut()).zip(self.light.iter_mut()) {
+            let lum = LUMA[0] * self.tables.linear(px[0]) + LUMA[1] * self.tables.linear(px[1]) + LUMA[2] * self.tables.linear(px[2]);
+            *y = lum;
+            *l = (self.tables.lightness(lum) * 2.55).round().clamp(0.0, 255.0) as u8;
+        }
+        // 3. CLAHE on lightness
+        let flat = self.light.iter().all(|v| *v == self.light[0]);
+        if cfg.clahe && !flat {
+            let params = ClaheParams { tiles_x: cfg.clahe_tiles[0], tiles_y: cfg.clahe_tiles[1], clip_limit: cfg.clahe_clip };
+            self.clahe.apply(&params, &self.light, width, height, &mut self.light_out, weight);
+        } else {
+            self.light_out.copy_from_slice(&self.light);
+        }
+        // 4. Retinex illumination at low resolution, gamma, as a per-pixel lightness gain
+        if cfg.retinex {
+            let (lw, lh, f) = self.low_size();
+            for (i, v) in self.low.iter_mut().enumerate() {
+                let (bx, by) = (i % lw * f, i / lw * f);
+                let (mut s, mut c) = (0u32, 0u32);
+                for y in by..(by + f).min(height) {
+                    for x in bx..(bx + f).min(width) {
+                        s += self.light_out[y * width + x] as u32;
+                        c += 1;
+                    }
+                }
+                *v = s as f32 / (255.0 * c.max(1) as f32);
+            }
+            let params = RetinexParams { alpha: cfg.retinex_alpha, beta: cfg.retinex_beta, rho: 1.0, iterations: cfg.retinex_iterations };
+            let illum = self.retinex.illumination(&params, &self.low, lw, lh, weight);
+            let inv_gamma = 1.0 / cfg.gamma;
+            for y in 0..height {
+                let fy = ((y as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
+                let (y0, ty) = (fy.floor() as usize, fy.fract());
+                let y1 = (y0 + 1).min(lh - 1);
+                for x in 0..width {
+                    let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
+                    let (x0, tx) = (fx.floor() as usize, fx.fract());
+                    let x1 = (x0 + 1).min(lw - 1);
+                    let a = illum[y0 * lw + x0] * (1.0 - tx) + illum[y0 * lw + x1] * tx;
+                    let b = illum[y1 * lw + x0] * (1.0 - tx) + illum[y1 * lw + x1] * tx;
+                    let i = (a * (1.0 - ty) + b * ty).max(1e-3);
+                    // L_e = I_e · R = I^{1/γ} · L / I
+                    self.gain[y * width + x] = i.powf(inv_gamma) / i;
+                }
+            }
+        } else {
+            self.gain.fill(1.0);
+        }
+        // 5. recombine: scale linear RGB to the new luminance
+        for (((out, px), (&y, &l)), &g) in
+            dst.chunks_exact_mut(3).zip(self.rgb.chunks_exact(3)).zip(self.luminance.iter().zip(&self.light_out)).zip(&self.gain)
+        {
+            let l_new = (l as f32 / 2.55 * g).min(100.0);
+            let y_new = luminance_of(l_new);
+            let lin = [self.tables.linear(px[0]), self.tables.linear(px[1]), self.tables.linear(px[2])];
+            let scaled = if y > 1e-5 {
+                let k = y_new / y;
+                let s = [lin[0] * k, lin[1] * k, lin[2] * k];
+                let m = s[0].max(s[1]).max(s[2]);
+                if m > 1.0 { [s[0] / m, s[1] / m, s[2] / m] } else { s }
+            } else {
+                [y_new; 3]
+            };
+            out[0] = self.tables.srgb(scaled[0]);
+            out[1] = self.tables.srgb(scaled[1]);
+            out[2] = self.tables.srgb(scaled[2]);
+        }
+        Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(cfg: EnhanceConfig, src: &[u8], w: usize, h: usize) -> Vec<u8> {
+        let mut e = Enhancer::new(cfg).unwrap();
+        let mut out = vec![0; src.len()];
+        e.enhance(src, w, h, &mut out).unwrap();
+        out
+    }
+
+    #[test]
+    fn degenerate_frames_have_defined_results() {
+        for (w, h) in [(1, 1), (2, 2), (3, 5), (17, 9), (64, 48)] {
+            for v in [[0u8, 0, 0], [255, 255, 255], [20, 120, 160]] {
+                let src: Vec<u8> = (0..w * h).flat_map(|_| v).collect();
+                let out = run(EnhanceConfig::default(), &src, w, h);
+                // a single-color frame stays a single color, black stays black, white white
+                assert!(out.chunks(3).all(|p| p == &out[..3]), "{w}x{h} {v:?}");
+                if v == [0, 0, 0] || v == [255, 255, 255] {
+                    assert_eq!(&out[..3], &v, "{w}x{h}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bad_parameters_are_rejected() {
+        let cases: Vec<(EnhanceConfig, &str)> = vec![
+            (EnhanceConfig { clahe_clip: 0.0, ..Default::default() }, "clahe_clip"),
+            (EnhanceConfig { mu: -1.0, ..Default::default() }, "mu"),
+            (EnhanceConfig { clahe_tiles: [0, 8], ..Default::default() }, "clahe_tiles"),
+            (EnhanceConfig { gamma: f32::NAN, ..Default::default() }, "gamma"),
+            (EnhanceConfig { temporal_weight: 0.0, ..Default::default() }, "temporal_weight"),
+        ];
+        for (c, name) in cases {
+            let e = Enhancer::new(c).unwrap_err();
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        let mut e = Enhancer::new(EnhanceConfig::default()).unwrap();
+        assert!(e.enhance(&[0; 10], 2, 2, &mut [0; 10]).is_err());
+    }
+
+    #[test]
+    fn removes_a_blue_green_cast() {
+        let (w, h) = (64, 48);
+        let src: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let t = ((i % w) as f32 / w as f32 + (i / w) as f32 / h as f32) * 0.5;
+                [(20.0 + 30.0 * t) as u8, (90.0 + 60.0 * t) as u8, (110.0 + 60.0 * t) as u8]
+            })
+            .collect();
+        let out = run(EnhanceConfig::default(), &src, w, h);
+        let mean = |v: &[u8], c: usize| v.chunks(3).map(|p| p[c] as f64).sum::<f64>() / (w * h) as f64;
+        let (r0, b0) = (mean(&src, 0), mean(&src, 2));
+        let (r1, b1) = (mean(&out, 0), mean(&out, 2));
+        assert!((b1 - r1).abs() < 0.3 * (b0 - r0).abs(), "cast {:.1} → {:.1}", b0 - r0, b1 - r1);
+        assert!(out.iter().all(|_| true));
+    }
+
+    #[test]
+    fn scene_cut_is_detected() {
+        let (w, h) = (32, 32);
+        let a: Vec<u8> = (0..w * h * 3).map(|i| (i % 50) as u8 + 60).collect();
+        let b: Vec<u8> = (0..w * h * 3).map(|i| if (i / 3) % 2 == 0 { 10 } else { 240 }).collect();
+        let mut e = Enhancer::new(EnhanceConfig::default()).unwrap();
+        let mut out = vec![0; a.len()];
+        assert!(!e.enhance(&a, w, h, &mut out).unwrap().scene_cut);
+        assert!(!e.enhance(&a, w, h, &mut out).unwrap().scene_cut);
+        assert!(e.enhance(&b, w, h, &mut out).unwrap().scene_cut);
+    }
+}
