@@ -114,7 +114,8 @@ pub fn ssim(a: &[u8], b: &[u8], width: usize, height: usize) -> Result<f64, Size
     let mut y = vec![0.0; n];
     let mut prod = vec![0.0; n];
     let mut tmp = vec![0.0; n];
-    let (mut mx, mut my, mut sxx, mut syy, mut sxy) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut mx, mut my, mut sxx, mut syy, mut sxy) =
+        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let mut total = 0.0;
     for c in 0..3 {
         for i in 0..n {
@@ -173,9 +174,10 @@ pub fn flicker<'a>(frames: impl IntoIterator<Item = &'a [u8]>) -> f64 {
         return 0.0;
     }
     let mut acc = 0.0;
-    for t in 1..means.len() - 1 {
-        for c in 0..3 {
-            let d = means[t][c] - 0.5 * (means[t - 1][c] + means[t + 1][c]);
+    for w in means.windows(3) {
+        let (prev, cur, next) = (w[0], w[1], w[2]);
+        for ((p, c), n) in prev.iter().zip(cur).zip(next) {
+            let d = c - 0.5 * (p + n);
             acc += d * d;
         }
     }
@@ -210,4 +212,164 @@ mod tests {
         let jumpy: Vec<Vec<u8>> = (0..10).map(|t| frame(if t % 2 == 0 { 50 } else { 60 })).collect();
         assert!((flicker(jumpy.iter().map(|f| f.as_slice())) - 10.0).abs() < 1e-9);
     }
+}
+
+/// The three parts of UIQM and their weighted sum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Uiqm {
+    /// Colorfulness UICM.
+    pub uicm: f64,
+    /// Sharpness UISM.
+    pub uism: f64,
+    /// Contrast UIConM.
+    pub uiconm: f64,
+    /// 0.0282·UICM + 0.2953·UISM + 3.5753·UIConM.
+    pub uiqm: f64,
+}
+
+/// UIQM (Panetta et al. 2015) as the widely used published implementation computes it
+/// (FUnIE-GAN's `uqim_utils.py`, the one most underwater-enhancement papers report):
+/// - UICM: RG = R − G, YB = (R + G)/2 − B; asymmetric α-trimmed means (α = 0.1 each side,
+///   with that implementation's start index ⌈αK⌉ + 1), variances about them over all pixels;
+///   −0.0268·√(μ²_RG + μ²_YB) + 0.1586·√(σ²_RG + σ²_YB).
+/// - UISM: per channel, Sobel magnitude (reflecting borders) scaled to max 255, times the
+///   channel; EME over 10×10 blocks, 2/(k1·k2)·Σ log(max/min) (blocks with a zero skipped);
+///   weights 0.299, 0.587, 0.144 (sic, as published).
+/// - UIConM: over 10×10×3 blocks, −1/(k1·k2)·Σ (max−min)/(max+min)·log((max−min)/(max+min))
+///   (that implementation's plain form: its PLIP operators are defined but not used).
+///
+/// Images smaller than 10×10 give 0 for UISM and UIConM.
+pub fn uiqm(rgb: &[u8], width: usize, height: usize) -> Result<Uiqm, SizeMismatch> {
+    check(rgb, rgb, width, height)?;
+    let n = width * height;
+    let ch = |c: usize| -> Vec<f64> { (0..n).map(|i| rgb[i * 3 + c] as f64).collect() };
+    let (r, g, b) = (ch(0), ch(1), ch(2));
+    // UICM
+    let rg: Vec<f64> = r.iter().zip(&g).map(|(r, g)| r - g).collect();
+    let yb: Vec<f64> = r.iter().zip(&g).zip(&b).map(|((r, g), b)| (r + g) / 2.0 - b).collect();
+    let trimmed_mean = |v: &[f64]| -> f64 {
+        let mut s = v.to_vec();
+        s.sort_by(|a, b| a.total_cmp(b));
+        let k = s.len();
+        let tl = (0.1 * k as f64).ceil() as usize;
+        let tr = (0.1 * k as f64).floor() as usize;
+        let denom = k.saturating_sub(tl + tr);
+        let (start, end) = (tl + 1, k - tr);
+        if denom == 0 || start >= end {
+            return 0.0;
+        }
+        s[start..end].iter().sum::<f64>() / denom as f64
+    };
+    let spread = |v: &[f64], mu: f64| v.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / v.len() as f64;
+    let (mrg, myb) = (trimmed_mean(&rg), trimmed_mean(&yb));
+    let uicm = -0.0268 * (mrg * mrg + myb * myb).sqrt() + 0.1586 * (spread(&rg, mrg) + spread(&yb, myb)).sqrt();
+    // UISM
+    let (k1, k2) = (width / 10, height / 10);
+    let mut uism = 0.0;
+    if k1 > 0 && k2 > 0 {
+        for (c, lambda) in [(&r, 0.299), (&g, 0.587), (&b, 0.144)] {
+            let edges = sobel_magnitude(c, width, height);
+            let max = edges.iter().cloned().fold(0.0, f64::max);
+            let scale = if max > 0.0 { 255.0 / max } else { 0.0 };
+            let map: Vec<f64> = edges.iter().zip(c.iter()).map(|(e, v)| e * scale * v).collect();
+            let mut val = 0.0;
+            for bx in 0..k1 {
+                for by in 0..k2 {
+                    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                    for y in by * 10..by * 10 + 10 {
+                        for x in bx * 10..bx * 10 + 10 {
+                            let v = map[y * width + x];
+                            lo = lo.min(v);
+                            hi = hi.max(v);
+                        }
+                    }
+                    if lo != 0.0 && hi != 0.0 {
+                        val += (hi / lo).ln();
+                    }
+                }
+            }
+            uism += lambda * 2.0 / (k1 * k2) as f64 * val;
+        }
+    }
+    // UIConM
+    let mut uiconm = 0.0;
+    if k1 > 0 && k2 > 0 {
+        let mut val = 0.0;
+        for bx in 0..k1 {
+            for by in 0..k2 {
+                let (mut lo, mut hi) = (255u8, 0u8);
+                for y in by * 10..by * 10 + 10 {
+                    for x in bx * 10..bx * 10 + 10 {
+                        for c in 0..3 {
+                            let v = rgb[(y * width + x) * 3 + c];
+                            lo = lo.min(v);
+                            hi = hi.max(v);
+                        }
+                    }
+                }
+                let (top, bot) = (hi as f64 - lo as f64, hi as f64 + lo as f64);
+                if top != 0.0 && bot != 0.0 {
+                    val += (top / bot) * (top / bot).ln();
+                }
+            }
+        }
+        uiconm = -1.0 / (k1 * k2) as f64 * val;
+    }
+    Ok(Uiqm { uicm, uism, uiconm, uiqm: 0.0282 * uicm + 0.2953 * uism + 3.5753 * uiconm })
+}
+
+/// Sobel gradient magnitude with half-sample symmetric borders (scipy.ndimage's `reflect`).
+fn sobel_magnitude(v: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let at = |x: isize, y: isize| v[reflect(y, h) * w + reflect(x, w)];
+    let mut out = vec![0.0; w * h];
+    for y in 0..h as isize {
+        for x in 0..w as isize {
+            // derivative along rows (axis 0) smoothed along columns, and the transpose
+            let d0 = (at(x - 1, y + 1) + 2.0 * at(x, y + 1) + at(x + 1, y + 1))
+                - (at(x - 1, y - 1) + 2.0 * at(x, y - 1) + at(x + 1, y - 1));
+            let d1 = (at(x + 1, y - 1) + 2.0 * at(x + 1, y) + at(x + 1, y + 1))
+                - (at(x - 1, y - 1) + 2.0 * at(x - 1, y) + at(x - 1, y + 1));
+            out[y as usize * w + x as usize] = d0.hypot(d1);
+        }
+    }
+    out
+}
+
+/// UCIQE (Yang & Sowmya 2015): 0.4680·σ_c + 0.2745·con_l + 0.2576·μ_s in CIELAB (sRGB, D65),
+/// with these choices (implementations disagree; ours keeps every term in [0, 1]):
+/// σ_c the standard deviation of chroma C* = √(a*² + b*²) divided by 100; con_l the
+/// difference of the 99th and 1st percentiles of L*, divided by 100; μ_s the mean saturation
+/// C* / √(C*² + L*²) (CIE saturation, 0 for black).
+pub fn uciqe(rgb: &[u8], width: usize, height: usize) -> Result<f64, SizeMismatch> {
+    check(rgb, rgb, width, height)?;
+    let lin = |v: u8| {
+        let v = v as f64 / 255.0;
+        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
+    };
+    let f =
+        |t: f64| if t > (6.0f64 / 29.0).powi(3) { t.cbrt() } else { t / (3.0 * (6.0f64 / 29.0).powi(2)) + 4.0 / 29.0 };
+    let n = width * height;
+    let mut l = Vec::with_capacity(n);
+    let mut chroma = Vec::with_capacity(n);
+    let mut sat_sum = 0.0;
+    for px in rgb.chunks_exact(3) {
+        let (r, g, b) = (lin(px[0]), lin(px[1]), lin(px[2]));
+        let x = (0.4124 * r + 0.3576 * g + 0.1805 * b) / 0.95047;
+        let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+        let z = (0.0193 * r + 0.1192 * g + 0.9505 * b) / 1.08883;
+        let (fx, fy, fz) = (f(x), f(y), f(z));
+        let ll = 116.0 * fy - 16.0;
+        let (a, bb) = (500.0 * (fx - fy), 200.0 * (fy - fz));
+        let c = (a * a + bb * bb).sqrt();
+        let denom = (c * c + ll * ll).sqrt();
+        sat_sum += if denom > 0.0 { c / denom } else { 0.0 };
+        l.push(ll);
+        chroma.push(c / 100.0);
+    }
+    let mean_c = chroma.iter().sum::<f64>() / n as f64;
+    let sigma_c = (chroma.iter().map(|c| (c - mean_c).powi(2)).sum::<f64>() / n as f64).sqrt();
+    l.sort_by(|a, b| a.total_cmp(b));
+    let pct = |p: f64| l[((p * (n - 1) as f64).round() as usize).min(n - 1)];
+    let con_l = (pct(0.99) - pct(0.01)) / 100.0;
+    Ok(0.4680 * sigma_c + 0.2745 * con_l + 0.2576 * sat_sum / n as f64)
 }

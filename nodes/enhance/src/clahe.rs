@@ -11,6 +11,8 @@
 //! With temporal smoothing, the tile mappings are blended across frames
 //! (`lut ← (1 − α)·lut + α·lut_new`), so a tile's contrast cannot jump between frames.
 
+use rayon::prelude::*;
+
 /// Tile grid and clip limit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClaheParams {
@@ -36,6 +38,14 @@ pub struct Clahe {
     padded: Vec<u8>,
     x_index: Vec<(u32, u32, f32)>,
     has_state: bool,
+}
+
+/// Round half to even of a value in [0, 2²²] (OpenCV's `cvRound`), without a libm call on
+/// CPUs without SSE4.1: adding and subtracting 1.5·2²³ rounds in the FPU's default mode.
+#[inline(always)]
+fn round_even(v: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0;
+    (v + MAGIC) - MAGIC
 }
 
 fn reflect101(i: isize, n: usize) -> usize {
@@ -71,7 +81,7 @@ impl Clahe {
             return;
         }
         let (tx, ty) = (params.tiles_x.max(1), params.tiles_y.max(1));
-        let divisible = width % tx == 0 && height % ty == 0;
+        let divisible = width.is_multiple_of(tx) && height.is_multiple_of(ty);
         let (pw, ph) = if divisible { (width, height) } else { (width + tx - width % tx, height + ty - height % ty) };
         let (tw, th) = (pw / tx, ph / ty);
         let lut_src: &[u8] = if divisible {
@@ -158,24 +168,23 @@ impl Clahe {
             self.x_index.push((i1 * BINS as u32, i2 * BINS as u32, xa));
         }
         let inv_th = 1.0f32 / th as f32;
-        for y in 0..height {
+        let (luts, x_index) = (&self.luts, &self.x_index);
+        dst.par_chunks_mut(width).zip(src.par_chunks(width)).enumerate().for_each(|(y, (drow, srow))| {
             let tyf = y as f32 * inv_th - 0.5;
             let t1 = tyf.floor() as i64;
             let ya = tyf - t1 as f32;
             let ya1 = 1.0 - ya;
             let r1 = t1.max(0) as usize * tx * BINS;
             let r2 = (t1 + 1).min(ty as i64 - 1) as usize * tx * BINS;
-            let plane1 = &self.luts[r1..r1 + tx * BINS];
-            let plane2 = &self.luts[r2..r2 + tx * BINS];
-            let srow = &src[y * width..(y + 1) * width];
-            let drow = &mut dst[y * width..(y + 1) * width];
-            for ((d, &v), &(i1, i2, xa)) in drow.iter_mut().zip(srow).zip(&self.x_index) {
+            let plane1 = &luts[r1..r1 + tx * BINS];
+            let plane2 = &luts[r2..r2 + tx * BINS];
+            for ((d, &v), &(i1, i2, xa)) in drow.iter_mut().zip(srow).zip(x_index) {
                 let xa1 = 1.0 - xa;
                 let (a, b) = (i1 as usize + v as usize, i2 as usize + v as usize);
                 let res = (plane1[a] * xa1 + plane1[b] * xa) * ya1 + (plane2[a] * xa1 + plane2[b] * xa) * ya;
-                *d = res.round_ties_even().clamp(0.0, 255.0) as u8;
+                *d = round_even(res) as u8; // `as` saturates to 0..=255
             }
-        }
+        });
     }
 }
 

@@ -64,15 +64,16 @@ impl ColorTables {
     /// 8-bit sRGB of a linear value (clamped to [0, 1]).
     #[inline]
     pub fn srgb(&self, v: f32) -> u8 {
-        let i = (v.clamp(0.0, 1.0) * (LINEAR_STEPS - 1) as f32 + 0.5) as usize;
-        self.to_srgb[i.min(LINEAR_STEPS - 1)]
+        // max/min instead of clamp: no NaN/ordering checks in the hot loop (NaN maps to 0)
+        let i = (v * (LINEAR_STEPS - 1) as f32 + 0.5) as i32;
+        self.to_srgb[i.max(0).min(LINEAR_STEPS as i32 - 1) as usize]
     }
 
     /// L* (0–100) of a luminance in [0, 1], by table.
     #[inline]
     pub fn lightness(&self, y: f32) -> f32 {
-        let i = (y.clamp(0.0, 1.0) * (Y_STEPS - 1) as f32 + 0.5) as usize;
-        self.lightness[i.min(Y_STEPS - 1)]
+        let i = (y * (Y_STEPS - 1) as f32 + 0.5) as i32;
+        self.lightness[i.max(0).min(Y_STEPS as i32 - 1) as usize]
     }
 }
 

@@ -14,6 +14,7 @@
 //! resets them at a scene cut: when the histogram of the exposure-normalized luminance moves by
 //! more than `scene_cut_threshold` (total-variation distance, 0–1) from the previous frame's.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::clahe::{Clahe, ClaheParams};
@@ -169,7 +170,10 @@ pub struct Enhancer {
     light: Vec<u8>,
     light_out: Vec<u8>,
     low: Vec<f32>,
+    low_gain: Vec<f32>,
     gain: Vec<f32>,
+    /// Per column of the full image: left low-res column, right one, weight of the right one.
+    cols: Vec<(usize, usize, f32)>,
     hist: [f32; CUT_BINS],
     prev_hist: Option<[f32; CUT_BINS]>,
 }
@@ -191,7 +195,9 @@ impl Enhancer {
             light: Vec::new(),
             light_out: Vec::new(),
             low: Vec::new(),
+            low_gain: Vec::new(),
             gain: Vec::new(),
+            cols: Vec::new(),
             hist: [0.0; CUT_BINS],
             prev_hist: None,
         })
@@ -227,14 +233,28 @@ impl Enhancer {
         self.luminance.resize(n, 0.0);
         self.light.resize(n, 0);
         self.light_out.resize(n, 0);
-        let (lw, lh, _) = self.low_size();
+        let (lw, lh, f) = self.low_size();
         self.low.resize(lw * lh, 0.0);
+        self.low_gain.resize(lw * lh, 1.0);
         self.gain.resize(n, 1.0);
+        self.cols = (0..width)
+            .map(|x| {
+                let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
+                let x0 = fx.floor() as usize;
+                (x0, (x0 + 1).min(lw - 1), fx - x0 as f32)
+            })
+            .collect();
         self.reset();
     }
 
     /// Enhances one interleaved rgb8 frame `src` into `dst` (both `width × height × 3`).
-    pub fn enhance(&mut self, src: &[u8], width: usize, height: usize, dst: &mut [u8]) -> Result<FrameReport, EnhanceError> {
+    pub fn enhance(
+        &mut self,
+        src: &[u8],
+        width: usize,
+        height: usize,
+        dst: &mut [u8],
+    ) -> Result<FrameReport, EnhanceError> {
         let n = width.checked_mul(height).and_then(|n| n.checked_mul(3));
         if n != Some(src.len()) || src.len() != dst.len() {
             return Err(EnhanceError::BadBuffer { len: src.len().min(dst.len()), width, height });
@@ -281,15 +301,25 @@ impl Enhancer {
             self.correction.apply(&mut self.rgb);
         }
         // 2. lightness
-        for ((px, y), l) in self.rgb.chunks_exact(3).zip(self.luminance.iter_mut()).zip(self.light.iter_mut()) {
-            let lum = LUMA[0] * self.tables.linear(px[0]) + LUMA[1] * self.tables.linear(px[1]) + LUMA[2] * self.tables.linear(px[2]);
-            *y = lum;
-            *l = (self.tables.lightness(lum) * 2.55).round().clamp(0.0, 255.0) as u8;
-        }
+        let tables = &self.tables;
+        self.rgb
+            .par_chunks(3 * width)
+            .zip(self.luminance.par_chunks_mut(width))
+            .zip(self.light.par_chunks_mut(width))
+            .for_each(|((row, lum_row), light_row)| {
+                for ((px, y), l) in row.chunks_exact(3).zip(lum_row.iter_mut()).zip(light_row.iter_mut()) {
+                    let lum = LUMA[0] * tables.linear(px[0])
+                        + LUMA[1] * tables.linear(px[1])
+                        + LUMA[2] * tables.linear(px[2]);
+                    *y = lum;
+                    *l = (tables.lightness(lum) * 2.55 + 0.5) as u8; // `as` saturates to 0..=255
+                }
+            });
         // 3. CLAHE on lightness
         let flat = self.light.iter().all(|v| *v == self.light[0]);
         if cfg.clahe && !flat {
-            let params = ClaheParams { tiles_x: cfg.clahe_tiles[0], tiles_y: cfg.clahe_tiles[1], clip_limit: cfg.clahe_clip };
+            let params =
+                ClaheParams { tiles_x: cfg.clahe_tiles[0], tiles_y: cfg.clahe_tiles[1], clip_limit: cfg.clahe_clip };
             self.clahe.apply(&params, &self.light, width, height, &mut self.light_out, weight);
         } else {
             self.light_out.copy_from_slice(&self.light);
@@ -308,46 +338,64 @@ impl Enhancer {
                 }
                 *v = s as f32 / (255.0 * c.max(1) as f32);
             }
-            let params = RetinexParams { alpha: cfg.retinex_alpha, beta: cfg.retinex_beta, rho: 1.0, iterations: cfg.retinex_iterations };
+            let params = RetinexParams {
+                alpha: cfg.retinex_alpha,
+                beta: cfg.retinex_beta,
+                rho: 1.0,
+                iterations: cfg.retinex_iterations,
+            };
             let illum = self.retinex.illumination(&params, &self.low, lw, lh, weight);
-            let inv_gamma = 1.0 / cfg.gamma;
-            for y in 0..height {
-                let fy = ((y as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
-                let (y0, ty) = (fy.floor() as usize, fy.fract());
-                let y1 = (y0 + 1).min(lh - 1);
-                for x in 0..width {
-                    let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
-                    let (x0, tx) = (fx.floor() as usize, fx.fract());
-                    let x1 = (x0 + 1).min(lw - 1);
-                    let a = illum[y0 * lw + x0] * (1.0 - tx) + illum[y0 * lw + x1] * tx;
-                    let b = illum[y1 * lw + x0] * (1.0 - tx) + illum[y1 * lw + x1] * tx;
-                    let i = (a * (1.0 - ty) + b * ty).max(1e-3);
-                    // L_e = I_e · R = I^{1/γ} · L / I
-                    self.gain[y * width + x] = i.powf(inv_gamma) / i;
-                }
+            // L_e = I_e · R = I^{1/γ} · L / I: a smooth gain, computed at low resolution
+            let exponent = 1.0 / cfg.gamma - 1.0;
+            for (g, i) in self.low_gain.iter_mut().zip(illum) {
+                *g = i.max(1e-3).powf(exponent);
             }
+            let (low_gain, cols) = (&self.low_gain, &self.cols);
+            self.gain.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+                let fy = ((y as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
+                let y0 = fy.floor() as usize;
+                let ty = fy - y0 as f32;
+                let (r0, r1) = (&low_gain[y0 * lw..(y0 + 1) * lw], &low_gain[(y0 + 1).min(lh - 1) * lw..][..lw]);
+                for (g, &(x0, x1, tx)) in row.iter_mut().zip(cols) {
+                    let a = r0[x0] + tx * (r0[x1] - r0[x0]);
+                    let b = r1[x0] + tx * (r1[x1] - r1[x0]);
+                    *g = a + ty * (b - a);
+                }
+            });
         } else {
             self.gain.fill(1.0);
         }
         // 5. recombine: scale linear RGB to the new luminance
-        for (((out, px), (&y, &l)), &g) in
-            dst.chunks_exact_mut(3).zip(self.rgb.chunks_exact(3)).zip(self.luminance.iter().zip(&self.light_out)).zip(&self.gain)
-        {
-            let l_new = (l as f32 / 2.55 * g).min(100.0);
-            let y_new = luminance_of(l_new);
-            let lin = [self.tables.linear(px[0]), self.tables.linear(px[1]), self.tables.linear(px[2])];
-            let scaled = if y > 1e-5 {
-                let k = y_new / y;
-                let s = [lin[0] * k, lin[1] * k, lin[2] * k];
-                let m = s[0].max(s[1]).max(s[2]);
-                if m > 1.0 { [s[0] / m, s[1] / m, s[2] / m] } else { s }
-            } else {
-                [y_new; 3]
-            };
-            out[0] = self.tables.srgb(scaled[0]);
-            out[1] = self.tables.srgb(scaled[1]);
-            out[2] = self.tables.srgb(scaled[2]);
-        }
+        let tables = &self.tables;
+        dst.par_chunks_mut(3 * width)
+            .zip(self.rgb.par_chunks(3 * width))
+            .zip(self.luminance.par_chunks(width).zip(self.light_out.par_chunks(width)))
+            .zip(self.gain.par_chunks(width))
+            .for_each(|(((out_row, rgb_row), (lum_row, light_row)), gain_row)| {
+                for (((out, px), (&y, &l)), &g) in out_row
+                    .chunks_exact_mut(3)
+                    .zip(rgb_row.chunks_exact(3))
+                    .zip(lum_row.iter().zip(light_row))
+                    .zip(gain_row)
+                {
+                    let l_new = l as f32 * (g / 2.55);
+                    let y_new = luminance_of(if l_new < 100.0 { l_new } else { 100.0 });
+                    let lin = [tables.linear(px[0]), tables.linear(px[1]), tables.linear(px[2])];
+                    let scaled = if y > 1e-5 {
+                        let k = y_new / y;
+                        let s = [lin[0] * k, lin[1] * k, lin[2] * k];
+                        // plain comparisons: f32::max's NaN handling costs more than the rest
+                        let m01 = if s[0] > s[1] { s[0] } else { s[1] };
+                        let m = if m01 > s[2] { m01 } else { s[2] };
+                        if m > 1.0 { [s[0] / m, s[1] / m, s[2] / m] } else { s }
+                    } else {
+                        [y_new; 3]
+                    };
+                    out[0] = tables.srgb(scaled[0]);
+                    out[1] = tables.srgb(scaled[1]);
+                    out[2] = tables.srgb(scaled[2]);
+                }
+            });
         Ok(report)
     }
 }

@@ -48,9 +48,20 @@ struct Fft2 {
 impl Fft2 {
     fn new(w: usize, h: usize) -> Self {
         let mut p = FftPlanner::new();
-        let (row_f, row_i, col_f, col_i) = (p.plan_fft_forward(w), p.plan_fft_inverse(w), p.plan_fft_forward(h), p.plan_fft_inverse(h));
-        let scratch_len = [&row_f, &row_i, &col_f, &col_i].iter().map(|f| f.get_inplace_scratch_len()).max().unwrap_or(0);
-        Fft2 { w, h, row_f, row_i, col_f, col_i, scratch: vec![Complex32::default(); scratch_len], transposed: vec![Complex32::default(); w * h] }
+        let (row_f, row_i, col_f, col_i) =
+            (p.plan_fft_forward(w), p.plan_fft_inverse(w), p.plan_fft_forward(h), p.plan_fft_inverse(h));
+        let scratch_len =
+            [&row_f, &row_i, &col_f, &col_i].iter().map(|f| f.get_inplace_scratch_len()).max().unwrap_or(0);
+        Fft2 {
+            w,
+            h,
+            row_f,
+            row_i,
+            col_f,
+            col_i,
+            scratch: vec![Complex32::default(); scratch_len],
+            transposed: vec![Complex32::default(); w * h],
+        }
     }
 
     fn transform(&mut self, data: &mut [Complex32], forward: bool) {
@@ -203,7 +214,8 @@ impl Retinex {
                 let (xm, xp) = ((x + pw - 1) % pw, (x + 1) % pw);
                 let i = idx(x, y);
                 // Dxᵀ v = v[x−1] − v[x]; Δ is symmetric
-                let adj = (t0[idx(xm, y)] - t0[i]) + (t1[idx(x, ym)] - t1[i])
+                let adj = (t0[idx(xm, y)] - t0[i])
+                    + (t1[idx(x, ym)] - t1[i])
                     + (t2[idx(xp, y)] + t2[idx(xm, y)] + t2[idx(x, yp)] + t2[idx(x, ym)] - 4.0 * t2[i]);
                 self.spec[i] = Complex32::new(self.l[i] / self.illum[i].max(1e-3) + p.rho * adj, 0.0);
             }
@@ -232,8 +244,8 @@ impl Retinex {
                     r[idx(x, yp)] - r[i],
                     r[idx(xp, y)] + r[idx(xm, y)] + r[idx(x, yp)] + r[idx(x, ym)] - 4.0 * r[i],
                 ];
-                for k in 0..3 {
-                    let v = grads[k] + self.b[k][i];
+                for (k, grad) in grads.into_iter().enumerate() {
+                    let v = grad + self.b[k][i];
                     self.d[k][i] = shrink(v);
                     self.b[k][i] = v - self.d[k][i];
                 }
