@@ -1,15 +1,38 @@
-//! Statistical color correction (paper eq. 1 with DESIGN.md's erratum):
+//! Statistical color correction.
+//!
+//! Paper eq. 1 with DESIGN.md's erratum, [`ColorMode::Paper`]:
 //! `U_c = 255/2 · (1 + (S_c − M_c) / (μ·V_c))`, M_c the mean and V_c the standard deviation of
-//! channel c, clipped to [0, 255].
+//! channel c, clipped to [0, 255]: every channel is mapped to mean 127.5 and standard
+//! deviation 127.5/μ.
+//!
+//! The same map with its two targets taken from the frame, [`ColorMode::Balance`] (default):
+//! `U_c = M̄ + (S_c − M_c) / V_c · V̂`, M̄ the mean of the three channel means (the frame keeps
+//! its brightness) and V̂ the largest channel standard deviation (weak channels are stretched
+//! to the strongest, none is flattened). Eq. 1 forces a gray world: on a beige seabed it turns
+//! the sand blue-white and halves SSIM against the water-free truth, where this keeps it
+//! (measured on the bundled dives, see the issue notes).
 //!
 //! Temporal mode separates exposure from color: each frame's channel statistics are divided by
-//! its overall mean level ℓ (the mean of the three channel means), the normalized statistics
-//! are smoothed across frames, and the mapping uses `M_c = m̄_c·ℓ`, `V_c = v̄_c·ℓ`. A global
-//! exposure change (flicker) is therefore removed in the frame it happens, while the color
-//! balance cannot jump from frame to frame.
+//! its overall level ℓ (the mean of the three channel means) and smoothed across frames, and
+//! so are the targets (M̄, V̂); the map uses `M_c = m̄_c·ℓ`, `V_c = v̄_c·ℓ`. A global exposure
+//! change (flicker) is therefore taken out in the frame it happens, and the color balance and
+//! the output brightness cannot jump from frame to frame.
 //!
 //! A channel whose standard deviation is below [`MIN_STD`] gray levels (a flat frame: all
 //! black, all white, one color) is passed through unchanged instead of being blown up.
+
+use serde::{Deserialize, Serialize};
+
+/// Which targets the color correction maps the channels to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ColorMode {
+    /// Paper eq. 1: mean 127.5, standard deviation 127.5/μ.
+    Paper,
+    /// Mean of the channel means and largest channel standard deviation of the frame.
+    #[default]
+    Balance,
+}
 
 /// Below this standard deviation (gray levels) a channel is left as it is.
 pub const MIN_STD: f32 = 2.0;
@@ -18,13 +41,15 @@ pub const MIN_STD: f32 = 2.0;
 #[derive(Debug, Clone)]
 pub struct ColorCorrection {
     state: Option<[[f32; 2]; 3]>,
+    /// Smoothed targets (mean, standard deviation) of balance mode.
+    targets: Option<[f32; 2]>,
     /// Per-channel look-up tables of the current frame.
     pub luts: [[u8; 256]; 3],
 }
 
 impl Default for ColorCorrection {
     fn default() -> Self {
-        ColorCorrection { state: None, luts: [std::array::from_fn(|i| i as u8); 3] }
+        ColorCorrection { state: None, targets: None, luts: [std::array::from_fn(|i| i as u8); 3] }
     }
 }
 
@@ -55,25 +80,36 @@ impl ColorCorrection {
     /// Forgets the temporal state.
     pub fn reset(&mut self) {
         self.state = None;
+        self.targets = None;
     }
 
     /// Builds this frame's look-up tables from its statistics; `weight` is the weight of the
     /// new frame in the smoothing (1 = stateless).
-    pub fn update(&mut self, stats: [[f32; 2]; 3], mu: f32, weight: f32) {
+    pub fn update(&mut self, stats: [[f32; 2]; 3], mode: ColorMode, mu: f32, weight: f32) {
         let level = (stats[0][0] + stats[1][0] + stats[2][0]) / 3.0;
-        let used = if level < 1.0 || weight >= 1.0 {
-            self.state = None;
-            stats
+        let frame_targets = [level, stats[0][1].max(stats[1][1]).max(stats[2][1])];
+        let stateless = level < 1.0 || weight >= 1.0;
+        let (used, targets) = if stateless {
+            self.reset();
+            (stats, frame_targets)
         } else {
+            let ema = |prev: f32, new: f32| prev + weight * (new - prev);
             let norm: [[f32; 2]; 3] = std::array::from_fn(|c| [stats[c][0] / level, stats[c][1] / level]);
             let smoothed = match self.state {
-                Some(prev) => std::array::from_fn(|c| {
-                    [prev[c][0] + weight * (norm[c][0] - prev[c][0]), prev[c][1] + weight * (norm[c][1] - prev[c][1])]
-                }),
+                Some(prev) => std::array::from_fn(|c| [ema(prev[c][0], norm[c][0]), ema(prev[c][1], norm[c][1])]),
                 None => norm,
             };
+            let targets = match self.targets {
+                Some(t) => [ema(t[0], frame_targets[0]), ema(t[1], frame_targets[1])],
+                None => frame_targets,
+            };
             self.state = Some(smoothed);
-            std::array::from_fn(|c| [smoothed[c][0] * level, smoothed[c][1] * level])
+            self.targets = Some(targets);
+            (std::array::from_fn(|c| [smoothed[c][0] * level, smoothed[c][1] * level]), targets)
+        };
+        let (target_mean, target_std) = match mode {
+            ColorMode::Paper => (127.5, 127.5 / mu),
+            ColorMode::Balance => (targets[0], targets[1]),
         };
         for c in 0..3 {
             let [m, v] = used[c];
@@ -85,8 +121,8 @@ impl ColorCorrection {
                 continue;
             }
             for (i, l) in lut.iter_mut().enumerate() {
-                let u = 127.5 * (1.0 + (i as f32 - m) / (mu * v));
-                *l = u.round().clamp(0.0, 255.0) as u8;
+                let u = target_mean + (i as f32 - m) / v * target_std;
+                *l = (u + 0.5).clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -116,7 +152,7 @@ mod tests {
         let stats = channel_stats(&rgb, 1);
         assert!((stats[0][0] - 100.0).abs() < 1e-3 && (stats[0][1] - 10.0).abs() < 1e-3);
         let mut cc = ColorCorrection::default();
-        cc.update(stats, 2.5, 1.0);
+        cc.update(stats, ColorMode::Paper, 2.5, 1.0);
         assert_eq!(cc.luts[0][100], 128);
         assert_eq!(cc.luts[0][75], 0);
         assert_eq!(cc.luts[0][125], 255);
@@ -127,7 +163,7 @@ mod tests {
         let mut cc = ColorCorrection::default();
         for v in [0u8, 255, 77] {
             let rgb = vec![v; 300];
-            cc.update(channel_stats(&rgb, 1), 2.5, 0.3);
+            cc.update(channel_stats(&rgb, 1), ColorMode::Balance, 2.5, 0.3);
             let mut out = rgb.clone();
             cc.apply(&mut out);
             assert_eq!(out, rgb);
@@ -143,7 +179,7 @@ mod tests {
         let mut outs = Vec::new();
         for gain in [1.0, 1.2, 0.85, 1.0] {
             let f = frame(gain);
-            cc.update(channel_stats(&f, 1), 2.5, 0.25);
+            cc.update(channel_stats(&f, 1), ColorMode::Paper, 2.5, 0.25);
             let mut o = f.clone();
             cc.apply(&mut o);
             outs.push(o.iter().map(|v| *v as f64).sum::<f64>() / o.len() as f64);

@@ -10,4 +10,5 @@ pub mod correction;
 mod pipeline;
 pub mod retinex;
 
+pub use correction::ColorMode;
 pub use pipeline::{EnhanceConfig, EnhanceError, Enhancer, FrameReport};

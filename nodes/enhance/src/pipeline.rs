@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::clahe::{Clahe, ClaheParams};
 use crate::color::{ColorTables, LUMA, luminance_of};
-use crate::correction::{ColorCorrection, channel_stats};
+use crate::correction::{ColorCorrection, ColorMode, channel_stats};
 use crate::retinex::{Retinex, RetinexParams};
 
 /// Parameters of the chain (the same names in `enhance_node`'s params and `uwrecon --config`).
@@ -34,17 +34,21 @@ pub struct EnhanceConfig {
     pub scene_cut_threshold: f32,
     /// Statistical color correction (eq. 1). Default true.
     pub color_correction: bool,
-    /// μ of eq. 1, > 0. Default 2.5.
+    /// Targets of the color correction: `balance` (frame mean, largest channel spread) or
+    /// `paper` (eq. 1: 127.5 and 127.5/μ). Default balance.
+    pub color_mode: ColorMode,
+    /// μ of eq. 1 (paper mode), > 0. Default 2.5.
     pub mu: f32,
     /// CLAHE on lightness. Default true.
     pub clahe: bool,
     /// CLAHE tiles across and down, 1–64 each. Default [8, 8].
     pub clahe_tiles: [usize; 2],
-    /// CLAHE clip limit (OpenCV's meaning), > 0. Default 2.0.
+    /// CLAHE clip limit (OpenCV's meaning), > 0. Default 1.2: OpenCV's usual 2.0 over-stretches
+    /// hazy frames (lower SSIM against the water-free truth on the bundled dives).
     pub clahe_clip: f64,
     /// Bayesian Retinex illumination adjustment. Default true.
     pub retinex: bool,
-    /// γ of eq. 6 (> 1 brightens dark regions), > 0. Default 1.5.
+    /// γ of eq. 6 (> 1 brightens dark regions), > 0. Default 1.2.
     pub gamma: f32,
     /// α: ℓ1 weight on reflectance gradients, ≥ 0. Default 0.005.
     pub retinex_alpha: f32,
@@ -63,12 +67,13 @@ impl Default for EnhanceConfig {
             temporal_weight: 0.25,
             scene_cut_threshold: 0.35,
             color_correction: true,
+            color_mode: ColorMode::Balance,
             mu: 2.5,
             clahe: true,
             clahe_tiles: [8, 8],
-            clahe_clip: 2.0,
+            clahe_clip: 1.2,
             retinex: true,
-            gamma: 1.5,
+            gamma: 1.2,
             retinex_alpha: 0.005,
             retinex_beta: 2.0,
             retinex_iterations: 3,
@@ -297,7 +302,7 @@ impl Enhancer {
         // 1. color correction
         self.rgb.copy_from_slice(src);
         if cfg.color_correction {
-            self.correction.update(stats, cfg.mu, weight);
+            self.correction.update(stats, cfg.color_mode, cfg.mu, weight);
             self.correction.apply(&mut self.rgb);
         }
         // 2. lightness

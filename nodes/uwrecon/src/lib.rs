@@ -2,9 +2,14 @@
 //!
 //! - [`synth`]: deterministic synthetic dives with ground truth;
 //! - [`info`]: bag statistics like `ros2 bag info`;
-//! - [`frames`]: image export.
+//! - [`frames`]: image export;
+//! - [`enhance`]: enhanced frames of a bag or folder;
+//! - [`eval`]: image quality of folders of frames.
 
+pub mod enhance;
+pub mod eval;
 pub mod frames;
 pub mod fsutil;
 pub mod info;
+pub mod progress;
 pub mod synth;

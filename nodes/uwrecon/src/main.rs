@@ -36,6 +36,41 @@ enum Command {
         #[arg(long)]
         topic: Option<String>,
     },
+    /// Enhance every frame of a bag (or of a folder of frames) to DIR/frame_%04d.png: color
+    /// correction, CLAHE, Bayesian Retinex, temporally consistent across frames.
+    Enhance {
+        /// A bag (.mcap) or a folder of .png/.jpg frames (e.g. from `uwrecon frames`).
+        input: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Image topic of a bag; default: the bag's only image topic.
+        #[arg(long)]
+        topic: Option<String>,
+        /// YAML with the enhancement parameters (a ROS 2 params file for enhance_node, or an
+        /// `enhance:` section); defaults are documented in launch_scripts/params/enhance.yaml.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Enhance each frame on its own (no temporal state).
+        #[arg(long)]
+        per_frame: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Score folders of frames: SSIM and PSNR against a ground-truth folder (matched by file
+    /// name), UCIQE, UIQM and flicker.
+    Eval {
+        /// Folders of frames to score.
+        #[arg(required = true)]
+        folders: Vec<PathBuf>,
+        /// Ground-truth folder (e.g. NAME.gt/clean of a synthetic dive).
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -114,6 +149,40 @@ fn main() -> anyhow::Result<()> {
                     s.failed.len(),
                     s.written + s.failed.len()
                 );
+            }
+        }
+        Command::Enhance { input, out, topic, config, per_frame, quiet } => {
+            let mut cfg = match &config {
+                Some(p) => uwrecon::enhance::load_config(p)?,
+                None => uw_enhance::EnhanceConfig::default(),
+            };
+            if per_frame {
+                cfg.temporal = false;
+            }
+            let reader;
+            let source = if input.is_dir() {
+                anyhow::ensure!(topic.is_none(), "--topic applies to a bag, not to a folder of frames");
+                uwrecon::enhance::FrameSource::Dir(uwrecon::enhance::list_frames(&input)?)
+            } else {
+                reader = uw_bag::BagReader::open(&input)?;
+                let topic = uwrecon::frames::choose_image_topic(&reader, topic.as_deref())?;
+                uwrecon::enhance::FrameSource::Bag { bag: &reader, topic }
+            };
+            let s = uwrecon::enhance::enhance_frames(source, &out, cfg, !quiet)?;
+            println!("wrote {} enhanced frames to {} ({} scene cuts)", s.written, out.display(), s.scene_cuts);
+            if !s.failed.is_empty() {
+                anyhow::bail!("{} of {} frames could not be read (see warnings above)", s.failed.len(), s.written + s.failed.len());
+            }
+        }
+        Command::Eval { folders, truth, json } => {
+            let rows = folders
+                .iter()
+                .map(|f| uwrecon::eval::score_folder(f, truth.as_deref()))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", uwrecon::eval::render_table(&rows));
             }
         }
     }
