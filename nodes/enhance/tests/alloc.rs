@@ -26,9 +26,8 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn steady_state_allocates_nothing() {
     let (w, h) = (320, 240);
-    let frames: Vec<Vec<u8>> = (0..4)
-        .map(|t| (0..w * h * 3).map(|i| ((i * 7 + t * 13) % 97 + (i % 3) * 40) as u8).collect())
-        .collect();
+    let frames: Vec<Vec<u8>> =
+        (0..4).map(|t| (0..w * h * 3).map(|i| ((i * 7 + t * 13) % 97 + (i % 3) * 40) as u8).collect()).collect();
     let mut e = uw_enhance::Enhancer::new(uw_enhance::EnhanceConfig::default()).unwrap();
     let mut out = vec![0u8; w * h * 3];
     for f in &frames {

@@ -14,7 +14,8 @@ use uw_msgs::image_conv::decode_image_message;
 /// Unknown names and values out of range are errors that name them.
 pub fn load_config(path: &Path) -> anyhow::Result<EnhanceConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: serde_yaml::Value = serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))?;
+    let doc: serde_yaml::Value =
+        serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))?;
     let section = ["enhance_node", "/**"]
         .iter()
         .find_map(|k| doc.get(k).and_then(|n| n.get("ros__parameters")))
@@ -57,7 +58,11 @@ pub fn list_frames(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading folder {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+        })
         .collect();
     files.sort();
     anyhow::ensure!(!files.is_empty(), "{}: no .png or .jpg frames", dir.display());
@@ -65,39 +70,47 @@ pub fn list_frames(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 /// Enhances every frame of `source` into `out`. `progress` shows a progress bar on stderr.
-pub fn enhance_frames(source: FrameSource<'_>, out: &Path, config: EnhanceConfig, progress: bool) -> anyhow::Result<EnhanceSummary> {
+pub fn enhance_frames(
+    source: FrameSource<'_>,
+    out: &Path,
+    config: EnhanceConfig,
+    progress: bool,
+) -> anyhow::Result<EnhanceSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut enhancer = Enhancer::new(config)?;
     let mut summary = EnhanceSummary::default();
     let mut dst = Vec::new();
-    let mut step = |name: String, frame: Result<image::RgbImage, String>, summary: &mut EnhanceSummary| -> anyhow::Result<()> {
-        let img = match frame {
-            Ok(i) => i,
-            Err(e) => {
-                log::warn!("{e}");
-                summary.failed.push(e);
-                return Ok(());
-            }
+    let mut step =
+        |name: String, frame: Result<image::RgbImage, String>, summary: &mut EnhanceSummary| -> anyhow::Result<()> {
+            let img = match frame {
+                Ok(i) => i,
+                Err(e) => {
+                    log::warn!("{e}");
+                    summary.failed.push(e);
+                    return Ok(());
+                }
+            };
+            let (w, h) = (img.width() as usize, img.height() as usize);
+            dst.resize(w * h * 3, 0);
+            let report = enhancer.enhance(img.as_raw(), w, h, &mut dst)?;
+            summary.scene_cuts += report.scene_cut as usize;
+            let out_img =
+                image::RgbImage::from_raw(w as u32, h as u32, std::mem::take(&mut dst)).context("image size")?;
+            let mut png = Vec::new();
+            out_img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+            dst = out_img.into_raw();
+            crate::fsutil::write_atomic(&out.join(name), &png)?;
+            summary.written += 1;
+            Ok(())
         };
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        dst.resize(w * h * 3, 0);
-        let report = enhancer.enhance(img.as_raw(), w, h, &mut dst)?;
-        summary.scene_cuts += report.scene_cut as usize;
-        let out_img = image::RgbImage::from_raw(w as u32, h as u32, std::mem::take(&mut dst)).context("image size")?;
-        let mut png = Vec::new();
-        out_img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-        dst = out_img.into_raw();
-        crate::fsutil::write_atomic(&out.join(name), &png)?;
-        summary.written += 1;
-        Ok(())
-    };
     match source {
         FrameSource::Bag { bag, topic } => {
             let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
             let bar = crate::progress::bar(progress, total, "enhance");
             let opts = ReadOptions { topics: Some(vec![topic.clone()]), ..Default::default() };
             for (i, msg) in bag.messages(&opts)?.enumerate() {
-                let msg = msg.with_context(|| format!("{} frames enhanced before the bag's damaged part", summary.written))?;
+                let msg =
+                    msg.with_context(|| format!("{} frames enhanced before the bag's damaged part", summary.written))?;
                 let frame = decode_image_message(&msg.channel.type_name, &msg.data)
                     .map(|(_, rgb)| rgb)
                     .map_err(|e| format!("topic {} message {i} (log time {} ns): {e}", topic, msg.log_time));

@@ -171,7 +171,11 @@ fn main() -> anyhow::Result<()> {
             let s = uwrecon::enhance::enhance_frames(source, &out, cfg, !quiet)?;
             println!("wrote {} enhanced frames to {} ({} scene cuts)", s.written, out.display(), s.scene_cuts);
             if !s.failed.is_empty() {
-                anyhow::bail!("{} of {} frames could not be read (see warnings above)", s.failed.len(), s.written + s.failed.len());
+                anyhow::bail!(
+                    "{} of {} frames could not be read (see warnings above)",
+                    s.failed.len(),
+                    s.written + s.failed.len()
+                );
             }
         }
         Command::Eval { folders, truth, json } => {

@@ -226,20 +226,29 @@ fn enhance_beats_raw_against_ground_truth_and_removes_flicker() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("dive.mcap");
     ok(&["synth", "--out", s(&bag), "--size", "160x120", "--duration", "4", "--seed", "2"]);
-    let (raw, temporal, per_frame) = (dir.path().join("raw"), dir.path().join("temporal"), dir.path().join("per_frame"));
+    let (raw, temporal, per_frame) =
+        (dir.path().join("raw"), dir.path().join("temporal"), dir.path().join("per_frame"));
     ok(&["frames", s(&bag), "--out", s(&raw)]);
     assert!(ok(&["enhance", s(&bag), "--out", s(&temporal), "--quiet"]).contains("wrote 40 enhanced frames"));
     ok(&["enhance", s(&raw), "--out", s(&per_frame), "--per-frame", "--quiet"]);
     for k in [0, 17, 39] {
-        assert!(temporal.join(format!("frame_{k:04}.png")).exists() && per_frame.join(format!("frame_{k:04}.png")).exists());
+        assert!(
+            temporal.join(format!("frame_{k:04}.png")).exists() && per_frame.join(format!("frame_{k:04}.png")).exists()
+        );
     }
     let truth = dir.path().join("dive.gt/clean");
     let scores: Vec<serde_json::Value> =
-        serde_json::from_str(&ok(&["eval", "--truth", s(&truth), s(&raw), s(&temporal), s(&per_frame), "--json"])).unwrap();
+        serde_json::from_str(&ok(&["eval", "--truth", s(&truth), s(&raw), s(&temporal), s(&per_frame), "--json"]))
+            .unwrap();
     let get = |i: usize, k: &str| scores[i][k].as_f64().unwrap();
     assert!(get(1, "ssim") > get(0, "ssim"), "SSIM to truth: enhanced {} vs raw {}", get(1, "ssim"), get(0, "ssim"));
     assert!(get(1, "uiqm") > get(0, "uiqm"), "UIQM: enhanced {} vs raw {}", get(1, "uiqm"), get(0, "uiqm"));
-    assert!(get(1, "flicker") < 0.5 * get(0, "flicker"), "flicker: enhanced {} vs raw {}", get(1, "flicker"), get(0, "flicker"));
+    assert!(
+        get(1, "flicker") < 0.5 * get(0, "flicker"),
+        "flicker: enhanced {} vs raw {}",
+        get(1, "flicker"),
+        get(0, "flicker")
+    );
 }
 
 #[test]

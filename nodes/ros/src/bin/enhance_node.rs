@@ -1,0 +1,104 @@
+//! enhance_node: enhances the camera stream.
+//!
+//! Subscribes `camera/image_raw` (sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8, mono8, mono16)
+//! and `camera/image_raw/compressed` (sensor_msgs/CompressedImage: jpeg, png), publishes
+//! `camera/enhanced` (sensor_msgs/Image rgb8, header copied), all with the sensor-data QoS.
+//! Parameters: launch_scripts/params/enhance.yaml (`--ros-args --params-file FILE -p name:=value`).
+//! A frame that does not decode is counted and skipped; the node keeps running.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use uw_enhance::{EnhanceConfig, Enhancer};
+use uw_msgs::image_conv::{compressed_to_rgb8, image_to_rgb8, rgb8_to_image};
+use uw_msgs::{CompressedImage, Image};
+use uw_ros::{Diagnostics, Qos, RosArgs, RosNode, Shutdown};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn main() -> anyhow::Result<()> {
+    let args = RosArgs::from_env()?;
+    uw_ros::init_logging(&args);
+    if args.rest.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{}", include_str!("../../../../launch_scripts/params/enhance.yaml"));
+        return Ok(());
+    }
+    let name = args.node_name.clone().unwrap_or_else(|| "enhance_node".into());
+    let params = uw_ros::params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
+    let config: EnhanceConfig = uw_ros::params::typed(&params, &name)?;
+    config.validate().with_context(|| format!("parameters of {name}"))?;
+    let shutdown = Shutdown::install()?;
+    let mut node = RosNode::new(&args, "enhance_node")?;
+    let raw = node.subscribe::<Image>("camera/image_raw", Qos::SensorData)?;
+    let compressed = node.subscribe::<CompressedImage>("camera/image_raw/compressed", Qos::SensorData)?;
+    let enhanced = node.publisher::<Image>("camera/enhanced", Qos::SensorData)?;
+    let mut enhancer = Enhancer::new(config)?;
+    let mut diag = Diagnostics::default();
+    let mut out = Vec::new();
+    log::info!(
+        "{name}: {} + {} → {}",
+        node.resolve("camera/image_raw"),
+        node.resolve("camera/image_raw/compressed"),
+        node.resolve("camera/enhanced")
+    );
+    while !shutdown.requested() {
+        let mut busy = false;
+        // one message per topic per round, so neither input starves the other
+        let frame = match raw.take() {
+            Ok(Some((msg, _))) => Some(image_to_rgb8(&msg).map(|rgb| (msg.header, rgb)).map_err(|e| e.to_string())),
+            Ok(None) => None,
+            Err(e) => Some(Err(format!("undecodable Image message: {e:?}"))),
+        };
+        let frame2 = match compressed.take() {
+            Ok(Some((msg, _))) => {
+                Some(compressed_to_rgb8(&msg).map(|rgb| (msg.header, rgb)).map_err(|e| e.to_string()))
+            }
+            Ok(None) => None,
+            Err(e) => Some(Err(format!("undecodable CompressedImage message: {e:?}"))),
+        };
+        for f in [frame, frame2].into_iter().flatten() {
+            busy = true;
+            diag.frames_in += 1;
+            let start = Instant::now();
+            let (header, rgb) = match f {
+                Ok(x) => x,
+                Err(e) => {
+                    diag.rejected += 1;
+                    log::warn!("{name}: frame rejected: {e}");
+                    continue;
+                }
+            };
+            let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+            out.resize(w * h * 3, 0);
+            if let Err(e) = enhancer.enhance(rgb.as_raw(), w, h, &mut out) {
+                diag.rejected += 1;
+                log::warn!("{name}: frame rejected: {e}");
+                continue;
+            }
+            let Some(img) = image::RgbImage::from_raw(w as u32, h as u32, std::mem::take(&mut out)) else {
+                continue;
+            };
+            let msg = rgb8_to_image(&img, header);
+            out = img.into_raw();
+            match enhanced.publish(msg) {
+                Ok(()) => {
+                    diag.frames_out += 1;
+                    diag.latency_sum += start.elapsed().as_secs_f64();
+                }
+                Err(e) => log::warn!("{name}: publish failed: {e:?}"),
+            }
+        }
+        diag.maybe_report(&name, Duration::from_secs(10));
+        if !busy {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    log::info!(
+        "{name}: shutting down after {} frames in, {} out, {} rejected",
+        diag.frames_in,
+        diag.frames_out,
+        diag.rejected
+    );
+    Ok(())
+}

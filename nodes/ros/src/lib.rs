@@ -1,0 +1,205 @@
+//! The ROS 2 runtime every uwrecon node shares: context and node creation (with
+//! `ROS_DOMAIN_ID`, namespace and node-name remapping), `--ros-args` and params files, topic
+//! remapping, the QoS profiles of DESIGN.md, Ctrl-C / SIGTERM shutdown, `/rosout` logging,
+//! periodic diagnostics. The node binaries in `src/bin/` are thin wiring of the libraries
+//! (`uw_enhance`, ...) to this runtime.
+
+pub mod args;
+pub mod netns;
+pub mod params;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
+};
+use uw_msgs::RosMessage;
+
+pub use args::RosArgs;
+
+/// QoS profiles of DESIGN.md.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Qos {
+    /// Camera and render topics: best effort, volatile, keep last 5.
+    SensorData,
+    /// Keyframes, status, odometry: reliable, volatile, keep last 10.
+    Reliable,
+    /// `/tf_static`: reliable, transient local, keep last 1.
+    TransientLocal,
+}
+
+impl Qos {
+    /// The ros2-client QoS profile.
+    pub fn profile(self) -> QosProfile {
+        let base = QosProfile::subscription_default();
+        match self {
+            Qos::SensorData => {
+                base.reliability_best_effort().durability(Durability::Volatile).history(History::KeepLast { depth: 5 })
+            }
+            Qos::Reliable => base
+                .reliability_reliable(WhenFull::DEFAULT)
+                .durability(Durability::Volatile)
+                .history(History::KeepLast { depth: 10 }),
+            Qos::TransientLocal => base
+                .reliability_reliable(WhenFull::DEFAULT)
+                .durability(Durability::TransientLocal)
+                .history(History::KeepLast { depth: 1 }),
+        }
+    }
+}
+
+/// The domain id from `ROS_DOMAIN_ID` (0 when unset); ros2-client's `Context::new` ignores it.
+pub fn domain_id() -> anyhow::Result<u16> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(v) if v.trim().is_empty() => Ok(0),
+        Ok(v) => {
+            let id: u16 = v.trim().parse().map_err(|_| anyhow::anyhow!("ROS_DOMAIN_ID={v:?} is not a number"))?;
+            anyhow::ensure!(id <= 232, "ROS_DOMAIN_ID={id} is out of range (0..=232)");
+            Ok(id)
+        }
+    }
+}
+
+/// A running node: its context, ros2-client node, names and remappings.
+pub struct RosNode {
+    /// The ros2-client node.
+    pub node: Node,
+    _context: Context,
+    name: String,
+    namespace: String,
+    remaps: Vec<(String, String)>,
+}
+
+impl RosNode {
+    /// Creates the context (domain from `ROS_DOMAIN_ID`) and the node `default_name` (or the
+    /// `__node` remapping) in the `__ns` namespace (default `/`), with `/rosout` logging.
+    pub fn new(args: &RosArgs, default_name: &str) -> anyhow::Result<Self> {
+        let name = args.node_name.clone().unwrap_or_else(|| default_name.to_string());
+        let namespace = args.namespace.clone().unwrap_or_else(|| "/".to_string());
+        let domain = domain_id()?;
+        let context = Context::with_options(ContextOptions::new().domain_id(domain))
+            .map_err(|e| anyhow::anyhow!("creating the DDS context on domain {domain}: {e:?}"))?;
+        let node_name =
+            NodeName::new(&namespace, &name).map_err(|e| anyhow::anyhow!("node name {namespace}/{name}: {e:?}"))?;
+        let node = context
+            .new_node(node_name, NodeOptions::new().enable_rosout(true))
+            .map_err(|e| anyhow::anyhow!("creating node {namespace}/{name}: {e:?}"))?;
+        log::info!("node {}/{name} on ROS domain {domain}", namespace.trim_end_matches('/'));
+        Ok(RosNode { node, _context: context, name, namespace, remaps: args.remaps.clone() })
+    }
+
+    /// The node's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The node's namespace.
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
+    /// The topic after remapping (`from:=to` matches the name as written by the node or its
+    /// resolved absolute form).
+    pub fn resolve(&self, topic: &str) -> String {
+        let absolute = if topic.starts_with('/') {
+            topic.to_string()
+        } else {
+            format!("{}/{topic}", self.namespace.trim_end_matches('/'))
+        };
+        for (from, to) in &self.remaps {
+            if from == topic || *from == absolute {
+                return to.clone();
+            }
+        }
+        topic.to_string()
+    }
+
+    fn topic<M: RosMessage>(&mut self, topic: &str, qos: Qos) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
+        let resolved = self.resolve(topic);
+        let name = Name::parse(&resolved).map_err(|e| anyhow::anyhow!("topic name {resolved:?}: {e:?}"))?;
+        let (pkg, ty) = M::ROS_NAME.split_once("/msg/").ok_or_else(|| anyhow::anyhow!("type name {}", M::ROS_NAME))?;
+        self.node
+            .create_topic(&name, MessageTypeName::new(pkg, ty), &qos.profile())
+            .map_err(|e| anyhow::anyhow!("topic {resolved}: {e:?}"))
+    }
+
+    /// Subscribes to `topic` (relative names are in the node's namespace).
+    pub fn subscribe<M: RosMessage + 'static>(&mut self, topic: &str, qos: Qos) -> anyhow::Result<Subscription<M>> {
+        let t = self.topic::<M>(topic, qos)?;
+        self.node
+            .create_subscription::<M>(&t, Some(qos.profile()))
+            .map_err(|e| anyhow::anyhow!("subscribing to {topic}: {e:?}"))
+    }
+
+    /// Publishes on `topic`.
+    pub fn publisher<M: RosMessage>(&mut self, topic: &str, qos: Qos) -> anyhow::Result<Publisher<M>> {
+        let t = self.topic::<M>(topic, qos)?;
+        self.node
+            .create_publisher::<M>(&t, Some(qos.profile()))
+            .map_err(|e| anyhow::anyhow!("publishing on {topic}: {e:?}"))
+    }
+}
+
+/// Set when SIGINT or SIGTERM arrives; the node's loop checks it and exits cleanly.
+#[derive(Clone)]
+pub struct Shutdown(Arc<AtomicBool>);
+
+impl Shutdown {
+    /// Installs the handler (once per process).
+    pub fn install() -> anyhow::Result<Self> {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        ctrlc::set_handler(move || f.store(true, Ordering::SeqCst))
+            .map_err(|e| anyhow::anyhow!("installing the signal handler: {e}"))?;
+        Ok(Shutdown(flag))
+    }
+
+    /// True once a signal came.
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Counters a node reports periodically.
+#[derive(Debug, Default, Clone)]
+pub struct Diagnostics {
+    /// Messages received.
+    pub frames_in: u64,
+    /// Messages published.
+    pub frames_out: u64,
+    /// Messages that could not be decoded or processed.
+    pub rejected: u64,
+    /// Sum of processing latencies (receive to publish) in seconds.
+    pub latency_sum: f64,
+    last_report: Option<Instant>,
+}
+
+impl Diagnostics {
+    /// Logs the counters every `period`.
+    pub fn maybe_report(&mut self, node: &str, period: Duration) {
+        let now = Instant::now();
+        let due = self.last_report.is_none_or(|t| now.duration_since(t) >= period);
+        if due {
+            if self.last_report.is_some() {
+                let mean = if self.frames_out > 0 { self.latency_sum / self.frames_out as f64 * 1e3 } else { 0.0 };
+                log::info!(
+                    "{node}: in {} out {} rejected {} mean latency {mean:.1} ms",
+                    self.frames_in,
+                    self.frames_out,
+                    self.rejected
+                );
+            }
+            self.last_report = Some(now);
+        }
+    }
+}
+
+/// Logging for node binaries: `RUST_LOG` or `--log-level`, default info.
+pub fn init_logging(args: &RosArgs) {
+    let level = args.log_level.clone().unwrap_or_else(|| "info".into()).to_lowercase();
+    let _ = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).try_init();
+}

@@ -1,0 +1,94 @@
+//! Node parameters from ROS 2 params YAML files and `-p` overrides, into a typed config.
+//!
+//! A params file holds `NODE: ros__parameters: {...}` sections; `/**` applies to every node,
+//! then the node's plain name, then its fully qualified name (`/ns/name`) override it, files
+//! in command-line order, then `-p name:=value` (parsed as a YAML scalar: `3`, `2.5`, `true`,
+//! `[8, 8]`, `balance`). Unknown names and values of the wrong type are errors naming them.
+
+use serde::de::DeserializeOwned;
+use serde_yaml::{Mapping, Value};
+
+use crate::RosArgs;
+
+/// A parameter problem.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    /// A params file could not be read or parsed.
+    #[error("params file {path}: {message}")]
+    File {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The merged parameters do not fit the node's configuration.
+    #[error("parameters of {node}: {message}")]
+    Invalid {
+        /// The node.
+        node: String,
+        /// What went wrong (names the parameter).
+        message: String,
+    },
+}
+
+/// Merges the parameters for node `name` in namespace `ns` from the files and overrides.
+pub fn collect(args: &RosArgs, name: &str, ns: &str) -> Result<Mapping, ParamsError> {
+    let mut merged = Mapping::new();
+    let full = format!("{}/{name}", ns.trim_end_matches('/'));
+    for path in &args.params_files {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ParamsError::File { path: path.clone(), message: e.to_string() })?;
+        let doc: Value = serde_yaml::from_str(&text)
+            .map_err(|e| ParamsError::File { path: path.clone(), message: e.to_string() })?;
+        let Value::Mapping(top) = doc else {
+            return Err(ParamsError::File {
+                path: path.clone(),
+                message: "expected NODE: ros__parameters: {...}".into(),
+            });
+        };
+        for key in ["/**", name, full.as_str()] {
+            if let Some(Value::Mapping(section)) = top.get(key).and_then(|n| n.get("ros__parameters")) {
+                for (k, v) in section {
+                    merged.insert(k.clone(), v.clone());
+                }
+            }
+        }
+    }
+    for (k, v) in &args.params {
+        let value: Value = serde_yaml::from_str(v).unwrap_or_else(|_| Value::String(v.clone()));
+        merged.insert(Value::String(k.clone()), value);
+    }
+    Ok(merged)
+}
+
+/// Deserializes merged parameters into the node's configuration type `T`.
+pub fn typed<T: DeserializeOwned>(params: &Mapping, node: &str) -> Result<T, ParamsError> {
+    serde_yaml::from_value(Value::Mapping(params.clone()))
+        .map_err(|e| ParamsError::Invalid { node: node.into(), message: e.to_string() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layering() {
+        let dir = std::env::temp_dir().join(format!("uw_ros_params_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("p.yaml");
+        std::fs::write(&f, "/**:\n  ros__parameters:\n    a: 1\n    b: 1\nnode:\n  ros__parameters:\n    b: 2\n    c: 2\n/rov/node:\n  ros__parameters:\n    c: 3\nother:\n  ros__parameters:\n    a: 9\n").unwrap();
+        let args = RosArgs {
+            params_files: vec![f.display().to_string()],
+            params: vec![("d".into(), "[8, 8]".into())],
+            ..Default::default()
+        };
+        let m = collect(&args, "node", "/rov").unwrap();
+        let get = |k: &str| m.get(k).cloned().unwrap();
+        assert_eq!(get("a"), Value::from(1));
+        assert_eq!(get("b"), Value::from(2));
+        assert_eq!(get("c"), Value::from(3));
+        assert_eq!(get("d"), serde_yaml::from_str::<Value>("[8, 8]").unwrap());
+        let missing = RosArgs { params_files: vec!["/nonexistent.yaml".into()], ..Default::default() };
+        assert!(collect(&missing, "node", "/").unwrap_err().to_string().contains("/nonexistent.yaml"));
+    }
+}
