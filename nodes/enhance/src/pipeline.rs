@@ -432,6 +432,21 @@ mod tests {
     }
 
     #[test]
+    fn gray_input_stays_gray_and_output_is_finite() {
+        // mono8 frames reach the chain as rgb8 with equal channels (image_to_rgb8)
+        let (w, h) = (37, 23);
+        let src: Vec<u8> = (0..w * h).flat_map(|i| [((i * 11) % 200 + 20) as u8; 3]).collect();
+        let mut e = Enhancer::new(EnhanceConfig::default()).unwrap();
+        let mut out = vec![0; src.len()];
+        for _ in 0..3 {
+            e.enhance(&src, w, h, &mut out).unwrap();
+            assert!(out.chunks(3).all(|p| p[0] == p[1] && p[1] == p[2]), "gray input must stay gray");
+        }
+        let spread = |v: &[u8]| *v.iter().max().unwrap() as i32 - *v.iter().min().unwrap() as i32;
+        assert!(spread(&out) > 0);
+    }
+
+    #[test]
     fn bad_parameters_are_rejected() {
         let cases: Vec<(EnhanceConfig, &str)> = vec![
             (EnhanceConfig { clahe_clip: 0.0, ..Default::default() }, "clahe_clip"),
