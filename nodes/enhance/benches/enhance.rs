@@ -30,10 +30,10 @@ fn frame(t: usize) -> Vec<u8> {
     v
 }
 
-#[divan::bench]
-fn chain_temporal_1280x720(bencher: Bencher) {
+/// The chain over a rotating set of frames (so temporal state sees changing input).
+fn run_chain(bencher: Bencher, config: EnhanceConfig) {
     let frames: Vec<Vec<u8>> = (0..4).map(frame).collect();
-    let mut e = Enhancer::new(EnhanceConfig::default()).unwrap();
+    let mut e = Enhancer::new(config).unwrap();
     let mut out = vec![0u8; W * H * 3];
     let mut t = 0;
     bencher.bench_local(|| {
@@ -43,15 +43,13 @@ fn chain_temporal_1280x720(bencher: Bencher) {
 }
 
 #[divan::bench]
+fn chain_temporal_1280x720(bencher: Bencher) {
+    run_chain(bencher, EnhanceConfig::default());
+}
+
+#[divan::bench]
 fn chain_per_frame_1280x720(bencher: Bencher) {
-    let frames: Vec<Vec<u8>> = (0..4).map(frame).collect();
-    let mut e = Enhancer::new(EnhanceConfig { temporal: false, ..Default::default() }).unwrap();
-    let mut out = vec![0u8; W * H * 3];
-    let mut t = 0;
-    bencher.bench_local(|| {
-        t = (t + 1) % frames.len();
-        e.enhance(&frames[t], W, H, &mut out).unwrap();
-    });
+    run_chain(bencher, EnhanceConfig { temporal: false, ..Default::default() });
 }
 
 /// CLAHE on lightness with the color conversions around it (what OpenCV's

@@ -21,6 +21,16 @@ fn fails(args: &[&str], needle: &str) {
     assert!(err.contains(needle), "uwrecon {args:?}: {needle:?} not in {err}");
 }
 
+/// Every message of a bag as (topic, log time, payload), in read order.
+fn content(p: &Path) -> Vec<(String, u64, Vec<u8>)> {
+    let bag = uw_bag::BagReader::open(p).unwrap();
+    bag.messages(&Default::default())
+        .unwrap()
+        .map(|m| m.unwrap())
+        .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
+        .collect()
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -116,14 +126,6 @@ fn synth_is_deterministic() {
         ok(&["synth", "--out", s(p), "--duration", "0.5", "--size", "32x24", "--seed", seed]);
     }
     // mcap writes its summary records in hash-map order, so compare content, not bytes
-    let content = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
-        let bag = uw_bag::BagReader::open(p).unwrap();
-        bag.messages(&Default::default())
-            .unwrap()
-            .map(|m| m.unwrap())
-            .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
-            .collect()
-    };
     let (ra, rb, rc) = (content(&a), content(&b), content(&c));
     assert_eq!(ra.len(), rb.len());
     assert!(ra == rb, "same seed, same messages");
@@ -202,14 +204,6 @@ fn bundled_bags_are_what_their_recipe_makes() {
     let again = dir.path().join("dive_raw_small.mcap");
     // the command in bags/README.md
     ok(&["synth", "--out", s(&again), "--size", "160x120", "--duration", "4", "--seed", "2"]);
-    let content = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
-        let bag = uw_bag::BagReader::open(p).unwrap();
-        bag.messages(&Default::default())
-            .unwrap()
-            .map(|m| m.unwrap())
-            .map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned()))
-            .collect()
-    };
     let (a, b) = (content(&bundled), content(&again));
     assert_eq!(a.len(), b.len());
     assert!(a == b, "bags/dive_raw_small.mcap differs from what its recipe makes now: regenerate it");
