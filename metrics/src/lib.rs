@@ -335,41 +335,43 @@ fn sobel_magnitude(v: &[f64], w: usize, h: usize) -> Vec<f64> {
     out
 }
 
-/// UCIQE (Yang & Sowmya 2015): 0.4680·σ_c + 0.2745·con_l + 0.2576·μ_s in CIELAB (sRGB, D65),
-/// with these choices (implementations disagree; ours keeps every term in [0, 1]):
-/// σ_c the standard deviation of chroma C* = √(a*² + b*²) divided by 100; con_l the
-/// difference of the 99th and 1st percentiles of L*, divided by 100; μ_s the mean saturation
-/// C* / √(C*² + L*²) (CIE saturation, 0 for black).
+/// UCIQE (Yang & Sowmya 2015): 0.4680·σ_c + 0.2745·con_l + 0.2576·μ_s, as the evaluation
+/// scripts of most underwater-enhancement papers compute it (the widely copied `getUCIQE` on
+/// OpenCV's 8-bit CIELAB): L, a, b are OpenCV's 8-bit Lab values (L·255/100, a + 128, b + 128)
+/// divided by 255, chroma = √(a² + b²) of those (offsets included), σ_c its population standard
+/// deviation, con_l = L at the 99th minus L at the 1st percentile of the sorted values (indices
+/// ⌊0.99·n⌋ and ⌊0.01·n⌋), μ_s the mean of chroma / L (0 where L = 0). Our Lab conversion is
+/// floating point rounded to 8 bits, within one level of OpenCV's fixed-point one.
 pub fn uciqe(rgb: &[u8], width: usize, height: usize) -> Result<f64, SizeMismatch> {
     check(rgb, rgb, width, height)?;
     let lin = |v: u8| {
         let v = v as f64 / 255.0;
         if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
     };
-    let f =
-        |t: f64| if t > (6.0f64 / 29.0).powi(3) { t.cbrt() } else { t / (3.0 * (6.0f64 / 29.0).powi(2)) + 4.0 / 29.0 };
+    let f = |t: f64| if t > 0.008856 { t.cbrt() } else { 7.787 * t + 16.0 / 116.0 };
     let n = width * height;
-    let mut l = Vec::with_capacity(n);
+    let mut l8 = Vec::with_capacity(n);
     let mut chroma = Vec::with_capacity(n);
     let mut sat_sum = 0.0;
     for px in rgb.chunks_exact(3) {
         let (r, g, b) = (lin(px[0]), lin(px[1]), lin(px[2]));
-        let x = (0.4124 * r + 0.3576 * g + 0.1805 * b) / 0.95047;
-        let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-        let z = (0.0193 * r + 0.1192 * g + 0.9505 * b) / 1.08883;
+        // OpenCV's sRGB→XYZ (D65) matrix and white point
+        let x = (0.412453 * r + 0.357580 * g + 0.180423 * b) / 0.950456;
+        let y = 0.212671 * r + 0.715160 * g + 0.072169 * b;
+        let z = (0.019334 * r + 0.119193 * g + 0.950227 * b) / 1.088754;
         let (fx, fy, fz) = (f(x), f(y), f(z));
-        let ll = 116.0 * fy - 16.0;
-        let (a, bb) = (500.0 * (fx - fy), 200.0 * (fy - fz));
-        let c = (a * a + bb * bb).sqrt();
-        let denom = (c * c + ll * ll).sqrt();
-        sat_sum += if denom > 0.0 { c / denom } else { 0.0 };
-        l.push(ll);
-        chroma.push(c / 100.0);
+        let ll = if y > 0.008856 { 116.0 * fy - 16.0 } else { 903.3 * y };
+        let q = |v: f64| v.round().clamp(0.0, 255.0) / 255.0;
+        let (lv, av, bv) = (q(ll * 255.0 / 100.0), q(500.0 * (fx - fy) + 128.0), q(200.0 * (fy - fz) + 128.0));
+        let c = (av * av + bv * bv).sqrt();
+        sat_sum += if lv != 0.0 { c / lv } else { 0.0 };
+        l8.push(lv);
+        chroma.push(c);
     }
     let mean_c = chroma.iter().sum::<f64>() / n as f64;
     let sigma_c = (chroma.iter().map(|c| (c - mean_c).powi(2)).sum::<f64>() / n as f64).sqrt();
-    l.sort_by(|a, b| a.total_cmp(b));
-    let pct = |p: f64| l[((p * (n - 1) as f64).round() as usize).min(n - 1)];
-    let con_l = (pct(0.99) - pct(0.01)) / 100.0;
+    l8.sort_by(|a, b| a.total_cmp(b));
+    let at = |p: f64| l8[((n as f64 * p) as usize).min(n - 1)];
+    let con_l = at(0.99) - at(0.01);
     Ok(0.4680 * sigma_c + 0.2745 * con_l + 0.2576 * sat_sum / n as f64)
 }

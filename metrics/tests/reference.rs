@@ -1,4 +1,4 @@
-//! UIQM against reference values of the published implementation (FUnIE-GAN's
+//! UIQM and UCIQE against reference values of the published implementation (FUnIE-GAN's
 //! `Evaluation/uqim_utils.py`, run with Python 3, numpy float32 as it does, with `int()` on
 //! its block counts k1, k2 as Python 2 computed them) on two frames of `bags/dive_raw_small.mcap`
 //! (frame 20 as observed, and its water-free ground truth) kept in `tests/data/`.
@@ -29,14 +29,13 @@ fn uiqm_matches_the_published_implementation() {
     }
 }
 
+/// UCIQE against the widely copied `getUCIQE` of underwater-enhancement evaluation scripts
+/// (OpenCV 8-bit Lab divided by 255), run with opencv-python-headless 4.12 on the same frames.
 #[test]
-fn uciqe_ranks_the_clean_frame_above_the_hazy_one() {
-    let (a, w, h) = load("underwater_160x120.png");
-    let (b, _, _) = load("clean_160x120.png");
-    let (ua, ub) = (uw_metrics::uciqe(&a, w, h).unwrap(), uw_metrics::uciqe(&b, w, h).unwrap());
-    assert!(ub > ua && (0.0..1.0).contains(&ua) && (0.0..1.0).contains(&ub), "{ua} {ub}");
-    // a gray image: no chroma, no saturation
-    let gray: Vec<u8> = (0..w * h).flat_map(|i| [(i % 256) as u8; 3]).collect();
-    let ug = uw_metrics::uciqe(&gray, w, h).unwrap();
-    assert!(ug < 0.3, "{ug}");
+fn uciqe_matches_the_common_evaluation_script() {
+    for (name, reference) in [("underwater_160x120.png", 0.500117), ("clean_160x120.png", 0.628599)] {
+        let (rgb, w, h) = load(name);
+        let got = uw_metrics::uciqe(&rgb, w, h).unwrap();
+        assert!((got - reference).abs() < 2e-3, "{name}: UCIQE {got} vs {reference}");
+    }
 }

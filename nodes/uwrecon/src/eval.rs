@@ -16,7 +16,7 @@ pub struct FolderScores {
     pub ssim: Option<f64>,
     /// Mean PSNR against the truth in dB.
     pub psnr: Option<f64>,
-    /// Mean UCIQE.
+    /// Mean UCIQE (see `uw_metrics::uciqe`).
     pub uciqe: f64,
     /// Mean UIQM.
     pub uiqm: f64,
