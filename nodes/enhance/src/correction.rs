@@ -127,6 +127,12 @@ impl ColorCorrection {
         }
     }
 
+    /// Sets identity tables (correction off) and forgets the state.
+    pub fn reset_identity(&mut self) {
+        self.reset();
+        self.luts = [std::array::from_fn(|i| i as u8); 3];
+    }
+
     /// Applies the current tables to an interleaved RGB buffer in place.
     pub fn apply(&self, rgb: &mut [u8]) {
         for px in rgb.chunks_exact_mut(3) {

@@ -171,12 +171,10 @@ pub struct Enhancer {
     width: usize,
     height: usize,
     rgb: Vec<u8>,
-    luminance: Vec<f32>,
     light: Vec<u8>,
     light_out: Vec<u8>,
     low: Vec<f32>,
     low_gain: Vec<f32>,
-    gain: Vec<f32>,
     /// Per column of the full image: left low-res column, right one, weight of the right one.
     cols: Vec<(usize, usize, f32)>,
     hist: [f32; CUT_BINS],
@@ -196,12 +194,10 @@ impl Enhancer {
             width: 0,
             height: 0,
             rgb: Vec::new(),
-            luminance: Vec::new(),
             light: Vec::new(),
             light_out: Vec::new(),
             low: Vec::new(),
             low_gain: Vec::new(),
-            gain: Vec::new(),
             cols: Vec::new(),
             hist: [0.0; CUT_BINS],
             prev_hist: None,
@@ -235,13 +231,11 @@ impl Enhancer {
         self.height = height;
         let n = width * height;
         self.rgb.resize(n * 3, 0);
-        self.luminance.resize(n, 0.0);
         self.light.resize(n, 0);
         self.light_out.resize(n, 0);
         let (lw, lh, f) = self.low_size();
         self.low.resize(lw * lh, 0.0);
         self.low_gain.resize(lw * lh, 1.0);
-        self.gain.resize(n, 1.0);
         self.cols = (0..width)
             .map(|x| {
                 let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
@@ -299,24 +293,24 @@ impl Enhancer {
             self.prev_hist = Some(self.hist);
         }
 
-        // 1. color correction
-        self.rgb.copy_from_slice(src);
+        // 1–2. color correction and lightness, in one pass
         if cfg.color_correction {
             self.correction.update(stats, cfg.color_mode, cfg.mu, weight);
-            self.correction.apply(&mut self.rgb);
+        } else {
+            self.correction.reset_identity();
         }
-        // 2. lightness
-        let tables = &self.tables;
-        self.rgb
-            .par_chunks(3 * width)
-            .zip(self.luminance.par_chunks_mut(width))
+        let (tables, luts) = (&self.tables, &self.correction.luts);
+        src.par_chunks(3 * width)
+            .zip(self.rgb.par_chunks_mut(3 * width))
             .zip(self.light.par_chunks_mut(width))
-            .for_each(|((row, lum_row), light_row)| {
-                for ((px, y), l) in row.chunks_exact(3).zip(lum_row.iter_mut()).zip(light_row.iter_mut()) {
+            .for_each(|((src_row, row), light_row)| {
+                for ((s, px), l) in src_row.chunks_exact(3).zip(row.chunks_exact_mut(3)).zip(light_row.iter_mut()) {
+                    px[0] = luts[0][s[0] as usize];
+                    px[1] = luts[1][s[1] as usize];
+                    px[2] = luts[2][s[2] as usize];
                     let lum = LUMA[0] * tables.linear(px[0])
                         + LUMA[1] * tables.linear(px[1])
                         + LUMA[2] * tables.linear(px[2]);
-                    *y = lum;
                     *l = (tables.lightness(lum) * 2.55 + 0.5) as u8; // `as` saturates to 0..=255
                 }
             });
@@ -355,37 +349,32 @@ impl Enhancer {
             for (g, i) in self.low_gain.iter_mut().zip(illum) {
                 *g = i.max(1e-3).powf(exponent);
             }
-            let (low_gain, cols) = (&self.low_gain, &self.cols);
-            self.gain.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
-                let fy = ((y as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
+        } else {
+            self.low_gain.fill(1.0);
+        }
+        // 5. recombine: the smooth gain interpolated from low resolution, linear RGB scaled to
+        // the new luminance
+        let (lw, lh, f) = self.low_size();
+        let (tables, low_gain, cols) = (&self.tables, &self.low_gain, &self.cols);
+        dst.par_chunks_mut(3 * width)
+            .zip(self.rgb.par_chunks(3 * width))
+            .zip(self.light_out.par_chunks(width))
+            .enumerate()
+            .for_each(|(yy, ((out_row, rgb_row), light_row))| {
+                let fy = ((yy as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
                 let y0 = fy.floor() as usize;
                 let ty = fy - y0 as f32;
                 let (r0, r1) = (&low_gain[y0 * lw..(y0 + 1) * lw], &low_gain[(y0 + 1).min(lh - 1) * lw..][..lw]);
-                for (g, &(x0, x1, tx)) in row.iter_mut().zip(cols) {
+                for (((out, px), &l), &(x0, x1, tx)) in
+                    out_row.chunks_exact_mut(3).zip(rgb_row.chunks_exact(3)).zip(light_row).zip(cols)
+                {
                     let a = r0[x0] + tx * (r0[x1] - r0[x0]);
                     let b = r1[x0] + tx * (r1[x1] - r1[x0]);
-                    *g = a + ty * (b - a);
-                }
-            });
-        } else {
-            self.gain.fill(1.0);
-        }
-        // 5. recombine: scale linear RGB to the new luminance
-        let tables = &self.tables;
-        dst.par_chunks_mut(3 * width)
-            .zip(self.rgb.par_chunks(3 * width))
-            .zip(self.luminance.par_chunks(width).zip(self.light_out.par_chunks(width)))
-            .zip(self.gain.par_chunks(width))
-            .for_each(|(((out_row, rgb_row), (lum_row, light_row)), gain_row)| {
-                for (((out, px), (&y, &l)), &g) in out_row
-                    .chunks_exact_mut(3)
-                    .zip(rgb_row.chunks_exact(3))
-                    .zip(lum_row.iter().zip(light_row))
-                    .zip(gain_row)
-                {
+                    let g = a + ty * (b - a);
+                    let lin = [tables.linear(px[0]), tables.linear(px[1]), tables.linear(px[2])];
+                    let y = LUMA[0] * lin[0] + LUMA[1] * lin[1] + LUMA[2] * lin[2];
                     let l_new = l as f32 * (g / 2.55);
                     let y_new = luminance_of(if l_new < 100.0 { l_new } else { 100.0 });
-                    let lin = [tables.linear(px[0]), tables.linear(px[1]), tables.linear(px[2])];
                     let scaled = if y > 1e-5 {
                         let k = y_new / y;
                         let s = [lin[0] * k, lin[1] * k, lin[2] * k];
