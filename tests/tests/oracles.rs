@@ -82,3 +82,29 @@ fn ssim_and_psnr_match_scikit_image() {
         assert!((psnr - v[1]).abs() < 1e-6, "{w}x{h}: psnr {psnr} vs scikit-image {}", v[1]);
     }
 }
+
+#[test]
+fn sharpness_matches_opencv_laplacian_variance() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = uw_tests::workspace_root().join("tests/data");
+    let mut paths = vec![data.join("underwater_160x120.png"), data.join("clean_160x120.png")];
+    for (i, &(w, h)) in [(37usize, 23usize), (1, 9), (9, 1), (2, 2), (1, 1)].iter().enumerate() {
+        let planes = [gray(w, h, 40 + i as u64), gray(w, h, 50 + i as u64), gray(w, h, 60 + i as u64)];
+        let rgb: Vec<u8> = (0..w * h).flat_map(|p| [planes[0][p], planes[1][p], planes[2][p]]).collect();
+        let p = dir.path().join(format!("s{i}.png"));
+        image::RgbImage::from_raw(w as u32, h as u32, rgb).unwrap().save(&p).unwrap();
+        paths.push(p);
+    }
+    let args: Vec<&OsStr> = paths.iter().map(|p| p.as_os_str()).collect();
+    let out = run_python("opencv_sharpness.py", &args);
+    let reference: Vec<f64> = String::from_utf8_lossy(&out.stdout).lines().map(|l| l.trim().parse().unwrap()).collect();
+    assert_eq!(reference.len(), paths.len());
+    let mut gray_buf = Vec::new();
+    for (p, r) in paths.iter().zip(reference) {
+        let img = image::open(p).unwrap().to_rgb8();
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let ours = uw_keyframe::sharpness::sharpness(img.as_raw(), w, h, &mut gray_buf);
+        let rel = (ours - r).abs() / r.abs().max(1e-12);
+        assert!(rel < 1e-6 || (ours - r).abs() < 1e-9, "{}: {ours} vs OpenCV {r}", p.display());
+    }
+}

@@ -1,0 +1,242 @@
+//! Camera poses at image stamps: a bounded buffer of odometry poses (odom → base_link),
+//! interpolated by lerp + slerp between the two neighbours of a stamp, composed with the static
+//! transform chain base_link → … → camera_optical_frame.
+//!
+//! Stamps outside the buffer, or between two poses further apart than `max_gap`, are refused,
+//! never extrapolated. Odometry with NaN/Inf, a quaternion far from unit length, a stamp going
+//! backwards or a duplicate stamp is rejected with a reason the caller counts.
+
+use std::collections::{HashMap, VecDeque};
+
+use nalgebra::{Isometry3, Translation3};
+use uw_msgs::geometry::{PoseError, pose_to_isometry, transform_to_isometry};
+use uw_msgs::{Odometry, TFMessage};
+
+/// Why a pose could not be stored or produced.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PoseLookupError {
+    /// The odometry message is unusable.
+    #[error("odometry rejected: {0}")]
+    BadPose(#[from] PoseError),
+    /// The stamp is not after the newest one in the buffer.
+    #[error("odometry stamp {stamp} ns is not after the previous one ({last} ns)")]
+    NotIncreasing {
+        /// The new stamp.
+        stamp: u64,
+        /// The newest buffered stamp.
+        last: u64,
+    },
+    /// No odometry yet.
+    #[error("no odometry received yet")]
+    Empty,
+    /// The stamp is before the oldest or after the newest buffered pose.
+    #[error("stamp {stamp} ns is outside the odometry buffer [{first}, {last}] ns")]
+    OutOfRange {
+        /// The stamp asked for.
+        stamp: u64,
+        /// Oldest buffered stamp.
+        first: u64,
+        /// Newest buffered stamp.
+        last: u64,
+    },
+    /// The neighbours are further apart than the allowed gap.
+    #[error("odometry gap of {gap} ns around stamp {stamp} ns exceeds {max_gap} ns")]
+    Gap {
+        /// The stamp asked for.
+        stamp: u64,
+        /// The gap found.
+        gap: u64,
+        /// The limit.
+        max_gap: u64,
+    },
+    /// The static transform chain does not connect the frames.
+    #[error("no static transform chain from {parent} to {child}")]
+    NoTransform {
+        /// Parent frame.
+        parent: String,
+        /// Child frame.
+        child: String,
+    },
+}
+
+/// A bounded, time-ordered buffer of base poses.
+#[derive(Debug, Clone)]
+pub struct PoseBuffer {
+    poses: VecDeque<(u64, Isometry3<f64>)>,
+    capacity: usize,
+    max_gap_ns: u64,
+}
+
+impl PoseBuffer {
+    /// A buffer of at most `capacity` poses (at least 2) that interpolates across gaps of at
+    /// most `max_gap_ns`.
+    pub fn new(capacity: usize, max_gap_ns: u64) -> Self {
+        PoseBuffer { poses: VecDeque::with_capacity(capacity.max(2)), capacity: capacity.max(2), max_gap_ns }
+    }
+
+    /// Poses held.
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// Adds an odometry message (its header stamp and pose); the oldest pose goes when full.
+    pub fn push_odometry(&mut self, odom: &Odometry) -> Result<(), PoseLookupError> {
+        let pose = pose_to_isometry(&odom.pose.pose)?;
+        self.push(odom.header.stamp.as_nanos(), pose)
+    }
+
+    /// Adds a pose at `stamp` (ns).
+    pub fn push(&mut self, stamp: u64, pose: Isometry3<f64>) -> Result<(), PoseLookupError> {
+        if let Some(&(last, _)) = self.poses.back()
+            && stamp <= last
+        {
+            return Err(PoseLookupError::NotIncreasing { stamp, last });
+        }
+        if self.poses.len() == self.capacity {
+            self.poses.pop_front();
+        }
+        self.poses.push_back((stamp, pose));
+        Ok(())
+    }
+
+    /// The pose at `stamp`, interpolated between its neighbours.
+    pub fn at(&self, stamp: u64) -> Result<Isometry3<f64>, PoseLookupError> {
+        let (&(first, _), &(last, _)) = match (self.poses.front(), self.poses.back()) {
+            (Some(f), Some(l)) => (f, l),
+            _ => return Err(PoseLookupError::Empty),
+        };
+        if stamp < first || stamp > last {
+            return Err(PoseLookupError::OutOfRange { stamp, first, last });
+        }
+        let i = self.poses.partition_point(|(t, _)| *t < stamp);
+        let (t1, p1) = self.poses[i];
+        if t1 == stamp {
+            return Ok(p1);
+        }
+        let (t0, p0) = self.poses[i - 1];
+        let gap = t1 - t0;
+        if gap > self.max_gap_ns {
+            return Err(PoseLookupError::Gap { stamp, gap, max_gap: self.max_gap_ns });
+        }
+        let s = (stamp - t0) as f64 / gap as f64;
+        let translation = p0.translation.vector.lerp(&p1.translation.vector, s);
+        let rotation = p0.rotation.slerp(&p1.rotation, s);
+        Ok(Isometry3::from_parts(Translation3::from(translation), rotation))
+    }
+}
+
+/// Static transforms by child frame: child → (parent, parent→child).
+#[derive(Debug, Clone, Default)]
+pub struct StaticTransforms {
+    edges: HashMap<String, (String, Isometry3<f64>)>,
+}
+
+impl StaticTransforms {
+    /// Adds every transform of a `/tf_static` message; returns how many were rejected (bad
+    /// values).
+    pub fn add(&mut self, msg: &TFMessage) -> usize {
+        let mut rejected = 0;
+        for t in &msg.transforms {
+            match transform_to_isometry(&t.transform) {
+                Ok(iso) => {
+                    let parent = t.header.frame_id.trim_start_matches('/').to_string();
+                    self.edges.insert(t.child_frame_id.trim_start_matches('/').to_string(), (parent, iso));
+                }
+                Err(_) => rejected += 1,
+            }
+        }
+        rejected
+    }
+
+    /// parent → child through the chain of static transforms (at most 64 links).
+    pub fn lookup(&self, parent: &str, child: &str) -> Result<Isometry3<f64>, PoseLookupError> {
+        let mut acc = Isometry3::identity();
+        let mut frame = child.trim_start_matches('/').to_string();
+        let target = parent.trim_start_matches('/');
+        for _ in 0..64 {
+            if frame == target {
+                return Ok(acc);
+            }
+            let Some((p, iso)) = self.edges.get(&frame) else { break };
+            acc = iso * acc;
+            frame = p.clone();
+        }
+        Err(PoseLookupError::NoTransform { parent: parent.into(), child: child.into() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+    use uw_msgs::geometry::isometry_to_transform;
+    use uw_msgs::{Header, Quaternion, TransformStamped};
+
+    fn pose(x: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(x, 0.0, 2.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
+    }
+
+    #[test]
+    fn interpolates_and_refuses_to_extrapolate() {
+        let mut b = PoseBuffer::new(100, 100_000_000);
+        b.push(1_000, pose(0.0, 0.0)).unwrap();
+        b.push(21_000, pose(1.0, 0.4)).unwrap();
+        let mid = b.at(11_000).unwrap();
+        assert!((mid.translation.vector - Vector3::new(0.5, 0.0, 2.0)).norm() < 1e-12);
+        assert!((mid.rotation.euler_angles().2 - 0.2).abs() < 1e-12);
+        assert_eq!(b.at(1_000).unwrap(), pose(0.0, 0.0));
+        assert!(matches!(b.at(999), Err(PoseLookupError::OutOfRange { .. })));
+        assert!(matches!(b.at(21_001), Err(PoseLookupError::OutOfRange { .. })));
+        assert!(matches!(b.push(21_000, pose(0.0, 0.0)), Err(PoseLookupError::NotIncreasing { .. })));
+        assert!(matches!(b.push(5_000, pose(0.0, 0.0)), Err(PoseLookupError::NotIncreasing { .. })));
+        let mut g = PoseBuffer::new(10, 5_000);
+        g.push(0, pose(0.0, 0.0)).unwrap();
+        g.push(10_000, pose(1.0, 0.0)).unwrap();
+        assert!(matches!(g.at(5_000), Err(PoseLookupError::Gap { .. })));
+        assert!(matches!(PoseBuffer::new(4, 1).at(0), Err(PoseLookupError::Empty)));
+    }
+
+    #[test]
+    fn bounded_and_rejects_bad_odometry() {
+        let mut b = PoseBuffer::new(3, u64::MAX);
+        for k in 0..10 {
+            b.push(k, pose(k as f64, 0.0)).unwrap();
+        }
+        assert_eq!(b.len(), 3);
+        let mut odom = Odometry::default();
+        odom.pose.pose.orientation = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
+        assert!(matches!(b.push_odometry(&odom), Err(PoseLookupError::BadPose(_))));
+        odom.pose.pose.orientation = Quaternion::default();
+        odom.pose.pose.position.x = f64::NAN;
+        assert!(matches!(b.push_odometry(&odom), Err(PoseLookupError::BadPose(PoseError::NonFinite))));
+    }
+
+    #[test]
+    fn static_chain_composes_links() {
+        let link = |parent: &str, child: &str, iso: Isometry3<f64>| TransformStamped {
+            header: Header { frame_id: parent.into(), ..Default::default() },
+            child_frame_id: child.into(),
+            transform: isometry_to_transform(&iso),
+        };
+        let a =
+            Isometry3::from_parts(Translation3::new(0.4, 0.0, -0.2), UnitQuaternion::from_euler_angles(0.0, 0.9, 0.0));
+        let b = Isometry3::from_parts(
+            Translation3::new(0.0, 0.05, 0.0),
+            UnitQuaternion::from_euler_angles(-1.57, 0.0, -1.57),
+        );
+        let mut tf = StaticTransforms::default();
+        let msg = TFMessage {
+            transforms: vec![link("base_link", "camera_link", a), link("camera_link", "camera_optical_frame", b)],
+        };
+        assert_eq!(tf.add(&msg), 0);
+        let chain = tf.lookup("base_link", "camera_optical_frame").unwrap();
+        assert!((chain.to_homogeneous() - (a * b).to_homogeneous()).norm() < 1e-9);
+        assert!(tf.lookup("base_link", "dvl").is_err());
+        assert_eq!(tf.lookup("base_link", "base_link").unwrap(), Isometry3::identity());
+    }
+}

@@ -1,0 +1,89 @@
+//! Sharpness as the variance of the Laplacian of the luminance, the number
+//! `cv2.Laplacian(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), cv2.CV_64F).var()` gives:
+//! gray = OpenCV 4's fixed-point Rec. 601 luma `(9798·R + 19235·G + 3735·B + 2¹⁴) >> 15`, the
+//! 3×3 kernel [[0, 1, 0], [1, −4, 1], [0, 1, 0]] (OpenCV's `ksize = 1`) with reflected borders
+//! (BORDER_REFLECT_101), and the population variance over all pixels.
+
+/// Gray level of an rgb8 pixel exactly as OpenCV's `COLOR_RGB2GRAY` computes it.
+#[inline]
+pub fn gray_of(r: u8, g: u8, b: u8) -> u8 {
+    ((r as u32 * 9798 + g as u32 * 19235 + b as u32 * 3735 + (1 << 14)) >> 15) as u8
+}
+
+/// Converts an interleaved rgb8 buffer to gray into `gray` (resized to `width·height`).
+pub fn to_gray(rgb: &[u8], gray: &mut Vec<u8>) {
+    gray.clear();
+    gray.extend(rgb.chunks_exact(3).map(|p| gray_of(p[0], p[1], p[2])));
+}
+
+/// Variance of the Laplacian of a gray image (`width × height`). 0 for an empty image.
+pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
+    if width == 0 || height == 0 || gray.len() < width * height {
+        return 0.0;
+    }
+    let reflect = |i: isize, n: usize| -> usize {
+        if n == 1 {
+            return 0;
+        }
+        let n = n as isize;
+        let p = 2 * (n - 1);
+        let m = i.rem_euclid(p);
+        (if m >= n { p - m } else { m }) as usize
+    };
+    // exact integer sums: each Laplacian value is an integer in [−1020, 1020]
+    let (mut sum, mut sq) = (0i64, 0i128);
+    for y in 0..height {
+        let (ym, yp) = (reflect(y as isize - 1, height), reflect(y as isize + 1, height));
+        let (up, row, down) = (&gray[ym * width..][..width], &gray[y * width..][..width], &gray[yp * width..][..width]);
+        let mut acc = |l: i64| {
+            sum += l;
+            sq += (l * l) as i128;
+        };
+        if width == 1 {
+            acc(up[0] as i64 + down[0] as i64 - 2 * row[0] as i64);
+            continue;
+        }
+        // left border, interior, right border
+        let lap = |x: usize, xm: usize, xp: usize| -> i64 {
+            up[x] as i64 + down[x] as i64 + row[xm] as i64 + row[xp] as i64 - 4 * row[x] as i64
+        };
+        acc(lap(0, 1, 1));
+        for x in 1..width - 1 {
+            acc(lap(x, x - 1, x + 1));
+        }
+        acc(lap(width - 1, width - 2, width - 2));
+    }
+    let n = (width * height) as f64;
+    let mean = sum as f64 / n;
+    (sq as f64 / n - mean * mean).max(0.0)
+}
+
+/// Sharpness of an rgb8 frame (see the module docs); `gray` is a reusable buffer.
+pub fn sharpness(rgb: &[u8], width: usize, height: usize, gray: &mut Vec<u8>) -> f64 {
+    to_gray(rgb, gray);
+    laplacian_variance(gray, width, height)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_is_zero_and_edges_are_sharp() {
+        assert_eq!(laplacian_variance(&[7; 12], 4, 3), 0.0);
+        assert_eq!(laplacian_variance(&[], 0, 0), 0.0);
+        assert_eq!(laplacian_variance(&[5], 1, 1), 0.0);
+        let checker: Vec<u8> = (0..64).map(|i| if (i % 8 + i / 8) % 2 == 0 { 0 } else { 255 }).collect();
+        let soft: Vec<u8> = (0..64).map(|i| (i % 8 * 10 + i / 8 * 10) as u8).collect();
+        assert!(laplacian_variance(&checker, 8, 8) > 100.0 * laplacian_variance(&soft, 8, 8).max(1.0));
+    }
+
+    #[test]
+    fn gray_matches_opencv_rounding() {
+        assert_eq!(gray_of(255, 255, 255), 255);
+        assert_eq!(gray_of(0, 0, 0), 0);
+        assert_eq!(gray_of(255, 0, 0), 76);
+        assert_eq!(gray_of(0, 255, 0), 150);
+        assert_eq!(gray_of(0, 0, 255), 29);
+    }
+}
