@@ -2,4 +2,5 @@
 //! buffer and the static TF chain, Laplacian sharpness, and (next) scoring and selection.
 
 pub mod poses;
+pub mod select;
 pub mod sharpness;

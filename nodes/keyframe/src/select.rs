@@ -1,0 +1,332 @@
+//! Keyframe scoring and selection.
+//!
+//! Every frame offered goes through these gates, in order, and the first that fails is the
+//! reason it is rejected:
+//! 1. **cap**: `max_keyframes` reached → no more keyframes (the policy is to stop; the caller
+//!    reports it once);
+//! 2. **blur**: sharpness below the `blur_percentile` of the last `history` frames' sharpness
+//!    (once at least 5 frames are known) → rejected as blurred;
+//! 3. **motion**: less than `min_translation` metres and less than `min_rotation` radians from
+//!    the last keyframe → too close (the first frame always passes);
+//! 4. **rate**: less than 1/`max_rate_hz` seconds after the last keyframe → rate limited.
+//!
+//! Frames that pass are candidates; after `window` candidates the best-scoring one becomes the
+//! keyframe (and [`Selector::finish`] decides a partial window at the end of a stream). The
+//! score is DESIGN.md's normalized importance
+//! `I = w1·S/S_ref + w2·min(d/d_ref, 1) + (1 − w1 − w2)·min(θ/θ_ref, 1)`, with S the sharpness,
+//! S_ref the median sharpness of the history, d and θ the displacement and viewing-axis angle
+//! from the last keyframe, d_ref = 2·min_translation and θ_ref = 2·min_rotation. The angle is
+//! θ = arccos(1 − ½·Σ(R_i3 − R'_i3)²) between the third columns (viewing axes) of the
+//! camera-to-world rotations.
+
+use std::collections::VecDeque;
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+/// Selection parameters (the same names in keyframe_node's params and `uwrecon --config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SelectorConfig {
+    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.25.
+    pub min_translation: f64,
+    /// Minimum viewing-axis rotation from the last keyframe, radians, > 0. Default 0.17 (≈ 10°).
+    pub min_rotation: f64,
+    /// Weight of sharpness in the score, [0, 1]. Default 0.5.
+    pub w1: f64,
+    /// Weight of displacement in the score, [0, 1], w1 + w2 ≤ 1. Default 0.3.
+    pub w2: f64,
+    /// Frames whose sharpness is below this quantile of recent frames are blurred, [0, 1). Default 0.25.
+    pub blur_percentile: f64,
+    /// Recent frames the blur quantile and S_ref come from, 5–1000. Default 30.
+    pub history: usize,
+    /// Candidates compared before one is chosen, 1–100. Default 3.
+    pub window: usize,
+    /// Most keyframes per second, > 0. Default 2.
+    pub max_rate_hz: f64,
+    /// Most keyframes in all (then selection stops), ≥ 1. Default 1000.
+    pub max_keyframes: usize,
+}
+
+impl Default for SelectorConfig {
+    fn default() -> Self {
+        SelectorConfig {
+            min_translation: 0.25,
+            min_rotation: 0.17,
+            w1: 0.5,
+            w2: 0.3,
+            blur_percentile: 0.25,
+            history: 30,
+            window: 3,
+            max_rate_hz: 2.0,
+            max_keyframes: 1000,
+        }
+    }
+}
+
+/// A parameter out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("keyframe parameter {name} = {value} is out of range: {allowed}")]
+pub struct SelectorConfigError {
+    /// Parameter name.
+    pub name: &'static str,
+    /// Its value.
+    pub value: String,
+    /// Allowed range.
+    pub allowed: &'static str,
+}
+
+impl SelectorConfig {
+    /// Checks every parameter.
+    pub fn validate(&self) -> Result<(), SelectorConfigError> {
+        let bad = |name, value: &dyn std::fmt::Display, allowed| {
+            Err(SelectorConfigError { name, value: value.to_string(), allowed })
+        };
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !pos(self.min_translation) {
+            return bad("min_translation", &self.min_translation, "> 0");
+        }
+        if !pos(self.min_rotation) {
+            return bad("min_rotation", &self.min_rotation, "> 0");
+        }
+        if !(0.0..=1.0).contains(&self.w1) {
+            return bad("w1", &self.w1, "[0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.w2) || self.w1 + self.w2 > 1.0 {
+            return bad("w2", &self.w2, "[0, 1] with w1 + w2 <= 1");
+        }
+        if !(0.0..1.0).contains(&self.blur_percentile) {
+            return bad("blur_percentile", &self.blur_percentile, "[0, 1)");
+        }
+        if !(5..=1000).contains(&self.history) {
+            return bad("history", &self.history, "5..=1000");
+        }
+        if !(1..=100).contains(&self.window) {
+            return bad("window", &self.window, "1..=100");
+        }
+        if !pos(self.max_rate_hz) {
+            return bad("max_rate_hz", &self.max_rate_hz, "> 0");
+        }
+        if self.max_keyframes == 0 {
+            return bad("max_keyframes", &self.max_keyframes, ">= 1");
+        }
+        Ok(())
+    }
+}
+
+/// A frame offered for selection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Its number in the stream.
+    pub index: usize,
+    /// Stamp in ns.
+    pub stamp_ns: u64,
+    /// Camera-to-world pose (optical axes) in odom.
+    pub camera_pose: Isometry3<f64>,
+    /// Laplacian-variance sharpness.
+    pub sharpness: f64,
+}
+
+/// What happened to an offered frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Verdict {
+    /// Kept as a candidate of the current window.
+    Candidate,
+    /// The keyframe cap is reached.
+    CapReached,
+    /// Sharper frames are around: blurred.
+    Blurred,
+    /// Too close to the last keyframe.
+    TooClose,
+    /// Too soon after the last keyframe.
+    RateLimited,
+}
+
+/// A chosen keyframe.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Selected {
+    /// The frame.
+    pub frame: Frame,
+    /// Its score.
+    pub score: f64,
+    /// Its running keyframe number (0 for the first).
+    pub keyframe_index: u32,
+}
+
+/// Viewing-axis angle between two camera-to-world poses (DESIGN.md's corrected formula).
+pub fn viewing_angle(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    let za = a.rotation * nalgebra::Vector3::z();
+    let zb = b.rotation * nalgebra::Vector3::z();
+    (1.0 - 0.5 * (za - zb).norm_squared()).clamp(-1.0, 1.0).acos()
+}
+
+/// The selector with its state.
+#[derive(Debug, Clone)]
+pub struct Selector {
+    config: SelectorConfig,
+    history: VecDeque<f64>,
+    sorted: Vec<f64>,
+    last: Option<Frame>,
+    window: Vec<(Frame, f64)>,
+    count: u32,
+}
+
+impl Selector {
+    /// A selector with a validated configuration.
+    pub fn new(config: SelectorConfig) -> Result<Self, SelectorConfigError> {
+        config.validate()?;
+        Ok(Selector {
+            history: VecDeque::with_capacity(config.history),
+            sorted: Vec::with_capacity(config.history),
+            config,
+            last: None,
+            window: Vec::new(),
+            count: 0,
+        })
+    }
+
+    /// Keyframes chosen so far.
+    pub fn count(&self) -> u32 {
+        self.count
+    }
+
+    fn quantile(&mut self, q: f64) -> f64 {
+        self.sorted.clear();
+        self.sorted.extend(self.history.iter().copied());
+        self.sorted.sort_by(|a, b| a.total_cmp(b));
+        let i = ((self.sorted.len() - 1) as f64 * q).round() as usize;
+        self.sorted[i.min(self.sorted.len() - 1)]
+    }
+
+    /// Offers a frame; returns its verdict and, when a window closes, the keyframe chosen.
+    pub fn offer(&mut self, frame: Frame) -> (Verdict, Option<Selected>) {
+        let sharpness = if frame.sharpness.is_finite() { frame.sharpness.max(0.0) } else { 0.0 };
+        if self.history.len() == self.config.history {
+            self.history.pop_front();
+        }
+        self.history.push_back(sharpness);
+        if self.count as usize + usize::from(!self.window.is_empty()) >= self.config.max_keyframes {
+            return (Verdict::CapReached, None);
+        }
+        if self.history.len() >= 5 && sharpness < self.quantile(self.config.blur_percentile) {
+            return (Verdict::Blurred, None);
+        }
+        let (d, theta) = match &self.last {
+            Some(l) => (
+                (frame.camera_pose.translation.vector - l.camera_pose.translation.vector).norm(),
+                viewing_angle(&frame.camera_pose, &l.camera_pose),
+            ),
+            None => (f64::INFINITY, f64::INFINITY),
+        };
+        if d < self.config.min_translation && theta < self.config.min_rotation {
+            return (Verdict::TooClose, None);
+        }
+        if let Some(l) = &self.last
+            && (frame.stamp_ns.saturating_sub(l.stamp_ns) as f64) < 1e9 / self.config.max_rate_hz
+        {
+            return (Verdict::RateLimited, None);
+        }
+        let s_ref = self.quantile(0.5).max(1e-9);
+        let (w1, w2) = (self.config.w1, self.config.w2);
+        let norm = |v: f64, r: f64| if v.is_finite() { (v / r).min(1.0) } else { 1.0 };
+        let score = w1 * sharpness / s_ref
+            + w2 * norm(d, 2.0 * self.config.min_translation)
+            + (1.0 - w1 - w2) * norm(theta, 2.0 * self.config.min_rotation);
+        self.window.push((frame, score));
+        if self.window.len() >= self.config.window {
+            return (Verdict::Candidate, self.decide());
+        }
+        (Verdict::Candidate, None)
+    }
+
+    fn decide(&mut self) -> Option<Selected> {
+        let best = self.window.drain(..).max_by(|a, b| a.1.total_cmp(&b.1))?;
+        let selected = Selected { frame: best.0.clone(), score: best.1, keyframe_index: self.count };
+        self.count += 1;
+        self.last = Some(best.0);
+        Some(selected)
+    }
+
+    /// Chooses among the candidates of an unfinished window (end of a stream).
+    pub fn finish(&mut self) -> Option<Selected> {
+        self.decide()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn frame(i: usize, x: f64, sharp: f64) -> Frame {
+        Frame {
+            index: i,
+            stamp_ns: i as u64 * 100_000_000,
+            camera_pose: Isometry3::from_parts(Translation3::new(x, 0.0, 2.0), UnitQuaternion::identity()),
+            sharpness: sharp,
+        }
+    }
+
+    #[test]
+    fn angle_formula() {
+        let a = Isometry3::identity();
+        let b = Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0));
+        assert!((viewing_angle(&a, &b) - 0.3).abs() < 1e-9);
+        let yaw = Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5));
+        assert!(viewing_angle(&a, &yaw) < 1e-9, "rolling about the viewing axis does not change it");
+    }
+
+    #[test]
+    fn gates_and_window() {
+        let cfg = SelectorConfig { window: 2, max_rate_hz: 100.0, ..Default::default() };
+        let mut s = Selector::new(cfg).unwrap();
+        let mut chosen = Vec::new();
+        let mut verdicts = Vec::new();
+        for i in 0..40 {
+            // moving 0.1 m per frame; every 7th frame blurred
+            let sharp = if i % 7 == 3 { 1.0 } else { 100.0 + i as f64 };
+            let (v, k) = s.offer(frame(i, i as f64 * 0.1, sharp));
+            verdicts.push(v);
+            chosen.extend(k);
+        }
+        chosen.extend(s.finish());
+        assert!(verdicts.contains(&Verdict::Blurred) && verdicts.contains(&Verdict::TooClose));
+        assert!(chosen.iter().all(|k| k.frame.sharpness > 50.0), "a blurred frame was chosen");
+        for w in chosen.windows(2) {
+            let d = (w[1].frame.camera_pose.translation.vector - w[0].frame.camera_pose.translation.vector).norm();
+            assert!(d >= 0.25 - 1e-9, "keyframes {} and {} are {d} m apart", w[0].frame.index, w[1].frame.index);
+        }
+        assert!(chosen.len() >= 8, "{} keyframes over 3.9 m", chosen.len());
+        assert_eq!(
+            chosen.iter().map(|k| k.keyframe_index).collect::<Vec<_>>(),
+            (0..chosen.len() as u32).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn caps_and_bad_values() {
+        let mut s =
+            Selector::new(SelectorConfig { window: 1, max_keyframes: 2, max_rate_hz: 1000.0, ..Default::default() })
+                .unwrap();
+        let mut n = 0;
+        for i in 0..20 {
+            let (v, k) = s.offer(frame(i, i as f64, 10.0));
+            n += k.is_some() as usize;
+            if i > 3 {
+                assert_eq!(v, Verdict::CapReached);
+            }
+        }
+        assert_eq!(n, 2);
+        let mut s = Selector::new(SelectorConfig { window: 1, max_rate_hz: 1.0, ..Default::default() }).unwrap();
+        assert!(s.offer(frame(0, 0.0, 10.0)).1.is_some());
+        assert_eq!(s.offer(frame(1, 5.0, 10.0)).0, Verdict::RateLimited);
+        assert!(s.offer(frame(1, 5.0, f64::NAN)).1.is_none());
+        for (cfg, name) in [
+            (SelectorConfig { w1: 0.8, w2: 0.5, ..Default::default() }, "w2"),
+            (SelectorConfig { window: 0, ..Default::default() }, "window"),
+            (SelectorConfig { min_translation: f64::NAN, ..Default::default() }, "min_translation"),
+        ] {
+            assert!(Selector::new(cfg).unwrap_err().to_string().contains(name));
+        }
+    }
+}
