@@ -4,12 +4,14 @@
 //! - [`info`]: bag statistics like `ros2 bag info`;
 //! - [`frames`]: image export;
 //! - [`enhance`]: enhanced frames of a bag or folder;
-//! - [`eval`]: image quality of folders of frames.
+//! - [`eval`]: image quality of folders of frames;
+//! - [`keyframes`]: keyframe selection to a nerfstudio dataset.
 
 pub mod enhance;
 pub mod eval;
 pub mod frames;
 pub mod fsutil;
 pub mod info;
+pub mod keyframes;
 pub mod progress;
 pub mod synth;

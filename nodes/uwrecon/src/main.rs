@@ -58,6 +58,33 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Select keyframes of a bag (poses from /odom and /tf_static, Laplacian sharpness) and
+    /// write them as a nerfstudio dataset: DIR/images/*.png and DIR/transforms.json.
+    Keyframes {
+        /// The bag (.mcap).
+        bag: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image topic; default: the bag's only image topic.
+        #[arg(long)]
+        topic: Option<String>,
+        /// Select on the raw frames instead of enhanced ones.
+        #[arg(long)]
+        no_enhance: bool,
+        /// Minimum camera displacement between keyframes, metres.
+        #[arg(long, default_value_t = 0.25)]
+        min_translation: f64,
+        /// Minimum viewing-axis rotation between keyframes, degrees.
+        #[arg(long, default_value_t = 10.0)]
+        min_rotation_deg: f64,
+        /// Most keyframes.
+        #[arg(long, default_value_t = 1000)]
+        max_keyframes: usize,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Score folders of frames: SSIM and PSNR against a ground-truth folder (matched by file
     /// name), UCIQE, UIQM and flicker.
     Eval {
@@ -177,6 +204,30 @@ fn main() -> anyhow::Result<()> {
                     s.written + s.failed.len()
                 );
             }
+        }
+        Command::Keyframes { bag, out, topic, no_enhance, min_translation, min_rotation_deg, max_keyframes, quiet } => {
+            let reader = uw_bag::BagReader::open(&bag)?;
+            let opts = uwrecon::keyframes::KeyframeOptions {
+                topic,
+                enhance: (!no_enhance).then(uw_enhance::EnhanceConfig::default),
+                selector: uw_keyframe::select::SelectorConfig {
+                    min_translation,
+                    min_rotation: min_rotation_deg.to_radians(),
+                    max_keyframes,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let s = uwrecon::keyframes::select_keyframes(&reader, &out, &opts, !quiet)?;
+            println!(
+                "{} keyframes of {} frames to {} (verdicts {:?}, {} without pose, {} undecodable)",
+                s.keyframes.len(),
+                s.frames,
+                out.display(),
+                s.verdicts,
+                s.no_pose,
+                s.undecodable
+            );
         }
         Command::Eval { folders, truth, json } => {
             let rows = folders

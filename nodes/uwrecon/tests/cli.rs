@@ -267,3 +267,60 @@ fn enhance_rejects_bad_parameters_by_name() {
     let cfg = uwrecon::enhance::load_config(&params).unwrap();
     assert_eq!(cfg, uw_enhance::EnhanceConfig::default());
 }
+
+/// Keyframes of a synthetic dive against its ground truth: no blurred frame, camera centres
+/// and viewing directions close to the truth, coverage without gaps.
+#[test]
+fn keyframes_are_sharp_accurate_and_cover_the_dive() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("dive.mcap");
+    ok(&["synth", "--out", s(&bag), "--size", "160x120", "--duration", "12", "--seed", "5"]);
+    let out = dir.path().join("kf");
+    let text = ok(&["keyframes", s(&bag), "--out", s(&out), "--quiet"]);
+    let tf: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("transforms.json")).unwrap()).unwrap();
+    let truth: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(dir.path().join("dive.gt/frames.json")).unwrap()).unwrap();
+    let frames = tf["frames"].as_array().unwrap();
+    assert!(frames.len() >= 6, "{text}");
+    let m4 = |v: &serde_json::Value| -> nalgebra::Matrix4<f64> {
+        nalgebra::Matrix4::from_fn(|r, c| v[r][c].as_f64().unwrap())
+    };
+    let gl_to_optical = nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
+    let (mut worst_t, mut worst_r, mut sum_t) = (0.0f64, 0.0f64, 0.0);
+    let mut centres = Vec::new();
+    for f in frames {
+        let i = f["frame_index"].as_u64().unwrap() as usize;
+        assert!(out.join(f["file_path"].as_str().unwrap()).exists());
+        let t = &truth[i];
+        assert_eq!(t["blur_px"].as_u64().unwrap(), 0, "frame {i} is blurred in the ground truth");
+        let ours = m4(&f["transform_matrix"]) * gl_to_optical;
+        let gt = m4(&t["camera_to_world"]);
+        let dt = (ours.fixed_view::<3, 1>(0, 3) - gt.fixed_view::<3, 1>(0, 3)).norm();
+        let r = ours.fixed_view::<3, 3>(0, 0).transpose() * gt.fixed_view::<3, 3>(0, 0);
+        let angle = ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+        worst_t = worst_t.max(dt);
+        worst_r = worst_r.max(angle);
+        sum_t += dt;
+        centres.push(gt.fixed_view::<3, 1>(0, 3).into_owned());
+    }
+    let mean_t = sum_t / frames.len() as f64;
+    let gaps: Vec<f64> = centres.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    let worst_gap = gaps.iter().cloned().fold(0.0, f64::max);
+    let first = m4(&truth[0]["camera_to_world"]).fixed_view::<3, 1>(0, 3).into_owned();
+    let last = m4(&truth[truth.len() - 1]["camera_to_world"]).fixed_view::<3, 1>(0, 3).into_owned();
+    eprintln!(
+        "{} keyframes: translation error mean {:.4} m, max {worst_t:.4} m; rotation error max {worst_r:.3}°; largest gap {worst_gap:.3} m; ends {:.3} m / {:.3} m from the dive's ends",
+        frames.len(),
+        mean_t,
+        (centres[0] - first).norm(),
+        (centres[centres.len() - 1] - last).norm()
+    );
+    // odometry noise is 5 mm per axis in the synthetic dive: errors follow it
+    assert!(mean_t < 0.01 && worst_t < 0.02, "translation error mean {mean_t}, max {worst_t}");
+    assert!(worst_r < 0.2, "rotation error {worst_r}°");
+    assert!(worst_gap <= 2.0 * 0.25 + 1e-9, "gap {worst_gap} m between keyframes");
+    assert!(
+        (centres[0] - first).norm() <= 0.5 && (centres[centres.len() - 1] - last).norm() <= 0.5,
+        "dive ends not covered"
+    );
+}
