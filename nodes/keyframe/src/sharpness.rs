@@ -30,28 +30,40 @@ pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
         let m = i.rem_euclid(p);
         (if m >= n { p - m } else { m }) as usize
     };
-    // exact integer sums: each Laplacian value is an integer in [−1020, 1020]
-    let (mut sum, mut sq) = (0i64, 0i128);
+    // exact integer sums: each Laplacian value is an integer in [−1020, 1020], so the sum of
+    // squares of even a 16384² image fits in i64
+    let (mut sum, mut sq) = (0i64, 0i64);
     for y in 0..height {
         let (ym, yp) = (reflect(y as isize - 1, height), reflect(y as isize + 1, height));
         let (up, row, down) = (&gray[ym * width..][..width], &gray[y * width..][..width], &gray[yp * width..][..width]);
-        let mut acc = |l: i64| {
-            sum += l;
-            sq += (l * l) as i128;
+        let mut acc = |l: i32| {
+            sum += l as i64;
+            sq += (l * l) as i64;
         };
         if width == 1 {
-            acc(up[0] as i64 + down[0] as i64 - 2 * row[0] as i64);
+            acc(up[0] as i32 + down[0] as i32 - 2 * row[0] as i32);
             continue;
         }
-        // left border, interior, right border
-        let lap = |x: usize, xm: usize, xp: usize| -> i64 {
-            up[x] as i64 + down[x] as i64 + row[xm] as i64 + row[xp] as i64 - 4 * row[x] as i64
+        let lap = |x: usize, xm: usize, xp: usize| -> i32 {
+            up[x] as i32 + down[x] as i32 + row[xm] as i32 + row[xp] as i32 - 4 * row[x] as i32
         };
+        // borders reflect (x = −1 → 1, x = w → w − 2); the interior in slices the compiler
+        // vectorizes
         acc(lap(0, 1, 1));
-        for x in 1..width - 1 {
-            acc(lap(x, x - 1, x + 1));
-        }
         acc(lap(width - 1, width - 2, width - 2));
+        if width > 2 {
+            let n = width - 2;
+            let (mut rs, mut rq) = (0i64, 0i64);
+            for ((((&u, &d), &l), &r), &c) in
+                up[1..].iter().zip(&down[1..]).zip(&row[..n]).zip(&row[2..]).zip(&row[1..]).take(n)
+            {
+                let v = u as i32 + d as i32 + l as i32 + r as i32 - 4 * c as i32;
+                rs += v as i64;
+                rq += (v * v) as i64;
+            }
+            sum += rs;
+            sq += rq;
+        }
     }
     let n = (width * height) as f64;
     let mean = sum as f64 / n;
