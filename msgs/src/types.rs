@@ -364,6 +364,19 @@ ros_message!(
     [Header, PoseWithCovariance, TwistWithCovariance]
 );
 
+/// nav_msgs/Path.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Path {
+    pub header: Header,
+    pub poses: Vec<PoseStamped>,
+}
+ros_message!(
+    Path,
+    "nav_msgs/msg/Path",
+    "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n",
+    [Header, PoseStamped]
+);
+
 /// tf2_msgs/TFMessage.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct TFMessage {

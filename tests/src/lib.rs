@@ -54,6 +54,7 @@ pub fn message_to_json(m: &uw_bag::BagMessage<'_>) -> Result<serde_json::Value, 
         t if t == PoseStamped::ROS_NAME => j::<PoseStamped>(m),
         t if t == Keyframe::ROS_NAME => j::<Keyframe>(m),
         t if t == TrainingStatus::ROS_NAME => j::<TrainingStatus>(m),
+        t if t == uw_msgs::Path::ROS_NAME => j::<uw_msgs::Path>(m),
         t => Err(format!("no struct for {t}")),
     }
 }

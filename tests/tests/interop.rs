@@ -171,6 +171,7 @@ fn definitions_equal_rosbags_generated_ros2_definitions() {
         (TransformStamped::ROS_NAME, TransformStamped::definition()),
         (Odometry::ROS_NAME, Odometry::definition()),
         (TFMessage::ROS_NAME, TFMessage::definition()),
+        (Path::ROS_NAME, Path::definition()),
     ];
     let names: Vec<&OsStr> = ours.iter().map(|(n, _)| OsStr::new(*n)).collect();
     let out = run_python("msgdefs.py", &names);

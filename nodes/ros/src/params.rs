@@ -56,7 +56,24 @@ pub fn collect(args: &RosArgs, name: &str, ns: &str) -> Result<Mapping, ParamsEr
     }
     for (k, v) in &args.params {
         let value: Value = serde_yaml::from_str(v).unwrap_or_else(|_| Value::String(v.clone()));
-        merged.insert(Value::String(k.clone()), value);
+        // `-p group.name:=v` sets `name` inside the nested `group` mapping, as ROS 2 does
+        let mut parts: Vec<&str> = k.split('.').collect();
+        let last = parts.pop().unwrap_or_default();
+        let mut map = &mut merged;
+        for p in parts {
+            let entry = map.entry(Value::String(p.to_string())).or_insert_with(|| Value::Mapping(Mapping::new()));
+            if !entry.is_mapping() {
+                *entry = Value::Mapping(Mapping::new());
+            }
+            let Value::Mapping(inner) = entry else {
+                return Err(ParamsError::Invalid {
+                    node: name.into(),
+                    message: format!("parameter {k}: {p} is not a group"),
+                });
+            };
+            map = inner;
+        }
+        map.insert(Value::String(last.to_string()), value);
     }
     Ok(merged)
 }
@@ -79,7 +96,7 @@ mod tests {
         std::fs::write(&f, "/**:\n  ros__parameters:\n    a: 1\n    b: 1\nnode:\n  ros__parameters:\n    b: 2\n    c: 2\n/rov/node:\n  ros__parameters:\n    c: 3\nother:\n  ros__parameters:\n    a: 9\n").unwrap();
         let args = RosArgs {
             params_files: vec![f.display().to_string()],
-            params: vec![("d".into(), "[8, 8]".into())],
+            params: vec![("d".into(), "[8, 8]".into()), ("g.h".into(), "0.5".into())],
             ..Default::default()
         };
         let m = collect(&args, "node", "/rov").unwrap();
@@ -88,6 +105,7 @@ mod tests {
         assert_eq!(get("b"), Value::from(2));
         assert_eq!(get("c"), Value::from(3));
         assert_eq!(get("d"), serde_yaml::from_str::<Value>("[8, 8]").unwrap());
+        assert_eq!(get("g").get("h").cloned(), Some(Value::from(0.5)));
         let missing = RosArgs { params_files: vec!["/nonexistent.yaml".into()], ..Default::default() };
         assert!(collect(&missing, "node", "/").unwrap_err().to_string().contains("/nonexistent.yaml"));
     }

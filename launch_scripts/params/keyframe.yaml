@@ -1,0 +1,33 @@
+# Parameters of keyframe_node, with their defaults. Values out of range are rejected at start.
+keyframe_node:
+  ros__parameters:
+    # Largest odometry gap (seconds) an image stamp may be interpolated across.
+    max_odom_gap: 0.2
+    # Odometry poses kept (50 Hz odometry: 60 s), 2-1000000.
+    odom_buffer: 3000
+    # Images kept while waiting for odometry, camera_info or the camera mount, 1-1000
+    # (the oldest is dropped, counted and logged once).
+    image_queue: 30
+    # base_link -> camera_optical_frame as [x, y, z, qx, qy, qz, qw], used when /tf_static has
+    # no chain from the odometry child frame to the image frame; empty = wait for /tf_static.
+    camera_mount: []
+    # Frame of the keyframe poses and of the path.
+    world_frame: odom
+    selection:
+      # Minimum camera displacement from the last keyframe, metres, > 0.
+      min_translation: 0.25
+      # Minimum viewing-axis rotation from the last keyframe, radians, > 0 (0.17 = 10 deg).
+      min_rotation: 0.17
+      # Score weights: w1 sharpness, w2 displacement, 1 - w1 - w2 rotation.
+      w1: 0.5
+      w2: 0.3
+      # Frames below this quantile of the recent sharpness are blurred, [0, 1).
+      blur_percentile: 0.25
+      # Recent frames the blur quantile and the reference sharpness come from, 5-1000.
+      history: 30
+      # Candidates compared before the best becomes a keyframe, 1-100.
+      window: 3
+      # Most keyframes per second, > 0.
+      max_rate_hz: 2.0
+      # Most keyframes in all; when reached, selection stops (logged once).
+      max_keyframes: 1000

@@ -1,0 +1,278 @@
+//! keyframe_node: selects keyframes from the enhanced camera stream.
+//!
+//! Subscribes `camera/enhanced` (Image), `camera/camera_info`, `odom` (nav_msgs/Odometry) and
+//! `/tf_static` (transient local); publishes `keyframes` (uw_msgs/Keyframe, reliable) and
+//! `keyframes/path` (nav_msgs/Path of the keyframe camera poses, for visualization).
+//! Images wait in a bounded queue until odometry covers their stamp and camera_info and the
+//! camera mount are known; bad odometry, images without a pose and undecodable images are
+//! counted and logged once each. Parameters: launch_scripts/params/keyframe.yaml.
+
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::Deserialize;
+use uw_keyframe::poses::{PoseBuffer, PoseLookupError, StaticTransforms};
+use uw_keyframe::select::{Frame, Selector, SelectorConfig, Verdict};
+use uw_keyframe::sharpness::sharpness;
+use uw_msgs::geometry::isometry_to_pose;
+use uw_msgs::image_conv::image_to_rgb8;
+use uw_msgs::{CameraInfo, Header, Image, Keyframe, Odometry, Path, PoseStamped, TFMessage};
+use uw_ros::{Diagnostics, Qos, RosArgs, RosNode, Shutdown};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// Parameters of keyframe_node (documented with defaults in launch_scripts/params/keyframe.yaml).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Params {
+    max_odom_gap: f64,
+    odom_buffer: usize,
+    image_queue: usize,
+    camera_mount: Vec<f64>,
+    world_frame: String,
+    selection: SelectorConfig,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            max_odom_gap: 0.2,
+            odom_buffer: 3000,
+            image_queue: 30,
+            camera_mount: Vec::new(),
+            world_frame: "odom".into(),
+            selection: SelectorConfig::default(),
+        }
+    }
+}
+
+impl Params {
+    fn validate(&self) -> anyhow::Result<Option<Isometry3<f64>>> {
+        anyhow::ensure!(self.max_odom_gap.is_finite() && self.max_odom_gap > 0.0, "max_odom_gap must be > 0");
+        anyhow::ensure!((2..=1_000_000).contains(&self.odom_buffer), "odom_buffer must be 2..=1000000");
+        anyhow::ensure!((1..=1000).contains(&self.image_queue), "image_queue must be 1..=1000");
+        self.selection.validate()?;
+        match self.camera_mount.as_slice() {
+            [] => Ok(None),
+            [x, y, z, qx, qy, qz, qw] => {
+                let q = Quaternion::new(*qw, *qx, *qy, *qz);
+                anyhow::ensure!(
+                    q.norm() > 0.5 && [x, y, z].iter().all(|v| v.is_finite()),
+                    "camera_mount quaternion must be non-zero and values finite"
+                );
+                Ok(Some(Isometry3::from_parts(Translation3::new(*x, *y, *z), UnitQuaternion::from_quaternion(q))))
+            }
+            other => {
+                anyhow::bail!("camera_mount must be [x, y, z, qx, qy, qz, qw] or empty, got {} values", other.len())
+            }
+        }
+    }
+}
+
+/// Logs a problem the first time it happens and counts every time.
+#[derive(Default)]
+struct Problems(HashMap<&'static str, u64>);
+
+impl Problems {
+    fn note(&mut self, node: &str, kind: &'static str, detail: impl std::fmt::Display) {
+        let n = self.0.entry(kind).or_insert(0);
+        if *n == 0 {
+            log::warn!("{node}: {kind}: {detail} (further ones are only counted)");
+        }
+        *n += 1;
+    }
+}
+
+struct Held {
+    image: Image,
+    info: CameraInfo,
+    pose: Isometry3<f64>,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = RosArgs::from_env()?;
+    uw_ros::init_logging(&args);
+    if args.rest.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{}", include_str!("../../../../launch_scripts/params/keyframe.yaml"));
+        return Ok(());
+    }
+    let name = args.node_name.clone().unwrap_or_else(|| "keyframe_node".into());
+    let params: Params = uw_ros::params::typed(
+        &uw_ros::params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?,
+        &name,
+    )?;
+    let mount_param = params.validate().with_context(|| format!("parameters of {name}"))?;
+    let shutdown = Shutdown::install()?;
+    let mut node = RosNode::new(&args, "keyframe_node")?;
+    let images = node.subscribe::<Image>("camera/enhanced", Qos::SensorData)?;
+    let infos = node.subscribe::<CameraInfo>("camera/camera_info", Qos::SensorData)?;
+    let odoms = node.subscribe::<Odometry>("odom", Qos::SensorData)?;
+    let statics = node.subscribe::<TFMessage>("/tf_static", Qos::TransientLocal)?;
+    let keyframes = node.publisher::<Keyframe>("keyframes", Qos::Reliable)?;
+    let path_pub = node.publisher::<Path>("keyframes/path", Qos::Reliable)?;
+
+    let mut poses = PoseBuffer::new(params.odom_buffer, (params.max_odom_gap * 1e9) as u64);
+    let mut tf = StaticTransforms::default();
+    let mut info: Option<CameraInfo> = None;
+    let mut base_frame = String::from("base_link");
+    let mut queue: VecDeque<(usize, Image)> = VecDeque::new();
+    let mut selector = Selector::new(params.selection.clone())?;
+    let mut held: HashMap<usize, Held> = HashMap::new();
+    let mut path =
+        Path { header: Header { frame_id: params.world_frame.clone(), ..Default::default() }, poses: Vec::new() };
+    let mut diag = Diagnostics::default();
+    let mut problems = Problems::default();
+    let mut gray = Vec::new();
+    let mut next_index = 0usize;
+    let mut cap_logged = false;
+
+    while !shutdown.requested() {
+        let mut busy = false;
+        while let Ok(Some((t, _))) = statics.take() {
+            busy = true;
+            if tf.add(&t) > 0 {
+                problems.note(&name, "bad static transform", "non-finite or non-unit");
+            }
+        }
+        loop {
+            match infos.take() {
+                Ok(Some((ci, _))) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => info = Some(ci),
+                Ok(Some(_)) => problems.note(&name, "unusable camera_info", "fx or fy not positive"),
+                Ok(None) => break,
+                Err(e) => problems.note(&name, "undecodable camera_info", format!("{e:?}")),
+            }
+            busy = true;
+        }
+        loop {
+            match odoms.take() {
+                Ok(Some((o, _))) => {
+                    base_frame.clone_from(&o.child_frame_id);
+                    if let Err(e) = poses.push_odometry(&o) {
+                        problems.note(&name, "odometry rejected", e);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => problems.note(&name, "undecodable odometry", format!("{e:?}")),
+            }
+            busy = true;
+        }
+        loop {
+            match images.take() {
+                Ok(Some((img, _))) => {
+                    diag.frames_in += 1;
+                    if queue.len() == params.image_queue {
+                        queue.pop_front();
+                        problems.note(
+                            &name,
+                            "image dropped",
+                            "waiting queue full (no odometry, camera_info or mount yet?)",
+                        );
+                    }
+                    queue.push_back((next_index, img));
+                    next_index += 1;
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    diag.rejected += 1;
+                    problems.note(&name, "undecodable image", format!("{e:?}"));
+                }
+            }
+            busy = true;
+        }
+        // process what can be processed, oldest first
+        while let Some((index, img)) = queue.front() {
+            let Some(ci) = info.clone() else { break };
+            let camera_frame = if img.header.frame_id.is_empty() {
+                "camera_optical_frame".to_string()
+            } else {
+                img.header.frame_id.clone()
+            };
+            let mount = match tf.lookup(&base_frame, &camera_frame) {
+                Ok(m) => m,
+                Err(_) => match mount_param {
+                    Some(m) => m,
+                    None => break,
+                },
+            };
+            let stamp = img.header.stamp.as_nanos();
+            let base = match poses.at(stamp) {
+                Ok(p) => p,
+                Err(PoseLookupError::Empty) => break,
+                Err(PoseLookupError::OutOfRange { last, .. }) if stamp > last => break, // odometry not there yet
+                Err(e) => {
+                    problems.note(&name, "image without pose", e);
+                    diag.rejected += 1;
+                    queue.pop_front();
+                    continue;
+                }
+            };
+            let (index, img) = (*index, img.clone());
+            queue.pop_front();
+            let start = Instant::now();
+            let rgb = match image_to_rgb8(&img) {
+                Ok(r) => r,
+                Err(e) => {
+                    diag.rejected += 1;
+                    problems.note(&name, "invalid image", e);
+                    continue;
+                }
+            };
+            let s = sharpness(rgb.as_raw(), rgb.width() as usize, rgb.height() as usize, &mut gray);
+            let pose = base * mount;
+            let (verdict, chosen) = selector.offer(Frame { index, stamp_ns: stamp, camera_pose: pose, sharpness: s });
+            if verdict == Verdict::Candidate {
+                held.insert(
+                    index,
+                    Held { image: uw_msgs::image_conv::rgb8_to_image(&rgb, img.header.clone()), info: ci, pose },
+                );
+            } else if verdict == Verdict::CapReached && !cap_logged {
+                log::warn!("{name}: max_keyframes ({}) reached: no more keyframes", params.selection.max_keyframes);
+                cap_logged = true;
+            }
+            if let Some(sel) = chosen {
+                if let Some(h) = held.remove(&sel.frame.index) {
+                    let header = Header { stamp: h.image.header.stamp, frame_id: params.world_frame.clone() };
+                    let camera_pose = isometry_to_pose(&h.pose);
+                    let kf = Keyframe {
+                        header: header.clone(),
+                        image: h.image,
+                        camera_info: h.info,
+                        camera_pose,
+                        sharpness: sel.frame.sharpness,
+                        score: sel.score,
+                        index: sel.keyframe_index,
+                    };
+                    match keyframes.publish(kf) {
+                        Ok(()) => {
+                            diag.frames_out += 1;
+                            diag.latency_sum += start.elapsed().as_secs_f64();
+                        }
+                        Err(e) => problems.note(&name, "publish failed", format!("{e:?}")),
+                    }
+                    path.header.stamp = header.stamp;
+                    path.poses.push(PoseStamped { header, pose: camera_pose });
+                    if let Err(e) = path_pub.publish(path.clone()) {
+                        problems.note(&name, "path publish failed", format!("{e:?}"));
+                    }
+                }
+                held.clear();
+            }
+        }
+        diag.maybe_report(&name, Duration::from_secs(10));
+        if !busy {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    let counts: Vec<String> = problems.0.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+    log::info!(
+        "{name}: shutting down after {} frames in, {} out, {} rejected ({})",
+        diag.frames_in,
+        diag.frames_out,
+        diag.rejected,
+        counts.join(", ")
+    );
+    Ok(())
+}
