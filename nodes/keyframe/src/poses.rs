@@ -16,7 +16,7 @@ use uw_msgs::{Odometry, TFMessage};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PoseLookupError {
     /// The odometry message is unusable.
-    #[error("odometry rejected: {0}")]
+    #[error("unusable pose: {0}")]
     BadPose(#[from] PoseError),
     /// The stamp is not after the newest one in the buffer.
     #[error("odometry stamp {stamp} ns is not after the previous one ({last} ns)")]

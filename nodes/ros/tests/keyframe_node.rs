@@ -1,6 +1,7 @@
 //! keyframe_node over real DDS, in a private network namespace: from odometry, the static
 //! camera mount, camera_info and images it publishes keyframes with the right camera poses and
-//! a path; bad odometry is rejected while it keeps running; SIGTERM stops it.
+//! a path; images wait for camera_info and the mount, images older than the odometry and bad
+//! odometry are refused (logged once, counted) while it keeps running; SIGTERM stops it.
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -63,15 +64,19 @@ fn publishes_keyframes_with_poses() {
     let img_pub = probe.publisher::<Image>("camera/enhanced", Qos::SensorData).unwrap();
     let kf_sub = probe.subscribe::<Keyframe>("keyframes", Qos::Reliable).unwrap();
     let path_sub = probe.subscribe::<Path>("keyframes/path", Qos::Reliable).unwrap();
-    tf_pub
-        .publish(TFMessage {
-            transforms: vec![TransformStamped {
-                header: Header { stamp: Time::from_nanos(T0), frame_id: "base_link".into() },
-                child_frame_id: "camera_optical_frame".into(),
-                transform: isometry_to_transform(&mount()),
-            }],
-        })
-        .unwrap();
+    // images before any odometry, camera_info or mount: they wait, then are refused (too old)
+    std::thread::sleep(Duration::from_millis(500));
+    for j in 0..3 {
+        let _ = img_pub.publish(image(1000 + j, T0 - 1_000_000_000 + j * 100_000_000));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let static_mount = TFMessage {
+        transforms: vec![TransformStamped {
+            header: Header { stamp: Time::from_nanos(T0), frame_id: "base_link".into() },
+            child_frame_id: "camera_optical_frame".into(),
+            transform: isometry_to_transform(&mount()),
+        }],
+    };
     let mut got: Vec<Keyframe> = Vec::new();
     let mut path_len = 0;
     let start = Instant::now();
@@ -98,7 +103,14 @@ fn publishes_keyframes_with_poses() {
             o.header.stamp = Time::from_nanos(T0);
             let _ = odom_pub.publish(o);
         }
-        let _ = info_pub.publish(CameraInfo::pinhole(Header::default(), 48, 32, 40.0, 40.0, 24.0, 16.0));
+        // camera_info from the 3rd image on, the mount (/tf_static, transient local) from the 6th:
+        // until then images wait in the node's queue
+        if k >= 2 {
+            let _ = info_pub.publish(CameraInfo::pinhole(Header::default(), 48, 32, 40.0, 40.0, 24.0, 16.0));
+        }
+        if k == 5 {
+            tf_pub.publish(static_mount.clone()).unwrap();
+        }
         let _ = img_pub.publish(image(k, img_t));
         k += 1;
         std::thread::sleep(Duration::from_millis(30));
@@ -136,4 +148,9 @@ fn publishes_keyframes_with_poses() {
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{log}");
     assert!(log.contains("odometry rejected"), "bad odometry not reported: {log}");
+    assert!(log.contains("image without pose"), "images older than the odometry not reported: {log}");
+    let warnings = log.lines().filter(|l| l.contains("WARN") && l.contains("odometry rejected")).count();
+    assert_eq!(warnings, 1, "logged once, then counted: {log}");
+    // the images that waited for camera_info and the mount were used: the first keyframe is early
+    assert!(got[0].header.stamp.as_nanos() < T0 + 700_000_000, "first keyframe at {:?}", got[0].header.stamp);
 }
