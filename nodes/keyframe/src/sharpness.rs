@@ -12,8 +12,12 @@ pub fn gray_of(r: u8, g: u8, b: u8) -> u8 {
 
 /// Converts an interleaved rgb8 buffer to gray into `gray` (resized to `width·height`).
 pub fn to_gray(rgb: &[u8], gray: &mut Vec<u8>) {
-    gray.clear();
-    gray.extend(rgb.chunks_exact(3).map(|p| gray_of(p[0], p[1], p[2])));
+    let (pixels, _) = rgb.as_chunks::<3>();
+    gray.resize(pixels.len(), 0);
+    // fixed-size array chunks let the compiler vectorize the stride-3 loads
+    for (g, p) in gray.iter_mut().zip(pixels) {
+        *g = gray_of(p[0], p[1], p[2]);
+    }
 }
 
 /// Variance of the Laplacian of a gray image (`width × height`). 0 for an empty image.
