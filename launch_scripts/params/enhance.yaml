@@ -30,6 +30,6 @@ enhance_node:
     # l2 weight on illumination gradients (in low-resolution pixels), > 0.
     retinex_beta: 2.0
     # Alternating iterations, 1-20.
-    retinex_iterations: 3
+    retinex_iterations: 2
     # Longest side of the image the illumination is solved on, 8-1024 px.
-    retinex_max_side: 160
+    retinex_max_side: 64

@@ -54,9 +54,10 @@ pub struct EnhanceConfig {
     pub retinex_alpha: f32,
     /// β: ℓ2 weight on illumination gradients (low-resolution pixels), > 0. Default 2.0.
     pub retinex_beta: f32,
-    /// Alternating iterations, 1–20. Default 3.
+    /// Alternating iterations, 1–20. Default 2.
     pub retinex_iterations: usize,
-    /// Longest side of the image the illumination is solved on, 8–1024 px. Default 160.
+    /// Longest side of the image the illumination is solved on, 8–1024 px. Default 64 (the
+    /// illumination is smooth: 160 gave the same SSIM on the bundled dives at 6× the cost).
     pub retinex_max_side: usize,
 }
 
@@ -76,8 +77,8 @@ impl Default for EnhanceConfig {
             gamma: 1.2,
             retinex_alpha: 0.005,
             retinex_beta: 2.0,
-            retinex_iterations: 3,
-            retinex_max_side: 160,
+            retinex_iterations: 2,
+            retinex_max_side: 64,
         }
     }
 }
