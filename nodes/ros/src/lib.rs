@@ -198,6 +198,35 @@ impl Diagnostics {
     }
 }
 
+/// What a node binary starts with: its arguments, its name (after `__node` remapping) and its
+/// typed parameters from the params files and `-p` overrides.
+pub struct NodeStart<P> {
+    /// The parsed command line.
+    pub args: RosArgs,
+    /// The node's name.
+    pub name: String,
+    /// The node's parameters.
+    pub params: P,
+}
+
+/// Parses `--ros-args`, sets up logging and loads the typed parameters of a node. With `--help`
+/// it prints `params_doc` (the node's documented params file) and returns `None`.
+pub fn start_node<P: serde::de::DeserializeOwned>(
+    default_name: &str,
+    params_doc: &str,
+) -> anyhow::Result<Option<NodeStart<P>>> {
+    let args = RosArgs::from_env()?;
+    init_logging(&args);
+    if args.rest.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{params_doc}");
+        return Ok(None);
+    }
+    let name = args.node_name.clone().unwrap_or_else(|| default_name.to_string());
+    let merged = params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
+    let params = params::typed(&merged, &name)?;
+    Ok(Some(NodeStart { args, name, params }))
+}
+
 /// Logging for node binaries: `RUST_LOG` or `--log-level`, default info.
 pub fn init_logging(args: &RosArgs) {
     let level = args.log_level.clone().unwrap_or_else(|| "info".into()).to_lowercase();

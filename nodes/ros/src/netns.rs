@@ -44,3 +44,18 @@ fn is_root() -> bool {
         })
         .unwrap_or(false)
 }
+
+/// Starts a node binary for a test on `ros_domain`, with its logs captured (DDS libraries at
+/// warn level, the node at info).
+pub fn spawn_node(exe: &str, ros_args: &[&str], ros_domain: u16) -> std::process::Child {
+    assert!(inside(), "nodes are only started inside the private network namespace");
+    Command::new(exe)
+        .arg("--ros-args")
+        .args(ros_args)
+        .env("ROS_DOMAIN_ID", ros_domain.to_string())
+        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {exe}: {e}"))
+}

@@ -1,7 +1,7 @@
 //! enhance_node over real DDS, in a private network namespace: a frame published to it comes
 //! back enhanced with its header; undecodable and invalid frames are skipped while it keeps
 //! running; SIGTERM stops it cleanly.
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -43,14 +43,11 @@ fn enhances_frames_and_survives_bad_ones() {
     }
     // SAFETY: single-threaded at this point; the variable is read by the DDS context below
     unsafe { std::env::set_var("ROS_DOMAIN_ID", "17") };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_enhance_node"))
-        .args(["--ros-args", "-r", "__ns:=/rov", "-p", "clahe_tiles:=[4, 4]"])
-        .env("ROS_DOMAIN_ID", "17")
-        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start enhance_node");
+    let mut child = uw_ros::netns::spawn_node(
+        env!("CARGO_BIN_EXE_enhance_node"),
+        &["-r", "__ns:=/rov", "-p", "clahe_tiles:=[4, 4]"],
+        17,
+    );
     let args = RosArgs { namespace: Some("/rov".into()), ..Default::default() };
     let mut probe = RosNode::new(&args, "probe").unwrap();
     let input = probe.publisher::<Image>("camera/image_raw", Qos::SensorData).unwrap();

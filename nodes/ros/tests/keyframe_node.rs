@@ -2,7 +2,7 @@
 //! camera mount, camera_info and images it publishes keyframes with the right camera poses and
 //! a path; images wait for camera_info and the mount, images older than the odometry and bad
 //! odometry are refused (logged once, counted) while it keeps running; SIGTERM stops it.
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -47,14 +47,11 @@ fn publishes_keyframes_with_poses() {
     if !uw_ros::netns::run_inside("publishes_keyframes_with_poses") {
         return;
     }
-    let mut child = Command::new(env!("CARGO_BIN_EXE_keyframe_node"))
-        .args(["--ros-args", "-p", "selection.min_translation:=0.3", "-p", "selection.window:=1"])
-        .env("ROS_DOMAIN_ID", "23")
-        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start keyframe_node");
+    let mut child = uw_ros::netns::spawn_node(
+        env!("CARGO_BIN_EXE_keyframe_node"),
+        &["-p", "selection.min_translation:=0.3", "-p", "selection.window:=1"],
+        23,
+    );
     // SAFETY: set before this process creates its DDS context; no other thread reads it
     unsafe { std::env::set_var("ROS_DOMAIN_ID", "23") };
     let mut probe = RosNode::new(&RosArgs::default(), "probe").unwrap();

@@ -12,21 +12,19 @@ use anyhow::Context;
 use uw_enhance::{EnhanceConfig, Enhancer};
 use uw_msgs::image_conv::{compressed_to_rgb8, image_to_rgb8, rgb8_to_image};
 use uw_msgs::{CompressedImage, Image};
-use uw_ros::{Diagnostics, Qos, RosArgs, RosNode, Shutdown};
+use uw_ros::{Diagnostics, Qos, RosNode, Shutdown};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> anyhow::Result<()> {
-    let args = RosArgs::from_env()?;
-    uw_ros::init_logging(&args);
-    if args.rest.iter().any(|a| a == "--help" || a == "-h") {
-        println!("{}", include_str!("../../../../launch_scripts/params/enhance.yaml"));
+    let Some(uw_ros::NodeStart { args, name, params: config }) = uw_ros::start_node::<EnhanceConfig>(
+        "enhance_node",
+        include_str!("../../../../launch_scripts/params/enhance.yaml"),
+    )?
+    else {
         return Ok(());
-    }
-    let name = args.node_name.clone().unwrap_or_else(|| "enhance_node".into());
-    let params = uw_ros::params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
-    let config: EnhanceConfig = uw_ros::params::typed(&params, &name)?;
+    };
     config.validate().with_context(|| format!("parameters of {name}"))?;
     let shutdown = Shutdown::install()?;
     let mut node = RosNode::new(&args, "enhance_node")?;

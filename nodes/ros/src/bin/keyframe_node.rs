@@ -19,7 +19,7 @@ use uw_keyframe::sharpness::sharpness;
 use uw_msgs::geometry::isometry_to_pose;
 use uw_msgs::image_conv::image_to_rgb8;
 use uw_msgs::{CameraInfo, Header, Image, Keyframe, Odometry, Path, PoseStamped, TFMessage};
-use uw_ros::{Diagnostics, Qos, RosArgs, RosNode, Shutdown};
+use uw_ros::{Diagnostics, Qos, RosNode, Shutdown};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -93,17 +93,11 @@ struct Held {
 }
 
 fn main() -> anyhow::Result<()> {
-    let args = RosArgs::from_env()?;
-    uw_ros::init_logging(&args);
-    if args.rest.iter().any(|a| a == "--help" || a == "-h") {
-        println!("{}", include_str!("../../../../launch_scripts/params/keyframe.yaml"));
+    let Some(uw_ros::NodeStart { args, name, params }) =
+        uw_ros::start_node::<Params>("keyframe_node", include_str!("../../../../launch_scripts/params/keyframe.yaml"))?
+    else {
         return Ok(());
-    }
-    let name = args.node_name.clone().unwrap_or_else(|| "keyframe_node".into());
-    let params: Params = uw_ros::params::typed(
-        &uw_ros::params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?,
-        &name,
-    )?;
+    };
     let mount_param = params.validate().with_context(|| format!("parameters of {name}"))?;
     let shutdown = Shutdown::install()?;
     let mut node = RosNode::new(&args, "keyframe_node")?;
