@@ -204,8 +204,11 @@ pub fn select_keyframes(
         let img = match enhancer.as_mut() {
             Some(e) => {
                 enhanced.resize(w * h * 3, 0);
-                e.enhance(rgb.as_raw(), w, h, &mut enhanced)?;
-                image::RgbImage::from_raw(w as u32, h as u32, enhanced.clone()).context("image size")?
+                let raw = rgb.into_raw();
+                e.enhance(&raw, w, h, &mut enhanced)?;
+                // the decoded buffer becomes the next frame's output buffer: no copy, no allocation
+                let out = std::mem::replace(&mut enhanced, raw);
+                image::RgbImage::from_raw(w as u32, h as u32, out).context("image size")?
             }
             None => rgb,
         };

@@ -86,6 +86,25 @@ impl Problems {
     }
 }
 
+/// Takes every message waiting on `sub` (at most 1000 per call, so that a flood on one topic
+/// cannot starve the others), handing each, or its decoding error, to `on`. Returns whether
+/// anything arrived.
+fn drain<M: serde::de::DeserializeOwned + 'static>(
+    sub: &ros2_client::Subscription<M>,
+    mut on: impl FnMut(Result<M, String>),
+) -> bool {
+    let mut any = false;
+    for _ in 0..1000 {
+        match sub.take() {
+            Ok(Some((m, _))) => on(Ok(m)),
+            Ok(None) => break,
+            Err(e) => on(Err(format!("{e:?}"))),
+        }
+        any = true;
+    }
+    any
+}
+
 struct Held {
     image: Image,
     info: CameraInfo,
@@ -125,59 +144,46 @@ fn main() -> anyhow::Result<()> {
 
     while !shutdown.requested() {
         let mut busy = false;
-        while let Ok(Some((t, _))) = statics.take() {
-            busy = true;
-            if tf.add(&t) > 0 {
-                problems.note(&name, "bad static transform", "non-finite or non-unit");
-            }
-        }
-        loop {
-            match infos.take() {
-                Ok(Some((ci, _))) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => info = Some(ci),
-                Ok(Some(_)) => problems.note(&name, "unusable camera_info", "fx or fy not positive"),
-                Ok(None) => break,
-                Err(e) => problems.note(&name, "undecodable camera_info", format!("{e:?}")),
-            }
-            busy = true;
-        }
-        loop {
-            match odoms.take() {
-                Ok(Some((o, _))) => {
-                    base_frame.clone_from(&o.child_frame_id);
-                    if let Err(e) = poses.push_odometry(&o) {
-                        problems.note(&name, "odometry rejected", e);
-                    }
-                }
-                Ok(None) => break,
-                Err(e) => problems.note(&name, "undecodable odometry", format!("{e:?}")),
-            }
-            busy = true;
-        }
-        loop {
-            match images.take() {
-                Ok(Some((img, _))) => {
-                    diag.frames_in += 1;
-                    if queue.len() == params.image_queue {
-                        queue.pop_front();
-                        problems.note(
-                            &name,
-                            "image dropped",
-                            "waiting queue full (no odometry, camera_info or mount yet?)",
-                        );
-                    }
-                    queue.push_back((next_index, img));
-                    next_index += 1;
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    diag.rejected += 1;
-                    problems.note(&name, "undecodable image", format!("{e:?}"));
+        busy |= drain(&statics, |m| match m {
+            Ok(t) if tf.add(&t) > 0 => problems.note(&name, "bad static transform", "non-finite or non-unit"),
+            Ok(_) => {}
+            Err(e) => problems.note(&name, "undecodable static transform", e),
+        });
+        busy |= drain(&infos, |m: Result<CameraInfo, String>| match m {
+            Ok(ci) if ci.k[0] > 0.0 && ci.k[4] > 0.0 => info = Some(ci),
+            Ok(_) => problems.note(&name, "unusable camera_info", "fx or fy not positive"),
+            Err(e) => problems.note(&name, "undecodable camera_info", e),
+        });
+        busy |= drain(&odoms, |m: Result<Odometry, String>| match m {
+            Ok(o) => {
+                base_frame.clone_from(&o.child_frame_id);
+                if let Err(e) = poses.push_odometry(&o) {
+                    problems.note(&name, "odometry rejected", e);
                 }
             }
-            busy = true;
-        }
+            Err(e) => problems.note(&name, "undecodable odometry", e),
+        });
+        busy |= drain(&images, |m| match m {
+            Ok(img) => {
+                diag.frames_in += 1;
+                if queue.len() == params.image_queue {
+                    queue.pop_front();
+                    problems.note(
+                        &name,
+                        "image dropped",
+                        "waiting queue full (no odometry, camera_info or mount yet?)",
+                    );
+                }
+                queue.push_back((next_index, img));
+                next_index += 1;
+            }
+            Err(e) => {
+                diag.rejected += 1;
+                problems.note(&name, "undecodable image", e);
+            }
+        });
         // process what can be processed, oldest first
-        while let Some((index, img)) = queue.front() {
+        while let Some((_, img)) = queue.front() {
             let Some(ci) = info.clone() else { break };
             let camera_frame = if img.header.frame_id.is_empty() {
                 "camera_optical_frame".to_string()
@@ -203,8 +209,7 @@ fn main() -> anyhow::Result<()> {
                     continue;
                 }
             };
-            let (index, img) = (*index, img.clone());
-            queue.pop_front();
+            let Some((index, img)) = queue.pop_front() else { break };
             let start = Instant::now();
             let rgb = match image_to_rgb8(&img) {
                 Ok(r) => r,
