@@ -8,7 +8,9 @@
 //!   `structural_similarity(…, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
 //!   data_range=255, channel_axis=2)`, and the tests check it against scikit-image.
 //! - [`contrast_snr`]: 10·log10(Var(truth) / MSE), 0 dB for an image that only gets the mean
-//!   right (DESIGN.md's evaluation protocol).
+//!   color right (DESIGN.md's evaluation protocol). Var is taken per channel about the
+//!   channel's own mean: underwater frames are strongly tinted, and a variance about the gray
+//!   mean would credit a flat image of the right tint with several dB of "contrast".
 //! - [`flicker`]: RMS of the temporal second difference of the per-frame channel means, in gray
 //!   levels: brightness or color jumps between consecutive frames, insensitive to the slow
 //!   drift that camera motion causes.
@@ -47,12 +49,21 @@ pub fn psnr(a: &[u8], b: &[u8], width: usize, height: usize) -> Result<f64, Size
     Ok(if m == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / m).log10() })
 }
 
-/// Contrast SNR in dB of `estimate` against `truth`: 10·log10(Var(truth) / MSE).
+/// Contrast SNR in dB of `estimate` against `truth` (RGB): 10·log10(Var(truth) / MSE), with
+/// Var the mean over channels of each channel's variance about its own mean, so that a flat
+/// image of the truth's mean color scores 0 dB.
 pub fn contrast_snr(estimate: &[u8], truth: &[u8], width: usize, height: usize) -> Result<f64, SizeMismatch> {
     check(estimate, truth, width, height)?;
     let n = truth.len() as f64;
-    let mean = truth.iter().map(|v| *v as f64).sum::<f64>() / n;
-    let var = truth.iter().map(|v| (*v as f64 - mean).powi(2)).sum::<f64>() / n;
+    let mut mean = [0f64; 3];
+    for px in truth.chunks_exact(3) {
+        for c in 0..3 {
+            mean[c] += px[c] as f64;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n / 3.0);
+    let var =
+        truth.chunks_exact(3).map(|px| (0..3).map(|c| (px[c] as f64 - mean[c]).powi(2)).sum::<f64>()).sum::<f64>() / n;
     let m = mse(estimate, truth);
     Ok(if m == 0.0 { f64::INFINITY } else { 10.0 * (var / m).log10() })
 }
@@ -198,10 +209,14 @@ mod tests {
         let p = psnr(&a, &b, 16, 16).unwrap();
         assert!((p - 10.0 * (255.0f64.powi(2) / (256.0 / 768.0)).log10()).abs() < 1e-9);
         assert!(ssim(&a, &a[..10], 16, 16).is_err());
-        // cSNR: the truth's own mean scores 0 dB
-        let mean = (a.iter().map(|v| *v as f64).sum::<f64>() / a.len() as f64).round() as u8;
-        let flat = vec![mean; a.len()];
-        assert!(contrast_snr(&flat, &a, 16, 16).unwrap().abs() < 0.01);
+        // cSNR: a flat image of the truth's mean color scores 0 dB, also for a tinted truth
+        let tinted: Vec<u8> = a.iter().enumerate().map(|(i, v)| if i % 3 == 2 { 200 + v / 8 } else { v / 4 }).collect();
+        let mean: [f64; 3] =
+            std::array::from_fn(|c| tinted.iter().skip(c).step_by(3).map(|v| *v as f64).sum::<f64>() / 256.0);
+        let flat: Vec<u8> = (0..256).flat_map(|_| mean.map(|m| m.round() as u8)).collect();
+        assert!(contrast_snr(&flat, &tinted, 16, 16).unwrap().abs() < 0.05);
+        let half: Vec<u8> = tinted.iter().zip(&flat).map(|(t, f)| ((*t as u16 + *f as u16) / 2) as u8).collect();
+        assert!((contrast_snr(&half, &tinted, 16, 16).unwrap() - 6.0).abs() < 0.3);
     }
 
     #[test]

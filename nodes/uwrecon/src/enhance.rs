@@ -13,17 +13,7 @@ use uw_msgs::image_conv::decode_image_message;
 /// `enhance:` section (the `uwrecon --config` layout), or the parameters at top level.
 /// Unknown names and values out of range are errors that name them.
 pub fn load_config(path: &Path) -> anyhow::Result<EnhanceConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: serde_yaml::Value =
-        serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))?;
-    let section = ["enhance_node", "/**"]
-        .iter()
-        .find_map(|k| doc.get(k).and_then(|n| n.get("ros__parameters")))
-        .or_else(|| doc.get("enhance"))
-        .cloned()
-        .unwrap_or(doc);
-    let config: EnhanceConfig =
-        serde_yaml::from_value(section).with_context(|| format!("{}: enhancement parameters", path.display()))?;
+    let config: EnhanceConfig = crate::config::load_section(path, "enhance_node", "enhance")?;
     config.validate().with_context(|| path.display().to_string())?;
     Ok(config)
 }
@@ -99,7 +89,7 @@ pub fn enhance_frames(
             let mut png = Vec::new();
             out_img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
             dst = out_img.into_raw();
-            crate::fsutil::write_atomic(&out.join(name), &png)?;
+            uw_common::write_atomic(&out.join(name), &png)?;
             summary.written += 1;
             Ok(())
         };

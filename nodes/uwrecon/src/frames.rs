@@ -78,8 +78,7 @@ pub fn export_frames(bag: &BagReader, topic: &str, out: &Path) -> anyhow::Result
                         let mut png = Vec::new();
                         rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
                             .map_err(|e| e.to_string())?;
-                        crate::fsutil::write_atomic(&out.join(format!("frame_{i:04}.png")), &png)
-                            .map_err(|e| e.to_string())
+                        uw_common::write_atomic(&out.join(format!("frame_{i:04}.png")), &png).map_err(|e| e.to_string())
                     });
                 (*i, r)
             })

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use anyhow::Context;
-use nalgebra::{Isometry3, Matrix4};
+use nalgebra::Isometry3;
 use serde::Serialize;
 use uw_bag::{BagReader, ReadOptions};
 use uw_enhance::{EnhanceConfig, Enhancer};
@@ -27,6 +27,9 @@ pub struct KeyframeOptions {
     pub selector: SelectorConfig,
     /// Largest odometry gap to interpolate across, ns.
     pub max_gap_ns: u64,
+    /// Write every frame that has a pose instead of the selected keyframes (a dense dataset,
+    /// e.g. to evaluate a NeRF on held-out frames).
+    pub all_frames: bool,
 }
 
 impl Default for KeyframeOptions {
@@ -36,6 +39,7 @@ impl Default for KeyframeOptions {
             enhance: Some(EnhanceConfig::default()),
             selector: SelectorConfig::default(),
             max_gap_ns: 200_000_000,
+            all_frames: false,
         }
     }
 }
@@ -70,12 +74,6 @@ pub struct KeyframeSummary {
     pub undecodable: usize,
     /// The keyframes.
     pub keyframes: Vec<KeyframeRecord>,
-}
-
-/// optical (x right, y down, z forward) → OpenGL (x right, y up, z backward).
-fn to_opengl(c2w: &Isometry3<f64>) -> [[f64; 4]; 4] {
-    let m = c2w.to_homogeneous() * Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
-    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
 }
 
 /// Runs the selection over `bag` and writes the dataset to `out`.
@@ -160,10 +158,10 @@ pub fn select_keyframes(
         let name = format!("images/frame_{:04}.png", sel.frame.index);
         let mut png = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-        crate::fsutil::write_atomic(&out.join(&name), &png)?;
+        uw_common::write_atomic(&out.join(&name), &png)?;
         summary.keyframes.push(KeyframeRecord {
             file_path: name,
-            transform_matrix: to_opengl(&sel.frame.camera_pose),
+            transform_matrix: uw_nerf::dataset::opengl_from_optical(&sel.frame.camera_pose),
             frame_index: sel.frame.index,
             timestamp_ns: sel.frame.stamp_ns,
             sharpness: sel.frame.sharpness,
@@ -213,8 +211,19 @@ pub fn select_keyframes(
             None => rgb,
         };
         let s = sharpness(img.as_raw(), w, h, &mut gray);
-        let (verdict, chosen) =
-            selector.offer(Frame { index, stamp_ns: stamp, camera_pose: base * mount, sharpness: s });
+        let frame = Frame { index, stamp_ns: stamp, camera_pose: base * mount, sharpness: s };
+        if opts.all_frames {
+            held.insert(index, img);
+            *summary.verdicts.entry("AllFrames".into()).or_default() += 1;
+            let keyframe_index = summary.keyframes.len() as u32;
+            write_keyframe(
+                uw_keyframe::select::Selected { frame, score: 0.0, keyframe_index },
+                &mut held,
+                &mut summary,
+            )?;
+            continue;
+        }
+        let (verdict, chosen) = selector.offer(frame);
         *summary.verdicts.entry(format!("{verdict:?}")).or_default() += 1;
         if verdict == Verdict::Candidate {
             held.insert(index, img);
@@ -237,6 +246,6 @@ pub fn select_keyframes(
         "frames": summary.keyframes,
         "uwrecon": { "world_frame": "odom", "source_bag": bag.path().display().to_string(), "image_topic": topic },
     });
-    crate::fsutil::write_atomic(&out.join("transforms.json"), serde_json::to_string_pretty(&transforms)?.as_bytes())?;
+    uw_common::write_atomic(&out.join("transforms.json"), serde_json::to_string_pretty(&transforms)?.as_bytes())?;
     Ok(summary)
 }

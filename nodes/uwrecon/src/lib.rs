@@ -5,13 +5,16 @@
 //! - [`frames`]: image export;
 //! - [`enhance`]: enhanced frames of a bag or folder;
 //! - [`eval`]: image quality of folders of frames;
-//! - [`keyframes`]: keyframe selection to a nerfstudio dataset.
+//! - [`keyframes`]: keyframe selection to a nerfstudio dataset;
+//! - [`nerf`]: NeRF training with held-out evaluation, and rendering at given poses;
+//! - [`config`]: stage parameters from YAML files.
 
+pub mod config;
 pub mod enhance;
 pub mod eval;
 pub mod frames;
-pub mod fsutil;
 pub mod info;
 pub mod keyframes;
+pub mod nerf;
 pub mod progress;
 pub mod synth;

@@ -81,9 +81,36 @@ enum Command {
         /// Most keyframes.
         #[arg(long, default_value_t = 1000)]
         max_keyframes: usize,
+        /// Write every frame that has a pose (no selection): a dense dataset, e.g. to evaluate a
+        /// NeRF on held-out frames with `uwrecon train --holdout 8`.
+        #[arg(long)]
+        all_frames: bool,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+    },
+    /// Train the NeRF on a nerfstudio dataset (DATASET/transforms.json + images, e.g. from
+    /// `uwrecon keyframes`) and write MODEL/checkpoint.uwnerf and MODEL/eval.json.
+    Train(TrainArgs),
+    /// Render every frame of a nerfstudio transforms.json with a trained model to
+    /// OUT/<basename of file_path>.png (OpenGL camera axes, poses in odom).
+    Render {
+        /// Model folder (or its checkpoint.uwnerf).
+        #[arg(long)]
+        model: PathBuf,
+        /// The transforms.json with the poses and intrinsics to render.
+        #[arg(long)]
+        transforms: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write OUT/depth/<name>.png: 16-bit depth along the optical axis, millimetres
+        /// (0 = nothing within the visibility range).
+        #[arg(long)]
+        depth: bool,
+        /// Render at this fraction of the resolution (fast previews), in (0, 1].
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
     },
     /// Score folders of frames: SSIM and PSNR against a ground-truth folder (matched by file
     /// name), UCIQE, UIQM and flicker.
@@ -98,6 +125,47 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Dataset folder with transforms.json.
+    dataset: PathBuf,
+    /// Model folder (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seconds of training (evaluation and checkpoints not counted).
+    #[arg(long, conflicts_with = "steps")]
+    time_budget: Option<f64>,
+    /// Training steps instead of a time budget.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// YAML with the NeRF parameters (a `nerf:` section, a nerf_node params file, or the fields
+    /// at top level); defaults are documented in launch_scripts/params/nerf.yaml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Hold out every K-th frame (0, K, 2K, …) and score renders at their poses; 0 = none.
+    #[arg(long, default_value_t = 8)]
+    holdout: usize,
+    /// Training seconds at which the held-out frames are scored (comma separated); the end is
+    /// always scored.
+    #[arg(long, value_delimiter = ',')]
+    eval_at: Vec<f64>,
+    /// Wall-clock seconds between checkpoints (0 = only at the end).
+    #[arg(long, default_value_t = 60.0)]
+    checkpoint_every: f64,
+    /// Continue from OUT/checkpoint.uwnerf when it exists (its configuration and keyframes).
+    #[arg(long)]
+    resume: bool,
+    /// Seed of initialization and ray sampling (overrides the config's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -205,7 +273,17 @@ fn main() -> anyhow::Result<()> {
                 );
             }
         }
-        Command::Keyframes { bag, out, topic, no_enhance, min_translation, min_rotation_deg, max_keyframes, quiet } => {
+        Command::Keyframes {
+            bag,
+            out,
+            topic,
+            no_enhance,
+            min_translation,
+            min_rotation_deg,
+            max_keyframes,
+            all_frames,
+            quiet,
+        } => {
             let reader = uw_bag::BagReader::open(&bag)?;
             let opts = uwrecon::keyframes::KeyframeOptions {
                 topic,
@@ -216,6 +294,7 @@ fn main() -> anyhow::Result<()> {
                     max_keyframes,
                     ..Default::default()
                 },
+                all_frames,
                 ..Default::default()
             };
             let s = uwrecon::keyframes::select_keyframes(&reader, &out, &opts, !quiet)?;
@@ -228,6 +307,50 @@ fn main() -> anyhow::Result<()> {
                 s.no_pose,
                 s.undecodable
             );
+        }
+        Command::Train(a) => {
+            let mut config = match &a.config {
+                Some(p) => uwrecon::nerf::load_config(p)?,
+                None => uw_nerf::NerfConfig::default(),
+            };
+            if let Some(seed) = a.seed {
+                config.train.seed = seed;
+            }
+            let budget = match (a.time_budget, a.steps) {
+                (_, Some(n)) => uwrecon::nerf::Budget::Steps(n),
+                (Some(s), None) => uwrecon::nerf::Budget::Seconds(s),
+                (None, None) => uwrecon::nerf::Budget::Seconds(300.0),
+            };
+            let opts = uwrecon::nerf::TrainOptions {
+                config,
+                budget,
+                holdout: a.holdout,
+                eval_at: a.eval_at,
+                checkpoint_every: a.checkpoint_every,
+                resume: a.resume,
+                progress: !a.quiet,
+            };
+            let s = uwrecon::nerf::train(&a.dataset, &a.out, &opts)?;
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                println!(
+                    "{} steps in {:.1} s on {} ({:.0} samples/s, {} skipped), {} training frames, {} held out; model in {}",
+                    s.steps,
+                    s.train_seconds,
+                    s.backend,
+                    s.samples_per_second,
+                    s.skipped_steps,
+                    s.train_frames,
+                    s.held_out,
+                    a.out.display()
+                );
+                print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
+            }
+        }
+        Command::Render { model, transforms, out, depth, scale } => {
+            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale)?;
+            println!("rendered {n} frames to {}", out.display());
         }
         Command::Eval { folders, truth, json } => {
             let rows = folders

@@ -26,6 +26,7 @@ use uw_bag::{BagCompression, BagWriter, TopicQos, WriterOptions};
 use uw_msgs::image_conv::{Codec, rgb8_to_compressed, rgb8_to_image};
 use uw_msgs::{CameraInfo, Header, Odometry, TFMessage, Time};
 
+pub use uw_common::Rng;
 use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
 
 /// Parameters of a synthetic dive. Every default is what `uwrecon synth` uses.
@@ -104,39 +105,6 @@ impl Default for WaterParams {
             veiling_light: [0.07, 0.30, 0.38],
             max_range: 20.0,
         }
-    }
-}
-
-/// Deterministic random numbers (SplitMix64), stable across platforms and crate versions.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A generator for `seed` and a stream id.
-    pub fn new(seed: u64, stream: u64) -> Self {
-        Rng(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
-    }
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.uniform()
-    }
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 }
 
@@ -736,7 +704,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     };
     std::fs::write(part_dir.join("dive.json"), serde_json::to_string_pretty(&dive)?)?;
     std::fs::write(part_dir.join("frames.json"), serde_json::to_string_pretty(&frames)?)?;
-    crate::fsutil::replace_dir(&part_dir, &truth_dir)?;
+    uw_common::replace_dir(&part_dir, &truth_dir)?;
     Ok(DiveSummary { bag: bag_path, truth_dir, frames: n_frames, odometry: odom_count })
 }
 

@@ -1,0 +1,107 @@
+//! The backend trait: what a compute backend (CPU here, GPU later) does for the trainer, call
+//! for call, so two backends can be compared on the same inputs.
+
+use crate::march::MarchConfig;
+use crate::occupancy::OccupancyGrid;
+
+/// Rays of one training step or render (model frame, unit directions).
+#[derive(Debug, Default, Clone)]
+pub struct RayBatch {
+    /// Origins, metres.
+    pub origins: Vec<[f32; 3]>,
+    /// Unit directions.
+    pub dirs: Vec<[f32; 3]>,
+    /// Target colors in [0, 1] (training only).
+    pub targets: Vec<[f32; 3]>,
+    /// Offset of the first step in [0, 1) per ray.
+    pub jitter: Vec<f32>,
+}
+
+impl RayBatch {
+    /// Empties the batch, keeping its memory.
+    pub fn clear(&mut self) {
+        self.origins.clear();
+        self.dirs.clear();
+        self.targets.clear();
+        self.jitter.clear();
+    }
+    /// Rays held.
+    pub fn len(&self) -> usize {
+        self.origins.len()
+    }
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.origins.is_empty()
+    }
+}
+
+/// Adam hyper-parameters of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamStep {
+    /// Learning rate of this step.
+    pub lr: f32,
+    /// β1.
+    pub beta1: f32,
+    /// β2.
+    pub beta2: f32,
+    /// ε.
+    pub epsilon: f32,
+}
+
+/// What a training step did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    /// Mean Huber loss over rays and channels.
+    pub loss: f32,
+    /// Mean squared color error (for PSNR on the training rays).
+    pub mse: f32,
+    /// Rays.
+    pub rays: usize,
+    /// Samples through the network.
+    pub samples: usize,
+    /// The loss or a gradient was not finite: nothing was updated.
+    pub skipped: bool,
+}
+
+/// Parameters and optimizer state, as a checkpoint stores them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BackendState {
+    /// All parameters (layout of [`crate::model::Model`]).
+    pub params: Vec<f32>,
+    /// Adam first moments.
+    pub adam_m: Vec<f32>,
+    /// Adam second moments.
+    pub adam_v: Vec<f32>,
+    /// Adam steps taken.
+    pub adam_step: u64,
+}
+
+/// A compute backend.
+pub trait NerfBackend: Send {
+    /// Which backend and device, for logs and reports.
+    fn describe(&self) -> String;
+    /// One training step: march, evaluate, composite, Huber loss, backward and Adam.
+    fn train_step(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        huber_delta: f32,
+        adam: &AdamStep,
+    ) -> StepStats;
+    /// Renders rays: color and distance along the ray. Returns the samples evaluated.
+    fn render_rays(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        rgb: &mut [[f32; 3]],
+        depth: &mut [f32],
+    ) -> usize;
+    /// σ at points (for the occupancy update); `out` gets one value per point.
+    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>);
+    /// The state for a checkpoint.
+    fn state(&self) -> BackendState;
+    /// Restores a state; errs (changing nothing) when its sizes do not fit the model.
+    fn load_state(&mut self, state: BackendState) -> Result<(), String>;
+}

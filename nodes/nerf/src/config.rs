@@ -1,0 +1,143 @@
+//! The whole NeRF configuration, with documented defaults (serde: every field optional).
+
+use serde::{Deserialize, Serialize};
+
+pub use crate::hashgrid::HashGridConfig;
+pub use crate::march::MarchConfig;
+pub use crate::occupancy::OccupancyConfig;
+
+/// Training parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Samples (after marching) aimed at per step; the ray count adapts to reach it.
+    /// Default 65536.
+    pub samples_per_step: usize,
+    /// Fewest rays per step. Default 512.
+    pub min_rays_per_step: usize,
+    /// Most rays per step. Default 16384.
+    pub max_rays_per_step: usize,
+    /// Adam learning rate. Default 1e-2.
+    pub learning_rate: f64,
+    /// Adam β1. Default 0.9.
+    pub beta1: f64,
+    /// Adam β2. Default 0.99.
+    pub beta2: f64,
+    /// Adam ε. Default 1e-15.
+    pub epsilon: f64,
+    /// Step at which the learning rate starts to decay. Default 1000.
+    pub lr_decay_start: u64,
+    /// The rate is multiplied by `lr_decay_factor` every `lr_decay_interval` steps after the
+    /// start. Default 1000.
+    pub lr_decay_interval: u64,
+    /// Default 0.5.
+    pub lr_decay_factor: f64,
+    /// The rate never falls below this fraction of `learning_rate` (keyframes that arrive late
+    /// must still be learnt). Default 0.05.
+    pub lr_min_factor: f64,
+    /// Huber loss δ (color units in [0, 1]). Default 0.1.
+    pub huber_delta: f64,
+    /// Most keyframes kept; beyond, the most redundant (nearest in position and viewing angle
+    /// to another keyframe) is evicted. Default 300.
+    pub max_keyframes: usize,
+    /// Seed of initialization and sampling. Default 0.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            samples_per_step: 65536,
+            min_rays_per_step: 512,
+            max_rays_per_step: 16384,
+            learning_rate: 1e-2,
+            beta1: 0.9,
+            beta2: 0.99,
+            epsilon: 1e-15,
+            lr_decay_start: 1000,
+            lr_decay_interval: 1000,
+            lr_decay_factor: 0.5,
+            lr_min_factor: 0.05,
+            huber_delta: 0.1,
+            max_keyframes: 300,
+            seed: 0,
+        }
+    }
+}
+
+/// Everything that defines a model and its training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NerfConfig {
+    /// Density (per metre) of the untrained field. Default 0.1: 3 m of water pass 74% of the
+    /// light, so rays reach the seabed from the first step.
+    pub initial_density: f64,
+    /// Hash encoding.
+    pub grid: HashGridConfig,
+    /// Ray marching and compositing.
+    pub march: MarchConfig,
+    /// Occupancy grid.
+    pub occupancy: OccupancyConfig,
+    /// Training.
+    pub train: TrainConfig,
+}
+
+impl Default for NerfConfig {
+    fn default() -> Self {
+        NerfConfig {
+            initial_density: 0.1,
+            grid: HashGridConfig::default(),
+            march: MarchConfig::default(),
+            occupancy: OccupancyConfig::default(),
+            train: TrainConfig::default(),
+        }
+    }
+}
+
+impl NerfConfig {
+    /// The network this configuration describes.
+    pub fn model(&self) -> Result<crate::model::Model, String> {
+        crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| e.to_string())
+    }
+
+    /// Checks every range (the hash grid checks its own when the model is built).
+    pub fn validate(&self) -> Result<(), String> {
+        self.march.validate()?;
+        let o = &self.occupancy;
+        if !(o.cell_m.is_finite() && o.cell_m >= 0.01 && o.cell_m <= 100.0) {
+            return Err(format!("occupancy.cell_m {} outside 0.01..=100", o.cell_m));
+        }
+        if !(o.decay > 0.0 && o.decay <= 1.0 && o.threshold >= 0.0 && o.threshold.is_finite()) {
+            return Err("occupancy.decay must be in (0, 1] and threshold ≥ 0".into());
+        }
+        if o.update_interval == 0 {
+            return Err("occupancy.update_interval must be ≥ 1".into());
+        }
+        let t = &self.train;
+        if t.samples_per_step == 0 || t.min_rays_per_step == 0 || t.min_rays_per_step > t.max_rays_per_step {
+            return Err("train: samples_per_step ≥ 1 and 1 ≤ min_rays_per_step ≤ max_rays_per_step".into());
+        }
+        if t.max_rays_per_step > 1 << 20 || t.samples_per_step > 1 << 24 {
+            return Err("train: at most 2^20 rays and 2^24 samples per step".into());
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(pos(t.learning_rate) && (0.0..1.0).contains(&t.beta1) && (0.0..1.0).contains(&t.beta2) && t.epsilon >= 0.0)
+        {
+            return Err("train: learning_rate > 0, beta1 and beta2 in [0, 1), epsilon ≥ 0".into());
+        }
+        if !(pos(t.lr_decay_factor) && t.lr_decay_factor <= 1.0 && t.lr_decay_interval > 0) {
+            return Err("train: lr_decay_factor in (0, 1] and lr_decay_interval ≥ 1".into());
+        }
+        if !(pos(t.huber_delta) && t.max_keyframes > 0) {
+            return Err("train: huber_delta > 0 and max_keyframes ≥ 1".into());
+        }
+        Ok(())
+    }
+
+    /// Learning rate at `step`.
+    pub fn learning_rate(&self, step: u64) -> f64 {
+        let t = &self.train;
+        let decays = step.saturating_sub(t.lr_decay_start) as f64 / t.lr_decay_interval as f64;
+        t.learning_rate * t.lr_decay_factor.powf(decays).max(t.lr_min_factor)
+    }
+}

@@ -1,0 +1,430 @@
+//! The CPU backend: rayon over blocks of rays, each block marched, evaluated and
+//! back-propagated in its own reused buffers; the hash table's gradient is scattered one level
+//! per task (no atomics, no per-thread copies of the table); Adam skips hash entries whose
+//! gradient is exactly zero (Instant-NGP), so a step costs what it touched plus one scan.
+
+use rayon::prelude::*;
+
+use crate::backend::{AdamStep, BackendState, NerfBackend, RayBatch, StepStats};
+use crate::composite::{self, huber};
+use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
+use crate::model::{Activations, Model};
+use crate::occupancy::OccupancyGrid;
+use crate::sh::SH_DIM;
+
+/// Rays per block of work.
+pub const RAYS_PER_BLOCK: usize = 128;
+/// Blocks rendered at once.
+const RENDER_BLOCKS_PER_PASS: usize = 32;
+/// Samples per ray and round when rendering: rays stop after the round in which the network's
+/// transmittance falls below `min_transmittance`.
+const RENDER_ROUND: usize = 24;
+/// Points per block of a density query.
+const POINTS_PER_BLOCK: usize = 4096;
+
+#[derive(Debug, Default)]
+struct Block {
+    samples: Samples,
+    acts: Activations<f32>,
+    d_sigma: Vec<f32>,
+    d_rgb: Vec<[f32; 3]>,
+    d_enc: Vec<f32>,
+    /// Gradient of the parameters after the hash table.
+    grad_dense: Vec<f32>,
+    /// Rendering: marching state and transmittance per ray, and the rays live in a round.
+    state: Vec<(RayMarch, f32)>,
+    live: Vec<usize>,
+    loss: f64,
+    sq_err: f64,
+}
+
+/// The CPU backend.
+#[derive(Debug)]
+pub struct CpuBackend {
+    model: Model,
+    params: Vec<f32>,
+    grad: Vec<f32>,
+    m: Vec<f32>,
+    v: Vec<f32>,
+    adam_step: u64,
+    blocks: Vec<Block>,
+}
+
+impl CpuBackend {
+    /// A backend with freshly initialized parameters.
+    pub fn new(model: Model, seed: u64) -> Self {
+        let params = model.init::<f32>(seed);
+        let n = params.len();
+        CpuBackend {
+            model,
+            params,
+            grad: vec![0.0; n],
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            adam_step: 0,
+            blocks: Vec::new(),
+        }
+    }
+    /// The model structure.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+    /// The parameters.
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+    fn ensure_blocks(&mut self, n: usize) {
+        let dense = self.model.param_count() - self.model.density_offset();
+        while self.blocks.len() < n {
+            self.blocks.push(Block { grad_dense: vec![0.0; dense], ..Default::default() });
+        }
+    }
+
+    fn adam(&mut self, a: &AdamStep) {
+        self.adam_step += 1;
+        let t = self.adam_step as i32;
+        let k = AdamConsts {
+            b1: a.beta1,
+            b2: a.beta2,
+            lr: a.lr,
+            eps: a.epsilon,
+            bc1: 1.0 - a.beta1.powi(t),
+            bc2: 1.0 - a.beta2.powi(t),
+        };
+        let split = self.model.density_offset();
+        let level = self.model.grid.level_params();
+        let (pg, pd) = self.params.split_at_mut(split);
+        let (gg, gd) = self.grad.split_at_mut(split);
+        let (mg, md) = self.m.split_at_mut(split);
+        let (vg, vd) = self.v.split_at_mut(split);
+        pg.par_chunks_mut(level)
+            .zip(gg.par_chunks_mut(level))
+            .zip(mg.par_chunks_mut(level))
+            .zip(vg.par_chunks_mut(level))
+            .for_each(|(((p, g), m), v)| adam_update(&k, p, g, m, v, true));
+        adam_update(&k, pd, gd, md, vd, false);
+    }
+}
+
+struct AdamConsts {
+    b1: f32,
+    b2: f32,
+    lr: f32,
+    eps: f32,
+    bc1: f32,
+    bc2: f32,
+}
+
+/// Adam on one slice; consumes (zeroes) the gradient. With `sparse`, entries whose gradient
+/// is exactly zero keep their moments and value (Instant-NGP's rule for hash tables), and runs
+/// of 16 untouched entries cost one check. Non-finite gradients update nothing. Uses AVX2/FMA
+/// where the CPU has them (detected at run time).
+fn adam_update(k: &AdamConsts, p: &mut [f32], g: &mut [f32], m: &mut [f32], v: &mut [f32], sparse: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU features the function is compiled for were just detected.
+        unsafe { adam_update_avx2(k, p, g, m, v, sparse) };
+        return;
+    }
+    adam_update_generic(k, p, g, m, v, sparse);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn adam_update_avx2(k: &AdamConsts, p: &mut [f32], g: &mut [f32], m: &mut [f32], v: &mut [f32], sparse: bool) {
+    adam_update_generic(k, p, g, m, v, sparse);
+}
+
+#[inline(always)]
+fn adam_update_generic(k: &AdamConsts, p: &mut [f32], g: &mut [f32], m: &mut [f32], v: &mut [f32], sparse: bool) {
+    const RUN: usize = 16;
+    let (b1, b2, lr, eps, ibc1, ibc2) = (k.b1, k.b2, k.lr, k.eps, 1.0 / k.bc1, 1.0 / k.bc2);
+    let chunks = p.chunks_mut(RUN).zip(g.chunks_mut(RUN)).zip(m.chunks_mut(RUN)).zip(v.chunks_mut(RUN));
+    for (((p, g), m), v) in chunks {
+        if sparse && g.iter().all(|x| *x == 0.0) {
+            continue;
+        }
+        for (((p, g), m), v) in p.iter_mut().zip(g.iter_mut()).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let gv = *g;
+            *g = 0.0;
+            let keep = gv.is_finite() && (!sparse || gv != 0.0);
+            let gv = if keep { gv } else { 0.0 };
+            let m_new = b1 * *m + (1.0 - b1) * gv;
+            let v_new = b2 * *v + (1.0 - b2) * gv * gv;
+            let step = lr * (m_new * ibc1) / ((v_new * ibc2).sqrt() + eps);
+            *m = if keep { m_new } else { *m };
+            *v = if keep { v_new } else { *v };
+            *p -= if keep { step } else { 0.0 };
+        }
+    }
+}
+
+impl Block {
+    /// Renders rays `range` in rounds: march a few samples per live ray, evaluate, composite,
+    /// and drop the rays that became opaque. Returns the samples evaluated.
+    #[allow(clippy::too_many_arguments)]
+    fn render(
+        &mut self,
+        model: &Model,
+        params: &[f32],
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        rays: &RayBatch,
+        range: std::ops::Range<usize>,
+        rgb: &mut [[f32; 3]],
+        depth: &mut [f32],
+    ) -> usize {
+        let n = range.len();
+        let min_t = march.min_transmittance as f32;
+        self.state.clear();
+        for r in range.clone() {
+            let jitter = rays.jitter.get(r).copied().unwrap_or(0.5);
+            self.state.push((RayMarch::start(march, grid, jitter), 1.0));
+        }
+        rgb[..n].iter_mut().for_each(|c| *c = [0.0; 3]);
+        depth[..n].iter_mut().for_each(|d| *d = 0.0);
+        let mut evaluated = 0;
+        loop {
+            self.samples.clear();
+            self.live.clear();
+            for (k, r) in range.clone().enumerate() {
+                let (m, trans) = &mut self.state[k];
+                if m.done || *trans < min_t {
+                    continue;
+                }
+                m.advance(grid, march, &rays.origins[r], &rays.dirs[r], RENDER_ROUND, &mut self.samples);
+                self.samples.offsets.push(self.samples.len());
+                self.live.push(k);
+            }
+            if self.samples.is_empty() {
+                break;
+            }
+            evaluated += self.samples.len();
+            model.forward(params, &self.samples.pos, &self.samples.dir, &mut self.acts);
+            for (j, &k) in self.live.iter().enumerate() {
+                let trans = &mut self.state[k].1;
+                for i in self.samples.offsets[j]..self.samples.offsets[j + 1] {
+                    if *trans < min_t {
+                        break;
+                    }
+                    let alpha = 1.0 - (-self.acts.sigma[i] * self.samples.dt[i]).exp();
+                    let w = alpha * *trans;
+                    for c in 0..3 {
+                        rgb[k][c] += w * self.acts.rgb[i][c];
+                    }
+                    depth[k] += w * self.samples.t[i];
+                    *trans *= 1.0 - alpha;
+                }
+            }
+        }
+        let far = march.far_m as f32;
+        for (k, r) in range.enumerate() {
+            let trans = self.state[k].1;
+            let (water, _) = model.water(params, &rays.dirs[r]);
+            for c in 0..3 {
+                rgb[k][c] += trans * water[c];
+            }
+            depth[k] += trans * far;
+        }
+        evaluated
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn march(&mut self, grid: &OccupancyGrid, march: &MarchConfig, rays: &RayBatch, range: std::ops::Range<usize>) {
+        self.samples.clear();
+        for r in range {
+            let jitter = rays.jitter.get(r).copied().unwrap_or(0.5);
+            march_ray(grid, march, &rays.origins[r], &rays.dirs[r], jitter, &mut self.samples);
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn train(
+        &mut self,
+        model: &Model,
+        params: &[f32],
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        rays: &RayBatch,
+        range: std::ops::Range<usize>,
+        delta: f32,
+        norm: f32,
+    ) {
+        self.march(grid, march, rays, range.clone());
+        let n = self.samples.len();
+        model.forward(params, &self.samples.pos, &self.samples.dir, &mut self.acts);
+        self.d_sigma.resize(n, 0.0);
+        self.d_rgb.resize(n, [0.0; 3]);
+        let enc_dim = model.grid.output_dim();
+        if self.d_enc.len() < n * enc_dim {
+            self.d_enc.resize(n * enc_dim, 0.0);
+        }
+        self.grad_dense.iter_mut().for_each(|g| *g = 0.0);
+        let water_off = model.water_offset() - model.density_offset();
+        let (far, min_t) = (march.far_m as f32, march.min_transmittance as f32);
+        let (mut loss, mut sq) = (0.0f64, 0.0f64);
+        for (k, r) in range.enumerate() {
+            let s = self.samples.offsets[k]..self.samples.offsets[k + 1];
+            let (water, shv) = model.water(params, &rays.dirs[r]);
+            let (sig, rgb) = (&self.acts.sigma[s.clone()], &self.acts.rgb[s.clone()]);
+            let (t, dt) = (&self.samples.t[s.clone()], &self.samples.dt[s.clone()]);
+            let out = composite::forward(sig, rgb, t, dt, &water, far, min_t);
+            let mut d_color = [0.0f32; 3];
+            for c in 0..3 {
+                let err = out.rgb[c] - rays.targets[r][c];
+                let (l, g) = huber(err, delta);
+                loss += l as f64;
+                sq += (err * err) as f64;
+                d_color[c] = g * norm;
+            }
+            let d_water = composite::backward(
+                sig,
+                rgb,
+                t,
+                dt,
+                &water,
+                far,
+                &out,
+                &d_color,
+                0.0,
+                &mut self.d_sigma[s.clone()],
+                &mut self.d_rgb[s],
+            );
+            Model::water_backward(&water, &shv, &d_water, &mut self.grad_dense[water_off..water_off + SH_DIM * 3]);
+        }
+        self.loss = loss;
+        self.sq_err = sq;
+        model.backward(params, n, &self.d_sigma, &self.d_rgb, &mut self.acts, &mut self.grad_dense, &mut self.d_enc);
+    }
+}
+
+impl NerfBackend for CpuBackend {
+    fn describe(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+
+    fn train_step(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        huber_delta: f32,
+        adam: &AdamStep,
+    ) -> StepStats {
+        let n_rays = rays.len();
+        if n_rays == 0 {
+            return StepStats { skipped: true, ..Default::default() };
+        }
+        let nb = n_rays.div_ceil(RAYS_PER_BLOCK);
+        self.ensure_blocks(nb);
+        let norm = 1.0 / (3 * n_rays) as f32;
+        let (model, params) = (&self.model, &self.params);
+        self.blocks[..nb].par_iter_mut().enumerate().for_each(|(b, blk)| {
+            let range = b * RAYS_PER_BLOCK..((b + 1) * RAYS_PER_BLOCK).min(n_rays);
+            blk.train(model, params, grid, march, rays, range, huber_delta, norm);
+        });
+        let blocks = &self.blocks[..nb];
+        let loss = blocks.iter().map(|b| b.loss).sum::<f64>() * norm as f64;
+        let mse = blocks.iter().map(|b| b.sq_err).sum::<f64>() * norm as f64;
+        let samples = blocks.iter().map(|b| b.samples.len()).sum();
+        // hash table: one level per task
+        let split = self.model.density_offset();
+        let grid_enc = &self.model.grid;
+        self.grad[..split].par_chunks_mut(grid_enc.level_params()).enumerate().for_each(|(level, g)| {
+            for blk in blocks {
+                grid_enc.backward_level(level, &blk.samples.pos, &blk.d_enc, g);
+            }
+        });
+        let gd = &mut self.grad[split..];
+        for blk in blocks {
+            for (a, b) in gd.iter_mut().zip(&blk.grad_dense) {
+                *a += *b;
+            }
+        }
+        let finite = loss.is_finite() && gd.iter().all(|g| g.is_finite());
+        if !finite {
+            self.grad.par_iter_mut().for_each(|g| *g = 0.0);
+            return StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: true };
+        }
+        self.adam(adam);
+        StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false }
+    }
+
+    fn render_rays(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        rgb: &mut [[f32; 3]],
+        depth: &mut [f32],
+    ) -> usize {
+        let n_rays = rays.len().min(rgb.len()).min(depth.len());
+        // a bounded number of blocks at a time: memory does not grow with the image size
+        let per_pass = RENDER_BLOCKS_PER_PASS * RAYS_PER_BLOCK;
+        self.ensure_blocks(RENDER_BLOCKS_PER_PASS.min(n_rays.div_ceil(RAYS_PER_BLOCK)));
+        let (model, params) = (&self.model, &self.params);
+        let mut total = 0;
+        for pass in 0..n_rays.div_ceil(per_pass) {
+            let lo = pass * per_pass;
+            let hi = (lo + per_pass).min(n_rays);
+            let nb = (hi - lo).div_ceil(RAYS_PER_BLOCK);
+            total += self.blocks[..nb]
+                .par_iter_mut()
+                .zip(rgb[lo..hi].par_chunks_mut(RAYS_PER_BLOCK))
+                .zip(depth[lo..hi].par_chunks_mut(RAYS_PER_BLOCK))
+                .enumerate()
+                .map(|(b, ((blk, rgb), depth))| {
+                    let first = lo + b * RAYS_PER_BLOCK;
+                    blk.render(model, params, grid, march, rays, first..first + rgb.len(), rgb, depth)
+                })
+                .sum::<usize>();
+        }
+        total
+    }
+
+    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) {
+        out.clear();
+        out.resize(points.len(), 0.0);
+        let nb = points.len().div_ceil(POINTS_PER_BLOCK);
+        self.ensure_blocks(nb);
+        let (model, params) = (&self.model, &self.params);
+        self.blocks[..nb]
+            .par_iter_mut()
+            .zip(points.par_chunks(POINTS_PER_BLOCK))
+            .zip(out.par_chunks_mut(POINTS_PER_BLOCK))
+            .for_each(|((blk, pts), o)| {
+                model.density_forward(params, pts, &mut blk.acts);
+                o.copy_from_slice(&blk.acts.sigma[..pts.len()]);
+            });
+    }
+
+    fn state(&self) -> BackendState {
+        BackendState {
+            params: self.params.clone(),
+            adam_m: self.m.clone(),
+            adam_v: self.v.clone(),
+            adam_step: self.adam_step,
+        }
+    }
+
+    fn load_state(&mut self, state: BackendState) -> Result<(), String> {
+        let n = self.model.param_count();
+        if state.params.len() != n || state.adam_m.len() != n || state.adam_v.len() != n {
+            return Err(format!(
+                "parameter count {} (moments {}, {}) does not fit the model's {n}",
+                state.params.len(),
+                state.adam_m.len(),
+                state.adam_v.len()
+            ));
+        }
+        if !state.params.iter().all(|p| p.is_finite()) {
+            return Err("parameters are not all finite".into());
+        }
+        self.params = state.params;
+        self.m = state.adam_m;
+        self.v = state.adam_v;
+        self.adam_step = state.adam_step;
+        self.grad.iter_mut().for_each(|g| *g = 0.0);
+        Ok(())
+    }
+}

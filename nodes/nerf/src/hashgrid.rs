@@ -1,0 +1,288 @@
+//! Multiresolution hash encoding (Müller et al. 2022) over metric coordinates.
+//!
+//! Positions are metres in the world frame (relative to the model's origin), divided by
+//! `scene_scale_m`; level `l` has the grid scale `N_min·b^l − 1` with `b` from `N_max`, and the
+//! staggered `+0.5` offset and spatial hash of tiny-cuda-nn (primes 1, 2654435761, 805459861).
+//! Every level is hashed, coarse ones too: the world is unbounded, so there is no box to index
+//! densely, and hashing wraps negative and far coordinates alike. Parameters are level-major
+//! (`[level][entry][feature]`), so the backward pass can run one level per thread with no atomics.
+
+use serde::{Deserialize, Serialize};
+
+use crate::real::Real;
+
+/// Hash-grid parameters. Defaults are Instant-NGP's, with a metric scale.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HashGridConfig {
+    /// Levels L. Default 16.
+    pub levels: usize,
+    /// Features per level F (1, 2, 4 or 8). Default 2.
+    pub features_per_level: usize,
+    /// log2 of the entries per level T. Default 19.
+    pub log2_table_size: u32,
+    /// Coarsest resolution N_min (cells per `scene_scale_m`). Default 16.
+    pub base_resolution: f64,
+    /// Finest resolution N_max (cells per `scene_scale_m`). Default 2048: 7.8 mm cells at the
+    /// default scale.
+    pub max_resolution: f64,
+    /// Length in metres that one unit of the grid spans. Default 16 m: the coarsest cell is 1 m.
+    pub scene_scale_m: f64,
+}
+
+impl Default for HashGridConfig {
+    fn default() -> Self {
+        HashGridConfig {
+            levels: 16,
+            features_per_level: 2,
+            log2_table_size: 19,
+            base_resolution: 16.0,
+            max_resolution: 2048.0,
+            scene_scale_m: 16.0,
+        }
+    }
+}
+
+/// Problems with a hash-grid configuration.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum HashGridError {
+    /// A value outside its range.
+    #[error("hash grid: {0}")]
+    Invalid(&'static str),
+}
+
+/// The encoding (its parameters live outside, in the model's parameter vector).
+#[derive(Debug, Clone)]
+pub struct HashGrid {
+    levels: usize,
+    features: usize,
+    table_size: usize,
+    /// Grid scale of each level (`N_min·b^l − 1`).
+    scales: Vec<f64>,
+    inv_scene_scale: f64,
+}
+
+const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+
+impl HashGrid {
+    /// The encoding of `config`.
+    pub fn new(config: &HashGridConfig) -> Result<Self, HashGridError> {
+        let c = config;
+        if !(1..=32).contains(&c.levels) {
+            return Err(HashGridError::Invalid("levels must be 1..=32"));
+        }
+        if ![1, 2, 4, 8].contains(&c.features_per_level) {
+            return Err(HashGridError::Invalid("features_per_level must be 1, 2, 4 or 8"));
+        }
+        if !(4..=24).contains(&c.log2_table_size) {
+            return Err(HashGridError::Invalid("log2_table_size must be 4..=24"));
+        }
+        if !(c.base_resolution >= 2.0 && c.base_resolution.is_finite()) {
+            return Err(HashGridError::Invalid("base_resolution must be ≥ 2"));
+        }
+        if !(c.max_resolution >= c.base_resolution && c.max_resolution <= 1e7) {
+            return Err(HashGridError::Invalid("max_resolution must be ≥ base_resolution and ≤ 1e7"));
+        }
+        if !(c.scene_scale_m > 0.0 && c.scene_scale_m.is_finite()) {
+            return Err(HashGridError::Invalid("scene_scale_m must be > 0"));
+        }
+        let log2_b =
+            if c.levels > 1 { (c.max_resolution / c.base_resolution).log2() / (c.levels - 1) as f64 } else { 0.0 };
+        let scales = (0..c.levels).map(|l| (l as f64 * log2_b).exp2() * c.base_resolution - 1.0).collect();
+        Ok(HashGrid {
+            levels: c.levels,
+            features: c.features_per_level,
+            table_size: 1 << c.log2_table_size,
+            scales,
+            inv_scene_scale: 1.0 / c.scene_scale_m,
+        })
+    }
+
+    /// Levels L.
+    pub fn levels(&self) -> usize {
+        self.levels
+    }
+    /// Features per level F.
+    pub fn features(&self) -> usize {
+        self.features
+    }
+    /// Entries per level T.
+    pub fn table_size(&self) -> usize {
+        self.table_size
+    }
+    /// Width of an encoded position (L·F).
+    pub fn output_dim(&self) -> usize {
+        self.levels * self.features
+    }
+    /// Parameters of the whole table (L·T·F).
+    pub fn param_count(&self) -> usize {
+        self.levels * self.table_size * self.features
+    }
+    /// Parameters of one level (T·F).
+    pub fn level_params(&self) -> usize {
+        self.table_size * self.features
+    }
+
+    /// The 8 corner entries of `pos` (metres) on `level` with their trilinear weights.
+    #[cfg(test)]
+    fn corners<T: Real>(&self, level: usize, pos: &[T; 3]) -> ([usize; 8], [T; 8]) {
+        self.corners_scaled(T::c(self.scales[level] * self.inv_scene_scale), pos)
+    }
+
+    #[inline(always)]
+    fn corners_scaled<T: Real>(&self, scale: T, pos: &[T; 3]) -> ([usize; 8], [T; 8]) {
+        let half = T::c(0.5);
+        let mut base = [0u32; 3];
+        let mut frac = [T::zero(); 3];
+        for d in 0..3 {
+            let (i, f) = (pos[d] * scale + half).floor_frac();
+            base[d] = i as u32;
+            frac[d] = f;
+        }
+        let mask = (self.table_size - 1) as u32;
+        // hashes of the two coordinates per axis, combined per corner
+        let hx = [base[0].wrapping_mul(PRIMES[0]), base[0].wrapping_add(1).wrapping_mul(PRIMES[0])];
+        let hy = [base[1].wrapping_mul(PRIMES[1]), base[1].wrapping_add(1).wrapping_mul(PRIMES[1])];
+        let hz = [base[2].wrapping_mul(PRIMES[2]), base[2].wrapping_add(1).wrapping_mul(PRIMES[2])];
+        let wx = [T::one() - frac[0], frac[0]];
+        let wy = [T::one() - frac[1], frac[1]];
+        let wz = [T::one() - frac[2], frac[2]];
+        let mut idx = [0usize; 8];
+        let mut w = [T::zero(); 8];
+        for c in 0..8 {
+            let (bx, by, bz) = (c & 1, (c >> 1) & 1, c >> 2);
+            idx[c] = ((hx[bx] ^ hy[by] ^ hz[bz]) & mask) as usize;
+            w[c] = wx[bx] * wy[by] * wz[bz];
+        }
+        (idx, w)
+    }
+
+    /// Encodes `positions` (metres) into `out`, feature-major: feature `j` of sample `i` at
+    /// `out[j·n + i]` (`n = positions.len()`, `L·F × n` values), so that each level's work reads
+    /// and writes contiguous memory. Loops level by level so that one level's table stays in
+    /// cache across the batch.
+    pub fn encode<T: Real>(&self, params: &[T], positions: &[[T; 3]], out: &mut [T]) {
+        let (f, n) = (self.features, positions.len());
+        for level in 0..self.levels {
+            let table = &params[level * self.level_params()..(level + 1) * self.level_params()];
+            let scale = T::c(self.scales[level] * self.inv_scene_scale);
+            let dst = &mut out[level * f * n..(level + 1) * f * n];
+            for (i, p) in positions.iter().enumerate() {
+                let (idx, w) = self.corners_scaled(scale, p);
+                for k in 0..f {
+                    let mut a = T::zero();
+                    for c in 0..8 {
+                        a = a + w[c] * table[idx[c] * f + k];
+                    }
+                    dst[k * n + i] = a;
+                }
+            }
+        }
+    }
+
+    /// Adds the gradient of one level's table (`grad_level`, T·F values) for the positions and
+    /// output gradients `d_out` (feature-major like [`HashGrid::encode`]'s output).
+    pub fn backward_level<T: Real>(&self, level: usize, positions: &[[T; 3]], d_out: &[T], grad_level: &mut [T]) {
+        let (f, n) = (self.features, positions.len());
+        let scale = T::c(self.scales[level] * self.inv_scene_scale);
+        let src = &d_out[level * f * n..(level + 1) * f * n];
+        let mut g = [T::zero(); 8];
+        for (i, p) in positions.iter().enumerate() {
+            let mut any = false;
+            for k in 0..f {
+                g[k] = src[k * n + i];
+                any |= g[k] != T::zero();
+            }
+            if !any {
+                continue;
+            }
+            let (idx, w) = self.corners_scaled(scale, p);
+            for c in 0..8 {
+                let dst = &mut grad_level[idx[c] * f..idx[c] * f + f];
+                for k in 0..f {
+                    dst[k] = dst[k] + w[c] * g[k];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uw_common::Rng;
+
+    fn small() -> HashGrid {
+        HashGrid::new(&HashGridConfig {
+            levels: 4,
+            features_per_level: 2,
+            log2_table_size: 8,
+            base_resolution: 4.0,
+            max_resolution: 32.0,
+            scene_scale_m: 2.0,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn scales_follow_tiny_cuda_nn() {
+        let g = HashGrid::new(&HashGridConfig::default()).unwrap();
+        assert!((g.scales[0] - 15.0).abs() < 1e-9);
+        assert!((g.scales[15] - 2047.0).abs() < 1e-6);
+        assert_eq!(g.param_count(), 16 * (1 << 19) * 2);
+    }
+
+    #[test]
+    fn trilinear_weights_sum_to_one_and_corners_differ() {
+        let g = small();
+        let (idx, w) = g.corners::<f64>(2, &[-0.31, 5.2, 0.07]);
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(idx.iter().all(|&i| i < g.table_size()));
+    }
+
+    #[test]
+    fn encoding_is_continuous_across_cell_borders() {
+        let g = small();
+        let mut rng = Rng::new(1, 0);
+        let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut a = vec![0.0; g.output_dim()];
+        let mut b = vec![0.0; g.output_dim()];
+        // one sample: feature-major and row-major are the same
+        // x·scale + 0.5 crosses an integer at level 3 (scale 31/2 per metre) here
+        let x = (3.0 - 0.5) / (31.0 / 2.0);
+        g.encode(&params, &[[x - 1e-9, 0.3, 0.2]], &mut a);
+        g.encode(&params, &[[x + 1e-9, 0.3, 0.2]], &mut b);
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - v).abs() < 1e-6, "{u} vs {v}");
+        }
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        let g = small();
+        let mut rng = Rng::new(2, 0);
+        let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let pos: Vec<[f64; 3]> =
+            (0..5).map(|_| [rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0)]).collect();
+        let d_out: Vec<f64> = (0..5 * g.output_dim()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let loss = |p: &[f64]| {
+            let mut out = vec![0.0; 5 * g.output_dim()];
+            g.encode(p, &pos, &mut out);
+            out.iter().zip(&d_out).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let mut grad = vec![0.0; g.param_count()];
+        for (l, chunk) in grad.chunks_mut(g.level_params()).enumerate() {
+            g.backward_level(l, &pos, &d_out, chunk);
+        }
+        let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
+        assert!(touched.len() > 20);
+        for &i in touched.iter().step_by(7).chain([0usize, 1, 2].iter()) {
+            let mut p = params.clone();
+            p[i] += 1e-6;
+            let up = loss(&p);
+            p[i] -= 2e-6;
+            let fd = (up - loss(&p)) / 2e-6;
+            assert!((fd - grad[i]).abs() < 1e-7, "entry {i}: fd {fd} vs {}", grad[i]);
+        }
+    }
+}

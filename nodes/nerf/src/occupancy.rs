@@ -1,0 +1,402 @@
+//! A sparse occupancy grid in metric coordinates that grows with the keyframes.
+//!
+//! Cells (`cell_m` wide) exist only where some keyframe's view frustum reached (up to `far`);
+//! they live in blocks of 8³ found through a hash map, so the world has no bounds. Each cell
+//! keeps a running density estimate (Instant-NGP: `max(decay·old, σ(random point in the
+//! cell))`) and is occupied while its optical thickness over one smallest marching step
+//! (Instant-NGP's measure) is above `min(threshold, mean over cells)`. Cells never evaluated yet are occupied. Ray marching skips cells
+//! that are missing or unoccupied.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{Camera, Intrinsics};
+use uw_common::Rng;
+
+/// Occupancy parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OccupancyConfig {
+    /// Cell size in metres. Default 0.25.
+    pub cell_m: f64,
+    /// Decay of a cell's density estimate per update. Default 0.95.
+    pub decay: f64,
+    /// A cell is occupied while σ·min_step_m (its optical thickness over the smallest marching
+    /// step, as Instant-NGP measures it) exceeds min(threshold, the mean over cells).
+    /// Default 0.01: with the default 2 cm step, σ above 0.5 per metre.
+    pub threshold: f64,
+    /// Training steps between updates. Default 16.
+    pub update_interval: u64,
+    /// Cells evaluated per update besides the occupied ones and those never evaluated.
+    /// Default 16384.
+    pub random_cells_per_update: usize,
+    /// Most cells (memory bound: 5 bytes each). Default 8 000 000.
+    pub max_cells: usize,
+}
+
+impl Default for OccupancyConfig {
+    fn default() -> Self {
+        OccupancyConfig {
+            cell_m: 0.25,
+            decay: 0.95,
+            threshold: 0.01,
+            update_interval: 16,
+            random_cells_per_update: 16384,
+            max_cells: 8_000_000,
+        }
+    }
+}
+
+const BLOCK: i32 = 8;
+const BLOCK_CELLS: usize = (BLOCK * BLOCK * BLOCK) as usize;
+
+/// Fast hashing of block coordinates (no DoS concern: keys come from our own geometry).
+#[derive(Default)]
+struct BlockHasher(u64);
+impl Hasher for BlockHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+        }
+    }
+    fn write_i32(&mut self, v: i32) {
+        self.0 = (self.0.rotate_left(5) ^ v as u32 as u64).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+    }
+}
+
+/// Marker of a cell never evaluated.
+const UNKNOWN: f32 = -1.0;
+
+/// The grid.
+#[derive(Debug, Clone)]
+pub struct OccupancyGrid {
+    cell: f32,
+    blocks: HashMap<[i32; 3], u32, BuildHasherDefault<BlockHasher>>,
+    keys: Vec<[i32; 3]>,
+    /// σ estimate per cell, `UNKNOWN` before the first evaluation.
+    density: Vec<f32>,
+    occupied: Vec<bool>,
+    config: OccupancyConfig,
+    /// Length over which `threshold` is an optical thickness (the smallest marching step).
+    reference_step: f64,
+}
+
+impl std::fmt::Debug for BlockHasher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("BlockHasher")
+    }
+}
+
+/// Where a point falls.
+#[derive(Debug, Clone, Copy)]
+pub enum Cell {
+    /// No keyframe saw this place.
+    Missing,
+    /// A cell, with its index.
+    At(usize),
+}
+
+impl OccupancyGrid {
+    /// An empty grid whose threshold is an optical thickness over `reference_step_m` (the
+    /// smallest marching step).
+    pub fn new(config: OccupancyConfig, reference_step_m: f64) -> Self {
+        OccupancyGrid {
+            reference_step: reference_step_m.max(1e-6),
+            cell: config.cell_m as f32,
+            blocks: HashMap::default(),
+            keys: Vec::new(),
+            density: Vec::new(),
+            occupied: Vec::new(),
+            config,
+        }
+    }
+    /// Cell size, metres.
+    pub fn cell_size(&self) -> f32 {
+        self.cell
+    }
+    /// Cells that exist.
+    pub fn cell_count(&self) -> usize {
+        self.density.len()
+    }
+    /// Occupied cells.
+    pub fn occupied_count(&self) -> usize {
+        self.occupied.iter().filter(|&&o| o).count()
+    }
+    /// The configuration.
+    pub fn config(&self) -> &OccupancyConfig {
+        &self.config
+    }
+
+    #[inline]
+    fn split(&self, c: [i32; 3]) -> ([i32; 3], usize) {
+        let b = [c[0].div_euclid(BLOCK), c[1].div_euclid(BLOCK), c[2].div_euclid(BLOCK)];
+        let l = [c[0].rem_euclid(BLOCK), c[1].rem_euclid(BLOCK), c[2].rem_euclid(BLOCK)];
+        (b, ((l[2] * BLOCK + l[1]) * BLOCK + l[0]) as usize)
+    }
+
+    /// Integer cell coordinates of a point (metres).
+    #[inline]
+    pub fn cell_coords(&self, p: &[f32; 3]) -> [i32; 3] {
+        let f = |v: f32| (v / self.cell).floor().clamp(-1e9, 1e9) as i32;
+        [f(p[0]), f(p[1]), f(p[2])]
+    }
+
+    /// The cell holding `p`.
+    #[inline]
+    pub fn cell_at(&self, p: &[f32; 3]) -> Cell {
+        let (b, local) = self.split(self.cell_coords(p));
+        match self.blocks.get(&b) {
+            Some(&bi) => Cell::At(bi as usize * BLOCK_CELLS + local),
+            None => Cell::Missing,
+        }
+    }
+    /// Whether cell `i` is occupied.
+    #[inline]
+    pub fn is_occupied(&self, i: usize) -> bool {
+        self.occupied[i]
+    }
+    /// Density estimate of cell `i` (0 before its first evaluation).
+    #[inline]
+    pub fn density(&self, i: usize) -> f32 {
+        self.density[i].max(0.0)
+    }
+
+    /// Distance along the ray `p + s·d` to where it leaves the cell holding `p`.
+    #[inline]
+    pub fn exit_distance(&self, p: &[f32; 3], d: &[f32; 3]) -> f32 {
+        let mut s = f32::INFINITY;
+        for a in 0..3 {
+            if d[a].abs() > 1e-9 {
+                let c = (p[a] / self.cell).floor();
+                let bound = if d[a] > 0.0 { (c + 1.0) * self.cell } else { c * self.cell };
+                s = s.min((bound - p[a]) / d[a]);
+            }
+        }
+        s.max(0.0)
+    }
+
+    fn add_cell(&mut self, c: [i32; 3]) -> bool {
+        let (b, local) = self.split(c);
+        let bi = match self.blocks.get(&b) {
+            Some(&bi) => bi as usize,
+            None => {
+                if self.density.len() + BLOCK_CELLS > self.config.max_cells {
+                    return false;
+                }
+                let bi = self.keys.len();
+                self.blocks.insert(b, bi as u32);
+                self.keys.push(b);
+                self.density.extend(std::iter::repeat_n(f32::NAN, BLOCK_CELLS));
+                self.occupied.extend(std::iter::repeat_n(false, BLOCK_CELLS));
+                bi
+            }
+        };
+        let i = bi * BLOCK_CELLS + local;
+        if self.density[i].is_nan() {
+            // a block holds cells no frustum reached yet: they stay missing (NaN) until one does
+            self.density[i] = UNKNOWN;
+            self.occupied[i] = true;
+        }
+        true
+    }
+
+    /// Adds every cell inside the view frustum of a camera at `pose` (world position and
+    /// camera-to-world rotation relative to the model origin) between `near` and `far`.
+    /// Returns the cells added; stops adding (with a warning) at `max_cells`.
+    pub fn cover_frustum(&mut self, camera: &Camera, intr: &Intrinsics, near: f32, far: f32) -> usize {
+        let before = self.density.iter().filter(|d| !d.is_nan()).count();
+        let r = self.cell * 0.87; // half the cell diagonal
+        // points at `far` on a 9×9 grid of image directions bound the box of candidate cells
+        // (padded for the spherical far cap between them); `sees` decides for each cell
+        let (w, h) = (intr.width as f32, intr.height as f32);
+        let mut lo = camera.origin;
+        let mut hi = camera.origin;
+        for i in 0..=8 {
+            for j in 0..=8 {
+                let d = camera.pixel_dir(intr, w * i as f32 / 8.0, h * j as f32 / 8.0);
+                for a in 0..3 {
+                    let p = camera.origin[a] + d[a] * far;
+                    lo[a] = lo[a].min(p);
+                    hi[a] = hi[a].max(p);
+                }
+            }
+        }
+        let pad = 0.1 * far + self.cell;
+        lo.iter_mut().for_each(|v| *v -= pad);
+        hi.iter_mut().for_each(|v| *v += pad);
+        let c0 = self.cell_coords(&lo);
+        let c1 = self.cell_coords(&hi);
+        let mut full = false;
+        for z in c0[2]..=c1[2] {
+            for y in c0[1]..=c1[1] {
+                for x in c0[0]..=c1[0] {
+                    let centre =
+                        [(x as f32 + 0.5) * self.cell, (y as f32 + 0.5) * self.cell, (z as f32 + 0.5) * self.cell];
+                    if camera.sees(intr, &centre, r, near, far) && !self.add_cell([x, y, z]) {
+                        full = true;
+                    }
+                }
+            }
+        }
+        if full {
+            log::warn!("occupancy grid full ({} cells): parts of a new view are not covered", self.config.max_cells);
+        }
+        self.density.iter().filter(|d| !d.is_nan()).count() - before
+    }
+
+    /// The cells to evaluate in an update: every occupied or never evaluated cell and
+    /// `random_cells_per_update` others, each with a random point inside (pushed to `points`).
+    pub fn update_targets(&self, rng: &mut Rng, cells: &mut Vec<usize>, points: &mut Vec<[f32; 3]>) {
+        cells.clear();
+        points.clear();
+        let n = self.density.len();
+        let mut push = |i: usize, rng: &mut Rng| {
+            let (b, local) = (self.keys[i / BLOCK_CELLS], (i % BLOCK_CELLS) as i32);
+            let l = [local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK)];
+            let p = std::array::from_fn(|a| ((b[a] * BLOCK + l[a]) as f32 + rng.uniform_f32()) * self.cell);
+            cells.push(i);
+            points.push(p);
+        };
+        for i in 0..n {
+            if self.occupied[i] || self.density[i] == UNKNOWN {
+                push(i, rng);
+            }
+        }
+        if n > 0 {
+            for _ in 0..self.config.random_cells_per_update {
+                let i = rng.below(n as u64) as usize;
+                if !self.density[i].is_nan() && !self.occupied[i] {
+                    push(i, rng);
+                }
+            }
+        }
+    }
+
+    /// Applies an update: `sigma[k]` is the density at the point of `cells[k]`; then refreshes
+    /// which cells are occupied.
+    pub fn apply_update(&mut self, cells: &[usize], sigma: &[f32]) {
+        let decay = self.config.decay as f32;
+        for (&i, &s) in cells.iter().zip(sigma) {
+            let s = if s.is_finite() { s.max(0.0) } else { 0.0 };
+            let old = self.density[i];
+            self.density[i] = if old == UNKNOWN || old.is_nan() { s } else { (old * decay).max(s) };
+        }
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for &d in &self.density {
+            if d >= 0.0 {
+                sum += d as f64;
+                count += 1;
+            }
+        }
+        let mean = if count > 0 { sum / count as f64 } else { 0.0 };
+        let limit = (self.config.threshold / self.reference_step).min(mean) as f32;
+        for (o, &d) in self.occupied.iter_mut().zip(&self.density) {
+            *o = d == UNKNOWN || (d >= 0.0 && d > limit);
+        }
+    }
+
+    /// Centres of the occupied, evaluated cells (metres, model frame), e.g. to show the region.
+    pub fn occupied_centres(&self) -> Vec<[f32; 3]> {
+        (0..self.density.len())
+            .filter(|&i| self.occupied[i] && self.density[i] >= 0.0)
+            .map(|i| {
+                let (b, local) = (self.keys[i / BLOCK_CELLS], (i % BLOCK_CELLS) as i32);
+                let l = [local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK)];
+                std::array::from_fn(|a| ((b[a] * BLOCK + l[a]) as f32 + 0.5) * self.cell)
+            })
+            .collect()
+    }
+
+    /// The state for a checkpoint: block keys and per-cell densities (NaN = missing,
+    /// −1 = never evaluated).
+    pub fn to_parts(&self) -> (Vec<[i32; 3]>, Vec<f32>) {
+        (self.keys.clone(), self.density.clone())
+    }
+
+    /// A grid from checkpoint parts; `None` when they do not fit together.
+    pub fn from_parts(
+        config: OccupancyConfig,
+        reference_step_m: f64,
+        keys: Vec<[i32; 3]>,
+        density: Vec<f32>,
+    ) -> Option<Self> {
+        if density.len() != keys.len() * BLOCK_CELLS {
+            return None;
+        }
+        let mut g = OccupancyGrid::new(config, reference_step_m);
+        for (i, k) in keys.iter().enumerate() {
+            if g.blocks.insert(*k, i as u32).is_some() {
+                return None;
+            }
+        }
+        g.keys = keys;
+        g.occupied = vec![false; density.len()];
+        g.density = density;
+        g.apply_update(&[], &[]);
+        Some(g)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Vector3};
+
+    fn camera_at_origin_looking_down_x() -> (Camera, Intrinsics) {
+        let rot = nalgebra::UnitQuaternion::face_towards(&Vector3::x(), &Vector3::z());
+        // face_towards maps z to the target direction; optical y must point down (−z world)
+        let pose = Isometry3::from_parts(nalgebra::Translation3::identity(), rot);
+        let intr = Intrinsics { width: 32, height: 24, fx: 25.6, fy: 25.6, cx: 16.0, cy: 12.0 };
+        (Camera::from_pose(&pose, &Vector3::zeros()), intr)
+    }
+
+    #[test]
+    fn frustum_cover_adds_cells_only_in_view() {
+        let (cam, intr) = camera_at_origin_looking_down_x();
+        let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
+        let added = g.cover_frustum(&cam, &intr, 0.1, 5.0);
+        assert!(added > 50, "{added}");
+        assert!(matches!(g.cell_at(&[3.0, 0.1, 0.1]), Cell::At(_)));
+        assert!(!matches!(g.cell_at(&[-3.0, 0.1, 0.1]), Cell::At(i) if !g.density[i].is_nan()));
+        // covering again adds nothing
+        assert_eq!(g.cover_frustum(&cam, &intr, 0.1, 5.0), 0);
+    }
+
+    #[test]
+    fn updates_decay_and_threshold() {
+        let (cam, intr) = camera_at_origin_looking_down_x();
+        let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
+        g.cover_frustum(&cam, &intr, 0.1, 5.0);
+        let mut rng = Rng::new(1, 0);
+        let (mut cells, mut pts) = (Vec::new(), Vec::new());
+        g.update_targets(&mut rng, &mut cells, &mut pts);
+        assert!(!cells.is_empty());
+        for (c, p) in cells.iter().zip(&pts) {
+            assert!(matches!(g.cell_at(p), Cell::At(i) if i == *c));
+        }
+        // density only near x = 3 m
+        let sigma: Vec<f32> = pts.iter().map(|p| if (p[0] - 3.0).abs() < 0.5 { 50.0 } else { 0.0 }).collect();
+        g.apply_update(&cells, &sigma);
+        let Cell::At(far) = g.cell_at(&[4.6, 0.1, 0.1]) else { panic!("cell missing") };
+        assert!(!g.is_occupied(far));
+        let n = g.occupied_count();
+        assert!(n > 0 && n < g.cell_count());
+        let (keys, dens) = g.to_parts();
+        let back = OccupancyGrid::from_parts(g.config.clone(), 0.02, keys, dens).unwrap();
+        assert_eq!(back.occupied_count(), n);
+    }
+
+    #[test]
+    fn exit_distance_reaches_the_next_border() {
+        let g = OccupancyGrid::new(OccupancyConfig { cell_m: 1.0, ..Default::default() }, 0.02);
+        let s = g.exit_distance(&[0.25, 0.5, 0.5], &[1.0, 0.0, 0.0]);
+        assert!((s - 0.75).abs() < 1e-6);
+        let s = g.exit_distance(&[0.25, 0.5, 0.5], &[-0.6, 0.8, 0.0]);
+        assert!((s - (0.25f32 / 0.6).min(0.5 / 0.8)).abs() < 1e-6);
+    }
+}

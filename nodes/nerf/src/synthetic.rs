@@ -1,0 +1,76 @@
+//! A small analytic underwater scene for tests, benchmarks and smoke runs: a textured seabed
+//! (the plane z = 0 with a few bumps' worth of color detail) seen through water
+//! (`I = J·e^{−βr} + B·(1 − e^{−βr})`) by a camera gliding along +x at `altitude`, looking
+//! forward and down like an ROV's.
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::camera::{Camera, Intrinsics};
+
+/// A posed view of the scene.
+#[derive(Debug, Clone)]
+pub struct View {
+    /// Intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Optical camera-to-world pose (odom).
+    pub pose: Isometry3<f64>,
+    /// RGB8 pixels.
+    pub rgb: Vec<u8>,
+}
+
+/// Water-free color of the seabed at (x, y).
+pub fn seabed_color(x: f64, y: f64) -> [f64; 3] {
+    let a = (3.0 * x).sin() * (2.0 * y).cos();
+    let b = ((7.0 * x + 3.0 * y).sin() * 0.5 + 0.5).powi(3);
+    let cell = ((x * 2.0).floor() + (y * 2.0).floor()).rem_euclid(2.0);
+    [0.45 + 0.25 * a + 0.2 * b, 0.4 + 0.15 * cell + 0.1 * a, 0.3 + 0.3 * b - 0.1 * cell]
+}
+
+/// Camera pose `i` of `n` along the glide (x from 0 to `length`), altitude 2 m, 50° down.
+pub fn pose(i: usize, n: usize, length: f64) -> Isometry3<f64> {
+    let x = if n > 1 { length * i as f64 / (n - 1) as f64 } else { 0.0 };
+    let p = 50f64.to_radians();
+    let z = Vector3::new(p.cos(), 0.0, -p.sin());
+    let xa = Vector3::new(0.0, -1.0, 0.0);
+    let y = z.cross(&xa);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[xa, y, z]));
+    Isometry3::from_parts(Translation3::new(x, 0.1 * (i as f64).sin(), 2.0), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+/// Renders the scene from `pose`.
+pub fn render(intr: &Intrinsics, pose: &Isometry3<f64>) -> Vec<u8> {
+    let cam = Camera::from_pose(pose, &Vector3::zeros());
+    let beta = [0.35, 0.12, 0.1];
+    let water = [0.05, 0.3, 0.4];
+    let mut out = Vec::with_capacity(intr.width as usize * intr.height as usize * 3);
+    for v in 0..intr.height {
+        for u in 0..intr.width {
+            let d = cam.pixel_dir(intr, u as f32 + 0.5, v as f32 + 0.5);
+            let o = pose.translation.vector;
+            let (c, r) = if d[2] < -1e-3 {
+                let t = -o.z / d[2] as f64;
+                (seabed_color(o.x + t * d[0] as f64, o.y + t * d[1] as f64), t)
+            } else {
+                ([0.0; 3], f64::INFINITY)
+            };
+            for k in 0..3 {
+                let att = (-beta[k] * r).exp();
+                let val = c[k] * att + water[k] * (1.0 - att);
+                out.push((val.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
+            }
+        }
+    }
+    out
+}
+
+/// `n` views of `width × height` along a glide of `length` metres.
+pub fn views(n: usize, width: u32, height: u32, length: f64) -> Vec<View> {
+    let f = 0.8 * width as f64;
+    let intr = Intrinsics { width, height, fx: f, fy: f, cx: width as f64 / 2.0, cy: height as f64 / 2.0 };
+    (0..n)
+        .map(|i| {
+            let pose = pose(i, n, length);
+            View { intrinsics: intr, rgb: render(&intr, &pose), pose }
+        })
+        .collect()
+}

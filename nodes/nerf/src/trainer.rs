@@ -1,0 +1,332 @@
+//! The incremental trainer: keyframes arrive at any time, every step samples rays across all
+//! of them, the occupancy grid grows with their frusta, nothing restarts.
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::NerfError;
+use crate::backend::{AdamStep, NerfBackend, RayBatch, StepStats};
+use crate::camera::{Camera, Intrinsics, validate_pose};
+use crate::config::NerfConfig;
+use crate::cpu::{CpuBackend, RAYS_PER_BLOCK};
+use crate::occupancy::OccupancyGrid;
+use uw_common::Rng;
+
+/// Pixels of a keyframe handed to [`Trainer::add_keyframe`], row-major RGB, no padding.
+#[derive(Debug, Clone, Copy)]
+pub enum KeyframeImage<'a> {
+    /// 8-bit RGB.
+    Rgb8(&'a [u8]),
+    /// RGB in [0, 1] (stored as 8 bits).
+    RgbF32(&'a [f32]),
+}
+
+/// A keyframe the trainer holds.
+#[derive(Debug, Clone)]
+pub struct Keyframe {
+    /// Id given by [`Trainer::add_keyframe`] (increasing, never reused).
+    pub id: u64,
+    /// Intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Camera-to-world pose in the odom frame, optical axes.
+    pub pose: Isometry3<f64>,
+    /// RGB8 pixels.
+    pub rgb: Vec<u8>,
+    pub(crate) camera: Camera,
+}
+
+/// A rendered view.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// RGB in [0, 1], row-major.
+    pub rgb: Vec<[f32; 3]>,
+    /// Depth along the optical axis (z), metres; `far` where nothing was hit.
+    pub depth: Vec<f32>,
+    /// Samples evaluated.
+    pub samples: usize,
+}
+
+impl Rendered {
+    /// 8-bit RGB pixels.
+    pub fn to_rgb8(&self) -> Vec<u8> {
+        self.rgb.iter().flat_map(|p| p.map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)).collect()
+    }
+}
+
+/// Counters of a trainer's life.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TrainerCounters {
+    /// Steps skipped because the loss or a gradient was not finite.
+    pub skipped_steps: u64,
+    /// Keyframes evicted at the cap.
+    pub evicted_keyframes: u64,
+    /// Occupancy updates done.
+    pub occupancy_updates: u64,
+}
+
+/// The trainer.
+pub struct Trainer {
+    pub(crate) config: NerfConfig,
+    pub(crate) backend: Box<dyn NerfBackend>,
+    pub(crate) grid: OccupancyGrid,
+    pub(crate) keyframes: Vec<Keyframe>,
+    pub(crate) origin: Option<Vector3<f64>>,
+    pub(crate) step: u64,
+    pub(crate) next_id: u64,
+    pub(crate) counters: TrainerCounters,
+    pub(crate) rng: Rng,
+    samples_per_ray: f64,
+    batch: RayBatch,
+    targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
+    last: StepStats,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("backend", &self.backend.describe())
+            .field("step", &self.step)
+            .field("keyframes", &self.keyframes.len())
+            .finish()
+    }
+}
+
+impl Trainer {
+    /// A trainer on the CPU backend.
+    pub fn new(config: NerfConfig) -> Result<Self, NerfError> {
+        config.validate().map_err(NerfError::Config)?;
+        let model = config.model().map_err(NerfError::Config)?;
+        let backend = Box::new(CpuBackend::new(model, config.train.seed));
+        Self::with_backend(config, backend)
+    }
+
+    /// A trainer on a given backend (its model must be built from `config.grid`).
+    pub fn with_backend(config: NerfConfig, backend: Box<dyn NerfBackend>) -> Result<Self, NerfError> {
+        config.validate().map_err(NerfError::Config)?;
+        let seed = config.train.seed;
+        Ok(Trainer {
+            grid: OccupancyGrid::new(config.occupancy.clone(), config.march.min_step_m),
+            config,
+            backend,
+            keyframes: Vec::new(),
+            origin: None,
+            step: 0,
+            next_id: 0,
+            counters: TrainerCounters::default(),
+            rng: Rng::new(seed, 21),
+            samples_per_ray: 64.0,
+            batch: RayBatch::default(),
+            targets: (Vec::new(), Vec::new(), Vec::new()),
+            last: StepStats::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NerfConfig {
+        &self.config
+    }
+    /// Steps done.
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+    /// Keyframes held.
+    pub fn keyframes(&self) -> &[Keyframe] {
+        &self.keyframes
+    }
+    /// Life counters.
+    pub fn counters(&self) -> TrainerCounters {
+        self.counters
+    }
+    /// The occupancy grid.
+    pub fn occupancy(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+    /// World position (odom) of the model origin: the first keyframe's camera centre.
+    pub fn origin(&self) -> Option<Vector3<f64>> {
+        self.origin
+    }
+    /// Statistics of the last step.
+    pub fn last_step(&self) -> StepStats {
+        self.last
+    }
+    /// Which backend computes.
+    pub fn backend_description(&self) -> String {
+        self.backend.describe()
+    }
+    /// The backend (e.g. to compare two backends call for call).
+    pub fn backend_mut(&mut self) -> &mut dyn NerfBackend {
+        self.backend.as_mut()
+    }
+
+    /// Adds a keyframe: `image` (`intrinsics.width × height` RGB pixels) seen from the
+    /// camera-to-world `pose` (odom, optical axes). Returns its id. Rejects wrong sizes,
+    /// non-finite values and improper poses; evicts the most redundant keyframe at the cap.
+    pub fn add_keyframe(
+        &mut self,
+        image: KeyframeImage<'_>,
+        intrinsics: Intrinsics,
+        pose: Isometry3<f64>,
+    ) -> Result<u64, NerfError> {
+        intrinsics.validate().map_err(NerfError::BadKeyframe)?;
+        validate_pose(&pose).map_err(NerfError::BadKeyframe)?;
+        let n = intrinsics.width as usize * intrinsics.height as usize * 3;
+        let rgb = match image {
+            KeyframeImage::Rgb8(px) => {
+                if px.len() != n {
+                    return Err(NerfError::BadKeyframe(format!(
+                        "image has {} values, {}x{} RGB needs {n}",
+                        px.len(),
+                        intrinsics.width,
+                        intrinsics.height
+                    )));
+                }
+                px.to_vec()
+            }
+            KeyframeImage::RgbF32(px) => {
+                if px.len() != n {
+                    return Err(NerfError::BadKeyframe(format!("image has {} values, needs {n}", px.len())));
+                }
+                if let Some(i) = px.iter().position(|v| !v.is_finite()) {
+                    return Err(NerfError::BadKeyframe(format!("image value {i} is not finite")));
+                }
+                px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect()
+            }
+        };
+        let origin = *self.origin.get_or_insert(pose.translation.vector);
+        let camera = Camera::from_pose(&pose, &origin);
+        let m = &self.config.march;
+        self.grid.cover_frustum(&camera, &intrinsics, m.near_m as f32, m.far_m as f32);
+        let id = self.next_id;
+        self.next_id += 1;
+        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, camera });
+        while self.keyframes.len() > self.config.train.max_keyframes {
+            let victim = most_redundant(&self.keyframes);
+            log::debug!(
+                "keyframe cap {}: evicting keyframe {}",
+                self.config.train.max_keyframes,
+                self.keyframes[victim].id
+            );
+            self.keyframes.remove(victim);
+            self.counters.evicted_keyframes += 1;
+        }
+        Ok(id)
+    }
+
+    /// Re-evaluates the occupancy grid with the current model.
+    pub fn update_occupancy(&mut self) {
+        let (cells, points, sigma) = &mut self.targets;
+        let mut pts = Vec::new();
+        self.grid.update_targets(&mut self.rng, cells, &mut pts);
+        self.backend.densities(&pts, sigma);
+        self.grid.apply_update(cells, sigma);
+        *points = Vec::new();
+        self.counters.occupancy_updates += 1;
+    }
+
+    /// One training step over rays from all keyframes. Errs only when there is no keyframe.
+    pub fn step(&mut self) -> Result<StepStats, NerfError> {
+        if self.keyframes.is_empty() {
+            return Err(NerfError::NoKeyframes);
+        }
+        if self.step.is_multiple_of(self.config.occupancy.update_interval) {
+            self.update_occupancy();
+        }
+        let t = &self.config.train;
+        let want = (t.samples_per_step as f64 / self.samples_per_ray.max(1.0)) as usize;
+        let rays = (want.clamp(t.min_rays_per_step, t.max_rays_per_step)).div_ceil(RAYS_PER_BLOCK) * RAYS_PER_BLOCK;
+        self.batch.clear();
+        for _ in 0..rays {
+            let kf = &self.keyframes[self.rng.below(self.keyframes.len() as u64) as usize];
+            let (w, h) = (kf.intrinsics.width as u64, kf.intrinsics.height as u64);
+            let px = self.rng.below(w * h) as usize;
+            let (u, v) = ((px as u64 % w) as f32, (px as u64 / w) as f32);
+            let d = kf.camera.pixel_dir(&kf.intrinsics, u + self.rng.uniform_f32(), v + self.rng.uniform_f32());
+            self.batch.origins.push(kf.camera.origin);
+            self.batch.dirs.push(d);
+            let c = &kf.rgb[px * 3..px * 3 + 3];
+            self.batch.targets.push([c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]);
+            self.batch.jitter.push(self.rng.uniform_f32());
+        }
+        let adam = AdamStep {
+            lr: self.config.learning_rate(self.step) as f32,
+            beta1: t.beta1 as f32,
+            beta2: t.beta2 as f32,
+            epsilon: t.epsilon as f32,
+        };
+        let delta = t.huber_delta as f32;
+        let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, delta, &adam);
+        if stats.rays > 0 {
+            let spr = stats.samples as f64 / stats.rays as f64;
+            self.samples_per_ray = 0.8 * self.samples_per_ray + 0.2 * spr.max(1.0);
+        }
+        if stats.skipped {
+            self.counters.skipped_steps += 1;
+            log::warn!("step {}: loss {} not finite, step skipped", self.step, stats.loss);
+        }
+        self.step += 1;
+        self.last = stats;
+        Ok(stats)
+    }
+
+    /// Renders the view of a camera at the camera-to-world `pose` (odom, optical axes).
+    pub fn render(&mut self, pose: &Isometry3<f64>, intrinsics: &Intrinsics) -> Result<Rendered, NerfError> {
+        let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
+        intrinsics.validate().map_err(NerfError::BadRequest)?;
+        validate_pose(pose).map_err(NerfError::BadRequest)?;
+        let camera = Camera::from_pose(pose, &origin);
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+        let mut rays = RayBatch::default();
+        for v in 0..h {
+            for u in 0..w {
+                rays.origins.push(camera.origin);
+                rays.dirs.push(camera.pixel_dir(intrinsics, u as f32 + 0.5, v as f32 + 0.5));
+            }
+        }
+        rays.jitter = vec![0.5; w * h];
+        let mut rgb = vec![[0.0; 3]; w * h];
+        let mut depth = vec![0.0; w * h];
+        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, &mut rgb, &mut depth);
+        let fwd = camera.forward();
+        for (d, dir) in depth.iter_mut().zip(&rays.dirs) {
+            *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];
+        }
+        Ok(Rendered { width: intrinsics.width, height: intrinsics.height, rgb, depth, samples })
+    }
+
+    /// A quick preview: [`Trainer::render`] at `scale` times the resolution.
+    pub fn render_preview(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        scale: f64,
+    ) -> Result<Rendered, NerfError> {
+        if !(scale > 0.0 && scale <= 1.0) {
+            return Err(NerfError::BadRequest(format!("preview scale {scale} outside (0, 1]")));
+        }
+        self.render(pose, &intrinsics.scaled(scale))
+    }
+}
+
+/// Index of the keyframe nearest to another (camera centres in metres plus viewing-axis angle
+/// in radians, 1 rad counting as 1 m); the older of a pair goes.
+fn most_redundant(kfs: &[Keyframe]) -> usize {
+    let mut best = (f64::INFINITY, 0);
+    for (i, a) in kfs.iter().enumerate() {
+        let za = a.pose.rotation * Vector3::z();
+        for (j, b) in kfs.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            let zb = b.pose.rotation * Vector3::z();
+            let d =
+                (a.pose.translation.vector - b.pose.translation.vector).norm() + za.dot(&zb).clamp(-1.0, 1.0).acos();
+            if d < best.0 || (d == best.0 && a.id < kfs[best.1].id) {
+                best = (d, i);
+            }
+        }
+    }
+    best.1
+}

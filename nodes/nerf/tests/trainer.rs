@@ -1,0 +1,179 @@
+//! The trainer end to end on the analytic scene: it learns, renders, survives bad input and
+//! restores itself from a checkpoint.
+
+use uw_nerf::backend::{AdamStep, NerfBackend, RayBatch};
+use uw_nerf::config::{HashGridConfig, NerfConfig, TrainConfig};
+use uw_nerf::cpu::CpuBackend;
+use uw_nerf::occupancy::OccupancyGrid;
+use uw_nerf::synthetic::views;
+use uw_nerf::{KeyframeImage, NerfError, Trainer};
+
+/// A model small enough for debug-build tests.
+fn small_config() -> NerfConfig {
+    NerfConfig {
+        grid: HashGridConfig { levels: 8, log2_table_size: 15, max_resolution: 512.0, ..Default::default() },
+        train: TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+fn csnr(truth: &[u8], pred: &[u8]) -> f64 {
+    let n = truth.len() as f64;
+    let mean = truth.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = truth.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    let mse = truth.iter().zip(pred).map(|(&a, &b)| (a as f64 - b as f64).powi(2)).sum::<f64>() / n;
+    10.0 * (var / mse).log10()
+}
+
+#[test]
+fn learns_the_scene_and_renders_a_held_out_view() {
+    let all = views(9, 48, 36, 1.6);
+    let mut t = Trainer::new(small_config()).unwrap();
+    for (i, v) in all.iter().enumerate() {
+        if i != 4 {
+            t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+        }
+    }
+    let first = t.step().unwrap();
+    let mut last = first;
+    for _ in 0..150 {
+        last = t.step().unwrap();
+    }
+    assert!(last.loss < 0.5 * first.loss, "loss {} → {}", first.loss, last.loss);
+    assert!(t.occupancy().occupied_count() < t.occupancy().cell_count(), "the grid learnt no empty space");
+    let held = &all[4];
+    let r = t.render(&held.pose, &held.intrinsics).unwrap();
+    assert_eq!((r.width, r.height, r.rgb.len()), (48, 36, 48 * 36));
+    let score = csnr(&held.rgb, &r.to_rgb8());
+    assert!(score > 3.0, "held-out cSNR {score:.2} dB");
+    // the seabed is 2 m below the camera: depth along the optical axis at the image centre
+    let centre = r.depth[18 * 48 + 24];
+    let want = 2.0 / 50f64.to_radians().sin();
+    assert!((centre as f64 - want).abs() < 0.5, "centre depth {centre} vs {want}");
+    let p = t.render_preview(&held.pose, &held.intrinsics, 0.5).unwrap();
+    assert_eq!((p.width, p.height), (24, 18));
+}
+
+#[test]
+fn bad_input_gets_clear_errors() {
+    let v = &views(1, 16, 12, 0.0)[0];
+    let mut t = Trainer::new(small_config()).unwrap();
+    assert!(matches!(t.step(), Err(NerfError::NoKeyframes)));
+    assert!(matches!(t.render(&v.pose, &v.intrinsics), Err(NerfError::NoKeyframes)));
+    // wrong size, NaN pixels, NaN pose, bad intrinsics
+    assert!(matches!(
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb[1..]), v.intrinsics, v.pose),
+        Err(NerfError::BadKeyframe(_))
+    ));
+    let mut f: Vec<f32> = v.rgb.iter().map(|&b| b as f32 / 255.0).collect();
+    f[7] = f32::NAN;
+    assert!(matches!(t.add_keyframe(KeyframeImage::RgbF32(&f), v.intrinsics, v.pose), Err(NerfError::BadKeyframe(_))));
+    let mut pose = v.pose;
+    pose.translation.x = f64::NAN;
+    assert!(matches!(t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, pose), Err(NerfError::BadKeyframe(_))));
+    let mut intr = v.intrinsics;
+    intr.fx = 0.0;
+    assert!(matches!(t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), intr, v.pose), Err(NerfError::BadKeyframe(_))));
+    assert!(t.keyframes().is_empty());
+    // one keyframe, then the same pose again: trains and renders
+    t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    t.step().unwrap();
+    t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    for _ in 0..3 {
+        assert!(!t.step().unwrap().skipped);
+    }
+    intr = v.intrinsics;
+    intr.width = 0;
+    assert!(matches!(t.render(&v.pose, &intr), Err(NerfError::BadRequest(_))));
+    assert!(matches!(t.render_preview(&v.pose, &v.intrinsics, 0.0), Err(NerfError::BadRequest(_))));
+    assert!(t.render(&v.pose, &v.intrinsics).unwrap().rgb.iter().flatten().all(|c| c.is_finite()));
+}
+
+#[test]
+fn a_nan_loss_is_skipped_without_poisoning_the_optimizer() {
+    let cfg = small_config();
+    let model = cfg.model().unwrap();
+    let mut backend = CpuBackend::new(model, 0);
+    let mut grid = OccupancyGrid::new(cfg.occupancy.clone(), cfg.march.min_step_m);
+    let v = &views(1, 16, 12, 0.0)[0];
+    let cam = uw_nerf::camera::Camera::from_pose(&v.pose, &v.pose.translation.vector);
+    grid.cover_frustum(&cam, &v.intrinsics, 0.05, 20.0);
+    let mut rays = RayBatch::default();
+    for i in 0..256 {
+        rays.origins.push(cam.origin);
+        rays.dirs.push(cam.pixel_dir(&v.intrinsics, (i % 16) as f32 + 0.5, (i / 16 % 12) as f32 + 0.5));
+        rays.targets.push([0.3, 0.4, if i == 17 { f32::NAN } else { 0.5 }]);
+        rays.jitter.push(0.5);
+    }
+    let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15 };
+    let before = backend.state();
+    let s = backend.train_step(&rays, &grid, &cfg.march, 0.1, &adam);
+    assert!(s.skipped && !s.loss.is_finite());
+    assert_eq!(backend.state(), before, "a skipped step changed the state");
+    rays.targets[17][2] = 0.5;
+    let s = backend.train_step(&rays, &grid, &cfg.march, 0.1, &adam);
+    assert!(!s.skipped && s.loss.is_finite());
+    let after = backend.state();
+    assert!(after.params.iter().chain(&after.adam_m).chain(&after.adam_v).all(|p| p.is_finite()));
+    assert_ne!(after.params, before.params);
+}
+
+#[test]
+fn the_keyframe_cap_evicts_the_most_redundant() {
+    let mut cfg = small_config();
+    cfg.train.max_keyframes = 3;
+    let mut t = Trainer::new(cfg).unwrap();
+    let v = views(3, 16, 12, 2.0);
+    let ids: Vec<u64> =
+        v.iter().map(|v| t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap()).collect();
+    // a near-duplicate of the middle view
+    let mut dup = v[1].pose;
+    dup.translation.x += 0.01;
+    t.add_keyframe(KeyframeImage::Rgb8(&v[1].rgb), v[1].intrinsics, dup).unwrap();
+    assert_eq!(t.keyframes().len(), 3);
+    assert_eq!(t.counters().evicted_keyframes, 1);
+    let kept: Vec<u64> = t.keyframes().iter().map(|k| k.id).collect();
+    assert!(!kept.contains(&ids[1]) && kept.contains(&ids[0]) && kept.contains(&ids[2]), "{kept:?}");
+}
+
+#[test]
+fn checkpoints_restore_everything_and_reject_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.uwnerf");
+    let all = views(3, 24, 18, 1.0);
+    let mut t = Trainer::new(small_config()).unwrap();
+    for v in &all {
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    for _ in 0..20 {
+        t.step().unwrap();
+    }
+    t.save(&path).unwrap();
+    let mut back = Trainer::load(&path).unwrap();
+    assert_eq!(back.step_count(), t.step_count());
+    assert_eq!(back.keyframes().len(), 3);
+    assert_eq!(back.keyframes()[2].rgb, t.keyframes()[2].rgb);
+    assert_eq!(back.occupancy().occupied_count(), t.occupancy().occupied_count());
+    let a = t.render(&all[1].pose, &all[1].intrinsics).unwrap();
+    let b = back.render(&all[1].pose, &all[1].intrinsics).unwrap();
+    assert_eq!(a.rgb, b.rgb);
+    // training goes on from the restored state
+    back.step().unwrap();
+    assert_eq!(back.step_count(), t.step_count() + 1);
+
+    let bytes = std::fs::read(&path).unwrap();
+    let bad = |b: &[u8]| Trainer::from_checkpoint_bytes(b, &path).unwrap_err().to_string();
+    assert!(bad(&bytes[..bytes.len() / 2]).contains("checksum"));
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 3] ^= 0x40;
+    assert!(bad(&flipped).contains("checksum"));
+    assert!(bad(b"not a checkpoint at all, really").contains("magic"));
+    let mut version = bytes.clone();
+    version[8] = 99;
+    assert!(bad(&version).contains("version"));
+    assert!(bad(&[]).contains("magic"));
+    // a failed save leaves the previous checkpoint whole
+    let unwritable = dir.path().join("missing-dir").join("x.uwnerf");
+    assert!(t.save(&unwritable).is_err());
+    assert!(Trainer::load(&path).is_ok());
+}

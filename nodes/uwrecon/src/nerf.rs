@@ -1,0 +1,328 @@
+//! `uwrecon train` and `uwrecon render`: the NeRF of `uw_nerf` on a nerfstudio dataset, with
+//! held-out evaluation (DESIGN.md's protocol) and renders at the poses of a `transforms.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use serde::Serialize;
+use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
+use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+
+/// How long to train.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Budget {
+    /// Seconds of training (evaluation and checkpoint time not counted).
+    Seconds(f64),
+    /// Training steps.
+    Steps(u64),
+}
+
+/// Options of `uwrecon train`.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// Model and training parameters.
+    pub config: NerfConfig,
+    /// How long.
+    pub budget: Budget,
+    /// Hold out every K-th frame (frames 0, K, 2K, …) for evaluation; 0 = none.
+    pub holdout: usize,
+    /// Training times (seconds) at which the held-out frames are scored; the end is always
+    /// scored.
+    pub eval_at: Vec<f64>,
+    /// Seconds of wall time between checkpoints (0 = only at the end).
+    pub checkpoint_every: f64,
+    /// Continue from MODEL/checkpoint.uwnerf when it exists.
+    pub resume: bool,
+    /// Show progress.
+    pub progress: bool,
+}
+
+/// Scores of renders against held-out frames at one moment of training.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    /// What was scored (`nerf`, `flat mean`, `row mean`).
+    pub method: String,
+    /// Seconds of training.
+    pub train_seconds: f64,
+    /// Steps done.
+    pub step: u64,
+    /// Mean contrast SNR, dB.
+    pub csnr_db: f64,
+    /// Mean PSNR, dB.
+    pub psnr_db: f64,
+    /// Mean SSIM.
+    pub ssim: f64,
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Frames trained on.
+    pub train_frames: usize,
+    /// Frames held out.
+    pub held_out: usize,
+    /// Steps done (in total, counting a resumed checkpoint's).
+    pub steps: u64,
+    /// Seconds of training in this run.
+    pub train_seconds: f64,
+    /// Samples per second through the network (training).
+    pub samples_per_second: f64,
+    /// Steps skipped for a non-finite loss.
+    pub skipped_steps: u64,
+    /// Backend.
+    pub backend: String,
+    /// Evaluations (the baselines first).
+    pub eval: Vec<EvalRow>,
+}
+
+/// The checkpoint file of a model folder (or the file itself when `model` is one).
+pub fn checkpoint_path(model: &Path) -> PathBuf {
+    if model.is_file() { model.to_path_buf() } else { model.join(uw_nerf::checkpoint::FILE_NAME) }
+}
+
+/// Loads the NeRF parameters of `path` (the `nerf:` section of a `uwrecon --config` file, a
+/// `nerf_node` params file, or the fields at top level).
+pub fn load_config(path: &Path) -> anyhow::Result<NerfConfig> {
+    let c: NerfConfig = crate::config::load_section(path, "nerf_node", "nerf")?;
+    c.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(c)
+}
+
+struct Scores {
+    csnr: f64,
+    psnr: f64,
+    ssim: f64,
+}
+
+fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores> {
+    Ok(Scores {
+        csnr: uw_metrics::contrast_snr(pred, truth, w, h)?,
+        psnr: uw_metrics::psnr(pred, truth, w, h)?,
+        ssim: uw_metrics::ssim(pred, truth, w, h)?,
+    })
+}
+
+fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow {
+    let n = s.len().max(1) as f64;
+    EvalRow {
+        method: method.into(),
+        train_seconds: t,
+        step,
+        csnr_db: s.iter().map(|x| x.csnr).sum::<f64>() / n,
+        psnr_db: s.iter().map(|x| x.psnr).sum::<f64>() / n,
+        ssim: s.iter().map(|x| x.ssim).sum::<f64>() / n,
+    }
+}
+
+/// The trivial baselines of the evaluation protocol, scored on the held-out frames: a flat
+/// image of the training frames' mean color, and the per-row mean of the training frames.
+/// `None` when the frames differ in size.
+fn baselines(train: &[&DatasetFrame], held: &[&DatasetFrame]) -> anyhow::Result<Option<Vec<EvalRow>>> {
+    let Some(first) = train.first() else { return Ok(None) };
+    let (w, h) = (first.image.width() as usize, first.image.height() as usize);
+    if train.iter().chain(held).any(|f| f.image.width() as usize != w || f.image.height() as usize != h) {
+        return Ok(None);
+    }
+    let mut rows = vec![[0f64; 3]; h];
+    for f in train {
+        for (i, px) in f.image.as_raw().chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                rows[i / w][c] += px[c] as f64;
+            }
+        }
+    }
+    let per_row = (train.len() * w) as f64;
+    rows.iter_mut().for_each(|r| r.iter_mut().for_each(|v| *v /= per_row));
+    let flat: [f64; 3] = std::array::from_fn(|c| rows.iter().map(|r| r[c]).sum::<f64>() / h as f64);
+    let to_u8 = |v: f64| v.round().clamp(0.0, 255.0) as u8;
+    let flat_img: Vec<u8> = (0..w * h).flat_map(|_| flat.map(to_u8)).collect();
+    let row_img: Vec<u8> = (0..w * h).flat_map(|i| rows[i / w].map(to_u8)).collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for f in held {
+        a.push(score(&flat_img, f.image.as_raw(), w, h)?);
+        b.push(score(&row_img, f.image.as_raw(), w, h)?);
+    }
+    Ok(Some(vec![mean_row("flat mean color", 0.0, 0, &a), mean_row("per-row mean", 0.0, 0, &b)]))
+}
+
+fn write_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
+    let img = image::RgbImage::from_raw(w, h, rgb).context("render size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    uw_common::write_atomic(path, &png).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Output name of a frame: the basename of its `file_path`, as PNG.
+fn png_name(file_path: &str) -> String {
+    let base = Path::new(file_path).file_stem().and_then(|s| s.to_str()).unwrap_or("frame");
+    format!("{base}.png")
+}
+
+/// Trains on `DATASET/transforms.json` and writes `MODEL/checkpoint.uwnerf`, `MODEL/eval.json`
+/// and the final renders of the held-out frames to `MODEL/holdout/`.
+pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Result<TrainSummary> {
+    let (_, frames) = load_dataset(dataset)?;
+    anyhow::ensure!(!frames.is_empty(), "{}: the dataset has no frames", dataset.display());
+    let k = opts.holdout;
+    let is_held = |i: usize| k > 0 && frames.len() > 1 && i.is_multiple_of(k);
+    let train_frames: Vec<&DatasetFrame> =
+        frames.iter().enumerate().filter(|(i, _)| !is_held(*i)).map(|f| f.1).collect();
+    let held: Vec<&DatasetFrame> = frames.iter().enumerate().filter(|(i, _)| is_held(*i)).map(|f| f.1).collect();
+    std::fs::create_dir_all(model).with_context(|| format!("creating {}", model.display()))?;
+    let ckpt = checkpoint_path(model);
+    let mut trainer = if opts.resume && ckpt.exists() {
+        let t = Trainer::load(&ckpt)?;
+        log::info!("resumed {} at step {} with {} keyframes", ckpt.display(), t.step_count(), t.keyframes().len());
+        t
+    } else {
+        let mut t = Trainer::new(opts.config.clone())?;
+        for f in &train_frames {
+            t.add_keyframe(KeyframeImage::Rgb8(f.image.as_raw()), f.intrinsics, f.pose)
+                .with_context(|| format!("keyframe {}", f.file_path))?;
+        }
+        t
+    };
+    log::info!(
+        "training on {} frames ({} held out) with {}, {} occupancy cells",
+        train_frames.len(),
+        held.len(),
+        trainer.backend_description(),
+        trainer.occupancy().cell_count()
+    );
+    let mut eval = baselines(&train_frames, &held)?.unwrap_or_default();
+    let holdout_dir = model.join("holdout");
+    let evaluate = |trainer: &mut Trainer, t: f64, write: bool| -> anyhow::Result<EvalRow> {
+        let mut s = Vec::new();
+        for f in &held {
+            let r = trainer.render(&f.pose, &f.intrinsics)?;
+            let rgb = r.to_rgb8();
+            s.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
+            if write {
+                std::fs::create_dir_all(&holdout_dir)?;
+                write_png(&holdout_dir.join(png_name(&f.file_path)), r.width, r.height, rgb)?;
+            }
+        }
+        Ok(mean_row("nerf", t, trainer.step_count(), &s))
+    };
+    let mut pending: Vec<f64> = opts.eval_at.iter().copied().filter(|t| *t > 0.0).collect();
+    pending.sort_by(f64::total_cmp);
+    let bar_len = match opts.budget {
+        Budget::Seconds(s) => s.ceil() as u64,
+        Budget::Steps(n) => n,
+    };
+    let bar = crate::progress::bar(opts.progress, bar_len, "train");
+    let (mut trained, mut samples, mut steps) = (0.0f64, 0u64, 0u64);
+    let mut last_ckpt = Instant::now();
+    loop {
+        let done = match opts.budget {
+            Budget::Seconds(s) => trained >= s,
+            Budget::Steps(n) => steps >= n,
+        };
+        while !held.is_empty() && pending.first().is_some_and(|&t| trained >= t) {
+            pending.remove(0);
+            let row = evaluate(&mut trainer, trained, false)?;
+            log::info!(
+                "{:.0} s, step {}: held-out cSNR {:.2} dB, PSNR {:.2} dB",
+                trained,
+                row.step,
+                row.csnr_db,
+                row.psnr_db
+            );
+            eval.push(row);
+        }
+        if done {
+            break;
+        }
+        let t0 = Instant::now();
+        let st = trainer.step()?;
+        trained += t0.elapsed().as_secs_f64();
+        samples += st.samples as u64;
+        steps += 1;
+        if steps.is_multiple_of(50) {
+            log::debug!(
+                "step {}: loss {:.5}, {} rays, {:.1} samples/ray, {} of {} cells occupied",
+                trainer.step_count(),
+                st.loss,
+                st.rays,
+                st.samples as f64 / st.rays.max(1) as f64,
+                trainer.occupancy().occupied_count(),
+                trainer.occupancy().cell_count()
+            );
+        }
+        match opts.budget {
+            Budget::Seconds(_) => bar.set_position(trained as u64),
+            Budget::Steps(_) => bar.set_position(steps),
+        }
+        if opts.checkpoint_every > 0.0 && last_ckpt.elapsed().as_secs_f64() >= opts.checkpoint_every {
+            trainer.save(&ckpt)?;
+            last_ckpt = Instant::now();
+        }
+    }
+    bar.finish_and_clear();
+    if !held.is_empty() {
+        let row = evaluate(&mut trainer, trained, true)?;
+        eval.push(row);
+    }
+    trainer.save(&ckpt)?;
+    let summary = TrainSummary {
+        train_frames: train_frames.len(),
+        held_out: held.len(),
+        steps: trainer.step_count(),
+        train_seconds: trained,
+        samples_per_second: if trained > 0.0 { samples as f64 / trained } else { 0.0 },
+        skipped_steps: trainer.counters().skipped_steps,
+        backend: trainer.backend_description(),
+        eval,
+    };
+    uw_common::write_atomic(&model.join("eval.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    Ok(summary)
+}
+
+/// Renders every frame of a `transforms.json` with the model in `model` to `out/<basename>.png`
+/// (and, with `depth`, `out/depth/<basename>.png`: 16-bit depth along the optical axis in
+/// millimetres, 0 where nothing was hit). Returns the number of frames.
+pub fn render(model: &Path, transforms: &Path, out: &Path, depth: bool, scale: f64) -> anyhow::Result<usize> {
+    let mut trainer = Trainer::load(&checkpoint_path(model))?;
+    let t = Transforms::read(transforms)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if depth {
+        std::fs::create_dir_all(out.join("depth"))?;
+    }
+    let far = trainer.config().march.far_m as f32;
+    for i in 0..t.frames.len() {
+        let (intr, pose) = t.frame_camera(i).map_err(|e| anyhow::anyhow!("{}: {e}", transforms.display()))?;
+        let r =
+            if scale == 1.0 { trainer.render(&pose, &intr)? } else { trainer.render_preview(&pose, &intr, scale)? };
+        let name = png_name(&t.frames[i].file_path);
+        if depth {
+            let mm: Vec<u16> = r
+                .depth
+                .iter()
+                .map(|&d| {
+                    if d >= 0.999 * far || !d.is_finite() { 0 } else { (d * 1000.0).round().clamp(0.0, 65535.0) as u16 }
+                })
+                .collect();
+            let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(r.width, r.height, mm)
+                .context("depth size")?;
+            let mut png = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+            uw_common::write_atomic(&out.join("depth").join(&name), &png)?;
+        }
+        write_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
+    }
+    Ok(t.frames.len())
+}
+
+/// A table of evaluation rows.
+pub fn render_eval_table(rows: &[EvalRow]) -> String {
+    let mut s =
+        format!("{:<18} {:>8} {:>7} {:>10} {:>9} {:>7}\n", "method", "train s", "step", "cSNR dB", "PSNR dB", "SSIM");
+    for r in rows {
+        s += &format!(
+            "{:<18} {:>8.1} {:>7} {:>10.2} {:>9.2} {:>7.4}\n",
+            r.method, r.train_seconds, r.step, r.csnr_db, r.psnr_db, r.ssim
+        );
+    }
+    s
+}
