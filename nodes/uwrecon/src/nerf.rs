@@ -326,3 +326,12 @@ pub fn render_eval_table(rows: &[EvalRow]) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn documented_params_file_holds_the_defaults() {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts/params/nerf.yaml");
+        assert_eq!(super::load_config(&p).unwrap(), uw_nerf::NerfConfig::default());
+    }
+}

@@ -324,3 +324,72 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
         "dive ends not covered"
     );
 }
+
+#[test]
+fn train_then_render_a_dense_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let data = dir.path().join("data");
+    ok(&["keyframes", s(&bag), "--out", s(&data), "--all-frames", "--no-enhance", "--quiet"]);
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(data.join("transforms.json")).unwrap()).unwrap();
+    let frames = t["frames"].as_array().unwrap().len();
+    assert!(frames >= 35, "{frames} frames with a pose");
+    // a small model so the debug build trains quickly
+    let cfg = dir.path().join("nerf.yaml");
+    std::fs::write(&cfg, "nerf:\n  grid:\n    levels: 8\n    log2_table_size: 15\n  train:\n    samples_per_step: 8192\n    min_rays_per_step: 256\n").unwrap();
+    let model = dir.path().join("model");
+    let out = ok(&["train", s(&data), "--out", s(&model), "--steps", "60", "--config", s(&cfg), "--quiet", "--json"]);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["steps"], 60);
+    assert_eq!(summary["held_out"].as_u64().unwrap() as usize, frames.div_ceil(8));
+    let eval = summary["eval"].as_array().unwrap();
+    let score = |m: &str| eval.iter().rev().find(|r| r["method"] == m).unwrap()["csnr_db"].as_f64().unwrap();
+    // the model already beats both trivial baselines on the held-out frames
+    assert!(score("nerf") > score("flat mean color") + 1.0 && score("nerf") > score("per-row mean") + 1.0, "{eval:?}");
+    assert!(model.join("checkpoint.uwnerf").exists() && model.join("eval.json").exists());
+    assert!(model.join("holdout/frame_0000.png").exists());
+
+    // render the dataset's poses at half size, with depth
+    let renders = dir.path().join("renders");
+    ok(&[
+        "render",
+        "--model",
+        s(&model),
+        "--transforms",
+        s(&data.join("transforms.json")),
+        "--out",
+        s(&renders),
+        "--depth",
+        "--scale",
+        "0.5",
+    ]);
+    let img = image::open(renders.join("frame_0003.png")).unwrap();
+    assert_eq!((img.width(), img.height()), (80, 60));
+    let depth = image::open(renders.join("depth/frame_0003.png")).unwrap();
+    assert!(matches!(depth, image::DynamicImage::ImageLuma16(_)), "depth is 16-bit gray");
+    let depth = depth.into_luma16();
+    assert_eq!(depth.dimensions(), (80, 60));
+    // millimetres within the 20 m visibility, 0 where nothing was hit
+    assert!(depth.pixels().all(|p| p.0[0] <= 20_000) && depth.pixels().any(|p| p.0[0] > 200));
+
+    // resuming continues the step count
+    let out =
+        ok(&["train", s(&data), "--out", s(&model), "--steps", "5", "--resume", "--quiet", "--json", "--holdout", "0"]);
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&out).unwrap()["steps"], 65);
+
+    // damage: a corrupt checkpoint is refused by name and left as it was
+    let ckpt = model.join("checkpoint.uwnerf");
+    let mut bytes = std::fs::read(&ckpt).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 1;
+    std::fs::write(&ckpt, &bytes).unwrap();
+    fails(
+        &["render", "--model", s(&model), "--transforms", s(&data.join("transforms.json")), "--out", s(&renders)],
+        "checksum",
+    );
+    fails(&["train", s(&data), "--out", s(&model), "--steps", "1", "--resume"], "checksum");
+    assert_eq!(std::fs::read(&ckpt).unwrap(), bytes);
+    fails(&["train", s(&dir.path().join("nowhere")), "--out", s(&model), "--steps", "1"], "transforms.json");
+    std::fs::write(dir.path().join("bad.yaml"), "nerf:\n  grid:\n    levles: 3\n").unwrap();
+    fails(&["train", s(&data), "--out", s(&model), "--config", s(&dir.path().join("bad.yaml"))], "levles");
+}

@@ -1,0 +1,72 @@
+# Parameters of the NeRF (uw_nerf), with their defaults: `uwrecon train --config` reads this
+# file (the nerf_node section), as it reads a `nerf:` section of a `uwrecon --config` file.
+# Unknown names and values out of range are rejected with their name.
+nerf_node:
+  ros__parameters:
+    # Density (per metre) of the untrained field: 3 m of water pass 74% of the light at 0.1.
+    initial_density: 0.1
+    grid:
+      # Levels L of the multiresolution hash encoding.
+      levels: 16
+      # Features per level F: 1, 2, 4 or 8.
+      features_per_level: 2
+      # log2 of the entries per level T (19: 2^19 entries, 4 MiB per level).
+      log2_table_size: 19
+      # Coarsest resolution N_min, cells per scene_scale_m.
+      base_resolution: 16.0
+      # Finest resolution N_max, cells per scene_scale_m (2048 at 16 m: 7.8 mm cells).
+      max_resolution: 2048.0
+      # Metres one grid unit spans (the coarsest cell is scene_scale_m / base_resolution).
+      # The grid is hashed at every level: the scene has no bounds and may grow anywhere.
+      scene_scale_m: 16.0
+    march:
+      # Nearest distance along a ray, metres.
+      near_m: 0.2
+      # Farthest distance: the underwater visibility, metres.
+      far_m: 20.0
+      # Step growth with distance (dt = t * cone_angle), Instant-NGP's cone stepping.
+      cone_angle: 0.0078125
+      # Smallest step, metres.
+      min_step_m: 0.02
+      # Most samples per ray, 1-4096.
+      max_samples_per_ray: 256
+      # Marching stops once the occupancy grid's transmittance estimate is below this.
+      stop_transmittance: 1.0e-5
+      # Compositing stops once the network's transmittance is below this.
+      min_transmittance: 1.0e-4
+    occupancy:
+      # Cell size of the occupancy grid, metres (cells exist where a keyframe looked).
+      cell_m: 0.25
+      # Decay of a cell's density estimate per update, (0, 1].
+      decay: 0.95
+      # A cell stays occupied while sigma * min_step_m exceeds min(threshold, mean).
+      threshold: 0.01
+      # Training steps between occupancy updates, >= 1.
+      update_interval: 16
+      # Cells evaluated per update besides the occupied and never evaluated ones.
+      random_cells_per_update: 16384
+      # Most cells (5 bytes each).
+      max_cells: 8000000
+    train:
+      # Samples through the network aimed at per step (the ray count adapts).
+      samples_per_step: 65536
+      # Fewest and most rays per step.
+      min_rays_per_step: 512
+      max_rays_per_step: 16384
+      # Adam.
+      learning_rate: 0.01
+      beta1: 0.9
+      beta2: 0.99
+      epsilon: 1.0e-15
+      # The rate is multiplied by lr_decay_factor every lr_decay_interval steps after
+      # lr_decay_start, and never falls below lr_min_factor * learning_rate.
+      lr_decay_start: 1000
+      lr_decay_interval: 1000
+      lr_decay_factor: 0.5
+      lr_min_factor: 0.05
+      # Huber loss delta (colors in [0, 1]).
+      huber_delta: 0.1
+      # Most keyframes kept; beyond, the most redundant one is evicted.
+      max_keyframes: 300
+      # Seed of initialization and ray sampling.
+      seed: 0
