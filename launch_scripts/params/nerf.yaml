@@ -52,7 +52,7 @@ nerf_node:
       samples_per_step: 65536
       # Fewest and most rays per step.
       min_rays_per_step: 512
-      max_rays_per_step: 16384
+      max_rays_per_step: 8192
       # Adam.
       learning_rate: 0.01
       beta1: 0.9

@@ -15,7 +15,8 @@ pub struct TrainConfig {
     pub samples_per_step: usize,
     /// Fewest rays per step. Default 512.
     pub min_rays_per_step: usize,
-    /// Most rays per step. Default 16384.
+    /// Most rays per step. Default 8192 (with the sample cap per ray, this bounds the
+    /// per-step buffers: 176 bytes per sample).
     pub max_rays_per_step: usize,
     /// Adam learning rate. Default 1e-2.
     pub learning_rate: f64,
@@ -49,7 +50,7 @@ impl Default for TrainConfig {
         TrainConfig {
             samples_per_step: 65536,
             min_rays_per_step: 512,
-            max_rays_per_step: 16384,
+            max_rays_per_step: 8192,
             learning_rate: 1e-2,
             beta1: 0.9,
             beta2: 0.99,

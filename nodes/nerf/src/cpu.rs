@@ -19,13 +19,22 @@ const RENDER_BLOCKS_PER_PASS: usize = 32;
 /// Samples per ray and round when rendering: rays stop after the round in which the network's
 /// transmittance falls below `min_transmittance`.
 const RENDER_ROUND: usize = 24;
+thread_local! {
+    /// Activations of the block a thread works on: one set per worker thread, reused from
+    /// block to block and step to step, so memory does not grow with the number of blocks.
+    static SCRATCH: std::cell::RefCell<Activations<f32>> = std::cell::RefCell::new(Activations::default());
+}
+
+fn with_scratch<R>(f: impl FnOnce(&mut Activations<f32>) -> R) -> R {
+    SCRATCH.with(|s| f(&mut s.borrow_mut()))
+}
+
 /// Points per block of a density query.
 const POINTS_PER_BLOCK: usize = 4096;
 
 #[derive(Debug, Default)]
 struct Block {
     samples: Samples,
-    acts: Activations<f32>,
     d_sigma: Vec<f32>,
     d_rgb: Vec<[f32; 3]>,
     d_enc: Vec<f32>,
@@ -200,22 +209,24 @@ impl Block {
                 break;
             }
             evaluated += self.samples.len();
-            model.forward(params, &self.samples.pos, &self.samples.dir, &mut self.acts);
-            for (j, &k) in self.live.iter().enumerate() {
-                let trans = &mut self.state[k].1;
-                for i in self.samples.offsets[j]..self.samples.offsets[j + 1] {
-                    if *trans < min_t {
-                        break;
+            with_scratch(|acts| {
+                model.forward(params, &self.samples.pos, &self.samples.dir, acts);
+                for (j, &k) in self.live.iter().enumerate() {
+                    let trans = &mut self.state[k].1;
+                    for i in self.samples.offsets[j]..self.samples.offsets[j + 1] {
+                        if *trans < min_t {
+                            break;
+                        }
+                        let alpha = 1.0 - (-acts.sigma[i] * self.samples.dt[i]).exp();
+                        let w = alpha * *trans;
+                        for c in 0..3 {
+                            rgb[k][c] += w * acts.rgb[i][c];
+                        }
+                        depth[k] += w * self.samples.t[i];
+                        *trans *= 1.0 - alpha;
                     }
-                    let alpha = 1.0 - (-self.acts.sigma[i] * self.samples.dt[i]).exp();
-                    let w = alpha * *trans;
-                    for c in 0..3 {
-                        rgb[k][c] += w * self.acts.rgb[i][c];
-                    }
-                    depth[k] += w * self.samples.t[i];
-                    *trans *= 1.0 - alpha;
                 }
-            }
+            });
         }
         let far = march.far_m as f32;
         for (k, r) in range.enumerate() {
@@ -251,8 +262,23 @@ impl Block {
         norm: f32,
     ) {
         self.march(grid, march, rays, range.clone());
+        with_scratch(|acts| self.train_samples(model, params, march, rays, range, delta, norm, acts));
+    }
+
+    /// The network part of [`Block::train`], with the thread's activation buffers.
+    fn train_samples(
+        &mut self,
+        model: &Model,
+        params: &[f32],
+        march: &MarchConfig,
+        rays: &RayBatch,
+        range: std::ops::Range<usize>,
+        delta: f32,
+        norm: f32,
+        acts: &mut Activations<f32>,
+    ) {
         let n = self.samples.len();
-        model.forward(params, &self.samples.pos, &self.samples.dir, &mut self.acts);
+        model.forward(params, &self.samples.pos, &self.samples.dir, acts);
         self.d_sigma.resize(n, 0.0);
         self.d_rgb.resize(n, [0.0; 3]);
         let enc_dim = model.grid.output_dim();
@@ -266,7 +292,7 @@ impl Block {
         for (k, r) in range.enumerate() {
             let s = self.samples.offsets[k]..self.samples.offsets[k + 1];
             let (water, shv) = model.water(params, &rays.dirs[r]);
-            let (sig, rgb) = (&self.acts.sigma[s.clone()], &self.acts.rgb[s.clone()]);
+            let (sig, rgb) = (&acts.sigma[s.clone()], &acts.rgb[s.clone()]);
             let (t, dt) = (&self.samples.t[s.clone()], &self.samples.dt[s.clone()]);
             let out = composite::forward(sig, rgb, t, dt, &water, far, min_t);
             let mut d_color = [0.0f32; 3];
@@ -294,7 +320,7 @@ impl Block {
         }
         self.loss = loss;
         self.sq_err = sq;
-        model.backward(params, n, &self.d_sigma, &self.d_rgb, &mut self.acts, &mut self.grad_dense, &mut self.d_enc);
+        model.backward(params, n, &self.d_sigma, &self.d_rgb, acts, &mut self.grad_dense, &mut self.d_enc);
     }
 }
 
@@ -385,17 +411,13 @@ impl NerfBackend for CpuBackend {
     fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) {
         out.clear();
         out.resize(points.len(), 0.0);
-        let nb = points.len().div_ceil(POINTS_PER_BLOCK);
-        self.ensure_blocks(nb);
         let (model, params) = (&self.model, &self.params);
-        self.blocks[..nb]
-            .par_iter_mut()
-            .zip(points.par_chunks(POINTS_PER_BLOCK))
-            .zip(out.par_chunks_mut(POINTS_PER_BLOCK))
-            .for_each(|((blk, pts), o)| {
-                model.density_forward(params, pts, &mut blk.acts);
-                o.copy_from_slice(&blk.acts.sigma[..pts.len()]);
-            });
+        points.par_chunks(POINTS_PER_BLOCK).zip(out.par_chunks_mut(POINTS_PER_BLOCK)).for_each(|(pts, o)| {
+            with_scratch(|acts| {
+                model.density_forward(params, pts, acts);
+                o.copy_from_slice(&acts.sigma[..pts.len()]);
+            })
+        });
     }
 
     fn state(&self) -> BackendState {
