@@ -17,6 +17,9 @@ command -v pkg-config >/dev/null || need_apt+=(pkg-config)
 # DDS tests isolate themselves in a private network namespace: unshare + ip
 command -v unshare >/dev/null || need_apt+=(util-linux)
 command -v ip >/dev/null || need_apt+=(iproute2)
+# wgpu on a machine without a GPU: Mesa's lavapipe (software Vulkan) and the Vulkan loader
+compgen -G '/usr/share/vulkan/icd.d/lvp_icd.*.json' >/dev/null || need_apt+=(mesa-vulkan-drivers)
+ldconfig -p | grep -q 'libvulkan\.so\.1' || need_apt+=(libvulkan1)
 if ((${#need_apt[@]})); then
   echo "== installing Debian packages: ${need_apt[*]}"
   export DEBIAN_FRONTEND=noninteractive
