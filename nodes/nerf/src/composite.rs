@@ -21,8 +21,54 @@ pub struct Composited<T> {
     pub used: usize,
 }
 
+/// Compositing state of one ray, fed sample after sample (rays can be composited in rounds).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accumulator<T> {
+    rgb: [T; 3],
+    depth: T,
+    trans: T,
+    used: usize,
+}
+
+impl<T: Real> Default for Accumulator<T> {
+    fn default() -> Self {
+        Accumulator { rgb: [T::zero(); 3], depth: T::zero(), trans: T::one(), used: 0 }
+    }
+}
+
+impl<T: Real> Accumulator<T> {
+    /// Whether the transmittance fell below `min_transmittance`: later samples have no weight.
+    #[inline]
+    pub fn terminated(&self, min_transmittance: T) -> bool {
+        self.trans < min_transmittance
+    }
+    /// Transmittance so far.
+    pub fn transmittance(&self) -> T {
+        self.trans
+    }
+    /// Adds the next sample (callers stop once [`Accumulator::terminated`]).
+    #[inline]
+    pub fn add(&mut self, sigma: T, rgb: &[T; 3], t: T, dt: T) {
+        let alpha = T::one() - (-sigma * dt).exp();
+        let w = alpha * self.trans;
+        for k in 0..3 {
+            self.rgb[k] = self.rgb[k] + w * rgb[k];
+        }
+        self.depth = self.depth + w * t;
+        self.trans = self.trans * (T::one() - alpha);
+        self.used += 1;
+    }
+    /// The ray's result, the transmittance left going to the water color `bg` at `far`.
+    pub fn finish(&self, bg: &[T; 3], far: T) -> Composited<T> {
+        let mut c = self.rgb;
+        for k in 0..3 {
+            c[k] = c[k] + self.trans * bg[k];
+        }
+        Composited { rgb: c, depth: self.depth + self.trans * far, transmittance: self.trans, used: self.used }
+    }
+}
+
 /// Forward compositing of one ray's samples (`sigma`, `rgb`, distance `t`, step `dt`).
-#[allow(clippy::too_many_arguments)]
 pub fn forward<T: Real>(
     sigma: &[T],
     rgb: &[[T; 3]],
@@ -32,27 +78,14 @@ pub fn forward<T: Real>(
     far: T,
     min_transmittance: T,
 ) -> Composited<T> {
-    let mut trans = T::one();
-    let mut c = [T::zero(); 3];
-    let mut depth = T::zero();
-    let mut used = 0;
+    let mut acc = Accumulator::default();
     for i in 0..sigma.len() {
-        if trans < min_transmittance {
+        if acc.terminated(min_transmittance) {
             break;
         }
-        let alpha = T::one() - (-sigma[i] * dt[i]).exp();
-        let w = alpha * trans;
-        for k in 0..3 {
-            c[k] = c[k] + w * rgb[i][k];
-        }
-        depth = depth + w * t[i];
-        trans = trans * (T::one() - alpha);
-        used = i + 1;
+        acc.add(sigma[i], &rgb[i], t[i], dt[i]);
     }
-    for k in 0..3 {
-        c[k] = c[k] + trans * bg[k];
-    }
-    Composited { rgb: c, depth: depth + trans * far, transmittance: trans, used }
+    acc.finish(bg, far)
 }
 
 /// Backward of [`forward`]: given the gradients of the loss with respect to the ray's color and
@@ -64,8 +97,6 @@ pub fn backward<T: Real>(
     rgb: &[[T; 3]],
     t: &[T],
     dt: &[T],
-    bg: &[T; 3],
-    far: T,
     out: &Composited<T>,
     d_color: &[T; 3],
     d_depth: T,
@@ -95,7 +126,6 @@ pub fn backward<T: Real>(
         d_sigma[i] = dt[i] * ds;
         trans = t_next;
     }
-    let _ = (bg, far);
     [out.transmittance * d_color[0], out.transmittance * d_color[1], out.transmittance * d_color[2]]
 }
 
@@ -145,7 +175,7 @@ mod tests {
         let out = forward(&sigma, &rgb, &t, &dt, &bg, 20.0, 0.0);
         let mut ds = vec![0.0; 7];
         let mut drgb = vec![[0.0; 3]; 7];
-        let dbg = backward(&sigma, &rgb, &t, &dt, &bg, 20.0, &out, &dc, dd, &mut ds, &mut drgb);
+        let dbg = backward(&sigma, &rgb, &t, &dt, &out, &dc, dd, &mut ds, &mut drgb);
         let h = 1e-6;
         for i in 0..7 {
             let (mut up, mut dn) = (sigma.clone(), sigma.clone());
@@ -177,7 +207,7 @@ mod tests {
         assert!(out.used < sigma.len() && out.used > 0);
         let mut ds = vec![1.0; 7];
         let mut drgb = vec![[1.0; 3]; 7];
-        backward(&sigma, &rgb, &t, &dt, &[0.0; 3], 20.0, &out, &[1.0; 3], 0.0, &mut ds, &mut drgb);
+        backward(&sigma, &rgb, &t, &dt, &out, &[1.0; 3], 0.0, &mut ds, &mut drgb);
         assert!(ds[out.used..].iter().all(|&v| v == 0.0));
     }
 

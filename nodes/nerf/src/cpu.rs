@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use crate::backend::{AdamStep, BackendState, NerfBackend, RayBatch, StepStats};
-use crate::composite::{self, huber};
+use crate::composite::{self, Accumulator, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
 use crate::model::{Activations, Model};
 use crate::occupancy::OccupancyGrid;
@@ -41,7 +41,7 @@ struct Block {
     /// Gradient of the parameters after the hash table.
     grad_dense: Vec<f32>,
     /// Rendering: marching state and transmittance per ray, and the rays live in a round.
-    state: Vec<(RayMarch, f32)>,
+    state: Vec<(RayMarch, Accumulator<f32>)>,
     live: Vec<usize>,
     loss: f64,
     sq_err: f64,
@@ -183,22 +183,19 @@ impl Block {
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> usize {
-        let n = range.len();
         let min_t = march.min_transmittance as f32;
         self.state.clear();
         for r in range.clone() {
             let jitter = rays.jitter.get(r).copied().unwrap_or(0.5);
-            self.state.push((RayMarch::start(march, grid, jitter), 1.0));
+            self.state.push((RayMarch::start(march, grid, jitter), Accumulator::default()));
         }
-        rgb[..n].iter_mut().for_each(|c| *c = [0.0; 3]);
-        depth[..n].iter_mut().for_each(|d| *d = 0.0);
         let mut evaluated = 0;
         loop {
             self.samples.clear();
             self.live.clear();
             for (k, r) in range.clone().enumerate() {
-                let (m, trans) = &mut self.state[k];
-                if m.done || *trans < min_t {
+                let (m, acc) = &mut self.state[k];
+                if m.done || acc.terminated(min_t) {
                     continue;
                 }
                 m.advance(grid, march, &rays.origins[r], &rays.dirs[r], RENDER_ROUND, &mut self.samples);
@@ -212,30 +209,22 @@ impl Block {
             with_scratch(|acts| {
                 model.forward(params, &self.samples.pos, &self.samples.dir, acts);
                 for (j, &k) in self.live.iter().enumerate() {
-                    let trans = &mut self.state[k].1;
+                    let acc = &mut self.state[k].1;
                     for i in self.samples.offsets[j]..self.samples.offsets[j + 1] {
-                        if *trans < min_t {
+                        if acc.terminated(min_t) {
                             break;
                         }
-                        let alpha = 1.0 - (-acts.sigma[i] * self.samples.dt[i]).exp();
-                        let w = alpha * *trans;
-                        for c in 0..3 {
-                            rgb[k][c] += w * acts.rgb[i][c];
-                        }
-                        depth[k] += w * self.samples.t[i];
-                        *trans *= 1.0 - alpha;
+                        acc.add(acts.sigma[i], &acts.rgb[i], self.samples.t[i], self.samples.dt[i]);
                     }
                 }
             });
         }
         let far = march.far_m as f32;
         for (k, r) in range.enumerate() {
-            let trans = self.state[k].1;
             let (water, _) = model.water(params, &rays.dirs[r]);
-            for c in 0..3 {
-                rgb[k][c] += trans * water[c];
-            }
-            depth[k] += trans * far;
+            let out = self.state[k].1.finish(&water, far);
+            rgb[k] = out.rgb;
+            depth[k] = out.depth;
         }
         evaluated
     }
@@ -308,8 +297,6 @@ impl Block {
                 rgb,
                 t,
                 dt,
-                &water,
-                far,
                 &out,
                 &d_color,
                 0.0,

@@ -119,23 +119,18 @@ impl Mlp {
         d_input: Option<&mut [T]>,
         scratch: &mut [T],
     ) {
-        let layers: Vec<(usize, usize, usize)> = self.layers().collect();
-        let nl = layers.len();
+        let nl = self.dims.len() - 1;
         let (buf_a, buf_b) = scratch[..2 * n * self.max_dim()].split_at_mut(n * self.max_dim());
         let mut d_cur: &mut [T] = buf_a;
         let mut d_next: &mut [T] = buf_b;
         d_cur[..n * self.output_dim()].copy_from_slice(&d_output[..n * self.output_dim()]);
-        // hidden offsets per layer input
-        let mut hid_offsets = vec![0usize; nl];
-        let mut acc = 0;
-        for i in 1..nl {
-            hid_offsets[i] = acc;
-            acc += n * layers[i].1;
-        }
+        // weight offset of layer i, and offset in `hidden` of layer i's input (i ≥ 1)
+        let weight_offset = |i: usize| self.dims.windows(2).take(i).map(|w| w[0] * w[1]).sum::<usize>();
+        let hidden_offset = |i: usize| n * self.dims[1..i].iter().sum::<usize>();
         let mut d_input = d_input;
         for i in (0..nl).rev() {
-            let (off, din, dout) = layers[i];
-            let x = if i == 0 { &input[..n * din] } else { &hidden[hid_offsets[i]..hid_offsets[i] + n * din] };
+            let (off, din, dout) = (weight_offset(i), self.dims[i], self.dims[i + 1]);
+            let x = if i == 0 { &input[..n * din] } else { &hidden[hidden_offset(i)..hidden_offset(i) + n * din] };
             let dy = Mat::rows(&d_cur[..n * dout], dout);
             // dW += Xᵀ·dY
             let x_t = if i == 0 && feature_major { Mat::rows(x, n) } else { Mat::rows_t(x, din) };

@@ -331,8 +331,6 @@ mod tests {
                     &a.rgb[s.clone()],
                     &ts[s.clone()],
                     &dt[s.clone()],
-                    &water,
-                    20.0,
                     &out,
                     &dc,
                     0.0,

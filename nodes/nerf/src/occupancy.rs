@@ -180,13 +180,14 @@ impl OccupancyGrid {
         s.max(0.0)
     }
 
-    fn add_cell(&mut self, c: [i32; 3]) -> bool {
+    /// Adds cell `c`; `None` when the grid is full, else whether the cell is new.
+    fn add_cell(&mut self, c: [i32; 3]) -> Option<bool> {
         let (b, local) = self.split(c);
         let bi = match self.blocks.get(&b) {
             Some(&bi) => bi as usize,
             None => {
                 if self.density.len() + BLOCK_CELLS > self.config.max_cells {
-                    return false;
+                    return None;
                 }
                 let bi = self.keys.len();
                 self.blocks.insert(b, bi as u32);
@@ -197,19 +198,19 @@ impl OccupancyGrid {
             }
         };
         let i = bi * BLOCK_CELLS + local;
-        if self.density[i].is_nan() {
-            // a block holds cells no frustum reached yet: they stay missing (NaN) until one does
+        // a block holds cells no frustum reached yet: they stay missing (NaN) until one does
+        let new = self.density[i].is_nan();
+        if new {
             self.density[i] = UNKNOWN;
             self.occupied[i] = true;
         }
-        true
+        Some(new)
     }
 
     /// Adds every cell inside the view frustum of a camera at `pose` (world position and
     /// camera-to-world rotation relative to the model origin) between `near` and `far`.
     /// Returns the cells added; stops adding (with a warning) at `max_cells`.
     pub fn cover_frustum(&mut self, camera: &Camera, intr: &Intrinsics, near: f32, far: f32) -> usize {
-        let before = self.density.iter().filter(|d| !d.is_nan()).count();
         let r = self.cell * 0.87; // half the cell diagonal
         // points at `far` on a 9×9 grid of image directions bound the box of candidate cells
         // (padded for the spherical far cap between them); `sees` decides for each cell
@@ -231,14 +232,17 @@ impl OccupancyGrid {
         hi.iter_mut().for_each(|v| *v += pad);
         let c0 = self.cell_coords(&lo);
         let c1 = self.cell_coords(&hi);
-        let mut full = false;
+        let (mut full, mut added) = (false, 0);
         for z in c0[2]..=c1[2] {
             for y in c0[1]..=c1[1] {
                 for x in c0[0]..=c1[0] {
                     let centre =
                         [(x as f32 + 0.5) * self.cell, (y as f32 + 0.5) * self.cell, (z as f32 + 0.5) * self.cell];
-                    if camera.sees(intr, &centre, r, near, far) && !self.add_cell([x, y, z]) {
-                        full = true;
+                    if camera.sees(intr, &centre, r, near, far) {
+                        match self.add_cell([x, y, z]) {
+                            Some(new) => added += new as usize,
+                            None => full = true,
+                        }
                     }
                 }
             }
@@ -246,7 +250,7 @@ impl OccupancyGrid {
         if full {
             log::warn!("occupancy grid full ({} cells): parts of a new view are not covered", self.config.max_cells);
         }
-        self.density.iter().filter(|d| !d.is_nan()).count() - before
+        added
     }
 
     /// The cells to evaluate in an update: every occupied or never evaluated cell and

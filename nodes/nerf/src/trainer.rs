@@ -80,6 +80,7 @@ pub struct Trainer {
     pub(crate) rng: Rng,
     samples_per_ray: f64,
     batch: RayBatch,
+    /// Occupancy update buffers: cells, their random points, their densities.
     targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
     last: StepStats,
 }
@@ -218,11 +219,9 @@ impl Trainer {
     /// Re-evaluates the occupancy grid with the current model.
     pub fn update_occupancy(&mut self) {
         let (cells, points, sigma) = &mut self.targets;
-        let mut pts = Vec::new();
-        self.grid.update_targets(&mut self.rng, cells, &mut pts);
-        self.backend.densities(&pts, sigma);
+        self.grid.update_targets(&mut self.rng, cells, points);
+        self.backend.densities(points, sigma);
         self.grid.apply_update(cells, sigma);
-        *points = Vec::new();
         self.counters.occupancy_updates += 1;
     }
 
