@@ -86,10 +86,8 @@ pub fn enhance_frames(
             summary.scene_cuts += report.scene_cut as usize;
             let out_img =
                 image::RgbImage::from_raw(w as u32, h as u32, std::mem::take(&mut dst)).context("image size")?;
-            let mut png = Vec::new();
-            out_img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+            crate::frames::write_png(&out.join(name), &out_img)?;
             dst = out_img.into_raw();
-            uw_common::write_atomic(&out.join(name), &png)?;
             summary.written += 1;
             Ok(())
         };

@@ -75,10 +75,7 @@ pub fn export_frames(bag: &BagReader, topic: &str, out: &Path) -> anyhow::Result
                 let r = decode_image_message(&msg.channel.type_name, &msg.data)
                     .map_err(|e| format!("topic {} message {i} (log time {} ns): {e}", msg.channel.topic, msg.log_time))
                     .and_then(|(_, rgb)| {
-                        let mut png = Vec::new();
-                        rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                            .map_err(|e| e.to_string())?;
-                        uw_common::write_atomic(&out.join(format!("frame_{i:04}.png")), &png).map_err(|e| e.to_string())
+                        write_png(&out.join(format!("frame_{i:04}.png")), &rgb).map_err(|e| format!("{e:#}"))
                     });
                 (*i, r)
             })
@@ -112,4 +109,17 @@ pub fn export_frames(bag: &BagReader, topic: &str, out: &Path) -> anyhow::Result
     }
     flush(&mut batch, &mut summary);
     Ok(summary)
+}
+
+/// Encodes `img` as PNG and writes it to `path` atomically (every image file the CLI writes).
+pub fn write_png<P>(path: &Path, img: &image::ImageBuffer<P, Vec<P::Subpixel>>) -> anyhow::Result<()>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+{
+    use anyhow::Context as _;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {}", path.display()))?;
+    uw_common::write_atomic(path, &png).with_context(|| format!("writing {}", path.display()))
 }

@@ -156,9 +156,7 @@ pub fn select_keyframes(
      -> anyhow::Result<()> {
         let img = held.remove(&sel.frame.index).context("candidate image missing")?;
         let name = format!("images/frame_{:04}.png", sel.frame.index);
-        let mut png = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-        uw_common::write_atomic(&out.join(&name), &png)?;
+        crate::frames::write_png(&out.join(&name), &img)?;
         summary.keyframes.push(KeyframeRecord {
             file_path: name,
             transform_matrix: uw_nerf::dataset::opengl_from_optical(&sel.frame.camera_pose),

@@ -146,11 +146,9 @@ fn baselines(train: &[&DatasetFrame], held: &[&DatasetFrame]) -> anyhow::Result<
     Ok(Some(vec![mean_row("flat mean color", 0.0, 0, &a), mean_row("per-row mean", 0.0, 0, &b)]))
 }
 
-fn write_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
+fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
     let img = image::RgbImage::from_raw(w, h, rgb).context("render size")?;
-    let mut png = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    uw_common::write_atomic(path, &png).with_context(|| format!("writing {}", path.display()))
+    crate::frames::write_png(path, &img)
 }
 
 /// Output name of a frame: the basename of its `file_path`, as PNG.
@@ -200,7 +198,7 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
             s.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
             if write {
                 std::fs::create_dir_all(&holdout_dir)?;
-                write_png(&holdout_dir.join(png_name(&f.file_path)), r.width, r.height, rgb)?;
+                write_rgb_png(&holdout_dir.join(png_name(&f.file_path)), r.width, r.height, rgb)?;
             }
         }
         Ok(mean_row("nerf", t, trainer.step_count(), &s))
@@ -305,11 +303,9 @@ pub fn render(model: &Path, transforms: &Path, out: &Path, depth: bool, scale: f
                 .collect();
             let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(r.width, r.height, mm)
                 .context("depth size")?;
-            let mut png = Vec::new();
-            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-            uw_common::write_atomic(&out.join("depth").join(&name), &png)?;
+            crate::frames::write_png(&out.join("depth").join(&name), &img)?;
         }
-        write_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
+        write_rgb_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
     }
     Ok(t.frames.len())
 }
