@@ -15,9 +15,9 @@ keyframe_node:
     world_frame: odom
     selection:
       # Minimum camera displacement from the last keyframe, metres, > 0.
-      min_translation: 0.25
-      # Minimum viewing-axis rotation from the last keyframe, radians, > 0 (0.17 = 10 deg).
-      min_rotation: 0.17
+      min_translation: 0.1
+      # Minimum viewing-axis rotation from the last keyframe, radians, > 0 (0.087 = 5 deg).
+      min_rotation: 0.087
       # Score weights: w1 sharpness, w2 displacement, 1 - w1 - w2 rotation.
       w1: 0.5
       w2: 0.3
@@ -28,6 +28,6 @@ keyframe_node:
       # Candidates compared before the best becomes a keyframe, 1-100.
       window: 3
       # Most keyframes per second, > 0.
-      max_rate_hz: 2.0
+      max_rate_hz: 5.0
       # Most keyframes in all; when reached, selection stops (logged once).
       max_keyframes: 1000

@@ -168,31 +168,44 @@ pub fn ssim(a: &[u8], b: &[u8], width: usize, height: usize) -> Result<f64, Size
 /// Flicker of a sequence: RMS over frames of the second temporal difference of the per-frame
 /// channel means (gray levels), averaged over channels. Needs at least 3 frames (0 otherwise).
 pub fn flicker<'a>(frames: impl IntoIterator<Item = &'a [u8]>) -> f64 {
-    let means: Vec<[f64; 3]> = frames
-        .into_iter()
-        .map(|f| {
-            let n = (f.len() / 3).max(1) as f64;
-            let mut s = [0.0; 3];
-            for px in f.chunks_exact(3) {
-                for c in 0..3 {
-                    s[c] += px[c] as f64;
-                }
+    let mut f = Flicker::default();
+    frames.into_iter().for_each(|frame| f.push(frame));
+    f.value()
+}
+
+/// [`flicker`] of a stream, one frame at a time (no frames kept).
+#[derive(Debug, Clone, Default)]
+pub struct Flicker {
+    last: [Option<[f64; 3]>; 2],
+    sum_squares: f64,
+    terms: usize,
+}
+
+impl Flicker {
+    /// Adds the next RGB frame.
+    pub fn push(&mut self, rgb: &[u8]) {
+        let n = (rgb.len() / 3).max(1) as f64;
+        let mut s = [0.0; 3];
+        for px in rgb.chunks_exact(3) {
+            for c in 0..3 {
+                s[c] += px[c] as f64;
             }
-            s.map(|v| v / n)
-        })
-        .collect();
-    if means.len() < 3 {
-        return 0.0;
-    }
-    let mut acc = 0.0;
-    for w in means.windows(3) {
-        let (prev, cur, next) = (w[0], w[1], w[2]);
-        for ((p, c), n) in prev.iter().zip(cur).zip(next) {
-            let d = c - 0.5 * (p + n);
-            acc += d * d;
         }
+        let next = s.map(|v| v / n);
+        if let [Some(prev), Some(cur)] = self.last {
+            for ((p, c), n) in prev.iter().zip(&cur).zip(&next) {
+                let d = c - 0.5 * (p + n);
+                self.sum_squares += d * d;
+            }
+            self.terms += 1;
+        }
+        self.last = [self.last[1], Some(next)];
     }
-    (acc / (3.0 * (means.len() - 2) as f64)).sqrt()
+
+    /// The flicker so far (0 before 3 frames).
+    pub fn value(&self) -> f64 {
+        if self.terms == 0 { 0.0 } else { (self.sum_squares / (3.0 * self.terms as f64)).sqrt() }
+    }
 }
 
 #[cfg(test)]

@@ -180,3 +180,82 @@ fn definitions_equal_rosbags_generated_ros2_definitions() {
         assert_eq!(def.trim_end(), theirs[*name].as_str().unwrap().trim_end(), "{name}");
     }
 }
+
+/// `uwrecon run`'s recording, read back by the rerun SDK: every part of the list is
+/// there, with the right axes, and the keyframe cameras sit where transforms.json says.
+#[test]
+fn rerun_sdk_reads_the_run_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = uw_tests::workspace_root().join("bags/dive_raw_small.mcap");
+    let out = dir.path().join("run");
+    let mut config = uwrecon::run::RunConfig::default();
+    // a small model: the debug build trains it in seconds
+    config.nerf.grid.levels = 8;
+    config.nerf.grid.log2_table_size = 15;
+    config.nerf.train.samples_per_step = 8192;
+    config.nerf.train.min_rays_per_step = 256;
+    let opts = uwrecon::run::RunOptions {
+        config,
+        budget: uwrecon::nerf::Budget::Steps(20),
+        // few renders: a barely trained model marches the whole visibility range
+        holdout: 20,
+        eval_frames: 1,
+        flythrough_frames: 2,
+        flythrough_scale: 0.25,
+        ..Default::default()
+    };
+    let report = uwrecon::run::run(&bag, &out, &opts).unwrap();
+    let rrd = out.join("recording.rrd");
+    let listing = run_python("check_rrd.py", &[rrd.as_os_str()]);
+    let e: serde_json::Value = serde_json::from_slice(&listing.stdout).unwrap();
+    let has = |entity: &str, component: &str| {
+        e[entity]["components"].as_array().is_some_and(|c| c.iter().any(|x| x == component))
+    };
+    // the odometry frame with ROS axes: x forward, y left, z up (rerun ViewDir 5, 4, 1)
+    assert_eq!(e["/odom"]["view_coordinates"], serde_json::json!([5, 4, 1]));
+    assert!(e["/odom"]["static"].as_bool().unwrap());
+    assert!(has("/odom/trajectory", "LineStrips3D:strips"));
+    // raw and enhanced frames on bag time, decodable
+    for f in ["/frames/raw", "/frames/enhanced"] {
+        assert_eq!(e[f]["rows"], 40, "{f}");
+        assert_eq!(e[f]["timelines"], serde_json::json!(["bag_time"]));
+        assert_eq!(e[f]["decoded"], serde_json::json!([160, 120]));
+    }
+    // every keyframe a camera (RDF optical axes, intrinsics) with its image, at its pose
+    let t: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("keyframes/transforms.json")).unwrap()).unwrap();
+    let frames = t["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), report.keyframes.selected);
+    for f in frames {
+        let entity = format!("/odom/keyframes/frame_{:04}", f["frame_index"].as_u64().unwrap());
+        let k = &e[&entity];
+        assert_eq!(k["camera_xyz"], serde_json::json!([3, 2, 5]), "{entity}: RDF");
+        assert_eq!(k["resolution"], serde_json::json!([160.0, 120.0]));
+        assert_eq!(k["image_from_camera"][0].as_f64().unwrap(), t["fl_x"].as_f64().unwrap());
+        assert_eq!(k["decoded"], serde_json::json!([160, 120]));
+        for axis in 0..3 {
+            let want = f["transform_matrix"][axis][3].as_f64().unwrap();
+            let got = k["translation"][axis].as_f64().unwrap();
+            assert!((want - got).abs() < 1e-5, "{entity} axis {axis}: {got} vs {want}");
+        }
+    }
+    // training scalars, evaluations, renders with depth, the fly-through, the occupied region
+    assert_eq!(e["/train/loss"]["rows"], 20);
+    assert_eq!(e["/train/loss"]["timelines"], serde_json::json!(["step", "train_time"]));
+    assert_eq!(e["/eval/psnr_db"]["rows"], 3);
+    assert!(has("/nerf/holdout/frame_0020/render", "Image:buffer"));
+    assert!(has("/nerf/holdout/frame_0020/depth", "DepthImage:meter"));
+    assert!(has("/nerf/holdout/frame_0020/real", "EncodedImage:blob"));
+    assert_eq!(e["/odom/flythrough/render"]["rows"], 2);
+    assert!(has("/odom/flythrough", "Pinhole:image_from_camera"));
+    assert!(e["/odom/nerf/occupied"]["points"].as_u64().unwrap() > 100);
+
+    // and rerun's own checker accepts the file
+    let rerun = uw_tests::python().with_file_name("rerun");
+    let verify = std::process::Command::new(rerun)
+        .args([OsStr::new("rrd"), OsStr::new("verify"), rrd.as_os_str()])
+        .env("CI", "1") // no analytics banner
+        .output()
+        .unwrap();
+    assert!(verify.status.success(), "rerun rrd verify: {}", String::from_utf8_lossy(&verify.stderr));
+}

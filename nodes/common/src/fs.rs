@@ -7,6 +7,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// `PATH.part`: where a file is written before it is renamed to `PATH`.
+pub fn part_path(path: &Path) -> std::path::PathBuf {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".part");
+    std::path::PathBuf::from(tmp)
+}
+
+/// Makes the rename of an entry of `path`'s folder durable (fsync of the folder; best effort).
+pub fn sync_parent(path: &Path) {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
+        && let Ok(d) = std::fs::File::open(dir)
+    {
+        let _ = d.sync_all();
+    }
+}
+
 /// Writes `path` atomically from what `fill` writes (buffered): `PATH.part`, fsync, rename,
 /// fsync of the folder. A kill at any moment leaves the previous file or the new one, whole.
 /// When `fill` fails the partial file is removed and `path` is untouched.
@@ -15,9 +31,7 @@ pub fn write_atomic_with(
     fill: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
 ) -> std::io::Result<()> {
     use std::io::Write;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".part");
-    let tmp = std::path::PathBuf::from(tmp);
+    let tmp = part_path(path);
     let result = (|| {
         let mut f = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp)?);
         fill(&mut f)?;
@@ -29,12 +43,7 @@ pub fn write_atomic_with(
         return Err(e);
     }
     std::fs::rename(&tmp, path)?;
-    // make the rename itself durable
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
-        && let Ok(d) = std::fs::File::open(dir)
-    {
-        let _ = d.sync_all();
-    }
+    sync_parent(path);
     Ok(())
 }
 

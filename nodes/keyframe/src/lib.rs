@@ -1,6 +1,7 @@
 //! Keyframe selection (paper §3.2 with DESIGN.md's errata): camera poses from an odometry
 //! buffer and the static TF chain, Laplacian sharpness, and (next) scoring and selection.
 
+pub mod params;
 pub mod poses;
 pub mod select;
 pub mod sharpness;

@@ -71,7 +71,8 @@ impl PoseBuffer {
     /// A buffer of at most `capacity` poses (at least 2) that interpolates across gaps of at
     /// most `max_gap_ns`.
     pub fn new(capacity: usize, max_gap_ns: u64) -> Self {
-        PoseBuffer { poses: VecDeque::with_capacity(capacity.max(2)), capacity: capacity.max(2), max_gap_ns }
+        // grows as poses arrive: a large bound (a whole dive offline) costs nothing up front
+        PoseBuffer { poses: VecDeque::with_capacity(capacity.clamp(2, 4096)), capacity: capacity.max(2), max_gap_ns }
     }
 
     /// Poses held.
@@ -82,6 +83,16 @@ impl PoseBuffer {
     /// True when empty.
     pub fn is_empty(&self) -> bool {
         self.poses.is_empty()
+    }
+
+    /// Stamps (ns) of the oldest and newest pose held.
+    pub fn span(&self) -> Option<(u64, u64)> {
+        Some((self.poses.front()?.0, self.poses.back()?.0))
+    }
+
+    /// The poses held, oldest first.
+    pub fn iter(&self) -> impl Iterator<Item = &(u64, Isometry3<f64>)> {
+        self.poses.iter()
     }
 
     /// Adds an odometry message (its header stamp and pose); the oldest pose goes when full.

@@ -7,14 +7,22 @@
 //! - [`eval`]: image quality of folders of frames;
 //! - [`keyframes`]: keyframe selection to a nerfstudio dataset;
 //! - [`nerf`]: NeRF training with held-out evaluation, and rendering at given poses;
+//! - [`dive`]: odometry, transforms and intrinsics of a bag, the per-frame chain before
+//!   selection, the nerfstudio dataset writer;
+//! - [`run`]: the whole chain on a bag (report, renders, [`recording`] for rerun);
+//! - [`export`]: a point cloud of a trained NeRF;
 //! - [`config`]: stage parameters from YAML files.
 
 pub mod config;
+pub mod dive;
 pub mod enhance;
 pub mod eval;
+pub mod export;
 pub mod frames;
 pub mod info;
 pub mod keyframes;
 pub mod nerf;
 pub mod progress;
+pub mod recording;
+pub mod run;
 pub mod synth;

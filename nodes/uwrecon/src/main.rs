@@ -15,6 +15,11 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The whole chain on a dive log: decode, enhance, select keyframes with poses, train the
+    /// NeRF incrementally in bag order and on until the budget is spent; writes OUT/model,
+    /// OUT/keyframes (nerfstudio), OUT/renders, OUT/report.json, OUT/report.md and
+    /// OUT/recording.rrd (rerun).
+    Run(RunArgs),
     /// Write a deterministic synthetic dive (MCAP bag) and its ground truth (NAME.gt/ beside it).
     Synth(SynthArgs),
     /// Show topics, types, message counts, duration and rates of a bag (like `ros2 bag info`).
@@ -73,10 +78,10 @@ enum Command {
         #[arg(long)]
         no_enhance: bool,
         /// Minimum camera displacement between keyframes, metres.
-        #[arg(long, default_value_t = 0.25)]
+        #[arg(long, default_value_t = 0.1)]
         min_translation: f64,
         /// Minimum viewing-axis rotation between keyframes, degrees.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 5.0)]
         min_rotation_deg: f64,
         /// Most keyframes.
         #[arg(long, default_value_t = 1000)]
@@ -111,6 +116,22 @@ enum Command {
         /// Render at this fraction of the resolution (fast previews), in (0, 1].
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
+    },
+    /// Write a colored point cloud (binary PLY, odom frame, metres) of a trained NeRF: every
+    /// keyframe rendered, each pixel that ends on a surface becomes a point.
+    Export {
+        /// Model folder (or its checkpoint.uwnerf).
+        #[arg(long)]
+        model: PathBuf,
+        /// Output .ply file.
+        #[arg(long)]
+        ply: PathBuf,
+        /// Render the keyframes at this fraction of their resolution, in (0, 1].
+        #[arg(long, default_value_t = 0.25)]
+        scale: f64,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Score folders of frames: SSIM and PSNR against a ground-truth folder (matched by file
     /// name), UCIQE, UIQM and flicker.
@@ -169,6 +190,73 @@ struct TrainArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// The dive log (.mcap, rosbag2 MCAP).
+    bag: PathBuf,
+    /// Output folder (created if missing; earlier results in it are replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Image topic (sensor_msgs/Image or CompressedImage); default: the bag's only image topic.
+    #[arg(long)]
+    image_topic: Option<String>,
+    /// Train on the raw frames (no enhancement).
+    #[arg(long)]
+    no_enhance: bool,
+    /// Seconds of training in all, live and after the bag (evaluation, renders and checkpoints
+    /// not counted).
+    #[arg(long, conflicts_with = "steps", default_value_t = 120.0)]
+    time_budget: f64,
+    /// Training steps in all instead of a time budget.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "cpu", "gpu"])]
+    backend: String,
+    /// One YAML with every stage's parameters: the nodes' sections (enhance_node, keyframe_node,
+    /// nerf_node with ros__parameters, as in launch_scripts/params/) or enhance:, keyframe:,
+    /// nerf: sections; stages left out keep their defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Hold out every K-th frame with a pose for evaluation; 0 = none.
+    #[arg(long, default_value_t = 8)]
+    holdout: usize,
+    /// Most held-out frames kept (beyond, every other one goes: they stay evenly spread).
+    #[arg(long, default_value_t = 32)]
+    max_holdout: usize,
+    /// Held-out frames scored at the intermediate evaluations (end of the bag, half-way); all
+    /// are scored at the end.
+    #[arg(long, default_value_t = 3)]
+    eval_frames: usize,
+    /// Share of the budget trained while the bag streams in, in [0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    live_share: f64,
+    /// Train on every frame with a pose (not held out) instead of the selected keyframes.
+    #[arg(long)]
+    all_frames: bool,
+    /// Frames of the fly-through along the trajectory (0 = none).
+    #[arg(long, default_value_t = 20)]
+    flythrough: usize,
+    /// Resolution of the fly-through, fraction of the camera's, in (0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    flythrough_scale: f64,
+    /// Wall-clock seconds between checkpoints (0 = only at the end).
+    #[arg(long, default_value_t = 60.0)]
+    checkpoint_every: f64,
+    /// No OUT/recording.rrd.
+    #[arg(long)]
+    no_recording: bool,
+    /// Also stream the recording to a running rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    rerun_connect: Option<String>,
+    /// Seed of initialization and ray sampling (overrides the config's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
 struct SynthArgs {
     /// Output bag, e.g. bags/dive.mcap.
     #[arg(long)]
@@ -205,6 +293,57 @@ fn main() -> anyhow::Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run(a) => {
+            let mut config = match &a.config {
+                Some(p) => uwrecon::run::load_run_config(p)?,
+                None => Default::default(),
+            };
+            if let Some(seed) = a.seed {
+                config.nerf.train.seed = seed;
+            }
+            anyhow::ensure!(
+                a.backend != "gpu",
+                "--backend gpu: this build has no GPU backend yet; use --backend cpu (auto picks the CPU)"
+            );
+            let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = interrupt.clone();
+            ctrlc::set_handler(move || {
+                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    eprintln!("second interrupt: exiting now (the last checkpoint stays intact)");
+                    std::process::exit(130);
+                }
+                eprintln!("interrupt: saving the model and the report (Ctrl-C again to quit at once)");
+            })
+            .context("installing the Ctrl-C handler")?;
+            let opts = uwrecon::run::RunOptions {
+                image_topic: a.image_topic,
+                enhance: !a.no_enhance,
+                config,
+                budget: match a.steps {
+                    Some(n) => uwrecon::nerf::Budget::Steps(n),
+                    None => uwrecon::nerf::Budget::Seconds(a.time_budget),
+                },
+                live_share: a.live_share,
+                holdout: a.holdout,
+                max_holdout: a.max_holdout,
+                eval_frames: a.eval_frames,
+                all_frames: a.all_frames,
+                flythrough_frames: a.flythrough,
+                flythrough_scale: a.flythrough_scale,
+                checkpoint_every: a.checkpoint_every,
+                record: !a.no_recording,
+                rerun_connect: a.rerun_connect,
+                progress: !a.quiet,
+                interrupt,
+                ..Default::default()
+            };
+            let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
+            print!("{}", uwrecon::run::render_summary(&report, &a.out));
+        }
+        Command::Export { model, ply, scale, quiet } => {
+            let s = uwrecon::export::export_ply(&model, &ply, scale, !quiet)?;
+            println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
+        }
         Command::Synth(a) => {
             let config = SynthConfig {
                 seed: a.seed,
@@ -288,14 +427,16 @@ fn main() -> anyhow::Result<()> {
             let opts = uwrecon::keyframes::KeyframeOptions {
                 topic,
                 enhance: (!no_enhance).then(uw_enhance::EnhanceConfig::default),
-                selector: uw_keyframe::select::SelectorConfig {
-                    min_translation,
-                    min_rotation: min_rotation_deg.to_radians(),
-                    max_keyframes,
+                params: uw_keyframe::params::KeyframeParams {
+                    selection: uw_keyframe::select::SelectorConfig {
+                        min_translation,
+                        min_rotation: min_rotation_deg.to_radians(),
+                        max_keyframes,
+                        ..Default::default()
+                    },
                     ..Default::default()
                 },
                 all_frames,
-                ..Default::default()
             };
             let s = uwrecon::keyframes::select_keyframes(&reader, &out, &opts, !quiet)?;
             println!(

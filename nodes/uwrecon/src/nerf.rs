@@ -47,6 +47,8 @@ pub struct EvalRow {
     pub train_seconds: f64,
     /// Steps done.
     pub step: u64,
+    /// Held-out frames scored.
+    pub frames: usize,
     /// Mean contrast SNR, dB.
     pub csnr_db: f64,
     /// Mean PSNR, dB.
@@ -89,13 +91,15 @@ pub fn load_config(path: &Path) -> anyhow::Result<NerfConfig> {
     Ok(c)
 }
 
-struct Scores {
+/// Scores of one render against its real frame.
+pub(crate) struct Scores {
     csnr: f64,
     psnr: f64,
     ssim: f64,
 }
 
-fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores> {
+/// Contrast SNR, PSNR and SSIM of `pred` against `truth` (RGB8, `w × h`).
+pub(crate) fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores> {
     Ok(Scores {
         csnr: uw_metrics::contrast_snr(pred, truth, w, h)?,
         psnr: uw_metrics::psnr(pred, truth, w, h)?,
@@ -103,12 +107,14 @@ fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores
     })
 }
 
-fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow {
+/// The mean of scores as a row.
+pub(crate) fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow {
     let n = s.len().max(1) as f64;
     EvalRow {
         method: method.into(),
         train_seconds: t,
         step,
+        frames: s.len(),
         csnr_db: s.iter().map(|x| x.csnr).sum::<f64>() / n,
         psnr_db: s.iter().map(|x| x.psnr).sum::<f64>() / n,
         ssim: s.iter().map(|x| x.ssim).sum::<f64>() / n,
@@ -117,16 +123,14 @@ fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow {
 
 /// The trivial baselines of the evaluation protocol, scored on the held-out frames: a flat
 /// image of the training frames' mean color, and the per-row mean of the training frames.
-/// `None` when the frames differ in size.
-fn baselines(train: &[&DatasetFrame], held: &[&DatasetFrame]) -> anyhow::Result<Option<Vec<EvalRow>>> {
-    let Some(first) = train.first() else { return Ok(None) };
-    let (w, h) = (first.image.width() as usize, first.image.height() as usize);
-    if train.iter().chain(held).any(|f| f.image.width() as usize != w || f.image.height() as usize != h) {
+/// Frames are RGB8 of `w × h`; `None` when some frame has another size or there are none.
+pub(crate) fn baselines(train: &[&[u8]], held: &[&[u8]], w: usize, h: usize) -> anyhow::Result<Option<Vec<EvalRow>>> {
+    if train.is_empty() || train.iter().chain(held).any(|f| f.len() != w * h * 3) {
         return Ok(None);
     }
     let mut rows = vec![[0f64; 3]; h];
     for f in train {
-        for (i, px) in f.image.as_raw().chunks_exact(3).enumerate() {
+        for (i, px) in f.chunks_exact(3).enumerate() {
             for c in 0..3 {
                 rows[i / w][c] += px[c] as f64;
             }
@@ -140,19 +144,20 @@ fn baselines(train: &[&DatasetFrame], held: &[&DatasetFrame]) -> anyhow::Result<
     let row_img: Vec<u8> = (0..w * h).flat_map(|i| rows[i / w].map(to_u8)).collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     for f in held {
-        a.push(score(&flat_img, f.image.as_raw(), w, h)?);
-        b.push(score(&row_img, f.image.as_raw(), w, h)?);
+        a.push(score(&flat_img, f, w, h)?);
+        b.push(score(&row_img, f, w, h)?);
     }
     Ok(Some(vec![mean_row("flat mean color", 0.0, 0, &a), mean_row("per-row mean", 0.0, 0, &b)]))
 }
 
-fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
+/// Writes RGB8 pixels as PNG.
+pub(crate) fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
     let img = image::RgbImage::from_raw(w, h, rgb).context("render size")?;
     crate::frames::write_png(path, &img)
 }
 
 /// Output name of a frame: the basename of its `file_path`, as PNG.
-fn png_name(file_path: &str) -> String {
+pub(crate) fn png_name(file_path: &str) -> String {
     let base = Path::new(file_path).file_stem().and_then(|s| s.to_str()).unwrap_or("frame");
     format!("{base}.png")
 }
@@ -188,7 +193,11 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
         trainer.backend_description(),
         trainer.occupancy().cell_count()
     );
-    let mut eval = baselines(&train_frames, &held)?.unwrap_or_default();
+    let (w, h) = frames.first().map(|f| (f.image.width() as usize, f.image.height() as usize)).unwrap_or_default();
+    fn pixels<'a>(f: &[&'a DatasetFrame]) -> Vec<&'a [u8]> {
+        f.iter().map(|f| f.image.as_raw().as_slice()).collect()
+    }
+    let mut eval = baselines(&pixels(&train_frames), &pixels(&held), w, h)?.unwrap_or_default();
     let holdout_dir = model.join("holdout");
     let evaluate = |trainer: &mut Trainer, t: f64, write: bool| -> anyhow::Result<EvalRow> {
         let mut s = Vec::new();
@@ -294,30 +303,38 @@ pub fn render(model: &Path, transforms: &Path, out: &Path, depth: bool, scale: f
             if scale == 1.0 { trainer.render(&pose, &intr)? } else { trainer.render_preview(&pose, &intr, scale)? };
         let name = png_name(&t.frames[i].file_path);
         if depth {
-            let mm: Vec<u16> = r
-                .depth
-                .iter()
-                .map(|&d| {
-                    if d >= 0.999 * far || !d.is_finite() { 0 } else { (d * 1000.0).round().clamp(0.0, 65535.0) as u16 }
-                })
-                .collect();
-            let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(r.width, r.height, mm)
-                .context("depth size")?;
-            crate::frames::write_png(&out.join("depth").join(&name), &img)?;
+            write_depth_png(&out.join("depth").join(&name), &r, far)?;
         }
         write_rgb_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
     }
     Ok(t.frames.len())
 }
 
+/// Writes the depth of a render as a 16-bit PNG in millimetres (0 where nothing was hit within
+/// `far_m`).
+pub(crate) fn write_depth_png(path: &Path, r: &uw_nerf::Rendered, far_m: f32) -> anyhow::Result<()> {
+    let mm: Vec<u16> = r
+        .depth
+        .iter()
+        .map(
+            |&d| if d >= 0.999 * far_m || !d.is_finite() { 0 } else { (d * 1000.0).round().clamp(0.0, 65535.0) as u16 },
+        )
+        .collect();
+    let img =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(r.width, r.height, mm).context("depth size")?;
+    crate::frames::write_png(path, &img)
+}
+
 /// A table of evaluation rows.
 pub fn render_eval_table(rows: &[EvalRow]) -> String {
-    let mut s =
-        format!("{:<18} {:>8} {:>7} {:>10} {:>9} {:>7}\n", "method", "train s", "step", "cSNR dB", "PSNR dB", "SSIM");
+    let mut s = format!(
+        "{:<18} {:>8} {:>7} {:>7} {:>10} {:>9} {:>7}\n",
+        "method", "train s", "step", "frames", "cSNR dB", "PSNR dB", "SSIM"
+    );
     for r in rows {
         s += &format!(
-            "{:<18} {:>8.1} {:>7} {:>10.2} {:>9.2} {:>7.4}\n",
-            r.method, r.train_seconds, r.step, r.csnr_db, r.psnr_db, r.ssim
+            "{:<18} {:>8.1} {:>7} {:>7} {:>10.2} {:>9.2} {:>7.4}\n",
+            r.method, r.train_seconds, r.step, r.frames, r.csnr_db, r.psnr_db, r.ssim
         );
     }
     s

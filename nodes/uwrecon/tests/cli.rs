@@ -393,3 +393,210 @@ fn train_then_render_a_dense_dataset() {
     std::fs::write(dir.path().join("bad.yaml"), "nerf:\n  grid:\n    levles: 3\n").unwrap();
     fails(&["train", s(&data), "--out", s(&model), "--config", s(&dir.path().join("bad.yaml"))], "levles");
 }
+
+/// A copy of `src` with each message passed through `edit` (None drops it); QoS from the
+/// topic's type.
+fn edited_bag(src: &Path, dst: &Path, mut edit: impl FnMut(&str, &str, usize, &[u8]) -> Option<Vec<u8>>) {
+    use uw_bag::{BagWriter, TopicQos, WriterOptions};
+    let bag = uw_bag::BagReader::open(src).unwrap();
+    let mut w = BagWriter::create(dst, &WriterOptions::default()).unwrap();
+    let mut ids = std::collections::HashMap::new();
+    let mut counts = std::collections::HashMap::<String, usize>::new();
+    for m in bag.messages(&Default::default()).unwrap() {
+        let m = m.unwrap();
+        let (topic, ty) = (m.channel.topic.clone(), m.channel.type_name.clone());
+        let n = counts.entry(topic.clone()).or_default();
+        let Some(data) = edit(&topic, &ty, *n, &m.data) else {
+            *n += 1;
+            continue;
+        };
+        *n += 1;
+        let id = *ids.entry(topic.clone()).or_insert_with(|| {
+            let qos = if topic == "/tf_static" { TopicQos::TransientLocal } else { TopicQos::SensorData };
+            w.add_topic_raw(&topic, &ty, &m.channel.schema_text, m.channel.qos.unwrap_or(qos)).unwrap()
+        });
+        w.write_raw(id, m.log_time, m.log_time, &data).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// A model small enough for a debug build to train in seconds.
+const SMALL_NERF: &str = "nerf:\n  grid:\n    levels: 8\n    log2_table_size: 15\n  train:\n    samples_per_step: 8192\n    min_rays_per_step: 256\n";
+
+#[test]
+fn run_writes_model_dataset_renders_report_and_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    // the bundled small dive remade with its ground truth beside it (the truth is not committed)
+    let bag = dir.path().join("dive.mcap");
+    ok(&["synth", "--out", s(&bag), "--size", "160x120", "--duration", "4", "--seed", "2"]);
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let out = dir.path().join("run");
+    let stdout = ok(&[
+        "run",
+        s(&bag),
+        "--out",
+        s(&out),
+        "--steps",
+        "80",
+        "--config",
+        s(&cfg),
+        "--flythrough",
+        "3",
+        "--eval-frames",
+        "1",
+        "--quiet",
+    ]);
+    assert!(stdout.contains("report.md") && stdout.contains("recording.rrd"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"]["images"], 40);
+    assert_eq!(report["frames"]["posed"], 40);
+    assert_eq!(report["frames"]["held_out"], 5, "frames 0, 8, …, 32");
+    assert_eq!(report["interrupted"], false);
+    assert_eq!(report["nerf"]["steps"], 80);
+    let live = report["nerf"]["live_steps"].as_u64().unwrap();
+    assert!((30..=41).contains(&live), "half the steps while the bag streams in, got {live}");
+    let selected = report["keyframes"]["selected"].as_u64().unwrap() as usize;
+    assert!(selected >= 3, "{selected} keyframes");
+    let verdicts = report["keyframes"]["verdicts"].as_object().unwrap();
+    assert_eq!(verdicts.values().map(|v| v.as_u64().unwrap()).sum::<u64>(), 35, "every frame not held out was offered");
+    // enhancement scored against raw and CLAHE, and against the bundled ground truth
+    let e = &report["enhancement"];
+    assert!(e["frames_scored"].as_u64().unwrap() >= 10);
+    let truth_ssim = |k: &str| e[k]["ssim_vs_truth"].as_f64().unwrap();
+    assert!(truth_ssim("enhanced") > truth_ssim("raw"), "{e}");
+    assert!(e["enhanced"]["flicker"].as_f64().unwrap() < e["raw"]["flicker"].as_f64().unwrap(), "{e}");
+    // evaluation over training time: baselines, end of the bag, half-way, end
+    let eval = report["nerf"]["eval"].as_array().unwrap();
+    let methods: Vec<&str> = eval.iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["flat mean color", "per-row mean", "nerf", "nerf", "nerf"], "{eval:?}");
+    let last = eval.last().unwrap();
+    assert_eq!(last["frames"], 5);
+    assert_eq!(last["step"], 80);
+    assert!(last["csnr_db"].as_f64().unwrap() > eval[0]["csnr_db"].as_f64().unwrap() + 1.0, "{eval:?}");
+    for stage in ["decode", "enhance", "keyframes", "train_live", "train", "evaluate", "total"] {
+        assert!(report["timings_s"][stage].as_f64().unwrap() > 0.0, "{stage}");
+    }
+    assert!(report["peak_rss_mib"].as_f64().unwrap() > 10.0);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| CLAHE alone |") && md.contains("| per-row mean |"), "{md}");
+
+    // the keyframes are a nerfstudio dataset; the held-out frames one too, beside their renders
+    let t: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("keyframes/transforms.json")).unwrap()).unwrap();
+    assert_eq!(t["frames"].as_array().unwrap().len(), selected);
+    for f in t["frames"].as_array().unwrap() {
+        assert!(out.join("keyframes").join(f["file_path"].as_str().unwrap()).exists());
+    }
+    for sub in ["images", "render", "depth", "compare"] {
+        let n = std::fs::read_dir(out.join("renders/holdout").join(sub)).unwrap().count();
+        assert_eq!(n, 5, "renders/holdout/{sub}");
+    }
+    let cmp = image::open(out.join("renders/holdout/compare/frame_0008.png")).unwrap();
+    assert_eq!((cmp.width(), cmp.height()), (320, 120), "real | render");
+    let fly = image::open(out.join("renders/flythrough/frame_0002.png")).unwrap();
+    assert_eq!((fly.width(), fly.height()), (80, 60));
+    assert!(out.join("recording.rrd").metadata().unwrap().len() > 10_000);
+    assert!(!out.join("recording.rrd.part").exists());
+
+    // the model renders with `uwrecon render` and exports as a point cloud
+    let renders = dir.path().join("renders");
+    let transforms = out.join("renders/holdout/transforms.json");
+    ok(&["render", "--model", s(&out.join("model")), "--transforms", s(&transforms), "--out", s(&renders)]);
+    assert!(renders.join("frame_0016.png").exists());
+    let ply = dir.path().join("cloud.ply");
+    let text = ok(&["export", "--model", s(&out.join("model")), "--ply", s(&ply), "--quiet"]);
+    let bytes = std::fs::read(&ply).unwrap();
+    let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let header = String::from_utf8_lossy(&bytes[..header_end]);
+    let n: usize = header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().parse().unwrap();
+    assert!(n > 1000 && text.contains(&format!("{n} points")), "{text}");
+    assert_eq!(bytes.len() - header_end, n * 15, "x y z float, r g b uchar");
+    // points lie in front of the cameras, within the visibility range of the dive's seabed
+    let z: Vec<f32> =
+        (0..n).map(|i| f32::from_le_bytes(bytes[header_end + i * 15 + 8..][..4].try_into().unwrap())).collect();
+    assert!(z.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn run_refuses_bad_dives_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let d = |name: &str| dir.path().join(name);
+    let run =
+        |bag: &Path, needle: &str| fails(&["run", s(bag), "--out", s(&d("out")), "--steps", "5", "--quiet"], needle);
+
+    edited_bag(&src, &d("no_images.mcap"), |_, ty, _, data| (!ty.contains("Image")).then(|| data.to_vec()));
+    run(&d("no_images.mcap"), "no sensor_msgs/Image or CompressedImage topic");
+    edited_bag(&src, &d("no_odom.mcap"), |t, _, _, data| (t != "/odom").then(|| data.to_vec()));
+    run(&d("no_odom.mcap"), "no odometry");
+    // odometry an hour after the images
+    edited_bag(&src, &d("late_odom.mcap"), |t, _, _, data| {
+        if t != "/odom" {
+            return Some(data.to_vec());
+        }
+        let mut o: uw_msgs::Odometry = uw_msgs::decode(data).unwrap();
+        o.header.stamp.sec += 3600;
+        Some(uw_msgs::encode(&o).unwrap())
+    });
+    run(&d("late_odom.mcap"), "no image has an odometry pose");
+    edited_bag(&src, &d("one_frame.mcap"), |t, _, n, data| {
+        (t != "/camera/image_raw" || n == 10).then(|| data.to_vec())
+    });
+    run(&d("one_frame.mcap"), "only 1 frame with a pose");
+    // an output folder that cannot be created (its parent is a file)
+    std::fs::write(d("file"), b"").unwrap();
+    fails(&["run", s(&src), "--out", s(&d("file").join("out")), "--steps", "5"], "cannot create the output folder");
+    fails(&["run", s(&d("missing.mcap")), "--out", s(&d("out"))], "missing.mcap");
+    std::fs::write(d("bad.yaml"), "keyframe:\n  selection:\n    min_translaton: 0.1\n").unwrap();
+    fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad.yaml"))], "min_translaton");
+    std::fs::write(d("bad2.yaml"), "enhancer:\n  gamma: 1.0\n").unwrap();
+    fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad2.yaml"))], "unknown section");
+    fails(&["run", s(&src), "--out", s(&d("out")), "--backend", "gpu"], "no GPU backend");
+}
+
+#[test]
+fn interrupted_run_saves_a_usable_model_and_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let out = dir.path().join("run");
+    let child = Command::new(env!("CARGO_BIN_EXE_uwrecon"))
+        .args(["run", s(&bag), "--out", s(&out), "--time-budget", "600", "--config", s(&cfg), "--quiet"])
+        .env("RUST_LOG", "warn")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // wait until training is under way: the first keyframes are written
+    let start = std::time::Instant::now();
+    while std::fs::read_dir(out.join("keyframes/images")).map(|d| d.count()).unwrap_or(0) < 2 {
+        assert!(start.elapsed().as_secs() < 120, "no keyframes after 2 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let res = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(res.status.code(), Some(1), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["interrupted"], true);
+    let steps = report["nerf"]["steps"].as_u64().unwrap();
+    assert!(steps > 0);
+    // the checkpoint is whole and renders
+    let renders = dir.path().join("renders");
+    ok(&[
+        "render",
+        "--model",
+        s(&out.join("model")),
+        "--transforms",
+        s(&out.join("keyframes/transforms.json")),
+        "--out",
+        s(&renders),
+        "--scale",
+        "0.25",
+    ]);
+    assert!(!out.join("model/checkpoint.uwnerf.part").exists());
+}

@@ -11,10 +11,10 @@ use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use serde::Deserialize;
+use nalgebra::Isometry3;
+use uw_keyframe::params::KeyframeParams;
 use uw_keyframe::poses::{PoseBuffer, PoseLookupError, StaticTransforms};
-use uw_keyframe::select::{Frame, Selector, SelectorConfig, Verdict};
+use uw_keyframe::select::{Frame, Selector, Verdict};
 use uw_keyframe::sharpness::sharpness;
 use uw_msgs::geometry::isometry_to_pose;
 use uw_msgs::image_conv::image_to_rgb8;
@@ -23,54 +23,6 @@ use uw_ros::{Diagnostics, Qos, RosNode, Shutdown};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// Parameters of keyframe_node (documented with defaults in launch_scripts/params/keyframe.yaml).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-struct Params {
-    max_odom_gap: f64,
-    odom_buffer: usize,
-    image_queue: usize,
-    camera_mount: Vec<f64>,
-    world_frame: String,
-    selection: SelectorConfig,
-}
-
-impl Default for Params {
-    fn default() -> Self {
-        Params {
-            max_odom_gap: 0.2,
-            odom_buffer: 3000,
-            image_queue: 30,
-            camera_mount: Vec::new(),
-            world_frame: "odom".into(),
-            selection: SelectorConfig::default(),
-        }
-    }
-}
-
-impl Params {
-    fn validate(&self) -> anyhow::Result<Option<Isometry3<f64>>> {
-        anyhow::ensure!(self.max_odom_gap.is_finite() && self.max_odom_gap > 0.0, "max_odom_gap must be > 0");
-        anyhow::ensure!((2..=1_000_000).contains(&self.odom_buffer), "odom_buffer must be 2..=1000000");
-        anyhow::ensure!((1..=1000).contains(&self.image_queue), "image_queue must be 1..=1000");
-        self.selection.validate()?;
-        match self.camera_mount.as_slice() {
-            [] => Ok(None),
-            [x, y, z, qx, qy, qz, qw] => {
-                let q = Quaternion::new(*qw, *qx, *qy, *qz);
-                anyhow::ensure!(
-                    q.norm() > 0.5 && [x, y, z].iter().all(|v| v.is_finite()),
-                    "camera_mount quaternion must be non-zero and values finite"
-                );
-                Ok(Some(Isometry3::from_parts(Translation3::new(*x, *y, *z), UnitQuaternion::from_quaternion(q))))
-            }
-            other => {
-                anyhow::bail!("camera_mount must be [x, y, z, qx, qy, qz, qw] or empty, got {} values", other.len())
-            }
-        }
-    }
-}
 
 /// Logs a problem the first time it happens and counts every time.
 #[derive(Default)]
@@ -112,8 +64,10 @@ struct Held {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params }) =
-        uw_ros::start_node::<Params>("keyframe_node", include_str!("../../../../launch_scripts/params/keyframe.yaml"))?
+    let Some(uw_ros::NodeStart { args, name, params }) = uw_ros::start_node::<KeyframeParams>(
+        "keyframe_node",
+        include_str!("../../../../launch_scripts/params/keyframe.yaml"),
+    )?
     else {
         return Ok(());
     };
@@ -127,7 +81,7 @@ fn main() -> anyhow::Result<()> {
     let keyframes = node.publisher::<Keyframe>("keyframes", Qos::Reliable)?;
     let path_pub = node.publisher::<Path>("keyframes/path", Qos::Reliable)?;
 
-    let mut poses = PoseBuffer::new(params.odom_buffer, (params.max_odom_gap * 1e9) as u64);
+    let mut poses = PoseBuffer::new(params.odom_buffer, params.max_odom_gap_ns());
     let mut tf = StaticTransforms::default();
     let mut info: Option<CameraInfo> = None;
     let mut base_frame = String::from("base_link");
