@@ -462,7 +462,7 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     assert_eq!(verdicts.values().map(|v| v.as_u64().unwrap()).sum::<u64>(), 35, "every frame not held out was offered");
     // enhancement scored against raw and CLAHE, and against the bundled ground truth
     let e = &report["enhancement"];
-    assert!(e["frames_scored"].as_u64().unwrap() >= 10);
+    assert_eq!(e["frames_scored"], 5, "every 8th frame");
     let truth_ssim = |k: &str| e[k]["ssim_vs_truth"].as_f64().unwrap();
     assert!(truth_ssim("enhanced") > truth_ssim("raw"), "{e}");
     assert!(e["enhanced"]["flicker"].as_f64().unwrap() < e["raw"]["flicker"].as_f64().unwrap(), "{e}");
