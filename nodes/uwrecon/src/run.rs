@@ -9,7 +9,7 @@
 //! come; keyframes join the trainer as they are selected, the way nerf_node sees them live.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -279,6 +279,8 @@ pub struct RunReport {
     pub timings_s: StageTimes,
     /// Peak resident memory, MiB (Linux; 0 elsewhere).
     pub peak_rss_mib: f64,
+    /// The rerun recording written (none with `--no-recording`).
+    pub recording: Option<String>,
 }
 
 /// Running sums of [`ImageScores`].
@@ -869,6 +871,9 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     report.nerf.cells = training.trainer.occupancy().cell_count();
     let t_r = Instant::now();
     recorder.finish()?;
+    if opts.record {
+        report.recording = Some(out.join("recording.rrd").display().to_string());
+    }
     output_s += t_r.elapsed().as_secs_f64();
     report.timings_s.output = output_s;
     report.timings_s.total = started.elapsed().as_secs_f64();
@@ -968,7 +973,7 @@ pub fn render_markdown(r: &RunReport) -> String {
         t.total
     );
     s += &format!("Peak memory (RSS): {:.0} MiB.\n\n", r.peak_rss_mib);
-    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, nerf_node)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
+    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, `uwrecon export --model model`)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
     s
 }
 
@@ -1002,7 +1007,9 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
         r.peak_rss_mib
     );
     s += &crate::nerf::render_eval_table(&r.nerf.eval);
-    let p = |x: &str| -> PathBuf { out.join(x) };
-    s += &format!("\nreport: {}\nview:   rerun {}\n", p("report.md").display(), p("recording.rrd").display());
+    s += &format!("\nreport: {}\n", out.join("report.md").display());
+    if let Some(rrd) = &r.recording {
+        s += &format!("view:   rerun {rrd}\n");
+    }
     s
 }
