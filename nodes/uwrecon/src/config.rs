@@ -7,17 +7,30 @@ use std::path::Path;
 use anyhow::Context;
 use serde::de::DeserializeOwned;
 
-/// Reads the parameters of `node` / `section` from `path`. Unknown names are errors that name
-/// them (the configs deny unknown fields).
-pub fn load_section<T: DeserializeOwned>(path: &Path, node: &str, section: &str) -> anyhow::Result<T> {
+/// The YAML document of `path`.
+pub(crate) fn read_yaml(path: &Path) -> anyhow::Result<serde_yaml::Value> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: serde_yaml::Value =
-        serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))?;
-    let picked = [node, "/**"]
-        .iter()
-        .find_map(|k| doc.get(k).and_then(|n| n.get("ros__parameters")))
-        .or_else(|| doc.get(section))
-        .cloned()
-        .unwrap_or(doc);
-    serde_yaml::from_value(picked).with_context(|| format!("{}: {section} parameters", path.display()))
+    serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))
+}
+
+/// The `ros__parameters` of the first of `nodes` present in `doc`, else its `section`.
+pub(crate) fn stage_section<'a>(
+    doc: &'a serde_yaml::Value,
+    nodes: &[&str],
+    section: &str,
+) -> Option<&'a serde_yaml::Value> {
+    nodes.iter().find_map(|k| doc.get(k).and_then(|n| n.get("ros__parameters"))).or_else(|| doc.get(section))
+}
+
+/// Parses a stage's parameters; unknown names are errors that name them (the configs deny
+/// unknown fields).
+pub(crate) fn parse_stage<T: DeserializeOwned>(v: serde_yaml::Value, path: &Path, section: &str) -> anyhow::Result<T> {
+    serde_yaml::from_value(v).with_context(|| format!("{}: {section} parameters", path.display()))
+}
+
+/// Reads the parameters of `node` / `section` from `path`.
+pub fn load_section<T: DeserializeOwned>(path: &Path, node: &str, section: &str) -> anyhow::Result<T> {
+    let doc = read_yaml(path)?;
+    let picked = stage_section(&doc, &[node, "/**"], section).cloned().unwrap_or(doc);
+    parse_stage(picked, path, section)
 }

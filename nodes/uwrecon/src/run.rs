@@ -46,12 +46,10 @@ const STAGES: [(&str, &str); 3] = [("enhance_node", "enhance"), ("keyframe_node"
 /// Reads a [`RunConfig`]; unknown sections and unknown or mistyped parameters are errors that
 /// name them.
 pub fn load_run_config(path: &Path) -> anyhow::Result<RunConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: serde_yaml::Value =
-        serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))?;
+    let doc = crate::config::read_yaml(path)?;
     let map = match &doc {
-        serde_yaml::Value::Mapping(m) => m.clone(),
-        serde_yaml::Value::Null => Default::default(),
+        serde_yaml::Value::Mapping(m) => m,
+        serde_yaml::Value::Null => &Default::default(),
         _ => anyhow::bail!("{}: expected sections {:?}", path.display(), STAGES),
     };
     for key in map.keys() {
@@ -62,18 +60,16 @@ pub fn load_run_config(path: &Path) -> anyhow::Result<RunConfig> {
             path.display()
         );
     }
-    let section = |node: &str, name: &str| -> Option<serde_yaml::Value> {
-        map.get(node).and_then(|n| n.get("ros__parameters")).or_else(|| map.get(name)).cloned()
-    };
+    let stage = |node: &str, section: &str| crate::config::stage_section(&doc, &[node], section).cloned();
     let mut c = RunConfig::default();
-    if let Some(v) = section("enhance_node", "enhance") {
-        c.enhance = serde_yaml::from_value(v).with_context(|| format!("{}: enhance parameters", path.display()))?;
+    if let Some(v) = stage("enhance_node", "enhance") {
+        c.enhance = crate::config::parse_stage(v, path, "enhance")?;
     }
-    if let Some(v) = section("keyframe_node", "keyframe") {
-        c.keyframe = serde_yaml::from_value(v).with_context(|| format!("{}: keyframe parameters", path.display()))?;
+    if let Some(v) = stage("keyframe_node", "keyframe") {
+        c.keyframe = crate::config::parse_stage(v, path, "keyframe")?;
     }
-    if let Some(v) = section("nerf_node", "nerf") {
-        c.nerf = serde_yaml::from_value(v).with_context(|| format!("{}: nerf parameters", path.display()))?;
+    if let Some(v) = stage("nerf_node", "nerf") {
+        c.nerf = crate::config::parse_stage(v, path, "nerf")?;
     }
     c.enhance.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     c.keyframe.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
