@@ -1,8 +1,36 @@
-# Parameters of the NeRF (uw_nerf), with their defaults: `uwrecon train --config` reads this
-# file (the nerf_node section), as it reads a `nerf:` section of a `uwrecon --config` file.
-# Unknown names and values out of range are rejected with their name.
+# Parameters of nerf_node and of the NeRF (uw_nerf), with their defaults. nerf_node reads this
+# file (`--ros-args --params-file nerf.yaml -p name:=value`); `uwrecon train --config` and
+# `uwrecon run --config` read the same section and ignore the node's own settings (the first
+# block). Unknown names and values out of range are rejected with their name.
 nerf_node:
   ros__parameters:
+    # --- the node ---
+    # NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu.
+    backend: auto
+    # Checkpoint file (written atomically); empty: no checkpoints. Relative paths are relative
+    # to the node's working directory.
+    checkpoint_path: nerf_node/checkpoint.uwnerf
+    # Seconds between checkpoints while training (0: only at shutdown).
+    checkpoint_interval_s: 60.0
+    # Resume from checkpoint_path when it exists (an unreadable one is moved aside to
+    # CHECKPOINT.unreadable and training starts afresh).
+    resume: true
+    # Renders per second from the latest keyframe's pose on nerf/render and nerf/depth
+    # (0: only on request). They take at most a fifth of the training thread's time: a render
+    # that took d seconds delays the next one by at least 4 d.
+    render_rate_hz: 0.5
+    # Resolution of those renders, fraction of the keyframe's, (0, 1].
+    render_scale: 0.5
+    # Resolution of renders asked for on nerf/render_request, fraction of the latest
+    # keyframe's, (0, 1].
+    request_scale: 1.0
+    # Render requests waiting at most (1-64); the oldest is dropped beyond.
+    max_pending_requests: 4
+    # nerf/status messages per second, (0, 100].
+    status_rate_hz: 1.0
+    # Keyframes waiting for the trainer at most (1-10000); more are dropped and counted.
+    keyframe_queue: 64
+    # --- the model and its training ---
     # Density (per metre) of the untrained field: 3 m of water pass 74% of the light at 0.1.
     initial_density: 0.1
     grid:

@@ -384,6 +384,13 @@ pub struct TFMessage {
 }
 ros_message!(TFMessage, "tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n", [TransformStamped]);
 
+/// rosgraph_msgs/Clock: simulated time, published on `/clock` by bag players.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clock {
+    pub clock: Time,
+}
+ros_message!(Clock, "rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n", [Time]);
+
 /// uw_msgs/Keyframe: an enhanced image with its camera pose in the odom frame.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Keyframe {

@@ -23,6 +23,7 @@ pub mod march;
 pub mod mlp;
 pub mod model;
 pub mod occupancy;
+pub mod params;
 pub mod real;
 pub mod sh;
 pub mod synthetic;

@@ -64,6 +64,22 @@ pub fn domain_id() -> anyhow::Result<u16> {
     }
 }
 
+/// The absolute name of `topic` for a node in `namespace` with `remaps`: `from:=to` matches the
+/// name as written by the node or its absolute form; relative names (also remap targets) are
+/// resolved in the namespace, as ROS 2 does. (Topics are always created from their absolute
+/// name: ros2-client would turn a relative name in the root namespace into `rt//name`.)
+pub fn resolve_topic(namespace: &str, remaps: &[(String, String)], topic: &str) -> String {
+    let absolute =
+        |t: &str| if t.starts_with('/') { t.to_string() } else { format!("{}/{t}", namespace.trim_end_matches('/')) };
+    let written = absolute(topic);
+    for (from, to) in remaps {
+        if from == topic || *from == written {
+            return absolute(to);
+        }
+    }
+    written
+}
+
 /// A running node: its context, ros2-client node, names and remappings.
 pub struct RosNode {
     /// The ros2-client node.
@@ -102,20 +118,9 @@ impl RosNode {
         &self.namespace
     }
 
-    /// The topic after remapping (`from:=to` matches the name as written by the node or its
-    /// resolved absolute form).
+    /// The absolute topic name after remapping (see [`resolve_topic`]).
     pub fn resolve(&self, topic: &str) -> String {
-        let absolute = if topic.starts_with('/') {
-            topic.to_string()
-        } else {
-            format!("{}/{topic}", self.namespace.trim_end_matches('/'))
-        };
-        for (from, to) in &self.remaps {
-            if from == topic || *from == absolute {
-                return to.clone();
-            }
-        }
-        topic.to_string()
+        resolve_topic(&self.namespace, &self.remaps, topic)
     }
 
     fn topic<M: RosMessage>(&mut self, topic: &str, qos: Qos) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
@@ -173,6 +178,8 @@ pub struct Diagnostics {
     pub frames_out: u64,
     /// Messages that could not be decoded or processed.
     pub rejected: u64,
+    /// Messages dropped by a full queue.
+    pub dropped: u64,
     /// Sum of processing latencies (receive to publish) in seconds.
     pub latency_sum: f64,
     last_report: Option<Instant>,
@@ -187,15 +194,61 @@ impl Diagnostics {
             if self.last_report.is_some() {
                 let mean = if self.frames_out > 0 { self.latency_sum / self.frames_out as f64 * 1e3 } else { 0.0 };
                 log::info!(
-                    "{node}: in {} out {} rejected {} mean latency {mean:.1} ms",
+                    "{node}: in {} out {} rejected {} dropped {} mean latency {mean:.1} ms",
                     self.frames_in,
                     self.frames_out,
-                    self.rejected
+                    self.rejected,
+                    self.dropped
                 );
             }
             self.last_report = Some(now);
         }
     }
+}
+
+/// Logs a problem the first time it happens and counts every time.
+#[derive(Debug, Default)]
+pub struct Problems(std::collections::BTreeMap<&'static str, u64>);
+
+impl Problems {
+    /// Counts a problem of `kind`; logs `detail` when it is the first of its kind.
+    pub fn note(&mut self, node: &str, kind: &'static str, detail: impl std::fmt::Display) {
+        let n = self.0.entry(kind).or_insert(0);
+        if *n == 0 {
+            log::warn!("{node}: {kind}: {detail} (further ones are only counted)");
+        }
+        *n += 1;
+    }
+
+    /// How often `kind` happened.
+    pub fn count(&self, kind: &str) -> u64 {
+        self.0.get(kind).copied().unwrap_or(0)
+    }
+
+    /// `kind: count, ...` of every problem seen.
+    pub fn summary(&self) -> String {
+        let counts: Vec<String> = self.0.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+        counts.join(", ")
+    }
+}
+
+/// Takes every message waiting on `sub` (at most 1000 per call, so that a flood on one topic
+/// cannot starve the others), handing each, or its decoding error, to `on`. Returns whether
+/// anything arrived.
+pub fn drain<M: serde::de::DeserializeOwned + 'static>(
+    sub: &Subscription<M>,
+    mut on: impl FnMut(Result<M, String>),
+) -> bool {
+    let mut any = false;
+    for _ in 0..1000 {
+        match sub.take() {
+            Ok(Some((m, _))) => on(Ok(m)),
+            Ok(None) => break,
+            Err(e) => on(Err(format!("{e:?}"))),
+        }
+        any = true;
+    }
+    any
 }
 
 /// What a node binary starts with: its arguments, its name (after `__node` remapping) and its
@@ -231,4 +284,20 @@ pub fn start_node<P: serde::de::DeserializeOwned>(
 pub fn init_logging(args: &RosArgs) {
     let level = args.log_level.clone().unwrap_or_else(|| "info".into()).to_lowercase();
     let _ = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::resolve_topic;
+
+    #[test]
+    fn topics_resolve_to_absolute_names_after_remapping() {
+        let remaps = vec![("camera/image_raw".to_string(), "/cam/raw".to_string()), ("/odom".into(), "nav/odom".into())];
+        assert_eq!(resolve_topic("/", &[], "camera/enhanced"), "/camera/enhanced");
+        assert_eq!(resolve_topic("/rov1", &[], "camera/enhanced"), "/rov1/camera/enhanced");
+        assert_eq!(resolve_topic("/rov1", &[], "/tf_static"), "/tf_static");
+        assert_eq!(resolve_topic("/rov1", &remaps, "camera/image_raw"), "/cam/raw");
+        assert_eq!(resolve_topic("/", &remaps, "odom"), "/nav/odom");
+        assert_eq!(resolve_topic("/rov1", &remaps, "odom"), "/rov1/odom");
+    }
 }

@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::Context;
 use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
+use uw_nerf::params::NerfNodeParams;
 use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
 
 /// How long to train.
@@ -84,11 +85,12 @@ pub fn checkpoint_path(model: &Path) -> PathBuf {
 }
 
 /// Loads the NeRF parameters of `path` (the `nerf:` section of a `uwrecon --config` file, a
-/// `nerf_node` params file, or the fields at top level).
+/// `nerf_node` params file, or the fields at top level). nerf_node's own settings (checkpoints,
+/// renders, ...) may be there; they are checked and ignored.
 pub fn load_config(path: &Path) -> anyhow::Result<NerfConfig> {
-    let c: NerfConfig = crate::config::load_section(path, "nerf_node", "nerf")?;
-    c.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok(c)
+    let p: NerfNodeParams = crate::config::load_section(path, "nerf_node", "nerf")?;
+    p.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(p.nerf)
 }
 
 /// Scores of one render against its real frame.
@@ -345,6 +347,7 @@ mod tests {
     #[test]
     fn documented_params_file_holds_the_defaults() {
         let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts/params/nerf.yaml");
-        assert_eq!(super::load_config(&p).unwrap(), uw_nerf::NerfConfig::default());
+        let params: uw_nerf::params::NerfNodeParams = crate::config::load_section(&p, "nerf_node", "nerf").unwrap();
+        assert_eq!(params, uw_nerf::params::NerfNodeParams::default());
     }
 }

@@ -69,7 +69,9 @@ pub fn load_run_config(path: &Path) -> anyhow::Result<RunConfig> {
         c.keyframe = crate::config::parse_stage(v, path, "keyframe")?;
     }
     if let Some(v) = stage("nerf_node", "nerf") {
-        c.nerf = crate::config::parse_stage(v, path, "nerf")?;
+        let p: uw_nerf::params::NerfNodeParams = crate::config::parse_stage(v, path, "nerf")?;
+        p.node.validate().map_err(|e| anyhow::anyhow!("{}: nerf: {e}", path.display()))?;
+        c.nerf = p.nerf;
     }
     c.enhance.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     c.keyframe.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;

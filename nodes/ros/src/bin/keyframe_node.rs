@@ -19,43 +19,10 @@ use uw_keyframe::sharpness::sharpness;
 use uw_msgs::geometry::isometry_to_pose;
 use uw_msgs::image_conv::image_to_rgb8;
 use uw_msgs::{CameraInfo, Header, Image, Keyframe, Odometry, Path, PoseStamped, TFMessage};
-use uw_ros::{Diagnostics, Qos, RosNode, Shutdown};
+use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// Logs a problem the first time it happens and counts every time.
-#[derive(Default)]
-struct Problems(HashMap<&'static str, u64>);
-
-impl Problems {
-    fn note(&mut self, node: &str, kind: &'static str, detail: impl std::fmt::Display) {
-        let n = self.0.entry(kind).or_insert(0);
-        if *n == 0 {
-            log::warn!("{node}: {kind}: {detail} (further ones are only counted)");
-        }
-        *n += 1;
-    }
-}
-
-/// Takes every message waiting on `sub` (at most 1000 per call, so that a flood on one topic
-/// cannot starve the others), handing each, or its decoding error, to `on`. Returns whether
-/// anything arrived.
-fn drain<M: serde::de::DeserializeOwned + 'static>(
-    sub: &ros2_client::Subscription<M>,
-    mut on: impl FnMut(Result<M, String>),
-) -> bool {
-    let mut any = false;
-    for _ in 0..1000 {
-        match sub.take() {
-            Ok(Some((m, _))) => on(Ok(m)),
-            Ok(None) => break,
-            Err(e) => on(Err(format!("{e:?}"))),
-        }
-        any = true;
-    }
-    any
-}
 
 struct Held {
     image: Image,
@@ -219,13 +186,12 @@ fn main() -> anyhow::Result<()> {
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-    let counts: Vec<String> = problems.0.iter().map(|(k, v)| format!("{k}: {v}")).collect();
     log::info!(
         "{name}: shutting down after {} frames in, {} out, {} rejected ({})",
         diag.frames_in,
         diag.frames_out,
         diag.rejected,
-        counts.join(", ")
+        problems.summary()
     );
     Ok(())
 }

@@ -1,0 +1,187 @@
+//! nerf_node's parameters: the model and training ([`NerfConfig`], the names `uwrecon train` and
+//! `uwrecon run` read too) and, beside them in the same `nerf_node: ros__parameters:` section, what
+//! the node does with the model ([`NodeSettings`]: backend, checkpoints, renders, status). One file
+//! (`launch_scripts/params/nerf.yaml`) serves the node and the CLI; the CLI ignores the node's
+//! settings.
+
+use serde::{Deserialize, Deserializer, Serialize};
+
+use crate::NerfConfig;
+
+/// What nerf_node does around training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NodeSettings {
+    /// `auto` (a hardware GPU when there is one, else the CPU), `cpu` or `gpu`. Default `auto`.
+    pub backend: String,
+    /// Checkpoint file; empty = no checkpoints. Default `nerf_node/checkpoint.uwnerf` (relative to
+    /// the working directory).
+    pub checkpoint_path: String,
+    /// Seconds between checkpoints while training, ≥ 0 (0 = only at shutdown). Default 60.
+    pub checkpoint_interval_s: f64,
+    /// Start from the checkpoint when one is there. Default true.
+    pub resume: bool,
+    /// Renders per second from the latest keyframe's pose on `nerf/render` and `nerf/depth`,
+    /// ≥ 0 (0 = only on request). Default 0.5.
+    pub render_rate_hz: f64,
+    /// Resolution of those renders, fraction of the keyframe's, (0, 1]. Default 0.5.
+    pub render_scale: f64,
+    /// Resolution of renders requested on `nerf/render_request`, fraction of the latest
+    /// keyframe's, (0, 1]. Default 1.
+    pub request_scale: f64,
+    /// Most render requests waiting; older ones are dropped beyond, 1–64. Default 4.
+    pub max_pending_requests: usize,
+    /// `nerf/status` messages per second, > 0. Default 1.
+    pub status_rate_hz: f64,
+    /// Keyframes waiting for the trainer; more are dropped (and counted), 1–10000. Default 64.
+    pub keyframe_queue: usize,
+}
+
+impl Default for NodeSettings {
+    fn default() -> Self {
+        NodeSettings {
+            backend: "auto".into(),
+            checkpoint_path: "nerf_node/checkpoint.uwnerf".into(),
+            checkpoint_interval_s: 60.0,
+            resume: true,
+            render_rate_hz: 0.5,
+            render_scale: 0.5,
+            request_scale: 1.0,
+            max_pending_requests: 4,
+            status_rate_hz: 1.0,
+            keyframe_queue: 64,
+        }
+    }
+}
+
+impl NodeSettings {
+    /// Names of the settings (keys of the params section that are not the model's).
+    pub const KEYS: [&'static str; 10] = [
+        "backend",
+        "checkpoint_path",
+        "checkpoint_interval_s",
+        "resume",
+        "render_rate_hz",
+        "render_scale",
+        "request_scale",
+        "max_pending_requests",
+        "status_rate_hz",
+        "keyframe_queue",
+    ];
+
+    /// Checks every range; the error names the parameter.
+    pub fn validate(&self) -> Result<(), String> {
+        if !matches!(self.backend.as_str(), "auto" | "cpu" | "gpu") {
+            return Err(format!("backend {:?}: expected auto, cpu or gpu", self.backend));
+        }
+        let rate = |v: f64| v.is_finite() && v >= 0.0;
+        let fraction = |v: f64| v > 0.0 && v <= 1.0;
+        if !rate(self.checkpoint_interval_s) {
+            return Err(format!("checkpoint_interval_s {} must be ≥ 0", self.checkpoint_interval_s));
+        }
+        if !(rate(self.render_rate_hz) && self.render_rate_hz <= 100.0) {
+            return Err(format!("render_rate_hz {} outside 0..=100", self.render_rate_hz));
+        }
+        if !fraction(self.render_scale) {
+            return Err(format!("render_scale {} outside (0, 1]", self.render_scale));
+        }
+        if !fraction(self.request_scale) {
+            return Err(format!("request_scale {} outside (0, 1]", self.request_scale));
+        }
+        if !(1..=64).contains(&self.max_pending_requests) {
+            return Err(format!("max_pending_requests {} outside 1..=64", self.max_pending_requests));
+        }
+        if !(self.status_rate_hz.is_finite() && self.status_rate_hz > 0.0 && self.status_rate_hz <= 100.0) {
+            return Err(format!("status_rate_hz {} outside (0, 100]", self.status_rate_hz));
+        }
+        if !(1..=10000).contains(&self.keyframe_queue) {
+            return Err(format!("keyframe_queue {} outside 1..=10000", self.keyframe_queue));
+        }
+        Ok(())
+    }
+}
+
+/// All of nerf_node's parameters. Deserializes from one mapping: the [`NodeSettings::KEYS`] go to
+/// [`NodeSettings`], everything else to [`NerfConfig`]; an unknown name anywhere is an error
+/// naming it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NerfNodeParams {
+    /// The model and its training.
+    pub nerf: NerfConfig,
+    /// The node's settings.
+    pub node: NodeSettings,
+}
+
+impl NerfNodeParams {
+    /// Checks both parts.
+    pub fn validate(&self) -> Result<(), String> {
+        self.nerf.validate()?;
+        self.node.validate()
+    }
+}
+
+impl<'de> Deserialize<'de> for NerfNodeParams {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let value = serde_json::Value::deserialize(deserializer)?;
+        let mut model = match value {
+            serde_json::Value::Object(m) => m,
+            serde_json::Value::Null => serde_json::Map::new(),
+            other => return Err(D::Error::custom(format!("expected a mapping of parameters, got {other}"))),
+        };
+        let mut node = serde_json::Map::new();
+        for key in NodeSettings::KEYS {
+            if let Some(v) = model.remove(key) {
+                node.insert(key.to_string(), v);
+            }
+        }
+        let nerf = NerfConfig::deserialize(serde_json::Value::Object(model)).map_err(D::Error::custom)?;
+        let node = NodeSettings::deserialize(serde_json::Value::Object(node)).map_err(D::Error::custom)?;
+        Ok(NerfNodeParams { nerf, node })
+    }
+}
+
+impl Serialize for NerfNodeParams {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::Error;
+        let mut all = match serde_json::to_value(&self.nerf).map_err(S::Error::custom)? {
+            serde_json::Value::Object(m) => m,
+            _ => return Err(S::Error::custom("NerfConfig is not a mapping")),
+        };
+        if let serde_json::Value::Object(node) = serde_json::to_value(&self.node).map_err(S::Error::custom)? {
+            all.extend(node);
+        }
+        all.serialize(serializer)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn splits_model_and_node_settings_and_names_unknown_keys() {
+        let p: NerfNodeParams =
+            serde_json::from_str(r#"{"render_rate_hz": 2.0, "train": {"seed": 7}, "resume": false}"#).unwrap();
+        assert_eq!(p.node.render_rate_hz, 2.0);
+        assert!(!p.node.resume);
+        assert_eq!(p.nerf.train.seed, 7);
+        assert_eq!(p.nerf.grid, NerfConfig::default().grid);
+        let e = serde_json::from_str::<NerfNodeParams>(r#"{"render_hz": 2.0}"#).unwrap_err().to_string();
+        assert!(e.contains("render_hz"), "{e}");
+        let e = serde_json::from_str::<NerfNodeParams>(r#"{"resume": "yes"}"#).unwrap_err().to_string();
+        assert!(e.contains("bool"), "{e}");
+        let back: NerfNodeParams = serde_json::from_value(serde_json::to_value(&p).unwrap()).unwrap();
+        assert_eq!(back, p);
+    }
+
+    #[test]
+    fn ranges_are_checked() {
+        let mut s = NodeSettings::default();
+        assert!(s.validate().is_ok());
+        s.render_scale = 0.0;
+        assert!(s.validate().unwrap_err().contains("render_scale"));
+        let s = NodeSettings { backend: "cuda".into(), ..Default::default() };
+        assert!(s.validate().unwrap_err().contains("backend"));
+    }
+}
