@@ -30,6 +30,9 @@ nerf_node:
     status_rate_hz: 1.0
     # Keyframes waiting for the trainer at most (1-10000); more are dropped and counted.
     keyframe_queue: 64
+    # Frame of the keyframe poses and render requests (keyframe_node's world_frame); keyframes
+    # and requests in another frame are rejected (an empty frame_id counts as this one).
+    world_frame: odom
     # --- the model and its training ---
     # Density (per metre) of the untrained field: 3 m of water pass 74% of the light at 0.1.
     initial_density: 0.1

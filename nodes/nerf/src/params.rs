@@ -35,6 +35,10 @@ pub struct NodeSettings {
     pub status_rate_hz: f64,
     /// Keyframes waiting for the trainer; more are dropped (and counted), 1–10000. Default 64.
     pub keyframe_queue: usize,
+    /// Frame of the keyframe poses and render requests (keyframe_node's `world_frame`); keyframes
+    /// and requests in another frame are rejected (an empty frame_id counts as this one).
+    /// Default `odom`.
+    pub world_frame: String,
 }
 
 impl Default for NodeSettings {
@@ -50,13 +54,14 @@ impl Default for NodeSettings {
             max_pending_requests: 4,
             status_rate_hz: 1.0,
             keyframe_queue: 64,
+            world_frame: "odom".into(),
         }
     }
 }
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 10] = [
+    pub const KEYS: [&'static str; 11] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -67,6 +72,7 @@ impl NodeSettings {
         "max_pending_requests",
         "status_rate_hz",
         "keyframe_queue",
+        "world_frame",
     ];
 
     /// Checks every range; the error names the parameter.
@@ -93,6 +99,9 @@ impl NodeSettings {
         }
         if !(self.status_rate_hz.is_finite() && self.status_rate_hz > 0.0 && self.status_rate_hz <= 100.0) {
             return Err(format!("status_rate_hz {} outside (0, 100]", self.status_rate_hz));
+        }
+        if self.world_frame.is_empty() {
+            return Err("world_frame must not be empty".into());
         }
         if !(1..=10000).contains(&self.keyframe_queue) {
             return Err(format!("keyframe_queue {} outside 1..=10000", self.keyframe_queue));

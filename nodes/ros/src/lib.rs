@@ -292,7 +292,8 @@ mod tests {
 
     #[test]
     fn topics_resolve_to_absolute_names_after_remapping() {
-        let remaps = vec![("camera/image_raw".to_string(), "/cam/raw".to_string()), ("/odom".into(), "nav/odom".into())];
+        let remaps =
+            vec![("camera/image_raw".to_string(), "/cam/raw".to_string()), ("/odom".into(), "nav/odom".into())];
         assert_eq!(resolve_topic("/", &[], "camera/enhanced"), "/camera/enhanced");
         assert_eq!(resolve_topic("/rov1", &[], "camera/enhanced"), "/rov1/camera/enhanced");
         assert_eq!(resolve_topic("/rov1", &[], "/tf_static"), "/tf_static");

@@ -48,14 +48,100 @@ fn is_root() -> bool {
 /// Starts a node binary for a test on `ros_domain`, with its logs captured (DDS libraries at
 /// warn level, the node at info).
 pub fn spawn_node(exe: &str, ros_args: &[&str], ros_domain: u16) -> std::process::Child {
-    assert!(inside(), "nodes are only started inside the private network namespace");
-    Command::new(exe)
-        .arg("--ros-args")
-        .args(ros_args)
-        .env("ROS_DOMAIN_ID", ros_domain.to_string())
-        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
+    command(exe, &[], ros_args, ros_domain)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("starting {exe}: {e}"))
+}
+
+fn command(exe: &str, args: &[&str], ros_args: &[&str], ros_domain: u16) -> Command {
+    assert!(inside(), "nodes are only started inside the private network namespace");
+    let mut c = Command::new(exe);
+    c.args(args)
+        .arg("--ros-args")
+        .args(ros_args)
+        .env("ROS_DOMAIN_ID", ros_domain.to_string())
+        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
+        .env_remove("RUST_BACKTRACE");
+    c
+}
+
+/// A program started for a test, its stdout and stderr collected by a thread (so that a
+/// chatty program never blocks on a full pipe).
+pub struct Process {
+    /// The child.
+    pub child: std::process::Child,
+    log: std::sync::Arc<std::sync::Mutex<String>>,
+    name: String,
+}
+
+impl Process {
+    /// Starts `exe ARGS --ros-args ROS_ARGS` on `ros_domain` in `dir`.
+    pub fn start(exe: &str, args: &[&str], ros_args: &[&str], ros_domain: u16, dir: &std::path::Path) -> Self {
+        let mut child = command(exe, args, ros_args, ros_domain)
+            .current_dir(dir)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {exe}: {e}"));
+        let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+        let streams: Vec<Box<dyn std::io::Read + Send>> = vec![
+            Box::new(child.stdout.take().expect("piped stdout")),
+            Box::new(child.stderr.take().expect("piped stderr")),
+        ];
+        for stream in streams {
+            let log = log.clone();
+            std::thread::spawn(move || {
+                use std::io::BufRead;
+                for line in std::io::BufReader::new(stream).lines().map_while(Result::ok) {
+                    if let Ok(mut l) = log.lock() {
+                        l.push_str(&line);
+                        l.push('\n');
+                    }
+                }
+            });
+        }
+        let name = std::path::Path::new(exe).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        Process { child, log, name }
+    }
+
+    /// Everything it printed so far.
+    pub fn log(&self) -> String {
+        self.log.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+
+    /// Panics (with its log) when it has exited.
+    pub fn assert_running(&mut self) {
+        if let Some(status) = self.child.try_wait().expect("try_wait") {
+            panic!("{} exited ({status}):\n{}", self.name, self.log());
+        }
+    }
+
+    /// Sends `signal` (e.g. "TERM", "KILL") and waits up to `timeout` for the exit.
+    pub fn stop(&mut self, signal: &str, timeout: std::time::Duration) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        let _ = Command::new("kill").args([&format!("-{signal}"), &pid]).status();
+        self.wait(timeout)
+    }
+
+    /// Waits up to `timeout` for the exit; panics with the log beyond.
+    pub fn wait(&mut self, timeout: std::time::Duration) -> std::process::ExitStatus {
+        let t = std::time::Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().expect("try_wait") {
+                std::thread::sleep(std::time::Duration::from_millis(100)); // let the readers finish
+                return s;
+            }
+            assert!(t.elapsed() < timeout, "{} did not exit within {timeout:?}:\n{}", self.name, self.log());
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }

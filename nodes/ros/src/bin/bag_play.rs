@@ -114,7 +114,12 @@ fn qos_of(recorded: Option<TopicQos>, topic: &str, type_name: &str) -> Qos {
 }
 
 /// Sleeps until `deadline`, publishing /clock on the way; false when shutdown came first.
-fn wait_until(deadline: Instant, shutdown: &Shutdown, clock: &mut Option<ClockOut>, bag_ns: impl Fn(Instant) -> u64) -> bool {
+fn wait_until(
+    deadline: Instant,
+    shutdown: &Shutdown,
+    clock: &mut Option<ClockOut>,
+    bag_ns: impl Fn(Instant) -> u64,
+) -> bool {
     loop {
         if shutdown.requested() {
             return false;
@@ -170,7 +175,12 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         if !ch.is_ros2_cdr() {
-            log::warn!("bag_play: {} ({} / {}) is not ROS 2 CDR: skipped", ch.topic, ch.message_encoding, ch.schema_encoding);
+            log::warn!(
+                "bag_play: {} ({} / {}) is not ROS 2 CDR: skipped",
+                ch.topic,
+                ch.message_encoding,
+                ch.schema_encoding
+            );
             continue;
         }
         let qos = qos_of(ch.qos, &ch.topic, &ch.type_name);
@@ -179,7 +189,9 @@ fn main() -> anyhow::Result<()> {
                 log::info!("bag_play: {} → {} ({}, {qos:?})", ch.topic, node.resolve(&ch.topic), ch.type_name);
                 publishers.insert(ch.topic.clone(), p);
             }
-            None => log::warn!("bag_play: {} has type {}, which bag_play cannot publish: skipped", ch.topic, ch.type_name),
+            None => {
+                log::warn!("bag_play: {} has type {}, which bag_play cannot publish: skipped", ch.topic, ch.type_name)
+            }
         }
     }
     anyhow::ensure!(!publishers.is_empty(), "{}: no topic to play", cli.bag.display());

@@ -82,7 +82,9 @@ fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> 
                     t.keyframes().len()
                 );
                 if t.config() != &params.nerf {
-                    log::warn!("{name}: the checkpoint's model parameters differ from the node's: the checkpoint's are used");
+                    log::warn!(
+                        "{name}: the checkpoint's model parameters differ from the node's: the checkpoint's are used"
+                    );
                 }
                 return Ok(t);
             }
@@ -97,7 +99,8 @@ fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> 
 }
 
 /// Decodes and checks a keyframe message.
-fn incoming(kf: Keyframe) -> Result<Incoming, String> {
+fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
+    in_world(&kf.header, world_frame)?;
     let rgb = image_to_rgb8(&kf.image).map_err(|e| e.to_string())?;
     let ci = &kf.camera_info;
     if (ci.width, ci.height) != (rgb.width(), rgb.height()) {
@@ -109,11 +112,22 @@ fn incoming(kf: Keyframe) -> Result<Incoming, String> {
             rgb.height()
         ));
     }
-    let intrinsics = Intrinsics { width: ci.width, height: ci.height, fx: ci.k[0], fy: ci.k[4], cx: ci.k[2], cy: ci.k[5] };
+    let intrinsics =
+        Intrinsics { width: ci.width, height: ci.height, fx: ci.k[0], fy: ci.k[4], cx: ci.k[2], cy: ci.k[5] };
     intrinsics.validate()?;
     let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
     uw_nerf::camera::validate_pose(&pose)?;
     Ok(Incoming { rgb: rgb.into_raw(), intrinsics, pose, header: kf.header })
+}
+
+/// Checks that a pose is in the model's frame (an empty frame_id counts as it).
+fn in_world(header: &Header, world_frame: &str) -> Result<(), String> {
+    let frame = &header.frame_id;
+    if frame.is_empty() || frame == world_frame {
+        Ok(())
+    } else {
+        Err(format!("pose in frame {frame:?}, the model lives in {world_frame:?}"))
+    }
 }
 
 /// The training thread: takes keyframes and render jobs between steps, trains, checkpoints.
@@ -133,7 +147,8 @@ impl Worker {
         let s = self.settings.clone();
         let period = |hz: f64| (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
         let (render_every, status_every) = (period(s.render_rate_hz), period(s.status_rate_hz));
-        let checkpoint_every = (s.checkpoint_interval_s > 0.0).then(|| Duration::from_secs_f64(s.checkpoint_interval_s));
+        let checkpoint_every =
+            (s.checkpoint_interval_s > 0.0).then(|| Duration::from_secs_f64(s.checkpoint_interval_s));
         let start = Instant::now();
         let (mut next_render, mut last_status, mut last_checkpoint) = (start, start, start);
         let mut samples = 0usize;
@@ -255,10 +270,8 @@ fn depth_image(r: &Rendered, header: Header) -> Image {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params }) = uw_ros::start_node::<NerfNodeParams>(
-        "nerf_node",
-        include_str!("../../../../launch_scripts/params/nerf.yaml"),
-    )?
+    let Some(uw_ros::NodeStart { args, name, params }) =
+        uw_ros::start_node::<NerfNodeParams>("nerf_node", include_str!("../../../../launch_scripts/params/nerf.yaml"))?
     else {
         return Ok(());
     };
@@ -303,24 +316,20 @@ fn main() -> anyhow::Result<()> {
 
     let mut diag = Diagnostics::default();
     let mut problems = Problems::default();
-    let mut world_frame: Option<String> = None;
     let mut worker_alive = true;
     while !shutdown.requested() && worker_alive {
         let mut busy = drain(&keyframes, |m| {
             diag.frames_in += 1;
-            let checked = m.map_err(|e| format!("undecodable: {e}")).and_then(incoming);
+            let checked = m.map_err(|e| format!("undecodable: {e}")).and_then(|kf| incoming(kf, &settings.world_frame));
             match checked {
-                Ok(kf) => {
-                    world_frame.get_or_insert_with(|| kf.header.frame_id.clone());
-                    match kf_tx.try_send(kf) {
-                        Ok(()) => {}
-                        Err(TrySendError::Full(_)) => {
-                            diag.dropped += 1;
-                            problems.note(&name, "keyframe dropped", "the trainer's queue is full");
-                        }
-                        Err(TrySendError::Disconnected(_)) => worker_alive = false,
+                Ok(kf) => match kf_tx.try_send(kf) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        diag.dropped += 1;
+                        problems.note(&name, "keyframe dropped", "the trainer's queue is full");
                     }
-                }
+                    Err(TrySendError::Disconnected(_)) => worker_alive = false,
+                },
                 Err(e) => {
                     diag.rejected += 1;
                     problems.note(&name, "keyframe rejected", e);
@@ -329,13 +338,7 @@ fn main() -> anyhow::Result<()> {
         });
         busy |= drain(&requests_sub, |m| {
             let job = m.map_err(|e| format!("undecodable: {e}")).and_then(|req| {
-                let frame = &req.header.frame_id;
-                if let Some(world) = &world_frame
-                    && !frame.is_empty()
-                    && frame != world
-                {
-                    return Err(format!("pose in frame {frame:?}, the model lives in {world:?}"));
-                }
+                in_world(&req.header, &settings.world_frame)?;
                 let pose = pose_to_isometry(&req.pose).map_err(|e| e.to_string())?;
                 uw_nerf::camera::validate_pose(&pose)?;
                 Ok(RenderJob { header: req.header, pose, scale: settings.request_scale })

@@ -1,0 +1,251 @@
+//! The node suite over real DDS, in a private network namespace: bag_play replays a bundled dive
+//! into enhance_node → keyframe_node → nerf_node, all separate processes; enhanced frames,
+//! keyframes, renders (periodic and requested), depth and training status arrive. nerf_node is
+//! then killed (SIGKILL) mid-training and started again: it resumes from its checkpoint, trains on
+//! a new keyframe, rejects bad keyframes and requests while running on, and stops cleanly.
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use uw_msgs::geometry::pose_to_isometry;
+use uw_msgs::*;
+use uw_ros::netns::Process;
+use uw_ros::{Qos, RosArgs, RosNode};
+
+const DOMAIN: u16 = 41;
+
+/// Bytes that claim to be a uw_msgs/Keyframe but are not one.
+#[derive(Debug, Serialize, Deserialize)]
+struct NotAKeyframe {
+    junk: u32,
+}
+
+impl RosMessage for NotAKeyframe {
+    const ROS_NAME: &'static str = "uw_msgs/msg/Keyframe";
+    const MSG_TEXT: &'static str = "uint32 junk\n";
+    fn dependencies() -> Vec<Dependency> {
+        Vec::new()
+    }
+}
+
+/// What the probe saw.
+#[derive(Default)]
+struct Seen {
+    enhanced: usize,
+    keyframes: Vec<Keyframe>,
+    renders: Vec<Image>,
+    depths: Vec<Image>,
+    status: Vec<TrainingStatus>,
+}
+
+struct Probe {
+    _node: RosNode,
+    enhanced: ros2_client::Subscription<Image>,
+    keyframes: ros2_client::Subscription<Keyframe>,
+    render: ros2_client::Subscription<Image>,
+    depth: ros2_client::Subscription<Image>,
+    status: ros2_client::Subscription<TrainingStatus>,
+    request: ros2_client::Publisher<PoseStamped>,
+    keyframe_out: ros2_client::Publisher<Keyframe>,
+    junk_out: ros2_client::Publisher<NotAKeyframe>,
+    seen: Seen,
+}
+
+impl Probe {
+    fn new() -> Self {
+        let mut node = RosNode::new(&RosArgs::default(), "probe").unwrap();
+        Probe {
+            enhanced: node.subscribe("camera/enhanced", Qos::SensorData).unwrap(),
+            keyframes: node.subscribe("keyframes", Qos::Reliable).unwrap(),
+            render: node.subscribe("nerf/render", Qos::SensorData).unwrap(),
+            depth: node.subscribe("nerf/depth", Qos::SensorData).unwrap(),
+            status: node.subscribe("nerf/status", Qos::Reliable).unwrap(),
+            request: node.publisher("nerf/render_request", Qos::Reliable).unwrap(),
+            keyframe_out: node.publisher("keyframes", Qos::Reliable).unwrap(),
+            junk_out: node.publisher("keyframes", Qos::Reliable).unwrap(),
+            _node: node,
+            seen: Seen::default(),
+        }
+    }
+
+    fn poll(&mut self) {
+        while let Ok(Some(_)) = self.enhanced.take() {
+            self.seen.enhanced += 1;
+        }
+        while let Ok(Some((m, _))) = self.keyframes.take() {
+            self.seen.keyframes.push(m);
+        }
+        while let Ok(Some((m, _))) = self.render.take() {
+            self.seen.renders.push(m);
+        }
+        while let Ok(Some((m, _))) = self.depth.take() {
+            self.seen.depths.push(m);
+        }
+        while let Ok(Some((m, _))) = self.status.take() {
+            self.seen.status.push(m);
+        }
+    }
+
+    /// Polls until `done` holds, checking that `procs` keep running; panics after `timeout`.
+    fn until(&mut self, what: &str, timeout: Duration, procs: &mut [&mut Process], done: impl Fn(&Seen) -> bool) {
+        let t = Instant::now();
+        while !done(&self.seen) {
+            for p in procs.iter_mut() {
+                p.assert_running();
+            }
+            assert!(t.elapsed() < timeout, "{what}: not within {timeout:?}\n{}", logs(procs));
+            std::thread::sleep(Duration::from_millis(100));
+            self.poll();
+        }
+    }
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
+
+fn logs(procs: &[&mut Process]) -> String {
+    procs.iter().map(|p| p.log()).collect::<Vec<_>>().join("\n----\n")
+}
+
+fn nerf_node(dir: &Path) -> Process {
+    let params = [
+        "-p",
+        "render_rate_hz:=2.0",
+        "-p",
+        "render_scale:=0.25",
+        "-p",
+        "request_scale:=0.25",
+        "-p",
+        "status_rate_hz:=4.0",
+        "-p",
+        "checkpoint_interval_s:=1.0",
+        "-p",
+        "checkpoint_path:=model/nerf.uwnerf",
+        "-p",
+        "grid.log2_table_size:=14",
+        "-p",
+        "train.samples_per_step:=8192",
+    ];
+    Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, DOMAIN, dir)
+}
+
+#[test]
+fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
+    if !uw_ros::netns::run_inside("replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill") {
+        return;
+    }
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", DOMAIN.to_string()) };
+    let dir = tempfile::tempdir().unwrap();
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], DOMAIN, dir.path());
+    let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], DOMAIN, dir.path());
+    let mut nerf = nerf_node(dir.path());
+    let mut probe = Probe::new();
+    let bag_arg = bag.to_str().unwrap();
+    let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag_arg, "--delay", "3"], &[], DOMAIN, dir.path());
+
+    // 1. the replay flows through: enhanced frames, keyframes, a periodic render with depth, status
+    probe.until(
+        "keyframes, renders and training",
+        Duration::from_secs(180),
+        &mut [&mut enhance, &mut keyframe, &mut nerf],
+        |s| {
+            s.enhanced > 0
+                && !s.keyframes.is_empty()
+                && !s.renders.is_empty()
+                && !s.depths.is_empty()
+                && s.status.iter().any(|st| st.iterations > 0 && st.keyframes > 0)
+        },
+    );
+    let kf = probe.seen.keyframes[0].clone();
+    assert_eq!(kf.header.frame_id, "odom");
+    assert_eq!((kf.image.width, kf.image.height, kf.camera_info.width), (160, 120, 160));
+    let render = &probe.seen.renders[0];
+    assert_eq!((render.width, render.height, render.encoding.as_str(), render.step), (40, 30, "rgb8", 120));
+    assert_eq!(render.data.len(), 40 * 30 * 3);
+    let depth = &probe.seen.depths[0];
+    assert_eq!((depth.width, depth.height, depth.encoding.as_str(), depth.step), (40, 30, "32FC1", 160));
+    let metres: Vec<f32> = depth.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    assert!(metres.iter().all(|d| d.is_finite() && *d > 0.0), "depth {metres:?}");
+    let status = probe.seen.status.last().unwrap().clone();
+    assert!(status.backend.starts_with("cpu"), "{status:?}");
+    assert!(status.loss.is_finite() && status.samples_per_second >= 0.0, "{status:?}");
+
+    // 2. a render on request, at a keyframe's pose, carries the request's stamp
+    let request = PoseStamped {
+        header: Header { stamp: Time { sec: 4242, nanosec: 0 }, frame_id: "odom".into() },
+        pose: kf.camera_pose,
+    };
+    probe.request.publish(request.clone()).unwrap();
+    probe.until("the requested render", Duration::from_secs(60), &mut [&mut nerf], |s| {
+        s.renders.iter().any(|r| r.header.stamp.sec == 4242)
+    });
+
+    // 3. SIGKILL mid-training, after a checkpoint; a restart resumes from it
+    let ckpt = dir.path().join("model/nerf.uwnerf");
+    let t = Instant::now();
+    while !ckpt.exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no checkpoint:\n{}", nerf.log());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    nerf.stop("KILL", Duration::from_secs(10));
+    let saved = uw_nerf::Trainer::load(&ckpt).expect("the checkpoint left by the killed node loads");
+    let (saved_step, saved_keyframes) = (saved.step_count(), saved.keyframes().len() as u32);
+    assert!(saved_step > 0 && saved_keyframes > 0);
+    drop(saved);
+    let restarted = wall_ns();
+    let mut nerf = nerf_node(dir.path());
+    // only status from the new process counts (a reliable reader may still hold the old one's)
+    let fresh = move |st: &TrainingStatus| st.header.stamp.as_nanos() > restarted;
+    probe.until("status after the restart", Duration::from_secs(60), &mut [&mut nerf], |s| s.status.iter().any(fresh));
+    let resumed_at = probe.seen.status.iter().find(|st| fresh(st)).unwrap().iterations;
+    assert!(resumed_at >= saved_step, "restart began at {resumed_at} before the checkpoint's {saved_step}");
+    assert!(nerf.log().contains("resumed from"), "{}", nerf.log());
+
+    // 4. bad input on its topics is rejected while it runs on; a new keyframe is trained on.
+    // Published again every second until it is seen: messages sent before the restarted node's
+    // readers are matched are lost (volatile QoS).
+    let mut bad = kf.clone();
+    bad.camera_info.width = 640;
+    let elsewhere =
+        PoseStamped { header: Header { frame_id: "map".into(), ..Default::default() }, pose: kf.camera_pose };
+    let mut moved = kf.clone();
+    let mut pose = pose_to_isometry(&moved.camera_pose).unwrap();
+    pose.translation.vector.x += 0.3;
+    moved.camera_pose = uw_msgs::geometry::isometry_to_pose(&pose);
+    let t = Instant::now();
+    loop {
+        probe.junk_out.publish(NotAKeyframe { junk: 7 }).unwrap();
+        probe.keyframe_out.publish(bad.clone()).unwrap();
+        probe.request.publish(elsewhere.clone()).unwrap();
+        probe.keyframe_out.publish(moved.clone()).unwrap();
+        std::thread::sleep(Duration::from_secs(1));
+        probe.poll();
+        nerf.assert_running();
+        if probe.seen.status.iter().any(|st| fresh(st) && st.keyframes > saved_keyframes && st.iterations > resumed_at)
+        {
+            break;
+        }
+        assert!(t.elapsed() < Duration::from_secs(60), "the new keyframe was not trained on:\n{}", nerf.log());
+    }
+
+    // 5. SIGTERM: a clean exit with a final checkpoint and the bad messages counted
+    let status = nerf.stop("TERM", Duration::from_secs(60));
+    let log = nerf.log();
+    assert!(status.success(), "exit {status}:\n{log}");
+    let summary = log.lines().find(|l| l.contains("shutting down after")).unwrap_or_else(|| panic!("{log}"));
+    eprintln!("{summary}");
+    assert!(summary.contains("keyframe rejected: ") && summary.contains("render request rejected: "), "{summary}");
+    let reloaded = uw_nerf::Trainer::load(&ckpt).unwrap();
+    assert!(reloaded.keyframes().len() as u32 > saved_keyframes, "the final checkpoint lacks the new keyframe");
+    assert!(reloaded.step_count() > resumed_at);
+    for p in [&mut enhance, &mut keyframe] {
+        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    }
+    let played = play.wait(Duration::from_secs(60));
+    assert!(played.success(), "{}", play.log());
+    assert!(play.log().contains("published"), "{}", play.log());
+}
