@@ -3,7 +3,7 @@
 # replay, with one params file; prefixes every log line with the node's name; stops everything on
 # Ctrl-C (SIGINT) or SIGTERM, waiting for nerf_node's final checkpoint.
 #
-#   launch_scripts/uwrecon_launch.sh [options] [-- extra --ros-args for every node]
+#   launch_scripts/uwrecon_launch.sh [options] [--ros-args ARGS for every node]
 #
 # Options:
 #   --bag BAG           also replay BAG with bag_play (recorded timing)
@@ -36,7 +36,8 @@ while (($#)); do
     --bin) bin=${2:?--bin needs a folder}; shift 2 ;;
     --stop-after-bag) stop_after=${2:?--stop-after-bag needs seconds}; shift 2 ;;
     -h|--help) usage; exit 0 ;;
-    --) shift; extra=("$@"); break ;;
+    --ros-args) extra=("$@"); break ;;
+    --) shift; extra=(--ros-args "$@"); break ;;
     *) echo "uwrecon_launch: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -85,8 +86,10 @@ start keyframe_node "$here/params/keyframe.yaml"
 start nerf_node "$here/params/nerf.yaml"
 play_pid=""
 if [[ -n "$bag" ]]; then
-  # bag_play takes no params file; remapping and namespace as for the nodes
-  "$bin/bag_play" "$bag" --rate "$rate" --delay 2 --ros-args "${common[@]}" > >(sed -u "s/^/[bag_play] /") 2>&1 &
+  # bag_play takes no params file; with a namespace, the bag's topics are played inside it
+  play=("$bin/bag_play" "$bag" --rate "$rate" --delay 2)
+  [[ -n "$ns" ]] && play+=(--topic-prefix "$ns")
+  "${play[@]}" --ros-args "${common[@]}" > >(sed -u "s/^/[bag_play] /") 2>&1 &
   play_pid=$!
   echo "[launch] started bag_play $bag (pid $play_pid)"
 fi

@@ -249,3 +249,107 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     assert!(played.success(), "{}", play.log());
     assert!(play.log().contains("published"), "{}", play.log());
 }
+
+#[test]
+fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
+    if !uw_ros::netns::run_inside("shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c") {
+        return;
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let dir = tempfile::tempdir().unwrap();
+    let params = dir.path().join("params.yaml");
+    std::fs::write(
+        &params,
+        "nerf_node:\n  ros__parameters:\n    checkpoint_path: ckpt/nerf.uwnerf\n    grid:\n      log2_table_size: 14\n",
+    )
+    .unwrap();
+    let bin = Path::new(env!("CARGO_BIN_EXE_nerf_node")).parent().unwrap();
+    let launcher = root.join("launch_scripts/uwrecon_launch.sh");
+    let args = [
+        "--bin",
+        bin.to_str().unwrap(),
+        "--bag",
+        root.join("bags/dive_raw_small.mcap").to_str().unwrap(),
+        "--params",
+        params.to_str().unwrap(),
+        "--namespace",
+        "/rov1",
+    ]
+    .map(String::from);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut launch = Process::start(launcher.to_str().unwrap(), &args, &[], DOMAIN + 1, dir.path());
+    let t = Instant::now();
+    while !launch.log().contains("[launch] bag_play finished") {
+        launch.assert_running();
+        assert!(t.elapsed() < Duration::from_secs(120), "the replay did not finish:\n{}", launch.log());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let status = launch.stop("INT", Duration::from_secs(60));
+    let log = launch.log();
+    assert!(status.success(), "launcher exit {status}:\n{log}");
+    assert!(log.contains("[launch] all stopped"), "{log}");
+    for node in ["enhance_node", "keyframe_node", "nerf_node"] {
+        let prefix = format!("[{node}] ");
+        assert!(
+            log.lines().any(|l| l.starts_with(&prefix) && l.contains("/rov1")),
+            "no namespaced {node} lines:\n{log}"
+        );
+        assert!(
+            log.lines().any(|l| l.starts_with(&prefix) && l.contains("shutting down after")),
+            "{node} not stopped cleanly:\n{log}"
+        );
+    }
+    let kf = log.lines().find(|l| l.starts_with("[keyframe_node]") && l.contains("shutting down after")).unwrap();
+    assert!(!kf.contains(" 0 out"), "no keyframes in the replay: {kf}");
+    assert!(log.lines().any(|l| l.starts_with("[bag_play] ") && l.contains("published")), "{log}");
+    let ckpt = dir.path().join("ckpt/nerf.uwnerf");
+    let model = uw_nerf::Trainer::load(&ckpt).expect("nerf_node's final checkpoint");
+    assert_eq!(model.config().grid.log2_table_size, 14, "the params file was not applied");
+    assert!(model.step_count() > 0 && !model.keyframes().is_empty());
+}
+
+/// The ROS 2 launch YAML starts our four binaries, each with params files that exist and load
+/// into its parameters (`ros2 launch` itself is not installed here).
+#[test]
+fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts");
+    let text = std::fs::read_to_string(root.join("uwrecon.launch.yaml")).unwrap();
+    let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    let entries = doc["launch"].as_sequence().expect("launch: [...]");
+    let mut defaults = std::collections::HashMap::new();
+    for e in entries {
+        if let Some(arg) = e.get("arg") {
+            defaults.insert(arg["name"].as_str().unwrap().to_string(), arg["default"].as_str().unwrap().to_string());
+        }
+    }
+    let mut started = Vec::new();
+    for e in entries.iter().filter_map(|e| e.get("executable")) {
+        let mut cmd = e["cmd"].as_str().unwrap().replace("$(dirname)", root.to_str().unwrap());
+        for (k, v) in &defaults {
+            cmd = cmd.replace(&format!("$(var {k})"), &v.replace("$(dirname)", root.to_str().unwrap()));
+        }
+        assert!(!cmd.contains("$("), "unresolved substitution in {cmd}");
+        let words: Vec<&str> = cmd.split_whitespace().collect();
+        let exe = words[0].rsplit('/').next().unwrap().to_string();
+        assert_eq!(e["name"].as_str(), Some(exe.as_str()));
+        let ros = words.iter().position(|w| *w == "--ros-args").expect("--ros-args");
+        let args = RosArgs::parse(words[ros..].iter().map(|w| w.to_string())).unwrap();
+        for f in &args.params_files {
+            assert!(Path::new(f).is_file(), "{f} missing");
+        }
+        let merged = uw_ros::params::collect(&args, &exe, "/").unwrap();
+        match exe.as_str() {
+            "enhance_node" => drop(uw_ros::params::typed::<uw_enhance::EnhanceConfig>(&merged, &exe).unwrap()),
+            "keyframe_node" => {
+                drop(uw_ros::params::typed::<uw_keyframe::params::KeyframeParams>(&merged, &exe).unwrap())
+            }
+            "nerf_node" => drop(uw_ros::params::typed::<uw_nerf::params::NerfNodeParams>(&merged, &exe).unwrap()),
+            "bag_play" => assert!(args.params_files.is_empty()),
+            other => panic!("unknown executable {other}"),
+        }
+        started.push(exe);
+    }
+    started.sort();
+    assert_eq!(started, ["bag_play", "enhance_node", "keyframe_node", "nerf_node"]);
+}

@@ -40,6 +40,11 @@ struct Cli {
     /// Remap a recorded topic: FROM:=TO (as `ros2 bag play --remap`; also `--ros-args -r`).
     #[arg(long, num_args = 1..)]
     remap: Vec<String>,
+    /// Put every played topic under this namespace (e.g. `/rov1`: `/camera/image_raw` is played
+    /// on `/rov1/camera/image_raw`), except `/tf` and `/tf_static`, which stay global as in ROS 2.
+    /// Applied before `--remap`.
+    #[arg(long, value_name = "NS")]
+    topic_prefix: Option<String>,
     /// Publish the bag's time on /clock at this rate (Hz), for nodes with use_sim_time.
     #[arg(long, value_name = "HZ")]
     clock: Option<f64>,
@@ -158,6 +163,8 @@ fn main() -> anyhow::Result<()> {
     if let Some(hz) = cli.clock {
         anyhow::ensure!(hz.is_finite() && hz > 0.0 && hz <= 10_000.0, "--clock {hz}: expected 0 < HZ ≤ 10000");
     }
+    let prefix = cli.topic_prefix.as_deref().unwrap_or("").trim_end_matches('/').to_string();
+    anyhow::ensure!(prefix.is_empty() || prefix.starts_with('/'), "--topic-prefix {prefix:?} must start with /");
     for r in &cli.remap {
         let (from, to) = r.split_once(":=").with_context(|| format!("--remap {r:?}: expected FROM:=TO"))?;
         args.remaps.push((from.to_string(), to.to_string()));
@@ -184,9 +191,15 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let qos = qos_of(ch.qos, &ch.topic, &ch.type_name);
-        match publisher_for(&mut node, &ch.topic, &ch.type_name, qos)? {
+        let global = matches!(ch.topic.as_str(), "/tf" | "/tf_static");
+        let topic = if prefix.is_empty() || global {
+            ch.topic.clone()
+        } else {
+            format!("{prefix}/{}", ch.topic.trim_start_matches('/'))
+        };
+        match publisher_for(&mut node, &topic, &ch.type_name, qos)? {
             Some(p) => {
-                log::info!("bag_play: {} → {} ({}, {qos:?})", ch.topic, node.resolve(&ch.topic), ch.type_name);
+                log::info!("bag_play: {} → {} ({}, {qos:?})", ch.topic, node.resolve(&topic), ch.type_name);
                 publishers.insert(ch.topic.clone(), p);
             }
             None => {
