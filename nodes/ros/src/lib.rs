@@ -104,6 +104,9 @@ impl RosNode {
         let node = context
             .new_node(node_name, NodeOptions::new().enable_rosout(true))
             .map_err(|e| anyhow::anyhow!("creating node {namespace}/{name}: {e:?}"))?;
+        if let Ok(mut rosout) = ROSOUT.lock() {
+            *rosout = Some(node.logging_handle());
+        }
         log::info!("node {}/{name} on ROS domain {domain}", namespace.trim_end_matches('/'));
         Ok(RosNode { node, _context: context, name, namespace, remaps: args.remaps.clone() })
     }
@@ -280,10 +283,73 @@ pub fn start_node<P: serde::de::DeserializeOwned>(
     Ok(Some(NodeStart { args, name, params }))
 }
 
-/// Logging for node binaries: `RUST_LOG` or `--log-level`, default info.
+/// Logging for node binaries: `RUST_LOG` or `--log-level`, default info, to stderr; once a
+/// [`RosNode`] exists, the node's own records (not those of the DDS libraries) also go to
+/// `/rosout` as rcl_interfaces/Log.
 pub fn init_logging(args: &RosArgs) {
     let level = args.log_level.clone().unwrap_or_else(|| "info".into()).to_lowercase();
-    let _ = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).try_init();
+    let inner = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).build();
+    let max = inner.filter();
+    if log::set_boxed_logger(Box::new(RosoutLogger { inner })).is_ok() {
+        log::set_max_level(max);
+    }
+}
+
+/// The `/rosout` writer of this process's node, once there is one.
+static ROSOUT: std::sync::Mutex<Option<ros2_client::dds::NodeLoggingHandle>> = std::sync::Mutex::new(None);
+
+thread_local! {
+    /// Set while a record is forwarded, so that logging inside the DDS write is not forwarded again.
+    static FORWARDING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+struct RosoutLogger {
+    inner: env_logger::Logger,
+}
+
+impl log::Log for RosoutLogger {
+    fn enabled(&self, metadata: &log::Metadata<'_>) -> bool {
+        self.inner.enabled(metadata)
+    }
+
+    fn log(&self, record: &log::Record<'_>) {
+        if !self.inner.matches(record) {
+            return;
+        }
+        self.inner.log(record);
+        let target = record.target();
+        let ours = !(target.starts_with("rustdds") || target.starts_with("ros2_client") || target.starts_with("mio"));
+        if !ours || FORWARDING.with(|f| f.replace(true)) {
+            return;
+        }
+        if let Ok(guard) = ROSOUT.try_lock()
+            && let Some(handle) = guard.as_ref()
+        {
+            use ros2_client::dds::RosoutRaw;
+            use ros2_client::log::LogLevel;
+            let level = match record.level() {
+                log::Level::Error => LogLevel::Error,
+                log::Level::Warn => LogLevel::Warn,
+                log::Level::Info => LogLevel::Info,
+                log::Level::Debug | log::Level::Trace => LogLevel::Debug,
+            };
+            let name = handle.base_name().to_string();
+            handle.rosout_raw(
+                ros2_client::builtin_interfaces::Time::now(),
+                level,
+                &name,
+                &record.args().to_string(),
+                record.file().unwrap_or(""),
+                record.module_path().unwrap_or(""),
+                record.line().unwrap_or(0),
+            );
+        }
+        FORWARDING.with(|f| f.set(false));
+    }
+
+    fn flush(&self) {
+        self.inner.flush();
+    }
 }
 
 #[cfg(test)]

@@ -28,6 +28,26 @@ impl RosMessage for NotAKeyframe {
     }
 }
 
+/// rcl_interfaces/Log, as the nodes publish it on /rosout.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RosLog {
+    stamp: Time,
+    level: u8,
+    name: String,
+    msg: String,
+    file: String,
+    function: String,
+    line: u32,
+}
+
+impl RosMessage for RosLog {
+    const ROS_NAME: &'static str = "rcl_interfaces/msg/Log";
+    const MSG_TEXT: &'static str = "";
+    fn dependencies() -> Vec<Dependency> {
+        Vec::new()
+    }
+}
+
 /// What the probe saw.
 #[derive(Default)]
 struct Seen {
@@ -36,6 +56,7 @@ struct Seen {
     renders: Vec<Image>,
     depths: Vec<Image>,
     status: Vec<TrainingStatus>,
+    rosout: Vec<RosLog>,
 }
 
 struct Probe {
@@ -45,6 +66,7 @@ struct Probe {
     render: ros2_client::Subscription<Image>,
     depth: ros2_client::Subscription<Image>,
     status: ros2_client::Subscription<TrainingStatus>,
+    rosout: ros2_client::Subscription<RosLog>,
     request: ros2_client::Publisher<PoseStamped>,
     keyframe_out: ros2_client::Publisher<Keyframe>,
     junk_out: ros2_client::Publisher<NotAKeyframe>,
@@ -60,6 +82,7 @@ impl Probe {
             render: node.subscribe("nerf/render", Qos::SensorData).unwrap(),
             depth: node.subscribe("nerf/depth", Qos::SensorData).unwrap(),
             status: node.subscribe("nerf/status", Qos::Reliable).unwrap(),
+            rosout: node.subscribe("/rosout", Qos::Reliable).unwrap(),
             request: node.publisher("nerf/render_request", Qos::Reliable).unwrap(),
             keyframe_out: node.publisher("keyframes", Qos::Reliable).unwrap(),
             junk_out: node.publisher("keyframes", Qos::Reliable).unwrap(),
@@ -83,6 +106,9 @@ impl Probe {
         }
         while let Ok(Some((m, _))) = self.status.take() {
             self.seen.status.push(m);
+        }
+        while let Ok(Some((m, _))) = self.rosout.take() {
+            self.seen.rosout.push(m);
         }
     }
 
