@@ -144,8 +144,10 @@ impl<'de> Deserialize<'de> for NerfNodeParams {
                 node.insert(key.to_string(), v);
             }
         }
-        let nerf = NerfConfig::deserialize(serde_json::Value::Object(model)).map_err(D::Error::custom)?;
-        let node = NodeSettings::deserialize(serde_json::Value::Object(node)).map_err(D::Error::custom)?;
+        let named =
+            |e: serde_path_to_error::Error<serde_json::Error>| D::Error::custom(format!("{}: {}", e.path(), e.inner()));
+        let nerf = serde_path_to_error::deserialize(serde_json::Value::Object(model)).map_err(named)?;
+        let node = serde_path_to_error::deserialize(serde_json::Value::Object(node)).map_err(named)?;
         Ok(NerfNodeParams { nerf, node })
     }
 }
@@ -179,7 +181,9 @@ mod tests {
         let e = serde_json::from_str::<NerfNodeParams>(r#"{"render_hz": 2.0}"#).unwrap_err().to_string();
         assert!(e.contains("render_hz"), "{e}");
         let e = serde_json::from_str::<NerfNodeParams>(r#"{"resume": "yes"}"#).unwrap_err().to_string();
-        assert!(e.contains("bool"), "{e}");
+        assert!(e.contains("resume") && e.contains("bool"), "{e}");
+        let e = serde_json::from_str::<NerfNodeParams>(r#"{"train": {"seed": "x"}}"#).unwrap_err().to_string();
+        assert!(e.contains("train.seed"), "{e}");
         let back: NerfNodeParams = serde_json::from_value(serde_json::to_value(&p).unwrap()).unwrap();
         assert_eq!(back, p);
     }

@@ -55,7 +55,12 @@ pub fn collect(args: &RosArgs, name: &str, ns: &str) -> Result<Mapping, ParamsEr
         }
     }
     for (k, v) in &args.params {
-        let value: Value = serde_yaml::from_str(v).unwrap_or_else(|_| Value::String(v.clone()));
+        // as ROS 2 does: the value is YAML; `name:=` (nothing) is the empty string
+        let value: Value = if v.is_empty() {
+            Value::String(String::new())
+        } else {
+            serde_yaml::from_str(v).unwrap_or_else(|_| Value::String(v.clone()))
+        };
         // `-p group.name:=v` sets `name` inside the nested `group` mapping, as ROS 2 does
         let mut parts: Vec<&str> = k.split('.').collect();
         let last = parts.pop().unwrap_or_default();
@@ -78,10 +83,16 @@ pub fn collect(args: &RosArgs, name: &str, ns: &str) -> Result<Mapping, ParamsEr
     Ok(merged)
 }
 
+/// `name: problem` of a deserialization error (the name is dotted for nested parameters).
+pub fn describe<E: std::fmt::Display>(e: &serde_path_to_error::Error<E>) -> String {
+    let path = e.path().to_string();
+    if path == "." || path.is_empty() { e.inner().to_string() } else { format!("{path}: {}", e.inner()) }
+}
+
 /// Deserializes merged parameters into the node's configuration type `T`.
 pub fn typed<T: DeserializeOwned>(params: &Mapping, node: &str) -> Result<T, ParamsError> {
-    serde_yaml::from_value(Value::Mapping(params.clone()))
-        .map_err(|e| ParamsError::Invalid { node: node.into(), message: e.to_string() })
+    serde_path_to_error::deserialize(Value::Mapping(params.clone()))
+        .map_err(|e| ParamsError::Invalid { node: node.into(), message: crate::params::describe(&e) })
 }
 
 #[cfg(test)]
@@ -108,5 +119,35 @@ mod tests {
         assert_eq!(get("g").get("h").cloned(), Some(Value::from(0.5)));
         let missing = RosArgs { params_files: vec!["/nonexistent.yaml".into()], ..Default::default() };
         assert!(collect(&missing, "node", "/").unwrap_err().to_string().contains("/nonexistent.yaml"));
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Demo {
+        rate: f64,
+        inner: Inner,
+    }
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Inner {
+        name: String,
+    }
+
+    #[test]
+    fn errors_name_the_parameter() {
+        let args = |p: &[(&str, &str)]| RosArgs {
+            params: p.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+            ..Default::default()
+        };
+        let bad = collect(&args(&[("rate", "fast"), ("inner.name", "x")]), "n", "/").unwrap();
+        let e = typed::<Demo>(&bad, "n").unwrap_err().to_string();
+        assert!(e.contains("rate") && e.contains("n"), "{e}");
+        let bad = collect(&args(&[("rate", "1.0"), ("inner.nam", "x")]), "n", "/").unwrap();
+        let e = typed::<Demo>(&bad, "n").unwrap_err().to_string();
+        assert!(e.contains("inner") && e.contains("nam"), "{e}");
+        let empty = collect(&args(&[("rate", "2"), ("inner.name", "")]), "n", "/").unwrap();
+        assert_eq!(typed::<Demo>(&empty, "n").unwrap().inner.name, "");
     }
 }

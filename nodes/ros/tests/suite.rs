@@ -379,3 +379,154 @@ fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
     started.sort();
     assert_eq!(started, ["bag_play", "enhance_node", "keyframe_node", "nerf_node"]);
 }
+
+/// A synthetic keyframe: a 64×48 pattern seen from `x` metres along the odom x axis, looking
+/// along the optical z axis.
+fn synthetic_keyframe(i: u32, x: f64) -> Keyframe {
+    let (w, h) = (64u32, 48u32);
+    let data = (0..w * h)
+        .flat_map(|p| {
+            let v = ((p % w) * 3 + (p / w) * 5 + i * 7) % 200;
+            [v as u8 + 20, (v / 2) as u8 + 60, 200 - v as u8 / 2]
+        })
+        .collect();
+    let header = Header { stamp: Time { sec: 100 + i as i32, nanosec: 0 }, frame_id: "odom".into() };
+    let camera_info = CameraInfo {
+        header: header.clone(),
+        width: w,
+        height: h,
+        k: [60.0, 0.0, 32.0, 0.0, 60.0, 24.0, 0.0, 0.0, 1.0],
+        ..Default::default()
+    };
+    let pose = nalgebra::Isometry3::translation(x, 0.0, 0.0);
+    Keyframe {
+        header: header.clone(),
+        image: Image {
+            header: Header { frame_id: "camera_optical_frame".into(), ..header },
+            width: w,
+            height: h,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: w * 3,
+            data,
+        },
+        camera_info,
+        camera_pose: uw_msgs::geometry::isometry_to_pose(&pose),
+        sharpness: 1.0,
+        score: 1.0,
+        index: i,
+    }
+}
+
+/// A real ROS 2 node (rclpy on Fast DDS, from PyPI) publishes sensor_msgs/Image to enhance_node
+/// and receives its enhanced frames and nerf_node's renders; both directions are checked field
+/// by field, the pixels by CRC-32 against what our side computes and receives.
+#[test]
+fn real_ros2_peer_exchanges_images_with_our_nodes() {
+    if !uw_ros::netns::run_inside("real_ros2_peer_exchanges_images_with_our_nodes") {
+        return;
+    }
+    let python = std::env::var("UW_PYTHON")
+        .expect("UW_PYTHON must name the Python of the test venv with rclpy (./scripts/test.sh sets it)");
+    let domain = DOMAIN + 2;
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    let dir = tempfile::tempdir().unwrap();
+    let stateless = ["-p", "temporal:=false"];
+    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &stateless, domain, dir.path());
+    let nerf_params = [
+        "-p",
+        "render_rate_hz:=4.0",
+        "-p",
+        "render_scale:=1.0",
+        "-p",
+        "checkpoint_path:=",
+        "-p",
+        "grid.log2_table_size:=14",
+        "-p",
+        "train.samples_per_step:=4096",
+    ];
+    let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &nerf_params, domain, dir.path());
+    let mut probe = Probe::new();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/python/rclpy_peer.py");
+    let mut peer = std::process::Command::new(&python)
+        .arg(&script)
+        .args(["--want", "3", "--timeout", "90", "--size", "64x48"])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
+    let mut renders = std::collections::HashSet::new();
+    let mut enhanced = std::collections::HashMap::new();
+    let mut i = 0;
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = peer.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(120), "the rclpy peer did not finish");
+        if i < 4 {
+            probe.keyframe_out.publish(synthetic_keyframe(i, 0.2 * i as f64)).unwrap();
+            i += 1;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        probe.poll();
+        for r in probe.seen.renders.drain(..) {
+            renders.insert((r.header.stamp.sec, r.width, r.height, r.step, crc32fast::hash(&r.data)));
+        }
+        while let Ok(Some((m, _))) = probe.enhanced.take() {
+            enhanced.insert(m.header.stamp.sec as i64, crc32fast::hash(&m.data));
+        }
+        enhance.assert_running();
+        nerf.assert_running();
+    };
+    let out = peer.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(status.success(), "rclpy peer failed ({status}):\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<serde_json::Value> = stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+
+    // rclpy → enhance_node: the output carries the rclpy frame's header, and its pixels are
+    // exactly what our enhancer makes of the frame rclpy sent
+    let (w, h) = (64usize, 48usize);
+    let input: Vec<u8> =
+        (0..w * h).flat_map(|i| [20 + (i % 30) as u8, 90 + (i % 50) as u8, 110 + (i % 40) as u8]).collect();
+    let config = uw_enhance::EnhanceConfig { temporal: false, ..Default::default() };
+    let mut expected = vec![0u8; w * h * 3];
+    uw_enhance::Enhancer::new(config).unwrap().enhance(&input, w, h, &mut expected).unwrap();
+    let expected_crc = crc32fast::hash(&expected) as u64;
+    let from_peer: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/camera/enhanced").collect();
+    assert!(from_peer.len() >= 3, "{stdout}");
+    for l in &from_peer {
+        assert_eq!(l["nanosec"], 500, "{l}");
+        assert_eq!(l["frame_id"], "camera_optical_frame", "{l}");
+        assert_eq!((l["width"].as_u64(), l["height"].as_u64()), (Some(64), Some(48)), "{l}");
+        assert_eq!((l["encoding"].as_str(), l["is_bigendian"].as_u64()), (Some("rgb8"), Some(0)), "{l}");
+        assert_eq!((l["step"].as_u64(), l["len"].as_u64()), (Some(192), Some(9216)), "{l}");
+        assert_eq!(l["crc32"].as_u64(), Some(expected_crc), "enhanced pixels differ from our enhancer's: {l}");
+        if let Some(ours) = enhanced.get(&l["sec"].as_i64().unwrap()) {
+            assert_eq!(*ours as u64, expected_crc);
+        }
+    }
+
+    // nerf_node → rclpy: the renders rclpy got are the ones our probe got, byte for byte
+    let peer_renders: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/nerf/render").collect();
+    assert!(peer_renders.len() >= 3, "{stdout}");
+    let mut matched = 0;
+    for l in &peer_renders {
+        assert_eq!(
+            (l["width"].as_u64(), l["height"].as_u64(), l["step"].as_u64()),
+            (Some(64), Some(48), Some(192)),
+            "{l}"
+        );
+        assert_eq!((l["encoding"].as_str(), l["len"].as_u64()), (Some("rgb8"), Some(9216)), "{l}");
+        assert_eq!(l["frame_id"], "camera_optical_frame", "{l}");
+        let key = (l["sec"].as_i64().unwrap() as i32, 64, 48, 192, l["crc32"].as_u64().unwrap() as u32);
+        matched += renders.contains(&key) as usize;
+    }
+    assert!(matched > 0, "no render rclpy received equals one our probe received:\n{stdout}\nours: {renders:?}");
+    for p in [&mut enhance, &mut nerf] {
+        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    }
+}

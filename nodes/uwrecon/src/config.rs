@@ -25,7 +25,11 @@ pub(crate) fn stage_section<'a>(
 /// Parses a stage's parameters; unknown names are errors that name them (the configs deny
 /// unknown fields).
 pub(crate) fn parse_stage<T: DeserializeOwned>(v: serde_yaml::Value, path: &Path, section: &str) -> anyhow::Result<T> {
-    serde_yaml::from_value(v).with_context(|| format!("{}: {section} parameters", path.display()))
+    serde_path_to_error::deserialize(v).map_err(|e| {
+        let at = e.path().to_string();
+        let name = if at == "." { String::new() } else { format!(" {at}") };
+        anyhow::anyhow!("{}: {section} parameter{name}: {}", path.display(), e.inner())
+    })
 }
 
 /// Reads the parameters of `node` / `section` from `path`.

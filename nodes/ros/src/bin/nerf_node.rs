@@ -4,10 +4,11 @@
 //! (geometry_msgs/PoseStamped: the camera_optical_frame pose in the keyframes' world frame, x right,
 //! y down, z forward; rendered with the latest keyframe's intrinsics times `request_scale`).
 //! Publishes `nerf/render` (sensor_msgs/Image rgb8) and `nerf/depth` (sensor_msgs/Image 32FC1,
-//! metres along the optical axis, the far plane where nothing was hit) from the latest keyframe's
-//! pose at `render_rate_hz` (periodic renders take at most a fifth of the training thread's time:
-//! a render that took d seconds delays the next by at least 4·d) and for every request (sensor-data QoS; the header carries the
-//! keyframe's or the request's stamp), and `nerf/status` (uw_msgs/TrainingStatus, reliable).
+//! metres along the optical axis, the far plane where nothing was hit), sensor-data QoS: the
+//! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
+//! frame), and the view of every request, with the request's header. Periodic renders take at
+//! most a fifth of the training thread's time (a render that took d seconds delays the next by
+//! at least 4·d). Publishes `nerf/status` (uw_msgs/TrainingStatus, reliable).
 //!
 //! Training runs on a worker thread, continuously once the first keyframe is in; DDS input and
 //! output stay on the main thread. The model is checkpointed atomically every
@@ -38,6 +39,7 @@ struct Incoming {
     rgb: Vec<u8>,
     intrinsics: Intrinsics,
     pose: Isometry3<f64>,
+    /// The keyframe image's header (stamp, camera frame): periodic renders of its view carry it.
     header: Header,
 }
 
@@ -117,7 +119,8 @@ fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
     intrinsics.validate()?;
     let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
     uw_nerf::camera::validate_pose(&pose)?;
-    Ok(Incoming { rgb: rgb.into_raw(), intrinsics, pose, header: kf.header })
+    let header = Header { stamp: kf.image.header.stamp, frame_id: kf.image.header.frame_id };
+    Ok(Incoming { rgb: rgb.into_raw(), intrinsics, pose, header })
 }
 
 /// Checks that a pose is in the model's frame (an empty frame_id counts as it).
