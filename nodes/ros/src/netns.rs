@@ -19,20 +19,38 @@ pub fn run_inside(test_name: &str) -> bool {
     if inside() {
         return true;
     }
-    let exe = std::env::current_exe().expect("test binary path");
-    let flags = if is_root() { "-n" } else { "-rn" };
-    let script = r#"ip link set lo up && ip link set lo multicast on && (ip route add 224.0.0.0/4 dev lo 2>/dev/null || true) && exec "$@""#;
-    let out = Command::new("unshare")
-        .args([flags, "--", "sh", "-c", script, "sh"])
-        .arg(&exe)
+    let out = unshared_self()
         .args([test_name, "--exact", "--nocapture", "--test-threads=1"])
-        .env(INSIDE, "1")
         .output()
         .expect("unshare (util-linux) is needed to isolate DDS tests in a network namespace");
     let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "test {test_name} inside the network namespace failed ({}):\n{text}", out.status);
     assert!(text.contains("1 passed"), "test {test_name} did not run inside the namespace:\n{text}");
     false
+}
+
+/// This executable under `unshare` in a new network namespace with loopback up (multicast on).
+fn unshared_self() -> Command {
+    let exe = std::env::current_exe().expect("own executable path");
+    let flags = if is_root() { "-n" } else { "-rn" };
+    let script = r#"ip link set lo up && ip link set lo multicast on && (ip route add 224.0.0.0/4 dev lo 2>/dev/null || true) && exec "$@""#;
+    let mut c = Command::new("unshare");
+    c.args([flags, "--", "sh", "-c", script, "sh"]).arg(exe).env(INSIDE, "1");
+    c
+}
+
+/// For benchmarks and other programs that start DDS participants: outside the namespace, runs
+/// this program again inside one with the same arguments (output passed through) and returns
+/// its exit code; inside, returns `None` and the caller goes on.
+pub fn reexec_inside() -> Option<i32> {
+    if inside() {
+        return None;
+    }
+    let status = unshared_self()
+        .args(std::env::args_os().skip(1))
+        .status()
+        .expect("unshare (util-linux) is needed to isolate DDS in a network namespace");
+    Some(status.code().unwrap_or(1))
 }
 
 fn is_root() -> bool {

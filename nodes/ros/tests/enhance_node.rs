@@ -1,11 +1,12 @@
 //! enhance_node over real DDS, in a private network namespace: a frame published to it comes
-//! back enhanced with its header; undecodable and invalid frames are skipped while it keeps
-//! running; SIGTERM stops it cleanly.
+//! back enhanced with its header; undecodable frames (junk, a sequence length beyond the payload),
+//! frames with an impossible size and a publisher of another type on the topic do not stop it;
+//! SIGTERM stops it cleanly.
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use uw_msgs::{Dependency, Header, Image, RosMessage, Time};
+use uw_msgs::{Dependency, Header, Image, RosMessage, Time, TrainingStatus};
 use uw_ros::{Qos, RosArgs, RosNode};
 
 /// Bytes that claim to be a sensor_msgs/Image but are not a valid one.
@@ -17,6 +18,27 @@ struct NotAnImage {
 impl RosMessage for NotAnImage {
     const ROS_NAME: &'static str = "sensor_msgs/msg/Image";
     const MSG_TEXT: &'static str = "uint32 junk\n";
+    fn dependencies() -> Vec<Dependency> {
+        Vec::new()
+    }
+}
+
+/// A valid start of a sensor_msgs/Image whose `data` sequence claims 2^31 bytes that are not
+/// in the payload.
+#[derive(Debug, Serialize, Deserialize)]
+struct LyingImage {
+    header: Header,
+    height: u32,
+    width: u32,
+    encoding: String,
+    is_bigendian: u8,
+    step: u32,
+    data_len: u32,
+}
+
+impl RosMessage for LyingImage {
+    const ROS_NAME: &'static str = "sensor_msgs/msg/Image";
+    const MSG_TEXT: &'static str = "";
     fn dependencies() -> Vec<Dependency> {
         Vec::new()
     }
@@ -52,7 +74,11 @@ fn enhances_frames_and_survives_bad_ones() {
     let mut probe = RosNode::new(&args, "probe").unwrap();
     let input = probe.publisher::<Image>("camera/image_raw", Qos::SensorData).unwrap();
     let junk = probe.publisher::<NotAnImage>("camera/image_raw", Qos::SensorData).unwrap();
+    let lying = probe.publisher::<LyingImage>("camera/image_raw", Qos::SensorData).unwrap();
     let output = probe.subscribe::<Image>("camera/enhanced", Qos::SensorData).unwrap();
+    // another participant publishes a different type on the same topic: DDS must not match it
+    let mut other = RosNode::new(&args, "other_type").unwrap();
+    let status_on_images = other.publisher::<TrainingStatus>("camera/image_raw", Qos::SensorData).unwrap();
     let start = Instant::now();
     let mut got = Vec::new();
     let mut k = 0;
@@ -60,6 +86,16 @@ fn enhances_frames_and_survives_bad_ones() {
         k += 1;
         // bad input first: undecodable bytes, then a valid message with an impossible step
         let _ = junk.publish(NotAnImage { junk: 0xDEAD_BEEF });
+        let _ = status_on_images.publish(TrainingStatus { iterations: 5, ..Default::default() });
+        let _ = lying.publish(LyingImage {
+            header: Header { stamp: Time { sec: -k, nanosec: 0 }, frame_id: "x".into() },
+            height: 480,
+            width: 640,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 1920,
+            data_len: 0x8000_0000,
+        });
         let mut bad = frame(-k);
         bad.step = 10;
         let _ = input.publish(bad);
