@@ -2,10 +2,11 @@
 //! `Evaluation/uqim_utils.py`, run with Python 3, numpy float32 as it does, with `int()` on
 //! its block counts k1, k2 as Python 2 computed them) on two frames of `bags/dive_raw_small.mcap`
 //! (frame 20 as observed, and its water-free ground truth) kept in `tests/data/`.
-use std::path::Path;
 
 fn load(name: &str) -> (Vec<u8>, usize, usize) {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data").join(name);
+    let p = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../tests/data")
+        .join(name);
     let img = image::open(&p).unwrap().to_rgb8();
     let (w, h) = (img.width() as usize, img.height() as usize);
     (img.into_raw(), w, h)

@@ -205,7 +205,7 @@ fn names_and_definitions() {
 
 #[test]
 fn ros_package_builds_every_message_file() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"));
     let cmake = std::fs::read_to_string(dir.join("CMakeLists.txt")).unwrap();
     let package = std::fs::read_to_string(dir.join("package.xml")).unwrap();
     assert!(package.contains("<name>uw_msgs</name>") && package.contains("rosidl_interface_packages"));

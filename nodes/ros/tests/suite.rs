@@ -164,7 +164,8 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     // SAFETY: set before this process creates its DDS context; no other thread reads it
     unsafe { std::env::set_var("ROS_DOMAIN_ID", DOMAIN.to_string()) };
     let dir = tempfile::tempdir().unwrap();
-    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
     let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], DOMAIN, dir.path());
     let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], DOMAIN, dir.path());
     let mut nerf = nerf_node(dir.path());
@@ -281,7 +282,8 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
     if !uw_ros::netns::run_inside("shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c") {
         return;
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root =
+        std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test")).join("../..");
     let dir = tempfile::tempdir().unwrap();
     let params = dir.path().join("params.yaml");
     std::fs::write(
@@ -339,7 +341,8 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
 /// into its parameters (`ros2 launch` itself is not installed here).
 #[test]
 fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts");
+    let root = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../launch_scripts");
     let text = std::fs::read_to_string(root.join("uwrecon.launch.yaml")).unwrap();
     let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
     let entries = doc["launch"].as_sequence().expect("launch: [...]");
@@ -448,7 +451,8 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
     ];
     let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &nerf_params, domain, dir.path());
     let mut probe = Probe::new();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/python/rclpy_peer.py");
+    let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../tests/python/rclpy_peer.py");
     let mut peer = std::process::Command::new(&python)
         .arg(&script)
         .args(["--want", "3", "--timeout", "90", "--size", "64x48"])

@@ -346,7 +346,8 @@ pub fn render_eval_table(rows: &[EvalRow]) -> String {
 mod tests {
     #[test]
     fn documented_params_file_holds_the_defaults() {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts/params/nerf.yaml");
+        let p = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+            .join("../../launch_scripts/params/nerf.yaml");
         let params: uw_nerf::params::NerfNodeParams = crate::config::load_section(&p, "nerf_node", "nerf").unwrap();
         assert_eq!(params, uw_nerf::params::NerfNodeParams::default());
     }

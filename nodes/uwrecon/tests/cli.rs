@@ -198,7 +198,8 @@ fn frames_reports_undecodable_images_and_keeps_the_rest() {
 
 #[test]
 fn bundled_bags_are_what_their_recipe_makes() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root =
+        std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test")).join("../..");
     let bundled = root.join("bags/dive_raw_small.mcap");
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("dive_raw_small.mcap");
@@ -263,7 +264,8 @@ fn enhance_rejects_bad_parameters_by_name() {
         fails(&["enhance", s(&bag), "--out", s(&out), "--config", s(&cfg)], needle);
     }
     // the documented params file is valid and gives the defaults
-    let params = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts/params/enhance.yaml");
+    let params = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../launch_scripts/params/enhance.yaml");
     let cfg = uwrecon::enhance::load_config(&params).unwrap();
     assert_eq!(cfg, uw_enhance::EnhanceConfig::default());
 }
@@ -328,7 +330,8 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
 #[test]
 fn train_then_render_a_dense_dataset() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
     let data = dir.path().join("data");
     ok(&["keyframes", s(&bag), "--out", s(&data), "--all-frames", "--no-enhance", "--quiet"]);
     let t: serde_json::Value = serde_json::from_slice(&std::fs::read(data.join("transforms.json")).unwrap()).unwrap();
@@ -521,7 +524,8 @@ fn run_writes_model_dataset_renders_report_and_recording() {
 #[test]
 fn run_refuses_bad_dives_clearly() {
     let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let src = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
     let d = |name: &str| dir.path().join(name);
     let run =
         |bag: &Path, needle: &str| fails(&["run", s(bag), "--out", s(&d("out")), "--steps", "5", "--quiet"], needle);
@@ -558,7 +562,8 @@ fn run_refuses_bad_dives_clearly() {
 #[test]
 fn interrupted_run_saves_a_usable_model_and_report() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bags/dive_raw_small.mcap");
+    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
     let cfg = dir.path().join("run.yaml");
     std::fs::write(&cfg, SMALL_NERF).unwrap();
     let out = dir.path().join("run");
