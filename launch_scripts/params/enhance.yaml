@@ -2,6 +2,8 @@
 # Any node name works with `/**:`; values out of range are rejected at start with a message.
 enhance_node:
   ros__parameters:
+    # Every node also takes rerun_url (stream to a rerun viewer, e.g.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
     # Carry state across frames (video); false = every frame on its own.
     temporal: true
     # Weight of the new frame in the temporal smoothing, (0, 1].

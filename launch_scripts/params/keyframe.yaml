@@ -1,6 +1,8 @@
 # Parameters of keyframe_node, with their defaults. Values out of range are rejected at start.
 keyframe_node:
   ros__parameters:
+    # Every node also takes rerun_url (stream to a rerun viewer, e.g.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
     # Largest odometry gap (seconds) an image stamp may be interpolated across.
     max_odom_gap: 0.2
     # Odometry poses kept (50 Hz odometry: 60 s), 2-1000000.

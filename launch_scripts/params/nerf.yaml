@@ -4,6 +4,8 @@
 # block). Unknown names and values out of range are rejected with their name.
 nerf_node:
   ros__parameters:
+    # Every node also takes rerun_url (stream to a rerun viewer, e.g.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
     # --- the node ---
     # NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu.
     backend: auto

@@ -25,6 +25,12 @@ pub struct Intrinsics {
 pub const MAX_SIDE: u32 = 16384;
 
 impl Intrinsics {
+    /// From a row-major 3×3 camera matrix `k` (ROS CameraInfo's `k`) and the image size;
+    /// call [`Intrinsics::validate`] before use.
+    pub fn from_matrix(width: u32, height: u32, k: &[f64; 9]) -> Self {
+        Intrinsics { width, height, fx: k[0], fy: k[4], cx: k[2], cy: k[5] }
+    }
+
     /// Checks sizes and finiteness.
     pub fn validate(&self) -> Result<(), String> {
         if self.width == 0 || self.height == 0 || self.width > MAX_SIDE || self.height > MAX_SIDE {

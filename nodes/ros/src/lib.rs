@@ -254,8 +254,8 @@ pub fn drain<M: serde::de::DeserializeOwned + 'static>(
     any
 }
 
-/// What a node binary starts with: its arguments, its name (after `__node` remapping) and its
-/// typed parameters from the params files and `-p` overrides.
+/// What a node binary starts with: its arguments, its name (after `__node` remapping), its
+/// typed parameters from the params files and `-p` overrides, and its rerun recording.
 pub struct NodeStart<P> {
     /// The parsed command line.
     pub args: RosArgs,
@@ -263,6 +263,34 @@ pub struct NodeStart<P> {
     pub name: String,
     /// The node's parameters.
     pub params: P,
+    /// The optional rerun sink (runtime parameters `rerun_url`, `rerun_save`); disabled when
+    /// neither is set, and then every call on it is a no-op.
+    pub recorder: uw_record::Recorder,
+}
+
+/// Parameters every node takes besides its own: `rerun_url` (stream to a rerun viewer, e.g.
+/// `rerun+http://127.0.0.1:9876/proxy`) and `rerun_save` (record to this .rrd file, written as
+/// `FILE.part` and renamed at shutdown). Both empty by default.
+pub const RUNTIME_PARAMS: [&str; 2] = ["rerun_url", "rerun_save"];
+
+/// Removes the [`RUNTIME_PARAMS`] from `merged` and opens the recorder they ask for.
+fn take_recorder(merged: &mut serde_yaml::Mapping, node: &str) -> anyhow::Result<uw_record::Recorder> {
+    let mut take = |key: &str| -> anyhow::Result<Option<String>> {
+        match merged.remove(key) {
+            None => Ok(None),
+            Some(serde_yaml::Value::String(s)) if s.is_empty() => Ok(None),
+            Some(serde_yaml::Value::String(s)) => Ok(Some(s)),
+            Some(other) => anyhow::bail!("parameters of {node}: {key}: expected a string, got {other:?}"),
+        }
+    };
+    let url = take("rerun_url")?;
+    let save = take("rerun_save")?.map(std::path::PathBuf::from);
+    if let Some(dir) = save.as_deref().and_then(std::path::Path::parent).filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("parameters of {node}: rerun_save: creating {}: {e}", dir.display()))?;
+    }
+    uw_record::Recorder::create(save.as_deref(), url.as_deref())
+        .map_err(|e| anyhow::anyhow!("parameters of {node}: rerun_url / rerun_save: {e:#}"))
 }
 
 /// Parses `--ros-args`, sets up logging and loads the typed parameters of a node. With `--help`
@@ -278,9 +306,10 @@ pub fn start_node<P: serde::de::DeserializeOwned>(
         return Ok(None);
     }
     let name = args.node_name.clone().unwrap_or_else(|| default_name.to_string());
-    let merged = params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
+    let mut merged = params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
+    let recorder = take_recorder(&mut merged, &name)?;
     let params = params::typed(&merged, &name)?;
-    Ok(Some(NodeStart { args, name, params }))
+    Ok(Some(NodeStart { args, name, params, recorder }))
 }
 
 /// Logging for node binaries: `RUST_LOG` or `--log-level`, default info, to stderr; once a

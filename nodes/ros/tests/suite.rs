@@ -126,6 +126,10 @@ impl Probe {
     }
 }
 
+fn as_str(a: &[String; 2]) -> [&str; 2] {
+    [a[0].as_str(), a[1].as_str()]
+}
+
 fn wall_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
 }
@@ -134,8 +138,8 @@ fn logs(procs: &[&mut Process]) -> String {
     procs.iter().map(|p| p.log()).collect::<Vec<_>>().join("\n----\n")
 }
 
-fn nerf_node(dir: &Path) -> Process {
-    let params = [
+fn nerf_node(dir: &Path, extra: &[&str]) -> Process {
+    let mut params = vec![
         "-p",
         "render_rate_hz:=2.0",
         "-p",
@@ -153,6 +157,7 @@ fn nerf_node(dir: &Path) -> Process {
         "-p",
         "train.samples_per_step:=8192",
     ];
+    params.extend_from_slice(extra);
     Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, DOMAIN, dir)
 }
 
@@ -166,9 +171,13 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let dir = tempfile::tempdir().unwrap();
     let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
         .join("../../bags/dive_raw_small.mcap");
-    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], DOMAIN, dir.path());
-    let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], DOMAIN, dir.path());
-    let mut nerf = nerf_node(dir.path());
+    let record = |file: &str| ["-p".to_string(), format!("rerun_save:=rec/{file}")];
+    let (enhance_rec, keyframe_rec, nerf_rec) = (record("enhance.rrd"), record("keyframe.rrd"), record("nerf.rrd"));
+    let mut enhance =
+        Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &as_str(&enhance_rec), DOMAIN, dir.path());
+    let mut keyframe =
+        Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &as_str(&keyframe_rec), DOMAIN, dir.path());
+    let mut nerf = nerf_node(dir.path(), &[]);
     let mut probe = Probe::new();
     let bag_arg = bag.to_str().unwrap();
     let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag_arg, "--delay", "3"], &[], DOMAIN, dir.path());
@@ -224,7 +233,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     assert!(saved_step > 0 && saved_keyframes > 0);
     drop(saved);
     let restarted = wall_ns();
-    let mut nerf = nerf_node(dir.path());
+    let mut nerf = nerf_node(dir.path(), &as_str(&nerf_rec));
     // only status from the new process counts (a reliable reader may still hold the old one's)
     let fresh = move |st: &TrainingStatus| st.header.stamp.as_nanos() > restarted;
     probe.until("status after the restart", Duration::from_secs(60), &mut [&mut nerf], |s| s.status.iter().any(fresh));
@@ -275,6 +284,27 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let played = play.wait(Duration::from_secs(60));
     assert!(played.success(), "{}", play.log());
     assert!(play.log().contains("published"), "{}", play.log());
+
+    // 6. the nodes' rerun recordings (rerun_save), read back by the rerun SDK
+    let read = |file: &str| -> serde_json::Value {
+        let python = std::env::var("UW_PYTHON").expect("UW_PYTHON: the test venv's Python (./scripts/test.sh sets it)");
+        let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+            .join("../../tests/python/check_rrd.py");
+        let out =
+            std::process::Command::new(python).arg(script).arg(dir.path().join("rec").join(file)).output().unwrap();
+        assert!(out.status.success(), "{file}: {}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let enhanced = read("enhance.rrd");
+    assert!(enhanced["/camera/enhanced"]["rows"].as_u64().unwrap() > 0, "{enhanced}");
+    assert_eq!(enhanced["/camera/enhanced"]["decoded"], serde_json::json!([160, 120]));
+    let keyframes = read("keyframe.rrd");
+    let cameras: Vec<_> = keyframes.as_object().unwrap().keys().filter(|k| k.starts_with("/odom/keyframes/")).collect();
+    assert!(!cameras.is_empty(), "{keyframes}");
+    assert_eq!(keyframes[cameras[0].as_str()]["camera_xyz"], serde_json::json!([3, 2, 5]), "RDF optical axes");
+    let training = read("nerf.rrd");
+    assert!(training["/train/loss"]["rows"].as_u64().unwrap() > 0, "{training}");
+    assert!(training.get("/nerf/render/render").is_some(), "{training}");
 }
 
 #[test]

@@ -23,6 +23,5 @@ pub mod info;
 pub mod keyframes;
 pub mod nerf;
 pub mod progress;
-pub mod recording;
 pub mod run;
 pub mod synth;

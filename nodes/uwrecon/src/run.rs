@@ -26,7 +26,7 @@ use uw_nerf::{Intrinsics, KeyframeImage, NerfConfig, Trainer};
 
 use crate::dive::{DatasetWriter, Ingest, Ingested, Navigation, PosedFrame};
 use crate::nerf::{Budget, EvalRow, Scores, mean_row, score};
-use crate::recording::Recorder;
+use uw_record::Recorder;
 
 /// Every stage's parameters: one YAML with the nodes' sections (`enhance_node:`,
 /// `keyframe_node:`, `nerf_node:` with `ros__parameters:`) or plain `enhance:`, `keyframe:`,
@@ -366,14 +366,7 @@ fn peak_rss_mib() -> f64 {
 }
 
 fn intrinsics_of(info: &uw_msgs::CameraInfo) -> anyhow::Result<Intrinsics> {
-    let intr = Intrinsics {
-        width: info.width,
-        height: info.height,
-        fx: info.k[0],
-        fy: info.k[4],
-        cx: info.k[2],
-        cy: info.k[5],
-    };
+    let intr = Intrinsics::from_matrix(info.width, info.height, &info.k);
     intr.validate().map_err(|e| anyhow::anyhow!("camera info: {e}"))?;
     Ok(intr)
 }
@@ -466,7 +459,7 @@ fn evaluate(
     }
     bar.finish_and_clear();
     let row = mean_row("nerf", training.seconds, training.trainer.step_count(), &scores);
-    recorder.evaluation(&row);
+    recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
     Ok(row)
 }
 

@@ -18,7 +18,7 @@ use uw_ros::{Diagnostics, Qos, RosNode, Shutdown};
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params: config }) = uw_ros::start_node::<EnhanceConfig>(
+    let Some(uw_ros::NodeStart { args, name, params: config, mut recorder }) = uw_ros::start_node::<EnhanceConfig>(
         "enhance_node",
         include_str!("../../../../launch_scripts/params/enhance.yaml"),
     )?
@@ -77,6 +77,7 @@ fn main() -> anyhow::Result<()> {
             let Some(img) = image::RgbImage::from_raw(w as u32, h as u32, std::mem::take(&mut out)) else {
                 continue;
             };
+            recorder.image("camera/enhanced", header.stamp.as_nanos(), &img);
             let msg = rgb8_to_image(&img, header);
             out = img.into_raw();
             match enhanced.publish(msg) {
@@ -91,6 +92,9 @@ fn main() -> anyhow::Result<()> {
         if !busy {
             std::thread::sleep(Duration::from_millis(2));
         }
+    }
+    if let Err(e) = recorder.finish() {
+        log::error!("{name}: rerun recording: {e:#}");
     }
     log::info!(
         "{name}: shutting down after {} frames in, {} out, {} rejected",

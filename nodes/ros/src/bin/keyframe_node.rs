@@ -31,7 +31,7 @@ struct Held {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params }) = uw_ros::start_node::<KeyframeParams>(
+    let Some(uw_ros::NodeStart { args, name, params, mut recorder }) = uw_ros::start_node::<KeyframeParams>(
         "keyframe_node",
         include_str!("../../../../launch_scripts/params/keyframe.yaml"),
     )?
@@ -156,6 +156,19 @@ fn main() -> anyhow::Result<()> {
                 if let Some(h) = held.remove(&sel.frame.index) {
                     let header = Header { stamp: h.image.header.stamp, frame_id: params.world_frame.clone() };
                     let camera_pose = isometry_to_pose(&h.pose);
+                    if recorder.enabled()
+                        && let Ok(rgb) = image_to_rgb8(&h.image)
+                    {
+                        let intr = uw_nerf::Intrinsics::from_matrix(h.info.width, h.info.height, &h.info.k);
+                        recorder.keyframe(
+                            &params.world_frame,
+                            sel.frame.index,
+                            header.stamp.as_nanos(),
+                            &h.pose,
+                            &intr,
+                            &rgb,
+                        );
+                    }
                     let kf = Keyframe {
                         header: header.clone(),
                         image: h.image,
@@ -185,6 +198,9 @@ fn main() -> anyhow::Result<()> {
         if !busy {
             std::thread::sleep(Duration::from_millis(2));
         }
+    }
+    if let Err(e) = recorder.finish() {
+        log::error!("{name}: rerun recording: {e:#}");
     }
     log::info!(
         "{name}: shutting down after {} frames in, {} out, {} rejected ({})",

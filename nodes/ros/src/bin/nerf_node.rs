@@ -143,6 +143,9 @@ struct Worker {
     stop: Arc<AtomicBool>,
     /// The latest keyframe: intrinsics, pose, header.
     latest: Option<(Intrinsics, Isometry3<f64>, Header)>,
+    /// The rerun sink: training scalars and renders.
+    recorder: uw_record::Recorder,
+    started: Instant,
 }
 
 impl Worker {
@@ -209,6 +212,10 @@ impl Worker {
             self.checkpoint();
         }
         self.status(0.0);
+        let recorder = std::mem::replace(&mut self.recorder, uw_record::Recorder::disabled());
+        if let Err(e) = recorder.finish() {
+            self.problem("rerun recording failed", format!("{e:#}"));
+        }
     }
 
     fn problem(&self, kind: &'static str, detail: String) {
@@ -222,14 +229,19 @@ impl Worker {
         };
         match self.trainer.render_preview(&job.pose, &intrinsics, job.scale) {
             Ok(rendered) => {
+                let secs = self.started.elapsed().as_secs_f64();
+                self.recorder.render("nerf/render", self.trainer.step_count(), secs, &rendered, None);
                 let _ = self.out.send(Output::Render { header: job.header, rendered });
             }
             Err(e) => self.problem("render failed", e.to_string()),
         }
     }
 
-    fn status(&self, samples_per_second: f64) {
+    fn status(&mut self, samples_per_second: f64) {
         let last = self.trainer.last_step();
+        let spr = if last.rays > 0 { last.samples as f64 / last.rays as f64 } else { 0.0 };
+        let secs = self.started.elapsed().as_secs_f64();
+        self.recorder.training(self.trainer.step_count(), secs, last.loss, spr);
         let psnr = if last.mse > 0.0 { -10.0 * last.mse.log10() } else { 0.0 };
         let _ = self.out.send(Output::Status(TrainingStatus {
             header: Header { stamp: now(), frame_id: String::new() },
@@ -273,7 +285,7 @@ fn depth_image(r: &Rendered, header: Header) -> Image {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params }) =
+    let Some(uw_ros::NodeStart { args, name, params, recorder }) =
         uw_ros::start_node::<NerfNodeParams>("nerf_node", include_str!("../../../../launch_scripts/params/nerf.yaml"))?
     else {
         return Ok(());
@@ -306,6 +318,8 @@ fn main() -> anyhow::Result<()> {
         out: out_tx,
         stop: stop.clone(),
         latest: None,
+        recorder,
+        started: Instant::now(),
     };
     let handle = std::thread::Builder::new().name("nerf-trainer".into()).spawn(move || worker.run())?;
     log::info!(

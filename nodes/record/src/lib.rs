@@ -1,4 +1,4 @@
-//! The rerun recording of a run: the odometry frame with ROS axes (x forward, y left, z up),
+//! uw_record: the rerun recording of the pipeline (`uwrecon run` and the nodes): the odometry frame with ROS axes (x forward, y left, z up),
 //! the trajectory, the live camera and every keyframe as a posed pinhole camera with its image
 //! (optical axes RDF), raw and enhanced frames on the `bag_time` timeline, training scalars,
 //! renders and depth on the `step` timeline, a fly-through on the `flythrough` timeline, and
@@ -182,14 +182,25 @@ impl Recorder {
     }
 
     /// Held-out scores at one moment of training.
-    pub fn evaluation(&mut self, row: &crate::nerf::EvalRow) {
+    pub fn evaluation(&mut self, step: u64, train_seconds: f64, psnr_db: f64, csnr_db: f64, ssim: f64) {
         let Some(rec) = self.rec.clone() else { return };
-        self.at_step(&rec, row.step, row.train_seconds);
+        self.at_step(&rec, step, train_seconds);
         let r = (|| {
-            rec.log("eval/psnr_db", &rerun::Scalars::new([row.psnr_db]))?;
-            rec.log("eval/csnr_db", &rerun::Scalars::new([row.csnr_db]))?;
-            rec.log("eval/ssim", &rerun::Scalars::new([row.ssim]))
+            rec.log("eval/psnr_db", &rerun::Scalars::new([psnr_db]))?;
+            rec.log("eval/csnr_db", &rerun::Scalars::new([csnr_db]))?;
+            rec.log("eval/ssim", &rerun::Scalars::new([ssim]))
         })();
+        self.check(r);
+    }
+
+    /// A standalone image (e.g. a node's output frame) under `entity` on the bag timeline.
+    pub fn image(&mut self, entity: &str, stamp_ns: u64, img: &image::RgbImage) {
+        let Some(rec) = self.rec.clone() else { return };
+        self.at_bag_time(&rec, stamp_ns);
+        let r = match jpeg(img) {
+            Some(bytes) => rec.log(entity, &rerun::EncodedImage::from_file_contents(bytes)),
+            None => Ok(()),
+        };
         self.check(r);
     }
 
