@@ -5,18 +5,19 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Dependency, RosMessage};
-
+/// Implements [`RosMessage`] for a serde struct: `ros_message!(Type, "pkg/msg/Type", "definition
+/// text", [DependencyTypes])`. Also for message types of other crates (and tests' fakes).
+#[macro_export]
 macro_rules! ros_message {
     ($ty:ty, $name:literal, $text:expr, [$($dep:ty),*] $(, size = |$m:ident| $size:expr)?) => {
-        impl RosMessage for $ty {
+        impl $crate::RosMessage for $ty {
             const ROS_NAME: &'static str = $name;
             const MSG_TEXT: &'static str = $text;
-            fn dependencies() -> Vec<Dependency> {
-                vec![$(Dependency {
-                    ros_name: <$dep as RosMessage>::ROS_NAME,
-                    msg_text: <$dep as RosMessage>::MSG_TEXT,
-                    dependencies: <$dep as RosMessage>::dependencies(),
+            fn dependencies() -> Vec<$crate::Dependency> {
+                vec![$($crate::Dependency {
+                    ros_name: <$dep as $crate::RosMessage>::ROS_NAME,
+                    msg_text: <$dep as $crate::RosMessage>::MSG_TEXT,
+                    dependencies: <$dep as $crate::RosMessage>::dependencies(),
                 }),*]
             }
             $(fn size_hint(&self) -> usize { let $m = self; $size })?

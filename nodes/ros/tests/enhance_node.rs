@@ -6,7 +6,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use uw_msgs::{Dependency, Header, Image, RosMessage, Time, TrainingStatus};
+use uw_msgs::{Header, Image, Time, TrainingStatus};
 use uw_ros::{Qos, RosArgs, RosNode};
 
 /// Bytes that claim to be a sensor_msgs/Image but are not a valid one.
@@ -15,13 +15,7 @@ struct NotAnImage {
     junk: u32,
 }
 
-impl RosMessage for NotAnImage {
-    const ROS_NAME: &'static str = "sensor_msgs/msg/Image";
-    const MSG_TEXT: &'static str = "uint32 junk\n";
-    fn dependencies() -> Vec<Dependency> {
-        Vec::new()
-    }
-}
+uw_msgs::ros_message!(NotAnImage, "sensor_msgs/msg/Image", "uint32 junk\n", []);
 
 /// A valid start of a sensor_msgs/Image whose `data` sequence claims 2^31 bytes that are not
 /// in the payload.
@@ -36,13 +30,7 @@ struct LyingImage {
     data_len: u32,
 }
 
-impl RosMessage for LyingImage {
-    const ROS_NAME: &'static str = "sensor_msgs/msg/Image";
-    const MSG_TEXT: &'static str = "";
-    fn dependencies() -> Vec<Dependency> {
-        Vec::new()
-    }
-}
+uw_msgs::ros_message!(LyingImage, "sensor_msgs/msg/Image", "", []);
 
 fn frame(k: i32) -> Image {
     let (w, h) = (64u32, 48u32);

@@ -20,13 +20,7 @@ struct NotAKeyframe {
     junk: u32,
 }
 
-impl RosMessage for NotAKeyframe {
-    const ROS_NAME: &'static str = "uw_msgs/msg/Keyframe";
-    const MSG_TEXT: &'static str = "uint32 junk\n";
-    fn dependencies() -> Vec<Dependency> {
-        Vec::new()
-    }
-}
+uw_msgs::ros_message!(NotAKeyframe, "uw_msgs/msg/Keyframe", "uint32 junk\n", []);
 
 /// rcl_interfaces/Log, as the nodes publish it on /rosout.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -40,13 +34,7 @@ struct RosLog {
     line: u32,
 }
 
-impl RosMessage for RosLog {
-    const ROS_NAME: &'static str = "rcl_interfaces/msg/Log";
-    const MSG_TEXT: &'static str = "";
-    fn dependencies() -> Vec<Dependency> {
-        Vec::new()
-    }
-}
+uw_msgs::ros_message!(RosLog, "rcl_interfaces/msg/Log", "", []);
 
 /// What the probe saw.
 #[derive(Default)]
