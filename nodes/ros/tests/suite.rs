@@ -552,3 +552,125 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
         assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
     }
 }
+
+/// bag_play with a topic filter, a remap, a speed factor and /clock: the probe gets the bag's
+/// odometry field for field on the remapped topic, in order, nothing of the filtered-out topics,
+/// bag time on /clock, and (subscribing only after the replay) /tf_static, which is transient
+/// local.
+#[test]
+fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
+    if !uw_ros::netns::run_inside("bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static") {
+        return;
+    }
+    let domain = DOMAIN + 3;
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
+    let reader = uw_bag::BagReader::open(&bag).unwrap();
+    let options = uw_bag::ReadOptions { topics: Some(vec!["/odom".into()]), ..Default::default() };
+    let recorded: Vec<Odometry> = reader.messages(&options).unwrap().map(|m| m.unwrap().decode().unwrap()).collect();
+    let info = reader.info().unwrap();
+    let (first, last) = (info.start_time.unwrap(), info.end_time.unwrap());
+    let mut probe = RosNode::new(&RosArgs::default(), "probe").unwrap();
+    let odom = probe.subscribe::<Odometry>("/nav/odom", Qos::Reliable).unwrap();
+    let images = probe.subscribe::<Image>("/camera/image_raw", Qos::SensorData).unwrap();
+    let clock = probe.subscribe::<Clock>("/clock", Qos::Reliable).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        bag.to_str().unwrap(),
+        "--topics",
+        "/odom",
+        "/tf_static",
+        "--remap",
+        "/odom:=/nav/odom",
+        "--rate",
+        "2",
+        "--clock",
+        "50",
+        "--delay",
+        "3",
+        "--linger",
+        "3",
+    ];
+    let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &args, &[], domain, dir.path());
+    let (mut got, mut ticks, mut frames) = (Vec::new(), Vec::new(), 0);
+    let t = Instant::now();
+    while play.child.try_wait().unwrap().is_none() {
+        assert!(t.elapsed() < Duration::from_secs(60), "bag_play did not finish:\n{}", play.log());
+        while let Ok(Some((m, _))) = odom.take() {
+            got.push(m);
+        }
+        while let Ok(Some((c, _))) = clock.take() {
+            ticks.push(c.clock.as_nanos());
+        }
+        while let Ok(Some(_)) = images.take() {
+            frames += 1;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(play.wait(Duration::from_secs(5)).success(), "{}", play.log());
+    let elapsed = t.elapsed().as_secs_f64();
+    assert_eq!(frames, 0, "a filtered-out topic was played");
+    assert_eq!(got, recorded, "odometry differs from the bag (or was lost or reordered)");
+    assert!(ticks.len() > 20, "{} clock ticks", ticks.len());
+    assert!(ticks.windows(2).all(|w| w[0] <= w[1]), "the clock went backwards");
+    assert!(ticks.iter().all(|&c| c >= first && c <= last + 1_000_000_000), "clock outside the bag's time");
+    // 4 s of bag at rate 2 take about 2 s after the 3 s delay
+    let span = (last - first) as f64 / 1e9;
+    assert!(elapsed > 3.0 + span / 2.0 - 0.5, "played too fast: {elapsed:.1} s for a {span:.1} s bag at rate 2");
+    // /tf_static is latched: a subscriber that joins after the replay still gets it, while
+    // bag_play lingers
+    let mut play = Process::start(
+        env!("CARGO_BIN_EXE_bag_play"),
+        &[bag.to_str().unwrap(), "--topics", "/tf_static", "--delay", "0", "--linger", "20"],
+        &[],
+        domain,
+        dir.path(),
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    let tf = probe.subscribe::<TFMessage>("/tf_static", Qos::TransientLocal).unwrap();
+    let t = Instant::now();
+    let latched = loop {
+        if let Ok(Some((m, _))) = tf.take() {
+            break m;
+        }
+        play.assert_running();
+        assert!(t.elapsed() < Duration::from_secs(15), "no latched /tf_static:\n{}", play.log());
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let options = uw_bag::ReadOptions { topics: Some(vec!["/tf_static".into()]), ..Default::default() };
+    let recorded: TFMessage = reader.messages(&options).unwrap().next().unwrap().unwrap().decode().unwrap();
+    assert_eq!(latched, recorded);
+    play.stop("TERM", Duration::from_secs(10));
+}
+
+/// Every node refuses to start on a params file with an unknown name or a value of the wrong
+/// type, naming the parameter (inside the namespace all the same, should it get further).
+#[test]
+fn nodes_refuse_bad_params_naming_them() {
+    if !uw_ros::netns::run_inside("nodes_refuse_bad_params_naming_them") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("bad.yaml");
+    let cases = [
+        (env!("CARGO_BIN_EXE_enhance_node"), "enhance_node:\n  ros__parameters:\n    clahe_clip: high\n", "clahe_clip"),
+        (
+            env!("CARGO_BIN_EXE_keyframe_node"),
+            "keyframe_node:\n  ros__parameters:\n    selection:\n      min_translaton: 0.2\n",
+            "min_translaton",
+        ),
+        (env!("CARGO_BIN_EXE_nerf_node"), "nerf_node:\n  ros__parameters:\n    train:\n      seed: -3\n", "train.seed"),
+        (env!("CARGO_BIN_EXE_nerf_node"), "/**:\n  ros__parameters:\n    rerun_save: 5\n", "rerun_save"),
+    ];
+    for (exe, yaml, name) in cases {
+        std::fs::write(&file, yaml).unwrap();
+        let mut p = Process::start(exe, &[], &["--params-file", file.to_str().unwrap()], DOMAIN + 4, dir.path());
+        let status = p.wait(Duration::from_secs(20));
+        let log = p.log();
+        assert!(!status.success(), "{exe} started with {yaml}");
+        assert!(log.contains(name), "{exe}: the error does not name {name}:\n{log}");
+        assert!(!log.contains("panicked"), "{log}");
+    }
+}
