@@ -439,6 +439,66 @@ fn synthetic_keyframe(i: u32, x: f64) -> Keyframe {
     }
 }
 
+/// Checks the enhanced frames a peer printed (JSON lines with the Image fields and the pixels'
+/// CRC-32) for frames it published as 64×48 rgb8 with nanosec 500 (tests/python/*_peer.py):
+/// header kept, sizes right, pixels exactly what our enhancer makes of the frame (stateless).
+/// Returns that CRC.
+fn check_enhanced_from_peer(lines: &[serde_json::Value], stdout: &str) -> u64 {
+    let (w, h) = (64usize, 48usize);
+    let input: Vec<u8> =
+        (0..w * h).flat_map(|i| [20 + (i % 30) as u8, 90 + (i % 50) as u8, 110 + (i % 40) as u8]).collect();
+    let config = uw_enhance::EnhanceConfig { temporal: false, ..Default::default() };
+    let mut expected = vec![0u8; w * h * 3];
+    uw_enhance::Enhancer::new(config).unwrap().enhance(&input, w, h, &mut expected).unwrap();
+    let expected_crc = crc32fast::hash(&expected) as u64;
+    let frames: Vec<&serde_json::Value> = lines
+        .iter()
+        .filter(|l| l.get("crc32").is_some() && l["topic"].as_str().is_none_or(|t| t == "/camera/enhanced"))
+        .collect();
+    assert!(frames.len() >= 3, "{stdout}");
+    for l in &frames {
+        assert_eq!(l["nanosec"], 500, "{l}");
+        assert_eq!(l["frame_id"], "camera_optical_frame", "{l}");
+        assert_eq!((l["width"].as_u64(), l["height"].as_u64()), (Some(64), Some(48)), "{l}");
+        assert_eq!((l["encoding"].as_str(), l["is_bigendian"].as_u64()), (Some("rgb8"), Some(0)), "{l}");
+        assert_eq!((l["step"].as_u64(), l["len"].as_u64()), (Some(192), Some(9216)), "{l}");
+        assert_eq!(l["crc32"].as_u64(), Some(expected_crc), "enhanced pixels differ from our enhancer's: {l}");
+    }
+    expected_crc
+}
+
+/// A real Cyclone DDS participant (the `cyclonedds` Python binding, ROS 2's DDS conventions by
+/// hand) publishes sensor_msgs/Image to enhance_node and receives the enhanced frames.
+#[test]
+fn cyclone_dds_peer_exchanges_images_with_enhance_node() {
+    if !uw_ros::netns::run_inside("cyclone_dds_peer_exchanges_images_with_enhance_node") {
+        return;
+    }
+    let python = std::env::var("UW_PYTHON")
+        .expect("UW_PYTHON must name the Python of the test venv with cyclonedds (./scripts/test.sh sets it)");
+    let domain = DOMAIN + 5;
+    let dir = tempfile::tempdir().unwrap();
+    let mut enhance =
+        Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &["-p", "temporal:=false"], domain, dir.path());
+    let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../tests/python/cyclone_peer.py");
+    let out = std::process::Command::new(&python)
+        .arg(&script)
+        .args([&domain.to_string(), "--want", "3", "--timeout", "60"])
+        .output()
+        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "cyclone peer failed:\n{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        enhance.log()
+    );
+    let lines: Vec<serde_json::Value> = stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    check_enhanced_from_peer(&lines, &stdout);
+    assert!(enhance.stop("TERM", Duration::from_secs(20)).success(), "{}", enhance.log());
+}
+
 /// A real ROS 2 node (rclpy on Fast DDS, from PyPI) publishes sensor_msgs/Image to enhance_node
 /// and receives its enhanced frames and nerf_node's renders; both directions are checked field
 /// by field, the pixels by CRC-32 against what our side computes and receives.
@@ -511,24 +571,10 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
 
     // rclpy → enhance_node: the output carries the rclpy frame's header, and its pixels are
     // exactly what our enhancer makes of the frame rclpy sent
-    let (w, h) = (64usize, 48usize);
-    let input: Vec<u8> =
-        (0..w * h).flat_map(|i| [20 + (i % 30) as u8, 90 + (i % 50) as u8, 110 + (i % 40) as u8]).collect();
-    let config = uw_enhance::EnhanceConfig { temporal: false, ..Default::default() };
-    let mut expected = vec![0u8; w * h * 3];
-    uw_enhance::Enhancer::new(config).unwrap().enhance(&input, w, h, &mut expected).unwrap();
-    let expected_crc = crc32fast::hash(&expected) as u64;
-    let from_peer: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/camera/enhanced").collect();
-    assert!(from_peer.len() >= 3, "{stdout}");
-    for l in &from_peer {
-        assert_eq!(l["nanosec"], 500, "{l}");
-        assert_eq!(l["frame_id"], "camera_optical_frame", "{l}");
-        assert_eq!((l["width"].as_u64(), l["height"].as_u64()), (Some(64), Some(48)), "{l}");
-        assert_eq!((l["encoding"].as_str(), l["is_bigendian"].as_u64()), (Some("rgb8"), Some(0)), "{l}");
-        assert_eq!((l["step"].as_u64(), l["len"].as_u64()), (Some(192), Some(9216)), "{l}");
-        assert_eq!(l["crc32"].as_u64(), Some(expected_crc), "enhanced pixels differ from our enhancer's: {l}");
-        if let Some(ours) = enhanced.get(&l["sec"].as_i64().unwrap()) {
-            assert_eq!(*ours as u64, expected_crc);
+    let expected_crc = check_enhanced_from_peer(&lines, &stdout);
+    for (sec, ours) in &enhanced {
+        if lines.iter().any(|l| l["topic"] == "/camera/enhanced" && l["sec"].as_i64() == Some(*sec)) {
+            assert_eq!(*ours as u64, expected_crc, "our probe got other pixels than rclpy");
         }
     }
 
