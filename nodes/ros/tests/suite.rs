@@ -228,6 +228,18 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let resumed_at = probe.seen.status.iter().find(|st| fresh(st)).unwrap().iterations;
     assert!(resumed_at >= saved_step, "restart began at {resumed_at} before the checkpoint's {saved_step}");
     assert!(nerf.log().contains("resumed from"), "{}", nerf.log());
+    // the resumed model renders on request before any new keyframe arrives (sent again each
+    // second until the restarted node's reader is matched)
+    let again =
+        PoseStamped { header: Header { stamp: Time { sec: 4343, nanosec: 0 }, ..request.header.clone() }, ..request };
+    let t = Instant::now();
+    while !probe.seen.renders.iter().any(|r| r.header.stamp.sec == 4343) {
+        assert!(t.elapsed() < Duration::from_secs(60), "no render from the resumed model:\n{}", nerf.log());
+        probe.request.publish(again.clone()).unwrap();
+        std::thread::sleep(Duration::from_secs(1));
+        probe.poll();
+        nerf.assert_running();
+    }
 
     // 4. bad input on its topics is rejected while it runs on; a new keyframe is trained on.
     // Published again every second until it is seen: messages sent before the restarted node's

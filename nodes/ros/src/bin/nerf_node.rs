@@ -114,8 +114,7 @@ fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
             rgb.height()
         ));
     }
-    let intrinsics =
-        Intrinsics { width: ci.width, height: ci.height, fx: ci.k[0], fy: ci.k[4], cx: ci.k[2], cy: ci.k[5] };
+    let intrinsics = Intrinsics::from_matrix(ci.width, ci.height, &ci.k);
     intrinsics.validate()?;
     let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
     uw_nerf::camera::validate_pose(&pose)?;
@@ -306,6 +305,11 @@ fn main() -> anyhow::Result<()> {
     let status_pub = node.publisher::<TrainingStatus>("nerf/status", Qos::Reliable)?;
 
     let settings = params.node.clone();
+    // after a resume, renders work before the next keyframe: from the newest one in the model
+    let latest = trainer.keyframes().iter().max_by_key(|k| k.id).map(|k| {
+        let header = Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() };
+        (k.intrinsics, k.pose, header)
+    });
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
     let (out_tx, out_rx) = std::sync::mpsc::channel();
     let requests = Arc::new(Mutex::new(VecDeque::new()));
@@ -317,7 +321,7 @@ fn main() -> anyhow::Result<()> {
         requests: requests.clone(),
         out: out_tx,
         stop: stop.clone(),
-        latest: None,
+        latest,
         recorder,
         started: Instant::now(),
     };
