@@ -732,3 +732,80 @@ fn nodes_refuse_bad_params_naming_them() {
         assert!(!log.contains("panicked"), "{log}");
     }
 }
+
+/// SIGKILL of nerf_node at arbitrary moments while it checkpoints several times a second, in a
+/// loop: after every kill the checkpoint on disk loads (the last complete one), and the node
+/// restarted on it resumes without manual steps.
+#[test]
+fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
+    if !uw_ros::netns::run_inside("killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model") {
+        return;
+    }
+    let domain = DOMAIN + 6;
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    let dir = tempfile::tempdir().unwrap();
+    let params = [
+        "-p",
+        "checkpoint_interval_s:=0.1",
+        "-p",
+        "checkpoint_path:=ckpt/nerf.uwnerf",
+        "-p",
+        "grid.log2_table_size:=17",
+        "-p",
+        "train.samples_per_step:=4096",
+        "-p",
+        "render_rate_hz:=0.0",
+        "-p",
+        "status_rate_hz:=10.0",
+    ];
+    let start = || Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir.path());
+    let ckpt = dir.path().join("ckpt/nerf.uwnerf");
+    let part = uw_common::fs::part_path(&ckpt);
+    let probe = Probe::new();
+    let mut nerf = start();
+    // first keyframes, until the first checkpoint is there
+    let t = Instant::now();
+    let mut i = 0;
+    while !ckpt.exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no first checkpoint:\n{}", nerf.log());
+        probe.keyframe_out.publish(synthetic_keyframe(i % 4, 0.2 * (i % 4) as f64)).unwrap();
+        i += 1;
+        std::thread::sleep(Duration::from_millis(300));
+        nerf.assert_running();
+    }
+    let (mut last_step, mut mid_write) = (0, 0);
+    let mut rng = uw_common::Rng::new(7, 1);
+    for round in 0..8 {
+        if round % 2 == 0 {
+            // while a checkpoint is being written: as soon as its .part file shows, plus 0-20 ms
+            let t = Instant::now();
+            while !part.exists() {
+                assert!(t.elapsed() < Duration::from_secs(30), "round {round}: no checkpoint written:\n{}", nerf.log());
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            std::thread::sleep(Duration::from_millis(rng.below(20)));
+        } else {
+            std::thread::sleep(Duration::from_millis(300 + rng.below(900)));
+        }
+        mid_write += part.exists() as usize;
+        nerf.stop("KILL", Duration::from_secs(10));
+        let model = uw_nerf::Trainer::load(&ckpt)
+            .unwrap_or_else(|e| panic!("round {round}: the checkpoint left by the kill does not load: {e}"));
+        assert!(model.step_count() >= last_step, "round {round}: the checkpoint went back in time");
+        assert!(!model.keyframes().is_empty());
+        last_step = model.step_count();
+        drop(model);
+        nerf = start();
+        let t = Instant::now();
+        while !nerf.log().contains("resumed from") {
+            assert!(t.elapsed() < Duration::from_secs(30), "round {round}: no resume:\n{}", nerf.log());
+            nerf.assert_running();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    eprintln!("8 kills, {mid_write} of them with a checkpoint being written; last checkpoint at step {last_step}");
+    assert!(mid_write >= 2, "only {mid_write} kills hit a checkpoint write: the test proves little");
+    assert!(nerf.stop("TERM", Duration::from_secs(30)).success(), "{}", nerf.log());
+    assert!(uw_nerf::Trainer::load(&ckpt).unwrap().step_count() >= last_step);
+}
