@@ -12,7 +12,6 @@ import argparse
 import json
 import sys
 import time
-import zlib
 from dataclasses import dataclass
 
 import cyclonedds.idl.annotations as annotate
@@ -23,6 +22,8 @@ from cyclonedds.idl.types import int32, sequence, uint8, uint32
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
+
+from peer_frames import frame_pixels, image_fields
 
 
 @dataclass
@@ -52,7 +53,7 @@ class Image(IdlStruct, typename="sensor_msgs::msg::dds_::Image_"):
 
 
 def frame(k: int, width: int, height: int) -> Image:
-    data = [v for i in range(width * height) for v in (20 + i % 30, 90 + i % 50, 110 + i % 40)]
+    data = list(frame_pixels(width, height))
     return Image(Header(Time(k, 500), "camera_optical_frame"), height, width, "rgb8", 0, width * 3, data)
 
 
@@ -80,23 +81,7 @@ def main() -> int:
             next_pub += 0.2
         for msg in reader.take(N=10):
             got += 1
-            print(
-                json.dumps(
-                    {
-                        "sec": msg.header.stamp.sec,
-                        "nanosec": msg.header.stamp.nanosec,
-                        "frame_id": msg.header.frame_id,
-                        "width": msg.width,
-                        "height": msg.height,
-                        "encoding": msg.encoding,
-                        "is_bigendian": msg.is_bigendian,
-                        "step": msg.step,
-                        "len": len(msg.data),
-                        "crc32": zlib.crc32(bytes(msg.data)),
-                    }
-                ),
-                flush=True,
-            )
+            print(json.dumps(image_fields(msg)), flush=True)
         time.sleep(0.02)
     print(json.dumps({"published": k, "got": got}), flush=True)
     return 0 if got >= args.want else 1

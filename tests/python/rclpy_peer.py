@@ -10,11 +10,12 @@ import argparse
 import json
 import sys
 import time
-import zlib
 
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
+
+from peer_frames import frame_pixels, image_fields
 
 
 def frame(k: int, width: int, height: int) -> Image:
@@ -26,26 +27,8 @@ def frame(k: int, width: int, height: int) -> Image:
     msg.encoding = "rgb8"
     msg.is_bigendian = 0
     msg.step = width * 3
-    msg.data = bytes(
-        v for i in range(width * height) for v in (20 + i % 30, 90 + i % 50, 110 + i % 40)
-    )
+    msg.data = frame_pixels(width, height)
     return msg
-
-
-def fields(topic: str, msg: Image) -> dict:
-    return {
-        "topic": topic,
-        "sec": msg.header.stamp.sec,
-        "nanosec": msg.header.stamp.nanosec,
-        "frame_id": msg.header.frame_id,
-        "width": msg.width,
-        "height": msg.height,
-        "encoding": msg.encoding,
-        "is_bigendian": msg.is_bigendian,
-        "step": msg.step,
-        "len": len(msg.data),
-        "crc32": zlib.crc32(bytes(msg.data)),
-    }
 
 
 def main() -> int:
@@ -62,7 +45,7 @@ def main() -> int:
     def on(topic):
         def cb(msg):
             got[topic] += 1
-            print(json.dumps(fields(topic, msg)), flush=True)
+            print(json.dumps(image_fields(msg, topic=topic)), flush=True)
 
         return cb
 

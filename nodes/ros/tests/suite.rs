@@ -114,6 +114,15 @@ impl Probe {
     }
 }
 
+/// The test venv's Python (`UW_PYTHON`, set by ./scripts/test.sh) and the path of one of the
+/// scripts in tests/python.
+fn python_script(name: &str) -> (String, std::path::PathBuf) {
+    let python = std::env::var("UW_PYTHON")
+        .expect("UW_PYTHON must name the Python of the test venv with the oracles (./scripts/test.sh sets it)");
+    let dir = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"));
+    (python, dir.join("../../tests/python").join(name))
+}
+
 fn as_str(a: &[String; 2]) -> [&str; 2] {
     [a[0].as_str(), a[1].as_str()]
 }
@@ -287,9 +296,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
 
     // 6. the nodes' rerun recordings (rerun_save), read back by the rerun SDK
     let read = |file: &str| -> serde_json::Value {
-        let python = std::env::var("UW_PYTHON").expect("UW_PYTHON: the test venv's Python (./scripts/test.sh sets it)");
-        let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-            .join("../../tests/python/check_rrd.py");
+        let (python, script) = python_script("check_rrd.py");
         let out =
             std::process::Command::new(python).arg(script).arg(dir.path().join("rec").join(file)).output().unwrap();
         assert!(out.status.success(), "{file}: {}", String::from_utf8_lossy(&out.stderr));
@@ -486,14 +493,11 @@ fn cyclone_dds_peer_exchanges_images_with_enhance_node() {
     if !uw_ros::netns::run_inside("cyclone_dds_peer_exchanges_images_with_enhance_node") {
         return;
     }
-    let python = std::env::var("UW_PYTHON")
-        .expect("UW_PYTHON must name the Python of the test venv with cyclonedds (./scripts/test.sh sets it)");
+    let (python, script) = python_script("cyclone_peer.py");
     let domain = DOMAIN + 5;
     let dir = tempfile::tempdir().unwrap();
     let mut enhance =
         Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &["-p", "temporal:=false"], domain, dir.path());
-    let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../tests/python/cyclone_peer.py");
     let out = std::process::Command::new(&python)
         .arg(&script)
         .args([&domain.to_string(), "--want", "3", "--timeout", "60"])
@@ -519,8 +523,7 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
     if !uw_ros::netns::run_inside("real_ros2_peer_exchanges_images_with_our_nodes") {
         return;
     }
-    let python = std::env::var("UW_PYTHON")
-        .expect("UW_PYTHON must name the Python of the test venv with rclpy (./scripts/test.sh sets it)");
+    let (python, script) = python_script("rclpy_peer.py");
     let domain = DOMAIN + 2;
     // SAFETY: set before this process creates its DDS context; no other thread reads it
     unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
@@ -541,8 +544,6 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
     ];
     let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &nerf_params, domain, dir.path());
     let mut probe = Probe::new();
-    let script = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../tests/python/rclpy_peer.py");
     let mut peer = std::process::Command::new(&python)
         .arg(&script)
         .args(["--want", "3", "--timeout", "90", "--size", "64x48"])
