@@ -810,3 +810,87 @@ fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
     assert!(nerf.stop("TERM", Duration::from_secs(30)).success(), "{}", nerf.log());
     assert!(uw_nerf::Trainer::load(&ckpt).unwrap().step_count() >= last_step);
 }
+
+/// Resident memory of a process, MiB (VmRSS).
+fn rss_mib(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        })
+        .map(|kib| kib / 1024.0)
+        .unwrap_or(f64::NAN)
+}
+
+/// A publisher flooding enhance_node and keyframe_node with 640×480 frames far faster than they
+/// can process them (keyframe_node without odometry, so every frame waits in its queue): both
+/// keep running, enhance_node keeps publishing, and their memory stays flat (the DDS readers
+/// keep the last 5, keyframe_node's waiting queue holds `image_queue` frames).
+#[test]
+fn flooded_nodes_keep_running_with_flat_memory() {
+    if !uw_ros::netns::run_inside("flooded_nodes_keep_running_with_flat_memory") {
+        return;
+    }
+    let domain = DOMAIN + 7;
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    let dir = tempfile::tempdir().unwrap();
+    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], domain, dir.path());
+    let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], domain, dir.path());
+    let mut probe = RosNode::new(&RosArgs::default(), "flood").unwrap();
+    let raw = probe.publisher::<Image>("camera/image_raw", Qos::SensorData).unwrap();
+    let direct = probe.publisher::<Image>("camera/enhanced", Qos::SensorData).unwrap();
+    let out = probe.subscribe::<Image>("camera/enhanced", Qos::SensorData).unwrap();
+    let (w, h) = (640u32, 480u32);
+    let template = Image {
+        header: Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: "camera_optical_frame".into() },
+        width: w,
+        height: h,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: w * 3,
+        data: (0..w * h * 3).map(|i| (i % 251) as u8).collect(),
+    };
+    let (mut sent, mut received) = (0u64, 0u64);
+    let mut samples = Vec::new();
+    // UW_FLOOD_SECONDS lengthens the flood for a manual check (default 16)
+    let seconds: u64 = std::env::var("UW_FLOOD_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(16);
+    let start = Instant::now();
+    let mut next_sample = Duration::from_secs(4);
+    while start.elapsed() < Duration::from_secs(seconds) {
+        // bursts of 15 frames on each topic, up to 30 times a second (about 250 frames/s reached
+        // on 2 cores, 8x a 30 Hz camera; the sender is the limit)
+        for _ in 0..15 {
+            let mut msg = template.clone();
+            msg.header.stamp.sec = sent as i32 + 1;
+            let _ = raw.publish(msg.clone());
+            // frames sent straight to keyframe_node are marked, to tell them from enhance_node's
+            msg.header.stamp.nanosec = 1;
+            let _ = direct.publish(msg);
+            sent += 1;
+        }
+        while let Ok(Some((m, _))) = out.take() {
+            received += (m.header.stamp.nanosec == 0) as u64;
+        }
+        if start.elapsed() >= next_sample {
+            samples.push((rss_mib(enhance.child.id()), rss_mib(keyframe.child.id())));
+            next_sample += Duration::from_secs(4);
+        }
+        enhance.assert_running();
+        keyframe.assert_running();
+        std::thread::sleep(Duration::from_millis(33));
+    }
+    eprintln!(
+        "flood: {sent} frames per topic in {seconds} s, {received} enhanced by enhance_node; RSS (enhance, keyframe) MiB every 4 s: {samples:?}"
+    );
+    assert!(received > 0, "enhance_node published nothing under the flood");
+    let (first, last) = (samples[0], *samples.last().unwrap());
+    for (name, a, b) in [("enhance_node", first.0, last.0), ("keyframe_node", first.1, last.1)] {
+        assert!(b < a * 1.25 + 30.0, "{name} grew from {a:.0} MiB to {b:.0} MiB under the flood: {samples:?}");
+    }
+    for p in [&mut enhance, &mut keyframe] {
+        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    }
+}
