@@ -3,6 +3,7 @@
 //! same numbers on every platform and crate version, so seeded runs reproduce).
 
 pub mod fs;
+pub mod proc;
 pub mod rng;
 
 pub use fs::{replace_dir, write_atomic, write_atomic_with};

@@ -114,13 +114,26 @@ impl Probe {
     }
 }
 
+/// A path in the repository (`CARGO_MANIFEST_DIR` read at run time: a test binary may have
+/// been built in another clone).
+fn repo(rel: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test")).join("../..").join(rel)
+}
+
+/// Sets `ROS_DOMAIN_ID` for this test process's own DDS participants (call it first, inside the
+/// namespace) and gives a scratch folder.
+fn join_domain(domain: u16) -> tempfile::TempDir {
+    // SAFETY: set before this process creates its DDS context; no other thread reads it
+    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
+    tempfile::tempdir().unwrap()
+}
+
 /// The test venv's Python (`UW_PYTHON`, set by ./scripts/test.sh) and the path of one of the
 /// scripts in tests/python.
 fn python_script(name: &str) -> (String, std::path::PathBuf) {
     let python = std::env::var("UW_PYTHON")
         .expect("UW_PYTHON must name the Python of the test venv with the oracles (./scripts/test.sh sets it)");
-    let dir = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"));
-    (python, dir.join("../../tests/python").join(name))
+    (python, repo("tests/python").join(name))
 }
 
 fn as_str(a: &[String; 2]) -> [&str; 2] {
@@ -163,11 +176,8 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     if !uw_ros::netns::run_inside("replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill") {
         return;
     }
-    // SAFETY: set before this process creates its DDS context; no other thread reads it
-    unsafe { std::env::set_var("ROS_DOMAIN_ID", DOMAIN.to_string()) };
-    let dir = tempfile::tempdir().unwrap();
-    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
+    let dir = join_domain(DOMAIN);
+    let bag = repo("bags/dive_raw_small.mcap");
     let record = |file: &str| ["-p".to_string(), format!("rerun_save:=rec/{file}")];
     let (enhance_rec, keyframe_rec, nerf_rec) = (record("enhance.rrd"), record("keyframe.rrd"), record("nerf.rrd"));
     let mut enhance =
@@ -319,8 +329,7 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
     if !uw_ros::netns::run_inside("shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c") {
         return;
     }
-    let root =
-        std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test")).join("../..");
+    let root = repo("");
     let dir = tempfile::tempdir().unwrap();
     let params = dir.path().join("params.yaml");
     std::fs::write(
@@ -378,8 +387,7 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
 /// into its parameters (`ros2 launch` itself is not installed here).
 #[test]
 fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
-    let root = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../launch_scripts");
+    let root = repo("launch_scripts");
     let text = std::fs::read_to_string(root.join("uwrecon.launch.yaml")).unwrap();
     let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
     let entries = doc["launch"].as_sequence().expect("launch: [...]");
@@ -525,9 +533,7 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
     }
     let (python, script) = python_script("rclpy_peer.py");
     let domain = DOMAIN + 2;
-    // SAFETY: set before this process creates its DDS context; no other thread reads it
-    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
-    let dir = tempfile::tempdir().unwrap();
+    let dir = join_domain(domain);
     let stateless = ["-p", "temporal:=false"];
     let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &stateless, domain, dir.path());
     let nerf_params = [
@@ -622,10 +628,8 @@ fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
         return;
     }
     let domain = DOMAIN + 3;
-    // SAFETY: set before this process creates its DDS context; no other thread reads it
-    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
-    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
+    let dir = join_domain(domain);
+    let bag = repo("bags/dive_raw_small.mcap");
     let reader = uw_bag::BagReader::open(&bag).unwrap();
     let options = uw_bag::ReadOptions { topics: Some(vec!["/odom".into()]), ..Default::default() };
     let recorded: Vec<Odometry> = reader.messages(&options).unwrap().map(|m| m.unwrap().decode().unwrap()).collect();
@@ -635,7 +639,6 @@ fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
     let odom = probe.subscribe::<Odometry>("/nav/odom", Qos::Reliable).unwrap();
     let images = probe.subscribe::<Image>("/camera/image_raw", Qos::SensorData).unwrap();
     let clock = probe.subscribe::<Clock>("/clock", Qos::Reliable).unwrap();
-    let dir = tempfile::tempdir().unwrap();
     let args = [
         bag.to_str().unwrap(),
         "--topics",
@@ -743,9 +746,7 @@ fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
         return;
     }
     let domain = DOMAIN + 6;
-    // SAFETY: set before this process creates its DDS context; no other thread reads it
-    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
-    let dir = tempfile::tempdir().unwrap();
+    let dir = join_domain(domain);
     let params = [
         "-p",
         "checkpoint_interval_s:=0.1",
@@ -813,15 +814,7 @@ fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
 
 /// Resident memory of a process, MiB (VmRSS).
 fn rss_mib(pid: u32) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
-        })
-        .map(|kib| kib / 1024.0)
-        .unwrap_or(f64::NAN)
+    uw_common::proc::status_mib(Some(pid), "VmRSS").unwrap_or(f64::NAN)
 }
 
 /// A publisher flooding enhance_node and keyframe_node with 640×480 frames far faster than they
@@ -834,9 +827,7 @@ fn flooded_nodes_keep_running_with_flat_memory() {
         return;
     }
     let domain = DOMAIN + 7;
-    // SAFETY: set before this process creates its DDS context; no other thread reads it
-    unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
-    let dir = tempfile::tempdir().unwrap();
+    let dir = join_domain(domain);
     let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], domain, dir.path());
     let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], domain, dir.path());
     let mut probe = RosNode::new(&RosArgs::default(), "flood").unwrap();

@@ -354,15 +354,7 @@ impl Holdout {
 }
 
 fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
-        })
-        .map(|kib| kib / 1024.0)
-        .unwrap_or(0.0)
+    uw_common::proc::status_mib(None, "VmHWM").unwrap_or(0.0)
 }
 
 fn intrinsics_of(info: &uw_msgs::CameraInfo) -> anyhow::Result<Intrinsics> {
