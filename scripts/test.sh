@@ -9,6 +9,16 @@ root=$PWD
 # One cargo target directory outside the clone, reused between runs (and by CI).
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/uwrecon/target}"
 mkdir -p "$CARGO_TARGET_DIR"
+# A one-shot build gains nothing from incremental state, which is gigabytes per clone path.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+# Every clone path and flag change leaves its own artifacts behind in the shared directory; start
+# over before it fills the disk (UW_TARGET_MAX_GB, default 30).
+target_gb=$(du -s --block-size=1G "$CARGO_TARGET_DIR" | cut -f1)
+free_gb=$(df --output=avail --block-size=1G "$CARGO_TARGET_DIR" | tail -1 | tr -d ' ')
+if ((target_gb > ${UW_TARGET_MAX_GB:-30} || (free_gb < 8 && target_gb > 2))); then
+  echo "== $CARGO_TARGET_DIR holds $target_gb GiB with $free_gb GiB free on its disk: cleaning it"
+  rm -rf "$CARGO_TARGET_DIR" && mkdir -p "$CARGO_TARGET_DIR"
+fi
 
 # Debian packages the tests need, installed only where missing.
 need_apt=()
@@ -35,7 +45,7 @@ if [[ ! -x .venv/bin/python || "$(cat "$stamp" 2>/dev/null)" != "$want" ]]; then
   echo "== creating .venv with $(grep -v '^#' "$req" | tr '\n' ' ')"
   rm -rf .venv
   python3 -m venv .venv
-  .venv/bin/pip install -q --disable-pip-version-check -r "$req"
+  .venv/bin/pip install -q --no-cache-dir --disable-pip-version-check -r "$req"
   echo "$want" > "$stamp"
 fi
 export UW_PYTHON="$root/.venv/bin/python"
