@@ -48,3 +48,73 @@ pub trait RosMessage: serde::Serialize + serde::de::DeserializeOwned {
 }
 
 pub use definitions::{Dependency, dds_name, normalize_type_name};
+
+/// Code generic over a message type, run by [`visit_known_type`] for the type a name stands for.
+pub trait MessageTypeVisitor {
+    /// What the visit returns.
+    type Output;
+    /// Called with `M` the message type.
+    fn visit<M: RosMessage + Clone + std::fmt::Debug + Send + Sync + 'static>(self) -> Self::Output;
+}
+
+/// ROS names of the message types uwrecon can decode, in the order of [`visit_known_type`].
+pub const KNOWN_TYPES: &[&str] = &[
+    Image::ROS_NAME,
+    CompressedImage::ROS_NAME,
+    CameraInfo::ROS_NAME,
+    Odometry::ROS_NAME,
+    TFMessage::ROS_NAME,
+    PoseStamped::ROS_NAME,
+    Path::ROS_NAME,
+    TransformStamped::ROS_NAME,
+    Keyframe::ROS_NAME,
+    TrainingStatus::ROS_NAME,
+    Header::ROS_NAME,
+    Clock::ROS_NAME,
+];
+
+/// Runs `visitor` with the type named `type_name` (a ROS name, `pkg/msg/Type`); `None` when the
+/// type is not one of [`KNOWN_TYPES`].
+pub fn visit_known_type<V: MessageTypeVisitor>(type_name: &str, visitor: V) -> Option<V::Output> {
+    macro_rules! known {
+        ($($t:ty),*) => {
+            $(if type_name == <$t>::ROS_NAME { return Some(visitor.visit::<$t>()); })*
+        };
+    }
+    known!(
+        Image,
+        CompressedImage,
+        CameraInfo,
+        Odometry,
+        TFMessage,
+        PoseStamped,
+        Path,
+        TransformStamped,
+        Keyframe,
+        TrainingStatus,
+        Header,
+        Clock
+    );
+    None
+}
+
+#[cfg(test)]
+mod known_type_tests {
+    use super::*;
+
+    struct Name;
+    impl MessageTypeVisitor for Name {
+        type Output = &'static str;
+        fn visit<M: RosMessage + Clone + std::fmt::Debug + Send + Sync + 'static>(self) -> &'static str {
+            M::ROS_NAME
+        }
+    }
+
+    #[test]
+    fn every_known_type_is_visited_as_itself() {
+        for name in KNOWN_TYPES {
+            assert_eq!(visit_known_type(name, Name), Some(*name));
+        }
+        assert_eq!(visit_known_type("std_msgs/msg/String", Name), None);
+    }
+}

@@ -152,10 +152,26 @@ impl BagInfo {
     }
 }
 
+/// The bytes of a bag: a file mapped into memory, or bytes already in memory.
+enum BagBytes {
+    Mapped(memmap2::Mmap),
+    Owned(Vec<u8>),
+}
+
+impl std::ops::Deref for BagBytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            BagBytes::Mapped(m) => m,
+            BagBytes::Owned(v) => v,
+        }
+    }
+}
+
 /// An open bag (memory-mapped).
 pub struct BagReader {
     path: PathBuf,
-    map: memmap2::Mmap,
+    map: BagBytes,
     summary: Option<mcap::Summary>,
 }
 
@@ -174,6 +190,15 @@ impl BagReader {
         // SAFETY: the map is read-only; a bag is not modified while we read it (a recorder
         // writes to `.part` files and renames them when done).
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+        Self::from_map(path, BagBytes::Mapped(map))
+    }
+
+    /// Reads a bag held in memory; `name` stands for its path in errors.
+    pub fn from_bytes(bytes: Vec<u8>, name: impl Into<PathBuf>) -> Result<Self, BagError> {
+        Self::from_map(name.into(), BagBytes::Owned(bytes))
+    }
+
+    fn from_map(path: PathBuf, map: BagBytes) -> Result<Self, BagError> {
         if !map.starts_with(mcap::MAGIC) {
             return Err(BagError::Mcap { path, after_messages: 0, last_time: None, source: mcap::McapError::BadMagic });
         }

@@ -1,8 +1,10 @@
 //! What every uwrecon crate shares and no single stage owns: atomic file replacement (nothing is
 //! lost when a process is killed mid-write) and a deterministic random number generator (the
-//! same numbers on every platform and crate version, so seeded runs reproduce).
+//! same numbers on every platform and crate version, so seeded runs reproduce), ROS 2 params
+//! files merged into typed configs.
 
 pub mod fs;
+pub mod params;
 pub mod proc;
 pub mod rng;
 

@@ -176,6 +176,11 @@ impl Trainer {
         if need != data.len() as u128 {
             return Err(bad(format!("sections need {need} bytes, the file holds {}", data.len())));
         }
+        // the backend allocates what the configuration asks for: only as much as the file holds
+        let model_params = h.config.model().map_err(|e| bad(format!("config: {e}")))?.param_count();
+        if model_params != h.params {
+            return Err(bad(format!("the configuration's model has {model_params} parameters, the file {}", h.params)));
+        }
         let mut trainer = Trainer::new(h.config.clone()).map_err(|e| bad(e.to_string()))?;
         let mut take = |n: usize| {
             let (a, b) = data.split_at(n);

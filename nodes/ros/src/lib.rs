@@ -135,6 +135,36 @@ impl RosNode {
             .map_err(|e| anyhow::anyhow!("topic {resolved}: {e:?}"))
     }
 
+    /// The topics other participants publish, as DDS discovery has seen them so far (ROS topic
+    /// and type names; DDS-only topics such as `ros_discovery_info` are left out).
+    pub fn discovered_publications(&self) -> Vec<DiscoveredPublication> {
+        use ros2_client::dds::rustdds::policy::{Durability, Reliability};
+        let mut out: Vec<DiscoveredPublication> = Vec::new();
+        for w in self._context.domain_participant().discovered_writers() {
+            let t = &w.publication_topic_data;
+            let Some(topic) = t.topic_name.strip_prefix("rt/") else { continue };
+            let found = DiscoveredPublication {
+                topic: format!("/{topic}"),
+                type_name: uw_msgs::normalize_type_name(&t.type_name),
+                reliable: matches!(t.reliability, Some(Reliability::Reliable { .. })),
+                transient_local: matches!(
+                    t.durability,
+                    Some(Durability::TransientLocal | Durability::Transient | Durability::Persistent)
+                ),
+            };
+            match out.iter_mut().find(|p| p.topic == found.topic && p.type_name == found.type_name) {
+                // one reliable / transient-local writer makes the topic so
+                Some(p) => {
+                    p.reliable |= found.reliable;
+                    p.transient_local |= found.transient_local;
+                }
+                None => out.push(found),
+            }
+        }
+        out.sort_by(|a, b| a.topic.cmp(&b.topic));
+        out
+    }
+
     /// Subscribes to `topic` (relative names are in the node's namespace).
     pub fn subscribe<M: RosMessage + 'static>(&mut self, topic: &str, qos: Qos) -> anyhow::Result<Subscription<M>> {
         let t = self.topic::<M>(topic, qos)?;
@@ -150,6 +180,19 @@ impl RosNode {
             .create_publisher::<M>(&t, Some(qos.profile()))
             .map_err(|e| anyhow::anyhow!("publishing on {topic}: {e:?}"))
     }
+}
+
+/// A topic another participant publishes, from DDS discovery.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DiscoveredPublication {
+    /// Absolute ROS topic name.
+    pub topic: String,
+    /// ROS type name (`pkg/msg/Type`).
+    pub type_name: String,
+    /// Some writer of it is reliable.
+    pub reliable: bool,
+    /// Some writer of it keeps samples for late joiners (transient local or stronger).
+    pub transient_local: bool,
 }
 
 /// Set when SIGINT or SIGTERM arrives; the node's loop checks it and exits cleanly.

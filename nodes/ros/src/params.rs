@@ -6,7 +6,7 @@
 //! `[8, 8]`, `balance`). Unknown names and values of the wrong type are errors naming them.
 
 use serde::de::DeserializeOwned;
-use serde_yaml::{Mapping, Value};
+use serde_yaml::Mapping;
 
 use crate::RosArgs;
 
@@ -36,68 +36,26 @@ pub fn collect(args: &RosArgs, name: &str, ns: &str) -> Result<Mapping, ParamsEr
     let mut merged = Mapping::new();
     let full = format!("{}/{name}", ns.trim_end_matches('/'));
     for path in &args.params_files {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ParamsError::File { path: path.clone(), message: e.to_string() })?;
-        let doc: Value = serde_yaml::from_str(&text)
-            .map_err(|e| ParamsError::File { path: path.clone(), message: e.to_string() })?;
-        let Value::Mapping(top) = doc else {
-            return Err(ParamsError::File {
-                path: path.clone(),
-                message: "expected NODE: ros__parameters: {...}".into(),
-            });
-        };
-        for key in ["/**", name, full.as_str()] {
-            if let Some(Value::Mapping(section)) = top.get(key).and_then(|n| n.get("ros__parameters")) {
-                for (k, v) in section {
-                    merged.insert(k.clone(), v.clone());
-                }
-            }
-        }
+        let file_error = |message| ParamsError::File { path: path.clone(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| file_error(e.to_string()))?;
+        uw_common::params::merge_file(&text, &["/**", name, full.as_str()], &mut merged).map_err(file_error)?;
     }
     for (k, v) in &args.params {
-        // as ROS 2 does: the value is YAML; `name:=` (nothing) is the empty string
-        let value: Value = if v.is_empty() {
-            Value::String(String::new())
-        } else {
-            serde_yaml::from_str(v).unwrap_or_else(|_| Value::String(v.clone()))
-        };
-        // `-p group.name:=v` sets `name` inside the nested `group` mapping, as ROS 2 does
-        let mut parts: Vec<&str> = k.split('.').collect();
-        let last = parts.pop().unwrap_or_default();
-        let mut map = &mut merged;
-        for p in parts {
-            let entry = map.entry(Value::String(p.to_string())).or_insert_with(|| Value::Mapping(Mapping::new()));
-            if !entry.is_mapping() {
-                *entry = Value::Mapping(Mapping::new());
-            }
-            let Value::Mapping(inner) = entry else {
-                return Err(ParamsError::Invalid {
-                    node: name.into(),
-                    message: format!("parameter {k}: {p} is not a group"),
-                });
-            };
-            map = inner;
-        }
-        map.insert(Value::String(last.to_string()), value);
+        uw_common::params::set(&mut merged, k, v)
+            .map_err(|message| ParamsError::Invalid { node: name.into(), message })?;
     }
     Ok(merged)
 }
 
-/// `name: problem` of a deserialization error (the name is dotted for nested parameters).
-pub fn describe<E: std::fmt::Display>(e: &serde_path_to_error::Error<E>) -> String {
-    let path = e.path().to_string();
-    if path == "." || path.is_empty() { e.inner().to_string() } else { format!("{path}: {}", e.inner()) }
-}
-
 /// Deserializes merged parameters into the node's configuration type `T`.
 pub fn typed<T: DeserializeOwned>(params: &Mapping, node: &str) -> Result<T, ParamsError> {
-    serde_path_to_error::deserialize(Value::Mapping(params.clone()))
-        .map_err(|e| ParamsError::Invalid { node: node.into(), message: crate::params::describe(&e) })
+    uw_common::params::typed(params).map_err(|message| ParamsError::Invalid { node: node.into(), message })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_yaml::Value;
 
     #[test]
     fn layering() {

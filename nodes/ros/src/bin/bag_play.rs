@@ -69,14 +69,6 @@ impl<M: RosMessage + std::fmt::Debug + serde::Serialize + serde::de::Deserialize
     }
 }
 
-fn boxed<M: RosMessage + std::fmt::Debug + serde::Serialize + serde::de::DeserializeOwned + 'static>(
-    node: &mut RosNode,
-    topic: &str,
-    qos: Qos,
-) -> anyhow::Result<Box<dyn Republish>> {
-    Ok(Box::new(node.publisher::<M>(topic, qos)?))
-}
-
 /// The publisher of a recorded topic, or `None` for a type we do not know.
 fn publisher_for(
     node: &mut RosNode,
@@ -84,26 +76,18 @@ fn publisher_for(
     type_name: &str,
     qos: Qos,
 ) -> anyhow::Result<Option<Box<dyn Republish>>> {
-    macro_rules! known {
-        ($($t:ty),*) => {
-            $(if type_name == <$t>::ROS_NAME { return boxed::<$t>(node, topic, qos).map(Some); })*
-        };
+    struct Make<'a> {
+        node: &'a mut RosNode,
+        topic: &'a str,
+        qos: Qos,
     }
-    known!(
-        Image,
-        CompressedImage,
-        CameraInfo,
-        Odometry,
-        TFMessage,
-        PoseStamped,
-        Path,
-        TransformStamped,
-        Keyframe,
-        TrainingStatus,
-        Header,
-        Clock
-    );
-    Ok(None)
+    impl MessageTypeVisitor for Make<'_> {
+        type Output = anyhow::Result<Box<dyn Republish>>;
+        fn visit<M: RosMessage + Clone + std::fmt::Debug + Send + Sync + 'static>(self) -> Self::Output {
+            Ok(Box::new(self.node.publisher::<M>(self.topic, self.qos)?))
+        }
+    }
+    visit_known_type(type_name, Make { node, topic, qos }).transpose()
 }
 
 /// The recorded QoS, else the DESIGN.md profile of the type.
