@@ -36,8 +36,12 @@ for t in "${targets[@]}"; do
   log="$seeds/$t.log"
   echo "== fuzzing $t for ${secs}s"
   rc=0
+  # mcap 0.25 reserves up to 4 GiB for a string whose length field lies (binrw's Vec<u8>
+  # read), freed at once and never touched: allowed here so the fuzzer gets past it
+  malloc_mb=1024
+  [[ $t == mcap ]] && malloc_mb=4200
   "${fuzz[@]}" run --fuzz-dir "$dir" --release --debug-assertions "$t" "$dir/corpus/$t" "$seeds/$t" -- \
-    -max_total_time="$secs" -rss_limit_mb=2048 -malloc_limit_mb=1024 -timeout=20 -max_len=262144 \
+    -max_total_time="$secs" -rss_limit_mb=2048 -malloc_limit_mb="$malloc_mb" -timeout=20 -max_len=262144 \
     -print_final_stats=1 >"$log" 2>&1 || rc=$?
   execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)
   rate=$(grep -o 'stat::average_exec_per_sec: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)
@@ -46,7 +50,7 @@ for t in "${targets[@]}"; do
   if ((rc != 0)); then
     status=1
     echo "!! $t failed (exit $rc); the end of its log:"
-    tail -40 "$log"
+    grep -v -e '^Output of' -e '^\s*\[' "$log" | cut -c1-300 | grep -E 'ERROR|panicked|SUMMARY|#[0-9]+ .* in (uw_|mcap|image|serde|cdr)|artifact' | head -40
   fi
 done
 cat "$seeds/report"

@@ -35,20 +35,32 @@ pub struct ChannelInfo {
 
 impl ChannelInfo {
     fn from_mcap(ch: &mcap::Channel<'_>) -> Self {
-        let (type_name, schema_encoding, schema_text) = match &ch.schema {
-            Some(s) => {
-                (normalize_type_name(&s.name), s.encoding.clone(), String::from_utf8_lossy(&s.data).into_owned())
+        let schema = ch.schema.as_ref().map(|s| (s.name.as_str(), s.encoding.as_str(), &s.data[..]));
+        Self::from_parts(ch.id, &ch.topic, &ch.message_encoding, &ch.metadata, schema)
+    }
+
+    /// From a channel record and its schema (name, encoding, data), if it has one.
+    fn from_parts(
+        id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+        schema: Option<(&str, &str, &[u8])>,
+    ) -> Self {
+        let (type_name, schema_encoding, schema_text) = match schema {
+            Some((name, encoding, data)) => {
+                (normalize_type_name(name), encoding.to_string(), String::from_utf8_lossy(data).into_owned())
             }
             None => (String::new(), String::new(), String::new()),
         };
         ChannelInfo {
-            id: ch.id,
-            topic: ch.topic.clone(),
+            id,
+            topic: topic.to_string(),
             type_name,
             schema_encoding,
             schema_text,
-            message_encoding: ch.message_encoding.clone(),
-            qos: ch.metadata.get("offered_qos_profiles").and_then(|t| TopicQos::from_rosbag2_yaml(t)),
+            message_encoding: message_encoding.to_string(),
+            qos: metadata.get("offered_qos_profiles").and_then(|t| TopicQos::from_rosbag2_yaml(t)),
         }
     }
 
@@ -308,12 +320,7 @@ impl BagReader {
                     channels,
                 }))
             }
-            None => {
-                let stream =
-                    mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
-                        .map_err(|e| self.mcap_err(0, None, e))?;
-                Inner::Linear { stream: Box::new(stream), channels: HashMap::new() }
-            }
+            None => Inner::Linear(Box::new(LinearState::new())),
         };
         Ok(MessageIter { bag: self, options: options.clone(), inner, yielded: 0, last_time: None, done: false })
     }
@@ -438,16 +445,90 @@ impl IndexedState {
     }
 }
 
-enum Inner<'a> {
+enum Inner {
     Indexed(Box<IndexedState>),
-    Linear { stream: Box<mcap::MessageStream<'a>>, channels: HashMap<u16, Arc<ChannelInfo>> },
+    Linear(Box<LinearState>),
+}
+
+/// Reading a bag front to back (no usable summary): records in file order, chunks decompressed
+/// as they come, with every record length and chunk size bounded by [`MAX_RECORD_LEN`] before
+/// anything is allocated (mcap's own `MessageStream` sets no such bound).
+struct LinearState {
+    reader: LinearReader,
+    /// Bytes of the file handed to the reader so far.
+    offset: usize,
+    /// Schemas by id: name, encoding, data.
+    schemas: HashMap<u16, (String, String, Vec<u8>)>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+}
+
+impl LinearState {
+    fn new() -> Self {
+        let options = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_LEN);
+        LinearState {
+            reader: LinearReader::new_with_options(options),
+            offset: 0,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+        }
+    }
+
+    fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
+        use mcap::records::Record;
+        loop {
+            match self.reader.next_event()? {
+                Err(e) => return Some(Err(e)),
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let rest = map.get(self.offset..).unwrap_or_default();
+                    let n = need.min(rest.len());
+                    self.reader.insert(n).copy_from_slice(&rest[..n]);
+                    self.reader.notify_read(n);
+                    self.offset += n;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => match mcap::read::parse_record(opcode, data) {
+                    Err(e) => return Some(Err(e)),
+                    Ok(Record::Schema { header, data }) => {
+                        self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+                    }
+                    Ok(Record::Channel(c)) => {
+                        let schema = match c.schema_id {
+                            0 => None,
+                            id => match self.schemas.get(&id) {
+                                Some((name, encoding, data)) => Some((name.as_str(), encoding.as_str(), &data[..])),
+                                None => return Some(Err(mcap::McapError::UnknownSchema(c.topic, id))),
+                            },
+                        };
+                        let info = ChannelInfo::from_parts(c.id, &c.topic, &c.message_encoding, &c.metadata, schema);
+                        self.channels.insert(c.id, Arc::new(info));
+                    }
+                    Ok(Record::Message { header, data }) => {
+                        let Some(channel) = self.channels.get(&header.channel_id).cloned() else {
+                            return Some(Err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)));
+                        };
+                        return Some(Ok(Pending {
+                            log_time: header.log_time,
+                            order: 0,
+                            channel,
+                            sequence: header.sequence,
+                            publish_time: header.publish_time,
+                            data: data.into_owned(),
+                        }));
+                    }
+                    Ok(_) => {}
+                },
+            }
+        }
+    }
 }
 
 /// Iterator over the messages of a bag; see [`BagReader::messages`].
 pub struct MessageIter<'a> {
     bag: &'a BagReader,
     options: ReadOptions,
-    inner: Inner<'a>,
+    inner: Inner,
     yielded: u64,
     last_time: Option<u64>,
     done: bool,
@@ -461,34 +542,19 @@ impl<'a> MessageIter<'a> {
 
     fn next_raw(&mut self) -> Option<Result<BagMessage<'a>, BagError>> {
         let map: &'a [u8] = &self.bag.map;
-        match &mut self.inner {
-            Inner::Indexed(state) => match state.next(map)? {
-                Ok(p) => Some(Ok(BagMessage {
-                    channel: p.channel,
-                    sequence: p.sequence,
-                    log_time: p.log_time,
-                    publish_time: p.publish_time,
-                    data: Cow::Owned(p.data),
-                })),
-                Err(e) => self.fail(e),
-            },
-            Inner::Linear { stream, channels } => {
-                let msg = match stream.next()? {
-                    Ok(m) => m,
-                    Err(e) => return self.fail(e),
-                };
-                let channel = channels
-                    .entry(msg.channel.id)
-                    .or_insert_with(|| Arc::new(ChannelInfo::from_mcap(&msg.channel)))
-                    .clone();
-                Some(Ok(BagMessage {
-                    channel,
-                    sequence: msg.sequence,
-                    log_time: msg.log_time,
-                    publish_time: msg.publish_time,
-                    data: msg.data,
-                }))
-            }
+        let next = match &mut self.inner {
+            Inner::Indexed(state) => state.next(map)?,
+            Inner::Linear(state) => state.next(map)?,
+        };
+        match next {
+            Ok(p) => Some(Ok(BagMessage {
+                channel: p.channel,
+                sequence: p.sequence,
+                log_time: p.log_time,
+                publish_time: p.publish_time,
+                data: Cow::Owned(p.data),
+            })),
+            Err(e) => self.fail(e),
         }
     }
 }

@@ -1,7 +1,8 @@
 //! Test support: run a test inside a private network namespace with only loopback (multicast
 //! on), so that no DDS traffic can leave the machine. The test re-executes its own binary under
-//! `unshare -n` (root) or `unshare -rn` (user namespace) and fails loudly if that is not
-//! possible; it never runs DDS outside.
+//! `unshare -nm` (root) or `unshare -rnm` (user namespace) and fails loudly if that is not
+//! possible; it never runs DDS outside. The namespace has its own mounts too, so a test can
+//! mount a small tmpfs (a disk that fills up) without touching the machine's.
 
 use std::process::Command;
 
@@ -29,10 +30,11 @@ pub fn run_inside(test_name: &str) -> bool {
     false
 }
 
-/// This executable under `unshare` in a new network namespace with loopback up (multicast on).
+/// This executable under `unshare` in new network and mount namespaces with loopback up
+/// (multicast on).
 fn unshared_self() -> Command {
     let exe = std::env::current_exe().expect("own executable path");
-    let flags = if is_root() { "-n" } else { "-rn" };
+    let flags = if is_root() { "-nm" } else { "-rnm" };
     let script = r#"ip link set lo up && ip link set lo multicast on && (ip route add 224.0.0.0/4 dev lo 2>/dev/null || true) && exec "$@""#;
     let mut c = Command::new("unshare");
     c.args([flags, "--", "sh", "-c", script, "sh"]).arg(exe).env(INSIDE, "1");
@@ -51,6 +53,26 @@ pub fn reexec_inside() -> Option<i32> {
         .status()
         .expect("unshare (util-linux) is needed to isolate DDS in a network namespace");
     Some(status.code().unwrap_or(1))
+}
+
+/// Mounts a tmpfs of `size_kib` at `dir` (created if missing): a small disk for tests of what
+/// happens when it is full. Only inside the namespace (its mounts are private to it).
+pub fn mount_small_disk(dir: &std::path::Path, size_kib: u64) -> std::io::Result<()> {
+    if !inside() {
+        return Err(std::io::Error::other("mount_small_disk outside the test namespace"));
+    }
+    std::fs::create_dir_all(dir)?;
+    let out =
+        Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size_kib}k"), "tmpfs"]).arg(dir).output()?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(std::io::Error::other(format!(
+            "mount tmpfs on {}: {}",
+            dir.display(),
+            String::from_utf8_lossy(&out.stderr)
+        )))
+    }
 }
 
 fn is_root() -> bool {

@@ -885,3 +885,259 @@ fn flooded_nodes_keep_running_with_flat_memory() {
         assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
     }
 }
+
+/// Messages per topic our reader gets out of a bag (a `.part` left by a kill is read linearly
+/// up to its last complete record), every one decoded as its type; and whether reading stopped
+/// at damage.
+fn bag_counts(path: &Path) -> (std::collections::BTreeMap<String, usize>, bool) {
+    let bag = uw_bag::BagReader::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut counts = std::collections::BTreeMap::new();
+    for m in bag.messages(&uw_bag::ReadOptions::default()).unwrap() {
+        let Ok(m) = m else { return (counts, true) };
+        let ok = match m.channel.type_name.as_str() {
+            "sensor_msgs/msg/Image" => m.decode::<Image>().is_ok_and(|i| image_conv::image_to_rgb8(&i).is_ok()),
+            "nav_msgs/msg/Odometry" => m.decode::<Odometry>().is_ok(),
+            "tf2_msgs/msg/TFMessage" => m.decode::<TFMessage>().is_ok_and(|t| !t.transforms.is_empty()),
+            other => panic!("unexpected type {other}"),
+        };
+        assert!(ok, "{}: a message on {} does not decode", path.display(), m.channel.topic);
+        *counts.entry(m.channel.topic.to_string()).or_insert(0) += 1;
+    }
+    (counts, false)
+}
+
+/// The same bag read by the official Python mcap + mcap-ros2-support packages.
+fn bag_counts_by_python(path: &Path) -> std::collections::BTreeMap<String, usize> {
+    let (python, script) = python_script("read_bag_linear.py");
+    let out = std::process::Command::new(python).arg(script).arg(path).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_value(v["messages"].clone()).unwrap()
+}
+
+/// bag_record records a looping replay; one recorder is SIGKILLed, one stopped with SIGTERM.
+/// The killed one's `.part` file is readable up to its last flushed chunk, by our reader and by
+/// the Python mcap packages alike, with all but the last second of messages; the stopped one's
+/// bag is finished (summary, index) under its name.
+#[test]
+fn bag_record_loses_at_most_the_last_flush_interval_when_killed() {
+    if !uw_ros::netns::run_inside("bag_record_loses_at_most_the_last_flush_interval_when_killed") {
+        return;
+    }
+    let domain = DOMAIN + 8;
+    let dir = join_domain(domain);
+    let bag = repo("bags/dive_raw_small.mcap");
+    let record = |out: &str| {
+        let args = ["-o", out, "--flush-interval", "0.5", "/camera/image_raw", "/odom", "/tf_static"];
+        Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path())
+    };
+    let mut killed = record("rec/killed.mcap");
+    let mut stopped = record("rec/stopped.mcap");
+    let mut play =
+        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    let t = Instant::now();
+    while !["/camera/image_raw (", "/odom (", "/tf_static ("].iter().all(|t| killed.log().contains(t)) {
+        assert!(t.elapsed() < Duration::from_secs(30), "topics not found:\n{}", killed.log());
+        killed.assert_running();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(6));
+    killed.stop("KILL", Duration::from_secs(10));
+    let part = dir.path().join("rec/killed.mcap.part");
+    assert!(!dir.path().join("rec/killed.mcap").exists());
+    let (ours, _damaged) = bag_counts(&part);
+    eprintln!("killed recorder left {ours:?} in {} bytes", std::fs::metadata(&part).unwrap().len());
+    // 6 s of a 10 Hz camera and 50 Hz odometry, less at most the last 0.5 s flush interval
+    assert!(ours.get("/camera/image_raw").copied().unwrap_or(0) >= 40, "{ours:?}");
+    assert!(ours.get("/odom").copied().unwrap_or(0) >= 200, "{ours:?}");
+    assert_eq!(ours.get("/tf_static"), Some(&1), "the latched transform, published before the recorder matched");
+    assert_eq!(bag_counts_by_python(&part), ours, "the Python mcap reader disagrees");
+
+    assert!(stopped.stop("TERM", Duration::from_secs(30)).success(), "{}", stopped.log());
+    let done = dir.path().join("rec/stopped.mcap");
+    assert!(!dir.path().join("rec/stopped.mcap.part").exists());
+    assert!(uw_bag::BagReader::open(&done).unwrap().is_indexed(), "a stopped recorder writes the summary");
+    let (all, damaged) = bag_counts(&done);
+    assert!(!damaged && all["/camera/image_raw"] >= ours["/camera/image_raw"], "{all:?}");
+    assert_eq!(bag_counts_by_python(&done), all);
+    play.stop("TERM", Duration::from_secs(30));
+}
+
+/// A disk that fills up (a small tmpfs): nerf_node's checkpoint fails with a clear error while
+/// the node trains on and the previous checkpoint stays whole and loadable; once there is room
+/// again the next checkpoint succeeds. bag_record on a full disk stops with an error naming
+/// the file and the cause, leaving a bag readable up to its last flushed chunk.
+#[test]
+fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
+    if !uw_ros::netns::run_inside("a_full_disk_gives_clear_errors_and_keeps_the_last_good_files") {
+        return;
+    }
+    let domain = DOMAIN + 9;
+    let dir = join_domain(domain);
+    let small = dir.path().join("small");
+    uw_ros::netns::mount_small_disk(&small, 24 * 1024).expect("a tmpfs in the test's mount namespace");
+    let ckpt = small.join("model/nerf.uwnerf");
+    let ckpt_param = format!("checkpoint_path:={}", ckpt.display());
+    let params = [
+        "-p",
+        "checkpoint_interval_s:=0.5",
+        "-p",
+        ckpt_param.as_str(),
+        "-p",
+        "grid.log2_table_size:=14",
+        "-p",
+        "train.samples_per_step:=4096",
+        "-p",
+        "render_rate_hz:=0.0",
+    ];
+    let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir.path());
+    let probe = Probe::new();
+    let t = Instant::now();
+    let mut i = 0;
+    while !ckpt.exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no first checkpoint:\n{}", nerf.log());
+        probe.keyframe_out.publish(synthetic_keyframe(i % 4, 0.2 * (i % 4) as f64)).unwrap();
+        i += 1;
+        std::thread::sleep(Duration::from_millis(300));
+        nerf.assert_running();
+    }
+    // fill the disk to the last byte
+    let filler = small.join("filler");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&filler).unwrap();
+        let block = vec![0u8; 64 * 1024];
+        let e = loop {
+            if let Err(e) = f.write_all(&block) {
+                break e;
+            }
+        };
+        assert_eq!(e.raw_os_error(), Some(28), "expected ENOSPC, got {e}");
+    }
+    let saves = |log: &str| log.matches("checkpoint at step").count();
+    let t = Instant::now();
+    while !nerf.log().contains("checkpoint failed") {
+        assert!(t.elapsed() < Duration::from_secs(30), "no checkpoint failure reported:\n{}", nerf.log());
+        nerf.assert_running();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let log = nerf.log();
+    let line = log.lines().find(|l| l.contains("checkpoint failed")).unwrap();
+    assert!(line.contains("No space left on device") && line.contains("nerf.uwnerf"), "unclear error: {line}");
+    let kept = uw_nerf::Trainer::load(&ckpt).expect("the previous checkpoint stays whole");
+    assert!(!kept.keyframes().is_empty());
+    assert!(!uw_common::fs::part_path(&ckpt).exists(), "the failed write's .part file is removed");
+    // room again: the next checkpoint succeeds, the node never stopped
+    std::fs::remove_file(&filler).unwrap();
+    let before = saves(&nerf.log());
+    let t = Instant::now();
+    while saves(&nerf.log()) <= before {
+        assert!(t.elapsed() < Duration::from_secs(30), "no checkpoint after space came back:\n{}", nerf.log());
+        nerf.assert_running();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(uw_nerf::Trainer::load(&ckpt).unwrap().step_count() >= kept.step_count());
+    assert!(nerf.stop("TERM", Duration::from_secs(30)).success(), "{}", nerf.log());
+
+    // bag_record onto a 2 MiB disk: the 10 Hz 160×120 camera fills it in about 4 s
+    let tiny = dir.path().join("tiny");
+    uw_ros::netns::mount_small_disk(&tiny, 2 * 1024).unwrap();
+    let out = tiny.join("dive.mcap");
+    let args = ["-o", out.to_str().unwrap(), "--flush-interval", "0.2", "--compression", "none", "/camera/image_raw"];
+    let mut rec = Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path());
+    let bag = repo("bags/dive_raw_small.mcap");
+    let mut play =
+        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    let status = rec.wait(Duration::from_secs(60));
+    let log = rec.log();
+    assert!(!status.success(), "bag_record went on with a full disk:\n{log}");
+    assert!(log.contains("No space left on device") && log.contains("dive.mcap.part"), "unclear error:\n{log}");
+    let (kept, _) = bag_counts(&uw_common::fs::part_path(&out));
+    assert!(kept.get("/camera/image_raw").copied().unwrap_or(0) >= 10, "{kept:?}");
+    play.stop("TERM", Duration::from_secs(30));
+}
+
+/// kill -9 of each node in turn during a looping replay, each started again at once with the
+/// same command: the suite recovers with no manual step. Enhanced frames flow again after
+/// enhance_node's restart, keyframes after keyframe_node's (it gets `/tf_static` again from the
+/// latched publisher), and nerf_node resumes from a checkpoint at most one interval old and
+/// trains on.
+#[test]
+fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
+    if !uw_ros::netns::run_inside("the_suite_recovers_when_each_node_is_killed_and_restarted") {
+        return;
+    }
+    let domain = DOMAIN + 10;
+    let dir = join_domain(domain);
+    let interval_s = 1.0;
+    let nerf_params = [
+        "-p",
+        "checkpoint_interval_s:=1.0",
+        "-p",
+        "checkpoint_path:=model/nerf.uwnerf",
+        "-p",
+        "grid.log2_table_size:=14",
+        "-p",
+        "train.samples_per_step:=4096",
+        "-p",
+        "status_rate_hz:=4.0",
+        "-p",
+        "render_rate_hz:=0.0",
+    ];
+    let start = |exe: &str, params: &[&str]| Process::start(exe, &[], params, domain, dir.path());
+    let (enhance_exe, keyframe_exe, nerf_exe) =
+        (env!("CARGO_BIN_EXE_enhance_node"), env!("CARGO_BIN_EXE_keyframe_node"), env!("CARGO_BIN_EXE_nerf_node"));
+    let mut enhance = start(enhance_exe, &[]);
+    let mut keyframe = start(keyframe_exe, &[]);
+    let mut nerf = start(nerf_exe, &nerf_params);
+    let mut probe = Probe::new();
+    let bag = repo("bags/dive_raw_small.mcap");
+    let mut play =
+        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    probe.until("the suite running", Duration::from_secs(120), &mut [&mut enhance, &mut keyframe, &mut nerf], |s| {
+        s.enhanced > 0 && !s.keyframes.is_empty() && s.status.iter().any(|st| st.iterations > 0)
+    });
+
+    enhance.stop("KILL", Duration::from_secs(10));
+    let before = probe.seen.enhanced;
+    std::thread::sleep(Duration::from_millis(500));
+    probe.poll();
+    let after_kill = probe.seen.enhanced;
+    let mut enhance = start(enhance_exe, &[]);
+    probe.until("enhanced frames after enhance_node's restart", Duration::from_secs(60), &mut [&mut enhance], |s| {
+        s.enhanced > after_kill + 5
+    });
+    eprintln!("enhance_node: {before} frames before the kill, {} after its restart", probe.seen.enhanced - after_kill);
+
+    keyframe.stop("KILL", Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(500));
+    probe.poll();
+    let keyframes_before = probe.seen.keyframes.len();
+    let mut keyframe = start(keyframe_exe, &[]);
+    probe.until("keyframes after keyframe_node's restart", Duration::from_secs(60), &mut [&mut keyframe], |s| {
+        s.keyframes.len() > keyframes_before
+    });
+
+    let ckpt = dir.path().join("model/nerf.uwnerf");
+    probe.until("a checkpoint", Duration::from_secs(60), &mut [&mut nerf], |_| ckpt.exists());
+    std::thread::sleep(Duration::from_millis(1700));
+    nerf.stop("KILL", Duration::from_secs(10));
+    let age = std::fs::metadata(&ckpt).unwrap().modified().unwrap().elapsed().unwrap_or_default();
+    assert!(age.as_secs_f64() < interval_s + 1.0, "the checkpoint at the kill was {age:?} old");
+    let saved = uw_nerf::Trainer::load(&ckpt).expect("the killed node's checkpoint loads").step_count();
+    let restarted = wall_ns();
+    let mut nerf = start(nerf_exe, &nerf_params);
+    let fresh = move |st: &TrainingStatus| st.header.stamp.as_nanos() > restarted;
+    probe.until("status after nerf_node's restart", Duration::from_secs(60), &mut [&mut nerf], |s| {
+        s.status.iter().any(fresh)
+    });
+    let resumed_at = probe.seen.status.iter().find(|st| fresh(st)).unwrap().iterations;
+    assert!(resumed_at >= saved, "resumed at {resumed_at}, the checkpoint had {saved}");
+    probe.until("training after the resume", Duration::from_secs(60), &mut [&mut nerf], |s| {
+        s.status.iter().any(|st| fresh(st) && st.iterations > resumed_at)
+    });
+    for p in [&mut enhance, &mut keyframe, &mut nerf] {
+        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    }
+    play.stop("TERM", Duration::from_secs(30));
+}

@@ -67,18 +67,18 @@ trait Recorded {
 impl<M: RosMessage + 'static> Recorded for Subscription<M> {
     fn record(&self, bag: &mut BagWriter, channel: u16) -> anyhow::Result<(u64, u64)> {
         let (mut written, mut bad) = (0, 0);
-        let mut any = false;
+        let mut failed = None;
         uw_ros::drain(self, |m| {
-            any = true;
-            match m.map_err(|e| e.to_string()).and_then(|m| uw_msgs::encode(&m).map_err(|e| e.to_string())) {
+            if failed.is_some() {
+                return;
+            }
+            match m.and_then(|m| uw_msgs::encode(&m).map_err(|e| e.to_string())) {
                 Ok(cdr) => {
                     let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
                     match bag.write_raw(channel, now, now, &cdr) {
                         Ok(()) => written += 1,
-                        Err(e) => {
-                            log::error!("bag_record: {e}");
-                            bad += 1;
-                        }
+                        // the disk is full or gone: nothing more can be recorded
+                        Err(e) => failed = Some(e),
                     }
                 }
                 Err(e) => {
@@ -87,7 +87,10 @@ impl<M: RosMessage + 'static> Recorded for Subscription<M> {
                 }
             }
         });
-        Ok((written, bad))
+        match failed {
+            Some(e) => Err(e.into()),
+            None => Ok((written, bad)),
+        }
     }
 }
 
@@ -183,15 +186,17 @@ fn main() -> anyhow::Result<()> {
             }
         }
         let mut busy = false;
-        for (_, sub, channel) in &recording {
-            let (written, bad) = sub.record(&mut bag, *channel)?;
+        for (topic, sub, channel) in &recording {
+            let (written, bad) = sub.record(&mut bag, *channel).with_context(|| {
+                format!("recording {topic}: stopped; what was flushed before stays readable in the .part file")
+            })?;
             busy |= written + bad > 0;
             diag.frames_in += written + bad;
             diag.frames_out += written;
             diag.rejected += bad;
         }
         if last_flush.elapsed() >= flush_every {
-            bag.flush()?;
+            bag.flush().context("stopped; what was flushed before stays readable in the .part file")?;
             last_flush = Instant::now();
         }
         diag.maybe_report("bag_record", Duration::from_secs(10));
