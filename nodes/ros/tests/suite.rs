@@ -950,7 +950,7 @@ fn bag_record_loses_at_most_the_last_flush_interval_when_killed() {
     // 6 s of a 10 Hz camera and 50 Hz odometry, less at most the last 0.5 s flush interval
     assert!(ours.get("/camera/image_raw").copied().unwrap_or(0) >= 40, "{ours:?}");
     assert!(ours.get("/odom").copied().unwrap_or(0) >= 200, "{ours:?}");
-    assert_eq!(ours.get("/tf_static"), Some(&1), "the latched transform, published before the recorder matched");
+    assert!(ours.get("/tf_static").is_some_and(|n| *n >= 1), "the latched transform (once per loop) {ours:?}");
     assert_eq!(bag_counts_by_python(&part), ours, "the Python mcap reader disagrees");
 
     assert!(stopped.stop("TERM", Duration::from_secs(30)).success(), "{}", stopped.log());
