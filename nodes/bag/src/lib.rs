@@ -10,6 +10,7 @@
 //! [`BagWriter`] writes to `NAME.part` beside the target and renames it into place when
 //! finished, so a kill leaves either the previous file or the complete new one.
 
+mod chunk;
 mod qos;
 mod reader;
 mod writer;

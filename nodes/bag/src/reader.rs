@@ -12,7 +12,15 @@ use mcap::records::ChunkIndex;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use uw_msgs::{RosMessage, normalize_type_name};
 
+use crate::chunk::{CHUNK_OPCODE, decode_chunk, for_each_record};
 use crate::{BagError, MAX_RECORD_LEN, TopicQos};
+
+/// The largest record (and decompressed chunk) accepted from a file of `file_len` bytes:
+/// [`MAX_RECORD_LEN`], and no more than 1024 times the file, so that a corrupt header cannot
+/// make a small file allocate (and zero) a gigabyte.
+fn record_limit(file_len: usize) -> usize {
+    MAX_RECORD_LEN.min(file_len.saturating_mul(1024).max(16 << 20))
+}
 
 /// A channel (topic) of the bag.
 #[derive(Debug, Clone, PartialEq)]
@@ -320,7 +328,7 @@ impl BagReader {
                     channels,
                 }))
             }
-            None => Inner::Linear(Box::new(LinearState::new())),
+            None => Inner::Linear(Box::new(LinearState::new(self.map.len()))),
         };
         Ok(MessageIter { bag: self, options: options.clone(), inner, yielded: 0, last_time: None, done: false })
     }
@@ -382,48 +390,37 @@ impl IndexedState {
     fn load_chunk(&mut self, map: &[u8], index: &ChunkIndex) -> Result<(), mcap::McapError> {
         let start = usize::try_from(index.chunk_start_offset).map_err(|_| mcap::McapError::UnexpectedEof)?;
         let len = usize::try_from(index.chunk_length).map_err(|_| mcap::McapError::UnexpectedEof)?;
-        if len > MAX_RECORD_LEN || index.uncompressed_size > MAX_RECORD_LEN as u64 {
+        let limit = record_limit(map.len());
+        if len > limit || index.uncompressed_size > limit as u64 {
             return Err(mcap::McapError::ChunkTooLarge(index.uncompressed_size.max(index.chunk_length)));
         }
         let record =
             start.checked_add(len).and_then(|end| map.get(start..end)).ok_or(mcap::McapError::UnexpectedEof)?;
-        let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_skip_start_magic(true)
-                .with_skip_end_magic(true)
-                .with_validate_chunk_crcs(true)
-                .with_record_length_limit(MAX_RECORD_LEN),
-        );
-        let mut rest = record;
-        while let Some(event) = reader.next_event() {
-            match event? {
-                LinearReadEvent::ReadRequest(need) => {
-                    let n = need.min(rest.len());
-                    reader.insert(n).copy_from_slice(&rest[..n]);
-                    reader.notify_read(n);
-                    rest = &rest[n..];
-                }
-                LinearReadEvent::Record { opcode, data } => {
-                    if let mcap::records::Record::Message { header, data } = mcap::read::parse_record(opcode, data)? {
-                        let channel = self
-                            .channels
-                            .get(&header.channel_id)
-                            .cloned()
-                            .ok_or(mcap::McapError::UnknownChannel(header.sequence, header.channel_id))?;
-                        self.order += 1;
-                        self.pending.push(Reverse(Pending {
-                            log_time: header.log_time,
-                            order: self.order,
-                            channel,
-                            sequence: header.sequence,
-                            publish_time: header.publish_time,
-                            data: data.into_owned(),
-                        }));
-                    }
-                }
+        // opcode, length, body
+        let body = match record.split_first() {
+            Some((&CHUNK_OPCODE, rest)) if rest.len() >= 8 => &rest[8..],
+            _ => return Err(mcap::McapError::UnexpectedEof),
+        };
+        let records = decode_chunk(body, limit)?;
+        for_each_record(&records, |opcode, data| {
+            if let mcap::records::Record::Message { header, data } = mcap::read::parse_record(opcode, data)? {
+                let channel = self
+                    .channels
+                    .get(&header.channel_id)
+                    .cloned()
+                    .ok_or(mcap::McapError::UnknownChannel(header.sequence, header.channel_id))?;
+                self.order += 1;
+                self.pending.push(Reverse(Pending {
+                    log_time: header.log_time,
+                    order: self.order,
+                    channel,
+                    sequence: header.sequence,
+                    publish_time: header.publish_time,
+                    data: data.into_owned(),
+                }));
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
@@ -450,75 +447,106 @@ enum Inner {
     Linear(Box<LinearState>),
 }
 
-/// Reading a bag front to back (no usable summary): records in file order, chunks decompressed
-/// as they come, with every record length and chunk size bounded by [`MAX_RECORD_LEN`] before
-/// anything is allocated (mcap's own `MessageStream` sets no such bound).
+/// Reading a bag front to back (no usable summary): records in file order, chunks decoded by
+/// [`decode_chunk`] as they come, with every record length and chunk size bounded by
+/// [`record_limit`] before anything is allocated (mcap's own `MessageStream` sets no bound).
 struct LinearState {
     reader: LinearReader,
+    limit: usize,
     /// Bytes of the file handed to the reader so far.
     offset: usize,
     /// Schemas by id: name, encoding, data.
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
     channels: HashMap<u16, Arc<ChannelInfo>>,
+    /// Messages of the last chunk not yet handed out.
+    queued: std::collections::VecDeque<Pending>,
 }
 
 impl LinearState {
-    fn new() -> Self {
+    fn new(file_len: usize) -> Self {
+        let limit = record_limit(file_len);
+        // chunks come out whole and are decoded by `decode_chunk`
         let options = LinearReaderOptions::default()
             .with_skip_end_magic(true)
-            .with_validate_chunk_crcs(true)
-            .with_record_length_limit(MAX_RECORD_LEN);
+            .with_emit_chunks(true)
+            .with_record_length_limit(limit);
         LinearState {
             reader: LinearReader::new_with_options(options),
+            limit,
             offset: 0,
             schemas: HashMap::new(),
             channels: HashMap::new(),
+            queued: Default::default(),
         }
     }
 
-    fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
+    /// Takes in one record (outside a chunk or inside one); messages are queued.
+    fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), mcap::McapError> {
         use mcap::records::Record;
+        match mcap::read::parse_record(opcode, data)? {
+            Record::Schema { header, data } => {
+                self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+            }
+            Record::Channel(c) => {
+                let schema = match c.schema_id {
+                    0 => None,
+                    id => match self.schemas.get(&id) {
+                        Some((name, encoding, data)) => Some((name.as_str(), encoding.as_str(), &data[..])),
+                        None => return Err(mcap::McapError::UnknownSchema(c.topic, id)),
+                    },
+                };
+                let info = ChannelInfo::from_parts(c.id, &c.topic, &c.message_encoding, &c.metadata, schema);
+                self.channels.insert(c.id, Arc::new(info));
+            }
+            Record::Message { header, data } => {
+                let channel = self
+                    .channels
+                    .get(&header.channel_id)
+                    .cloned()
+                    .ok_or(mcap::McapError::UnknownChannel(header.sequence, header.channel_id))?;
+                self.queued.push_back(Pending {
+                    log_time: header.log_time,
+                    order: 0,
+                    channel,
+                    sequence: header.sequence,
+                    publish_time: header.publish_time,
+                    data: data.into_owned(),
+                });
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
         loop {
-            match self.reader.next_event()? {
-                Err(e) => return Some(Err(e)),
+            if let Some(p) = self.queued.pop_front() {
+                return Some(Ok(p));
+            }
+            let done = match self.reader.next_event()? {
+                Err(e) => Err(e),
                 Ok(LinearReadEvent::ReadRequest(need)) => {
                     let rest = map.get(self.offset..).unwrap_or_default();
                     let n = need.min(rest.len());
                     self.reader.insert(n).copy_from_slice(&rest[..n]);
                     self.reader.notify_read(n);
                     self.offset += n;
+                    Ok(())
                 }
-                Ok(LinearReadEvent::Record { opcode, data }) => match mcap::read::parse_record(opcode, data) {
-                    Err(e) => return Some(Err(e)),
-                    Ok(Record::Schema { header, data }) => {
-                        self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
-                    }
-                    Ok(Record::Channel(c)) => {
-                        let schema = match c.schema_id {
-                            0 => None,
-                            id => match self.schemas.get(&id) {
-                                Some((name, encoding, data)) => Some((name.as_str(), encoding.as_str(), &data[..])),
-                                None => return Some(Err(mcap::McapError::UnknownSchema(c.topic, id))),
-                            },
-                        };
-                        let info = ChannelInfo::from_parts(c.id, &c.topic, &c.message_encoding, &c.metadata, schema);
-                        self.channels.insert(c.id, Arc::new(info));
-                    }
-                    Ok(Record::Message { header, data }) => {
-                        let Some(channel) = self.channels.get(&header.channel_id).cloned() else {
-                            return Some(Err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)));
-                        };
-                        return Some(Ok(Pending {
-                            log_time: header.log_time,
-                            order: 0,
-                            channel,
-                            sequence: header.sequence,
-                            publish_time: header.publish_time,
-                            data: data.into_owned(),
-                        }));
-                    }
-                    Ok(_) => {}
-                },
+                Ok(LinearReadEvent::Record { opcode: CHUNK_OPCODE, data }) => {
+                    let records = match decode_chunk(data, self.limit) {
+                        Ok(r) => r,
+                        Err(e) => return Some(Err(e)),
+                    };
+                    for_each_record(&records, |opcode, data| self.record(opcode, data))
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    let data = data.to_vec();
+                    self.record(opcode, &data)
+                }
+            };
+            if let Err(e) = done {
+                return Some(Err(e));
             }
         }
     }
