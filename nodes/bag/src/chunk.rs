@@ -1,7 +1,9 @@
-//! MCAP chunk records decoded here rather than by the mcap crate, whose 0.25 reader trusts a
-//! chunk's claimed uncompressed size: it reserves that much, and loops forever when the data
-//! yields less (one flipped bit in a chunk header hangs the reader). Here the output is bounded
-//! by the limit and by the claim, and a short or long result is an error.
+//! MCAP chunk records and the summary section decoded here rather than by the mcap crate, whose
+//! 0.25 reader trusts a chunk's claimed uncompressed size: it reserves that much, and loops
+//! forever when the data yields less (one flipped bit in a chunk header hangs the reader, and
+//! its summary reader decompresses any chunk found in the summary section the same way). Here
+//! the output is bounded by the limit and by the claim, and a short or long result is an error.
+//! The records themselves are still parsed by `mcap::read::parse_record`.
 
 use std::io::Read;
 
@@ -86,6 +88,81 @@ pub(crate) fn for_each_record(
         on(opcode, take(data, len)?)?;
     }
     Ok(())
+}
+
+/// The summary section of a bag, read record by record without decompressing anything (mcap
+/// 0.25's `Summary::read` decompresses a chunk found there, with the loop described above).
+/// `Ok(None)` when the bag has no summary; `Err(BadMagic)` when the end magic is missing.
+pub(crate) fn read_summary(map: &[u8]) -> Result<Option<mcap::Summary>, McapError> {
+    use mcap::records::Record;
+    const FOOTER_RECORD: usize = 1 + 8 + 20;
+    let magic = mcap::MAGIC.len();
+    if map.len() < 2 * magic + FOOTER_RECORD || !map.ends_with(mcap::MAGIC) {
+        return Err(McapError::BadMagic);
+    }
+    let footer_at = map.len() - magic - FOOTER_RECORD;
+    let mut footer = &map[footer_at..map.len() - magic];
+    let data = &mut footer;
+    if take(data, 1)?[0] != 0x02 || u64_le(data)? != 20 {
+        return Err(McapError::BadFooter);
+    }
+    let summary_start = usize::try_from(u64_le(data)?).map_err(|_| McapError::BadFooter)?;
+    let _summary_offset_start = u64_le(data)?;
+    let crc = u32_le(data)?;
+    if summary_start == 0 {
+        return Ok(None);
+    }
+    if summary_start < magic || summary_start > footer_at {
+        return Err(McapError::BadFooter);
+    }
+    if crc != 0 {
+        // from the summary section's start through the footer's fields before the CRC
+        let calculated = crc32fast::hash(&map[summary_start..map.len() - magic - 4]);
+        if calculated != crc {
+            return Err(McapError::BadSummaryCrc { saved: crc, calculated });
+        }
+    }
+    let mut summary = mcap::Summary::default();
+    let mut channels = Vec::new();
+    for_each_record(&map[summary_start..footer_at], |opcode, body| {
+        // schemas, channels, indexes and statistics only: nothing here is decompressed
+        if !matches!(opcode, 0x03 | 0x04 | 0x08 | 0x0A | 0x0B | 0x0D) {
+            return Ok(());
+        }
+        match mcap::read::parse_record(opcode, body)? {
+            Record::Schema { header, data } => {
+                let schema = mcap::Schema {
+                    id: header.id,
+                    name: header.name,
+                    encoding: header.encoding,
+                    data: data.into_owned().into(),
+                };
+                summary.schemas.insert(header.id, std::sync::Arc::new(schema));
+            }
+            Record::Channel(c) => channels.push(c),
+            Record::ChunkIndex(c) => summary.chunk_indexes.push(c),
+            Record::AttachmentIndex(a) => summary.attachment_indexes.push(a),
+            Record::Statistics(s) => summary.stats = Some(s),
+            Record::MetadataIndex(m) => summary.metadata_indexes.push(m),
+            _ => {}
+        }
+        Ok(())
+    })?;
+    for c in channels {
+        let schema = match c.schema_id {
+            0 => None,
+            id => Some(summary.schemas.get(&id).cloned().ok_or(McapError::UnknownSchema(c.topic.clone(), id))?),
+        };
+        let channel = mcap::Channel {
+            id: c.id,
+            topic: c.topic,
+            schema,
+            message_encoding: c.message_encoding,
+            metadata: c.metadata,
+        };
+        summary.channels.insert(c.id, std::sync::Arc::new(channel));
+    }
+    Ok(Some(summary))
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use mcap::records::ChunkIndex;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use uw_msgs::{RosMessage, normalize_type_name};
 
-use crate::chunk::{CHUNK_OPCODE, decode_chunk, for_each_record};
+use crate::chunk::{CHUNK_OPCODE, decode_chunk, for_each_record, read_summary};
 use crate::{BagError, MAX_RECORD_LEN, TopicQos};
 
 /// The largest record (and decompressed chunk) accepted from a file of `file_len` bytes:
@@ -223,7 +223,7 @@ impl BagReader {
             return Err(BagError::Mcap { path, after_messages: 0, last_time: None, source: mcap::McapError::BadMagic });
         }
         // A missing or damaged summary is not fatal: we fall back to a linear scan.
-        let summary = match mcap::Summary::read(&map) {
+        let summary = match read_summary(&map) {
             Ok(s) => s.filter(|s| !s.chunk_indexes.is_empty()),
             Err(mcap::McapError::BadMagic) => {
                 log::info!("{}: no end magic (recording cut short?); reading linearly", path.display());
