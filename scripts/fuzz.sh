@@ -37,11 +37,13 @@ for t in "${targets[@]}"; do
   echo "== fuzzing $t for ${secs}s"
   rc=0
   # mcap 0.25 reserves up to 4 GiB for a string whose length field lies (binrw's Vec<u8>
-  # read), freed at once and never touched: allowed here so the fuzzer gets past it
+  # read), freed at once and never touched: allowed here so the fuzzer gets past it; its RSS
+  # under ASan levels off near 2.1 GB (allocator caches), not a leak
   malloc_mb=1024
-  [[ $t == mcap ]] && malloc_mb=4200
+  rss_mb=2048
+  [[ $t == mcap ]] && malloc_mb=4200 && rss_mb=3072
   "${fuzz[@]}" run --fuzz-dir "$dir" --release --debug-assertions "$t" "$dir/corpus/$t" "$seeds/$t" -- \
-    -max_total_time="$secs" -rss_limit_mb=2048 -malloc_limit_mb="$malloc_mb" -timeout=20 -max_len=262144 \
+    -max_total_time="$secs" -rss_limit_mb="$rss_mb" -malloc_limit_mb="$malloc_mb" -timeout=20 -max_len=262144 \
     -print_final_stats=1 >"$log" 2>&1 || rc=$?
   execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)
   rate=$(grep -o 'stat::average_exec_per_sec: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)
