@@ -14,8 +14,15 @@ pub fn gray_of(r: u8, g: u8, b: u8) -> u8 {
 pub fn to_gray(rgb: &[u8], gray: &mut Vec<u8>) {
     let (pixels, _) = rgb.as_chunks::<3>();
     gray.resize(pixels.len(), 0);
-    // fixed-size array chunks let the compiler vectorize the stride-3 loads
-    for (g, p) in gray.iter_mut().zip(pixels) {
+    // blocks of 16 fixed-size pixels let the compiler vectorize the stride-3 loads
+    let (blocks, rest) = pixels.as_chunks::<16>();
+    let (gray_blocks, gray_rest) = gray.as_chunks_mut::<16>();
+    for (g, b) in gray_blocks.iter_mut().zip(blocks) {
+        for i in 0..16 {
+            g[i] = gray_of(b[i][0], b[i][1], b[i][2]);
+        }
+    }
+    for (g, p) in gray_rest.iter_mut().zip(rest) {
         *g = gray_of(p[0], p[1], p[2]);
     }
 }
@@ -56,17 +63,27 @@ pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
         acc(lap(0, 1, 1));
         acc(lap(width - 1, width - 2, width - 2));
         if width > 2 {
-            let n = width - 2;
-            let (mut rs, mut rq) = (0i64, 0i64);
-            for ((((&u, &d), &l), &r), &c) in
-                up[1..].iter().zip(&down[1..]).zip(&row[..n]).zip(&row[2..]).zip(&row[1..]).take(n)
-            {
-                let v = u as i32 + d as i32 + l as i32 + r as i32 - 4 * c as i32;
-                rs += v as i64;
-                rq += (v * v) as i64;
+            // 32-bit lanes (twice as many per SIMD register as i64): per block of 4096 pixels
+            // the sum stays within i32 and the sum of squares (≤ 1020² each) within u32
+            let mut x = 1;
+            while x < width - 1 {
+                let n = (width - 1 - x).min(4096);
+                let (mut rs, mut rq) = (0i32, 0u32);
+                for ((((&u, &d), &l), &r), &c) in up[x..x + n]
+                    .iter()
+                    .zip(&down[x..x + n])
+                    .zip(&row[x - 1..x - 1 + n])
+                    .zip(&row[x + 1..x + 1 + n])
+                    .zip(&row[x..x + n])
+                {
+                    let v = u as i32 + d as i32 + l as i32 + r as i32 - 4 * c as i32;
+                    rs += v;
+                    rq += (v * v) as u32;
+                }
+                sum += rs as i64;
+                sq += rq as i64;
+                x += n;
             }
-            sum += rs;
-            sq += rq;
         }
     }
     let n = (width * height) as f64;
@@ -92,6 +109,38 @@ mod tests {
         let checker: Vec<u8> = (0..64).map(|i| if (i % 8 + i / 8) % 2 == 0 { 0 } else { 255 }).collect();
         let soft: Vec<u8> = (0..64).map(|i| (i % 8 * 10 + i / 8 * 10) as u8).collect();
         assert!(laplacian_variance(&checker, 8, 8) > 100.0 * laplacian_variance(&soft, 8, 8).max(1.0));
+    }
+
+    /// The per-pixel definition, with no blocking: the fast paths must give the same numbers,
+    /// across block edges (16-pixel gray blocks, 4096-pixel Laplacian blocks) and odd sizes.
+    #[test]
+    fn fast_paths_match_the_definition() {
+        let reflect = |i: isize, n: isize| {
+            if i < 0 {
+                -i
+            } else if i >= n {
+                2 * n - 2 - i
+            } else {
+                i
+            }
+        };
+        for (w, h) in [(2usize, 3usize), (3, 2), (17, 5), (33, 4), (4100, 3)] {
+            let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
+            let mut gray = Vec::new();
+            to_gray(&rgb, &mut gray);
+            let want: Vec<u8> = rgb.chunks_exact(3).map(|p| gray_of(p[0], p[1], p[2])).collect();
+            assert_eq!(gray, want, "{w}x{h}");
+            let at =
+                |x: isize, y: isize| gray[reflect(y, h as isize) as usize * w + reflect(x, w as isize) as usize] as f64;
+            let laps: Vec<f64> = (0..h as isize)
+                .flat_map(|y| (0..w as isize).map(move |x| (x, y)))
+                .map(|(x, y)| at(x - 1, y) + at(x + 1, y) + at(x, y - 1) + at(x, y + 1) - 4.0 * at(x, y))
+                .collect();
+            let mean = laps.iter().sum::<f64>() / laps.len() as f64;
+            let var = laps.iter().map(|l| (l - mean) * (l - mean)).sum::<f64>() / laps.len() as f64;
+            let got = laplacian_variance(&gray, w, h);
+            assert!((got - var).abs() <= 1e-9 * var.max(1.0), "{w}x{h}: {got} vs {var}");
+        }
     }
 
     #[test]
