@@ -767,15 +767,7 @@ fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
     let probe = Probe::new();
     let mut nerf = start();
     // first keyframes, until the first checkpoint is there
-    let t = Instant::now();
-    let mut i = 0;
-    while !ckpt.exists() {
-        assert!(t.elapsed() < Duration::from_secs(60), "no first checkpoint:\n{}", nerf.log());
-        probe.keyframe_out.publish(synthetic_keyframe(i % 4, 0.2 * (i % 4) as f64)).unwrap();
-        i += 1;
-        std::thread::sleep(Duration::from_millis(300));
-        nerf.assert_running();
-    }
+    keyframes_until_checkpoint(&probe, &mut nerf, &ckpt);
     let (mut last_step, mut mid_write) = (0, 0);
     let mut rng = uw_common::Rng::new(7, 1);
     for round in 0..8 {
@@ -886,6 +878,25 @@ fn flooded_nodes_keep_running_with_flat_memory() {
     }
 }
 
+/// bag_play replaying the small bundled dive again and again.
+fn replay_in_a_loop(domain: u16, dir: &Path) -> Process {
+    let bag = repo("bags/dive_raw_small.mcap");
+    Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir)
+}
+
+/// Publishes synthetic keyframes to nerf_node until its first checkpoint is at `ckpt`.
+fn keyframes_until_checkpoint(probe: &Probe, nerf: &mut Process, ckpt: &Path) {
+    let t = Instant::now();
+    let mut i = 0;
+    while !ckpt.exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no first checkpoint:\n{}", nerf.log());
+        probe.keyframe_out.publish(synthetic_keyframe(i % 4, 0.2 * (i % 4) as f64)).unwrap();
+        i += 1;
+        std::thread::sleep(Duration::from_millis(300));
+        nerf.assert_running();
+    }
+}
+
 /// Messages per topic our reader gets out of a bag (a `.part` left by a kill is read linearly
 /// up to its last complete record), every one decoded as its type; and whether reading stopped
 /// at damage.
@@ -926,15 +937,13 @@ fn bag_record_loses_at_most_the_last_flush_interval_when_killed() {
     }
     let domain = DOMAIN + 8;
     let dir = join_domain(domain);
-    let bag = repo("bags/dive_raw_small.mcap");
     let record = |out: &str| {
         let args = ["-o", out, "--flush-interval", "0.5", "/camera/image_raw", "/odom", "/tf_static"];
         Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path())
     };
     let mut killed = record("rec/killed.mcap");
     let mut stopped = record("rec/stopped.mcap");
-    let mut play =
-        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    let mut play = replay_in_a_loop(domain, dir.path());
     let t = Instant::now();
     while !["/camera/image_raw (", "/odom (", "/tf_static ("].iter().all(|t| killed.log().contains(t)) {
         assert!(t.elapsed() < Duration::from_secs(30), "topics not found:\n{}", killed.log());
@@ -992,15 +1001,7 @@ fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
     ];
     let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir.path());
     let probe = Probe::new();
-    let t = Instant::now();
-    let mut i = 0;
-    while !ckpt.exists() {
-        assert!(t.elapsed() < Duration::from_secs(60), "no first checkpoint:\n{}", nerf.log());
-        probe.keyframe_out.publish(synthetic_keyframe(i % 4, 0.2 * (i % 4) as f64)).unwrap();
-        i += 1;
-        std::thread::sleep(Duration::from_millis(300));
-        nerf.assert_running();
-    }
+    keyframes_until_checkpoint(&probe, &mut nerf, &ckpt);
     // fill the disk to the last byte
     let filler = small.join("filler");
     {
@@ -1045,9 +1046,7 @@ fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
     let out = tiny.join("dive.mcap");
     let args = ["-o", out.to_str().unwrap(), "--flush-interval", "0.2", "--compression", "none", "/camera/image_raw"];
     let mut rec = Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path());
-    let bag = repo("bags/dive_raw_small.mcap");
-    let mut play =
-        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    let mut play = replay_in_a_loop(domain, dir.path());
     let status = rec.wait(Duration::from_secs(60));
     let log = rec.log();
     assert!(!status.success(), "bag_record went on with a full disk:\n{log}");
@@ -1091,9 +1090,7 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
     let mut keyframe = start(keyframe_exe, &[]);
     let mut nerf = start(nerf_exe, &nerf_params);
     let mut probe = Probe::new();
-    let bag = repo("bags/dive_raw_small.mcap");
-    let mut play =
-        Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir.path());
+    let mut play = replay_in_a_loop(domain, dir.path());
     probe.until("the suite running", Duration::from_secs(120), &mut [&mut enhance, &mut keyframe, &mut nerf], |s| {
         s.enhanced > 0 && !s.keyframes.is_empty() && s.status.iter().any(|st| st.iterations > 0)
     });
