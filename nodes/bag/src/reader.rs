@@ -455,6 +455,12 @@ struct LinearState {
     limit: usize,
     /// Bytes of the file handed to the reader so far.
     offset: usize,
+    records: LinearRecords,
+}
+
+/// What the records read so far define: schemas, channels, and messages not yet handed out.
+#[derive(Default)]
+struct LinearRecords {
     /// Schemas by id: name, encoding, data.
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
     channels: HashMap<u16, Arc<ChannelInfo>>,
@@ -462,24 +468,7 @@ struct LinearState {
     queued: std::collections::VecDeque<Pending>,
 }
 
-impl LinearState {
-    fn new(file_len: usize) -> Self {
-        let limit = record_limit(file_len);
-        // chunks come out whole and are decoded by `decode_chunk`
-        let options = LinearReaderOptions::default()
-            .with_skip_end_magic(true)
-            .with_emit_chunks(true)
-            .with_record_length_limit(limit);
-        LinearState {
-            reader: LinearReader::new_with_options(options),
-            limit,
-            offset: 0,
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            queued: Default::default(),
-        }
-    }
-
+impl LinearRecords {
     /// Takes in one record (outside a chunk or inside one); messages are queued.
     fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), mcap::McapError> {
         use mcap::records::Record;
@@ -517,10 +506,27 @@ impl LinearState {
         }
         Ok(())
     }
+}
+
+impl LinearState {
+    fn new(file_len: usize) -> Self {
+        let limit = record_limit(file_len);
+        // chunks come out whole and are decoded by `decode_chunk`
+        let options = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_emit_chunks(true)
+            .with_record_length_limit(limit);
+        LinearState {
+            reader: LinearReader::new_with_options(options),
+            limit,
+            offset: 0,
+            records: LinearRecords::default(),
+        }
+    }
 
     fn next(&mut self, map: &[u8]) -> Option<Result<Pending, mcap::McapError>> {
         loop {
-            if let Some(p) = self.queued.pop_front() {
+            if let Some(p) = self.records.queued.pop_front() {
                 return Some(Ok(p));
             }
             let done = match self.reader.next_event()? {
@@ -533,17 +539,11 @@ impl LinearState {
                     self.offset += n;
                     Ok(())
                 }
-                Ok(LinearReadEvent::Record { opcode: CHUNK_OPCODE, data }) => {
-                    let records = match decode_chunk(data, self.limit) {
-                        Ok(r) => r,
-                        Err(e) => return Some(Err(e)),
-                    };
-                    for_each_record(&records, |opcode, data| self.record(opcode, data))
-                }
-                Ok(LinearReadEvent::Record { opcode, data }) => {
-                    let data = data.to_vec();
-                    self.record(opcode, &data)
-                }
+                Ok(LinearReadEvent::Record { opcode: CHUNK_OPCODE, data }) => match decode_chunk(data, self.limit) {
+                    Ok(records) => for_each_record(&records, |opcode, data| self.records.record(opcode, data)),
+                    Err(e) => Err(e),
+                },
+                Ok(LinearReadEvent::Record { opcode, data }) => self.records.record(opcode, data),
             };
             if let Err(e) = done {
                 return Some(Err(e));
