@@ -14,6 +14,17 @@ pub fn gray_of(r: u8, g: u8, b: u8) -> u8 {
 pub fn to_gray(rgb: &[u8], gray: &mut Vec<u8>) {
     let (pixels, _) = rgb.as_chunks::<3>();
     gray.resize(pixels.len(), 0);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("ssse3") {
+        // SAFETY: the CPU has SSSE3 (checked just above)
+        unsafe { ssse3::to_gray(pixels, gray) };
+        return;
+    }
+    to_gray_portable(pixels, gray);
+}
+
+/// The portable conversion (NEON's de-interleaving loads make this fast on aarch64).
+fn to_gray_portable(pixels: &[[u8; 3]], gray: &mut [u8]) {
     // blocks of 16 fixed-size pixels let the compiler vectorize the stride-3 loads
     let (blocks, rest) = pixels.as_chunks::<16>();
     let (gray_blocks, gray_rest) = gray.as_chunks_mut::<16>();
@@ -24,6 +35,94 @@ pub fn to_gray(rgb: &[u8], gray: &mut Vec<u8>) {
     }
     for (g, p) in gray_rest.iter_mut().zip(rest) {
         *g = gray_of(p[0], p[1], p[2]);
+    }
+}
+
+/// x86-64 has no stride-3 loads: SSSE3 byte shuffles split 16 pixels into R, G and B, and
+/// `pmaddwd` computes OpenCV's fixed-point sum exactly (weights < 2¹⁵, products in i32).
+#[cfg(target_arch = "x86_64")]
+mod ssse3 {
+    use std::arch::x86_64::*;
+
+    /// Byte indices that gather one channel of 16 pixels out of three 16-byte loads (−1 = zero).
+    const fn gather(channel: usize, part: usize) -> [i8; 16] {
+        let mut idx = [-1i8; 16];
+        let mut i = 0;
+        while i < 16 {
+            let byte = 3 * i + channel;
+            if byte / 16 == part {
+                idx[i] = (byte % 16) as i8;
+            }
+            i += 1;
+        }
+        idx
+    }
+    const GATHER: [[[i8; 16]; 3]; 3] = {
+        let mut g = [[[0i8; 16]; 3]; 3];
+        let mut c = 0;
+        while c < 3 {
+            let mut p = 0;
+            while p < 3 {
+                g[c][p] = gather(c, p);
+                p += 1;
+            }
+            c += 1;
+        }
+        g
+    };
+
+    #[target_feature(enable = "ssse3")]
+    fn channel(parts: [__m128i; 3], c: usize) -> __m128i {
+        // SAFETY (for the loads): each GATHER row is 16 readable bytes
+        let mask = |p: usize| unsafe { _mm_loadu_si128(GATHER[c][p].as_ptr().cast()) };
+        _mm_or_si128(
+            _mm_or_si128(_mm_shuffle_epi8(parts[0], mask(0)), _mm_shuffle_epi8(parts[1], mask(1))),
+            _mm_shuffle_epi8(parts[2], mask(2)),
+        )
+    }
+
+    /// Gray of 4 pixels from their channels as u16 lanes (the low 4 lanes of `r`, `g`, `b` when
+    /// `high` is false, else the high 4).
+    #[target_feature(enable = "ssse3")]
+    fn luma4(r: __m128i, g: __m128i, b: __m128i, high: bool) -> __m128i {
+        let ones = _mm_set1_epi16(1);
+        let (rg, b1) = if high {
+            (_mm_unpackhi_epi16(r, g), _mm_unpackhi_epi16(b, ones))
+        } else {
+            (_mm_unpacklo_epi16(r, g), _mm_unpacklo_epi16(b, ones))
+        };
+        // (R·9798 + G·19235) + (B·3735 + 1·2¹⁴), each pair summed by pmaddwd
+        let w_rg = _mm_set1_epi32(9798 | (19235 << 16));
+        let w_b1 = _mm_set1_epi32(3735 | (1 << 30));
+        _mm_srli_epi32(_mm_add_epi32(_mm_madd_epi16(rg, w_rg), _mm_madd_epi16(b1, w_b1)), 15)
+    }
+
+    /// Gray of 8 pixels from their channels as u16 lanes, as i16 lanes.
+    #[target_feature(enable = "ssse3")]
+    fn luma8(r: __m128i, g: __m128i, b: __m128i) -> __m128i {
+        _mm_packs_epi32(luma4(r, g, b, false), luma4(r, g, b, true))
+    }
+
+    /// # Safety
+    /// The CPU must have SSSE3.
+    #[target_feature(enable = "ssse3")]
+    pub(super) unsafe fn to_gray(pixels: &[[u8; 3]], gray: &mut [u8]) {
+        let (blocks, rest) = pixels.as_chunks::<16>();
+        let (gray_blocks, gray_rest) = gray.as_chunks_mut::<16>();
+        let zero = _mm_setzero_si128();
+        for (out, block) in gray_blocks.iter_mut().zip(blocks) {
+            let bytes = block.as_flattened();
+            // SAFETY: `bytes` is 48 bytes long and `out` 16: three unaligned 16-byte loads and
+            // one 16-byte store, all in bounds
+            unsafe {
+                let parts = [0, 16, 32].map(|o| _mm_loadu_si128(bytes[o..].as_ptr().cast()));
+                let (r, g, b) = (channel(parts, 0), channel(parts, 1), channel(parts, 2));
+                let lo = luma8(_mm_unpacklo_epi8(r, zero), _mm_unpacklo_epi8(g, zero), _mm_unpacklo_epi8(b, zero));
+                let hi = luma8(_mm_unpackhi_epi8(r, zero), _mm_unpackhi_epi8(g, zero), _mm_unpackhi_epi8(b, zero));
+                _mm_storeu_si128(out.as_mut_ptr().cast(), _mm_packus_epi16(lo, hi));
+            }
+        }
+        super::to_gray_portable(rest, gray_rest);
     }
 }
 
@@ -140,6 +239,21 @@ mod tests {
             let var = laps.iter().map(|l| (l - mean) * (l - mean)).sum::<f64>() / laps.len() as f64;
             let got = laplacian_variance(&gray, w, h);
             assert!((got - var).abs() <= 1e-9 * var.max(1.0), "{w}x{h}: {got} vs {var}");
+        }
+    }
+
+    /// Every one of the 2²⁴ colours, through the fast path (SSSE3 on x86-64) and the portable
+    /// one, in 16-pixel blocks.
+    #[test]
+    fn gray_is_exact_for_every_colour() {
+        let (mut fast, mut portable) = (Vec::new(), vec![0; 1 << 16]);
+        for r in 0..=255u8 {
+            let rgb: Vec<u8> = (0..=255u8).flat_map(|g| (0..=255u8).flat_map(move |b| [r, g, b])).collect();
+            to_gray(&rgb, &mut fast);
+            to_gray_portable(rgb.as_chunks::<3>().0, &mut portable);
+            for ((p, &got), &also) in rgb.chunks_exact(3).zip(&fast).zip(&portable) {
+                assert_eq!((got, also), (gray_of(p[0], p[1], p[2]), got), "{p:?}");
+            }
         }
     }
 
