@@ -13,6 +13,9 @@
 
 use rayon::prelude::*;
 
+use crate::color::round_to_u32;
+use crate::simd::{LANES, dispatch_avx2};
+
 /// Tile grid and clip limit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClaheParams {
@@ -38,14 +41,6 @@ pub struct Clahe {
     padded: Vec<u8>,
     x_index: Vec<(u32, u32, f32)>,
     has_state: bool,
-}
-
-/// Round half to even of a value in [0, 2²²] (OpenCV's `cvRound`), without a libm call on
-/// CPUs without SSE4.1: adding and subtracting 1.5·2²³ rounds in the FPU's default mode.
-#[inline(always)]
-fn round_even(v: f32) -> f32 {
-    const MAGIC: f32 = 12_582_912.0;
-    (v + MAGIC) - MAGIC
 }
 
 fn reflect101(i: isize, n: usize) -> usize {
@@ -173,18 +168,53 @@ impl Clahe {
             let tyf = y as f32 * inv_th - 0.5;
             let t1 = tyf.floor() as i64;
             let ya = tyf - t1 as f32;
-            let ya1 = 1.0 - ya;
             let r1 = t1.max(0) as usize * tx * BINS;
             let r2 = (t1 + 1).min(ty as i64 - 1) as usize * tx * BINS;
-            let plane1 = &luts[r1..r1 + tx * BINS];
-            let plane2 = &luts[r2..r2 + tx * BINS];
-            for ((d, &v), &(i1, i2, xa)) in drow.iter_mut().zip(srow).zip(x_index) {
-                let xa1 = 1.0 - xa;
-                let (a, b) = (i1 as usize + v as usize, i2 as usize + v as usize);
-                let res = (plane1[a] * xa1 + plane1[b] * xa) * ya1 + (plane2[a] * xa1 + plane2[b] * xa) * ya;
-                *d = round_even(res) as u8; // `as` saturates to 0..=255
-            }
+            interpolate_row(&luts[r1..r1 + tx * BINS], &luts[r2..r2 + tx * BINS], ya, x_index, srow, drow);
         });
+    }
+}
+
+/// One row of the bilinear interpolation between the tile mappings of the tile rows above
+/// (`plane1`) and below (`plane2`), `ya` the weight of the one below; `x_index` holds per
+/// column the offsets of the left and right tile mappings and the weight of the right one.
+fn interpolate_row(plane1: &[f32], plane2: &[f32], ya: f32, x_index: &[(u32, u32, f32)], src: &[u8], dst: &mut [u8]) {
+    dispatch_avx2!(interpolate_row_generic, interpolate_row_avx2, (plane1: &[f32], plane2: &[f32], ya: f32, x_index: &[(u32, u32, f32)], src: &[u8], dst: &mut [u8]));
+}
+
+#[inline(always)]
+fn interpolate_row_generic(
+    plane1: &[f32],
+    plane2: &[f32],
+    ya: f32,
+    x_index: &[(u32, u32, f32)],
+    src: &[u8],
+    dst: &mut [u8],
+) {
+    let ya1 = 1.0 - ya;
+    let n = dst.len().min(src.len()).min(x_index.len());
+    let mut x = 0;
+    // blocks of LANES pixels: the four look-ups into lane arrays, then the arithmetic on whole
+    // lanes (vectorized; the same operations in the same order as OpenCV's)
+    while x < n {
+        let len = (n - x).min(LANES);
+        let (mut a1, mut b1, mut a2, mut b2, mut xa) =
+            ([0f32; LANES], [0f32; LANES], [0f32; LANES], [0f32; LANES], [0f32; LANES]);
+        for i in 0..len {
+            let (i1, i2, w) = x_index[x + i];
+            let v = src[x + i] as usize;
+            let (a, b) = (i1 as usize + v, i2 as usize + v);
+            (a1[i], b1[i], a2[i], b2[i], xa[i]) = (plane1[a], plane1[b], plane2[a], plane2[b], w);
+        }
+        let out: [u32; LANES] = std::array::from_fn(|i| {
+            let xa1 = 1.0 - xa[i];
+            // in [0, 255]: a convex combination of mappings in [0, 255]
+            round_to_u32((a1[i] * xa1 + b1[i] * xa[i]) * ya1 + (a2[i] * xa1 + b2[i] * xa[i]) * ya)
+        });
+        for (d, &o) in dst[x..x + len].iter_mut().zip(&out) {
+            *d = o.min(255) as u8;
+        }
+        x += len;
     }
 }
 

@@ -8,7 +8,9 @@ pub mod clahe;
 pub mod color;
 pub mod correction;
 mod pipeline;
+mod pixels;
 pub mod retinex;
+mod simd;
 
 pub use correction::ColorMode;
 pub use pipeline::{EnhanceConfig, EnhanceError, Enhancer, FrameReport};

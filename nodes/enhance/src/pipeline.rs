@@ -18,8 +18,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::clahe::{Clahe, ClaheParams};
-use crate::color::{ColorTables, LUMA, luminance_of};
+use crate::color::ColorTables;
 use crate::correction::{ColorCorrection, ColorMode, channel_stats};
+use crate::pixels::{FrameTables, GainColumns, lightness_row, recombine_row};
 use crate::retinex::{Retinex, RetinexParams};
 
 /// Parameters of the chain (the same names in `enhance_node`'s params and `uwrecon --config`).
@@ -169,15 +170,14 @@ pub struct Enhancer {
     correction: ColorCorrection,
     clahe: Clahe,
     retinex: Retinex,
+    frame_tables: FrameTables,
     width: usize,
     height: usize,
-    rgb: Vec<u8>,
     light: Vec<u8>,
     light_out: Vec<u8>,
     low: Vec<f32>,
     low_gain: Vec<f32>,
-    /// Per column of the full image: left low-res column, right one, weight of the right one.
-    cols: Vec<(usize, usize, f32)>,
+    columns: GainColumns,
     hist: [f32; CUT_BINS],
     prev_hist: Option<[f32; CUT_BINS]>,
 }
@@ -192,14 +192,14 @@ impl Enhancer {
             correction: ColorCorrection::default(),
             clahe: Clahe::new(),
             retinex: Retinex::default(),
+            frame_tables: FrameTables::default(),
             width: 0,
             height: 0,
-            rgb: Vec::new(),
             light: Vec::new(),
             light_out: Vec::new(),
             low: Vec::new(),
             low_gain: Vec::new(),
-            cols: Vec::new(),
+            columns: GainColumns::default(),
             hist: [0.0; CUT_BINS],
             prev_hist: None,
         })
@@ -231,19 +231,22 @@ impl Enhancer {
         self.width = width;
         self.height = height;
         let n = width * height;
-        self.rgb.resize(n * 3, 0);
         self.light.resize(n, 0);
         self.light_out.resize(n, 0);
         let (lw, lh, f) = self.low_size();
         self.low.resize(lw * lh, 0.0);
         self.low_gain.resize(lw * lh, 1.0);
-        self.cols = (0..width)
-            .map(|x| {
-                let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
-                let x0 = fx.floor() as usize;
-                (x0, (x0 + 1).min(lw - 1), fx - x0 as f32)
-            })
-            .collect();
+        let c = &mut self.columns;
+        c.left.clear();
+        c.right.clear();
+        c.weight.clear();
+        for x in 0..width {
+            let fx = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lw - 1) as f32);
+            let x0 = fx.floor() as usize;
+            c.left.push(x0 as u32);
+            c.right.push((x0 + 1).min(lw - 1) as u32);
+            c.weight.push(fx - x0 as f32);
+        }
         self.reset();
     }
 
@@ -266,22 +269,23 @@ impl Enhancer {
         let cfg = self.config.clone();
         let weight = if cfg.temporal { cfg.temporal_weight } else { 1.0 };
 
-        // statistics and the scene-cut test on exposure-normalized luminance
+        // statistics (for the color correction and the scene-cut test) and the scene-cut test
+        // on exposure-normalized luminance
         let stride = if width * height > 100_000 { 4 } else { 1 };
-        let stats = channel_stats(src, stride);
-        let level = ((stats[0][0] + stats[1][0] + stats[2][0]) / 3.0).max(1.0);
-        self.hist = [0.0; CUT_BINS];
-        let mut count = 0.0f32;
-        for px in src.chunks_exact(3).step_by(stride) {
-            let v = (px[0] as f32 + px[1] as f32 + px[2] as f32) / (3.0 * level);
-            self.hist[((v * CUT_BINS as f32 / 2.0) as usize).min(CUT_BINS - 1)] += 1.0;
-            count += 1.0;
-        }
-        for h in self.hist.iter_mut() {
-            *h /= count.max(1.0);
-        }
+        let stats = if cfg.color_correction || cfg.temporal { channel_stats(src, stride) } else { [[0.0; 2]; 3] };
         let mut report = FrameReport::default();
         if cfg.temporal {
+            let level = ((stats[0][0] + stats[1][0] + stats[2][0]) / 3.0).max(1.0);
+            self.hist = [0.0; CUT_BINS];
+            let mut count = 0.0f32;
+            for px in src.chunks_exact(3).step_by(stride) {
+                let v = (px[0] as f32 + px[1] as f32 + px[2] as f32) / (3.0 * level);
+                self.hist[((v * CUT_BINS as f32 / 2.0) as usize).min(CUT_BINS - 1)] += 1.0;
+                count += 1.0;
+            }
+            for h in self.hist.iter_mut() {
+                *h /= count.max(1.0);
+            }
             if let Some(prev) = &self.prev_hist {
                 let dist: f32 = 0.5 * prev.iter().zip(&self.hist).map(|(a, b)| (a - b).abs()).sum::<f32>();
                 if dist > cfg.scene_cut_threshold {
@@ -300,21 +304,11 @@ impl Enhancer {
         } else {
             self.correction.reset_identity();
         }
-        let (tables, luts) = (&self.tables, &self.correction.luts);
+        self.frame_tables.update(&self.tables, &self.correction.luts);
+        let (tables, frame) = (&self.tables, &self.frame_tables);
         src.par_chunks(3 * width)
-            .zip(self.rgb.par_chunks_mut(3 * width))
             .zip(self.light.par_chunks_mut(width))
-            .for_each(|((src_row, row), light_row)| {
-                for ((s, px), l) in src_row.chunks_exact(3).zip(row.chunks_exact_mut(3)).zip(light_row.iter_mut()) {
-                    px[0] = luts[0][s[0] as usize];
-                    px[1] = luts[1][s[1] as usize];
-                    px[2] = luts[2][s[2] as usize];
-                    let lum = LUMA[0] * tables.linear(px[0])
-                        + LUMA[1] * tables.linear(px[1])
-                        + LUMA[2] * tables.linear(px[2]);
-                    *l = (tables.lightness(lum) * 2.55 + 0.5) as u8; // `as` saturates to 0..=255
-                }
-            });
+            .for_each(|(src_row, light_row)| lightness_row(tables, frame, src_row, light_row));
         // 3. CLAHE on lightness
         let flat = self.light.iter().all(|v| *v == self.light[0]);
         if cfg.clahe && !flat {
@@ -356,40 +350,16 @@ impl Enhancer {
         // 5. recombine: the smooth gain interpolated from low resolution, linear RGB scaled to
         // the new luminance
         let (lw, lh, f) = self.low_size();
-        let (tables, low_gain, cols) = (&self.tables, &self.low_gain, &self.cols);
+        let (tables, frame, low_gain, columns) = (&self.tables, &self.frame_tables, &self.low_gain, &self.columns);
         dst.par_chunks_mut(3 * width)
-            .zip(self.rgb.par_chunks(3 * width))
+            .zip(src.par_chunks(3 * width))
             .zip(self.light_out.par_chunks(width))
             .enumerate()
-            .for_each(|(yy, ((out_row, rgb_row), light_row))| {
+            .for_each(|(yy, ((out_row, src_row), light_row))| {
                 let fy = ((yy as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (lh - 1) as f32);
                 let y0 = fy.floor() as usize;
-                let ty = fy - y0 as f32;
-                let (r0, r1) = (&low_gain[y0 * lw..(y0 + 1) * lw], &low_gain[(y0 + 1).min(lh - 1) * lw..][..lw]);
-                for (((out, px), &l), &(x0, x1, tx)) in
-                    out_row.chunks_exact_mut(3).zip(rgb_row.chunks_exact(3)).zip(light_row).zip(cols)
-                {
-                    let a = r0[x0] + tx * (r0[x1] - r0[x0]);
-                    let b = r1[x0] + tx * (r1[x1] - r1[x0]);
-                    let g = a + ty * (b - a);
-                    let lin = [tables.linear(px[0]), tables.linear(px[1]), tables.linear(px[2])];
-                    let y = LUMA[0] * lin[0] + LUMA[1] * lin[1] + LUMA[2] * lin[2];
-                    let l_new = l as f32 * (g / 2.55);
-                    let y_new = luminance_of(if l_new < 100.0 { l_new } else { 100.0 });
-                    let scaled = if y > 1e-5 {
-                        let k = y_new / y;
-                        let s = [lin[0] * k, lin[1] * k, lin[2] * k];
-                        // plain comparisons: f32::max's NaN handling costs more than the rest
-                        let m01 = if s[0] > s[1] { s[0] } else { s[1] };
-                        let m = if m01 > s[2] { m01 } else { s[2] };
-                        if m > 1.0 { [s[0] / m, s[1] / m, s[2] / m] } else { s }
-                    } else {
-                        [y_new; 3]
-                    };
-                    out[0] = tables.srgb(scaled[0]);
-                    out[1] = tables.srgb(scaled[1]);
-                    out[2] = tables.srgb(scaled[2]);
-                }
+                let (above, below) = (&low_gain[y0 * lw..][..lw], &low_gain[(y0 + 1).min(lh - 1) * lw..][..lw]);
+                recombine_row(tables, frame, columns, above, below, fy - y0 as f32, src_row, light_row, out_row);
             });
         Ok(report)
     }
