@@ -200,9 +200,8 @@ fn interpolate_row_generic(
         let len = (n - x).min(LANES);
         let (mut a1, mut b1, mut a2, mut b2, mut xa) =
             ([0f32; LANES], [0f32; LANES], [0f32; LANES], [0f32; LANES], [0f32; LANES]);
-        for i in 0..len {
-            let (i1, i2, w) = x_index[x + i];
-            let v = src[x + i] as usize;
+        for (i, (&(i1, i2, w), &v)) in x_index[x..x + len].iter().zip(&src[x..x + len]).enumerate() {
+            let (i, v) = (i % LANES, v as usize);
             let (a, b) = (i1 as usize + v, i2 as usize + v);
             (a1[i], b1[i], a2[i], b2[i], xa[i]) = (plane1[a], plane1[b], plane2[a], plane2[b], w);
         }

@@ -56,17 +56,17 @@ impl Default for ColorCorrection {
 /// Per-channel mean and standard deviation of an interleaved RGB buffer (every `stride`-th
 /// pixel is sampled).
 pub fn channel_stats(rgb: &[u8], stride: usize) -> [[f32; 2]; 3] {
-    let mut sum = [0f64; 3];
-    let mut sq = [0f64; 3];
-    let mut n = 0f64;
-    for px in rgb.chunks_exact(3).step_by(stride.max(1)) {
+    // exact integer sums (u64 holds 255² · 2⁴⁴ pixels)
+    let (mut sum, mut sq, mut count) = ([0u64; 3], [0u64; 3], 0u64);
+    for px in rgb.chunks(3 * stride.max(1)).filter(|px| px.len() >= 3) {
         for c in 0..3 {
-            let v = px[c] as f64;
+            let v = px[c] as u64;
             sum[c] += v;
             sq[c] += v * v;
         }
-        n += 1.0;
+        count += 1;
     }
+    let (sum, sq, n) = (sum.map(|v| v as f64), sq.map(|v| v as f64), count as f64);
     if n == 0.0 {
         return [[0.0; 2]; 3];
     }

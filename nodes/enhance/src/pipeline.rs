@@ -276,15 +276,19 @@ impl Enhancer {
         let mut report = FrameReport::default();
         if cfg.temporal {
             let level = ((stats[0][0] + stats[1][0] + stats[2][0]) / 3.0).max(1.0);
-            self.hist = [0.0; CUT_BINS];
-            let mut count = 0.0f32;
-            for px in src.chunks_exact(3).step_by(stride) {
-                let v = (px[0] as f32 + px[1] as f32 + px[2] as f32) / (3.0 * level);
-                self.hist[((v * CUT_BINS as f32 / 2.0) as usize).min(CUT_BINS - 1)] += 1.0;
-                count += 1.0;
+            // bin of the pixel sum r + g + b, normalized by the level, over [0, 2)
+            let scale = CUT_BINS as f32 / (2.0 * 3.0 * level);
+            let bin_of_sum: [u8; 766] = std::array::from_fn(|v| ((v as f32 * scale) as usize).min(CUT_BINS - 1) as u8);
+            let mut counts = [0u32; CUT_BINS];
+            for px in src.chunks(3 * stride).filter(|px| px.len() >= 3) {
+                counts[bin_of_sum[px[0] as usize + px[1] as usize + px[2] as usize] as usize % CUT_BINS] += 1;
+            }
+            let count: u32 = counts.iter().sum();
+            for (h, &c) in self.hist.iter_mut().zip(&counts) {
+                *h = c as f32;
             }
             for h in self.hist.iter_mut() {
-                *h /= count.max(1.0);
+                *h /= count.max(1) as f32;
             }
             if let Some(prev) = &self.prev_hist {
                 let dist: f32 = 0.5 * prev.iter().zip(&self.hist).map(|(a, b)| (a - b).abs()).sum::<f32>();

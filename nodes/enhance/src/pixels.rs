@@ -57,6 +57,7 @@ fn lightness_row_generic(tables: &ColorTables, frame: &FrameTables, src: &[u8], 
         let len = (n - x).min(LANES);
         let mut lin = [[0f32; LANES]; 3];
         for (i, s) in src[3 * x..3 * (x + len)].chunks_exact(3).enumerate() {
+            let i = i % LANES;
             (lin[0][i], lin[1][i], lin[2][i]) = (lr[s[0] as usize], lg[s[1] as usize], lb[s[2] as usize]);
         }
         let index: [u32; LANES] =
@@ -116,14 +117,18 @@ fn recombine_row_generic(
     while x < n {
         let len = (n - x).min(LANES);
         let (mut lin, mut y, mut l_new) = ([[0f32; LANES]; 3], [0f32; LANES], [0f32; LANES]);
-        for i in 0..len {
-            let p = x + i;
-            let (x0, x1) = (columns.left[p] as usize % MAX_LOW_WIDTH, columns.right[p] as usize % MAX_LOW_WIDTH);
-            let g = gain[x0] + columns.weight[p] * (gain[x1] - gain[x0]);
-            lin[0][i] = lr[src[3 * p] as usize];
-            lin[1][i] = lg[src[3 * p + 1] as usize];
-            lin[2][i] = lb[src[3 * p + 2] as usize];
-            l_new[i] = light[p] as f32 * g * (1.0 / 2.55);
+        let block = src[3 * x..3 * (x + len)]
+            .chunks_exact(3)
+            .zip(&light[x..x + len])
+            .zip(&columns.left[x..x + len])
+            .zip(&columns.right[x..x + len])
+            .zip(&columns.weight[x..x + len]);
+        for (i, ((((s, &l), &x0), &x1), &tx)) in block.enumerate() {
+            let i = i % LANES; // known in bounds: no check
+            let (g0, g1) = (gain[x0 as usize % MAX_LOW_WIDTH], gain[x1 as usize % MAX_LOW_WIDTH]);
+            let g = g0 + tx * (g1 - g0);
+            (lin[0][i], lin[1][i], lin[2][i]) = (lr[s[0] as usize], lg[s[1] as usize], lb[s[2] as usize]);
+            l_new[i] = l as f32 * g * (1.0 / 2.55);
         }
         let mut codes = [[0u32; LANES]; 3];
         for i in 0..LANES {
@@ -141,11 +146,11 @@ fn recombine_row_generic(
                 codes[c][i] = srgb_index(s[c] * inv);
             }
         }
-        for i in 0..len {
-            let p = 3 * (x + i);
-            out[p] = srgb[codes[0][i] as usize % LINEAR_STEPS];
-            out[p + 1] = srgb[codes[1][i] as usize % LINEAR_STEPS];
-            out[p + 2] = srgb[codes[2][i] as usize % LINEAR_STEPS];
+        for (i, o) in out[3 * x..3 * (x + len)].chunks_exact_mut(3).enumerate() {
+            let i = i % LANES;
+            o[0] = srgb[codes[0][i] as usize % LINEAR_STEPS];
+            o[1] = srgb[codes[1][i] as usize % LINEAR_STEPS];
+            o[2] = srgb[codes[2][i] as usize % LINEAR_STEPS];
         }
         x += len;
     }
