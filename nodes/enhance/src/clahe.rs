@@ -100,47 +100,20 @@ impl Clahe {
         };
         let n = tx * ty * BINS;
         self.fresh.resize(n, 0.0);
-        self.hist.resize(BINS, 0);
-        for t in 0..tx * ty {
-            let (cx, cy) = (t % tx, t / tx);
-            let hist = &mut self.hist;
-            hist.fill(0);
-            for y in cy * th..(cy + 1) * th {
-                let row = &lut_src[y * pw + cx * tw..y * pw + (cx + 1) * tw];
-                for &v in row {
-                    hist[v as usize] += 1;
-                }
-            }
-            if clip > 0 {
-                let mut clipped = 0u32;
-                for h in hist.iter_mut() {
-                    if *h > clip {
-                        clipped += *h - clip;
-                        *h = clip;
+        self.hist.resize(n, 0);
+        // one tile row per task: its tiles' histograms, clipped, into mappings
+        let rows = self.hist.par_chunks_mut(tx * BINS).zip(self.fresh.par_chunks_mut(tx * BINS));
+        rows.enumerate().for_each(|(cy, (hists, luts))| {
+            for (cx, (hist, lut)) in hists.chunks_exact_mut(BINS).zip(luts.chunks_exact_mut(BINS)).enumerate() {
+                hist.fill(0);
+                for y in cy * th..(cy + 1) * th {
+                    for &v in &lut_src[y * pw + cx * tw..y * pw + (cx + 1) * tw] {
+                        hist[v as usize] += 1;
                     }
                 }
-                let batch = clipped / BINS as u32;
-                let mut residual = clipped - batch * BINS as u32;
-                for h in hist.iter_mut() {
-                    *h += batch;
-                }
-                if residual != 0 {
-                    let step = (BINS / residual as usize).max(1);
-                    let mut i = 0;
-                    while i < BINS && residual > 0 {
-                        hist[i] += 1;
-                        i += step;
-                        residual -= 1;
-                    }
-                }
+                clip_and_map(hist, clip, lut_scale, lut);
             }
-            let lut = &mut self.fresh[t * BINS..(t + 1) * BINS];
-            let mut sum = 0u32;
-            for (l, h) in lut.iter_mut().zip(hist.iter()) {
-                sum += h;
-                *l = (sum as f32 * lut_scale).round_ties_even().clamp(0.0, 255.0);
-            }
-        }
+        });
         if !self.has_state || self.luts.len() != n || blend >= 1.0 {
             self.luts.clear();
             self.luts.extend_from_slice(&self.fresh);
@@ -172,6 +145,39 @@ impl Clahe {
             let r2 = (t1 + 1).min(ty as i64 - 1) as usize * tx * BINS;
             interpolate_row(&luts[r1..r1 + tx * BINS], &luts[r2..r2 + tx * BINS], ya, x_index, srow, drow);
         });
+    }
+}
+
+/// Clips a tile's histogram at `clip` (0 = no clipping), redistributes the excess as OpenCV
+/// does, and writes the rounded cumulative mapping into `lut`.
+fn clip_and_map(hist: &mut [u32], clip: u32, lut_scale: f32, lut: &mut [f32]) {
+    if clip > 0 {
+        let mut clipped = 0u32;
+        for h in hist.iter_mut() {
+            if *h > clip {
+                clipped += *h - clip;
+                *h = clip;
+            }
+        }
+        let batch = clipped / BINS as u32;
+        let mut residual = clipped - batch * BINS as u32;
+        for h in hist.iter_mut() {
+            *h += batch;
+        }
+        if residual != 0 {
+            let step = (BINS / residual as usize).max(1);
+            let mut i = 0;
+            while i < BINS && residual > 0 {
+                hist[i] += 1;
+                i += step;
+                residual -= 1;
+            }
+        }
+    }
+    let mut sum = 0u32;
+    for (l, h) in lut.iter_mut().zip(hist.iter()) {
+        sum += h;
+        *l = (sum as f32 * lut_scale).round_ties_even().clamp(0.0, 255.0);
     }
 }
 
