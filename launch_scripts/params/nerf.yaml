@@ -23,6 +23,13 @@ nerf_node:
     render_rate_hz: 0.5
     # Resolution of those renders, fraction of the keyframe's, (0, 1].
     render_scale: 0.5
+    # Renders (periodic and requested) through the water (true) or of the water-free scene
+    # (false: the object field without attenuation and backscatter, black where nothing is hit).
+    render_water: true
+    # With each periodic render, also publish the latest keyframe with the water taken out on
+    # nerf/restored (rgb8, full resolution): J = (I - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with the
+    # NeRF's distance r (rendered at render_scale) and its fitted medium.
+    publish_restored: false
     # Resolution of renders asked for on nerf/render_request, fraction of the latest
     # keyframe's, (0, 1].
     request_scale: 1.0
@@ -36,6 +43,10 @@ nerf_node:
     # and requests in another frame are rejected (an empty frame_id counts as this one).
     world_frame: odom
     # --- the model and its training ---
+    # Model the water (per-channel attenuation and backscatter, SeaThru-NeRF style): the object
+    # field then holds the water-free scene. false: plain compositing with a learned water
+    # color as background.
+    medium: true
     # Density (per metre) of the untrained field: 3 m of water pass 74% of the light at 0.1.
     initial_density: 0.1
     grid:
@@ -99,6 +110,10 @@ nerf_node:
       lr_min_factor: 0.05
       # Huber loss delta (colors in [0, 1]).
       huber_delta: 0.1
+      # Weight of SeaThru-NeRF's transmittance (accuracy) loss, >= 0: pushes the object
+      # transmittance along each ray to 0 or 1, so the water is left to the medium instead of
+      # being learnt as a fog (0: off).
+      transmittance_loss: 0.0
       # Most keyframes kept; beyond, the most redundant one is evicted.
       max_keyframes: 300
       # Seed of initialization and ray sampling.

@@ -3,6 +3,8 @@
 //! - `train_step`: one training step on the analytic scene (33 views of 160×120, warmed up);
 //!   items are samples through encoding + both MLPs + backward (+ Adam and the occupancy update
 //!   amortized), from the samples the warm-up steps took.
+//! - `train_step_no_medium`: the same with `medium: false` (the water medium's cost per sample).
+//! - `composite_forward_backward`: compositing alone, with and without the medium.
 //! - `render_160x120`: one view; items are rays.
 //! - `encode_hash_grid`, `mlp_forward_backward`: the two halves of a sample's work.
 //! - `floor_sgemm_*`: FLOP/s of the matrix products at the MLP shapes (items = FLOPs);
@@ -21,8 +23,12 @@ fn main() {
 }
 
 fn warm_trainer() -> (Trainer, usize) {
+    warm_trainer_with(NerfConfig::default())
+}
+
+fn warm_trainer_with(config: NerfConfig) -> (Trainer, usize) {
     let all = views(33, 160, 120, 4.0);
-    let mut t = Trainer::new(NerfConfig::default()).expect("default config");
+    let mut t = Trainer::new(config).expect("valid config");
     for v in &all {
         t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).expect("valid view");
     }
@@ -37,6 +43,36 @@ fn warm_trainer() -> (Trainer, usize) {
 fn train_step(bencher: divan::Bencher) {
     let (mut t, samples) = warm_trainer();
     bencher.counter(ItemsCount::new(samples)).bench_local(|| t.step().expect("keyframes present"));
+}
+
+/// The same without the water medium (`medium: false`): the medium term's cost per sample.
+#[divan::bench(sample_count = 20, sample_size = 1)]
+fn train_step_no_medium(bencher: divan::Bencher) {
+    let (mut t, samples) = warm_trainer_with(NerfConfig { medium: false, ..Default::default() });
+    bencher.counter(ItemsCount::new(samples)).bench_local(|| t.step().expect("keyframes present"));
+}
+
+/// Compositing forward + backward of 4096 rays of 64 samples, with a murky medium and clear
+/// (items: samples).
+#[divan::bench(args = [true, false])]
+fn composite_forward_backward(bencher: divan::Bencher, medium: bool) {
+    use uw_nerf::composite::{self, Medium};
+    let m =
+        if medium { Medium { attenuation: [0.4, 0.1, 0.1], backscatter: [0.3, 0.2, 0.1] } } else { Medium::clear() };
+    let n = 64;
+    let sigma: Vec<f32> = (0..n).map(|i| 0.05 * i as f32).collect();
+    let rgb = vec![[0.3f32, 0.5, 0.6]; n];
+    let t: Vec<f32> = (0..n).map(|i| 0.5 + 0.05 * i as f32).collect();
+    let dt = vec![0.05f32; n];
+    let (mut ds, mut drgb) = (vec![0.0f32; n], vec![[0.0f32; 3]; n]);
+    let water = [0.1f32, 0.3, 0.4];
+    bencher.counter(ItemsCount::new(4096 * n)).bench_local(|| {
+        for _ in 0..4096 {
+            let out = composite::forward(&sigma, &rgb, &t, &dt, &m, &water, 20.0, 1e-4);
+            let g = composite::backward(&sigma, &rgb, &t, &dt, &m, &water, &out, &[0.1; 3], 0.0, &mut ds, &mut drgb);
+            divan::black_box(g);
+        }
+    });
 }
 
 #[divan::bench(sample_count = 5, sample_size = 1)]

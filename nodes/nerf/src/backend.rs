@@ -2,6 +2,7 @@
 //! for call, so two backends can be compared on the same inputs.
 
 use crate::march::MarchConfig;
+use crate::model::Model;
 use crate::occupancy::OccupancyGrid;
 
 /// Rays of one training step or render (model frame, unit directions).
@@ -48,6 +49,16 @@ pub struct AdamStep {
     pub epsilon: f32,
 }
 
+/// The loss of a training step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// Huber δ of the color loss.
+    pub huber_delta: f32,
+    /// Weight of the transmittance loss per ray ([`crate::composite::transmittance_loss`],
+    /// averaged over each ray's samples); 0 = none.
+    pub transmittance: f32,
+}
+
 /// What a training step did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepStats {
@@ -76,25 +87,43 @@ pub struct BackendState {
     pub adam_step: u64,
 }
 
+/// What a render shows: the scene as the camera sees it through the water, or the water-free
+/// scene (the object field alone: no attenuation, no backscatter, black where nothing is hit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MediumView {
+    /// Through the water.
+    #[default]
+    WithWater,
+    /// Without it.
+    WaterFree,
+}
+
 /// A compute backend.
 pub trait NerfBackend: Send {
     /// Which backend and device, for logs and reports.
     fn describe(&self) -> String;
+    /// The network it runs.
+    fn model(&self) -> &Model;
+    /// The parameters after the hash table (MLPs, water color, medium), from
+    /// [`Model::density_offset`] on: small, for reports.
+    fn dense_params(&self) -> Vec<f32>;
     /// One training step: march, evaluate, composite, Huber loss, backward and Adam.
     fn train_step(
         &mut self,
         rays: &RayBatch,
         grid: &OccupancyGrid,
         march: &MarchConfig,
-        huber_delta: f32,
+        loss: &LossWeights,
         adam: &AdamStep,
     ) -> StepStats;
     /// Renders rays: color and distance along the ray. Returns the samples evaluated.
+    #[allow(clippy::too_many_arguments)]
     fn render_rays(
         &mut self,
         rays: &RayBatch,
         grid: &OccupancyGrid,
         march: &MarchConfig,
+        view: MediumView,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> usize;

@@ -24,7 +24,7 @@ use crate::trainer::{Keyframe, Trainer, TrainerCounters};
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"UWNERFCK";
 /// Format version this build reads and writes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// The checkpoint's name inside a model folder.
 pub const FILE_NAME: &str = "checkpoint.uwnerf";
 
@@ -151,7 +151,14 @@ impl Trainer {
         }
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
         if version != VERSION {
-            return Err(bad(format!("format version {version}, this build reads version {VERSION}")));
+            return Err(bad(format!(
+                "format version {version}, this build reads version {VERSION}{}",
+                if version < VERSION {
+                    " (made by an older uwrecon: version 2 added the water medium; train again)"
+                } else {
+                    ""
+                }
+            )));
         }
         let (body, crc) = bytes.split_at(bytes.len() - 4);
         let want = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);

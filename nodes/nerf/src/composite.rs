@@ -1,12 +1,55 @@
-//! Volume rendering along one ray (paper eq. 16–17) with a background term, and the Huber loss.
+//! Volume rendering along one ray (paper eq. 16–17) through water (SeaThru-NeRF's medium
+//! model), and the Huber loss.
 //!
-//! `C = Σ_i T_i·α_i·c_i + T_N·c_bg`, `α_i = 1 − exp(−σ_i·δ_i)`, `T_i = Π_{j<i}(1 − α_j)`;
-//! depth `D = Σ_i T_i·α_i·t_i + T_N·far`. Underwater a ray that hits nothing sees water, so the
-//! remaining transmittance `T_N` goes to a learned water color `c_bg` instead of a random or
-//! black background. Compositing stops early once `T` falls below a threshold; later samples
-//! get no weight and no gradient, in the forward and the backward pass alike.
+//! Object weights `w_i = T_i·α_i`, `α_i = 1 − exp(−σ_i·δ_i)`, `T_i = Π_{j<i}(1 − α_j)`, at
+//! distance `s_i` from the camera. With per-channel attenuation `β_a` and backscatter `β_b`
+//! (per metre) and the medium (veiling-light) color `c_med`:
+//!
+//! `C = Σ_i w_i·exp(−β_a·s_i)·c_i + c_med·(1 − Σ_i w_i·exp(−β_b·s_i))`.
+//!
+//! The second term is SeaThru-NeRF's backscatter `Σ T·exp(−β_b·s)·(1 − exp(−β_b·δ))·c_med`
+//! integrated exactly along the whole ray to infinity (the object transmittance is a step
+//! function, so `∫ T(s)·β_b·exp(−β_b·s) ds = 1 − Σ_i w_i·exp(−β_b·s_i)` by parts): the water in
+//! the empty space the occupancy grid skips is counted too, and a ray that hits nothing sees
+//! `c_med·T_N` in the limit of clear water, the learned water color of a model without medium.
+//! A clear medium (`β = 0`) is therefore the plain model with a background; the water-free
+//! scene is the first term with `β_a = 0` and no medium color.
+//!
+//! Depth `D = Σ_i w_i·s_i + T_N·far`. Compositing stops early once `T` falls below a threshold;
+//! later samples get no weight and no gradient, in the forward and the backward pass alike.
 
 use crate::real::Real;
+
+/// The water's per-channel coefficients, per metre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Medium<T> {
+    /// Attenuation of the light coming from objects (β_a, SeaThru's σ_attn).
+    pub attenuation: [T; 3],
+    /// Backscatter (β_b, SeaThru's σ_bs).
+    pub backscatter: [T; 3],
+}
+
+impl<T: Real> Medium<T> {
+    /// No water effect: plain compositing with the medium color as background.
+    pub fn clear() -> Self {
+        Medium { attenuation: [T::zero(); 3], backscatter: [T::zero(); 3] }
+    }
+
+    /// Whether every coefficient is zero.
+    pub fn is_clear(&self) -> bool {
+        self.attenuation.iter().chain(&self.backscatter).all(|&v| v == T::zero())
+    }
+
+    /// `exp(−β_a·t)` and `exp(−β_b·t)` per channel (ones for a clear medium, without the
+    /// exponentials).
+    #[inline]
+    pub fn transmittances(&self, t: T) -> ([T; 3], [T; 3]) {
+        if self.is_clear() {
+            return ([T::one(); 3], [T::one(); 3]);
+        }
+        (self.attenuation.map(|b| (-b * t).exp()), self.backscatter.map(|b| (-b * t).exp()))
+    }
+}
 
 /// What a ray composites to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,6 +68,8 @@ pub struct Composited<T> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Accumulator<T> {
     rgb: [T; 3],
+    /// Σ w_i·exp(−β_b·s_i) per channel.
+    backscattered: [T; 3],
     depth: T,
     trans: T,
     used: usize,
@@ -32,7 +77,7 @@ pub struct Accumulator<T> {
 
 impl<T: Real> Default for Accumulator<T> {
     fn default() -> Self {
-        Accumulator { rgb: [T::zero(); 3], depth: T::zero(), trans: T::one(), used: 0 }
+        Accumulator { rgb: [T::zero(); 3], backscattered: [T::zero(); 3], depth: T::zero(), trans: T::one(), used: 0 }
     }
 }
 
@@ -46,35 +91,39 @@ impl<T: Real> Accumulator<T> {
     pub fn transmittance(&self) -> T {
         self.trans
     }
-    /// Adds the next sample (callers stop once [`Accumulator::terminated`]).
+    /// Adds the next sample at distance `t` (callers stop once [`Accumulator::terminated`]).
     #[inline]
-    pub fn add(&mut self, sigma: T, rgb: &[T; 3], t: T, dt: T) {
+    pub fn add(&mut self, sigma: T, rgb: &[T; 3], t: T, dt: T, medium: &Medium<T>) {
         let alpha = T::one() - (-sigma * dt).exp();
         let w = alpha * self.trans;
+        let (att, bs) = medium.transmittances(t);
         for k in 0..3 {
-            self.rgb[k] = self.rgb[k] + w * rgb[k];
+            self.rgb[k] = self.rgb[k] + w * att[k] * rgb[k];
+            self.backscattered[k] = self.backscattered[k] + w * bs[k];
         }
         self.depth = self.depth + w * t;
         self.trans = self.trans * (T::one() - alpha);
         self.used += 1;
     }
-    /// The ray's result, the transmittance left going to the water color `bg` at `far`.
-    pub fn finish(&self, bg: &[T; 3], far: T) -> Composited<T> {
+    /// The ray's result with the medium color `water` (zero for the water-free scene).
+    pub fn finish(&self, water: &[T; 3], far: T) -> Composited<T> {
         let mut c = self.rgb;
         for k in 0..3 {
-            c[k] = c[k] + self.trans * bg[k];
+            c[k] = c[k] + water[k] * (T::one() - self.backscattered[k]);
         }
         Composited { rgb: c, depth: self.depth + self.trans * far, transmittance: self.trans, used: self.used }
     }
 }
 
 /// Forward compositing of one ray's samples (`sigma`, `rgb`, distance `t`, step `dt`).
+#[allow(clippy::too_many_arguments)]
 pub fn forward<T: Real>(
     sigma: &[T],
     rgb: &[[T; 3]],
     t: &[T],
     dt: &[T],
-    bg: &[T; 3],
+    medium: &Medium<T>,
+    water: &[T; 3],
     far: T,
     min_transmittance: T,
 ) -> Composited<T> {
@@ -83,29 +132,48 @@ pub fn forward<T: Real>(
         if acc.terminated(min_transmittance) {
             break;
         }
-        acc.add(sigma[i], &rgb[i], t[i], dt[i]);
+        acc.add(sigma[i], &rgb[i], t[i], dt[i], medium);
     }
-    acc.finish(bg, far)
+    acc.finish(water, far)
+}
+
+/// Gradients of a ray's loss with respect to the medium and its color.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MediumGrad<T> {
+    /// Of the medium color.
+    pub water: [T; 3],
+    /// Of β_a.
+    pub attenuation: [T; 3],
+    /// Of β_b.
+    pub backscatter: [T; 3],
 }
 
 /// Backward of [`forward`]: given the gradients of the loss with respect to the ray's color and
 /// depth, writes `d_sigma` and `d_rgb` for every sample (zero after early termination) and
-/// returns the gradient of the background color.
+/// returns the gradients of the medium and its color.
+///
+/// With `e_i = exp(−β_a·s_i)·c_i − c_med·exp(−β_b·s_i)`, `C = c_med + Σ_i w_i·e_i`: plain
+/// compositing of the colors `e_i` on a black background.
 #[allow(clippy::too_many_arguments)]
 pub fn backward<T: Real>(
     sigma: &[T],
     rgb: &[[T; 3]],
     t: &[T],
     dt: &[T],
+    medium: &Medium<T>,
+    water: &[T; 3],
     out: &Composited<T>,
     d_color: &[T; 3],
     d_depth: T,
     d_sigma: &mut [T],
     d_rgb: &mut [[T; 3]],
-) -> [T; 3] {
+) -> MediumGrad<T> {
     let mut trans = T::one();
-    let mut c_part = [T::zero(); 3];
+    let mut e_part = [T::zero(); 3];
+    let e_total: [T; 3] = std::array::from_fn(|k| out.rgb[k] - water[k]);
     let mut d_part = T::zero();
+    let mut grad = MediumGrad { water: [T::zero(); 3], attenuation: [T::zero(); 3], backscatter: [T::zero(); 3] };
+    let mut backscattered = [T::zero(); 3];
     for i in 0..sigma.len() {
         if i >= out.used {
             d_sigma[i] = T::zero();
@@ -116,17 +184,67 @@ pub fn backward<T: Real>(
         let w = alpha * trans;
         let t_next = trans * (T::one() - alpha);
         let mut ds = T::zero();
+        let (atts, bss) = medium.transmittances(t[i]);
         for k in 0..3 {
-            c_part[k] = c_part[k] + w * rgb[i][k];
-            d_rgb[i][k] = w * d_color[k];
-            ds = ds + d_color[k] * (t_next * rgb[i][k] - (out.rgb[k] - c_part[k]));
+            let (att, bs) = (atts[k], bss[k]);
+            let e = att * rgb[i][k] - water[k] * bs;
+            e_part[k] = e_part[k] + w * e;
+            backscattered[k] = backscattered[k] + w * bs;
+            d_rgb[i][k] = w * att * d_color[k];
+            ds = ds + d_color[k] * (t_next * e - (e_total[k] - e_part[k]));
+            grad.attenuation[k] = grad.attenuation[k] - d_color[k] * w * t[i] * att * rgb[i][k];
+            grad.backscatter[k] = grad.backscatter[k] + d_color[k] * w * t[i] * water[k] * bs;
         }
         d_part = d_part + w * t[i];
         ds = ds + d_depth * (t_next * t[i] - (out.depth - d_part));
         d_sigma[i] = dt[i] * ds;
         trans = t_next;
     }
-    [out.transmittance * d_color[0], out.transmittance * d_color[1], out.transmittance * d_color[2]]
+    for k in 0..3 {
+        grad.water[k] = d_color[k] * (T::one() - backscattered[k]);
+    }
+    grad
+}
+
+/// Scale of the transmittance loss's two modes (SeaThru-NeRF's 0.1).
+pub const TRANSMITTANCE_LOSS_SCALE: f64 = 0.1;
+
+/// SeaThru-NeRF's accuracy loss on the object transmittance, which keeps the water out of the
+/// object field (a fog would explain backscatter too): each sample's transmittance `T_i` is
+/// pushed to 0 or 1, `ℓ(T) = −ln(exp(−T/s) + exp(−(1 − T)/s))`, s = 0.1. Adds `weight · Σ_i
+/// ℓ(T_i)` over the `used` samples to the loss: returns that term and adds its gradient to
+/// `d_sigma` (`T_i = exp(−Σ_{j<i} σ_j·δ_j)`, so `∂T_i/∂σ_j = −δ_j·T_i` for j < i).
+pub fn transmittance_loss<T: Real>(sigma: &[T], dt: &[T], used: usize, weight: T, d_sigma: &mut [T]) -> T {
+    let used = used.min(sigma.len()).min(dt.len()).min(d_sigma.len());
+    let s = T::c(TRANSMITTANCE_LOSS_SCALE);
+    // first pass: the loss and Σ_i ℓ'(T_i)·T_i
+    let (mut loss, mut total) = (T::zero(), T::zero());
+    let mut trans = T::one();
+    for i in 0..used {
+        let (l, g) = transmittance_term(trans, s);
+        loss = loss + l;
+        total = total + g * trans;
+        trans = trans * (-sigma[i] * dt[i]).exp();
+    }
+    // second pass: σ_j moves every T_i with i > j
+    let mut trans = T::one();
+    let mut through = T::zero();
+    for j in 0..used {
+        let (_, g) = transmittance_term(trans, s);
+        through = through + g * trans;
+        d_sigma[j] = d_sigma[j] - weight * dt[j] * (total - through);
+        trans = trans * (-sigma[j] * dt[j]).exp();
+    }
+    weight * loss
+}
+
+/// ℓ(T) and ℓ'(T) of [`transmittance_loss`].
+#[inline]
+fn transmittance_term<T: Real>(t: T, s: T) -> (T, T) {
+    let a = (-t / s).exp();
+    let b = (-(T::one() - t) / s).exp();
+    let p = a + b;
+    (-p.ln(), (a - b) / (s * p))
 }
 
 /// Huber loss of one value (quadratic within `delta`, linear beyond) and its derivative.
@@ -156,59 +274,121 @@ mod tests {
     fn opaque_ray_shows_its_surface_and_clear_ray_the_water() {
         let (t, dt): (Vec<f64>, Vec<f64>) = (vec![1.0, 1.1], vec![0.1, 0.1]);
         let bg = [0.0f64, 0.3, 0.4];
-        let hit = forward(&[1e4, 1e4], &[[1.0, 0.0, 0.0]; 2], &t, &dt, &bg, 20.0, 1e-4);
+        let none = Medium::clear();
+        let hit = forward(&[1e4, 1e4], &[[1.0, 0.0, 0.0]; 2], &t, &dt, &none, &bg, 20.0, 1e-4);
         assert!((hit.rgb[0] - 1.0).abs() < 1e-9 && (hit.depth - 1.0).abs() < 1e-9 && hit.used == 1);
-        let clear = forward(&[0.0, 0.0], &[[1.0, 0.0, 0.0]; 2], &t, &dt, &bg, 20.0, 1e-4);
+        let clear = forward(&[0.0, 0.0], &[[1.0, 0.0, 0.0]; 2], &t, &dt, &none, &bg, 20.0, 1e-4);
         assert_eq!(clear.rgb, bg);
         assert!((clear.depth - 20.0).abs() < 1e-12);
+    }
+
+    /// An opaque surface at distance r through water shows SeaThru's image formation
+    /// `J·exp(−β_a·r) + B∞·(1 − exp(−β_b·r))`, the formation of the synthetic dives.
+    #[test]
+    fn opaque_surface_through_water_follows_the_image_formation() {
+        let medium = Medium { attenuation: [0.45, 0.11, 0.09], backscatter: [0.4, 0.18, 0.15] };
+        let (j, b_inf, r) = ([0.8f64, 0.6, 0.3], [0.07, 0.3, 0.38], 2.5);
+        let out = forward(&[1e6], &[j], &[r], &[0.1], &medium, &b_inf, 20.0, 1e-4);
+        for c in 0..3 {
+            let want =
+                j[c] * (-medium.attenuation[c] * r).exp() + b_inf[c] * (1.0 - (-medium.backscatter[c] * r).exp());
+            assert!((out.rgb[c] - want).abs() < 1e-9, "{c}: {} vs {want}", out.rgb[c]);
+        }
+        // only water: the veiling light
+        let water = forward(&[0.0], &[j], &[r], &[0.1], &medium, &b_inf, 20.0, 1e-4);
+        assert!(water.rgb.iter().zip(&b_inf).all(|(a, b)| (a - b).abs() < 1e-12));
     }
 
     #[test]
     fn backward_matches_finite_differences() {
         let (sigma, rgb, t, dt) = ray();
         let bg = [0.2, 0.4, 0.6];
-        let (dc, dd) = ([0.7, -1.1, 0.4], 0.3);
-        let loss = |s: &[f64], c: &[[f64; 3]], b: &[f64; 3]| {
-            let o = forward(s, c, &t, &dt, b, 20.0, 0.0);
-            o.rgb.iter().zip(&dc).map(|(a, b)| a * b).sum::<f64>() + dd * o.depth
-        };
-        let out = forward(&sigma, &rgb, &t, &dt, &bg, 20.0, 0.0);
-        let mut ds = vec![0.0; 7];
-        let mut drgb = vec![[0.0; 3]; 7];
-        let dbg = backward(&sigma, &rgb, &t, &dt, &out, &dc, dd, &mut ds, &mut drgb);
-        let h = 1e-6;
-        for i in 0..7 {
-            let (mut up, mut dn) = (sigma.clone(), sigma.clone());
-            up[i] += h;
-            dn[i] -= h;
-            let fd = (loss(&up, &rgb, &bg) - loss(&dn, &rgb, &bg)) / (2.0 * h);
-            assert!((fd - ds[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", ds[i]);
-            for k in 0..3 {
-                let (mut up, mut dn) = (rgb.clone(), rgb.clone());
-                up[i][k] += h;
-                dn[i][k] -= h;
-                let fd = (loss(&sigma, &up, &bg) - loss(&sigma, &dn, &bg)) / (2.0 * h);
-                assert!((fd - drgb[i][k]).abs() < 1e-7);
+        for medium in [Medium::clear(), Medium { attenuation: [0.5, 0.2, 0.1], backscatter: [0.3, 0.25, 0.05] }] {
+            let (dc, dd) = ([0.7, -1.1, 0.4], 0.3);
+            let loss = |s: &[f64], c: &[[f64; 3]], b: &[f64; 3], m: &Medium<f64>| {
+                let o = forward(s, c, &t, &dt, m, b, 20.0, 0.0);
+                o.rgb.iter().zip(&dc).map(|(a, b)| a * b).sum::<f64>() + dd * o.depth
+            };
+            let out = forward(&sigma, &rgb, &t, &dt, &medium, &bg, 20.0, 0.0);
+            let mut ds = vec![0.0; 7];
+            let mut drgb = vec![[0.0; 3]; 7];
+            let g = backward(&sigma, &rgb, &t, &dt, &medium, &bg, &out, &dc, dd, &mut ds, &mut drgb);
+            let h = 1e-6;
+            let close = |fd: f64, an: f64, what: &str| assert!((fd - an).abs() < 1e-7, "{what}: fd {fd} vs {an}");
+            for i in 0..7 {
+                let (mut up, mut dn) = (sigma.clone(), sigma.clone());
+                up[i] += h;
+                dn[i] -= h;
+                close((loss(&up, &rgb, &bg, &medium) - loss(&dn, &rgb, &bg, &medium)) / (2.0 * h), ds[i], "sigma");
+                for k in 0..3 {
+                    let (mut up, mut dn) = (rgb.clone(), rgb.clone());
+                    up[i][k] += h;
+                    dn[i][k] -= h;
+                    let fd = (loss(&sigma, &up, &bg, &medium) - loss(&sigma, &dn, &bg, &medium)) / (2.0 * h);
+                    close(fd, drgb[i][k], "rgb");
+                }
             }
-        }
-        for k in 0..3 {
-            let (mut up, mut dn) = (bg, bg);
-            up[k] += h;
-            dn[k] -= h;
-            let fd = (loss(&sigma, &rgb, &up) - loss(&sigma, &rgb, &dn)) / (2.0 * h);
-            assert!((fd - dbg[k]).abs() < 1e-7);
+            for k in 0..3 {
+                let (mut up, mut dn) = (bg, bg);
+                up[k] += h;
+                dn[k] -= h;
+                close(
+                    (loss(&sigma, &rgb, &up, &medium) - loss(&sigma, &rgb, &dn, &medium)) / (2.0 * h),
+                    g.water[k],
+                    "water",
+                );
+                let (mut up, mut dn) = (medium, medium);
+                up.attenuation[k] += h;
+                dn.attenuation[k] -= h;
+                close(
+                    (loss(&sigma, &rgb, &bg, &up) - loss(&sigma, &rgb, &bg, &dn)) / (2.0 * h),
+                    g.attenuation[k],
+                    "attenuation",
+                );
+                let (mut up, mut dn) = (medium, medium);
+                up.backscatter[k] += h;
+                dn.backscatter[k] -= h;
+                close(
+                    (loss(&sigma, &rgb, &bg, &up) - loss(&sigma, &rgb, &bg, &dn)) / (2.0 * h),
+                    g.backscatter[k],
+                    "backscatter",
+                );
+            }
         }
     }
 
     #[test]
     fn early_termination_cuts_forward_and_backward_alike() {
         let (sigma, rgb, t, dt) = ray();
-        let out = forward(&sigma, &rgb, &t, &dt, &[0.0; 3], 20.0, 0.5);
+        let m = Medium::clear();
+        let out = forward(&sigma, &rgb, &t, &dt, &m, &[0.0; 3], 20.0, 0.5);
         assert!(out.used < sigma.len() && out.used > 0);
         let mut ds = vec![1.0; 7];
         let mut drgb = vec![[1.0; 3]; 7];
-        backward(&sigma, &rgb, &t, &dt, &out, &[1.0; 3], 0.0, &mut ds, &mut drgb);
+        backward(&sigma, &rgb, &t, &dt, &m, &[0.0; 3], &out, &[1.0; 3], 0.0, &mut ds, &mut drgb);
         assert!(ds[out.used..].iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn transmittance_loss_gradient_matches_finite_differences() {
+        let (sigma, _, _, dt) = ray();
+        let loss = |s: &[f64]| transmittance_loss(s, &dt, 6, 0.7, &mut [0.0; 7]);
+        let mut ds = vec![0.0; 7];
+        transmittance_loss(&sigma, &dt, 6, 0.7, &mut ds);
+        let h = 1e-6;
+        for i in 0..7 {
+            let (mut up, mut dn) = (sigma.clone(), sigma.clone());
+            up[i] += h;
+            dn[i] -= h;
+            let fd = (loss(&up) - loss(&dn)) / (2.0 * h);
+            assert!((fd - ds[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", ds[i]);
+        }
+        // samples after `used` are untouched, and a hard surface costs less than a fog
+        assert_eq!(ds[6], 0.0);
+        let fog = transmittance_loss(&[0.5; 8], &[0.25; 8], 8, 1.0, &mut [0.0; 8]);
+        let surface =
+            transmittance_loss(&[0.0, 0.0, 0.0, 0.0, 500.0, 0.0, 0.0, 0.0], &[0.25; 8], 8, 1.0, &mut [0.0; 8]);
+        assert!(surface < fog, "surface {surface} vs fog {fog}");
     }
 
     #[test]

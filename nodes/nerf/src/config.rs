@@ -38,6 +38,10 @@ pub struct TrainConfig {
     pub lr_min_factor: f64,
     /// Huber loss δ (color units in [0, 1]). Default 0.1.
     pub huber_delta: f64,
+    /// Weight of SeaThru-NeRF's transmittance (accuracy) loss per ray, ≥ 0: it pushes the
+    /// object transmittance along each ray to 0 or 1, so that the water is left to the medium
+    /// instead of being learnt as a fog. Default 0.
+    pub transmittance_loss: f64,
     /// Most keyframes kept; beyond, the most redundant (nearest in position and viewing angle
     /// to another keyframe) is evicted. Default 300.
     pub max_keyframes: usize,
@@ -60,6 +64,7 @@ impl Default for TrainConfig {
             lr_decay_factor: 0.5,
             lr_min_factor: 0.05,
             huber_delta: 0.1,
+            transmittance_loss: 0.0,
             max_keyframes: 300,
             seed: 0,
         }
@@ -70,6 +75,10 @@ impl Default for TrainConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NerfConfig {
+    /// Model the water (per-channel attenuation and backscatter, SeaThru-NeRF style): the
+    /// object field then holds the water-free scene. Off: plain compositing with a learned
+    /// water color as background. Default true (underwater data).
+    pub medium: bool,
     /// Density (per metre) of the untrained field. Default 0.1: 3 m of water pass 74% of the
     /// light, so rays reach the seabed from the first step.
     pub initial_density: f64,
@@ -86,6 +95,7 @@ pub struct NerfConfig {
 impl Default for NerfConfig {
     fn default() -> Self {
         NerfConfig {
+            medium: true,
             initial_density: 0.1,
             grid: HashGridConfig::default(),
             march: MarchConfig::default(),
@@ -98,7 +108,9 @@ impl Default for NerfConfig {
 impl NerfConfig {
     /// The network this configuration describes.
     pub fn model(&self) -> Result<crate::model::Model, String> {
-        crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| e.to_string())
+        let mut model = crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| e.to_string())?;
+        model.medium = self.medium;
+        Ok(model)
     }
 
     /// Checks every range (the hash grid checks its own when the model is built).
@@ -128,6 +140,9 @@ impl NerfConfig {
         }
         if !(pos(t.lr_decay_factor) && t.lr_decay_factor <= 1.0 && t.lr_decay_interval > 0) {
             return Err("train: lr_decay_factor in (0, 1] and lr_decay_interval ≥ 1".into());
+        }
+        if !(t.transmittance_loss.is_finite() && t.transmittance_loss >= 0.0) {
+            return Err(format!("train: transmittance_loss {} must be ≥ 0", t.transmittance_loss));
         }
         if !(pos(t.huber_delta) && t.max_keyframes > 0) {
             return Err("train: huber_delta > 0 and max_keyframes ≥ 1".into());

@@ -5,12 +5,11 @@
 
 use rayon::prelude::*;
 
-use crate::backend::{AdamStep, BackendState, NerfBackend, RayBatch, StepStats};
-use crate::composite::{self, Accumulator, huber};
+use crate::backend::{AdamStep, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
+use crate::composite::{self, Accumulator, Medium, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
 use crate::model::{Activations, Model};
 use crate::occupancy::OccupancyGrid;
-use crate::sh::SH_DIM;
 
 /// Rays per block of work.
 pub const RAYS_PER_BLOCK: usize = 128;
@@ -73,10 +72,6 @@ impl CpuBackend {
             adam_step: 0,
             blocks: Vec::new(),
         }
-    }
-    /// The model structure.
-    pub fn model(&self) -> &Model {
-        &self.model
     }
     /// The parameters.
     pub fn params(&self) -> &[f32] {
@@ -178,12 +173,17 @@ impl Block {
         params: &[f32],
         grid: &OccupancyGrid,
         march: &MarchConfig,
+        view: MediumView,
         rays: &RayBatch,
         range: std::ops::Range<usize>,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> usize {
         let min_t = march.min_transmittance as f32;
+        let medium = match view {
+            MediumView::WithWater => model.medium_of(params),
+            MediumView::WaterFree => Medium::clear(),
+        };
         self.state.clear();
         for r in range.clone() {
             let jitter = rays.jitter.get(r).copied().unwrap_or(0.5);
@@ -214,14 +214,17 @@ impl Block {
                         if acc.terminated(min_t) {
                             break;
                         }
-                        acc.add(acts.sigma[i], &acts.rgb[i], self.samples.t[i], self.samples.dt[i]);
+                        acc.add(acts.sigma[i], &acts.rgb[i], self.samples.t[i], self.samples.dt[i], &medium);
                     }
                 }
             });
         }
         let far = march.far_m as f32;
         for (k, r) in range.enumerate() {
-            let (water, _) = model.water(params, &rays.dirs[r]);
+            let water = match view {
+                MediumView::WithWater => model.water(params, &rays.dirs[r]).0,
+                MediumView::WaterFree => [0.0; 3],
+            };
             let out = self.state[k].1.finish(&water, far);
             rgb[k] = out.rgb;
             depth[k] = out.depth;
@@ -247,11 +250,11 @@ impl Block {
         march: &MarchConfig,
         rays: &RayBatch,
         range: std::ops::Range<usize>,
-        delta: f32,
+        loss: &LossWeights,
         norm: f32,
     ) {
         self.march(grid, march, rays, range.clone());
-        with_scratch(|acts| self.train_samples(model, params, march, rays, range, delta, norm, acts));
+        with_scratch(|acts| self.train_samples(model, params, march, rays, range, loss, norm, acts));
     }
 
     /// The network part of [`Block::train`], with the thread's activation buffers.
@@ -262,7 +265,7 @@ impl Block {
         march: &MarchConfig,
         rays: &RayBatch,
         range: std::ops::Range<usize>,
-        delta: f32,
+        weights: &LossWeights,
         norm: f32,
         acts: &mut Activations<f32>,
     ) {
@@ -276,6 +279,8 @@ impl Block {
         }
         self.grad_dense.iter_mut().for_each(|g| *g = 0.0);
         let water_off = model.water_offset() - model.density_offset();
+        let medium_off = model.medium_offset() - model.density_offset();
+        let medium = model.medium_of(params);
         let (far, min_t) = (march.far_m as f32, march.min_transmittance as f32);
         let (mut loss, mut sq) = (0.0f64, 0.0f64);
         for (k, r) in range.enumerate() {
@@ -283,27 +288,36 @@ impl Block {
             let (water, shv) = model.water(params, &rays.dirs[r]);
             let (sig, rgb) = (&acts.sigma[s.clone()], &acts.rgb[s.clone()]);
             let (t, dt) = (&self.samples.t[s.clone()], &self.samples.dt[s.clone()]);
-            let out = composite::forward(sig, rgb, t, dt, &water, far, min_t);
+            let out = composite::forward(sig, rgb, t, dt, &medium, &water, far, min_t);
             let mut d_color = [0.0f32; 3];
             for c in 0..3 {
                 let err = out.rgb[c] - rays.targets[r][c];
-                let (l, g) = huber(err, delta);
+                let (l, g) = huber(err, weights.huber_delta);
                 loss += l as f64;
                 sq += (err * err) as f64;
                 d_color[c] = g * norm;
             }
-            let d_water = composite::backward(
+            let d_medium = composite::backward(
                 sig,
                 rgb,
                 t,
                 dt,
+                &medium,
+                &water,
                 &out,
                 &d_color,
                 0.0,
                 &mut self.d_sigma[s.clone()],
-                &mut self.d_rgb[s],
+                &mut self.d_rgb[s.clone()],
             );
-            Model::water_backward(&water, &shv, &d_water, &mut self.grad_dense[water_off..water_off + SH_DIM * 3]);
+            if weights.transmittance > 0.0 && out.used > 0 {
+                // per ray: the mean over its samples, weighted like the color loss (3·norm per ray)
+                let w = weights.transmittance * 3.0 * norm / out.used as f32;
+                loss += composite::transmittance_loss(sig, dt, out.used, w, &mut self.d_sigma[s]) as f64
+                    / (3.0 * norm as f64);
+            }
+            Model::water_backward(&water, &shv, &d_medium.water, &mut self.grad_dense[water_off..medium_off]);
+            model.medium_backward(params, &d_medium, &mut self.grad_dense[medium_off..]);
         }
         self.loss = loss;
         self.sq_err = sq;
@@ -316,12 +330,20 @@ impl NerfBackend for CpuBackend {
         format!("cpu ({} threads)", rayon::current_num_threads())
     }
 
+    fn model(&self) -> &Model {
+        &self.model
+    }
+
+    fn dense_params(&self) -> Vec<f32> {
+        self.params[self.model.density_offset()..].to_vec()
+    }
+
     fn train_step(
         &mut self,
         rays: &RayBatch,
         grid: &OccupancyGrid,
         march: &MarchConfig,
-        huber_delta: f32,
+        weights: &LossWeights,
         adam: &AdamStep,
     ) -> StepStats {
         let n_rays = rays.len();
@@ -334,7 +356,7 @@ impl NerfBackend for CpuBackend {
         let (model, params) = (&self.model, &self.params);
         self.blocks[..nb].par_iter_mut().enumerate().for_each(|(b, blk)| {
             let range = b * RAYS_PER_BLOCK..((b + 1) * RAYS_PER_BLOCK).min(n_rays);
-            blk.train(model, params, grid, march, rays, range, huber_delta, norm);
+            blk.train(model, params, grid, march, rays, range, weights, norm);
         });
         let blocks = &self.blocks[..nb];
         let loss = blocks.iter().map(|b| b.loss).sum::<f64>() * norm as f64;
@@ -368,6 +390,7 @@ impl NerfBackend for CpuBackend {
         rays: &RayBatch,
         grid: &OccupancyGrid,
         march: &MarchConfig,
+        view: MediumView,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> usize {
@@ -388,7 +411,7 @@ impl NerfBackend for CpuBackend {
                 .enumerate()
                 .map(|(b, ((blk, rgb), depth))| {
                     let first = lo + b * RAYS_PER_BLOCK;
-                    blk.render(model, params, grid, march, rays, first..first + rgb.len(), rgb, depth)
+                    blk.render(model, params, grid, march, view, rays, first..first + rgb.len(), rgb, depth)
                 })
                 .sum::<usize>();
         }

@@ -25,13 +25,15 @@ pub mod model;
 pub mod occupancy;
 pub mod params;
 pub mod real;
+pub mod restore;
 pub mod sh;
 pub mod synthetic;
 pub mod trainer;
 
+pub use backend::MediumView;
 pub use camera::Intrinsics;
 pub use config::NerfConfig;
-pub use trainer::{KeyframeImage, Rendered, Trainer};
+pub use trainer::{KeyframeImage, Rendered, Trainer, WaterEstimate};
 
 /// What can go wrong in training, rendering and checkpoints.
 #[derive(Debug, thiserror::Error)]

@@ -1,9 +1,15 @@
 //! The network: hash encoding → density MLP (64 wide, 1 hidden, 16 outputs, σ = exp of the
 //! first) → color MLP on [density outputs, SH(direction)] (64 wide, 2 hidden, sigmoid), and the
-//! water (background) color, a sigmoid of a linear map of SH(direction).
+//! water (medium) color, a sigmoid of a linear map of SH(direction), and the medium's
+//! per-channel attenuation and backscatter (see [`crate::composite`]), each `exp` of a
+//! parameter. The medium is global (one value per channel for the whole scene, as in
+//! SeaThru-NeRF's water of one type); its color depends on the viewing direction (light from
+//! above is brighter than from below).
 //!
-//! All parameters live in one flat vector: `[hash table | density MLP | color MLP | water]`.
+//! All parameters live in one flat vector:
+//! `[hash table | density MLP | color MLP | water | medium]`.
 
+use crate::composite::{Medium, MediumGrad};
 use crate::hashgrid::{HashGrid, HashGridConfig, HashGridError};
 use crate::mlp::Mlp;
 use crate::real::Real;
@@ -16,6 +22,12 @@ pub const WIDTH: usize = 64;
 pub const DENSITY_OUT: usize = 16;
 /// Largest log-density; σ = exp(min(x, MAX_LOG_DENSITY)) stays finite in f32.
 pub const MAX_LOG_DENSITY: f64 = 15.0;
+/// Medium parameters: ln β_a per channel, then ln β_b.
+pub const MEDIUM_PARAMS: usize = 6;
+/// Largest medium coefficient (per metre): murkier water than any a camera sees through.
+pub const MAX_MEDIUM_COEFFICIENT: f64 = 10.0;
+/// Medium coefficient (per metre) of the untrained model.
+pub const INITIAL_MEDIUM_COEFFICIENT: f64 = 0.1;
 
 /// The network's structure and where each part's parameters sit.
 #[derive(Debug, Clone)]
@@ -29,6 +41,9 @@ pub struct Model {
     /// Added to the first density output before the exponential: ln of the density (per
     /// metre) of the untrained field.
     pub log_density_offset: f64,
+    /// Whether the medium is modelled (else its coefficients are held at zero: plain
+    /// compositing with the water color as background).
+    pub medium: bool,
 }
 
 /// Per-sample work buffers of a batch (reused between batches; they only grow).
@@ -77,7 +92,7 @@ impl Model {
         let grid = HashGrid::new(grid)?;
         let density = Mlp::new(&[grid.output_dim(), WIDTH, DENSITY_OUT]);
         let color = Mlp::new(&[DENSITY_OUT + SH_DIM, WIDTH, WIDTH, 3]);
-        Ok(Model { grid, density, color, log_density_offset: initial_density.ln() })
+        Ok(Model { grid, density, color, log_density_offset: initial_density.ln(), medium: true })
     }
     /// Offset of the density MLP's weights.
     pub fn density_offset(&self) -> usize {
@@ -91,9 +106,13 @@ impl Model {
     pub fn water_offset(&self) -> usize {
         self.color_offset() + self.color.param_count()
     }
+    /// Offset of the medium parameters ([`MEDIUM_PARAMS`]).
+    pub fn medium_offset(&self) -> usize {
+        self.water_offset() + SH_DIM * 3
+    }
     /// All parameters.
     pub fn param_count(&self) -> usize {
-        self.water_offset() + SH_DIM * 3
+        self.medium_offset() + MEDIUM_PARAMS
     }
     /// Parameters outside the hash table (dense part, updated every step).
     pub fn dense_range(&self) -> std::ops::Range<usize> {
@@ -115,7 +134,35 @@ impl Model {
         let (d, c, w) = (self.density_offset(), self.color_offset(), self.water_offset());
         self.density.init(&mut rng, &mut p[d..c]);
         self.color.init(&mut rng, &mut p[c..w]);
+        for v in &mut p[self.medium_offset()..] {
+            *v = T::c(INITIAL_MEDIUM_COEFFICIENT.ln());
+        }
         p
+    }
+
+    /// The medium of the parameters (clear when the model has none).
+    pub fn medium_of<T: Real>(&self, params: &[T]) -> Medium<T> {
+        if !self.medium {
+            return Medium::clear();
+        }
+        medium_from(&params[self.medium_offset()..self.medium_offset() + MEDIUM_PARAMS])
+    }
+
+    /// Adds the gradient of the medium parameters for `grad` (of the coefficients) to
+    /// `grad_medium` ([`MEDIUM_PARAMS`] values); nothing when the model has no medium.
+    pub fn medium_backward<T: Real>(&self, params: &[T], grad: &MediumGrad<T>, grad_medium: &mut [T]) {
+        if !self.medium {
+            return;
+        }
+        let m = self.medium_of(params);
+        let raw = &params[self.medium_offset()..self.medium_offset() + MEDIUM_PARAMS];
+        let coefs = m.attenuation.iter().chain(&m.backscatter);
+        let grads = grad.attenuation.iter().chain(&grad.backscatter);
+        for (((g, &c), &d), &x) in grad_medium.iter_mut().zip(coefs).zip(grads).zip(raw) {
+            if x < T::c(MAX_MEDIUM_COEFFICIENT.ln()) {
+                *g = *g + d * c;
+            }
+        }
     }
 
     /// Makes the buffers hold `n` samples.
@@ -225,13 +272,7 @@ impl Model {
     pub fn water<T: Real>(&self, params: &[T], dir: &[T; 3]) -> ([T; 3], [T; SH_DIM]) {
         let mut shv = [T::zero(); SH_DIM];
         sh::encode(dir, &mut shv);
-        let w = &params[self.water_offset()..self.water_offset() + SH_DIM * 3];
-        let mut c = [T::zero(); 3];
-        for k in 0..3 {
-            let logit = (0..SH_DIM).map(|j| shv[j] * w[j * 3 + k]).sum::<T>();
-            c[k] = sigmoid(logit);
-        }
-        (c, shv)
+        (water_of_sh(&params[self.water_offset()..self.water_offset() + SH_DIM * 3], &shv), shv)
     }
 
     /// Adds the gradient of the water weights for `d_water` (gradient of the water color) to
@@ -244,6 +285,27 @@ impl Model {
             }
         }
     }
+}
+
+/// Water color of its SH_DIM × 3 weights (from [`Model::water_offset`]) along the unit
+/// direction `dir`; mid-grey when fewer weights are given.
+pub fn water_from<T: Real>(weights: &[T], dir: &[T; 3]) -> [T; 3] {
+    let mut shv = [T::zero(); SH_DIM];
+    sh::encode(dir, &mut shv);
+    match weights.get(..SH_DIM * 3) {
+        Some(w) => water_of_sh(w, &shv),
+        None => [T::c(0.5); 3],
+    }
+}
+
+fn water_of_sh<T: Real>(w: &[T], shv: &[T; SH_DIM]) -> [T; 3] {
+    std::array::from_fn(|k| sigmoid((0..SH_DIM).map(|j| shv[j] * w[j * 3 + k]).sum::<T>()))
+}
+
+/// The medium of its [`MEDIUM_PARAMS`] raw parameters (the last ones of the model).
+pub fn medium_from<T: Real>(raw: &[T]) -> Medium<T> {
+    let coef = |i: usize| raw.get(i).map_or(T::zero(), |&x| x.min(T::c(MAX_MEDIUM_COEFFICIENT.ln())).exp());
+    Medium { attenuation: [coef(0), coef(1), coef(2)], backscatter: [coef(3), coef(4), coef(5)] }
 }
 
 /// σ = exp(min(x, MAX_LOG_DENSITY)).
@@ -276,6 +338,10 @@ mod tests {
         };
         let model = Model::new(&cfg, 0.5).unwrap();
         let mut params = model.init::<f64>(5);
+        // a murky medium, so that its terms matter
+        for (i, v) in params[model.medium_offset()..].iter_mut().enumerate() {
+            *v = (0.3 + 0.2 * i as f64).ln();
+        }
         // larger table values than the init so that densities and colors vary
         let mut rng = Rng::new(9, 0);
         for p in &mut params[..model.grid.param_count()] {
@@ -311,11 +377,13 @@ mod tests {
             for r in 0..rays {
                 let s = r * per_ray..(r + 1) * per_ray;
                 let (water, shv) = model.water(p, &dirs[r * per_ray]);
+                let medium = model.medium_of(p);
                 let out = composite::forward(
                     &a.sigma[s.clone()],
                     &a.rgb[s.clone()],
                     &ts[s.clone()],
                     &dt[s.clone()],
+                    &medium,
                     &water,
                     20.0,
                     0.0,
@@ -326,11 +394,13 @@ mod tests {
                     loss += l;
                     dc[c] = g;
                 }
-                let dw = composite::backward(
+                let mg = composite::backward(
                     &a.sigma[s.clone()],
                     &a.rgb[s.clone()],
                     &ts[s.clone()],
                     &dt[s.clone()],
+                    &medium,
+                    &water,
                     &out,
                     &dc,
                     0.0,
@@ -338,7 +408,9 @@ mod tests {
                     &mut d_rgb[s],
                 );
                 let wo = model.water_offset();
-                Model::water_backward(&water, &shv, &dw, &mut grad[wo..wo + SH_DIM * 3]);
+                Model::water_backward(&water, &shv, &mg.water, &mut grad[wo..wo + SH_DIM * 3]);
+                let mo = model.medium_offset();
+                model.medium_backward(p, &mg, &mut grad[mo..]);
             }
             if want_grad {
                 let mut d_enc = vec![0.0; n * model.grid.output_dim()];
@@ -361,7 +433,8 @@ mod tests {
             .iter()
             .copied()
             .step_by(nonzero.len() / 60 + 1)
-            .chain([model.water_offset() + 1, model.color_offset() + 5]);
+            .chain([model.water_offset() + 1, model.color_offset() + 5])
+            .chain(model.medium_offset()..model.param_count());
         for i in picks {
             let mut p = params.clone();
             p[i] += h;

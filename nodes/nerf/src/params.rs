@@ -26,6 +26,14 @@ pub struct NodeSettings {
     pub render_rate_hz: f64,
     /// Resolution of those renders, fraction of the keyframe's, (0, 1]. Default 0.5.
     pub render_scale: f64,
+    /// Renders (periodic and requested) show the scene through the water (true) or the
+    /// water-free scene (false: the object field without attenuation and backscatter).
+    /// Default true.
+    pub render_water: bool,
+    /// With each periodic render, also publish the latest keyframe with the water taken out
+    /// (the NeRF's depth and fitted medium inverted on the keyframe's own pixels, full
+    /// resolution, depth at `render_scale`) on `nerf/restored`. Default false.
+    pub publish_restored: bool,
     /// Resolution of renders requested on `nerf/render_request`, fraction of the latest
     /// keyframe's, (0, 1]. Default 1.
     pub request_scale: f64,
@@ -50,6 +58,8 @@ impl Default for NodeSettings {
             resume: true,
             render_rate_hz: 0.5,
             render_scale: 0.5,
+            render_water: true,
+            publish_restored: false,
             request_scale: 1.0,
             max_pending_requests: 4,
             status_rate_hz: 1.0,
@@ -61,13 +71,15 @@ impl Default for NodeSettings {
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 11] = [
+    pub const KEYS: [&'static str; 13] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
         "resume",
         "render_rate_hz",
         "render_scale",
+        "render_water",
+        "publish_restored",
         "request_scale",
         "max_pending_requests",
         "status_rate_hz",

@@ -4,8 +4,9 @@
 use nalgebra::{Isometry3, Vector3};
 
 use crate::NerfError;
-use crate::backend::{AdamStep, NerfBackend, RayBatch, StepStats};
+use crate::backend::{AdamStep, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
 use crate::camera::{Camera, Intrinsics, validate_pose};
+use crate::composite::Medium;
 use crate::config::NerfConfig;
 use crate::cpu::{CpuBackend, RAYS_PER_BLOCK};
 use crate::occupancy::OccupancyGrid;
@@ -54,6 +55,17 @@ impl Rendered {
     pub fn to_rgb8(&self) -> Vec<u8> {
         self.rgb.iter().flat_map(|p| p.map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)).collect()
     }
+}
+
+/// The water a trainer has fitted (per channel R, G, B).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct WaterEstimate {
+    /// Attenuation β_a, per metre.
+    pub attenuation: [f64; 3],
+    /// Backscatter β_b, per metre.
+    pub backscatter: [f64; 3],
+    /// Medium (veiling-light) color in [0, 1].
+    pub color: [f64; 3],
 }
 
 /// Counters of a trainer's life.
@@ -255,8 +267,8 @@ impl Trainer {
             beta2: t.beta2 as f32,
             epsilon: t.epsilon as f32,
         };
-        let delta = t.huber_delta as f32;
-        let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, delta, &adam);
+        let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
+        let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam);
         if stats.rays > 0 {
             let spr = stats.samples as f64 / stats.rays as f64;
             self.samples_per_ray = 0.8 * self.samples_per_ray + 0.2 * spr.max(1.0);
@@ -270,8 +282,46 @@ impl Trainer {
         Ok(stats)
     }
 
-    /// Renders the view of a camera at the camera-to-world `pose` (odom, optical axes).
+    /// Renders the view of a camera at the camera-to-world `pose` (odom, optical axes), through
+    /// the water.
     pub fn render(&mut self, pose: &Isometry3<f64>, intrinsics: &Intrinsics) -> Result<Rendered, NerfError> {
+        self.render_view(pose, intrinsics, MediumView::WithWater)
+    }
+
+    /// The fitted water: the medium's coefficients (zero without a medium model) and the
+    /// medium color averaged over the keyframes' viewing axes (mid-grey before any keyframe).
+    pub fn water(&self) -> WaterEstimate {
+        let dense = self.backend.dense_params();
+        let model = self.backend.model();
+        let raw_medium = dense.get(model.medium_offset() - model.density_offset()..).unwrap_or(&[]);
+        let medium = if model.medium { crate::model::medium_from(raw_medium) } else { Medium::clear() };
+        let water_at = model.water_offset() - model.density_offset();
+        let water_raw = dense.get(water_at..).unwrap_or(&[]);
+        let mut color = [0.0f64; 3];
+        for kf in &self.keyframes {
+            let axis = kf.camera.forward();
+            let c = crate::model::water_from(water_raw, &axis);
+            for k in 0..3 {
+                color[k] += c[k] as f64 / self.keyframes.len() as f64;
+            }
+        }
+        if self.keyframes.is_empty() {
+            color = [0.5; 3];
+        }
+        WaterEstimate {
+            attenuation: medium.attenuation.map(|v| v as f64),
+            backscatter: medium.backscatter.map(|v| v as f64),
+            color,
+        }
+    }
+
+    /// [`Trainer::render`] through the water or of the water-free scene.
+    pub fn render_view(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        view: MediumView,
+    ) -> Result<Rendered, NerfError> {
         let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
         intrinsics.validate().map_err(NerfError::BadRequest)?;
         validate_pose(pose).map_err(NerfError::BadRequest)?;
@@ -287,7 +337,7 @@ impl Trainer {
         rays.jitter = vec![0.5; w * h];
         let mut rgb = vec![[0.0; 3]; w * h];
         let mut depth = vec![0.0; w * h];
-        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, &mut rgb, &mut depth);
+        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth);
         let fwd = camera.forward();
         for (d, dir) in depth.iter_mut().zip(&rays.dirs) {
             *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];
@@ -302,10 +352,22 @@ impl Trainer {
         intrinsics: &Intrinsics,
         scale: f64,
     ) -> Result<Rendered, NerfError> {
+        self.render_scaled(pose, intrinsics, scale, MediumView::WithWater)
+    }
+
+    /// [`Trainer::render_view`] at `scale` times the resolution, in (0, 1].
+    pub fn render_scaled(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        scale: f64,
+        view: MediumView,
+    ) -> Result<Rendered, NerfError> {
         if !(scale > 0.0 && scale <= 1.0) {
-            return Err(NerfError::BadRequest(format!("preview scale {scale} outside (0, 1]")));
+            return Err(NerfError::BadRequest(format!("render scale {scale} outside (0, 1]")));
         }
-        self.render(pose, &intrinsics.scaled(scale))
+        let scaled = if scale == 1.0 { *intrinsics } else { intrinsics.scaled(scale) };
+        self.render_view(pose, &scaled, view)
     }
 }
 

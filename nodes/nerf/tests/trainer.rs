@@ -1,7 +1,7 @@
 //! The trainer end to end on the analytic scene: it learns, renders, survives bad input and
 //! restores itself from a checkpoint.
 
-use uw_nerf::backend::{AdamStep, NerfBackend, RayBatch};
+use uw_nerf::backend::{AdamStep, LossWeights, NerfBackend, RayBatch};
 use uw_nerf::config::{HashGridConfig, NerfConfig, TrainConfig};
 use uw_nerf::cpu::CpuBackend;
 use uw_nerf::occupancy::OccupancyGrid;
@@ -106,12 +106,14 @@ fn a_nan_loss_is_skipped_without_poisoning_the_optimizer() {
         rays.jitter.push(0.5);
     }
     let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15 };
+    // with the transmittance loss on, so that its gradient is also checked for poison
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
     let before = backend.state();
-    let s = backend.train_step(&rays, &grid, &cfg.march, 0.1, &adam);
+    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam);
     assert!(s.skipped && !s.loss.is_finite());
     assert_eq!(backend.state(), before, "a skipped step changed the state");
     rays.targets[17][2] = 0.5;
-    let s = backend.train_step(&rays, &grid, &cfg.march, 0.1, &adam);
+    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam);
     assert!(!s.skipped && s.loss.is_finite());
     let after = backend.state();
     assert!(after.params.iter().chain(&after.adam_m).chain(&after.adam_v).all(|p| p.is_finite()));

@@ -23,5 +23,6 @@ pub mod info;
 pub mod keyframes;
 pub mod nerf;
 pub mod progress;
+pub mod restore;
 pub mod run;
 pub mod synth;

@@ -13,6 +13,15 @@ struct Cli {
     command: Command,
 }
 
+/// Whether renders show the water.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Medium {
+    /// Through the water.
+    On,
+    /// Water-free.
+    Off,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// The whole chain on a dive log: decode, enhance, select keyframes with poses, train the
@@ -116,6 +125,36 @@ enum Command {
         /// Render at this fraction of the resolution (fast previews), in (0, 1].
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
+        /// `on`: the scene through the water, as the camera sees it; `off`: the water-free
+        /// scene (the NeRF's object field without attenuation and backscatter; black where no
+        /// surface is within the visibility range).
+        #[arg(long, value_enum, default_value_t = Medium::On)]
+        medium: Medium,
+    },
+    /// Restore every frame of a bag (the water taken out) with a trained model:
+    /// J = (I − c_med·(1 − e^(−β_b·r)))·e^(β_a·r), r the NeRF's distance along each pixel's ray
+    /// at the frame's pose, β and c_med the fitted medium; writes OUT/frame_%04d.png in bag
+    /// order (the numbering of `uwrecon frames`). Frames without a pose are skipped; pixels with
+    /// no surface within the visibility range are black.
+    Restore {
+        /// The bag (.mcap) the model was trained on.
+        bag: PathBuf,
+        /// Model folder (or its checkpoint.uwnerf).
+        #[arg(long)]
+        model: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image topic (default: the bag's only image topic).
+        #[arg(long)]
+        topic: Option<String>,
+        /// Render the depth at this fraction of the resolution (interpolated to full size),
+        /// in (0, 1].
+        #[arg(long, default_value_t = 0.5)]
+        depth_scale: f64,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Write a colored point cloud (binary PLY, odom frame, metres) of a trained NeRF: every
     /// keyframe rendered, each pixel that ends on a surface becomes a point.
@@ -340,6 +379,29 @@ fn main() -> anyhow::Result<()> {
             let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
             print!("{}", uwrecon::run::render_summary(&report, &a.out));
         }
+        Command::Restore { bag, model, out, topic, depth_scale, quiet } => {
+            let reader = uw_bag::BagReader::open(&bag)?;
+            let mut trainer = uw_nerf::Trainer::load(&uwrecon::nerf::checkpoint_path(&model))?;
+            if !trainer.config().medium {
+                log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
+            }
+            let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), depth_scale, !quiet)?;
+            let w = trainer.water();
+            println!(
+                "restored {} of {} frames to {} ({} without a pose, {} skipped); pixels without a surface {:.1}%, clamped {:.1}%",
+                s.restored,
+                s.frames,
+                out.display(),
+                s.no_pose,
+                s.skipped,
+                100.0 * s.no_surface_fraction,
+                100.0 * s.clamped_fraction
+            );
+            println!(
+                "medium: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
+                w.attenuation, w.backscatter, w.color
+            );
+        }
         Command::Export { model, ply, scale, quiet } => {
             let s = uwrecon::export::export_ply(&model, &ply, scale, !quiet)?;
             println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
@@ -489,8 +551,12 @@ fn main() -> anyhow::Result<()> {
                 print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
             }
         }
-        Command::Render { model, transforms, out, depth, scale } => {
-            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale)?;
+        Command::Render { model, transforms, out, depth, scale, medium } => {
+            let view = match medium {
+                Medium::On => uw_nerf::MediumView::WithWater,
+                Medium::Off => uw_nerf::MediumView::WaterFree,
+            };
+            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, view)?;
             println!("rendered {n} frames to {}", out.display());
         }
         Command::Eval { folders, truth, json } => {

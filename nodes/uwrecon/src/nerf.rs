@@ -75,6 +75,8 @@ pub struct TrainSummary {
     pub skipped_steps: u64,
     /// Backend.
     pub backend: String,
+    /// The fitted water (zero coefficients without a medium model).
+    pub water: uw_nerf::WaterEstimate,
     /// Evaluations (the baselines first).
     pub eval: Vec<EvalRow>,
 }
@@ -282,6 +284,7 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
         samples_per_second: if trained > 0.0 { samples as f64 / trained } else { 0.0 },
         skipped_steps: trainer.counters().skipped_steps,
         backend: trainer.backend_description(),
+        water: trainer.water(),
         eval,
     };
     uw_common::write_atomic(&model.join("eval.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
@@ -290,8 +293,16 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
 
 /// Renders every frame of a `transforms.json` with the model in `model` to `out/<basename>.png`
 /// (and, with `depth`, `out/depth/<basename>.png`: 16-bit depth along the optical axis in
-/// millimetres, 0 where nothing was hit). Returns the number of frames.
-pub fn render(model: &Path, transforms: &Path, out: &Path, depth: bool, scale: f64) -> anyhow::Result<usize> {
+/// millimetres, 0 where nothing was hit), through the water or water-free (`view`). Returns the
+/// number of frames.
+pub fn render(
+    model: &Path,
+    transforms: &Path,
+    out: &Path,
+    depth: bool,
+    scale: f64,
+    view: uw_nerf::MediumView,
+) -> anyhow::Result<usize> {
     let mut trainer = Trainer::load(&checkpoint_path(model))?;
     let t = Transforms::read(transforms)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -301,8 +312,7 @@ pub fn render(model: &Path, transforms: &Path, out: &Path, depth: bool, scale: f
     let far = trainer.config().march.far_m as f32;
     for i in 0..t.frames.len() {
         let (intr, pose) = t.frame_camera(i).map_err(|e| anyhow::anyhow!("{}: {e}", transforms.display()))?;
-        let r =
-            if scale == 1.0 { trainer.render(&pose, &intr)? } else { trainer.render_preview(&pose, &intr, scale)? };
+        let r = trainer.render_scaled(&pose, &intr, scale, view)?;
         let name = png_name(&t.frames[i].file_path);
         if depth {
             write_depth_png(&out.join("depth").join(&name), &r, far)?;

@@ -357,7 +357,7 @@ fn peak_rss_mib() -> f64 {
     uw_common::proc::status_mib(None, "VmHWM").unwrap_or(0.0)
 }
 
-fn intrinsics_of(info: &uw_msgs::CameraInfo) -> anyhow::Result<Intrinsics> {
+pub(crate) fn intrinsics_of(info: &uw_msgs::CameraInfo) -> anyhow::Result<Intrinsics> {
     let intr = Intrinsics::from_matrix(info.width, info.height, &info.k);
     intr.validate().map_err(|e| anyhow::anyhow!("camera info: {e}"))?;
     Ok(intr)

@@ -375,6 +375,72 @@ fn train_then_render_a_dense_dataset() {
     // millimetres within the 20 m visibility, 0 where nothing was hit
     assert!(depth.pixels().all(|p| p.0[0] <= 20_000) && depth.pixels().any(|p| p.0[0] > 200));
 
+    // the fitted water is reported; the water-free render differs from the one through water
+    let water = &summary["water"];
+    for key in ["attenuation", "backscatter", "color"] {
+        let v = water[key].as_array().unwrap();
+        assert!(v.len() == 3 && v.iter().all(|x| x.as_f64().unwrap().is_finite() && x.as_f64().unwrap() >= 0.0));
+    }
+    let dry = dir.path().join("dry");
+    ok(&["render", "--model", s(&model), "--transforms", s(&data.join("transforms.json")), "--out", s(&dry)]);
+    let (wet, dry) =
+        (image::open(renders.join("frame_0003.png")).unwrap(), image::open(dry.join("frame_0003.png")).unwrap());
+    assert_eq!(dry.width(), 160);
+    let wet_full = dir.path().join("wet_full");
+    ok(&[
+        "render",
+        "--model",
+        s(&model),
+        "--transforms",
+        s(&data.join("transforms.json")),
+        "--out",
+        s(&wet_full),
+        "--medium",
+        "on",
+    ]);
+    let wet_full = image::open(wet_full.join("frame_0003.png")).unwrap();
+    assert_eq!(wet.width(), 80);
+    let dry_off = dir.path().join("dry_off");
+    ok(&[
+        "render",
+        "--model",
+        s(&model),
+        "--transforms",
+        s(&data.join("transforms.json")),
+        "--out",
+        s(&dry_off),
+        "--medium",
+        "off",
+    ]);
+    let dry_off = image::open(dry_off.join("frame_0003.png")).unwrap();
+    assert_eq!(dry.as_bytes(), wet_full.as_bytes(), "--medium on is the default");
+    assert_ne!(dry_off.as_bytes(), wet_full.as_bytes(), "the water-free render must differ");
+    fails(
+        &[
+            "render",
+            "--model",
+            s(&model),
+            "--transforms",
+            s(&data.join("transforms.json")),
+            "--out",
+            s(&renders),
+            "--medium",
+            "maybe",
+        ],
+        "maybe",
+    );
+
+    // restored frames: every frame of the bag in bag order, the frame's size, the medium printed
+    let restored = dir.path().join("restored");
+    let out =
+        ok(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"]);
+    assert!(out.contains("medium: attenuation"), "{out}");
+    let written = std::fs::read_dir(&restored).unwrap().count();
+    assert_eq!(written, frames, "{out}");
+    let r = image::open(restored.join("frame_0000.png")).unwrap();
+    assert_eq!((r.width(), r.height()), (160, 120));
+    fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0"], "depth-scale");
+
     // resuming continues the step count
     let out =
         ok(&["train", s(&data), "--out", s(&model), "--steps", "5", "--resume", "--quiet", "--json", "--holdout", "0"]);

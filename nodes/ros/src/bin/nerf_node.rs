@@ -3,7 +3,9 @@
 //! Subscribes `keyframes` (uw_msgs/Keyframe, reliable) and `nerf/render_request`
 //! (geometry_msgs/PoseStamped: the camera_optical_frame pose in the keyframes' world frame, x right,
 //! y down, z forward; rendered with the latest keyframe's intrinsics times `request_scale`).
-//! Publishes `nerf/render` (sensor_msgs/Image rgb8) and `nerf/depth` (sensor_msgs/Image 32FC1,
+//! Publishes `nerf/render` (sensor_msgs/Image rgb8; through the water or water-free,
+//! `render_water`), `nerf/restored` (the latest keyframe with the water taken out, when
+//! `publish_restored`) and `nerf/depth` (sensor_msgs/Image 32FC1,
 //! metres along the optical axis, the far plane where nothing was hit), sensor-data QoS: the
 //! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
 //! frame), and the view of every request, with the request's header. Periodic renders take at
@@ -28,7 +30,8 @@ use uw_msgs::geometry::pose_to_isometry;
 use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
 use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
 use uw_nerf::params::{NerfNodeParams, NodeSettings};
-use uw_nerf::{Intrinsics, KeyframeImage, Rendered, Trainer};
+use uw_nerf::restore::Restored;
+use uw_nerf::{Intrinsics, KeyframeImage, MediumView, Rendered, Trainer};
 use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
 
 #[global_allocator]
@@ -54,6 +57,7 @@ struct RenderJob {
 /// What the worker hands back to be published.
 enum Output {
     Render { header: Header, rendered: Rendered },
+    Restored { header: Header, restored: Restored },
     Status(TrainingStatus),
     Problem(&'static str, String),
 }
@@ -142,6 +146,8 @@ struct Worker {
     stop: Arc<AtomicBool>,
     /// The latest keyframe: intrinsics, pose, header.
     latest: Option<(Intrinsics, Isometry3<f64>, Header)>,
+    /// The latest keyframe's pixels (kept when restored frames are published).
+    latest_rgb: Vec<u8>,
     /// The rerun sink: training scalars and renders.
     recorder: uw_record::Recorder,
     started: Instant,
@@ -161,7 +167,12 @@ impl Worker {
         while !self.stop.load(Ordering::SeqCst) {
             while let Ok(kf) = self.keyframes.try_recv() {
                 match self.trainer.add_keyframe(KeyframeImage::Rgb8(&kf.rgb), kf.intrinsics, kf.pose) {
-                    Ok(_) => self.latest = Some((kf.intrinsics, kf.pose, kf.header)),
+                    Ok(_) => {
+                        self.latest = Some((kf.intrinsics, kf.pose, kf.header));
+                        if self.settings.publish_restored {
+                            self.latest_rgb = kf.rgb;
+                        }
+                    }
                     Err(e) => self.problem("keyframe rejected by the trainer", e.to_string()),
                 }
             }
@@ -175,6 +186,9 @@ impl Worker {
             {
                 let job = RenderJob { header: header.clone(), pose: *pose, scale: s.render_scale };
                 self.render(job);
+                if s.publish_restored {
+                    self.restore_latest();
+                }
                 // periodic renders take at most a fifth of the worker's time, whatever the rate
                 let took = now.elapsed();
                 next_render = Instant::now() + every.max(took * 4);
@@ -226,13 +240,28 @@ impl Worker {
             self.problem("render request before the first keyframe", "nothing to render yet".into());
             return;
         };
-        match self.trainer.render_preview(&job.pose, &intrinsics, job.scale) {
+        let view = if self.settings.render_water { MediumView::WithWater } else { MediumView::WaterFree };
+        match self.trainer.render_scaled(&job.pose, &intrinsics, job.scale, view) {
             Ok(rendered) => {
                 let secs = self.started.elapsed().as_secs_f64();
                 self.recorder.render("nerf/render", self.trainer.step_count(), secs, &rendered, None);
                 let _ = self.out.send(Output::Render { header: job.header, rendered });
             }
             Err(e) => self.problem("render failed", e.to_string()),
+        }
+    }
+
+    /// The latest keyframe with the water taken out, for `nerf/restored`.
+    fn restore_latest(&mut self) {
+        let Some((intrinsics, pose, header)) = self.latest.clone() else { return };
+        if self.latest_rgb.is_empty() {
+            return; // resumed from a checkpoint: no keyframe pixels received yet
+        }
+        match self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, self.settings.render_scale) {
+            Ok(restored) => {
+                let _ = self.out.send(Output::Restored { header, restored });
+            }
+            Err(e) => self.problem("restore failed", e.to_string()),
         }
     }
 
@@ -302,6 +331,7 @@ fn main() -> anyhow::Result<()> {
     let requests_sub = node.subscribe::<PoseStamped>("nerf/render_request", Qos::Reliable)?;
     let render_pub = node.publisher::<Image>("nerf/render", Qos::SensorData)?;
     let depth_pub = node.publisher::<Image>("nerf/depth", Qos::SensorData)?;
+    let restored_pub = node.publisher::<Image>("nerf/restored", Qos::SensorData)?;
     let status_pub = node.publisher::<TrainingStatus>("nerf/status", Qos::Reliable)?;
 
     let settings = params.node.clone();
@@ -322,6 +352,7 @@ fn main() -> anyhow::Result<()> {
         out: out_tx,
         stop: stop.clone(),
         latest,
+        latest_rgb: Vec::new(),
         recorder,
         started: Instant::now(),
     };
@@ -396,6 +427,14 @@ fn main() -> anyhow::Result<()> {
                         (Err(e), _) | (_, Err(e)) => problems.note(&name, "render publish failed", format!("{e:?}")),
                     }
                 }
+                Output::Restored { header, restored } => {
+                    let Some(rgb) = image::RgbImage::from_raw(restored.width, restored.height, restored.rgb) else {
+                        continue;
+                    };
+                    if let Err(e) = restored_pub.publish(rgb8_to_image(&rgb, header)) {
+                        problems.note(&name, "restored publish failed", format!("{e:?}"));
+                    }
+                }
                 Output::Status(s) => {
                     if let Err(e) = status_pub.publish(s) {
                         problems.note(&name, "status publish failed", format!("{e:?}"));
@@ -420,7 +459,7 @@ fn main() -> anyhow::Result<()> {
                 let _ = status_pub.publish(s);
             }
             Output::Problem(kind, detail) => problems.note(&name, kind, detail),
-            Output::Render { .. } => {}
+            Output::Render { .. } | Output::Restored { .. } => {}
         }
     }
     log::info!(

@@ -1,0 +1,92 @@
+//! `uwrecon restore`: every frame of a bag with the water taken out, by the NeRF's depth at the
+//! frame's pose and its fitted medium ([`uw_nerf::Trainer::restore`]), as `DIR/frame_%04d.png`
+//! in bag order (the numbering of `uwrecon frames`).
+
+use std::path::Path;
+
+use anyhow::Context;
+use uw_bag::{BagReader, ReadOptions};
+use uw_keyframe::params::KeyframeParams;
+use uw_nerf::Trainer;
+
+use crate::dive::{Ingest, Ingested, Navigation};
+
+/// What a restore run did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RestoreSummary {
+    /// Image messages read.
+    pub frames: usize,
+    /// Frames restored and written.
+    pub restored: usize,
+    /// Frames without a pose (not written).
+    pub no_pose: usize,
+    /// Frames that did not decode or did not fit the camera info (not written).
+    pub skipped: usize,
+    /// Share of the written pixels whose ray met no surface within the visibility range (black).
+    pub no_surface_fraction: f64,
+    /// Share of the written pixels with a channel clamped to [0, 1].
+    pub clamped_fraction: f64,
+}
+
+/// Restores every frame of `bag` (image `topic`, default the only one) with the model in
+/// `trainer` into `out`; the depth is rendered at `depth_scale` of the camera's resolution.
+pub fn restore_bag(
+    bag: &BagReader,
+    trainer: &mut Trainer,
+    out: &Path,
+    topic: Option<&str>,
+    depth_scale: f64,
+    progress: bool,
+) -> anyhow::Result<RestoreSummary> {
+    anyhow::ensure!(depth_scale > 0.0 && depth_scale <= 1.0, "--depth-scale {depth_scale} outside (0, 1]");
+    let topic = crate::frames::choose_image_topic(bag, topic)?;
+    let nav = Navigation::load(bag, &KeyframeParams::default())?;
+    let intrinsics = crate::run::intrinsics_of(&nav.info)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut ingest = Ingest::new(&nav, None)?;
+    let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
+    let bar = crate::progress::bar(progress, total, "restore");
+    let mut summary = RestoreSummary::default();
+    let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    for (index, m) in
+        bag.messages(&ReadOptions { topics: Some(vec![topic.clone()]), ..Default::default() })?.enumerate()
+    {
+        let m = m?;
+        bar.inc(1);
+        summary.frames += 1;
+        let f = match ingest.process(index, &m.channel.type_name, &m.data, false)? {
+            Ingested::Posed(f) => f,
+            Ingested::Undecodable(e) => {
+                log::warn!("frame {index}: {e}");
+                summary.skipped += 1;
+                continue;
+            }
+            Ingested::NoPose { reason, .. } => {
+                if summary.no_pose == 0 {
+                    log::warn!(
+                        "frame {index}: {reason} (not restored; further frames without a pose are only counted)"
+                    );
+                }
+                summary.no_pose += 1;
+                continue;
+            }
+        };
+        let r = match trainer.restore(f.image.as_raw(), &f.camera_pose, &intrinsics, depth_scale) {
+            Ok(r) => r,
+            Err(e) => {
+                log::warn!("frame {index}: {e}");
+                summary.skipped += 1;
+                continue;
+            }
+        };
+        pixels += (r.width * r.height) as usize;
+        no_surface += r.no_surface;
+        clamped += r.clamped;
+        crate::nerf::write_rgb_png(&out.join(format!("frame_{index:04}.png")), r.width, r.height, r.rgb)?;
+        summary.restored += 1;
+    }
+    bar.finish_and_clear();
+    summary.no_surface_fraction = no_surface as f64 / pixels.max(1) as f64;
+    summary.clamped_fraction = clamped as f64 / pixels.max(1) as f64;
+    Ok(summary)
+}
