@@ -415,20 +415,20 @@ fn train_then_render_a_dense_dataset() {
     let dry_off = image::open(dry_off.join("frame_0003.png")).unwrap();
     assert_eq!(dry.as_bytes(), wet_full.as_bytes(), "--medium on is the default");
     assert_ne!(dry_off.as_bytes(), wet_full.as_bytes(), "the water-free render must differ");
-    fails(
-        &[
-            "render",
-            "--model",
-            s(&model),
-            "--transforms",
-            s(&data.join("transforms.json")),
-            "--out",
-            s(&renders),
-            "--medium",
-            "maybe",
-        ],
+    let bad = uwrecon(&[
+        "render",
+        "--model",
+        s(&model),
+        "--transforms",
+        s(&data.join("transforms.json")),
+        "--out",
+        s(&renders),
+        "--medium",
         "maybe",
-    );
+    ]);
+    // a usage error (clap's exit code 2) naming the value and the choices
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(bad.status.code() == Some(2) && err.contains("maybe") && err.contains("on, off"), "{err}");
 
     // restored frames: every frame of the bag in bag order, the frame's size, the medium printed
     let restored = dir.path().join("restored");
