@@ -58,7 +58,7 @@ impl Rendered {
 }
 
 /// The water a trainer has fitted (per channel R, G, B).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct WaterEstimate {
     /// Attenuation β_a, per metre.
     pub attenuation: [f64; 3],

@@ -225,6 +225,11 @@ pub struct NerfReport {
     pub cells: usize,
     /// Held-out evaluations: the trivial baselines first, then the NeRF over training time.
     pub eval: Vec<EvalRow>,
+    /// The fitted water (zero coefficients with `medium: false`).
+    pub water: uw_nerf::WaterEstimate,
+    /// The true water of a synthetic dive (its `NAME.gt/dive.json`: attenuation β_d,
+    /// backscatter β_b, veiling light B∞), beside the fitted one.
+    pub true_water: Option<uw_nerf::WaterEstimate>,
 }
 
 /// Wall time of each stage, seconds.
@@ -852,6 +857,8 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     report.nerf.skipped_steps = c.skipped_steps;
     report.nerf.occupied_cells = training.trainer.occupancy().occupied_count();
     report.nerf.cells = training.trainer.occupancy().cell_count();
+    report.nerf.water = training.trainer.water();
+    report.nerf.true_water = true_water(&bag_path.with_extension("gt").join("dive.json"));
     let t_r = Instant::now();
     recorder.finish()?;
     if opts.record {
@@ -866,6 +873,21 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         anyhow::bail!("interrupted: model ({} steps) and report saved in {}", report.nerf.steps, out.display());
     }
     Ok(report)
+}
+
+/// The water parameters of a synthetic dive's `dive.json`, when there is one.
+fn true_water(dive_json: &std::path::Path) -> Option<uw_nerf::WaterEstimate> {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dive_json).ok()?).ok()?;
+    let w = &v["config"]["water"];
+    let three = |key: &str| -> Option<[f64; 3]> {
+        let a = w[key].as_array()?;
+        Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?, a.get(2)?.as_f64()?])
+    };
+    Some(uw_nerf::WaterEstimate {
+        attenuation: three("beta_d")?,
+        backscatter: three("beta_b")?,
+        color: three("veiling_light")?,
+    })
 }
 
 /// Writes `report.json` and `report.md` (atomically).
@@ -939,6 +961,12 @@ pub fn render_markdown(r: &RunReport) -> String {
             row.method, row.train_seconds, row.step, row.frames, row.csnr_db, row.psnr_db, row.ssim
         );
     }
+    let fmt3 = |v: &[f64; 3]| format!("{:.3} / {:.3} / {:.3}", v[0], v[1], v[2]);
+    s += "\nWater (per channel R / G / B):\n\n| | attenuation /m | backscatter /m | color |\n|---|---|---|---|\n";
+    let rows = std::iter::once(("fitted", &n.water)).chain(n.true_water.as_ref().map(|t| ("true (dive.json)", t)));
+    for (name, w) in rows {
+        s += &format!("| {name} | {} | {} | {} |\n", fmt3(&w.attenuation), fmt3(&w.backscatter), fmt3(&w.color));
+    }
     let t = &r.timings_s;
     s += "\n## Timings (s)\n\n| navigation | decode | enhance | enhancement metrics | keyframes | train (live) | train | evaluate | fly-through | output | total |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
     s += &format!(
@@ -990,6 +1018,17 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
         r.peak_rss_mib
     );
     s += &crate::nerf::render_eval_table(&r.nerf.eval);
+    let w = &r.nerf.water;
+    s += &format!(
+        "\nwater fitted: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}\n",
+        w.attenuation, w.backscatter, w.color
+    );
+    if let Some(t) = &r.nerf.true_water {
+        s += &format!(
+            "water true:   attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}\n",
+            t.attenuation, t.backscatter, t.color
+        );
+    }
     s += &format!("\nreport: {}\n", out.join("report.md").display());
     if let Some(rrd) = &r.recording {
         s += &format!("view:   rerun {rrd}\n");

@@ -543,6 +543,12 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     assert_eq!(last["frames"], 5);
     assert_eq!(last["step"], 80);
     assert!(last["csnr_db"].as_f64().unwrap() > eval[0]["csnr_db"].as_f64().unwrap() + 1.0, "{eval:?}");
+    // the fitted water beside the dive's true one
+    let water = &report["nerf"]["water"];
+    assert!(water["backscatter"].as_array().unwrap().iter().all(|v| v.as_f64().unwrap() >= 0.0), "{water}");
+    let true_water = &report["nerf"]["true_water"];
+    assert_eq!(true_water["attenuation"][0], 0.45, "{true_water}");
+    assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("true (dive.json)"));
     for stage in ["decode", "enhance", "keyframes", "train_live", "train", "evaluate", "total"] {
         assert!(report["timings_s"][stage].as_f64().unwrap() > 0.0, "{stage}");
     }
