@@ -43,6 +43,7 @@ struct Seen {
     keyframes: Vec<Keyframe>,
     renders: Vec<Image>,
     depths: Vec<Image>,
+    restored: Vec<Image>,
     status: Vec<TrainingStatus>,
     rosout: Vec<RosLog>,
 }
@@ -53,6 +54,7 @@ struct Probe {
     keyframes: ros2_client::Subscription<Keyframe>,
     render: ros2_client::Subscription<Image>,
     depth: ros2_client::Subscription<Image>,
+    restored: ros2_client::Subscription<Image>,
     status: ros2_client::Subscription<TrainingStatus>,
     rosout: ros2_client::Subscription<RosLog>,
     request: ros2_client::Publisher<PoseStamped>,
@@ -69,6 +71,7 @@ impl Probe {
             keyframes: node.subscribe("keyframes", Qos::Reliable).unwrap(),
             render: node.subscribe("nerf/render", Qos::SensorData).unwrap(),
             depth: node.subscribe("nerf/depth", Qos::SensorData).unwrap(),
+            restored: node.subscribe("nerf/restored", Qos::SensorData).unwrap(),
             status: node.subscribe("nerf/status", Qos::Reliable).unwrap(),
             rosout: node.subscribe("/rosout", Qos::Reliable).unwrap(),
             request: node.publisher("nerf/render_request", Qos::Reliable).unwrap(),
@@ -91,6 +94,9 @@ impl Probe {
         }
         while let Ok(Some((m, _))) = self.depth.take() {
             self.seen.depths.push(m);
+        }
+        while let Ok(Some((m, _))) = self.restored.take() {
+            self.seen.restored.push(m);
         }
         while let Ok(Some((m, _))) = self.status.take() {
             self.seen.status.push(m);
@@ -184,7 +190,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
         Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &as_str(&enhance_rec), DOMAIN, dir.path());
     let mut keyframe =
         Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &as_str(&keyframe_rec), DOMAIN, dir.path());
-    let mut nerf = nerf_node(dir.path(), &[]);
+    let mut nerf = nerf_node(dir.path(), &["-p", "publish_restored:=true"]);
     let mut probe = Probe::new();
     let bag_arg = bag.to_str().unwrap();
     let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag_arg, "--delay", "3"], &[], DOMAIN, dir.path());
@@ -199,6 +205,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
                 && !s.keyframes.is_empty()
                 && !s.renders.is_empty()
                 && !s.depths.is_empty()
+                && !s.restored.is_empty()
                 && s.status.iter().any(|st| st.iterations > 0 && st.keyframes > 0)
         },
     );
@@ -212,6 +219,15 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     assert_eq!((depth.width, depth.height, depth.encoding.as_str(), depth.step), (40, 30, "32FC1", 160));
     let metres: Vec<f32> = depth.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
     assert!(metres.iter().all(|d| d.is_finite() && *d > 0.0), "depth {metres:?}");
+    // the latest keyframe with the water taken out: full size, the keyframe image's header
+    let restored = &probe.seen.restored[0];
+    assert_eq!((restored.width, restored.height, restored.encoding.as_str()), (160, 120, "rgb8"));
+    assert_eq!(restored.data.len(), 160 * 120 * 3);
+    assert!(
+        probe.seen.keyframes.iter().any(|k| k.image.header.stamp == restored.header.stamp),
+        "{:?}",
+        restored.header
+    );
     let status = probe.seen.status.last().unwrap().clone();
     assert!(status.backend.starts_with("cpu"), "{status:?}");
     assert!(status.loss.is_finite() && status.samples_per_second >= 0.0, "{status:?}");
