@@ -260,6 +260,37 @@ pub enum Ingested {
     Posed(PosedFrame),
 }
 
+/// Runs every image message of `topic` through `ingest` in bag order (with a progress bar
+/// labelled `label` when `progress`), handing each index and result to `each`. Frames without
+/// a pose are logged once, the first time; `each` counts them.
+pub fn ingest_topic(
+    bag: &BagReader,
+    topic: &str,
+    ingest: &mut Ingest,
+    progress: bool,
+    label: &'static str,
+    mut each: impl FnMut(usize, Ingested) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
+    let bar = crate::progress::bar(progress, total, label);
+    let mut logged_no_pose = false;
+    let options = ReadOptions { topics: Some(vec![topic.to_string()]), ..Default::default() };
+    for (index, m) in bag.messages(&options)?.enumerate() {
+        let m = m?;
+        bar.inc(1);
+        let result = ingest.process(index, &m.channel.type_name, &m.data, false)?;
+        if let Ingested::NoPose { reason, .. } = &result
+            && !logged_no_pose
+        {
+            log::warn!("frame {index}: {reason} (further frames without a pose are only counted)");
+            logged_no_pose = true;
+        }
+        each(index, result)?;
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
 /// The per-frame chain before selection: decode, camera pose, enhancement, sharpness.
 pub struct Ingest<'a> {
     nav: &'a Navigation,

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use anyhow::Context;
-use uw_bag::{BagReader, ReadOptions};
+use uw_bag::BagReader;
 use uw_enhance::EnhanceConfig;
 use uw_keyframe::params::KeyframeParams;
 use uw_keyframe::select::{Frame, Selected, Selector, Verdict};
@@ -67,37 +67,28 @@ pub fn select_keyframes(
     let mut ingest = Ingest::new(&nav, opts.enhance.clone())?;
     let mut summary = KeyframeSummary::default();
     let mut held: HashMap<usize, image::RgbImage> = HashMap::new();
-    let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
-    let bar = crate::progress::bar(progress, total, "keyframes");
     let write = |sel: Selected, held: &mut HashMap<usize, image::RgbImage>, dataset: &mut DatasetWriter| {
         let img = held.remove(&sel.frame.index).context("candidate image missing")?;
         let f = &sel.frame;
         dataset.add(&img, f.index, f.stamp_ns, &f.camera_pose, f.sharpness, sel.score)
     };
-    for (index, m) in
-        bag.messages(&ReadOptions { topics: Some(vec![topic.clone()]), ..Default::default() })?.enumerate()
-    {
-        let m = m?;
-        bar.inc(1);
+    crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "keyframes", |index, result| {
         summary.frames += 1;
-        let f = match ingest.process(index, &m.channel.type_name, &m.data, false)? {
+        let f = match result {
             Ingested::Posed(f) => f,
             Ingested::Undecodable(_) => {
                 summary.undecodable += 1;
-                continue;
+                return Ok(());
             }
-            Ingested::NoPose { reason, .. } => {
-                if summary.no_pose == 0 {
-                    log::warn!("frame {index}: {reason} (further frames without a pose are only counted)");
-                }
+            Ingested::NoPose { .. } => {
                 summary.no_pose += 1;
-                continue;
+                return Ok(());
             }
         };
         if opts.all_frames {
             *summary.verdicts.entry("AllFrames".into()).or_default() += 1;
             dataset.add(&f.image, f.index, f.stamp_ns, &f.camera_pose, f.sharpness, 0.0)?;
-            continue;
+            return Ok(());
         }
         let frame = Frame { index, stamp_ns: f.stamp_ns, camera_pose: f.camera_pose, sharpness: f.sharpness };
         let (verdict, chosen) = selector.offer(frame);
@@ -109,11 +100,11 @@ pub fn select_keyframes(
             write(sel, &mut held, &mut dataset)?;
             held.clear();
         }
-    }
+        Ok(())
+    })?;
     if let Some(sel) = selector.finish() {
         write(sel, &mut held, &mut dataset)?;
     }
-    bar.finish_and_clear();
     dataset.finish(&nav.info, bag.path(), &topic, &nav.world_frame)?;
     summary.keyframes = dataset.records;
     Ok(summary)

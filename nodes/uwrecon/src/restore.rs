@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use anyhow::Context;
-use uw_bag::{BagReader, ReadOptions};
+use uw_bag::BagReader;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::Trainer;
 
@@ -44,31 +44,20 @@ pub fn restore_bag(
     let intrinsics = crate::run::intrinsics_of(&nav.info)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut ingest = Ingest::new(&nav, None)?;
-    let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
-    let bar = crate::progress::bar(progress, total, "restore");
     let mut summary = RestoreSummary::default();
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
-    for (index, m) in
-        bag.messages(&ReadOptions { topics: Some(vec![topic.clone()]), ..Default::default() })?.enumerate()
-    {
-        let m = m?;
-        bar.inc(1);
+    crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "restore", |index, result| {
         summary.frames += 1;
-        let f = match ingest.process(index, &m.channel.type_name, &m.data, false)? {
+        let f = match result {
             Ingested::Posed(f) => f,
             Ingested::Undecodable(e) => {
                 log::warn!("frame {index}: {e}");
                 summary.skipped += 1;
-                continue;
+                return Ok(());
             }
-            Ingested::NoPose { reason, .. } => {
-                if summary.no_pose == 0 {
-                    log::warn!(
-                        "frame {index}: {reason} (not restored; further frames without a pose are only counted)"
-                    );
-                }
+            Ingested::NoPose { .. } => {
                 summary.no_pose += 1;
-                continue;
+                return Ok(());
             }
         };
         let r = match trainer.restore(f.image.as_raw(), &f.camera_pose, &intrinsics, depth_scale) {
@@ -76,7 +65,7 @@ pub fn restore_bag(
             Err(e) => {
                 log::warn!("frame {index}: {e}");
                 summary.skipped += 1;
-                continue;
+                return Ok(());
             }
         };
         pixels += (r.width * r.height) as usize;
@@ -84,8 +73,8 @@ pub fn restore_bag(
         clamped += r.clamped;
         crate::nerf::write_rgb_png(&out.join(format!("frame_{index:04}.png")), r.width, r.height, r.rgb)?;
         summary.restored += 1;
-    }
-    bar.finish_and_clear();
+        Ok(())
+    })?;
     summary.no_surface_fraction = no_surface as f64 / pixels.max(1) as f64;
     summary.clamped_fraction = clamped as f64 / pixels.max(1) as f64;
     Ok(summary)

@@ -381,51 +381,24 @@ fn train_then_render_a_dense_dataset() {
         let v = water[key].as_array().unwrap();
         assert!(v.len() == 3 && v.iter().all(|x| x.as_f64().unwrap().is_finite() && x.as_f64().unwrap() >= 0.0));
     }
-    let dry = dir.path().join("dry");
-    ok(&["render", "--model", s(&model), "--transforms", s(&data.join("transforms.json")), "--out", s(&dry)]);
-    let (wet, dry) =
-        (image::open(renders.join("frame_0003.png")).unwrap(), image::open(dry.join("frame_0003.png")).unwrap());
-    assert_eq!(dry.width(), 160);
-    let wet_full = dir.path().join("wet_full");
-    ok(&[
-        "render",
-        "--model",
-        s(&model),
-        "--transforms",
-        s(&data.join("transforms.json")),
-        "--out",
-        s(&wet_full),
-        "--medium",
-        "on",
-    ]);
-    let wet_full = image::open(wet_full.join("frame_0003.png")).unwrap();
-    assert_eq!(wet.width(), 80);
-    let dry_off = dir.path().join("dry_off");
-    ok(&[
-        "render",
-        "--model",
-        s(&model),
-        "--transforms",
-        s(&data.join("transforms.json")),
-        "--out",
-        s(&dry_off),
-        "--medium",
-        "off",
-    ]);
-    let dry_off = image::open(dry_off.join("frame_0003.png")).unwrap();
-    assert_eq!(dry.as_bytes(), wet_full.as_bytes(), "--medium on is the default");
-    assert_ne!(dry_off.as_bytes(), wet_full.as_bytes(), "the water-free render must differ");
-    let bad = uwrecon(&[
-        "render",
-        "--model",
-        s(&model),
-        "--transforms",
-        s(&data.join("transforms.json")),
-        "--out",
-        s(&renders),
-        "--medium",
-        "maybe",
-    ]);
+    let transforms = data.join("transforms.json");
+    let render_to = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["render", "--model", s(&model), "--transforms", s(&transforms), "--out", s(out)];
+        args.extend_from_slice(extra);
+        uwrecon(&args)
+    };
+    let frame3 = |out: &Path, extra: &[&str]| {
+        let o = render_to(out, extra);
+        assert!(o.status.success(), "render {extra:?}: {}", String::from_utf8_lossy(&o.stderr));
+        image::open(out.join("frame_0003.png")).unwrap()
+    };
+    let default = frame3(&dir.path().join("default"), &[]);
+    let wet = frame3(&dir.path().join("wet"), &["--medium", "on"]);
+    let dry = frame3(&dir.path().join("dry"), &["--medium", "off"]);
+    assert_eq!(default.width(), 160);
+    assert_eq!(default.as_bytes(), wet.as_bytes(), "--medium on is the default");
+    assert_ne!(dry.as_bytes(), wet.as_bytes(), "the water-free render must differ");
+    let bad = render_to(&renders, &["--medium", "maybe"]);
     // a usage error (clap's exit code 2) naming the value and the choices
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(bad.status.code() == Some(2) && err.contains("maybe") && err.contains("on, off"), "{err}");
