@@ -99,6 +99,9 @@ nerf_node:
       max_rays_per_step: 8192
       # Adam.
       learning_rate: 0.01
+      # The water medium's 6 parameters learn at learning_rate times this, (0, 1000]: at 1 they
+      # barely moved while the object field learnt the water as a fog.
+      medium_learning_rate_factor: 10.0
       beta1: 0.9
       beta2: 0.99
       epsilon: 1.0e-15

@@ -47,6 +47,8 @@ pub struct AdamStep {
     pub beta2: f32,
     /// ε.
     pub epsilon: f32,
+    /// The medium's parameters learn at `lr` times this.
+    pub medium_lr_factor: f32,
 }
 
 /// The loss of a training step.

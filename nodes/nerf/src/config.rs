@@ -20,6 +20,11 @@ pub struct TrainConfig {
     pub max_rays_per_step: usize,
     /// Adam learning rate. Default 1e-2.
     pub learning_rate: f64,
+    /// The water medium's 6 parameters (ln of its coefficients) learn at `learning_rate`
+    /// times this, > 0. Default 10: at 1 they stayed near their initial values on the
+    /// bundled dive while the object field learnt the water as a fog; at 10 the fitted
+    /// attenuation came within 0.05/m of the truth and the held-out views improved.
+    pub medium_learning_rate_factor: f64,
     /// Adam β1. Default 0.9.
     pub beta1: f64,
     /// Adam β2. Default 0.99.
@@ -56,6 +61,7 @@ impl Default for TrainConfig {
             min_rays_per_step: 512,
             max_rays_per_step: 8192,
             learning_rate: 1e-2,
+            medium_learning_rate_factor: 10.0,
             beta1: 0.9,
             beta2: 0.99,
             epsilon: 1e-15,
@@ -140,6 +146,12 @@ impl NerfConfig {
         }
         if !(pos(t.lr_decay_factor) && t.lr_decay_factor <= 1.0 && t.lr_decay_interval > 0) {
             return Err("train: lr_decay_factor in (0, 1] and lr_decay_interval ≥ 1".into());
+        }
+        if !(pos(t.medium_learning_rate_factor) && t.medium_learning_rate_factor <= 1000.0) {
+            return Err(format!(
+                "train: medium_learning_rate_factor {} outside (0, 1000]",
+                t.medium_learning_rate_factor
+            ));
         }
         if !(t.transmittance_loss.is_finite() && t.transmittance_loss >= 0.0) {
             return Err(format!("train: transmittance_loss {} must be ≥ 0", t.transmittance_loss));

@@ -106,7 +106,14 @@ impl CpuBackend {
             .zip(mg.par_chunks_mut(level))
             .zip(vg.par_chunks_mut(level))
             .for_each(|(((p, g), m), v)| adam_update(&k, p, g, m, v, true));
+        // the medium's few parameters at their own rate (see `TrainConfig::medium_learning_rate_factor`)
+        let mo = self.model.medium_offset() - split;
+        let (pd, pm) = pd.split_at_mut(mo);
+        let (gd, gm) = gd.split_at_mut(mo);
+        let (md, mm) = md.split_at_mut(mo);
+        let (vd, vm) = vd.split_at_mut(mo);
         adam_update(&k, pd, gd, md, vd, false);
+        adam_update(&AdamConsts { lr: k.lr * a.medium_lr_factor, ..k }, pm, gm, mm, vm, false);
     }
 }
 

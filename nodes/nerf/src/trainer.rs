@@ -266,6 +266,7 @@ impl Trainer {
             beta1: t.beta1 as f32,
             beta2: t.beta2 as f32,
             epsilon: t.epsilon as f32,
+            medium_lr_factor: t.medium_learning_rate_factor as f32,
         };
         let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
         let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam);

@@ -105,7 +105,7 @@ fn a_nan_loss_is_skipped_without_poisoning_the_optimizer() {
         rays.targets.push([0.3, 0.4, if i == 17 { f32::NAN } else { 0.5 }]);
         rays.jitter.push(0.5);
     }
-    let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15 };
+    let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
     // with the transmittance loss on, so that its gradient is also checked for poison
     let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
     let before = backend.state();
