@@ -177,6 +177,26 @@ fn nerf_node(dir: &Path, extra: &[&str]) -> Process {
     Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, DOMAIN, dir)
 }
 
+/// nerf_node with a small model and no periodic renders, checkpointing to `checkpoint` every
+/// `interval_s` seconds; `extra` parameters come after these.
+fn small_nerf_node(domain: u16, dir: &Path, checkpoint: &str, interval_s: f64, extra: &[&str]) -> Process {
+    let (ckpt, interval) = (format!("checkpoint_path:={checkpoint}"), format!("checkpoint_interval_s:={interval_s}"));
+    let mut params = vec![
+        "-p",
+        interval.as_str(),
+        "-p",
+        ckpt.as_str(),
+        "-p",
+        "grid.log2_table_size:=14",
+        "-p",
+        "train.samples_per_step:=4096",
+        "-p",
+        "render_rate_hz:=0.0",
+    ];
+    params.extend_from_slice(extra);
+    Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir)
+}
+
 #[test]
 fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     if !uw_ros::netns::run_inside("replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill") {
@@ -1002,20 +1022,7 @@ fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
     let small = dir.path().join("small");
     uw_ros::netns::mount_small_disk(&small, 24 * 1024).expect("a tmpfs in the test's mount namespace");
     let ckpt = small.join("model/nerf.uwnerf");
-    let ckpt_param = format!("checkpoint_path:={}", ckpt.display());
-    let params = [
-        "-p",
-        "checkpoint_interval_s:=0.5",
-        "-p",
-        ckpt_param.as_str(),
-        "-p",
-        "grid.log2_table_size:=14",
-        "-p",
-        "train.samples_per_step:=4096",
-        "-p",
-        "render_rate_hz:=0.0",
-    ];
-    let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir.path());
+    let mut nerf = small_nerf_node(domain, dir.path(), &ckpt.display().to_string(), 0.5, &[]);
     let probe = Probe::new();
     keyframes_until_checkpoint(&probe, &mut nerf, &ckpt);
     // fill the disk to the last byte
@@ -1085,26 +1092,13 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
     let domain = DOMAIN + 10;
     let dir = join_domain(domain);
     let interval_s = 1.0;
-    let nerf_params = [
-        "-p",
-        "checkpoint_interval_s:=1.0",
-        "-p",
-        "checkpoint_path:=model/nerf.uwnerf",
-        "-p",
-        "grid.log2_table_size:=14",
-        "-p",
-        "train.samples_per_step:=4096",
-        "-p",
-        "status_rate_hz:=4.0",
-        "-p",
-        "render_rate_hz:=0.0",
-    ];
+    let start_nerf =
+        || small_nerf_node(domain, dir.path(), "model/nerf.uwnerf", interval_s, &["-p", "status_rate_hz:=4.0"]);
     let start = |exe: &str, params: &[&str]| Process::start(exe, &[], params, domain, dir.path());
-    let (enhance_exe, keyframe_exe, nerf_exe) =
-        (env!("CARGO_BIN_EXE_enhance_node"), env!("CARGO_BIN_EXE_keyframe_node"), env!("CARGO_BIN_EXE_nerf_node"));
+    let (enhance_exe, keyframe_exe) = (env!("CARGO_BIN_EXE_enhance_node"), env!("CARGO_BIN_EXE_keyframe_node"));
     let mut enhance = start(enhance_exe, &[]);
     let mut keyframe = start(keyframe_exe, &[]);
-    let mut nerf = start(nerf_exe, &nerf_params);
+    let mut nerf = start_nerf();
     let mut probe = Probe::new();
     let mut play = replay_in_a_loop(domain, dir.path());
     probe.until("the suite running", Duration::from_secs(120), &mut [&mut enhance, &mut keyframe, &mut nerf], |s| {
@@ -1139,7 +1133,7 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
     assert!(age.as_secs_f64() < interval_s + 1.0, "the checkpoint at the kill was {age:?} old");
     let saved = uw_nerf::Trainer::load(&ckpt).expect("the killed node's checkpoint loads").step_count();
     let restarted = wall_ns();
-    let mut nerf = start(nerf_exe, &nerf_params);
+    let mut nerf = start_nerf();
     let fresh = move |st: &TrainingStatus| st.header.stamp.as_nanos() > restarted;
     probe.until("status after nerf_node's restart", Duration::from_secs(60), &mut [&mut nerf], |s| {
         s.status.iter().any(fresh)
