@@ -13,7 +13,6 @@ use crate::NerfError;
 use crate::backend::MediumView;
 use crate::camera::{Camera, Intrinsics};
 use crate::composite::Medium;
-use crate::model::{medium_from, water_from};
 use crate::trainer::Trainer;
 
 /// A restored frame.
@@ -63,11 +62,7 @@ impl Trainer {
         let depth = self.render_scaled(pose, intrinsics, depth_scale, MediumView::WaterFree)?;
         let origin = self.origin().ok_or(NerfError::NoKeyframes)?;
         let camera = Camera::from_pose(pose, &origin);
-        let model = self.backend.model();
-        let dense = self.backend.dense_params();
-        let at = |offset: usize| dense.get(offset - model.density_offset()..).unwrap_or(&[]);
-        let medium = if model.medium { medium_from(at(model.medium_offset())) } else { Medium::clear() };
-        let water_weights = at(model.water_offset());
+        let fitted = self.fitted_water();
         let far = self.config.march.far_m as f32;
         let fwd = camera.forward();
         let (dw, dh) = (depth.width as usize, depth.height as usize);
@@ -99,9 +94,9 @@ impl Trainer {
                     out.no_surface += 1;
                     continue; // stays black
                 }
-                let water = water_from(water_weights, &dir);
+                let water = fitted.color(&dir);
                 let observed: [f32; 3] = std::array::from_fn(|c| rgb[(v * w + u) * 3 + c] as f32 / 255.0);
-                let (j, clamped) = restore_pixel(&observed, &water, &medium, range);
+                let (j, clamped) = restore_pixel(&observed, &water, &fitted.medium, range);
                 for c in 0..3 {
                     px[c] = (j[c] * 255.0 + 0.5) as u8;
                 }

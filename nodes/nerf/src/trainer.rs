@@ -68,6 +68,20 @@ pub struct WaterEstimate {
     pub color: [f64; 3],
 }
 
+/// The fitted medium and the water color's weights, for evaluating the water color along any
+/// direction.
+pub(crate) struct FittedWater {
+    pub(crate) medium: Medium<f32>,
+    weights: Vec<f32>,
+}
+
+impl FittedWater {
+    /// The water color seen along the unit direction `dir` (model frame).
+    pub(crate) fn color(&self, dir: &[f32; 3]) -> [f32; 3] {
+        crate::model::water_from(&self.weights, dir)
+    }
+}
+
 /// Counters of a trainer's life.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct TrainerCounters {
@@ -292,16 +306,10 @@ impl Trainer {
     /// The fitted water: the medium's coefficients (zero without a medium model) and the
     /// medium color averaged over the keyframes' viewing axes (mid-grey before any keyframe).
     pub fn water(&self) -> WaterEstimate {
-        let dense = self.backend.dense_params();
-        let model = self.backend.model();
-        let raw_medium = dense.get(model.medium_offset() - model.density_offset()..).unwrap_or(&[]);
-        let medium = if model.medium { crate::model::medium_from(raw_medium) } else { Medium::clear() };
-        let water_at = model.water_offset() - model.density_offset();
-        let water_raw = dense.get(water_at..).unwrap_or(&[]);
+        let fitted = self.fitted_water();
         let mut color = [0.0f64; 3];
         for kf in &self.keyframes {
-            let axis = kf.camera.forward();
-            let c = crate::model::water_from(water_raw, &axis);
+            let c = fitted.color(&kf.camera.forward());
             for k in 0..3 {
                 color[k] += c[k] as f64 / self.keyframes.len() as f64;
             }
@@ -310,10 +318,19 @@ impl Trainer {
             color = [0.5; 3];
         }
         WaterEstimate {
-            attenuation: medium.attenuation.map(|v| v as f64),
-            backscatter: medium.backscatter.map(|v| v as f64),
+            attenuation: fitted.medium.attenuation.map(|v| v as f64),
+            backscatter: fitted.medium.backscatter.map(|v| v as f64),
             color,
         }
+    }
+
+    /// The medium and the water-color weights of the backend's current parameters.
+    pub(crate) fn fitted_water(&self) -> FittedWater {
+        let dense = self.backend.dense_params();
+        let model = self.backend.model();
+        let at = |offset: usize| dense.get(offset - model.density_offset()..).unwrap_or(&[]);
+        let medium = if model.medium { crate::model::medium_from(at(model.medium_offset())) } else { Medium::clear() };
+        FittedWater { medium, weights: at(model.water_offset()).to_vec() }
     }
 
     /// [`Trainer::render`] through the water or of the water-free scene.
