@@ -74,7 +74,17 @@ pub struct StepStats {
     pub samples: usize,
     /// The loss or a gradient was not finite: nothing was updated.
     pub skipped: bool,
+    /// Steps these statistics cover: 1 on the CPU. A GPU backend reports asynchronously: the
+    /// newest of the steps that finished since its last report (`skipped` if any of them
+    /// was), 0 when none did.
+    pub steps: u32,
 }
+
+/// A backend failed (the GPU's device was lost or reported an error). The trainer's state on
+/// the backend is then unknown: restore from the last checkpoint.
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+#[error(transparent)]
+pub struct BackendError(#[from] pub crate::gpu::GpuError);
 
 /// Parameters and optimizer state, as a checkpoint stores them.
 #[derive(Debug, Clone, PartialEq)]
@@ -107,7 +117,7 @@ pub trait NerfBackend: Send {
     /// The network it runs.
     fn model(&self) -> &Model;
     /// The parameters after the hash table (MLPs, water color, medium), from
-    /// [`Model::density_offset`] on: small, for reports.
+    /// [`Model::density_offset`] on: small, for reports (empty if a GPU cannot be read).
     fn dense_params(&self) -> Vec<f32>;
     /// One training step: march, evaluate, composite, Huber loss, backward and Adam.
     fn train_step(
@@ -117,7 +127,12 @@ pub trait NerfBackend: Send {
         march: &MarchConfig,
         loss: &LossWeights,
         adam: &AdamStep,
-    ) -> StepStats;
+    ) -> Result<StepStats, BackendError>;
+    /// Waits for every step submitted and returns the statistics of those not reported yet
+    /// (`steps` = 0 when there are none, always on the CPU).
+    fn flush(&mut self) -> Result<StepStats, BackendError> {
+        Ok(StepStats::default())
+    }
     /// Renders rays: color and distance along the ray. Returns the samples evaluated.
     #[allow(clippy::too_many_arguments)]
     fn render_rays(
@@ -128,11 +143,11 @@ pub trait NerfBackend: Send {
         view: MediumView,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
-    ) -> usize;
+    ) -> Result<usize, BackendError>;
     /// σ at points (for the occupancy update); `out` gets one value per point.
-    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>);
+    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError>;
     /// The state for a checkpoint.
-    fn state(&self) -> BackendState;
+    fn state(&self) -> Result<BackendState, BackendError>;
     /// Restores a state; errs (changing nothing) when its sizes do not fit the model.
     fn load_state(&mut self, state: BackendState) -> Result<(), String>;
 }

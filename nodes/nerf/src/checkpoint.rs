@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
 use crate::backend::BackendState;
+use crate::gpu::BackendChoice;
 use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::config::NerfConfig;
 use crate::occupancy::OccupancyGrid;
@@ -84,7 +85,7 @@ impl Trainer {
     /// Saves the whole state to `path` atomically; the previous file stays whole until the new
     /// one is complete.
     pub fn save(&self, path: &Path) -> Result<(), NerfError> {
-        let state = self.backend.state();
+        let state = self.backend.state()?;
         let (keys, density) = self.grid.to_parts();
         let header = Header {
             config: self.config.clone(),
@@ -139,12 +140,22 @@ impl Trainer {
 
     /// Loads a checkpoint into a CPU trainer.
     pub fn load(path: &Path) -> Result<Trainer, NerfError> {
-        let bytes = std::fs::read(path).map_err(|e| NerfError::Io(path.into(), e))?;
-        Self::from_checkpoint_bytes(&bytes, path)
+        Self::load_on(path, BackendChoice::Cpu)
     }
 
-    /// Parses checkpoint bytes (`path` only names the source in errors).
+    /// Loads a checkpoint into a trainer on the backend `choice` names.
+    pub fn load_on(path: &Path, choice: BackendChoice) -> Result<Trainer, NerfError> {
+        let bytes = std::fs::read(path).map_err(|e| NerfError::Io(path.into(), e))?;
+        Self::from_checkpoint_bytes_on(&bytes, path, choice)
+    }
+
+    /// Parses checkpoint bytes into a CPU trainer (`path` only names the source in errors).
     pub fn from_checkpoint_bytes(bytes: &[u8], path: &Path) -> Result<Trainer, NerfError> {
+        Self::from_checkpoint_bytes_on(bytes, path, BackendChoice::Cpu)
+    }
+
+    /// [`Trainer::from_checkpoint_bytes`] on the backend `choice` names.
+    pub fn from_checkpoint_bytes_on(bytes: &[u8], path: &Path, choice: BackendChoice) -> Result<Trainer, NerfError> {
         let bad = |reason: String| NerfError::Checkpoint { path: path.into(), reason };
         if bytes.len() < 24 || &bytes[..8] != MAGIC {
             return Err(bad("not a uwrecon NeRF checkpoint (magic missing)".into()));
@@ -188,7 +199,10 @@ impl Trainer {
         if model_params != h.params {
             return Err(bad(format!("the configuration's model has {model_params} parameters, the file {}", h.params)));
         }
-        let mut trainer = Trainer::new(h.config.clone()).map_err(|e| bad(e.to_string()))?;
+        let mut trainer = Trainer::on(h.config.clone(), choice).map_err(|e| match e {
+            NerfError::Backend(_) => e,
+            e => bad(e.to_string()),
+        })?;
         let mut take = |n: usize| {
             let (a, b) = data.split_at(n);
             data = b;

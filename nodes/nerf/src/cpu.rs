@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use crate::backend::{AdamStep, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
+use crate::backend::{AdamStep, BackendError, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
 use crate::composite::{self, Accumulator, Medium, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
 use crate::model::{Activations, Model};
@@ -352,10 +352,10 @@ impl NerfBackend for CpuBackend {
         march: &MarchConfig,
         weights: &LossWeights,
         adam: &AdamStep,
-    ) -> StepStats {
+    ) -> Result<StepStats, BackendError> {
         let n_rays = rays.len();
         if n_rays == 0 {
-            return StepStats { skipped: true, ..Default::default() };
+            return Ok(StepStats { skipped: true, steps: 1, ..Default::default() });
         }
         let nb = n_rays.div_ceil(RAYS_PER_BLOCK);
         self.ensure_blocks(nb);
@@ -386,10 +386,10 @@ impl NerfBackend for CpuBackend {
         let finite = loss.is_finite() && gd.iter().all(|g| g.is_finite());
         if !finite {
             self.grad.par_iter_mut().for_each(|g| *g = 0.0);
-            return StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: true };
+            return Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: true, steps: 1 });
         }
         self.adam(adam);
-        StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false }
+        Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 })
     }
 
     fn render_rays(
@@ -400,7 +400,7 @@ impl NerfBackend for CpuBackend {
         view: MediumView,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
-    ) -> usize {
+    ) -> Result<usize, BackendError> {
         let n_rays = rays.len().min(rgb.len()).min(depth.len());
         // a bounded number of blocks at a time: memory does not grow with the image size
         let per_pass = RENDER_BLOCKS_PER_PASS * RAYS_PER_BLOCK;
@@ -422,10 +422,10 @@ impl NerfBackend for CpuBackend {
                 })
                 .sum::<usize>();
         }
-        total
+        Ok(total)
     }
 
-    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) {
+    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError> {
         out.clear();
         out.resize(points.len(), 0.0);
         let (model, params) = (&self.model, &self.params);
@@ -435,15 +435,16 @@ impl NerfBackend for CpuBackend {
                 o.copy_from_slice(&acts.sigma[..pts.len()]);
             })
         });
+        Ok(())
     }
 
-    fn state(&self) -> BackendState {
-        BackendState {
+    fn state(&self) -> Result<BackendState, BackendError> {
+        Ok(BackendState {
             params: self.params.clone(),
             adam_m: self.m.clone(),
             adam_v: self.v.clone(),
             adam_step: self.adam_step,
-        }
+        })
     }
 
     fn load_state(&mut self, state: BackendState) -> Result<(), String> {

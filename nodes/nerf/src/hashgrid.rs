@@ -118,6 +118,11 @@ impl HashGrid {
     pub fn param_count(&self) -> usize {
         self.levels * self.table_size * self.features
     }
+    /// Grid cells per metre of a level (`(N_min·b^l − 1) / scene_scale_m`), as the encoding
+    /// scales positions.
+    pub fn level_scale(&self, level: usize) -> f64 {
+        self.scales[level] * self.inv_scene_scale
+    }
     /// Parameters of one level (T·F).
     pub fn level_params(&self) -> usize {
         self.table_size * self.features

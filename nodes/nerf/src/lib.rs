@@ -4,7 +4,7 @@
 //! Library only: no ROS. [`Trainer`] is the entry point (`add_keyframe`, `step`, `render`);
 //! [`checkpoint`] saves and restores it; [`dataset`] reads and writes nerfstudio
 //! `transforms.json` datasets. The compute sits behind [`backend::NerfBackend`]; the CPU
-//! implementation is [`cpu::CpuBackend`].
+//! implementation is [`cpu::CpuBackend`], the wgpu one [`gpu::GpuBackend`].
 
 // Index loops over small fixed dimensions (channels, corners, features) mirror the formulas.
 #![allow(clippy::needless_range_loop)]
@@ -18,6 +18,7 @@ pub mod composite;
 pub mod config;
 pub mod cpu;
 pub mod dataset;
+pub mod gpu;
 pub mod hashgrid;
 pub mod march;
 pub mod mlp;
@@ -33,6 +34,7 @@ pub mod trainer;
 pub use backend::MediumView;
 pub use camera::Intrinsics;
 pub use config::NerfConfig;
+pub use gpu::BackendChoice;
 pub use trainer::{KeyframeImage, Rendered, Trainer, WaterEstimate};
 
 /// What can go wrong in training, rendering and checkpoints.
@@ -61,6 +63,9 @@ pub enum NerfError {
     /// A dataset could not be read.
     #[error("dataset: {0}")]
     Dataset(String),
+    /// The compute backend failed (GPU device lost or in error).
+    #[error("backend: {0}")]
+    Backend(#[from] backend::BackendError),
     /// File system.
     #[error("{0}: {1}")]
     Io(std::path::PathBuf, std::io::Error),

@@ -84,6 +84,15 @@ pub struct OccupancyGrid {
     config: OccupancyConfig,
     /// Length over which `threshold` is an optical thickness (the smallest marching step).
     reference_step: f64,
+    /// Changes with every change of the cells or their occupancy, unique across grids (a
+    /// GPU copy is refreshed when it differs).
+    revision: u64,
+}
+
+/// A revision no grid has had.
+fn next_revision() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl std::fmt::Debug for BlockHasher {
@@ -113,7 +122,18 @@ impl OccupancyGrid {
             density: Vec::new(),
             occupied: Vec::new(),
             config,
+            revision: next_revision(),
         }
+    }
+    /// Changes whenever the cells or their occupancy change; never the same for two grids
+    /// with different contents.
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+    /// Coordinates of each block of 8³ cells, in cell-index order: block `b` holds cells
+    /// `512·b ..`, cell `(x, y, z)` of the block (0..8 each) at `512·b + (z·8 + y)·8 + x`.
+    pub fn block_keys(&self) -> &[[i32; 3]] {
+        &self.keys
     }
     /// Cell size, metres.
     pub fn cell_size(&self) -> f32 {
@@ -203,6 +223,7 @@ impl OccupancyGrid {
         if new {
             self.density[i] = UNKNOWN;
             self.occupied[i] = true;
+            self.revision = next_revision();
         }
         Some(new)
     }
@@ -302,6 +323,7 @@ impl OccupancyGrid {
         for (o, &d) in self.occupied.iter_mut().zip(&self.density) {
             *o = d == UNKNOWN || (d >= 0.0 && d > limit);
         }
+        self.revision = next_revision();
     }
 
     /// Centres of the occupied, evaluated cells (metres, model frame), e.g. to show the region.

@@ -8,7 +8,8 @@ use crate::backend::{AdamStep, LossWeights, MediumView, NerfBackend, RayBatch, S
 use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::composite::Medium;
 use crate::config::NerfConfig;
-use crate::cpu::{CpuBackend, RAYS_PER_BLOCK};
+use crate::cpu::RAYS_PER_BLOCK;
+use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
 use uw_common::Rng;
 
@@ -124,9 +125,14 @@ impl std::fmt::Debug for Trainer {
 impl Trainer {
     /// A trainer on the CPU backend.
     pub fn new(config: NerfConfig) -> Result<Self, NerfError> {
+        Self::on(config, BackendChoice::Cpu)
+    }
+
+    /// A trainer on the backend `choice` names ([`crate::gpu::make_backend`]).
+    pub fn on(config: NerfConfig, choice: BackendChoice) -> Result<Self, NerfError> {
         config.validate().map_err(NerfError::Config)?;
         let model = config.model().map_err(NerfError::Config)?;
-        let backend = Box::new(CpuBackend::new(model, config.train.seed));
+        let backend = crate::gpu::make_backend(model, config.train.seed, choice)?;
         Self::with_backend(config, backend)
     }
 
@@ -243,12 +249,36 @@ impl Trainer {
     }
 
     /// Re-evaluates the occupancy grid with the current model.
-    pub fn update_occupancy(&mut self) {
+    pub fn update_occupancy(&mut self) -> Result<(), NerfError> {
         let (cells, points, sigma) = &mut self.targets;
         self.grid.update_targets(&mut self.rng, cells, points);
-        self.backend.densities(points, sigma);
+        self.backend.densities(points, sigma)?;
         self.grid.apply_update(cells, sigma);
         self.counters.occupancy_updates += 1;
+        Ok(())
+    }
+
+    /// Waits for the backend's submitted steps (a GPU backend reports steps asynchronously)
+    /// and folds their statistics in; returns the newest.
+    pub fn flush(&mut self) -> Result<StepStats, NerfError> {
+        let stats = self.backend.flush()?;
+        self.take_stats(stats);
+        Ok(self.last)
+    }
+
+    fn take_stats(&mut self, stats: StepStats) {
+        if stats.steps == 0 {
+            return;
+        }
+        if stats.rays > 0 {
+            let spr = stats.samples as f64 / stats.rays as f64;
+            self.samples_per_ray = 0.8 * self.samples_per_ray + 0.2 * spr.max(1.0);
+        }
+        if stats.skipped {
+            self.counters.skipped_steps += 1;
+            log::warn!("step {}: loss {} not finite, step skipped", self.step, stats.loss);
+        }
+        self.last = stats;
     }
 
     /// One training step over rays from all keyframes. Errs only when there is no keyframe.
@@ -257,7 +287,7 @@ impl Trainer {
             return Err(NerfError::NoKeyframes);
         }
         if self.step.is_multiple_of(self.config.occupancy.update_interval) {
-            self.update_occupancy();
+            self.update_occupancy()?;
         }
         let t = &self.config.train;
         let want = (t.samples_per_step as f64 / self.samples_per_ray.max(1.0)) as usize;
@@ -283,17 +313,9 @@ impl Trainer {
             medium_lr_factor: t.medium_learning_rate_factor as f32,
         };
         let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
-        let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam);
-        if stats.rays > 0 {
-            let spr = stats.samples as f64 / stats.rays as f64;
-            self.samples_per_ray = 0.8 * self.samples_per_ray + 0.2 * spr.max(1.0);
-        }
-        if stats.skipped {
-            self.counters.skipped_steps += 1;
-            log::warn!("step {}: loss {} not finite, step skipped", self.step, stats.loss);
-        }
+        let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam)?;
+        self.take_stats(stats);
         self.step += 1;
-        self.last = stats;
         Ok(stats)
     }
 
@@ -355,7 +377,7 @@ impl Trainer {
         rays.jitter = vec![0.5; w * h];
         let mut rgb = vec![[0.0; 3]; w * h];
         let mut depth = vec![0.0; w * h];
-        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth);
+        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth)?;
         let fwd = camera.forward();
         for (d, dir) in depth.iter_mut().zip(&rays.dirs) {
             *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];

@@ -108,14 +108,14 @@ fn a_nan_loss_is_skipped_without_poisoning_the_optimizer() {
     let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
     // with the transmittance loss on, so that its gradient is also checked for poison
     let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
-    let before = backend.state();
-    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam);
+    let before = backend.state().unwrap();
+    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam).unwrap();
     assert!(s.skipped && !s.loss.is_finite());
-    assert_eq!(backend.state(), before, "a skipped step changed the state");
+    assert_eq!(backend.state().unwrap(), before, "a skipped step changed the state");
     rays.targets[17][2] = 0.5;
-    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam);
+    let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam).unwrap();
     assert!(!s.skipped && s.loss.is_finite());
-    let after = backend.state();
+    let after = backend.state().unwrap();
     assert!(after.params.iter().chain(&after.adam_m).chain(&after.adam_v).all(|p| p.is_finite()));
     assert_ne!(after.params, before.params);
 }

@@ -1,0 +1,167 @@
+//! The WGSL kernels (`shaders/` at the repository root, included at compile time): each is a
+//! prelude chain plus one file with a `main` entry point, and the buffers it binds in binding
+//! order (binding 0 is always the configuration).
+
+/// A buffer of the backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Buf {
+    /// The [`super::GpuConfig`] of the pass.
+    Config,
+    /// The occupancy grid (block hash table, cell values).
+    Occupancy,
+    /// Rays: origin, direction, target, jitter.
+    Rays,
+    /// Per ray: first sample and sample count.
+    RaySamples,
+    /// Marched samples: position, t, dt, ray.
+    Samples,
+    /// Counters, dispatch arguments, Adam state, loss.
+    Control,
+    /// Parameters.
+    Params,
+    /// Per-sample activations.
+    Acts,
+    /// Per-sample gradients.
+    Dacts,
+    /// Per-ray gradients and results.
+    RayGrads,
+    /// Gradient of the hash table.
+    GradHash,
+    /// Gradient of the parameters after the hash table.
+    GradDense,
+    /// Weight-gradient partial sums per sample split.
+    Partials,
+    /// Adam first moments.
+    AdamM,
+    /// Adam second moments.
+    AdamV,
+}
+
+const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
+const OCCUPANCY: &str = include_str!("../../../../shaders/occupancy_lookup.wgsl");
+const NETWORK: &str = include_str!("../../../../shaders/network.wgsl");
+const COMPOSITE: &str = include_str!("../../../../shaders/composite_lib.wgsl");
+const ATOMIC_CAS: &str = include_str!("../../../../shaders/atomic_cas.wgsl");
+const ATOMIC_FLOAT: &str = include_str!("../../../../shaders/atomic_float.wgsl");
+
+/// One kernel.
+#[derive(Debug, Clone, Copy)]
+pub struct KernelSpec {
+    /// Its name (the file's stem).
+    pub name: &'static str,
+    /// Preludes after `common.wgsl`.
+    preludes: &'static [&'static str],
+    /// The file with `main`.
+    body: &'static str,
+    /// Buffers at bindings 1, 2, … (binding 0 is [`Buf::Config`]).
+    pub bindings: &'static [Buf],
+    /// Whether it scatters into the hash gradient (takes an atomics prelude).
+    atomics: bool,
+}
+
+macro_rules! kernel {
+    ($name:literal, [$($pre:expr),*], [$($b:ident),*]) => {
+        kernel!($name, [$($pre),*], [$($b),*], false)
+    };
+    ($name:literal, [$($pre:expr),*], [$($b:ident),*], $atomics:expr) => {
+        KernelSpec {
+            name: $name,
+            preludes: &[$($pre),*],
+            body: include_str!(concat!("../../../../shaders/", $name, ".wgsl")),
+            bindings: &[$(Buf::$b),*],
+            atomics: $atomics,
+        }
+    };
+}
+
+/// Every kernel, in the order of [`Kernel`].
+pub const KERNELS: [KernelSpec; 11] = [
+    kernel!("march", [OCCUPANCY], [Occupancy, Rays, RaySamples, Samples, Control]),
+    kernel!("dispatch_args", [], [Control]),
+    kernel!("forward", [NETWORK], [Params, Rays, Samples, Control, Acts]),
+    kernel!("densities", [NETWORK], [Params, Samples, Acts]),
+    kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayGrads]),
+    kernel!("composite_train", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, Dacts, RayGrads]),
+    kernel!("backward", [], [Params, Samples, Control, Acts, Dacts, GradHash], true),
+    kernel!("weight_grad", [], [Control, Acts, Dacts, Partials]),
+    kernel!("reduce", [], [Control, Partials, RayGrads, GradDense]),
+    kernel!("adam_prepare", [], [Control]),
+    kernel!("adam", [], [Control, Params, GradHash, GradDense, AdamM, AdamV]),
+];
+
+/// Index into [`KERNELS`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(usize)]
+pub enum Kernel {
+    /// Ray marching with compaction.
+    March,
+    /// Indirect dispatch size.
+    DispatchArgs,
+    /// Network forward per sample.
+    Forward,
+    /// σ at points.
+    Densities,
+    /// Compositing of rendered rays.
+    CompositeRender,
+    /// Compositing, loss and its backward per training ray.
+    CompositeTrain,
+    /// Network backward per sample, hash gradient scatter.
+    Backward,
+    /// MLP weight gradients.
+    WeightGrad,
+    /// Dense gradient and loss sums.
+    Reduce,
+    /// Adam step count and bias corrections.
+    AdamPrepare,
+    /// Adam.
+    Adam,
+}
+
+impl KernelSpec {
+    /// The full WGSL source; `float_atomics` picks the hash gradient's atomics.
+    pub fn source(&self, float_atomics: bool) -> String {
+        let mut s = String::from(COMMON);
+        for p in self.preludes {
+            s.push_str(p);
+        }
+        if self.atomics {
+            s.push_str(if float_atomics { ATOMIC_FLOAT } else { ATOMIC_CAS });
+        }
+        s.push_str(self.body);
+        s
+    }
+}
+
+/// The compiled pipelines.
+pub struct Pipelines {
+    /// One per [`KERNELS`] entry.
+    pub pipelines: Vec<wgpu::ComputePipeline>,
+}
+
+impl Pipelines {
+    /// Compiles every kernel on `device`.
+    pub fn new(device: &wgpu::Device, float_atomics: bool) -> Self {
+        let pipelines = KERNELS
+            .iter()
+            .map(|k| {
+                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(k.name),
+                    source: wgpu::ShaderSource::Wgsl(k.source(float_atomics).into()),
+                });
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(k.name),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            })
+            .collect();
+        Pipelines { pipelines }
+    }
+    /// The pipeline of a kernel.
+    pub fn get(&self, k: Kernel) -> &wgpu::ComputePipeline {
+        &self.pipelines[k as usize]
+    }
+}

@@ -1,0 +1,843 @@
+//! The wgpu backend: the CPU backend's training step, rendering and density queries as WGSL
+//! compute kernels (`shaders/`), on any Vulkan, Metal or DX12 adapter.
+//!
+//! A training step is one submission: march the rays through the occupancy grid with sample
+//! compaction, evaluate the network per sample (indirect dispatch on the marched count),
+//! composite, take the loss and its backward per ray, back-propagate per sample (the hash
+//! table's gradient scattered with atomics), sum the MLP weight gradients over sample splits,
+//! reduce, and run Adam. The only readback is a few control words per step (loss, samples, a
+//! non-finite flag), mapped asynchronously: a step's statistics arrive with a later call.
+//! Buffers are made once and grow only when a step asks for more samples or rays than they
+//! hold (or the occupancy grid outgrows its copy); pipelines are made once.
+
+mod context;
+mod kernels;
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+pub use context::{AdapterFilter, GpuContext, GpuError};
+pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
+
+use crate::NerfError;
+use crate::backend::{AdamStep, BackendError, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
+use crate::cpu::CpuBackend;
+use crate::march::MarchConfig;
+use crate::model::{DENSITY_OUT, Model, WIDTH};
+use crate::occupancy::OccupancyGrid;
+use crate::sh::SH_DIM;
+
+/// Which backend trains and renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    /// A hardware GPU when one is usable, else the CPU (a software adapter such as lavapipe is
+    /// slower than the CPU backend and is never chosen).
+    #[default]
+    Auto,
+    /// The CPU backend.
+    Cpu,
+    /// The GPU backend on the best adapter, software ones included; an error without one.
+    Gpu,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(BackendChoice::Auto),
+            "cpu" => Ok(BackendChoice::Cpu),
+            "gpu" => Ok(BackendChoice::Gpu),
+            _ => Err(format!("backend {s:?}: expected auto, cpu or gpu")),
+        }
+    }
+}
+
+impl std::fmt::Display for BackendChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Cpu => "cpu",
+            BackendChoice::Gpu => "gpu",
+        })
+    }
+}
+
+/// The backend `choice` names for `model`, initialized from `seed`. Under `Auto` a GPU that
+/// cannot be used is logged and the CPU backend is returned; under `Gpu` it is an error.
+pub fn make_backend(model: Model, seed: u64, choice: BackendChoice) -> Result<Box<dyn NerfBackend>, NerfError> {
+    let gpu = |filter| GpuContext::new(filter).and_then(|ctx| GpuBackend::new(ctx, model.clone(), seed));
+    match choice {
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(model, seed))),
+        BackendChoice::Gpu => Ok(Box::new(gpu(AdapterFilter::Any).map_err(BackendError::from)?)),
+        BackendChoice::Auto => match gpu(AdapterFilter::Hardware) {
+            Ok(b) => Ok(Box::new(b)),
+            Err(e) => {
+                log::info!("backend auto: {e}; training on the CPU");
+                Ok(Box::new(CpuBackend::new(model, seed)))
+            }
+        },
+    }
+}
+
+/// The configuration every kernel reads (binding 0), field for field `Config` of
+/// `shaders/common.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct GpuConfig {
+    n_rays: u32,
+    capacity: u32,
+    levels: u32,
+    features: u32,
+    table_mask: u32,
+    enc_dim: u32,
+    level_params: u32,
+    hash_params: u32,
+    density_offset: u32,
+    color_offset: u32,
+    water_offset: u32,
+    medium_offset: u32,
+    param_count: u32,
+    medium_on: u32,
+    with_water: u32,
+    n_points: u32,
+    log_density_offset: f32,
+    near: f32,
+    far: f32,
+    cone_angle: f32,
+    min_step: f32,
+    max_step: f32,
+    max_samples_per_ray: u32,
+    log_stop: f32,
+    min_transmittance: f32,
+    cell: f32,
+    occ_slot_mask: u32,
+    occ_cell_offset: u32,
+    huber_delta: f32,
+    transmittance_weight: f32,
+    norm: f32,
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    epsilon: f32,
+    medium_lr_factor: f32,
+    k_splits: u32,
+    mlp_params: u32,
+    dense_params: u32,
+    pad: u32,
+    scales: [f32; 32],
+}
+
+/// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.
+const RAY_STRIDE: usize = 10;
+const SAMPLE_STRIDE: usize = 6;
+const RAY_GRAD_STRIDE: usize = 56;
+/// Control words (see `common.wgsl`).
+const CONTROL_WORDS: usize = 16;
+const CTRL_TOTAL: usize = 0;
+const CTRL_USED: usize = 1;
+const CTRL_NONFINITE: usize = 5;
+const CTRL_ADAM_STEP: usize = 6;
+const CTRL_LOSS: usize = 9;
+const CTRL_MSE: usize = 10;
+/// Sample splits of the weight-gradient sums.
+const K_SPLITS: u32 = 64;
+/// Widest encoding the kernels hold per thread (levels × features).
+const MAX_ENC: usize = 64;
+/// Steps whose statistics may be in flight before a step waits for the oldest.
+const STATS_IN_FLIGHT: usize = 3;
+/// Samples the buffers hold at first (they grow when a step needs more).
+const INITIAL_CAPACITY: u64 = 1 << 17;
+/// Rays the buffers hold at first.
+const INITIAL_RAYS: usize = 8192;
+/// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
+const MAX_GROUPS: u32 = 65535;
+
+fn floats_per_sample_acts(enc: usize) -> u64 {
+    (enc + WIDTH + DENSITY_OUT + SH_DIM + 2 * WIDTH + 3 + 1) as u64
+}
+fn floats_per_sample_dacts() -> u64 {
+    (WIDTH + DENSITY_OUT + 2 * WIDTH + 3 + 1 + 3) as u64
+}
+
+struct Buffers {
+    config: wgpu::Buffer,
+    occupancy: wgpu::Buffer,
+    rays: wgpu::Buffer,
+    ray_samples: wgpu::Buffer,
+    samples: wgpu::Buffer,
+    control: wgpu::Buffer,
+    params: wgpu::Buffer,
+    acts: wgpu::Buffer,
+    dacts: wgpu::Buffer,
+    ray_grads: wgpu::Buffer,
+    grad_hash: wgpu::Buffer,
+    grad_dense: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    adam_m: wgpu::Buffer,
+    adam_v: wgpu::Buffer,
+    /// Render colors and densities come back through this.
+    readback: wgpu::Buffer,
+}
+
+impl Buffers {
+    fn get(&self, b: Buf) -> &wgpu::Buffer {
+        match b {
+            Buf::Config => &self.config,
+            Buf::Occupancy => &self.occupancy,
+            Buf::Rays => &self.rays,
+            Buf::RaySamples => &self.ray_samples,
+            Buf::Samples => &self.samples,
+            Buf::Control => &self.control,
+            Buf::Params => &self.params,
+            Buf::Acts => &self.acts,
+            Buf::Dacts => &self.dacts,
+            Buf::RayGrads => &self.ray_grads,
+            Buf::GradHash => &self.grad_hash,
+            Buf::GradDense => &self.grad_dense,
+            Buf::Partials => &self.partials,
+            Buf::AdamM => &self.adam_m,
+            Buf::AdamV => &self.adam_v,
+        }
+    }
+}
+
+fn storage(device: &wgpu::Device, label: &str, bytes: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(16),
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC | extra,
+        mapped_at_creation: false,
+    })
+}
+
+fn map_buffer(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(16),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// A step whose control words are being read back.
+struct InFlight {
+    buffer: wgpu::Buffer,
+    /// 0 mapping, 1 mapped, 2 failed.
+    status: Arc<AtomicU8>,
+    rays: usize,
+}
+
+/// The GPU backend.
+pub struct GpuBackend {
+    ctx: GpuContext,
+    model: Model,
+    pipelines: kernels::Pipelines,
+    bufs: Buffers,
+    bind_groups: Vec<wgpu::BindGroup>,
+    base: GpuConfig,
+    /// Samples the per-sample buffers hold, and the most the adapter allows.
+    capacity: u64,
+    max_capacity: u64,
+    /// Rays the per-ray buffers hold.
+    ray_capacity: usize,
+    /// Occupancy words the buffer holds, and the grid revision it has.
+    occupancy_words: u64,
+    occupancy_revision: Option<u64>,
+    occ_slot_mask: u32,
+    occ_cell_offset: u32,
+    in_flight: VecDeque<InFlight>,
+    spare_staging: Vec<wgpu::Buffer>,
+    /// Rays per render pass (adapts to the samples per ray seen).
+    render_rays: usize,
+    packed: Vec<f32>,
+    occupancy_scratch: Vec<u32>,
+}
+
+impl std::fmt::Debug for GpuBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuBackend").field("adapter", &self.ctx.describe()).field("capacity", &self.capacity).finish()
+    }
+}
+
+fn gpu_err(e: impl std::fmt::Display) -> BackendError {
+    BackendError(GpuError::Runtime(e.to_string()))
+}
+
+/// Workgroups for `threads` threads of 64, as (x, y) within the per-dimension limit.
+fn groups_2d(threads: usize) -> (u32, u32) {
+    let groups = threads.div_ceil(64).max(1) as u64;
+    let x = groups.min(MAX_GROUPS as u64);
+    (x as u32, groups.div_ceil(x) as u32)
+}
+
+impl GpuBackend {
+    /// A backend for `model` on `ctx` with parameters initialized from `seed` (as the CPU
+    /// backend's). Errs when the adapter cannot hold the model or run the kernels.
+    pub fn new(ctx: GpuContext, model: Model, seed: u64) -> Result<Self, GpuError> {
+        let unsupported = |reason: String| GpuError::Unsupported { adapter: ctx.info.name.clone(), reason };
+        let enc = model.grid.output_dim();
+        if enc > MAX_ENC || model.grid.features() > 8 {
+            return Err(unsupported(format!(
+                "the GPU kernels encode at most {MAX_ENC} features (levels × features_per_level), the model has {enc}"
+            )));
+        }
+        let limits = &ctx.limits;
+        let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let p = model.param_count() as u64;
+        if 4 * p > max_binding {
+            return Err(unsupported(format!(
+                "the model's {} MB of parameters exceed the adapter's largest storage buffer ({} MB): use a smaller log2_table_size",
+                4 * p / 1_000_000,
+                max_binding / 1_000_000
+            )));
+        }
+        let per_sample = 4 * floats_per_sample_acts(enc).max(floats_per_sample_dacts());
+        let max_capacity = (max_binding / per_sample).min(MAX_GROUPS as u64 * 64);
+        if max_capacity < 4096 {
+            return Err(unsupported(format!("storage buffers of {max_binding} bytes hold too few samples")));
+        }
+        let capacity = INITIAL_CAPACITY.min(max_capacity);
+        let device = &ctx.device;
+        let hash = model.grid.param_count() as u64;
+        let mlp = (model.water_offset() - model.density_offset()) as u64;
+        let control = storage(device, "control", 4 * CONTROL_WORDS as u64, wgpu::BufferUsages::INDIRECT);
+        let bufs = Buffers {
+            config: storage(device, "config", std::mem::size_of::<GpuConfig>() as u64, wgpu::BufferUsages::empty()),
+            occupancy: storage(device, "occupancy", 4096, wgpu::BufferUsages::empty()),
+            rays: storage(device, "rays", 0, wgpu::BufferUsages::empty()),
+            ray_samples: storage(device, "ray_samples", 0, wgpu::BufferUsages::empty()),
+            samples: storage(device, "samples", 0, wgpu::BufferUsages::empty()),
+            control,
+            params: storage(device, "params", 4 * p, wgpu::BufferUsages::empty()),
+            acts: storage(device, "acts", 0, wgpu::BufferUsages::empty()),
+            dacts: storage(device, "dacts", 0, wgpu::BufferUsages::empty()),
+            ray_grads: storage(device, "ray_grads", 0, wgpu::BufferUsages::empty()),
+            grad_hash: storage(device, "grad_hash", 4 * hash, wgpu::BufferUsages::empty()),
+            grad_dense: storage(device, "grad_dense", 4 * (p - hash), wgpu::BufferUsages::empty()),
+            partials: storage(device, "partials", 4 * mlp * K_SPLITS as u64, wgpu::BufferUsages::empty()),
+            adam_m: storage(device, "adam_m", 4 * p, wgpu::BufferUsages::empty()),
+            adam_v: storage(device, "adam_v", 4 * p, wgpu::BufferUsages::empty()),
+            readback: map_buffer(device, "readback", 16),
+        };
+        let mut scales = [0.0f32; 32];
+        for (l, s) in scales.iter_mut().enumerate().take(model.grid.levels()) {
+            *s = model.grid.level_scale(l) as f32;
+        }
+        let base = GpuConfig {
+            n_rays: 0,
+            capacity: capacity as u32,
+            levels: model.grid.levels() as u32,
+            features: model.grid.features() as u32,
+            table_mask: (model.grid.table_size() - 1) as u32,
+            enc_dim: enc as u32,
+            level_params: model.grid.level_params() as u32,
+            hash_params: hash as u32,
+            density_offset: model.density_offset() as u32,
+            color_offset: model.color_offset() as u32,
+            water_offset: model.water_offset() as u32,
+            medium_offset: model.medium_offset() as u32,
+            param_count: p as u32,
+            medium_on: model.medium as u32,
+            with_water: 1,
+            n_points: 0,
+            log_density_offset: model.log_density_offset as f32,
+            near: 0.0,
+            far: 0.0,
+            cone_angle: 0.0,
+            min_step: 0.0,
+            max_step: 0.0,
+            max_samples_per_ray: 0,
+            log_stop: 0.0,
+            min_transmittance: 0.0,
+            cell: 1.0,
+            occ_slot_mask: 0,
+            occ_cell_offset: 0,
+            huber_delta: 0.0,
+            transmittance_weight: 0.0,
+            norm: 0.0,
+            lr: 0.0,
+            beta1: 0.0,
+            beta2: 0.0,
+            epsilon: 0.0,
+            medium_lr_factor: 1.0,
+            k_splits: K_SPLITS,
+            mlp_params: mlp as u32,
+            dense_params: (p - hash) as u32,
+            pad: 0,
+            scales,
+        };
+        let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
+        let params = model.init::<f32>(seed);
+        ctx.queue.write_buffer(&bufs.params, 0, bytemuck::cast_slice(&params));
+        let mut b = GpuBackend {
+            pipelines,
+            bufs,
+            bind_groups: Vec::new(),
+            base,
+            capacity: 0,
+            max_capacity,
+            ray_capacity: 0,
+            occupancy_words: 1024,
+            occupancy_revision: None,
+            occ_slot_mask: 0,
+            occ_cell_offset: 0,
+            in_flight: VecDeque::new(),
+            spare_staging: Vec::new(),
+            render_rays: 4096,
+            packed: Vec::new(),
+            occupancy_scratch: Vec::new(),
+            model,
+            ctx,
+        };
+        b.resize(capacity, INITIAL_RAYS);
+        b.ctx.check()?;
+        Ok(b)
+    }
+
+    /// The context it runs on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Samples its buffers hold now.
+    pub fn sample_capacity(&self) -> u64 {
+        self.capacity
+    }
+
+    /// Makes the per-sample buffers hold `capacity` samples and the per-ray ones `rays` rays
+    /// (only ever growing), and rebuilds the bind groups.
+    fn resize(&mut self, capacity: u64, rays: usize) {
+        let device = &self.ctx.device;
+        let none = wgpu::BufferUsages::empty();
+        if capacity > self.capacity {
+            let enc = self.model.grid.output_dim();
+            self.bufs.samples = storage(device, "samples", 4 * capacity * SAMPLE_STRIDE as u64, none);
+            self.bufs.acts = storage(device, "acts", 4 * capacity * floats_per_sample_acts(enc), none);
+            self.bufs.dacts = storage(device, "dacts", 4 * capacity * floats_per_sample_dacts(), none);
+            self.capacity = capacity;
+            self.base.capacity = capacity as u32;
+        }
+        if rays > self.ray_capacity {
+            let r = rays as u64;
+            self.bufs.rays = storage(device, "rays", 4 * r * RAY_STRIDE as u64, none);
+            self.bufs.ray_samples = storage(device, "ray_samples", 8 * r, none);
+            self.bufs.ray_grads = storage(device, "ray_grads", 4 * r * RAY_GRAD_STRIDE as u64, none);
+            self.ray_capacity = rays;
+        }
+        let readback = 4 * CONTROL_WORDS as u64 + (16 * self.ray_capacity as u64).max(4 * self.capacity);
+        if readback > self.bufs.readback.size() {
+            self.bufs.readback = map_buffer(device, "readback", readback);
+        }
+        self.rebuild_bind_groups();
+    }
+
+    fn rebuild_bind_groups(&mut self) {
+        let device = &self.ctx.device;
+        self.bind_groups = KERNELS
+            .iter()
+            .enumerate()
+            .map(|(k, spec)| {
+                let layout = self.pipelines.pipelines[k].get_bind_group_layout(0);
+                let entries: Vec<wgpu::BindGroupEntry> = std::iter::once(Buf::Config)
+                    .chain(spec.bindings.iter().copied())
+                    .enumerate()
+                    .map(|(i, b)| wgpu::BindGroupEntry {
+                        binding: i as u32,
+                        resource: self.bufs.get(b).as_entire_binding(),
+                    })
+                    .collect();
+                device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(spec.name),
+                    layout: &layout,
+                    entries: &entries,
+                })
+            })
+            .collect();
+    }
+
+    /// Uploads the occupancy grid when it changed since the last upload.
+    fn sync_occupancy(&mut self, grid: &OccupancyGrid) {
+        if self.occupancy_revision == Some(grid.revision()) {
+            return;
+        }
+        let keys = grid.block_keys();
+        let slots = (2 * keys.len()).next_power_of_two().max(16);
+        let mut words = std::mem::take(&mut self.occupancy_scratch);
+        words.clear();
+        words.resize(4 * slots, 0);
+        let mask = slots - 1;
+        for (b, k) in keys.iter().enumerate() {
+            let u = [k[0] as u32, k[1] as u32, k[2] as u32];
+            let mut s = ((u[0].wrapping_mul(73_856_093)) ^ (u[1].wrapping_mul(19_349_663)) ^ (u[2].wrapping_mul(83_492_791)))
+                as usize
+                & mask;
+            while words[4 * s + 3] != 0 {
+                s = (s + 1) & mask;
+            }
+            words[4 * s..4 * s + 4].copy_from_slice(&[u[0], u[1], u[2], b as u32 + 1]);
+        }
+        for i in 0..grid.cell_count() {
+            let v = if grid.is_occupied(i) { grid.density(i) } else { -1.0 };
+            words.push(v.to_bits());
+        }
+        let need = words.len() as u64;
+        if need > self.occupancy_words {
+            self.occupancy_words = need.next_power_of_two();
+            self.bufs.occupancy =
+                storage(&self.ctx.device, "occupancy", 4 * self.occupancy_words, wgpu::BufferUsages::empty());
+            self.rebuild_bind_groups();
+        }
+        self.ctx.queue.write_buffer(&self.bufs.occupancy, 0, bytemuck::cast_slice(&words));
+        self.occupancy_scratch = words;
+        self.occ_slot_mask = mask as u32;
+        self.occ_cell_offset = (4 * slots) as u32;
+        self.occupancy_revision = Some(grid.revision());
+    }
+
+    fn march_config(&self, march: &MarchConfig, grid: &OccupancyGrid, n_rays: usize) -> GpuConfig {
+        let min_step = march.min_step_m as f32;
+        GpuConfig {
+            n_rays: n_rays as u32,
+            near: march.near_m as f32,
+            far: march.far_m as f32,
+            cone_angle: march.cone_angle as f32,
+            min_step,
+            max_step: (grid.cell_size() * 0.5).max(min_step),
+            max_samples_per_ray: march.max_samples_per_ray as u32,
+            log_stop: if march.stop_transmittance > 0.0 { -(march.stop_transmittance.ln()) as f32 } else { f32::MAX },
+            min_transmittance: march.min_transmittance as f32,
+            cell: grid.cell_size(),
+            occ_slot_mask: self.occ_slot_mask,
+            occ_cell_offset: self.occ_cell_offset,
+            ..self.base
+        }
+    }
+
+    /// Writes the rays (origin, direction, target, jitter) of `range`.
+    fn upload_rays(&mut self, rays: &RayBatch, range: std::ops::Range<usize>) {
+        self.packed.clear();
+        for r in range {
+            let t = rays.targets.get(r).copied().unwrap_or([0.0; 3]);
+            let j = rays.jitter.get(r).copied().unwrap_or(0.5);
+            self.packed.extend_from_slice(&rays.origins[r]);
+            self.packed.extend_from_slice(&rays.dirs[r]);
+            self.packed.extend_from_slice(&t);
+            self.packed.push(j);
+        }
+        self.ctx.queue.write_buffer(&self.bufs.rays, 0, bytemuck::cast_slice(&self.packed));
+    }
+
+    fn write_config(&self, cfg: &GpuConfig) {
+        self.ctx.queue.write_buffer(&self.bufs.config, 0, bytemuck::bytes_of(cfg));
+        // counters, dispatch arguments and the flag of this pass (the Adam step stays)
+        self.ctx.queue.write_buffer(&self.bufs.control, 0, bytemuck::cast_slice(&[0u32; 6]));
+    }
+
+    fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, k: Kernel, groups: (u32, u32)) {
+        pass.set_pipeline(self.pipelines.get(k));
+        pass.set_bind_group(0, &self.bind_groups[k as usize], &[]);
+        pass.dispatch_workgroups(groups.0, groups.1, 1);
+    }
+
+    fn dispatch_per_sample(&self, pass: &mut wgpu::ComputePass<'_>, k: Kernel) {
+        pass.set_pipeline(self.pipelines.get(k));
+        pass.set_bind_group(0, &self.bind_groups[k as usize], &[]);
+        pass.dispatch_workgroups_indirect(&self.bufs.control, 8);
+    }
+
+    /// March, dispatch size and network forward of the rays written.
+    fn encode_forward(&self, pass: &mut wgpu::ComputePass<'_>, n_rays: usize) {
+        self.dispatch(pass, Kernel::March, groups_2d(n_rays));
+        self.dispatch(pass, Kernel::DispatchArgs, (1, 1));
+        self.dispatch_per_sample(pass, Kernel::Forward);
+    }
+
+    /// Waits for the GPU and reads `bytes` of the readback buffer.
+    fn read_back(&self, bytes: u64) -> Result<Vec<u32>, BackendError> {
+        let status = Arc::new(AtomicU8::new(0));
+        let s = status.clone();
+        let slice = self.bufs.readback.slice(..bytes);
+        slice.map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        self.wait()?;
+        if status.load(Ordering::Acquire) != 1 {
+            return Err(BackendError(GpuError::Lost("reading back from the GPU failed".into())));
+        }
+        let words = {
+            let view = slice.get_mapped_range().map_err(gpu_err)?;
+            bytemuck::cast_slice::<u8, u32>(&view).to_vec()
+        };
+        self.bufs.readback.unmap();
+        self.ctx.check()?;
+        Ok(words)
+    }
+
+    fn wait(&self) -> Result<(), BackendError> {
+        self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| BackendError(GpuError::Lost(e.to_string())))?;
+        self.ctx.check()?;
+        Ok(())
+    }
+
+    /// Reads a whole buffer (`n` floats) back, blocking.
+    fn read_buffer(&self, buf: &wgpu::Buffer, offset_floats: u64, n: usize) -> Result<Vec<f32>, BackendError> {
+        let bytes = 4 * n as u64;
+        let staging = map_buffer(&self.ctx.device, "read", bytes);
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        if bytes > 0 {
+            enc.copy_buffer_to_buffer(buf, 4 * offset_floats, &staging, 0, bytes);
+        }
+        self.ctx.queue.submit([enc.finish()]);
+        let status = Arc::new(AtomicU8::new(0));
+        let s = status.clone();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        self.wait()?;
+        if status.load(Ordering::Acquire) != 1 {
+            return Err(BackendError(GpuError::Lost("reading back from the GPU failed".into())));
+        }
+        let view = staging.slice(..).get_mapped_range().map_err(gpu_err)?;
+        Ok(bytemuck::cast_slice::<u8, f32>(&view)[..n].to_vec())
+    }
+
+    /// Collects the statistics of finished steps (waiting for all with `block`, else for the
+    /// oldest only while more than [`STATS_IN_FLIGHT`] are in flight).
+    fn drain(&mut self, block: bool) -> Result<StepStats, BackendError> {
+        let mut out = StepStats::default();
+        if self.in_flight.is_empty() {
+            return Ok(out);
+        }
+        self.ctx.device.poll(wgpu::PollType::Poll).map_err(|e| BackendError(GpuError::Lost(e.to_string())))?;
+        while let Some(front) = self.in_flight.front() {
+            let status = front.status.load(Ordering::Acquire);
+            if status == 0 {
+                if block || self.in_flight.len() > STATS_IN_FLIGHT {
+                    self.wait()?;
+                    continue;
+                }
+                break;
+            }
+            let Some(done) = self.in_flight.pop_front() else { break };
+            if status != 1 {
+                return Err(BackendError(GpuError::Lost("reading a step's statistics failed".into())));
+            }
+            let w: Vec<u32> = {
+                let view = done.buffer.slice(..).get_mapped_range().map_err(gpu_err)?;
+                bytemuck::cast_slice::<u8, u32>(&view)[..CONTROL_WORDS].to_vec()
+            };
+            done.buffer.unmap();
+            self.spare_staging.push(done.buffer);
+            let total = w[CTRL_TOTAL] as u64;
+            if total > self.capacity {
+                let want = (total + total / 4).min(self.max_capacity);
+                if want > self.capacity {
+                    log::debug!("GPU sample buffers grow from {} to {want} samples", self.capacity);
+                    self.resize(want, self.ray_capacity);
+                }
+            }
+            out = StepStats {
+                loss: f32::from_bits(w[CTRL_LOSS]),
+                mse: f32::from_bits(w[CTRL_MSE]),
+                rays: done.rays,
+                samples: w[CTRL_USED] as usize,
+                skipped: out.skipped || w[CTRL_NONFINITE] != 0,
+                steps: out.steps + 1,
+            };
+        }
+        self.ctx.check()?;
+        Ok(out)
+    }
+}
+
+impl NerfBackend for GpuBackend {
+    fn describe(&self) -> String {
+        let atomics = if self.ctx.float_atomics { "float atomics" } else { "compare-and-swap atomics" };
+        format!("gpu: {} [{atomics}]", self.ctx.describe())
+    }
+
+    fn model(&self) -> &Model {
+        &self.model
+    }
+
+    fn dense_params(&self) -> Vec<f32> {
+        let d = self.model.density_offset();
+        self.read_buffer(&self.bufs.params, d as u64, self.model.param_count() - d).unwrap_or_else(|e| {
+            log::error!("reading the GPU's parameters: {e}");
+            Vec::new()
+        })
+    }
+
+    fn train_step(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        loss: &LossWeights,
+        adam: &AdamStep,
+    ) -> Result<StepStats, BackendError> {
+        self.ctx.check()?;
+        let n = rays.len();
+        if n == 0 {
+            return Ok(StepStats { skipped: true, steps: 1, ..Default::default() });
+        }
+        if n > self.ray_capacity {
+            self.resize(self.capacity, n.next_power_of_two());
+        }
+        self.sync_occupancy(grid);
+        self.upload_rays(rays, 0..n);
+        let cfg = GpuConfig {
+            huber_delta: loss.huber_delta,
+            transmittance_weight: loss.transmittance,
+            norm: 1.0 / (3 * n) as f32,
+            lr: adam.lr,
+            beta1: adam.beta1,
+            beta2: adam.beta2,
+            epsilon: adam.epsilon,
+            medium_lr_factor: adam.medium_lr_factor,
+            ..self.march_config(march, grid, n)
+        };
+        self.write_config(&cfg);
+        let staging =
+            self.spare_staging.pop().unwrap_or_else(|| map_buffer(&self.ctx.device, "stats", 4 * CONTROL_WORDS as u64));
+        let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("step"), timestamp_writes: None });
+            self.encode_forward(&mut pass, n);
+            self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
+            self.dispatch_per_sample(&mut pass, Kernel::Backward);
+            self.dispatch(&mut pass, Kernel::WeightGrad, ((self.base.mlp_params as usize).div_ceil(64) as u32, K_SPLITS));
+            self.dispatch(&mut pass, Kernel::Reduce, ((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1));
+            self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
+            self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
+        }
+        enc.copy_buffer_to_buffer(&self.bufs.control, 0, &staging, 0, 4 * CONTROL_WORDS as u64);
+        self.ctx.queue.submit([enc.finish()]);
+        let status = Arc::new(AtomicU8::new(0));
+        let s = status.clone();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        self.in_flight.push_back(InFlight { buffer: staging, status, rays: n });
+        self.drain(false)
+    }
+
+    fn flush(&mut self) -> Result<StepStats, BackendError> {
+        self.drain(true)
+    }
+
+    fn render_rays(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        view: MediumView,
+        rgb: &mut [[f32; 3]],
+        depth: &mut [f32],
+    ) -> Result<usize, BackendError> {
+        self.ctx.check()?;
+        let n_rays = rays.len().min(rgb.len()).min(depth.len());
+        self.sync_occupancy(grid);
+        let mut done = 0;
+        let mut evaluated = 0;
+        while done < n_rays {
+            let chunk = self.render_rays.clamp(1, self.ray_capacity).min(n_rays - done);
+            self.upload_rays(rays, done..done + chunk);
+            let cfg = GpuConfig { with_water: (view == MediumView::WithWater) as u32, ..self.march_config(march, grid, chunk) };
+            self.write_config(&cfg);
+            let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+            {
+                let mut pass =
+                    enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("render"), timestamp_writes: None });
+                self.encode_forward(&mut pass, chunk);
+                self.dispatch(&mut pass, Kernel::CompositeRender, groups_2d(chunk));
+            }
+            let head = 4 * CONTROL_WORDS as u64;
+            enc.copy_buffer_to_buffer(&self.bufs.control, 0, &self.bufs.readback, 0, head);
+            enc.copy_buffer_to_buffer(&self.bufs.ray_grads, 0, &self.bufs.readback, head, 16 * chunk as u64);
+            self.ctx.queue.submit([enc.finish()]);
+            let words = self.read_back(head + 16 * chunk as u64)?;
+            let total = words[CTRL_TOTAL] as u64;
+            if total > self.capacity && chunk > 1 {
+                // some rays did not fit: again with fewer
+                self.render_rays = ((chunk as u64 * self.capacity * 3 / 4) / total).max(1) as usize;
+                continue;
+            }
+            let out: &[f32] = bytemuck::cast_slice(&words[CONTROL_WORDS..]);
+            for k in 0..chunk {
+                rgb[done + k] = [out[4 * k], out[4 * k + 1], out[4 * k + 2]];
+                depth[done + k] = out[4 * k + 3];
+            }
+            evaluated += words[CTRL_USED] as usize;
+            // next passes: as many rays as fill about 3/4 of the sample buffer
+            let per_ray = (total as f64 / chunk as f64).max(1.0);
+            self.render_rays = ((self.capacity as f64 * 0.75 / per_ray) as usize).clamp(64, self.ray_capacity.max(64));
+            if self.render_rays > self.ray_capacity && self.ray_capacity < 1 << 16 {
+                self.resize(self.capacity, self.render_rays.next_power_of_two().min(1 << 16));
+            }
+            done += chunk;
+        }
+        Ok(evaluated)
+    }
+
+    fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError> {
+        self.ctx.check()?;
+        out.clear();
+        let sigma_offset = 4 * self.capacity * (floats_per_sample_acts(self.model.grid.output_dim()) - 1);
+        for chunk in points.chunks(self.capacity as usize) {
+            self.packed.clear();
+            for p in chunk {
+                self.packed.extend_from_slice(p);
+                self.packed.extend_from_slice(&[0.0; SAMPLE_STRIDE - 3]);
+            }
+            self.ctx.queue.write_buffer(&self.bufs.samples, 0, bytemuck::cast_slice(&self.packed));
+            let cfg = GpuConfig { n_points: chunk.len() as u32, ..self.base };
+            self.write_config(&cfg);
+            let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                self.dispatch(&mut pass, Kernel::Densities, groups_2d(chunk.len()));
+            }
+            let head = 4 * CONTROL_WORDS as u64;
+            enc.copy_buffer_to_buffer(&self.bufs.acts, sigma_offset, &self.bufs.readback, head, 4 * chunk.len() as u64);
+            self.ctx.queue.submit([enc.finish()]);
+            let words = self.read_back(head + 4 * chunk.len() as u64)?;
+            out.extend(words[CONTROL_WORDS..].iter().map(|w| f32::from_bits(*w)));
+        }
+        Ok(())
+    }
+
+    fn state(&self) -> Result<BackendState, BackendError> {
+        let n = self.model.param_count();
+        let params = self.read_buffer(&self.bufs.params, 0, n)?;
+        let adam_m = self.read_buffer(&self.bufs.adam_m, 0, n)?;
+        let adam_v = self.read_buffer(&self.bufs.adam_v, 0, n)?;
+        let control = self.read_buffer(&self.bufs.control, 0, CONTROL_WORDS)?;
+        Ok(BackendState { params, adam_m, adam_v, adam_step: control[CTRL_ADAM_STEP].to_bits() as u64 })
+    }
+
+    fn load_state(&mut self, state: BackendState) -> Result<(), String> {
+        let n = self.model.param_count();
+        if state.params.len() != n || state.adam_m.len() != n || state.adam_v.len() != n {
+            return Err(format!(
+                "parameter count {} (moments {}, {}) does not fit the model's {n}",
+                state.params.len(),
+                state.adam_m.len(),
+                state.adam_v.len()
+            ));
+        }
+        if !state.params.iter().all(|p| p.is_finite()) {
+            return Err("parameters are not all finite".into());
+        }
+        let q = &self.ctx.queue;
+        q.write_buffer(&self.bufs.params, 0, bytemuck::cast_slice(&state.params));
+        q.write_buffer(&self.bufs.adam_m, 0, bytemuck::cast_slice(&state.adam_m));
+        q.write_buffer(&self.bufs.adam_v, 0, bytemuck::cast_slice(&state.adam_v));
+        let step = state.adam_step.min(u32::MAX as u64) as u32;
+        q.write_buffer(&self.bufs.control, 4 * CTRL_ADAM_STEP as u64, bytemuck::bytes_of(&step));
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(&self.bufs.grad_hash, 0, None);
+        enc.clear_buffer(&self.bufs.grad_dense, 0, None);
+        q.submit([enc.finish()]);
+        self.wait().map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,290 @@
+//! The GPU backend against the CPU backend, call for call on the same inputs (Mesa's lavapipe
+//! in CI). With `UW_REQUIRE_GPU=1` a missing adapter fails these tests instead of skipping them.
+
+use super::*;
+use crate::config::{HashGridConfig, NerfConfig, TrainConfig};
+use crate::synthetic::views;
+use crate::{KeyframeImage, Trainer};
+use uw_common::Rng;
+
+fn context(float_atomics: bool) -> Option<GpuContext> {
+    match GpuContext::with_options(AdapterFilter::Any, float_atomics) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            if std::env::var("UW_REQUIRE_GPU").as_deref() == Ok("1") {
+                panic!("UW_REQUIRE_GPU=1 but no GPU context: {e}");
+            }
+            eprintln!("no GPU adapter ({e}): this GPU test did not run");
+            None
+        }
+    }
+}
+
+fn config() -> NerfConfig {
+    let mut c = NerfConfig {
+        grid: HashGridConfig { levels: 8, log2_table_size: 12, max_resolution: 256.0, ..Default::default() },
+        train: TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, ..Default::default() },
+        ..Default::default()
+    };
+    c.march.far_m = 6.0;
+    c.march.max_samples_per_ray = 160;
+    c
+}
+
+/// A model with varied densities and colors, a murky medium, an occupancy grid that skips
+/// some space, and rays with targets from a view of the analytic scene.
+struct Fixture {
+    cfg: NerfConfig,
+    model: Model,
+    state: BackendState,
+    grid: OccupancyGrid,
+    rays: RayBatch,
+}
+
+fn fixture(n_rays: usize) -> Fixture {
+    let cfg = config();
+    let model = cfg.model().unwrap();
+    let mut params = model.init::<f32>(3);
+    let mut rng = Rng::new(8, 0);
+    for p in &mut params[..model.grid.param_count()] {
+        *p = rng.range(-0.5, 0.5) as f32;
+    }
+    for (i, p) in params[model.medium_offset()..].iter_mut().enumerate() {
+        *p = (0.2 + 0.05 * i as f32).ln();
+    }
+    let n = params.len();
+    let state = BackendState { params, adam_m: vec![0.0; n], adam_v: vec![0.0; n], adam_step: 0 };
+    let v = &views(1, 32, 24, 0.0)[0];
+    let cam = crate::camera::Camera::from_pose(&v.pose, &v.pose.translation.vector);
+    let mut grid = OccupancyGrid::new(cfg.occupancy.clone(), cfg.march.min_step_m);
+    grid.cover_frustum(&cam, &v.intrinsics, cfg.march.near_m as f32, cfg.march.far_m as f32);
+    let mut cpu = CpuBackend::new(model.clone(), 0);
+    cpu.load_state(state.clone()).unwrap();
+    let (mut cells, mut points, mut sigma) = (Vec::new(), Vec::new(), Vec::new());
+    grid.update_targets(&mut rng, &mut cells, &mut points);
+    cpu.densities(&points, &mut sigma).unwrap();
+    grid.apply_update(&cells, &sigma);
+    assert!(grid.occupied_count() < grid.cell_count(), "the fixture's grid skips nothing");
+    let mut rays = RayBatch::default();
+    for _ in 0..n_rays {
+        let (u, w) = (rng.range(0.0, 32.0) as f32, rng.range(0.0, 24.0) as f32);
+        rays.origins.push(cam.origin);
+        rays.dirs.push(cam.pixel_dir(&v.intrinsics, u, w));
+        let px = (w as usize).min(23) * 32 + (u as usize).min(31);
+        rays.targets.push(std::array::from_fn(|k| v.rgb[3 * px + k] as f32 / 255.0));
+        rays.jitter.push(rng.uniform_f32());
+    }
+    Fixture { cfg, model, state, grid, rays }
+}
+
+fn backends(f: &Fixture, ctx: GpuContext) -> (CpuBackend, GpuBackend) {
+    let mut cpu = CpuBackend::new(f.model.clone(), 0);
+    cpu.load_state(f.state.clone()).unwrap();
+    let mut gpu = GpuBackend::new(ctx, f.model.clone(), 0).unwrap();
+    gpu.load_state(f.state.clone()).unwrap();
+    (cpu, gpu)
+}
+
+/// ‖a − b‖ / ‖b‖ over a range.
+fn relative_difference(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den.max(1e-30)).sqrt()
+}
+
+const ADAM: AdamStep = AdamStep { lr: 1e-3, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
+
+#[test]
+fn every_kernel_is_valid_wgsl() {
+    use wgpu::naga;
+    for spec in &KERNELS {
+        for float_atomics in [false, true] {
+            let src = spec.source(float_atomics);
+            let module = naga::front::wgsl::parse_str(&src)
+                .unwrap_or_else(|e| panic!("{}: {}", spec.name, e.emit_to_string(&src)));
+            let caps = naga::valid::Capabilities::default() | naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC;
+            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+                .validate(&module)
+                .unwrap_or_else(|e| panic!("{}: {}", spec.name, e.emit_to_string(&src)));
+            let entry = module.entry_points.iter().find(|e| e.name == "main");
+            assert!(entry.is_some(), "{} has no main", spec.name);
+            // binding 0 and one binding per listed buffer, no more
+            let bindings = module.global_variables.iter().filter(|(_, v)| v.binding.is_some()).count();
+            assert_eq!(bindings, spec.bindings.len() + 1, "{}: bindings", spec.name);
+        }
+    }
+}
+
+#[test]
+fn the_config_struct_matches_the_shaders() {
+    use wgpu::naga;
+    let src = KERNELS[Kernel::DispatchArgs as usize].source(false);
+    let module = naga::front::wgsl::parse_str(&src).unwrap();
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).unwrap();
+    let (handle, _) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some("Config")).unwrap();
+    assert_eq!(layouter[handle].size as usize, std::mem::size_of::<GpuConfig>());
+}
+
+#[test]
+fn densities_match_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    let f = fixture(0);
+    let (mut cpu, mut gpu) = backends(&f, ctx);
+    let mut rng = Rng::new(4, 0);
+    let points: Vec<[f32; 3]> =
+        (0..3000).map(|_| std::array::from_fn(|_| rng.range(-2.0, 2.0) as f32)).collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    cpu.densities(&points, &mut a).unwrap();
+    gpu.densities(&points, &mut b).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!((x - y).abs() <= 1e-4 * x.abs() + 1e-6, "point {i}: cpu {x} gpu {y}");
+    }
+}
+
+#[test]
+fn renders_match_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    let f = fixture(700);
+    let (mut cpu, mut gpu) = backends(&f, ctx);
+    for view in [MediumView::WithWater, MediumView::WaterFree] {
+        let n = f.rays.len();
+        let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
+        let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
+        cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
+        let samples = gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_g, &mut d_g).unwrap();
+        assert!(samples > n, "{samples} samples for {n} rays");
+        for r in 0..n {
+            for k in 0..3 {
+                assert!((rgb_c[r][k] - rgb_g[r][k]).abs() < 2e-4, "{view:?} ray {r}: {:?} vs {:?}", rgb_c[r], rgb_g[r]);
+            }
+            assert!((d_c[r] - d_g[r]).abs() < 2e-3, "{view:?} ray {r}: depth {} vs {}", d_c[r], d_g[r]);
+        }
+    }
+}
+
+/// One step from zero moments: Adam's first moment is then 0.1 × the gradient, so the states
+/// compare the gradients of every part, and the parameters after the update.
+fn one_step_matches(ctx: GpuContext) {
+    let f = fixture(1024);
+    let (mut cpu, mut gpu) = backends(&f, ctx);
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
+    let a = cpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    let b = gpu.flush().unwrap();
+    assert_eq!(b.steps, 1);
+    assert!(!a.skipped && !b.skipped);
+    assert!((a.loss - b.loss).abs() < 1e-4 * a.loss.abs(), "loss cpu {} gpu {}", a.loss, b.loss);
+    assert!((a.mse - b.mse).abs() < 1e-4 * a.mse.abs(), "mse cpu {} gpu {}", a.mse, b.mse);
+    assert!(a.samples.abs_diff(b.samples) <= a.samples / 500, "samples cpu {} gpu {}", a.samples, b.samples);
+    let (sc, sg) = (cpu.state().unwrap(), gpu.state().unwrap());
+    assert_eq!((sc.adam_step, sg.adam_step), (1, 1));
+    let m = &f.model;
+    let parts = [
+        ("hash table", 0..m.density_offset()),
+        ("density MLP", m.density_offset()..m.color_offset()),
+        ("color MLP", m.color_offset()..m.water_offset()),
+        ("water color", m.water_offset()..m.medium_offset()),
+        ("medium", m.medium_offset()..m.param_count()),
+    ];
+    for (name, range) in parts {
+        let d = relative_difference(&sg.adam_m[range.clone()], &sc.adam_m[range.clone()]);
+        assert!(d < 1e-3, "{name}: gradients differ by {d:.2e} (relative)");
+        assert!(sc.adam_m[range].iter().any(|g| *g != 0.0), "{name}: no gradient");
+    }
+    // the updates: Adam's first step moves each parameter by ≈ lr·sign(g); gradients that
+    // round to different signs may flip a few
+    let moved = |s: &BackendState| s.params.iter().zip(&f.state.params).filter(|(a, b)| a != b).count();
+    assert!(moved(&sc) > 1000);
+    let off = sc.params.iter().zip(&sg.params).filter(|(a, b)| (*a - *b).abs() > 1e-5).count();
+    assert!(off * 1000 < moved(&sc), "{off} of {} updated parameters differ", moved(&sc));
+}
+
+#[test]
+fn a_training_step_matches_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    one_step_matches(ctx);
+}
+
+#[test]
+fn the_compare_and_swap_gradient_matches_the_cpu() {
+    let Some(ctx) = context(false) else { return };
+    assert!(!ctx.float_atomics);
+    one_step_matches(ctx);
+}
+
+#[test]
+fn steps_follow_the_cpu_and_a_nan_loss_is_skipped() {
+    let Some(ctx) = context(true) else { return };
+    let mut f = fixture(512);
+    let (mut cpu, mut gpu) = backends(&f, ctx);
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let mut losses = Vec::new();
+    for _ in 0..6 {
+        let a = cpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+        losses.push(a.loss);
+        gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    }
+    let b = gpu.flush().unwrap();
+    assert!(b.steps >= 1 && !b.skipped);
+    let last = losses[5];
+    assert!((b.loss - last).abs() < 2e-3 * last, "loss after 6 steps cpu {last} gpu {}", b.loss);
+    assert!(last < losses[0], "the loss did not fall: {losses:?}");
+    let (sc, sg) = (cpu.state().unwrap(), gpu.state().unwrap());
+    let moved: Vec<f32> = sc.params.iter().zip(&f.state.params).map(|(a, b)| a - b).collect();
+    let moved_g: Vec<f32> = sg.params.iter().zip(&f.state.params).map(|(a, b)| a - b).collect();
+    let d = f.model.density_offset();
+    let dense = relative_difference(&moved_g[d..], &moved[d..]);
+    assert!(dense < 1e-2, "dense parameters moved differently: {dense:.2e}");
+    // a NaN target: the step is flagged, nothing changes, and the next step trains again
+    f.rays.targets[17][1] = f32::NAN;
+    gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    let s = gpu.flush().unwrap();
+    assert!(s.skipped && s.steps == 1);
+    assert_eq!(gpu.state().unwrap(), sg, "a skipped step changed the state");
+    f.rays.targets[17][1] = 0.5;
+    gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    assert!(!gpu.flush().unwrap().skipped);
+    let after = gpu.state().unwrap();
+    assert_eq!(after.adam_step, 7);
+    assert!(after.params.iter().chain(&after.adam_m).chain(&after.adam_v).all(|p| p.is_finite()));
+}
+
+#[test]
+fn a_gpu_trainer_learns_and_its_checkpoint_loads_on_the_cpu() {
+    let Some(_) = context(true) else { return };
+    let all = views(6, 32, 24, 1.2);
+    let mut t = Trainer::on(config(), BackendChoice::Gpu).unwrap();
+    assert!(t.backend_description().starts_with("gpu: "), "{}", t.backend_description());
+    for v in &all[1..] {
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    t.step().unwrap();
+    let first = t.flush().unwrap();
+    for _ in 0..60 {
+        t.step().unwrap();
+    }
+    let last = t.flush().unwrap();
+    assert!(last.loss < 0.7 * first.loss, "loss {} → {}", first.loss, last.loss);
+    assert_eq!(t.counters().skipped_steps, 0);
+    let r = t.render(&all[0].pose, &all[0].intrinsics).unwrap();
+    assert!(r.rgb.iter().flatten().all(|c| c.is_finite()));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.ckpt");
+    t.save(&path).unwrap();
+    let mut on_cpu = Trainer::load(&path).unwrap();
+    let rc = on_cpu.render(&all[0].pose, &all[0].intrinsics).unwrap();
+    let worst = r.rgb.iter().flatten().zip(rc.rgb.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-3, "GPU and CPU renders of the same checkpoint differ by {worst}");
+}
+
+#[test]
+fn auto_never_picks_a_software_adapter() {
+    let model = config().model().unwrap();
+    let b = make_backend(model, 0, BackendChoice::Auto).unwrap();
+    let hardware = GpuContext::new(AdapterFilter::Hardware).is_ok();
+    assert_eq!(b.describe().starts_with("gpu: "), hardware, "{}", b.describe());
+    assert_eq!("gpu".parse::<BackendChoice>(), Ok(BackendChoice::Gpu));
+    assert!("cuda".parse::<BackendChoice>().is_err());
+}

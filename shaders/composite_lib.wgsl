@@ -1,0 +1,94 @@
+// Prelude of the compositing kernels (as `composite.rs`), one ray per thread over its
+// contiguous samples: object weights w_i = T_i·α_i at distance s_i through water,
+// C = Σ w_i·e^{−β_a s_i}·c_i + c_med·(1 − Σ w_i·e^{−β_b s_i}), D = Σ w_i·s_i + T_N·far,
+// stopping once T falls below `cfg.min_transmittance`.
+
+struct Medium {
+    attenuation: vec3<f32>,
+    backscatter: vec3<f32>,
+    clear: bool,
+}
+
+fn medium_of_params() -> Medium {
+    var m: Medium;
+    m.clear = cfg.medium_on == 0u || cfg.with_water == 0u;
+    if (m.clear) {
+        m.attenuation = vec3<f32>(0.0);
+        m.backscatter = vec3<f32>(0.0);
+        return m;
+    }
+    let o = cfg.medium_offset;
+    for (var k = 0u; k < 3u; k++) {
+        m.attenuation[k] = medium_coefficient(params[o + k]);
+        m.backscatter[k] = medium_coefficient(params[o + 3u + k]);
+    }
+    return m;
+}
+
+// (e^{−β_a t}, e^{−β_b t}) per channel; ones in clear water.
+fn transmittances(m: Medium, t: f32) -> array<vec3<f32>, 2> {
+    if (m.clear) {
+        return array<vec3<f32>, 2>(vec3<f32>(1.0), vec3<f32>(1.0));
+    }
+    return array<vec3<f32>, 2>(exp(-m.attenuation * t), exp(-m.backscatter * t));
+}
+
+// The medium color along a ray's direction (sigmoid of a linear map of its SH).
+fn water_color(dir: vec3<f32>) -> vec3<f32> {
+    let shv = sh_encode(dir);
+    var c: vec3<f32>;
+    for (var k = 0u; k < 3u; k++) {
+        var a = 0.0;
+        for (var j = 0u; j < SH_DIM; j++) {
+            a += shv[j] * params[cfg.water_offset + j * 3u + k];
+        }
+        c[k] = sigmoid(a);
+    }
+    return c;
+}
+
+fn ray_dir(r: u32) -> vec3<f32> {
+    return vec3<f32>(rays[r * RAY_STRIDE + 3u], rays[r * RAY_STRIDE + 4u], rays[r * RAY_STRIDE + 5u]);
+}
+
+struct Composited {
+    rgb: vec3<f32>,
+    depth: f32,
+    transmittance: f32,
+    used: u32,
+}
+
+fn sample_rgb(i: u32) -> vec3<f32> {
+    let o = acts_rgb() + i * 3u;
+    return vec3<f32>(acts[o], acts[o + 1u], acts[o + 2u]);
+}
+
+fn composite_forward(base: u32, count: u32, m: Medium, water: vec3<f32>) -> Composited {
+    var rgb = vec3<f32>(0.0);
+    var backscattered = vec3<f32>(0.0);
+    var depth = 0.0;
+    var trans = 1.0;
+    var used = 0u;
+    for (var j = 0u; j < count; j++) {
+        if (trans < cfg.min_transmittance) {
+            break;
+        }
+        let i = base + j;
+        let t = samples[i * SAMPLE_STRIDE + 3u];
+        let dt = samples[i * SAMPLE_STRIDE + 4u];
+        let alpha = 1.0 - exp(-acts[acts_sigma() + i] * dt);
+        let w = alpha * trans;
+        let tr = transmittances(m, t);
+        rgb += w * tr[0] * sample_rgb(i);
+        backscattered += w * tr[1];
+        depth += w * t;
+        trans = trans * (1.0 - alpha);
+        used++;
+    }
+    var out: Composited;
+    out.rgb = rgb + water * (vec3<f32>(1.0) - backscattered);
+    out.depth = depth + trans * cfg.far;
+    out.transmittance = trans;
+    out.used = used;
+    return out;
+}

@@ -1,0 +1,50 @@
+// Prelude of the ray marcher: the occupancy grid as the GPU sees it. `occupancy` holds an
+// open-addressing hash table of 8³-cell blocks (4 words per slot: block x, y, z and block
+// index + 1, 0 = empty; at most half full), then one f32 per cell from `cfg.occ_cell_offset`:
+// the density estimate of an occupied cell (≥ 0) or −1 for a cell that is not.
+
+fn block_hash(b: vec3<i32>) -> u32 {
+    let u = vec3<u32>(b);
+    return (u.x * 73856093u) ^ (u.y * 19349663u) ^ (u.z * 83492791u);
+}
+
+// The cell value at `p`: −2 where no keyframe saw the place, −1 unoccupied, else σ.
+fn cell_value(p: vec3<f32>) -> f32 {
+    let c = vec3<i32>(clamp(floor(p / cfg.cell), vec3<f32>(-1e9), vec3<f32>(1e9)));
+    let b = c >> vec3<u32>(3u);
+    let l = c & vec3<i32>(7);
+    var s = block_hash(b) & cfg.occ_slot_mask;
+    for (var probe = 0u; probe <= cfg.occ_slot_mask; probe++) {
+        let k = s * 4u;
+        let tag = occupancy[k + 3u];
+        if (tag == 0u) {
+            return -2.0;
+        }
+        if (i32(occupancy[k]) == b.x && i32(occupancy[k + 1u]) == b.y && i32(occupancy[k + 2u]) == b.z) {
+            let cell = (tag - 1u) * 512u + u32((l.z * 8 + l.y) * 8 + l.x);
+            return bitcast<f32>(occupancy[cfg.occ_cell_offset + cell]);
+        }
+        s = (s + 1u) & cfg.occ_slot_mask;
+    }
+    return -2.0;
+}
+
+// Distance along `p + s·d` to where the ray leaves the cell holding `p`.
+fn exit_distance(p: vec3<f32>, d: vec3<f32>) -> f32 {
+    var s = 3.0e38;
+    for (var a = 0u; a < 3u; a++) {
+        if (abs(d[a]) > 1e-9) {
+            let c = floor(p[a] / cfg.cell);
+            var bound = c * cfg.cell;
+            if (d[a] > 0.0) {
+                bound = (c + 1.0) * cfg.cell;
+            }
+            s = min(s, (bound - p[a]) / d[a]);
+        }
+    }
+    return max(s, 0.0);
+}
+
+fn step_at(t: f32) -> f32 {
+    return clamp(t * cfg.cone_angle, cfg.min_step, cfg.max_step);
+}
