@@ -49,6 +49,8 @@ if [[ ! -x .venv/bin/python || "$(cat "$stamp" 2>/dev/null)" != "$want" ]]; then
   echo "$want" > "$stamp"
 fi
 export UW_PYTHON="$root/.venv/bin/python"
+# The GPU backend's tests run on lavapipe here: a missing adapter fails them instead of skipping.
+export UW_REQUIRE_GPU="${UW_REQUIRE_GPU:-1}"
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check

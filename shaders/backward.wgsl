@@ -1,103 +1,124 @@
-// Backward through the network per sample (as `Model::backward` and
-// `HashGrid::backward_level`): from dL/dσ and dL/dc (written by `composite_train.wgsl`) to the
-// gradients of every layer's output (stored for `weight_grad.wgsl`) and the hash table's
-// gradient, scattered with atomics (`grad_hash_add`, from an atomics prelude).
+// Backward through the network (as `Model::backward` and `HashGrid::backward_level`), TILE
+// samples per workgroup like the forward pass: from dL/dσ and dL/dc (written by
+// `composite_train.wgsl`) to the gradients of every layer's output (stored for
+// `weight_grad.wgsl`) and of the encoding, scattered into the hash table's gradient with
+// atomics (`grad_hash_add`, from an atomics prelude). Each layer's input gradient is
+// computed with the input fastest over the threads, from the transposed weights
+// (`transpose.wgsl`).
 
-@group(0) @binding(1) var<storage, read> params: array<f32>;
+@group(0) @binding(1) var<storage, read> params_t: array<f32>;
 @group(0) @binding(2) var<storage, read> samples: array<f32>;
 @group(0) @binding(3) var<storage, read> control: array<u32>;
 @group(0) @binding(4) var<storage, read> acts: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dacts: array<f32>;
 
+const TILE: u32 = 16u;
+const NONE: u32 = 0xffffffffu;
+
+var<workgroup> tile_a: array<f32, 1024>;
+var<workgroup> tile_b: array<f32, 1024>;
+
+// dx[s][a] = Σ_b dy[s][b]·W[a][b] for a < n_out, from `tile_a` (width dout) to `tile_b` (width
+// n_out); the transposed weights at `wt` have rows of `wt_stride`. Zero where the activation
+// at `mask` (a ReLU output, width n_out) is not positive; stored at `store` in `dacts`.
+fn dx_ab(lid: u32, count: u32, s0: u32, wt: u32, dout: u32, n_out: u32, wt_stride: u32, mask: u32, store: u32) {
+    for (var t = lid; t < count * n_out; t += 64u) {
+        let s = t / n_out;
+        let a = t - s * n_out;
+        var v = 0.0;
+        if (mask == NONE || acts[mask + (s0 + s) * n_out + a] > 0.0) {
+            for (var b = 0u; b < dout; b++) {
+                v += tile_a[s * dout + b] * params_t[wt + b * wt_stride + a];
+            }
+        }
+        tile_b[s * n_out + a] = v;
+        if (store != NONE) {
+            dacts[store + (s0 + s) * n_out + a] = v;
+        }
+    }
+}
+
+// The same from `tile_b` to `tile_a`.
+fn dx_ba(lid: u32, count: u32, s0: u32, wt: u32, dout: u32, n_out: u32, wt_stride: u32, mask: u32, store: u32) {
+    for (var t = lid; t < count * n_out; t += 64u) {
+        let s = t / n_out;
+        let a = t - s * n_out;
+        var v = 0.0;
+        if (mask == NONE || acts[mask + (s0 + s) * n_out + a] > 0.0) {
+            for (var b = 0u; b < dout; b++) {
+                v += tile_b[s * dout + b] * params_t[wt + b * wt_stride + a];
+            }
+        }
+        tile_a[s * n_out + a] = v;
+        if (store != NONE) {
+            dacts[store + (s0 + s) * n_out + a] = v;
+        }
+    }
+}
+
 @compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
-    let i = thread_index(gid, groups);
-    if (i >= control[CTRL_USED]) {
-        return;
-    }
-    // through the sigmoid
-    var d_out: vec3<f32>;
-    for (var k = 0u; k < 3u; k++) {
-        let s = acts[acts_rgb() + i * 3u + k];
-        d_out[k] = dacts[dacts_rgb() + i * 3u + k] * s * (1.0 - s);
-        dacts[dacts_col_out() + i * 3u + k] = d_out[k];
-    }
-    // color MLP, last layer (64 → 3), then through the ReLU
-    let c0 = cfg.color_offset;
+fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+    let n = control[CTRL_USED];
+    let s0 = wid.x * TILE;
+    let count = min(TILE, max(n, s0) - s0);
+    // layer offsets of the transposed weights (from the density MLP's first weight)
+    let e = cfg.enc_dim;
+    let d1 = e * WIDTH;
+    let c0 = d1 + WIDTH * DENSITY_OUT;
     let c1 = c0 + COLOR_IN * WIDTH;
     let c2 = c1 + WIDTH * WIDTH;
-    var d_h3: array<f32, 64>;
-    for (var a = 0u; a < WIDTH; a++) {
-        var v = 0.0;
-        if (acts[acts_h3() + i * WIDTH + a] > 0.0) {
-            v = d_out[0] * params[c2 + a * 3u] + d_out[1] * params[c2 + a * 3u + 1u] + d_out[2] * params[c2 + a * 3u + 2u];
+    // through the sigmoid
+    for (var t = lid; t < count * 3u; t += 64u) {
+        let i = s0 * 3u + t;
+        let c = acts[acts_rgb() + i];
+        let d = dacts[dacts_rgb() + i] * c * (1.0 - c);
+        tile_a[t] = d;
+        dacts[dacts_col_out() + i] = d;
+    }
+    workgroupBarrier();
+    // color MLP: 3 → 64 (through the ReLU of h3), 64 → 64 (h2), 64 → the 16 density outputs
+    dx_ab(lid, count, s0, c2, 3u, WIDTH, WIDTH, acts_h3(), dacts_h3());
+    workgroupBarrier();
+    dx_ba(lid, count, s0, c1, WIDTH, WIDTH, WIDTH, acts_h2(), dacts_h2());
+    workgroupBarrier();
+    dx_ab(lid, count, s0, c0, WIDTH, DENSITY_OUT, COLOR_IN, NONE, NONE);
+    workgroupBarrier();
+    // σ = exp(x) adds its own gradient to the first density output (below the cap)
+    for (var s = lid; s < count; s += 64u) {
+        let i = s0 + s;
+        let x = acts[acts_col_in() + i * COLOR_IN] + cfg.log_density_offset;
+        if (x < MAX_LOG_DENSITY) {
+            tile_b[s * DENSITY_OUT] += dacts[dacts_sigma() + i] * acts[acts_sigma() + i];
         }
-        d_h3[a] = v;
-        dacts[dacts_h3() + i * WIDTH + a] = v;
     }
-    var d_h2: array<f32, 64>;
-    for (var a = 0u; a < WIDTH; a++) {
-        var v = 0.0;
-        if (acts[acts_h2() + i * WIDTH + a] > 0.0) {
-            for (var b = 0u; b < WIDTH; b++) {
-                v += d_h3[b] * params[c1 + a * WIDTH + b];
-            }
-        }
-        d_h2[a] = v;
-        dacts[dacts_h2() + i * WIDTH + a] = v;
+    workgroupBarrier();
+    for (var t = lid; t < count * DENSITY_OUT; t += 64u) {
+        dacts[dacts_dens_out() + s0 * DENSITY_OUT + t] = tile_b[t];
     }
-    // to the density outputs (the first 16 inputs of the color MLP), plus σ's own gradient
-    var d_dens: array<f32, 16>;
-    for (var a = 0u; a < DENSITY_OUT; a++) {
-        var v = 0.0;
-        for (var b = 0u; b < WIDTH; b++) {
-            v += d_h2[b] * params[c0 + a * WIDTH + b];
-        }
-        d_dens[a] = v;
-    }
-    let x = acts[acts_col_in() + i * COLOR_IN] + cfg.log_density_offset;
-    if (x < MAX_LOG_DENSITY) {
-        d_dens[0] += dacts[dacts_sigma() + i] * acts[acts_sigma() + i];
-    }
-    for (var a = 0u; a < DENSITY_OUT; a++) {
-        dacts[dacts_dens_out() + i * DENSITY_OUT + a] = d_dens[a];
-    }
-    // density MLP (64 → 16), through the ReLU, then to the encoding
-    let d1 = cfg.density_offset + cfg.enc_dim * WIDTH;
-    var d_h1: array<f32, 64>;
-    for (var a = 0u; a < WIDTH; a++) {
-        var v = 0.0;
-        if (acts[acts_h1() + i * WIDTH + a] > 0.0) {
-            for (var b = 0u; b < DENSITY_OUT; b++) {
-                v += d_dens[b] * params[d1 + a * DENSITY_OUT + b];
-            }
-        }
-        d_h1[a] = v;
-        dacts[dacts_h1() + i * WIDTH + a] = v;
-    }
-    let s = i * SAMPLE_STRIDE;
-    let pos = vec3<f32>(samples[s], samples[s + 1u], samples[s + 2u]);
+    // density MLP: 16 → 64 (h1), 64 → the encoding
+    dx_ba(lid, count, s0, d1, DENSITY_OUT, WIDTH, WIDTH, acts_h1(), dacts_h1());
+    workgroupBarrier();
+    dx_ab(lid, count, s0, 0u, WIDTH, e, e, NONE, NONE);
+    workgroupBarrier();
+    // the encoding's gradient into the hash table, one (sample, level) per thread
     let f = cfg.features;
-    for (var level = 0u; level < cfg.levels; level++) {
-        var g: array<f32, 8>;
+    for (var t = lid; t < count * cfg.levels; t += 64u) {
+        let s = t / cfg.levels;
+        let level = t - s * cfg.levels;
         var any = false;
         for (var k = 0u; k < f; k++) {
-            var v = 0.0;
-            let e = level * f + k;
-            for (var b = 0u; b < WIDTH; b++) {
-                v += d_h1[b] * params[cfg.density_offset + e * WIDTH + b];
-            }
-            g[k] = v;
-            any = any || v != 0.0;
+            any = any || tile_b[s * e + level * f + k] != 0.0;
         }
         if (!any) {
             continue;
         }
-        let c = corners(level, pos);
+        let p = (s0 + s) * SAMPLE_STRIDE;
+        let c = corners(level, vec3<f32>(samples[p], samples[p + 1u], samples[p + 2u]));
         let table = level * cfg.level_params;
-        for (var j = 0u; j < 8u; j++) {
-            for (var k = 0u; k < f; k++) {
-                grad_hash_add(table + c.idx[j] * f + k, c.w[j] * g[k]);
+        for (var k = 0u; k < f; k++) {
+            let g = tile_b[s * e + level * f + k];
+            for (var j = 0u; j < 8u; j++) {
+                grad_hash_add(table + c.idx[j] * f + k, c.w[j] * g);
             }
         }
     }

@@ -1,98 +1,91 @@
-// Prelude of the kernels that evaluate the network (as `model.rs`), one sample per thread:
-// hash encoding, density MLP (enc → 64 → 16, ReLU, no biases), color MLP ([16 density
-// outputs, SH(direction)] → 64 → 64 → 3, sigmoid). Weights are row-major `din × dout` per
-// layer, read from `params` (every thread of a workgroup reads the same weight at the same
-// time: one broadcast load). Activations go to `acts` in the regions of `common.wgsl`, sample-
-// major, for the backward pass.
+// Prelude of the kernels that evaluate the network (as `model.rs`), tiled: a workgroup of 64
+// threads takes TILE samples; each layer's inputs sit in workgroup memory (`tile_a`, `tile_b`,
+// sample-major) and each thread computes outputs (sample, neuron) with the neuron fastest, so
+// a weight row is read by consecutive threads and an input value is shared by all. Density
+// MLP enc → 64 → 16 (ReLU, no biases), color MLP [16 density outputs, SH(direction)] → 64 → 64
+// → 3 (sigmoid). Weights are row-major `din × dout` per layer in `params`. Activations go to
+// `acts` in the regions of `common.wgsl`, sample-major, for the backward pass. Kernels that
+// include this declare `params` and `acts`.
 
-// Encodes sample `i` at `pos`; returns the encoding and stores it.
-fn encode_position(i: u32, pos: vec3<f32>) -> array<f32, 64> {
-    var enc: array<f32, 64>;
+const TILE: u32 = 16u;
+const NO_STORE: u32 = 0xffffffffu;
+
+var<workgroup> tile_a: array<f32, 1024>;
+var<workgroup> tile_b: array<f32, 1024>;
+
+// Encodes the tile's samples (positions from `position(s)`) into `tile_a` (stride enc_dim)
+// and, with `store`, into the activations.
+fn encode_tile(lid: u32, count: u32, s0: u32, store: bool) {
     let f = cfg.features;
-    for (var level = 0u; level < cfg.levels; level++) {
-        let c = corners(level, pos);
+    let e = cfg.enc_dim;
+    for (var t = lid; t < count * cfg.levels; t += 64u) {
+        let s = t / cfg.levels;
+        let level = t - s * cfg.levels;
+        let c = corners(level, position(s0 + s));
         let table = level * cfg.level_params;
         for (var k = 0u; k < f; k++) {
             var a = 0.0;
             for (var j = 0u; j < 8u; j++) {
                 a += c.w[j] * params[table + c.idx[j] * f + k];
             }
-            enc[level * f + k] = a;
-            acts[acts_enc() + i * cfg.enc_dim + level * f + k] = a;
+            tile_a[s * e + level * f + k] = a;
+            if (store) {
+                acts[acts_enc() + (s0 + s) * e + level * f + k] = a;
+            }
         }
     }
-    return enc;
 }
 
-// Density MLP of sample `i`: stores the hidden layer and returns the 16 outputs.
-fn density_mlp(i: u32, enc: array<f32, 64>) -> array<f32, 16> {
-    var h: array<f32, 64>;
-    let w0 = cfg.density_offset;
-    for (var b = 0u; b < WIDTH; b++) {
-        var a = 0.0;
-        for (var k = 0u; k < cfg.enc_dim; k++) {
-            a += enc[k] * params[w0 + k * WIDTH + b];
+// One layer from `tile_a` (width din) to `tile_b` (width dout), weights at `w`.
+fn dense_ab(lid: u32, count: u32, s0: u32, w: u32, din: u32, dout: u32, relu: bool, store: u32) {
+    for (var t = lid; t < count * dout; t += 64u) {
+        let s = t / dout;
+        let b = t - s * dout;
+        var acc = 0.0;
+        for (var k = 0u; k < din; k++) {
+            acc += tile_a[s * din + k] * params[w + k * dout + b];
         }
-        h[b] = max(a, 0.0);
-        acts[acts_h1() + i * WIDTH + b] = h[b];
-    }
-    let w1 = w0 + cfg.enc_dim * WIDTH;
-    var out: array<f32, 16>;
-    for (var b = 0u; b < DENSITY_OUT; b++) {
-        var a = 0.0;
-        for (var k = 0u; k < WIDTH; k++) {
-            a += h[k] * params[w1 + k * DENSITY_OUT + b];
+        if (relu) {
+            acc = max(acc, 0.0);
         }
-        out[b] = a;
+        tile_b[s * dout + b] = acc;
+        if (store != NO_STORE) {
+            acts[store + (s0 + s) * dout + b] = acc;
+        }
     }
-    return out;
 }
 
-// σ of the density outputs.
-fn sigma_of(dens_out0: f32) -> f32 {
-    return log_density_to_sigma(dens_out0 + cfg.log_density_offset);
+// The same from `tile_b` to `tile_a`.
+fn dense_ba(lid: u32, count: u32, s0: u32, w: u32, din: u32, dout: u32, relu: bool, store: u32) {
+    for (var t = lid; t < count * dout; t += 64u) {
+        let s = t / dout;
+        let b = t - s * dout;
+        var acc = 0.0;
+        for (var k = 0u; k < din; k++) {
+            acc += tile_b[s * din + k] * params[w + k * dout + b];
+        }
+        if (relu) {
+            acc = max(acc, 0.0);
+        }
+        tile_a[s * dout + b] = acc;
+        if (store != NO_STORE) {
+            acts[store + (s0 + s) * dout + b] = acc;
+        }
+    }
 }
 
-// Color MLP of sample `i` seen along `dir`: stores its input and hidden layers and the color.
-fn color_mlp(i: u32, dens: array<f32, 16>, dir: vec3<f32>) -> vec3<f32> {
-    var x: array<f32, 32>;
-    let shv = sh_encode(dir);
-    for (var k = 0u; k < DENSITY_OUT; k++) {
-        x[k] = dens[k];
-        x[DENSITY_OUT + k] = shv[k];
+// The density MLP of the encoded tile: leaves the 16 outputs in `tile_a` (stride 16) and
+// writes σ of each sample.
+fn density_tile(lid: u32, count: u32, s0: u32, store: bool) {
+    var h1 = NO_STORE;
+    if (store) {
+        h1 = acts_h1();
     }
-    for (var k = 0u; k < COLOR_IN; k++) {
-        acts[acts_col_in() + i * COLOR_IN + k] = x[k];
+    dense_ab(lid, count, s0, cfg.density_offset, cfg.enc_dim, WIDTH, true, h1);
+    workgroupBarrier();
+    dense_ba(lid, count, s0, cfg.density_offset + cfg.enc_dim * WIDTH, WIDTH, DENSITY_OUT, false, NO_STORE);
+    workgroupBarrier();
+    for (var s = lid; s < count; s += 64u) {
+        acts[acts_sigma() + s0 + s] = log_density_to_sigma(tile_a[s * DENSITY_OUT] + cfg.log_density_offset);
     }
-    var h2: array<f32, 64>;
-    let w0 = cfg.color_offset;
-    for (var b = 0u; b < WIDTH; b++) {
-        var a = 0.0;
-        for (var k = 0u; k < COLOR_IN; k++) {
-            a += x[k] * params[w0 + k * WIDTH + b];
-        }
-        h2[b] = max(a, 0.0);
-        acts[acts_h2() + i * WIDTH + b] = h2[b];
-    }
-    var h3: array<f32, 64>;
-    let w1 = w0 + COLOR_IN * WIDTH;
-    for (var b = 0u; b < WIDTH; b++) {
-        var a = 0.0;
-        for (var k = 0u; k < WIDTH; k++) {
-            a += h2[k] * params[w1 + k * WIDTH + b];
-        }
-        h3[b] = max(a, 0.0);
-        acts[acts_h3() + i * WIDTH + b] = h3[b];
-    }
-    let w2 = w1 + WIDTH * WIDTH;
-    var rgb: vec3<f32>;
-    for (var b = 0u; b < 3u; b++) {
-        var a = 0.0;
-        for (var k = 0u; k < WIDTH; k++) {
-            a += h3[k] * params[w2 + k * 3u + b];
-        }
-        rgb[b] = sigmoid(a);
-        acts[acts_rgb() + i * 3u + b] = rgb[b];
-    }
-    return rgb;
 }

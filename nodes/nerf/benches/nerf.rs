@@ -6,6 +6,9 @@
 //! - `train_step_no_medium`: the same with `medium: false` (the water medium's cost per sample).
 //! - `composite_forward_backward`: compositing alone, with and without the medium.
 //! - `render_160x120`: one view; items are rays.
+//! - `gpu_train_step`, `gpu_render_160x120`: the same on the GPU backend (the best adapter:
+//!   lavapipe where there is no GPU), each step waited for; skipped without an adapter.
+//!   `gpu_train_step` first prints where a step's time goes, kernel by kernel.
 //! - `encode_hash_grid`, `mlp_forward_backward`: the two halves of a sample's work.
 //! - `floor_sgemm_*`: FLOP/s of the matrix products at the MLP shapes (items = FLOPs);
 //!   `floor_memory_copy`: memory bandwidth (bytes read + written) on 256 MiB.
@@ -13,7 +16,7 @@ use divan::counter::{BytesCount, ItemsCount};
 use uw_nerf::model::{Activations, DENSITY_OUT};
 use uw_nerf::real::{Mat, MatMut, Real};
 use uw_nerf::synthetic::views;
-use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+use uw_nerf::{BackendChoice, KeyframeImage, NerfConfig, Trainer};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -27,16 +30,92 @@ fn warm_trainer() -> (Trainer, usize) {
 }
 
 fn warm_trainer_with(config: NerfConfig) -> (Trainer, usize) {
+    warm_trainer_on(config, BackendChoice::Cpu, 40).expect("the CPU backend")
+}
+
+/// A trainer on `backend` after `steps` steps, and the samples of its last step.
+fn warm_trainer_on(
+    config: NerfConfig,
+    backend: BackendChoice,
+    steps: usize,
+) -> Result<(Trainer, usize), uw_nerf::NerfError> {
     let all = views(33, 160, 120, 4.0);
-    let mut t = Trainer::new(config).expect("valid config");
+    let mut t = Trainer::on(config, backend)?;
     for v in &all {
         t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).expect("valid view");
     }
-    let mut samples = 0;
-    for _ in 0..40 {
-        samples = t.step().expect("keyframes present").samples;
+    for _ in 0..steps {
+        t.step()?;
     }
-    (t, samples)
+    let last = t.flush()?;
+    Ok((t, last.samples / last.steps.max(1) as usize))
+}
+
+fn warm_gpu_trainer() -> Option<(Trainer, usize)> {
+    // fewer warm-up steps than on the CPU: lavapipe takes seconds per step
+    match warm_trainer_on(NerfConfig::default(), BackendChoice::Gpu, 10) {
+        Ok(t) => {
+            eprintln!("GPU backend: {}", t.0.backend_description());
+            Some(t)
+        }
+        Err(e) => {
+            eprintln!("no GPU backend ({e}): GPU benchmarks skipped");
+            None
+        }
+    }
+}
+
+/// Prints a step of the warm trainer's rays on a GPU backend of its own, kernel by kernel.
+fn print_kernel_times(t: &Trainer) {
+    use uw_nerf::backend::{AdamStep, LossWeights, RayBatch};
+    use uw_nerf::gpu::{AdapterFilter, GpuBackend, GpuContext};
+    let Ok(ctx) = GpuContext::new(AdapterFilter::Any) else { return };
+    let Ok(mut gpu) = GpuBackend::new(ctx, t.config().model().expect("model"), 0) else { return };
+    let mut rng = uw_common::Rng::new(5, 0);
+    let mut rays = RayBatch::default();
+    let origin = t.origin().expect("keyframes");
+    for _ in 0..2048 {
+        let kf = &t.keyframes()[rng.below(t.keyframes().len() as u64) as usize];
+        let cam = uw_nerf::camera::Camera::from_pose(&kf.pose, &origin);
+        let (w, h) = (kf.intrinsics.width as f64, kf.intrinsics.height as f64);
+        rays.origins.push(cam.origin);
+        rays.dirs.push(cam.pixel_dir(&kf.intrinsics, rng.range(0.0, w) as f32, rng.range(0.0, h) as f32));
+        rays.targets.push([0.3, 0.4, 0.5]);
+        rays.jitter.push(rng.uniform_f32());
+    }
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let adam = AdamStep { lr: 1e-3, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
+    for round in 0..2 {
+        match gpu.profile_step(&rays, t.occupancy(), &t.config().march, &loss, &adam) {
+            Ok(times) if round == 1 => {
+                let total: f64 = times.iter().map(|k| k.1).sum();
+                eprintln!("GPU step of 2048 rays kernel by kernel ({:.1} ms in all):", 1e3 * total);
+                for (name, s) in times {
+                    eprintln!("  {name:>16}: {:8.2} ms", 1e3 * s);
+                }
+            }
+            Ok(_) => {}
+            Err(e) => eprintln!("profiling the GPU step: {e}"),
+        }
+    }
+}
+
+/// One GPU training step, waited for (items: samples of a step).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn gpu_train_step(bencher: divan::Bencher) {
+    let Some((mut t, samples)) = warm_gpu_trainer() else { return };
+    print_kernel_times(&t);
+    bencher.counter(ItemsCount::new(samples)).bench_local(|| {
+        t.step().expect("keyframes present");
+        t.flush().expect("the GPU works")
+    });
+}
+
+#[divan::bench(sample_count = 3, sample_size = 1)]
+fn gpu_render_160x120(bencher: divan::Bencher) {
+    let Some((mut t, _)) = warm_gpu_trainer() else { return };
+    let v = &views(33, 160, 120, 4.0)[12];
+    bencher.counter(ItemsCount::new(160usize * 120)).bench_local(|| t.render(&v.pose, &v.intrinsics).expect("render"));
 }
 
 #[divan::bench(sample_count = 20, sample_size = 1)]

@@ -74,9 +74,9 @@ pub struct StepStats {
     pub samples: usize,
     /// The loss or a gradient was not finite: nothing was updated.
     pub skipped: bool,
-    /// Steps these statistics cover: 1 on the CPU. A GPU backend reports asynchronously: the
-    /// newest of the steps that finished since its last report (`skipped` if any of them
-    /// was), 0 when none did.
+    /// Steps these statistics cover: 1 on the CPU. A GPU backend reports asynchronously, the
+    /// steps that finished since its last report (0 when none did): `rays` and `samples` are
+    /// their sums, `loss` and `mse` the newest's, `skipped` whether any was.
     pub steps: u32,
 }
 

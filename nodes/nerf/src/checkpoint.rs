@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::NerfError;
 use crate::backend::BackendState;
-use crate::gpu::BackendChoice;
 use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::config::NerfConfig;
+use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
 use crate::trainer::{Keyframe, Trainer, TrainerCounters};
 

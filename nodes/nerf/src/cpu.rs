@@ -386,7 +386,14 @@ impl NerfBackend for CpuBackend {
         let finite = loss.is_finite() && gd.iter().all(|g| g.is_finite());
         if !finite {
             self.grad.par_iter_mut().for_each(|g| *g = 0.0);
-            return Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: true, steps: 1 });
+            return Ok(StepStats {
+                loss: loss as f32,
+                mse: mse as f32,
+                rays: n_rays,
+                samples,
+                skipped: true,
+                steps: 1,
+            });
         }
         self.adam(adam);
         Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 })

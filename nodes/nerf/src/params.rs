@@ -13,7 +13,7 @@ use crate::NerfConfig;
 #[serde(default, deny_unknown_fields)]
 pub struct NodeSettings {
     /// `auto` (a hardware GPU when there is one, else the CPU), `cpu` or `gpu`. Default `auto`.
-    pub backend: String,
+    pub backend: crate::BackendChoice,
     /// Checkpoint file; empty = no checkpoints. Default `nerf_node/checkpoint.uwnerf` (relative to
     /// the working directory).
     pub checkpoint_path: String,
@@ -52,7 +52,7 @@ pub struct NodeSettings {
 impl Default for NodeSettings {
     fn default() -> Self {
         NodeSettings {
-            backend: "auto".into(),
+            backend: crate::BackendChoice::Auto,
             checkpoint_path: "nerf_node/checkpoint.uwnerf".into(),
             checkpoint_interval_s: 60.0,
             resume: true,
@@ -89,9 +89,6 @@ impl NodeSettings {
 
     /// Checks every range; the error names the parameter.
     pub fn validate(&self) -> Result<(), String> {
-        if !matches!(self.backend.as_str(), "auto" | "cpu" | "gpu") {
-            return Err(format!("backend {:?}: expected auto, cpu or gpu", self.backend));
-        }
         let rate = |v: f64| v.is_finite() && v >= 0.0;
         let fraction = |v: f64| v > 0.0 && v <= 1.0;
         if !rate(self.checkpoint_interval_s) {
@@ -206,7 +203,9 @@ mod tests {
         assert!(s.validate().is_ok());
         s.render_scale = 0.0;
         assert!(s.validate().unwrap_err().contains("render_scale"));
-        let s = NodeSettings { backend: "cuda".into(), ..Default::default() };
-        assert!(s.validate().unwrap_err().contains("backend"));
+        let e = serde_json::from_str::<NerfNodeParams>(r#"{"backend": "cuda"}"#).unwrap_err().to_string();
+        assert!(e.contains("backend") && e.contains("cuda"), "{e}");
+        let p: NerfNodeParams = serde_json::from_str(r#"{"backend": "gpu"}"#).unwrap();
+        assert_eq!(p.node.backend, crate::BackendChoice::Gpu);
     }
 }

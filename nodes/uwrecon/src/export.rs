@@ -40,9 +40,15 @@ fn points_of(trainer: &mut Trainer, k: usize, scale: f64, out: &mut Vec<([f32; 3
 }
 
 /// Renders every keyframe of the model at `scale` and writes the points to `ply` (atomically).
-pub fn export_ply(model: &Path, ply: &Path, scale: f64, progress: bool) -> anyhow::Result<ExportSummary> {
+pub fn export_ply(
+    model: &Path,
+    ply: &Path,
+    scale: f64,
+    backend: uw_nerf::BackendChoice,
+    progress: bool,
+) -> anyhow::Result<ExportSummary> {
     anyhow::ensure!(scale > 0.0 && scale <= 1.0, "--scale must be in (0, 1], got {scale}");
-    let mut trainer = Trainer::load(&crate::nerf::checkpoint_path(model))?;
+    let mut trainer = Trainer::load_on(&crate::nerf::checkpoint_path(model), backend)?;
     let views = trainer.keyframes().len();
     let bar = crate::progress::bar(progress, views as u64, "export");
     let mut points = Vec::new();

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use uw_nerf::BackendChoice;
 use uwrecon::synth::{SynthConfig, write_dive};
 
 #[derive(Parser, Debug)]
@@ -130,6 +131,10 @@ enum Command {
         /// surface is within the visibility range).
         #[arg(long, value_enum, default_value_t = Medium::On)]
         medium: Medium,
+        /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+        /// GPU adapter, software ones such as lavapipe included; an error without one).
+        #[arg(long, default_value = "auto", value_parser = parse_backend)]
+        backend: BackendChoice,
     },
     /// Restore every frame of a bag (the water taken out) with a trained model:
     /// J = (I − c_med·(1 − e^(−β_b·r)))·e^(β_a·r), r the NeRF's distance along each pixel's ray
@@ -152,6 +157,10 @@ enum Command {
         /// in (0, 1].
         #[arg(long, default_value_t = 0.5)]
         depth_scale: f64,
+        /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+        /// GPU adapter, software ones such as lavapipe included; an error without one).
+        #[arg(long, default_value = "auto", value_parser = parse_backend)]
+        backend: BackendChoice,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -168,6 +177,10 @@ enum Command {
         /// Render the keyframes at this fraction of their resolution, in (0, 1].
         #[arg(long, default_value_t = 0.25)]
         scale: f64,
+        /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+        /// GPU adapter, software ones such as lavapipe included; an error without one).
+        #[arg(long, default_value = "auto", value_parser = parse_backend)]
+        backend: BackendChoice,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -220,6 +233,10 @@ struct TrainArgs {
     /// Seed of initialization and ray sampling (overrides the config's).
     #[arg(long)]
     seed: Option<u64>,
+    /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+    /// GPU adapter, software ones such as lavapipe included; an error without one).
+    #[arg(long, default_value = "auto", value_parser = parse_backend)]
+    backend: BackendChoice,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -248,9 +265,10 @@ struct RunArgs {
     /// Training steps in all instead of a time budget.
     #[arg(long)]
     steps: Option<u64>,
-    /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "cpu", "gpu"])]
-    backend: String,
+    /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+    /// GPU adapter, software ones such as lavapipe included; an error without one).
+    #[arg(long, default_value = "auto", value_parser = parse_backend)]
+    backend: BackendChoice,
     /// One YAML with every stage's parameters: the nodes' sections (enhance_node, keyframe_node,
     /// nerf_node with ros__parameters, as in launch_scripts/params/) or enhance:, keyframe:,
     /// nerf: sections; stages left out keep their defaults.
@@ -321,6 +339,10 @@ struct SynthArgs {
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+fn parse_backend(s: &str) -> Result<BackendChoice, String> {
+    s.parse()
+}
+
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT"))?;
     let w: u32 = w.trim().parse().map_err(|e| format!("width {w:?}: {e}"))?;
@@ -340,10 +362,6 @@ fn main() -> anyhow::Result<()> {
             if let Some(seed) = a.seed {
                 config.nerf.train.seed = seed;
             }
-            anyhow::ensure!(
-                a.backend != "gpu",
-                "--backend gpu: this build has no GPU backend yet; use --backend cpu (auto picks the CPU)"
-            );
             let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             let flag = interrupt.clone();
             ctrlc::set_handler(move || {
@@ -374,14 +392,16 @@ fn main() -> anyhow::Result<()> {
                 rerun_connect: a.rerun_connect,
                 progress: !a.quiet,
                 interrupt,
+                backend: a.backend,
                 ..Default::default()
             };
             let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
             print!("{}", uwrecon::run::render_summary(&report, &a.out));
         }
-        Command::Restore { bag, model, out, topic, depth_scale, quiet } => {
+        Command::Restore { bag, model, out, topic, depth_scale, backend, quiet } => {
             let reader = uw_bag::BagReader::open(&bag)?;
-            let mut trainer = uw_nerf::Trainer::load(&uwrecon::nerf::checkpoint_path(&model))?;
+            let mut trainer = uw_nerf::Trainer::load_on(&uwrecon::nerf::checkpoint_path(&model), backend)?;
+            log::info!("NeRF backend: {}", trainer.backend_description());
             if !trainer.config().medium {
                 log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
             }
@@ -402,8 +422,8 @@ fn main() -> anyhow::Result<()> {
                 w.attenuation, w.backscatter, w.color
             );
         }
-        Command::Export { model, ply, scale, quiet } => {
-            let s = uwrecon::export::export_ply(&model, &ply, scale, !quiet)?;
+        Command::Export { model, ply, scale, backend, quiet } => {
+            let s = uwrecon::export::export_ply(&model, &ply, scale, backend, !quiet)?;
             println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
         }
         Command::Synth(a) => {
@@ -532,6 +552,7 @@ fn main() -> anyhow::Result<()> {
                 checkpoint_every: a.checkpoint_every,
                 resume: a.resume,
                 progress: !a.quiet,
+                backend: a.backend,
             };
             let s = uwrecon::nerf::train(&a.dataset, &a.out, &opts)?;
             if a.json {
@@ -551,12 +572,12 @@ fn main() -> anyhow::Result<()> {
                 print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
             }
         }
-        Command::Render { model, transforms, out, depth, scale, medium } => {
+        Command::Render { model, transforms, out, depth, scale, medium, backend } => {
             let view = match medium {
                 Medium::On => uw_nerf::MediumView::WithWater,
                 Medium::Off => uw_nerf::MediumView::WaterFree,
             };
-            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, view)?;
+            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, view, backend)?;
             println!("rendered {n} frames to {}", out.display());
         }
         Command::Eval { folders, truth, json } => {

@@ -37,6 +37,8 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show progress.
     pub progress: bool,
+    /// Which backend trains.
+    pub backend: uw_nerf::BackendChoice,
 }
 
 /// Scores of renders against held-out frames at one moment of training.
@@ -179,11 +181,11 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
     std::fs::create_dir_all(model).with_context(|| format!("creating {}", model.display()))?;
     let ckpt = checkpoint_path(model);
     let mut trainer = if opts.resume && ckpt.exists() {
-        let t = Trainer::load(&ckpt)?;
+        let t = Trainer::load_on(&ckpt, opts.backend)?;
         log::info!("resumed {} at step {} with {} keyframes", ckpt.display(), t.step_count(), t.keyframes().len());
         t
     } else {
-        let mut t = Trainer::new(opts.config.clone())?;
+        let mut t = Trainer::on(opts.config.clone(), opts.backend)?;
         for f in &train_frames {
             t.add_keyframe(KeyframeImage::Rgb8(f.image.as_raw()), f.intrinsics, f.pose)
                 .with_context(|| format!("keyframe {}", f.file_path))?;
@@ -230,6 +232,12 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
             Budget::Seconds(s) => trained >= s,
             Budget::Steps(n) => steps >= n,
         };
+        if done || (!held.is_empty() && pending.first().is_some_and(|&t| trained >= t)) {
+            // a GPU backend's steps still in flight count as training
+            let t0 = Instant::now();
+            samples += trainer.flush()?.samples as u64;
+            trained += t0.elapsed().as_secs_f64();
+        }
         while !held.is_empty() && pending.first().is_some_and(|&t| trained >= t) {
             pending.remove(0);
             let row = evaluate(&mut trainer, trained, false)?;
@@ -302,8 +310,10 @@ pub fn render(
     depth: bool,
     scale: f64,
     view: uw_nerf::MediumView,
+    backend: uw_nerf::BackendChoice,
 ) -> anyhow::Result<usize> {
-    let mut trainer = Trainer::load(&checkpoint_path(model))?;
+    let mut trainer = Trainer::load_on(&checkpoint_path(model), backend)?;
+    log::info!("NeRF backend: {}", trainer.backend_description());
     let t = Transforms::read(transforms)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     if depth {

@@ -116,6 +116,8 @@ pub struct RunOptions {
     pub progress: bool,
     /// Set (e.g. by Ctrl-C) to stop early: the model and report are saved, the run fails.
     pub interrupt: Arc<AtomicBool>,
+    /// Which backend trains the NeRF.
+    pub backend: uw_nerf::BackendChoice,
 }
 
 impl Default for RunOptions {
@@ -138,6 +140,7 @@ impl Default for RunOptions {
             rerun_connect: None,
             progress: false,
             interrupt: Arc::new(AtomicBool::new(false)),
+            backend: uw_nerf::BackendChoice::Auto,
         }
     }
 }
@@ -404,7 +407,18 @@ impl Training {
         self.seconds += t0.elapsed().as_secs_f64();
         self.steps += 1;
         self.samples += st.samples as u64;
-        recorder.training(self.trainer.step_count(), self.seconds, st.loss, st.samples as f64 / st.rays.max(1) as f64);
+        if st.steps > 0 {
+            let per_ray = st.samples as f64 / st.rays.max(1) as f64;
+            recorder.training(self.trainer.step_count(), self.seconds, st.loss, per_ray);
+        }
+        Ok(())
+    }
+
+    /// Waits for a GPU backend's steps in flight (counted as training).
+    fn flush(&mut self) -> anyhow::Result<()> {
+        let t0 = Instant::now();
+        self.samples += self.trainer.flush()?.samples as u64;
+        self.seconds += t0.elapsed().as_secs_f64();
         Ok(())
     }
 }
@@ -420,6 +434,7 @@ fn evaluate(
     recorder: &mut Recorder,
     progress: bool,
 ) -> anyhow::Result<EvalRow> {
+    training.flush()?;
     let pick: Vec<&HeldFrame> = match subset {
         Some(k) if k < held.len() => (0..k.max(1)).map(|i| &held[i * held.len() / k.max(1)]).collect(),
         _ => held.iter().collect(),
@@ -522,7 +537,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     let mut dataset = DatasetWriter::create(&out.join("keyframes"))?;
     let mut selector = Selector::new(opts.config.keyframe.selection.clone())?;
     let mut training = Training {
-        trainer: Trainer::new(opts.config.nerf.clone())?,
+        trainer: Trainer::on(opts.config.nerf.clone(), opts.backend)?,
         seconds: 0.0,
         steps: 0,
         samples: 0,
@@ -847,6 +862,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
 
     // an interrupt during the renders leaves them incomplete: say so
     report.interrupted |= opts.interrupt.load(Ordering::Relaxed);
+    training.flush()?;
     let c = training.trainer.counters();
     report.keyframes.in_model = training.trainer.keyframes().len();
     report.keyframes.evicted = c.evicted_keyframes;

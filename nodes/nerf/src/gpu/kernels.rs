@@ -35,6 +35,8 @@ pub enum Buf {
     AdamM,
     /// Adam second moments.
     AdamV,
+    /// The MLP weights transposed (for the backward pass).
+    ParamsT,
 }
 
 const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
@@ -75,14 +77,15 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 11] = [
+pub const KERNELS: [KernelSpec; 12] = [
     kernel!("march", [OCCUPANCY], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [NETWORK], [Params, Rays, Samples, Control, Acts]),
     kernel!("densities", [NETWORK], [Params, Samples, Acts]),
     kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayGrads]),
     kernel!("composite_train", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, Dacts, RayGrads]),
-    kernel!("backward", [], [Params, Samples, Control, Acts, Dacts, GradHash], true),
+    kernel!("transpose", [], [Params, ParamsT]),
+    kernel!("backward", [], [ParamsT, Samples, Control, Acts, Dacts, GradHash], true),
     kernel!("weight_grad", [], [Control, Acts, Dacts, Partials]),
     kernel!("reduce", [], [Control, Partials, RayGrads, GradDense]),
     kernel!("adam_prepare", [], [Control]),
@@ -105,6 +108,8 @@ pub enum Kernel {
     CompositeRender,
     /// Compositing, loss and its backward per training ray.
     CompositeTrain,
+    /// MLP weights transposed.
+    Transpose,
     /// Network backward per sample, hash gradient scatter.
     Backward,
     /// MLP weight gradients.

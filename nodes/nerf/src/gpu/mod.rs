@@ -153,6 +153,8 @@ const INITIAL_CAPACITY: u64 = 1 << 17;
 const INITIAL_RAYS: usize = 8192;
 /// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
 const MAX_GROUPS: u32 = 65535;
+/// Samples per workgroup of the network kernels (`TILE` in `network.wgsl` and `backward.wgsl`).
+const TILE: usize = 16;
 
 fn floats_per_sample_acts(enc: usize) -> u64 {
     (enc + WIDTH + DENSITY_OUT + SH_DIM + 2 * WIDTH + 3 + 1) as u64
@@ -177,6 +179,7 @@ struct Buffers {
     partials: wgpu::Buffer,
     adam_m: wgpu::Buffer,
     adam_v: wgpu::Buffer,
+    params_t: wgpu::Buffer,
     /// Render colors and densities come back through this.
     readback: wgpu::Buffer,
 }
@@ -199,6 +202,7 @@ impl Buffers {
             Buf::Partials => &self.partials,
             Buf::AdamM => &self.adam_m,
             Buf::AdamV => &self.adam_v,
+            Buf::ParamsT => &self.params_t,
         }
     }
 }
@@ -294,7 +298,7 @@ impl GpuBackend {
             )));
         }
         let per_sample = 4 * floats_per_sample_acts(enc).max(floats_per_sample_dacts());
-        let max_capacity = (max_binding / per_sample).min(MAX_GROUPS as u64 * 64);
+        let max_capacity = (max_binding / per_sample).min(MAX_GROUPS as u64 * TILE as u64);
         if max_capacity < 4096 {
             return Err(unsupported(format!("storage buffers of {max_binding} bytes hold too few samples")));
         }
@@ -319,6 +323,7 @@ impl GpuBackend {
             partials: storage(device, "partials", 4 * mlp * K_SPLITS as u64, wgpu::BufferUsages::empty()),
             adam_m: storage(device, "adam_m", 4 * p, wgpu::BufferUsages::empty()),
             adam_v: storage(device, "adam_v", 4 * p, wgpu::BufferUsages::empty()),
+            params_t: storage(device, "params_t", 4 * mlp, wgpu::BufferUsages::empty()),
             readback: map_buffer(device, "readback", 16),
         };
         let mut scales = [0.0f32; 32];
@@ -470,8 +475,9 @@ impl GpuBackend {
         let mask = slots - 1;
         for (b, k) in keys.iter().enumerate() {
             let u = [k[0] as u32, k[1] as u32, k[2] as u32];
-            let mut s = ((u[0].wrapping_mul(73_856_093)) ^ (u[1].wrapping_mul(19_349_663)) ^ (u[2].wrapping_mul(83_492_791)))
-                as usize
+            let mut s = ((u[0].wrapping_mul(73_856_093))
+                ^ (u[1].wrapping_mul(19_349_663))
+                ^ (u[2].wrapping_mul(83_492_791))) as usize
                 & mask;
             while words[4 * s + 3] != 0 {
                 s = (s + 1) & mask;
@@ -574,7 +580,10 @@ impl GpuBackend {
     }
 
     fn wait(&self) -> Result<(), BackendError> {
-        self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| BackendError(GpuError::Lost(e.to_string())))?;
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| BackendError(GpuError::Lost(e.to_string())))?;
         self.ctx.check()?;
         Ok(())
     }
@@ -590,7 +599,9 @@ impl GpuBackend {
         self.ctx.queue.submit([enc.finish()]);
         let status = Arc::new(AtomicU8::new(0));
         let s = status.clone();
-        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        staging
+            .slice(..)
+            .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
         self.wait()?;
         if status.load(Ordering::Acquire) != 1 {
             return Err(BackendError(GpuError::Lost("reading back from the GPU failed".into())));
@@ -637,8 +648,8 @@ impl GpuBackend {
             out = StepStats {
                 loss: f32::from_bits(w[CTRL_LOSS]),
                 mse: f32::from_bits(w[CTRL_MSE]),
-                rays: done.rays,
-                samples: w[CTRL_USED] as usize,
+                rays: out.rays + done.rays,
+                samples: out.samples + w[CTRL_USED] as usize,
                 skipped: out.skipped || w[CTRL_NONFINITE] != 0,
                 steps: out.steps + 1,
             };
@@ -700,11 +711,17 @@ impl NerfBackend for GpuBackend {
             self.spare_staging.pop().unwrap_or_else(|| map_buffer(&self.ctx.device, "stats", 4 * CONTROL_WORDS as u64));
         let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
         {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("step"), timestamp_writes: None });
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("step"), timestamp_writes: None });
             self.encode_forward(&mut pass, n);
             self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
+            self.dispatch(&mut pass, Kernel::Transpose, ((self.base.mlp_params as usize).div_ceil(64) as u32, 1));
             self.dispatch_per_sample(&mut pass, Kernel::Backward);
-            self.dispatch(&mut pass, Kernel::WeightGrad, ((self.base.mlp_params as usize).div_ceil(64) as u32, K_SPLITS));
+            self.dispatch(
+                &mut pass,
+                Kernel::WeightGrad,
+                ((self.base.mlp_params as usize).div_ceil(64) as u32, K_SPLITS),
+            );
             self.dispatch(&mut pass, Kernel::Reduce, ((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
             self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
@@ -713,7 +730,9 @@ impl NerfBackend for GpuBackend {
         self.ctx.queue.submit([enc.finish()]);
         let status = Arc::new(AtomicU8::new(0));
         let s = status.clone();
-        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        staging
+            .slice(..)
+            .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
         self.in_flight.push_back(InFlight { buffer: staging, status, rays: n });
         self.drain(false)
     }
@@ -739,12 +758,16 @@ impl NerfBackend for GpuBackend {
         while done < n_rays {
             let chunk = self.render_rays.clamp(1, self.ray_capacity).min(n_rays - done);
             self.upload_rays(rays, done..done + chunk);
-            let cfg = GpuConfig { with_water: (view == MediumView::WithWater) as u32, ..self.march_config(march, grid, chunk) };
+            let cfg = GpuConfig {
+                with_water: (view == MediumView::WithWater) as u32,
+                ..self.march_config(march, grid, chunk)
+            };
             self.write_config(&cfg);
-            let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+            let mut enc =
+                self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
             {
-                let mut pass =
-                    enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("render"), timestamp_writes: None });
+                let mut pass = enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("render"), timestamp_writes: None });
                 self.encode_forward(&mut pass, chunk);
                 self.dispatch(&mut pass, Kernel::CompositeRender, groups_2d(chunk));
             }
@@ -792,7 +815,7 @@ impl NerfBackend for GpuBackend {
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
-                self.dispatch(&mut pass, Kernel::Densities, groups_2d(chunk.len()));
+                self.dispatch(&mut pass, Kernel::Densities, (chunk.len().div_ceil(TILE) as u32, 1));
             }
             let head = 4 * CONTROL_WORDS as u64;
             enc.copy_buffer_to_buffer(&self.bufs.acts, sigma_offset, &self.bufs.readback, head, 4 * chunk.len() as u64);
@@ -836,6 +859,67 @@ impl NerfBackend for GpuBackend {
         enc.clear_buffer(&self.bufs.grad_dense, 0, None);
         q.submit([enc.finish()]);
         self.wait().map_err(|e| e.to_string())
+    }
+}
+
+impl GpuBackend {
+    /// Diagnostics: one training step submitted kernel by kernel, each waited for; returns
+    /// (kernel, seconds) in order (for the benchmarks: where a step's time goes).
+    pub fn profile_step(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        loss: &LossWeights,
+        adam: &AdamStep,
+    ) -> Result<Vec<(&'static str, f64)>, BackendError> {
+        self.ctx.check()?;
+        let n = rays.len().min(self.ray_capacity);
+        self.sync_occupancy(grid);
+        self.upload_rays(rays, 0..n);
+        let cfg = GpuConfig {
+            huber_delta: loss.huber_delta,
+            transmittance_weight: loss.transmittance,
+            norm: 1.0 / (3 * n.max(1)) as f32,
+            lr: adam.lr,
+            beta1: adam.beta1,
+            beta2: adam.beta2,
+            epsilon: adam.epsilon,
+            medium_lr_factor: adam.medium_lr_factor,
+            ..self.march_config(march, grid, n)
+        };
+        self.write_config(&cfg);
+        self.wait()?;
+        let mlp = (self.base.mlp_params as usize).div_ceil(64) as u32;
+        let steps: Vec<(Kernel, Option<(u32, u32)>)> = vec![
+            (Kernel::March, Some(groups_2d(n))),
+            (Kernel::DispatchArgs, Some((1, 1))),
+            (Kernel::Forward, None),
+            (Kernel::CompositeTrain, Some(groups_2d(n))),
+            (Kernel::Transpose, Some((mlp, 1))),
+            (Kernel::Backward, None),
+            (Kernel::WeightGrad, Some((mlp, K_SPLITS))),
+            (Kernel::Reduce, Some(((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1))),
+            (Kernel::AdamPrepare, Some((1, 1))),
+            (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
+        ];
+        steps
+            .into_iter()
+            .map(|(k, g)| {
+                let t0 = std::time::Instant::now();
+                let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    match g {
+                        Some(g) => self.dispatch(&mut pass, k, g),
+                        None => self.dispatch_per_sample(&mut pass, k),
+                    }
+                }
+                self.ctx.queue.submit([enc.finish()]);
+                self.wait()?;
+                Ok((KERNELS[k as usize].name, t0.elapsed().as_secs_f64()))
+            })
+            .collect()
     }
 }
 

@@ -4,7 +4,7 @@
 use super::*;
 use crate::config::{HashGridConfig, NerfConfig, TrainConfig};
 use crate::synthetic::views;
-use crate::{KeyframeImage, Trainer};
+use crate::{KeyframeImage, NerfError, Trainer};
 use uw_common::Rng;
 
 fn context(float_atomics: bool) -> Option<GpuContext> {
@@ -132,8 +132,7 @@ fn densities_match_the_cpu() {
     let f = fixture(0);
     let (mut cpu, mut gpu) = backends(&f, ctx);
     let mut rng = Rng::new(4, 0);
-    let points: Vec<[f32; 3]> =
-        (0..3000).map(|_| std::array::from_fn(|_| rng.range(-2.0, 2.0) as f32)).collect();
+    let points: Vec<[f32; 3]> = (0..3000).map(|_| std::array::from_fn(|_| rng.range(-2.0, 2.0) as f32)).collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     cpu.densities(&points, &mut a).unwrap();
     gpu.densities(&points, &mut b).unwrap();
@@ -287,4 +286,42 @@ fn auto_never_picks_a_software_adapter() {
     assert_eq!(b.describe().starts_with("gpu: "), hardware, "{}", b.describe());
     assert_eq!("gpu".parse::<BackendChoice>(), Ok(BackendChoice::Gpu));
     assert!("cuda".parse::<BackendChoice>().is_err());
+}
+
+#[test]
+fn a_lost_device_is_reported_and_the_last_checkpoint_stays() {
+    let Some(ctx) = context(true) else { return };
+    let device = ctx.device.clone();
+    let all = views(3, 16, 12, 0.5);
+    let cfg = config();
+    let gpu = GpuBackend::new(ctx, cfg.model().unwrap(), 0).unwrap();
+    let mut t = Trainer::with_backend(cfg, Box::new(gpu)).unwrap();
+    for v in &all {
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    t.step().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.ckpt");
+    t.save(&path).unwrap();
+    let saved = std::fs::read(&path).unwrap();
+    device.destroy();
+    let e = (0..3).find_map(|_| t.step().err()).expect("steps on a destroyed device fail");
+    assert!(matches!(e, NerfError::Backend(_)), "{e}");
+    assert!(matches!(t.render(&all[0].pose, &all[0].intrinsics), Err(NerfError::Backend(_))));
+    assert!(t.save(&path).is_err(), "a checkpoint was written from a lost device");
+    assert_eq!(std::fs::read(&path).unwrap(), saved, "the last checkpoint changed");
+    assert_eq!(Trainer::load(&path).unwrap().step_count(), 1);
+}
+
+#[test]
+fn a_model_the_kernels_cannot_hold_is_refused_with_a_reason() {
+    let Some(ctx) = context(true) else { return };
+    let mut cfg = config();
+    cfg.grid.levels = 32;
+    cfg.grid.features_per_level = 4;
+    let e = GpuBackend::new(ctx, cfg.model().unwrap(), 0).unwrap_err();
+    assert!(matches!(e, GpuError::Unsupported { .. }) && e.to_string().contains("at most 64 features"), "{e}");
+    let e = make_backend(cfg.model().unwrap(), 0, BackendChoice::Gpu).map(|_| ()).unwrap_err();
+    assert!(e.to_string().contains("at most 64 features"), "{e}");
+    assert!(make_backend(cfg.model().unwrap(), 0, BackendChoice::Cpu).is_ok());
 }

@@ -72,14 +72,14 @@ fn now() -> Time {
 fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> {
     let node = &params.node;
     if node.checkpoint_path.is_empty() {
-        return Ok(Trainer::new(params.nerf.clone())?);
+        return Ok(Trainer::on(params.nerf.clone(), node.backend)?);
     }
     let path = Path::new(&node.checkpoint_path);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the checkpoint folder {}", dir.display()))?;
     }
     if node.resume && path.exists() {
-        match Trainer::load(path) {
+        match Trainer::load_on(path, node.backend) {
             Ok(t) => {
                 log::info!(
                     "{name}: resumed from {} at step {} with {} keyframes",
@@ -94,6 +94,8 @@ fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> 
                 }
                 return Ok(t);
             }
+            // the backend failed, not the file: keep it
+            Err(e @ uw_nerf::NerfError::Backend(_)) => return Err(e.into()),
             Err(e) => {
                 let aside = PathBuf::from(format!("{}.unreadable", path.display()));
                 log::error!("{name}: {e}; moving it to {} and starting afresh", aside.display());
@@ -101,7 +103,7 @@ fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> 
             }
         }
     }
-    Ok(Trainer::new(params.nerf.clone())?)
+    Ok(Trainer::on(params.nerf.clone(), node.backend)?)
 }
 
 /// Decodes and checks a keyframe message.
@@ -151,6 +153,8 @@ struct Worker {
     /// The rerun sink: training scalars and renders.
     recorder: uw_record::Recorder,
     started: Instant,
+    /// The backend failed (GPU device lost): training stops, the last checkpoint stays.
+    halted: bool,
 }
 
 impl Worker {
@@ -193,13 +197,18 @@ impl Worker {
                 let took = now.elapsed();
                 next_render = Instant::now() + every.max(took * 4);
             }
-            if self.trainer.keyframes().is_empty() {
+            if self.trainer.keyframes().is_empty() || self.halted {
                 std::thread::sleep(Duration::from_millis(10));
             } else {
                 match self.trainer.step() {
                     Ok(st) => {
                         samples += st.samples;
                         dirty = true;
+                    }
+                    Err(e @ uw_nerf::NerfError::Backend(_)) => {
+                        self.halted = true;
+                        dirty = false;
+                        self.problem("training stopped: the backend failed (the last checkpoint stays)", e.to_string());
                     }
                     Err(e) => self.problem("training step failed", e.to_string()),
                 }
@@ -319,10 +328,6 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     };
     params.validate().map_err(|e| anyhow::anyhow!("parameters of {name}: {e}"))?;
-    anyhow::ensure!(
-        params.node.backend != "gpu",
-        "parameters of {name}: backend gpu: this build has no GPU backend yet; use cpu (auto picks the CPU)"
-    );
     let shutdown = Shutdown::install()?;
     let trainer = open_trainer(&params, &name)?;
     log::info!("{name}: backend {}", trainer.backend_description());
@@ -355,6 +360,7 @@ fn main() -> anyhow::Result<()> {
         latest_rgb: Vec::new(),
         recorder,
         started: Instant::now(),
+        halted: false,
     };
     let handle = std::thread::Builder::new().name("nerf-trainer".into()).spawn(move || worker.run())?;
     log::info!(
