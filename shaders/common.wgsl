@@ -43,7 +43,7 @@ struct Config {
     k_splits: u32,
     mlp_params: u32,
     dense_params: u32,
-    pad: u32,
+    round: u32,
     scales: array<f32, 32>,
 }
 
@@ -64,6 +64,11 @@ const RAY_STRIDE: u32 = 10u;
 // floats per ray of per-ray results: water weights' gradient (48), medium (6), loss, squared
 // error; a render writes rgb and depth in the first four
 const RAY_GRAD_STRIDE: u32 = 56u;
+// floats per ray of a render's state between rounds: marching (t, samples taken, optical
+// depth, done), compositing (rgb, backscattered, depth, transmittance)
+const RAY_STATE_STRIDE: u32 = 12u;
+// samples per ray and round of a render (the CPU backend's RENDER_ROUND)
+const RENDER_ROUND: u32 = 24u;
 // control words
 const CTRL_TOTAL: u32 = 0u;
 const CTRL_USED: u32 = 1u;

@@ -419,6 +419,39 @@ fn train_then_render_a_dense_dataset() {
         ok(&["train", s(&data), "--out", s(&model), "--steps", "5", "--resume", "--quiet", "--json", "--holdout", "0"]);
     assert_eq!(serde_json::from_str::<serde_json::Value>(&out).unwrap()["steps"], 65);
 
+    // the GPU backend (lavapipe in CI, UW_REQUIRE_GPU=1) resumes the CPU's checkpoint and renders
+    // what the CPU renders; without an adapter it is a clear error
+    let gpu_model = dir.path().join("gpu_model");
+    std::fs::create_dir_all(&gpu_model).unwrap();
+    std::fs::copy(model.join("checkpoint.uwnerf"), gpu_model.join("checkpoint.uwnerf")).unwrap();
+    let gpu_train = ["train", s(&data), "--out", s(&gpu_model), "--steps", "3", "--resume", "--holdout", "0"];
+    let o = uwrecon(&[&gpu_train[..], &["--quiet", "--json", "--backend", "gpu"]].concat());
+    if o.status.success() {
+        let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(summary["steps"], 68);
+        assert!(summary["backend"].as_str().unwrap().starts_with("gpu: "), "{summary}");
+        let mut one: serde_json::Value = serde_json::from_slice(&std::fs::read(&transforms).unwrap()).unwrap();
+        one["frames"].as_array_mut().unwrap().truncate(1);
+        let one_path = data.join("one.json");
+        std::fs::write(&one_path, serde_json::to_vec(&one).unwrap()).unwrap();
+        let name = |o: &Path| std::fs::read_dir(o).unwrap().next().unwrap().unwrap().path();
+        let (on_cpu, on_gpu) = (dir.path().join("one_cpu"), dir.path().join("one_gpu"));
+        for (out, backend) in [(&on_cpu, "cpu"), (&on_gpu, "gpu")] {
+            let args = ["render", "--model", s(&gpu_model), "--transforms", s(&one_path), "--out", s(out)];
+            ok(&[&args[..], &["--scale", "0.5", "--backend", backend]].concat());
+        }
+        let (a, b) = (image::open(name(&on_cpu)).unwrap(), image::open(name(&on_gpu)).unwrap());
+        let worst = a.as_bytes().iter().zip(b.as_bytes()).map(|(x, y)| x.abs_diff(*y)).max().unwrap();
+        assert!(worst <= 2, "CPU and GPU renders differ by up to {worst} levels");
+    } else {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(std::env::var("UW_REQUIRE_GPU").as_deref() != Ok("1"), "UW_REQUIRE_GPU=1: {err}");
+        assert!(err.contains("no GPU adapter"), "{err}");
+    }
+    let bad = uwrecon(&[&gpu_train[..], &["--backend", "cuda"]].concat());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(bad.status.code() == Some(2) && err.contains("cuda") && err.contains("auto, cpu or gpu"), "{err}");
+
     // damage: a corrupt checkpoint is refused by name and left as it was
     let ckpt = model.join("checkpoint.uwnerf");
     let mut bytes = std::fs::read(&ckpt).unwrap();

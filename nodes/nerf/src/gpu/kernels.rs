@@ -37,10 +37,13 @@ pub enum Buf {
     AdamV,
     /// The MLP weights transposed (for the backward pass).
     ParamsT,
+    /// Rendered rays' marching and compositing state between rounds.
+    RayState,
 }
 
 const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
 const OCCUPANCY: &str = include_str!("../../../../shaders/occupancy_lookup.wgsl");
+const MARCH: &str = include_str!("../../../../shaders/march_lib.wgsl");
 const NETWORK: &str = include_str!("../../../../shaders/network.wgsl");
 const COMPOSITE: &str = include_str!("../../../../shaders/composite_lib.wgsl");
 const ATOMIC_CAS: &str = include_str!("../../../../shaders/atomic_cas.wgsl");
@@ -77,12 +80,12 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 12] = [
-    kernel!("march", [OCCUPANCY], [Occupancy, Rays, RaySamples, Samples, Control]),
+pub const KERNELS: [KernelSpec; 13] = [
+    kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [NETWORK], [Params, Rays, Samples, Control, Acts]),
     kernel!("densities", [NETWORK], [Params, Samples, Acts]),
-    kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayGrads]),
+    kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayState, RayGrads]),
     kernel!("composite_train", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, Dacts, RayGrads]),
     kernel!("transpose", [], [Params, ParamsT]),
     kernel!("backward", [], [ParamsT, Samples, Control, Acts, Dacts, GradHash], true),
@@ -90,6 +93,7 @@ pub const KERNELS: [KernelSpec; 12] = [
     kernel!("reduce", [], [Control, Partials, RayGrads, GradDense]),
     kernel!("adam_prepare", [], [Control]),
     kernel!("adam", [], [Control, Params, GradHash, GradDense, AdamM, AdamV]),
+    kernel!("march_round", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control, RayState]),
 ];
 
 /// Index into [`KERNELS`].
@@ -104,7 +108,7 @@ pub enum Kernel {
     Forward,
     /// σ at points.
     Densities,
-    /// Compositing of rendered rays.
+    /// One round of compositing rendered rays.
     CompositeRender,
     /// Compositing, loss and its backward per training ray.
     CompositeTrain,
@@ -120,6 +124,8 @@ pub enum Kernel {
     AdamPrepare,
     /// Adam.
     Adam,
+    /// One round of marching rendered rays.
+    MarchRound,
 }
 
 impl KernelSpec {

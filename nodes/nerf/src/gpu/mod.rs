@@ -125,7 +125,7 @@ pub struct GpuConfig {
     k_splits: u32,
     mlp_params: u32,
     dense_params: u32,
-    pad: u32,
+    round: u32,
     scales: [f32; 32],
 }
 
@@ -133,6 +133,9 @@ pub struct GpuConfig {
 const RAY_STRIDE: usize = 10;
 const SAMPLE_STRIDE: usize = 6;
 const RAY_GRAD_STRIDE: usize = 56;
+const RAY_STATE_STRIDE: usize = 12;
+/// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
+const RENDER_ROUND: usize = 24;
 /// Control words (see `common.wgsl`).
 const CONTROL_WORDS: usize = 16;
 const CTRL_TOTAL: usize = 0;
@@ -180,6 +183,7 @@ struct Buffers {
     adam_m: wgpu::Buffer,
     adam_v: wgpu::Buffer,
     params_t: wgpu::Buffer,
+    ray_state: wgpu::Buffer,
     /// Render colors and densities come back through this.
     readback: wgpu::Buffer,
 }
@@ -203,6 +207,7 @@ impl Buffers {
             Buf::AdamM => &self.adam_m,
             Buf::AdamV => &self.adam_v,
             Buf::ParamsT => &self.params_t,
+            Buf::RayState => &self.ray_state,
         }
     }
 }
@@ -253,8 +258,6 @@ pub struct GpuBackend {
     occ_cell_offset: u32,
     in_flight: VecDeque<InFlight>,
     spare_staging: Vec<wgpu::Buffer>,
-    /// Rays per render pass (adapts to the samples per ray seen).
-    render_rays: usize,
     packed: Vec<f32>,
     occupancy_scratch: Vec<u32>,
 }
@@ -324,6 +327,7 @@ impl GpuBackend {
             adam_m: storage(device, "adam_m", 4 * p, wgpu::BufferUsages::empty()),
             adam_v: storage(device, "adam_v", 4 * p, wgpu::BufferUsages::empty()),
             params_t: storage(device, "params_t", 4 * mlp, wgpu::BufferUsages::empty()),
+            ray_state: storage(device, "ray_state", 0, wgpu::BufferUsages::empty()),
             readback: map_buffer(device, "readback", 16),
         };
         let mut scales = [0.0f32; 32];
@@ -370,7 +374,7 @@ impl GpuBackend {
             k_splits: K_SPLITS,
             mlp_params: mlp as u32,
             dense_params: (p - hash) as u32,
-            pad: 0,
+            round: 0,
             scales,
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
@@ -390,7 +394,6 @@ impl GpuBackend {
             occ_cell_offset: 0,
             in_flight: VecDeque::new(),
             spare_staging: Vec::new(),
-            render_rays: 4096,
             packed: Vec::new(),
             occupancy_scratch: Vec::new(),
             model,
@@ -429,6 +432,7 @@ impl GpuBackend {
             self.bufs.rays = storage(device, "rays", 4 * r * RAY_STRIDE as u64, none);
             self.bufs.ray_samples = storage(device, "ray_samples", 8 * r, none);
             self.bufs.ray_grads = storage(device, "ray_grads", 4 * r * RAY_GRAD_STRIDE as u64, none);
+            self.bufs.ray_state = storage(device, "ray_state", 4 * r * RAY_STATE_STRIDE as u64, none);
             self.ray_capacity = rays;
         }
         let readback = 4 * CONTROL_WORDS as u64 + (16 * self.ray_capacity as u64).max(4 * self.capacity);
@@ -753,48 +757,48 @@ impl NerfBackend for GpuBackend {
         self.ctx.check()?;
         let n_rays = rays.len().min(rgb.len()).min(depth.len());
         self.sync_occupancy(grid);
-        let mut done = 0;
+        // rounds of RENDER_ROUND samples per live ray: a pass always fits the sample buffer
+        let per_pass = (self.capacity as usize / RENDER_ROUND).min(self.ray_capacity).max(1);
+        let max_rounds = march.max_samples_per_ray.div_ceil(RENDER_ROUND) + 1;
+        let head = 4 * CONTROL_WORDS as u64;
         let mut evaluated = 0;
-        while done < n_rays {
-            let chunk = self.render_rays.clamp(1, self.ray_capacity).min(n_rays - done);
-            self.upload_rays(rays, done..done + chunk);
-            let cfg = GpuConfig {
-                with_water: (view == MediumView::WithWater) as u32,
-                ..self.march_config(march, grid, chunk)
-            };
-            self.write_config(&cfg);
-            let mut enc =
-                self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
-            {
-                let mut pass = enc
-                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("render"), timestamp_writes: None });
-                self.encode_forward(&mut pass, chunk);
-                self.dispatch(&mut pass, Kernel::CompositeRender, groups_2d(chunk));
-            }
-            let head = 4 * CONTROL_WORDS as u64;
-            enc.copy_buffer_to_buffer(&self.bufs.control, 0, &self.bufs.readback, 0, head);
-            enc.copy_buffer_to_buffer(&self.bufs.ray_grads, 0, &self.bufs.readback, head, 16 * chunk as u64);
-            self.ctx.queue.submit([enc.finish()]);
-            let words = self.read_back(head + 16 * chunk as u64)?;
-            let total = words[CTRL_TOTAL] as u64;
-            if total > self.capacity && chunk > 1 {
-                // some rays did not fit: again with fewer
-                self.render_rays = ((chunk as u64 * self.capacity * 3 / 4) / total).max(1) as usize;
-                continue;
+        for lo in (0..n_rays).step_by(per_pass) {
+            let chunk = per_pass.min(n_rays - lo);
+            self.upload_rays(rays, lo..lo + chunk);
+            let mut words = Vec::new();
+            for round in 0..=max_rounds {
+                let cfg = GpuConfig {
+                    with_water: (view == MediumView::WithWater) as u32,
+                    round: round as u32,
+                    ..self.march_config(march, grid, chunk)
+                };
+                self.write_config(&cfg);
+                let mut enc =
+                    self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+                {
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("render"),
+                        timestamp_writes: None,
+                    });
+                    self.dispatch(&mut pass, Kernel::MarchRound, groups_2d(chunk));
+                    self.dispatch(&mut pass, Kernel::DispatchArgs, (1, 1));
+                    self.dispatch_per_sample(&mut pass, Kernel::Forward);
+                    self.dispatch(&mut pass, Kernel::CompositeRender, groups_2d(chunk));
+                }
+                enc.copy_buffer_to_buffer(&self.bufs.control, 0, &self.bufs.readback, 0, head);
+                enc.copy_buffer_to_buffer(&self.bufs.ray_grads, 0, &self.bufs.readback, head, 16 * chunk as u64);
+                self.ctx.queue.submit([enc.finish()]);
+                words = self.read_back(head + 16 * chunk as u64)?;
+                evaluated += words[CTRL_USED] as usize;
+                if words[CTRL_TOTAL] == 0 {
+                    break;
+                }
             }
             let out: &[f32] = bytemuck::cast_slice(&words[CONTROL_WORDS..]);
             for k in 0..chunk {
-                rgb[done + k] = [out[4 * k], out[4 * k + 1], out[4 * k + 2]];
-                depth[done + k] = out[4 * k + 3];
+                rgb[lo + k] = [out[4 * k], out[4 * k + 1], out[4 * k + 2]];
+                depth[lo + k] = out[4 * k + 3];
             }
-            evaluated += words[CTRL_USED] as usize;
-            // next passes: as many rays as fill about 3/4 of the sample buffer
-            let per_ray = (total as f64 / chunk as f64).max(1.0);
-            self.render_rays = ((self.capacity as f64 * 0.75 / per_ray) as usize).clamp(64, self.ray_capacity.max(64));
-            if self.render_rays > self.ray_capacity && self.ray_capacity < 1 << 16 {
-                self.resize(self.capacity, self.render_rays.next_power_of_two().min(1 << 16));
-            }
-            done += chunk;
         }
         Ok(evaluated)
     }

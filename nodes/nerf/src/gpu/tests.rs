@@ -151,9 +151,11 @@ fn renders_match_the_cpu() {
         let n = f.rays.len();
         let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
         let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
+        let on_cpu = cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
         let samples = gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_g, &mut d_g).unwrap();
         assert!(samples > n, "{samples} samples for {n} rays");
+        // both march in rounds and stop each ray once it is opaque
+        assert!(samples.abs_diff(on_cpu) <= on_cpu / 200, "samples evaluated: cpu {on_cpu}, gpu {samples}");
         for r in 0..n {
             for k in 0..3 {
                 assert!((rgb_c[r][k] - rgb_g[r][k]).abs() < 2e-4, "{view:?} ray {r}: {:?} vs {:?}", rgb_c[r], rgb_g[r]);
