@@ -7,7 +7,10 @@ nerf_node:
     # Every node also takes rerun_url (stream to a rerun viewer, e.g.
     # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
     # --- the node ---
-    # NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu.
+    # NeRF backend: auto (a hardware GPU through wgpu when there is one, else the CPU; a
+    # software adapter such as lavapipe is never picked), cpu, or gpu (the best adapter,
+    # software ones included; the node fails to start without one). The backend in use is
+    # logged and sent in nerf/status.
     backend: auto
     # Checkpoint file (written atomically); empty: no checkpoints. Relative paths are relative
     # to the node's working directory.
