@@ -101,6 +101,20 @@ impl PoseBuffer {
         self.push(odom.header.stamp.as_nanos(), pose)
     }
 
+    /// [`PoseBuffer::push_odometry`] for a live stream whose clock may restart (a bag played in
+    /// a loop, a vehicle computer rebooted): a stamp more than `jump_back_ns` before the newest
+    /// one empties the buffer and starts it again from this pose (as tf2 clears its buffer on a
+    /// jump back in time), and `Ok(true)` says so. Smaller steps back are still rejected.
+    pub fn push_odometry_live(&mut self, odom: &Odometry, jump_back_ns: u64) -> Result<bool, PoseLookupError> {
+        let pose = pose_to_isometry(&odom.pose.pose)?;
+        let stamp = odom.header.stamp.as_nanos();
+        let jumped = self.poses.back().is_some_and(|&(last, _)| stamp.saturating_add(jump_back_ns) < last);
+        if jumped {
+            self.poses.clear();
+        }
+        self.push(stamp, pose).map(|()| jumped)
+    }
+
     /// Adds a pose at `stamp` (ns).
     pub fn push(&mut self, stamp: u64, pose: Isometry3<f64>) -> Result<(), PoseLookupError> {
         if let Some(&(last, _)) = self.poses.back()
@@ -210,6 +224,33 @@ mod tests {
         g.push(10_000, pose(1.0, 0.0)).unwrap();
         assert!(matches!(g.at(5_000), Err(PoseLookupError::Gap { .. })));
         assert!(matches!(PoseBuffer::new(4, 1).at(0), Err(PoseLookupError::Empty)));
+    }
+
+    #[test]
+    fn a_live_stream_that_jumps_back_in_time_starts_again() {
+        let odom = |ns: u64, x: f64| {
+            let mut o = Odometry::default();
+            o.header.stamp = uw_msgs::Time::from_nanos(ns);
+            o.pose.pose.position.x = x;
+            o
+        };
+        let mut b = PoseBuffer::new(100, u64::MAX);
+        let second = 1_000_000_000;
+        for k in 0..5 {
+            assert!(!b.push_odometry_live(&odom(10 * second + k * 100_000_000, k as f64), second).unwrap());
+        }
+        // a small step back is still rejected, the buffer kept
+        assert!(matches!(
+            b.push_odometry_live(&odom(10 * second + 100_000_000, 0.0), second),
+            Err(PoseLookupError::NotIncreasing { .. })
+        ));
+        assert_eq!(b.len(), 5);
+        // the bag starts over: the buffer restarts from the new pose
+        assert!(b.push_odometry_live(&odom(second, 7.0), second).unwrap());
+        assert_eq!(b.span(), Some((second, second)));
+        assert_eq!(b.at(second).unwrap().translation.vector.x, 7.0);
+        assert!(!b.push_odometry_live(&odom(second + 50_000_000, 8.0), second).unwrap());
+        assert_eq!(b.len(), 2);
     }
 
     #[test]

@@ -222,8 +222,11 @@ impl Selector {
         if d < self.config.min_translation && theta < self.config.min_rotation {
             return (Verdict::TooClose, None);
         }
+        // a frame from before the last keyframe means the clock started over (a looped bag):
+        // the rate limit counts from the new clock's first keyframe
         if let Some(l) = &self.last
-            && (frame.stamp_ns.saturating_sub(l.stamp_ns) as f64) < 1e9 / self.config.max_rate_hz
+            && frame.stamp_ns >= l.stamp_ns
+            && ((frame.stamp_ns - l.stamp_ns) as f64) < 1e9 / self.config.max_rate_hz
         {
             return (Verdict::RateLimited, None);
         }
@@ -322,6 +325,10 @@ mod tests {
         assert!(s.offer(frame(0, 0.0, 10.0)).1.is_some());
         assert_eq!(s.offer(frame(1, 5.0, 10.0)).0, Verdict::RateLimited);
         assert!(s.offer(frame(1, 5.0, f64::NAN)).1.is_none());
+        // the clock starts over (a looped bag): not rate-limited against the old clock
+        assert!(s.offer(frame(30, 9.0, 10.0)).1.is_some());
+        assert!(s.offer(frame(2, 15.0, 10.0)).1.is_some(), "a frame after the clock went back");
+        assert_eq!(s.offer(frame(3, 20.0, 10.0)).0, Verdict::RateLimited);
         for (cfg, name) in [
             (SelectorConfig { w1: 0.8, w2: 0.5, ..Default::default() }, "w2"),
             (SelectorConfig { window: 0, ..Default::default() }, "window"),

@@ -78,8 +78,14 @@ fn main() -> anyhow::Result<()> {
         busy |= drain(&odoms, |m: Result<Odometry, String>| match m {
             Ok(o) => {
                 base_frame.clone_from(&o.child_frame_id);
-                if let Err(e) = poses.push_odometry(&o) {
-                    problems.note(&name, "odometry rejected", e);
+                // a jump back of more than a second is a restarted clock (a looped bag): start over
+                match poses.push_odometry_live(&o, 1_000_000_000) {
+                    Ok(true) => log::warn!(
+                        "{name}: odometry jumped back in time to {} ns: pose buffer cleared",
+                        o.header.stamp.as_nanos()
+                    ),
+                    Ok(false) => {}
+                    Err(e) => problems.note(&name, "odometry rejected", e),
                 }
             }
             Err(e) => problems.note(&name, "undecodable odometry", e),
