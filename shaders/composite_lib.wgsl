@@ -63,32 +63,43 @@ fn sample_rgb(i: u32) -> vec3<f32> {
     return vec3<f32>(acts[o], acts[o + 1u], acts[o + 2u]);
 }
 
-fn composite_forward(base: u32, count: u32, m: Medium, water: vec3<f32>) -> Composited {
-    var rgb = vec3<f32>(0.0);
-    var backscattered = vec3<f32>(0.0);
-    var depth = 0.0;
-    var trans = 1.0;
-    var used = 0u;
+// Compositing state of a ray (as the CPU's `Accumulator`).
+struct Accum {
+    rgb: vec3<f32>,
+    backscattered: vec3<f32>,
+    depth: f32,
+    trans: f32,
+    used: u32,
+}
+
+// Adds the samples `base..base + count` to `acc`, stopping once the transmittance falls below
+// `cfg.min_transmittance`.
+fn accumulate(acc: ptr<function, Accum>, base: u32, count: u32, m: Medium) {
     for (var j = 0u; j < count; j++) {
-        if (trans < cfg.min_transmittance) {
+        if ((*acc).trans < cfg.min_transmittance) {
             break;
         }
         let i = base + j;
         let t = samples[i * SAMPLE_STRIDE + 3u];
         let dt = samples[i * SAMPLE_STRIDE + 4u];
         let alpha = 1.0 - exp(-acts[acts_sigma() + i] * dt);
-        let w = alpha * trans;
+        let w = alpha * (*acc).trans;
         let tr = transmittances(m, t);
-        rgb += w * tr[0] * sample_rgb(i);
-        backscattered += w * tr[1];
-        depth += w * t;
-        trans = trans * (1.0 - alpha);
-        used++;
+        (*acc).rgb += w * tr[0] * sample_rgb(i);
+        (*acc).backscattered += w * tr[1];
+        (*acc).depth += w * t;
+        (*acc).trans = (*acc).trans * (1.0 - alpha);
+        (*acc).used++;
     }
+}
+
+fn composite_forward(base: u32, count: u32, m: Medium, water: vec3<f32>) -> Composited {
+    var acc = Accum(vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 1.0, 0u);
+    accumulate(&acc, base, count, m);
     var out: Composited;
-    out.rgb = rgb + water * (vec3<f32>(1.0) - backscattered);
-    out.depth = depth + trans * cfg.far;
-    out.transmittance = trans;
-    out.used = used;
+    out.rgb = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
+    out.depth = acc.depth + acc.trans * cfg.far;
+    out.transmittance = acc.trans;
+    out.used = acc.used;
     return out;
 }

@@ -19,41 +19,29 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let m = medium_of_params();
     let k = r * RAY_STATE_STRIDE;
-    var rgb = vec3<f32>(ray_state[k + 4u], ray_state[k + 5u], ray_state[k + 6u]);
-    var backscattered = vec3<f32>(ray_state[k + 7u], ray_state[k + 8u], ray_state[k + 9u]);
-    var depth = ray_state[k + 10u];
-    var trans = ray_state[k + 11u];
-    let base = ray_samples[2u * r];
-    for (var j = 0u; j < ray_samples[2u * r + 1u]; j++) {
-        if (trans < cfg.min_transmittance) {
-            break;
-        }
-        let i = base + j;
-        let t = samples[i * SAMPLE_STRIDE + 3u];
-        let dt = samples[i * SAMPLE_STRIDE + 4u];
-        let alpha = 1.0 - exp(-acts[acts_sigma() + i] * dt);
-        let w = alpha * trans;
-        let tr = transmittances(m, t);
-        rgb += w * tr[0] * sample_rgb(i);
-        backscattered += w * tr[1];
-        depth += w * t;
-        trans = trans * (1.0 - alpha);
-    }
-    ray_state[k + 4u] = rgb.x;
-    ray_state[k + 5u] = rgb.y;
-    ray_state[k + 6u] = rgb.z;
-    ray_state[k + 7u] = backscattered.x;
-    ray_state[k + 8u] = backscattered.y;
-    ray_state[k + 9u] = backscattered.z;
-    ray_state[k + 10u] = depth;
-    ray_state[k + 11u] = trans;
+    var acc = Accum(
+        vec3<f32>(ray_state[k + 4u], ray_state[k + 5u], ray_state[k + 6u]),
+        vec3<f32>(ray_state[k + 7u], ray_state[k + 8u], ray_state[k + 9u]),
+        ray_state[k + 10u],
+        ray_state[k + 11u],
+        0u,
+    );
+    accumulate(&acc, ray_samples[2u * r], ray_samples[2u * r + 1u], m);
+    ray_state[k + 4u] = acc.rgb.x;
+    ray_state[k + 5u] = acc.rgb.y;
+    ray_state[k + 6u] = acc.rgb.z;
+    ray_state[k + 7u] = acc.backscattered.x;
+    ray_state[k + 8u] = acc.backscattered.y;
+    ray_state[k + 9u] = acc.backscattered.z;
+    ray_state[k + 10u] = acc.depth;
+    ray_state[k + 11u] = acc.trans;
     var water = vec3<f32>(0.0);
     if (cfg.with_water != 0u) {
         water = water_color(ray_dir(r));
     }
-    let c = rgb + water * (vec3<f32>(1.0) - backscattered);
+    let c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
     ray_out[4u * r] = c.x;
     ray_out[4u * r + 1u] = c.y;
     ray_out[4u * r + 2u] = c.z;
-    ray_out[4u * r + 3u] = depth + trans * cfg.far;
+    ray_out[4u * r + 3u] = acc.depth + acc.trans * cfg.far;
 }

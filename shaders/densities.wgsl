@@ -5,11 +5,6 @@
 @group(0) @binding(2) var<storage, read> samples: array<f32>;
 @group(0) @binding(3) var<storage, read_write> acts: array<f32>;
 
-fn position(i: u32) -> vec3<f32> {
-    let s = i * SAMPLE_STRIDE;
-    return vec3<f32>(samples[s], samples[s + 1u], samples[s + 2u]);
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let s0 = wid.x * TILE;

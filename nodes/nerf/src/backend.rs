@@ -99,6 +99,26 @@ pub struct BackendState {
     pub adam_step: u64,
 }
 
+impl BackendState {
+    /// Errs when the state's sizes do not fit `model` or a parameter is not finite (what a
+    /// backend checks before loading it).
+    pub fn check_fits(&self, model: &Model) -> Result<(), String> {
+        let n = model.param_count();
+        if self.params.len() != n || self.adam_m.len() != n || self.adam_v.len() != n {
+            return Err(format!(
+                "parameter count {} (moments {}, {}) does not fit the model's {n}",
+                self.params.len(),
+                self.adam_m.len(),
+                self.adam_v.len()
+            ));
+        }
+        if !self.params.iter().all(|p| p.is_finite()) {
+            return Err("parameters are not all finite".into());
+        }
+        Ok(())
+    }
+}
+
 /// What a render shows: the scene as the camera sees it through the water, or the water-free
 /// scene (the object field alone: no attenuation, no backscatter, black where nothing is hit).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -455,18 +455,7 @@ impl NerfBackend for CpuBackend {
     }
 
     fn load_state(&mut self, state: BackendState) -> Result<(), String> {
-        let n = self.model.param_count();
-        if state.params.len() != n || state.adam_m.len() != n || state.adam_v.len() != n {
-            return Err(format!(
-                "parameter count {} (moments {}, {}) does not fit the model's {n}",
-                state.params.len(),
-                state.adam_m.len(),
-                state.adam_v.len()
-            ));
-        }
-        if !state.params.iter().all(|p| p.is_finite()) {
-            return Err("parameters are not all finite".into());
-        }
+        state.check_fits(&self.model)?;
         self.params = state.params;
         self.m = state.adam_m;
         self.v = state.adam_v;

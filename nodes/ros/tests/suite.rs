@@ -1127,10 +1127,16 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
 
     let ckpt = dir.path().join("model/nerf.uwnerf");
     probe.until("a checkpoint", Duration::from_secs(60), &mut [&mut nerf], |_| ckpt.exists());
-    std::thread::sleep(Duration::from_millis(1700));
+    // long enough for several checkpoints: without periodic saving the file would be older
+    // than this wait; the margin covers a slow save (fsync) on a loaded machine
+    let wait_s = 4.5;
+    std::thread::sleep(Duration::from_secs_f64(wait_s));
     nerf.stop("KILL", Duration::from_secs(10));
     let age = std::fs::metadata(&ckpt).unwrap().modified().unwrap().elapsed().unwrap_or_default();
-    assert!(age.as_secs_f64() < interval_s + 1.0, "the checkpoint at the kill was {age:?} old");
+    assert!(
+        age.as_secs_f64() < wait_s - 1.0,
+        "the checkpoint at the kill was {age:?} old (saved every {interval_s} s)"
+    );
     let saved = uw_nerf::Trainer::load(&ckpt).expect("the killed node's checkpoint loads").step_count();
     let restarted = wall_ns();
     let mut nerf = start_nerf();

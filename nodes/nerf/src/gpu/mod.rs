@@ -545,6 +545,32 @@ impl GpuBackend {
         self.ctx.queue.write_buffer(&self.bufs.control, 0, bytemuck::cast_slice(&[0u32; 6]));
     }
 
+    /// Uploads the grid (when changed), the first `n` rays and the configuration of a step.
+    fn prepare_step(
+        &mut self,
+        rays: &RayBatch,
+        n: usize,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        loss: &LossWeights,
+        adam: &AdamStep,
+    ) {
+        self.sync_occupancy(grid);
+        self.upload_rays(rays, 0..n);
+        let cfg = GpuConfig {
+            huber_delta: loss.huber_delta,
+            transmittance_weight: loss.transmittance,
+            norm: 1.0 / (3 * n.max(1)) as f32,
+            lr: adam.lr,
+            beta1: adam.beta1,
+            beta2: adam.beta2,
+            epsilon: adam.epsilon,
+            medium_lr_factor: adam.medium_lr_factor,
+            ..self.march_config(march, grid, n)
+        };
+        self.write_config(&cfg);
+    }
+
     fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, k: Kernel, groups: (u32, u32)) {
         pass.set_pipeline(self.pipelines.get(k));
         pass.set_bind_group(0, &self.bind_groups[k as usize], &[]);
@@ -697,20 +723,7 @@ impl NerfBackend for GpuBackend {
         if n > self.ray_capacity {
             self.resize(self.capacity, n.next_power_of_two());
         }
-        self.sync_occupancy(grid);
-        self.upload_rays(rays, 0..n);
-        let cfg = GpuConfig {
-            huber_delta: loss.huber_delta,
-            transmittance_weight: loss.transmittance,
-            norm: 1.0 / (3 * n) as f32,
-            lr: adam.lr,
-            beta1: adam.beta1,
-            beta2: adam.beta2,
-            epsilon: adam.epsilon,
-            medium_lr_factor: adam.medium_lr_factor,
-            ..self.march_config(march, grid, n)
-        };
-        self.write_config(&cfg);
+        self.prepare_step(rays, n, grid, march, loss, adam);
         let staging =
             self.spare_staging.pop().unwrap_or_else(|| map_buffer(&self.ctx.device, "stats", 4 * CONTROL_WORDS as u64));
         let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
@@ -840,18 +853,7 @@ impl NerfBackend for GpuBackend {
     }
 
     fn load_state(&mut self, state: BackendState) -> Result<(), String> {
-        let n = self.model.param_count();
-        if state.params.len() != n || state.adam_m.len() != n || state.adam_v.len() != n {
-            return Err(format!(
-                "parameter count {} (moments {}, {}) does not fit the model's {n}",
-                state.params.len(),
-                state.adam_m.len(),
-                state.adam_v.len()
-            ));
-        }
-        if !state.params.iter().all(|p| p.is_finite()) {
-            return Err("parameters are not all finite".into());
-        }
+        state.check_fits(&self.model)?;
         let q = &self.ctx.queue;
         q.write_buffer(&self.bufs.params, 0, bytemuck::cast_slice(&state.params));
         q.write_buffer(&self.bufs.adam_m, 0, bytemuck::cast_slice(&state.adam_m));
@@ -879,20 +881,7 @@ impl GpuBackend {
     ) -> Result<Vec<(&'static str, f64)>, BackendError> {
         self.ctx.check()?;
         let n = rays.len().min(self.ray_capacity);
-        self.sync_occupancy(grid);
-        self.upload_rays(rays, 0..n);
-        let cfg = GpuConfig {
-            huber_delta: loss.huber_delta,
-            transmittance_weight: loss.transmittance,
-            norm: 1.0 / (3 * n.max(1)) as f32,
-            lr: adam.lr,
-            beta1: adam.beta1,
-            beta2: adam.beta2,
-            epsilon: adam.epsilon,
-            medium_lr_factor: adam.medium_lr_factor,
-            ..self.march_config(march, grid, n)
-        };
-        self.write_config(&cfg);
+        self.prepare_step(rays, n, grid, march, loss, adam);
         self.wait()?;
         let mlp = (self.base.mlp_params as usize).div_ceil(64) as u32;
         let steps: Vec<(Kernel, Option<(u32, u32)>)> = vec![
