@@ -634,7 +634,11 @@ fn run_refuses_bad_dives_clearly() {
     fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad.yaml"))], "min_translaton");
     std::fs::write(d("bad2.yaml"), "enhancer:\n  gamma: 1.0\n").unwrap();
     fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad2.yaml"))], "unknown section");
-    fails(&["run", s(&src), "--out", s(&d("out")), "--backend", "gpu"], "no GPU backend");
+    // an unknown backend is a usage error naming the choices (the GPU backend itself is tested
+    // with `train` and `render` in train_then_render_a_dense_dataset)
+    let bad = uwrecon(&["run", s(&src), "--out", s(&d("out")), "--backend", "cuda"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(bad.status.code() == Some(2) && err.contains("auto, cpu or gpu"), "{err}");
 }
 
 #[test]
