@@ -230,6 +230,27 @@ fn map_buffer(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
     })
 }
 
+/// Starts mapping the first `bytes` of `buffer` for reading: the status becomes 1 once mapped,
+/// 2 when mapping failed.
+fn map_for_read(buffer: &wgpu::Buffer, bytes: u64) -> Arc<AtomicU8> {
+    let status = Arc::new(AtomicU8::new(0));
+    let s = status.clone();
+    buffer
+        .slice(..bytes)
+        .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+    status
+}
+
+/// The words of the first `bytes` of a mapped buffer; unmaps it.
+fn take_mapped(buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u32>, BackendError> {
+    let words = {
+        let view = buffer.slice(..bytes).get_mapped_range().map_err(gpu_err)?;
+        bytemuck::cast_slice::<u8, u32>(&view).to_vec()
+    };
+    buffer.unmap();
+    Ok(words)
+}
+
 /// A step whose control words are being read back.
 struct InFlight {
     buffer: wgpu::Buffer,
@@ -592,21 +613,17 @@ impl GpuBackend {
 
     /// Waits for the GPU and reads `bytes` of the readback buffer.
     fn read_back(&self, bytes: u64) -> Result<Vec<u32>, BackendError> {
-        let status = Arc::new(AtomicU8::new(0));
-        let s = status.clone();
-        let slice = self.bufs.readback.slice(..bytes);
-        slice.map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        self.read_mapped(&self.bufs.readback, bytes)
+    }
+
+    /// Maps the first `bytes` of a MAP_READ buffer, waits for the GPU, and returns them.
+    fn read_mapped(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u32>, BackendError> {
+        let status = map_for_read(buffer, bytes);
         self.wait()?;
         if status.load(Ordering::Acquire) != 1 {
             return Err(BackendError(GpuError::Lost("reading back from the GPU failed".into())));
         }
-        let words = {
-            let view = slice.get_mapped_range().map_err(gpu_err)?;
-            bytemuck::cast_slice::<u8, u32>(&view).to_vec()
-        };
-        self.bufs.readback.unmap();
-        self.ctx.check()?;
-        Ok(words)
+        take_mapped(buffer, bytes)
     }
 
     fn wait(&self) -> Result<(), BackendError> {
@@ -620,24 +637,16 @@ impl GpuBackend {
 
     /// Reads a whole buffer (`n` floats) back, blocking.
     fn read_buffer(&self, buf: &wgpu::Buffer, offset_floats: u64, n: usize) -> Result<Vec<f32>, BackendError> {
+        if n == 0 {
+            return Ok(Vec::new());
+        }
         let bytes = 4 * n as u64;
         let staging = map_buffer(&self.ctx.device, "read", bytes);
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        if bytes > 0 {
-            enc.copy_buffer_to_buffer(buf, 4 * offset_floats, &staging, 0, bytes);
-        }
+        enc.copy_buffer_to_buffer(buf, 4 * offset_floats, &staging, 0, bytes);
         self.ctx.queue.submit([enc.finish()]);
-        let status = Arc::new(AtomicU8::new(0));
-        let s = status.clone();
-        staging
-            .slice(..)
-            .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
-        self.wait()?;
-        if status.load(Ordering::Acquire) != 1 {
-            return Err(BackendError(GpuError::Lost("reading back from the GPU failed".into())));
-        }
-        let view = staging.slice(..).get_mapped_range().map_err(gpu_err)?;
-        Ok(bytemuck::cast_slice::<u8, f32>(&view)[..n].to_vec())
+        let words = self.read_mapped(&staging, bytes)?;
+        Ok(words.into_iter().map(f32::from_bits).take(n).collect())
     }
 
     /// Collects the statistics of finished steps (waiting for all with `block`, else for the
@@ -661,11 +670,7 @@ impl GpuBackend {
             if status != 1 {
                 return Err(BackendError(GpuError::Lost("reading a step's statistics failed".into())));
             }
-            let w: Vec<u32> = {
-                let view = done.buffer.slice(..).get_mapped_range().map_err(gpu_err)?;
-                bytemuck::cast_slice::<u8, u32>(&view)[..CONTROL_WORDS].to_vec()
-            };
-            done.buffer.unmap();
+            let w = take_mapped(&done.buffer, 4 * CONTROL_WORDS as u64)?;
             self.spare_staging.push(done.buffer);
             let total = w[CTRL_TOTAL] as u64;
             if total > self.capacity {
@@ -745,11 +750,7 @@ impl NerfBackend for GpuBackend {
         }
         enc.copy_buffer_to_buffer(&self.bufs.control, 0, &staging, 0, 4 * CONTROL_WORDS as u64);
         self.ctx.queue.submit([enc.finish()]);
-        let status = Arc::new(AtomicU8::new(0));
-        let s = status.clone();
-        staging
-            .slice(..)
-            .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
+        let status = map_for_read(&staging, 4 * CONTROL_WORDS as u64);
         self.in_flight.push_back(InFlight { buffer: staging, status, rays: n });
         self.drain(false)
     }
