@@ -65,8 +65,9 @@ const RAY_STRIDE: u32 = 10u;
 // error; a render writes rgb and depth in the first four
 const RAY_GRAD_STRIDE: u32 = 56u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
-// depth, done), compositing (rgb, backscattered, depth, transmittance)
-const RAY_STATE_STRIDE: u32 = 12u;
+// depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
+// (pending optical depth of the current cell, distance where the ray leaves it)
+const RAY_STATE_STRIDE: u32 = 14u;
 // samples per ray and round of a render (the CPU backend's RENDER_ROUND)
 const RENDER_ROUND: u32 = 24u;
 // control words

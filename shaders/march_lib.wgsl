@@ -5,11 +5,13 @@ struct MarchState {
     t: f32,
     taken: u32,
     optical_depth: f32,
+    pending_depth: f32,
+    cell_end: f32,
     done: bool,
 }
 
 fn march_start(jitter: f32) -> MarchState {
-    return MarchState(cfg.near + jitter * step_at(cfg.near), 0u, 0.0, false);
+    return MarchState(cfg.near + jitter * step_at(cfg.near), 0u, 0.0, 0.0, -3.0e38, false);
 }
 
 // Advances `st` by up to `max_new` samples of the ray `o + t·d`; with `write`, stores them
@@ -27,7 +29,19 @@ fn march_advance(st: ptr<function, MarchState>, o: vec3<f32>, d: vec3<f32>, max_
         let t = (*st).t;
         let p = o + t * d;
         let v = cell_value(p);
+        if (v < 0.0 || t >= (*st).cell_end) {
+            // the ray left the cell of its last sample: that cell's estimate counts now
+            (*st).optical_depth += (*st).pending_depth;
+            (*st).pending_depth = 0.0;
+            if ((*st).optical_depth > cfg.log_stop) {
+                (*st).done = true;
+                break;
+            }
+        }
         if (v >= 0.0) {
+            if (t >= (*st).cell_end) {
+                (*st).cell_end = t + exit_distance(p, d);
+            }
             let dt = step_at(t);
             if (write) {
                 let s = (base + added) * SAMPLE_STRIDE;
@@ -41,11 +55,7 @@ fn march_advance(st: ptr<function, MarchState>, o: vec3<f32>, d: vec3<f32>, max_
             (*st).taken++;
             added++;
             (*st).t = t + dt;
-            (*st).optical_depth += v * dt;
-            if ((*st).optical_depth > cfg.log_stop) {
-                (*st).done = true;
-                break;
-            }
+            (*st).pending_depth += v * dt;
         } else {
             (*st).t = t + exit_distance(p, d) + 1e-4;
         }

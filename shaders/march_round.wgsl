@@ -26,7 +26,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         }
         ray_state[k + 11u] = 1.0;
     } else {
-        st = MarchState(ray_state[k], bitcast<u32>(ray_state[k + 1u]), ray_state[k + 2u], ray_state[k + 3u] != 0.0);
+        st = MarchState(ray_state[k], bitcast<u32>(ray_state[k + 1u]), ray_state[k + 2u], ray_state[k + 12u], ray_state[k + 13u], ray_state[k + 3u] != 0.0);
     }
     var count = 0u;
     var base = 0u;
@@ -49,4 +49,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     ray_state[k + 1u] = bitcast<f32>(st.taken);
     ray_state[k + 2u] = st.optical_depth;
     ray_state[k + 3u] = select(0.0, 1.0, st.done);
+    ray_state[k + 12u] = st.pending_depth;
+    ray_state[k + 13u] = st.cell_end;
 }

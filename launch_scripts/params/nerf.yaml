@@ -72,9 +72,9 @@ nerf_node:
       # Farthest distance: the underwater visibility, metres.
       far_m: 20.0
       # Step growth with distance (dt = t * cone_angle), Instant-NGP's cone stepping.
-      cone_angle: 0.0078125
+      cone_angle: 0.015625
       # Smallest step, metres.
-      min_step_m: 0.02
+      min_step_m: 0.04
       # Most samples per ray, 1-4096.
       max_samples_per_ray: 256
       # Marching stops once the occupancy grid's transmittance estimate is below this.

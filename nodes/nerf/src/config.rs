@@ -86,7 +86,9 @@ pub struct NerfConfig {
     /// water color as background. Default true (underwater data).
     pub medium: bool,
     /// Density (per metre) of the untrained field. Default 0.1: 3 m of water pass 74% of the
-    /// light, so rays reach the seabed from the first step.
+    /// light, so rays reach the seabed from the first step (1 scored higher after 30 s on the
+    /// bundled dive but left boxes of fog in cells few training rays cross, seen from novel
+    /// views after 300 s).
     pub initial_density: f64,
     /// Hash encoding.
     pub grid: HashGridConfig,

@@ -5,6 +5,12 @@
 //! `far`, after `max_samples_per_ray`, or once the transmittance estimated from the grid's own
 //! density estimates falls below `stop_transmittance` (early termination before any network
 //! evaluation, so samples hidden behind a surface are never computed).
+//!
+//! A cell's estimate is the largest density seen anywhere in it, so the estimate of the cell a
+//! ray is in counts only once the ray has left it: the whole cell is always sampled. Counting it
+//! sample by sample stopped rays a few centimetres into any cell holding a dense point, wherever
+//! in the cell the surface was, so no surface could become sharper than a fog of about
+//! ln(1/stop_transmittance)/cell density per metre.
 
 use serde::{Deserialize, Serialize};
 
@@ -18,10 +24,11 @@ pub struct MarchConfig {
     pub near_m: f64,
     /// Farthest distance: the underwater visibility, metres. Default 20.
     pub far_m: f64,
-    /// Step growth with distance (Instant-NGP's cone angle). Default 1/128: about two pixel
-    /// footprints of a 320 px wide, 64° camera.
+    /// Step growth with distance (Instant-NGP's cone angle). Default 1/64: about four pixel
+    /// footprints of a 320 px wide, 64° camera (1/128 took twice the samples per ray and scored
+    /// lower on the bundled dive in the same training time).
     pub cone_angle: f64,
-    /// Smallest step, metres. Default 0.02.
+    /// Smallest step, metres. Default 0.04.
     pub min_step_m: f64,
     /// Most samples per ray. Default 256.
     pub max_samples_per_ray: usize,
@@ -36,8 +43,8 @@ impl Default for MarchConfig {
         MarchConfig {
             near_m: 0.2,
             far_m: 20.0,
-            cone_angle: 1.0 / 128.0,
-            min_step_m: 0.02,
+            cone_angle: 1.0 / 64.0,
+            min_step_m: 0.04,
             max_samples_per_ray: 256,
             stop_transmittance: 1e-5,
             min_transmittance: 1e-4,
@@ -112,8 +119,12 @@ pub struct RayMarch {
     pub t: f32,
     /// Samples taken so far.
     pub taken: usize,
-    /// Optical depth so far by the grid's estimates.
+    /// Optical depth by the grid's estimates of the cells already left.
     pub optical_depth: f32,
+    /// Optical depth by the estimate of the cell the ray is in, counted once it leaves.
+    pub pending_depth: f32,
+    /// Distance at which the ray leaves the cell of its last sample.
+    pub cell_end: f32,
     /// Nothing more to march (far reached, sample cap, or the estimate says opaque).
     pub done: bool,
 }
@@ -123,7 +134,14 @@ impl RayMarch {
     /// 0.5 in rendering).
     pub fn start(cfg: &MarchConfig, grid: &OccupancyGrid, jitter: f32) -> Self {
         let near = cfg.near_m as f32;
-        RayMarch { t: near + jitter * step_at(cfg, grid, near), taken: 0, optical_depth: 0.0, done: false }
+        RayMarch {
+            t: near + jitter * step_at(cfg, grid, near),
+            taken: 0,
+            optical_depth: 0.0,
+            pending_depth: 0.0,
+            cell_end: f32::NEG_INFINITY,
+            done: false,
+        }
     }
 
     /// Appends up to `max_new` samples of the ray `o + t·d` (unit `d`) to `out` (without
@@ -151,8 +169,24 @@ impl RayMarch {
             iterations += 1;
             let t = self.t;
             let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-            match grid.cell_at(&p) {
-                Cell::At(i) if grid.is_occupied(i) => {
+            let occupied = match grid.cell_at(&p) {
+                Cell::At(i) if grid.is_occupied(i) => Some(i),
+                _ => None,
+            };
+            if occupied.is_none() || t >= self.cell_end {
+                // the ray left the cell of its last sample: that cell's estimate counts now
+                self.optical_depth += self.pending_depth;
+                self.pending_depth = 0.0;
+                if self.optical_depth > log_stop {
+                    self.done = true;
+                    break;
+                }
+            }
+            match occupied {
+                Some(i) => {
+                    if t >= self.cell_end {
+                        self.cell_end = t + grid.exit_distance(&p, d);
+                    }
                     let dt = step_at(cfg, grid, t);
                     out.pos.push(p);
                     out.dir.push(*d);
@@ -161,13 +195,9 @@ impl RayMarch {
                     self.taken += 1;
                     added += 1;
                     self.t = t + dt;
-                    self.optical_depth += grid.density(i) * dt;
-                    if self.optical_depth > log_stop {
-                        self.done = true;
-                        break;
-                    }
+                    self.pending_depth += grid.density(i) * dt;
                 }
-                _ => {
+                None => {
                     self.t = t + grid.exit_distance(&p, d) + 1e-4;
                 }
             }
@@ -188,4 +218,53 @@ pub fn march_ray(grid: &OccupancyGrid, cfg: &MarchConfig, o: &[f32; 3], d: &[f32
     let mut m = RayMarch::start(cfg, grid, jitter);
     m.advance(grid, cfg, o, d, usize::MAX, out);
     out.offsets.push(out.t.len());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Camera, Intrinsics};
+    use crate::occupancy::OccupancyConfig;
+    use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+    /// A grid of 0.5 m cells seen by a camera at the origin looking along +x, dense (σ = 500)
+    /// only in the cells with 3.0 ≤ x < 3.5.
+    fn grid_with_a_dense_slab() -> OccupancyGrid {
+        let pose = Isometry3::from_parts(
+            nalgebra::Translation3::identity(),
+            UnitQuaternion::face_towards(&Vector3::x(), &Vector3::z()),
+        );
+        let intr = Intrinsics { width: 32, height: 24, fx: 25.6, fy: 25.6, cx: 16.0, cy: 12.0 };
+        let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
+        g.cover_frustum(&Camera::from_pose(&pose, &Vector3::zeros()), &intr, 0.1, 6.0);
+        let mut rng = uw_common::Rng::new(3, 0);
+        let (mut cells, mut pts) = (Vec::new(), Vec::new());
+        g.update_targets(&mut rng, &mut cells, &mut pts);
+        let sigma: Vec<f32> = pts.iter().map(|p| if (3.0..3.5).contains(&p[0]) { 500.0 } else { 0.0 }).collect();
+        g.apply_update(&cells, &sigma);
+        g
+    }
+
+    /// A cell's estimate is its densest point: the ray must still sample the whole cell, since
+    /// the surface may lie anywhere in it, and stop once past it.
+    #[test]
+    fn a_dense_cell_is_sampled_through_before_the_ray_stops() {
+        let g = grid_with_a_dense_slab();
+        // steps of about 2.3 cm here: the last one in the slab lies within 5 cm of its back
+        let cfg = MarchConfig { min_step_m: 0.02, cone_angle: 1.0 / 128.0, ..Default::default() };
+        let mut out = Samples::default();
+        march_ray(&g, &cfg, &[0.0, 0.1, 0.1], &[1.0, 0.0, 0.0], 0.5, &mut out);
+        let (first, last) = (out.t[0], *out.t.last().unwrap_or(&0.0));
+        assert!((3.0..3.05).contains(&first), "first sample at {first}");
+        assert!(last > 3.45 && last < 3.5, "last sample at {last}: the dense cell was not sampled through");
+        // marched in rounds, the ray takes the same samples
+        let mut rounds = Samples::default();
+        let mut m = RayMarch::start(&cfg, &g, 0.5);
+        while !m.done {
+            m.advance(&g, &cfg, &[0.0, 0.1, 0.1], &[1.0, 0.0, 0.0], 3, &mut rounds);
+        }
+        assert_eq!(rounds.t, out.t);
+        // stopped by the estimate behind the slab, not at `far`
+        assert!(m.t < 4.0 && m.optical_depth > 11.0, "stopped at {} with optical depth {}", m.t, m.optical_depth);
+    }
 }

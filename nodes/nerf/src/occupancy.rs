@@ -25,7 +25,7 @@ pub struct OccupancyConfig {
     pub decay: f64,
     /// A cell is occupied while σ·min_step_m (its optical thickness over the smallest marching
     /// step, as Instant-NGP measures it) exceeds min(threshold, the mean over cells).
-    /// Default 0.01: with the default 2 cm step, σ above 0.5 per metre.
+    /// Default 0.01: with the default 4 cm step, σ above 0.25 per metre.
     pub threshold: f64,
     /// Training steps between updates. Default 16.
     pub update_interval: u64,

@@ -133,7 +133,7 @@ pub struct GpuConfig {
 const RAY_STRIDE: usize = 10;
 const SAMPLE_STRIDE: usize = 6;
 const RAY_GRAD_STRIDE: usize = 56;
-const RAY_STATE_STRIDE: usize = 12;
+const RAY_STATE_STRIDE: usize = 14;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 const RENDER_ROUND: usize = 24;
 /// Control words (see `common.wgsl`).
