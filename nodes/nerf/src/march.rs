@@ -9,8 +9,7 @@
 //! A cell's estimate is the largest density seen anywhere in it, so the estimate of the cell a
 //! ray is in counts only once the ray has left it: the whole cell is always sampled. Counting it
 //! sample by sample stopped rays a few centimetres into any cell holding a dense point, wherever
-//! in the cell the surface was, so no surface could become sharper than a fog of about
-//! ln(1/stop_transmittance)/cell density per metre.
+//! in the cell the surface was.
 
 use serde::{Deserialize, Serialize};
 
