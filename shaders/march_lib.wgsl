@@ -29,7 +29,8 @@ fn march_advance(st: ptr<function, MarchState>, o: vec3<f32>, d: vec3<f32>, max_
         let t = (*st).t;
         let p = o + t * d;
         let v = cell_value(p);
-        if (v < 0.0 || t >= (*st).cell_end) {
+        let entered = t >= (*st).cell_end;
+        if (v < 0.0 || entered) {
             // the ray left the cell of its last sample: that cell's estimate counts now
             (*st).optical_depth += (*st).pending_depth;
             (*st).pending_depth = 0.0;
@@ -39,7 +40,7 @@ fn march_advance(st: ptr<function, MarchState>, o: vec3<f32>, d: vec3<f32>, max_
             }
         }
         if (v >= 0.0) {
-            if (t >= (*st).cell_end) {
+            if (entered) {
                 (*st).cell_end = t + exit_distance(p, d);
             }
             let dt = step_at(t);

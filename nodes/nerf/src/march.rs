@@ -172,7 +172,8 @@ impl RayMarch {
                 Cell::At(i) if grid.is_occupied(i) => Some(i),
                 _ => None,
             };
-            if occupied.is_none() || t >= self.cell_end {
+            let entered = t >= self.cell_end;
+            if occupied.is_none() || entered {
                 // the ray left the cell of its last sample: that cell's estimate counts now
                 self.optical_depth += self.pending_depth;
                 self.pending_depth = 0.0;
@@ -183,7 +184,7 @@ impl RayMarch {
             }
             match occupied {
                 Some(i) => {
-                    if t >= self.cell_end {
+                    if entered {
                         self.cell_end = t + grid.exit_distance(&p, d);
                     }
                     let dt = step_at(cfg, grid, t);
