@@ -1,7 +1,8 @@
 // Adam on every parameter (as `cpu.rs`'s `adam_update`), consuming (zeroing) the gradient:
 // hash-table entries whose gradient is exactly zero keep their value and moments
 // (Instant-NGP's sparse rule), non-finite gradients update nothing, the medium's parameters
-// learn at `medium_lr_factor` times the rate, and a flagged step (`CTRL_NONFINITE`) only
+// learn at `medium_lr_factor` times the rate (the keyframe exposures after them at the rate),
+// and a flagged step (`CTRL_NONFINITE`) only
 // clears the gradient. Bias corrections come from `adam_prepare.wgsl`.
 
 @group(0) @binding(1) var<storage, read> control: array<u32>;
@@ -37,7 +38,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         return;
     }
     var lr = cfg.lr;
-    if (i >= cfg.medium_offset) {
+    if (i >= cfg.medium_offset && i < cfg.exposure_offset) {
         lr = lr * cfg.medium_lr_factor;
     }
     let ibc1 = 1.0 / bitcast<f32>(control[CTRL_BC1]);

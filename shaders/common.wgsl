@@ -44,6 +44,8 @@ struct Config {
     mlp_params: u32,
     dense_params: u32,
     round: u32,
+    exposure_offset: u32,
+    exposure_slots: u32,
     scales: array<f32, 32>,
 }
 
@@ -59,11 +61,15 @@ const MAX_LOG_DENSITY: f32 = 15.0;
 const MAX_MEDIUM_LOG: f32 = 2.302585092994046;
 // floats per sample in the samples buffer: position, t, dt, ray index (bits)
 const SAMPLE_STRIDE: u32 = 6u;
-// floats per ray in the rays buffer: origin, direction, target color, jitter
-const RAY_STRIDE: u32 = 10u;
+// floats per ray in the rays buffer: origin, direction, target color, jitter, exposure slot
+// (bits; NO_EXPOSURE: none)
+const RAY_STRIDE: u32 = 11u;
+const NO_EXPOSURE: u32 = 0xffffffffu;
+// ln of the largest exposure gain (either sign), the CPU backend's MAX_LOG_EXPOSURE
+const MAX_LOG_EXPOSURE: f32 = 3.0;
 // floats per ray of per-ray results: water weights' gradient (48), medium (6), loss, squared
-// error; a render writes rgb and depth in the first four
-const RAY_GRAD_STRIDE: u32 = 56u;
+// error, the gradient of the ray's exposure (3); a render writes rgb and depth in the first four
+const RAY_GRAD_STRIDE: u32 = 59u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
 // depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
 // (pending optical depth of the current cell, distance where the ray leaves it)

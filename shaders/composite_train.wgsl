@@ -51,15 +51,29 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let water = water_color(dir);
     let out = composite_forward(base, count, m, water);
     let target_rgb = vec3<f32>(rays[r * RAY_STRIDE + 6u], rays[r * RAY_STRIDE + 7u], rays[r * RAY_STRIDE + 8u]);
+    // the keyframe's exposure scales what the ray composites to
+    let slot = bitcast<u32>(rays[r * RAY_STRIDE + 10u]);
+    let has_exposure = slot < cfg.exposure_slots;
+    var gain = vec3<f32>(1.0);
+    if (has_exposure) {
+        for (var c = 0u; c < 3u; c++) {
+            gain[c] = exp(params[cfg.exposure_offset + 3u * slot + c]);
+        }
+    }
     var loss = 0.0;
     var sq = 0.0;
     var d_color: vec3<f32>;
+    var d_exposure = vec3<f32>(0.0);
     for (var c = 0u; c < 3u; c++) {
-        let err = out.rgb[c] - target_rgb[c];
+        let seen = gain[c] * out.rgb[c];
+        let err = seen - target_rgb[c];
         let h = huber(err, cfg.huber_delta);
         loss += h.x;
         sq += err * err;
-        d_color[c] = h.y * cfg.norm;
+        d_color[c] = h.y * cfg.norm * gain[c];
+        if (has_exposure) {
+            d_exposure[c] = h.y * cfg.norm * seen;
+        }
     }
     // backward of the compositing (composite::backward with d_depth = 0)
     var trans = 1.0;
@@ -150,4 +164,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     ray_grads[g + 54u] = loss;
     ray_grads[g + 55u] = sq;
+    for (var k = 0u; k < 3u; k++) {
+        ray_grads[g + 56u + k] = d_exposure[k];
+    }
 }

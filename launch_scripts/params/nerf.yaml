@@ -120,7 +120,12 @@ nerf_node:
       # transmittance along each ray to 0 or 1, so the water is left to the medium instead of
       # being learnt as a fog (0: off).
       transmittance_loss: 0.0
-      # Most keyframes kept; beyond, the most redundant one is evicted.
+      # Most keyframes kept (1-100000); beyond, the most redundant one is evicted.
       max_keyframes: 300
+      # Learn an exposure per keyframe (one gain per color channel on its training rays), so
+      # that auto-exposure, light flicker and white balance are not learnt into the scene as
+      # fog in front of each camera. Renders use the keyframes' mean exposure (the gains'
+      # geometric mean is held at 1; each gain stays between 1/20 and 20).
+      exposure: true
       # Seed of initialization and ray sampling.
       seed: 0

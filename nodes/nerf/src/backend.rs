@@ -16,7 +16,15 @@ pub struct RayBatch {
     pub targets: Vec<[f32; 3]>,
     /// Offset of the first step in [0, 1) per ray.
     pub jitter: Vec<f32>,
+    /// Exposure slot of each ray's keyframe (training; [`NO_EXPOSURE`] or an empty list: none).
+    pub slots: Vec<u32>,
 }
+
+/// A ray slot meaning "no keyframe exposure".
+pub const NO_EXPOSURE: u32 = u32::MAX;
+
+/// Largest ln of an exposure gain (either sign): gains stay within ×/÷ 20.
+pub const MAX_LOG_EXPOSURE: f32 = 3.0;
 
 impl RayBatch {
     /// Empties the batch, keeping its memory.
@@ -25,6 +33,12 @@ impl RayBatch {
         self.dirs.clear();
         self.targets.clear();
         self.jitter.clear();
+        self.slots.clear();
+    }
+    /// The exposure slot of ray `r`, if it has one.
+    #[inline]
+    pub fn slot(&self, r: usize) -> Option<u32> {
+        self.slots.get(r).copied().filter(|&s| s != NO_EXPOSURE)
     }
     /// Rays held.
     pub fn len(&self) -> usize {
@@ -164,6 +178,10 @@ pub trait NerfBackend: Send {
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> Result<usize, BackendError>;
+    /// Marks which exposure slots keyframes use (`in_use`, one flag per slot of the model:
+    /// the gains' geometric mean over these is held at 1 after every step) and resets the
+    /// slots in `reset` (gain 1, fresh Adam moments) for keyframes that just got them.
+    fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError>;
     /// σ at points (for the occupancy update); `out` gets one value per point.
     fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError>;
     /// The state for a checkpoint.

@@ -25,7 +25,7 @@ use crate::trainer::{Keyframe, Trainer, TrainerCounters};
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"UWNERFCK";
 /// Format version this build reads and writes.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 /// The checkpoint's name inside a model folder.
 pub const FILE_NAME: &str = "checkpoint.uwnerf";
 
@@ -53,6 +53,7 @@ struct KeyframeHeader {
     translation: [f64; 3],
     /// x, y, z, w.
     rotation: [f64; 4],
+    exposure_slot: u32,
 }
 
 struct CrcWriter<'a> {
@@ -110,6 +111,7 @@ impl Trainer {
                         intrinsics: k.intrinsics,
                         translation: [t.x, t.y, t.z],
                         rotation: [q.i, q.j, q.k, q.w],
+                        exposure_slot: k.exposure_slot,
                     }
                 })
                 .collect(),
@@ -225,7 +227,17 @@ impl Trainer {
             return Err(bad("keyframes do not fit the configuration".into()));
         }
         let mut keyframes = Vec::with_capacity(h.keyframes.len());
+        let mut slot_taken = vec![false; h.config.train.max_keyframes + 1];
         for k in &h.keyframes {
+            match slot_taken.get_mut(k.exposure_slot as usize) {
+                Some(t) if !*t => *t = true,
+                _ => {
+                    return Err(bad(format!(
+                        "keyframe {}: exposure slot {} taken or out of range",
+                        k.id, k.exposure_slot
+                    )));
+                }
+            }
             let [x, y, z, w] = k.rotation;
             let pose = Isometry3::from_parts(
                 Translation3::new(k.translation[0], k.translation[1], k.translation[2]),
@@ -234,11 +246,19 @@ impl Trainer {
             validate_pose(&pose).map_err(|e| bad(format!("keyframe {}: {e}", k.id)))?;
             let rgb = take(3 * k.intrinsics.width as usize * k.intrinsics.height as usize).to_vec();
             let camera = Camera::from_pose(&pose, &origin.unwrap_or_default());
-            keyframes.push(Keyframe { id: k.id, intrinsics: k.intrinsics, pose, rgb, camera });
+            keyframes.push(Keyframe {
+                id: k.id,
+                intrinsics: k.intrinsics,
+                pose,
+                rgb,
+                exposure_slot: k.exposure_slot,
+                camera,
+            });
         }
         trainer.backend.load_state(BackendState { params, adam_m, adam_v, adam_step: h.adam_step }).map_err(bad)?;
         trainer.grid = grid;
         trainer.keyframes = keyframes;
+        trainer.sync_exposure_slots(&[])?;
         trainer.origin = origin;
         trainer.step = h.step;
         trainer.next_id = h.next_id;

@@ -6,6 +6,9 @@ pub use crate::hashgrid::HashGridConfig;
 pub use crate::march::MarchConfig;
 pub use crate::occupancy::OccupancyConfig;
 
+/// Largest `train.max_keyframes`.
+pub const MAX_KEYFRAMES: usize = 100_000;
+
 /// Training parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -47,9 +50,15 @@ pub struct TrainConfig {
     /// object transmittance along each ray to 0 or 1, so that the water is left to the medium
     /// instead of being learnt as a fog. Default 0.
     pub transmittance_loss: f64,
-    /// Most keyframes kept; beyond, the most redundant (nearest in position and viewing angle
-    /// to another keyframe) is evicted. Default 300.
+    /// Most keyframes kept (1..=100000); beyond, the most redundant (nearest in position and
+    /// viewing angle to another keyframe) is evicted. Default 300.
     pub max_keyframes: usize,
+    /// Learn an exposure per keyframe: one gain per color channel that multiplies the rendered
+    /// color of that keyframe's rays in training, so that auto-exposure, light flicker and
+    /// white-balance changes are not learnt into the scene (as fog in front of each camera).
+    /// Renders use the keyframes' mean exposure (the gains' geometric mean is held at 1).
+    /// Default true.
+    pub exposure: bool,
     /// Seed of initialization and sampling. Default 0.
     pub seed: u64,
 }
@@ -72,6 +81,7 @@ impl Default for TrainConfig {
             huber_delta: 0.1,
             transmittance_loss: 0.0,
             max_keyframes: 300,
+            exposure: true,
             seed: 0,
         }
     }
@@ -118,6 +128,8 @@ impl NerfConfig {
     pub fn model(&self) -> Result<crate::model::Model, String> {
         let mut model = crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| e.to_string())?;
         model.medium = self.medium;
+        // one spare slot: a new keyframe gets its slot before the cap evicts one
+        model.exposure_slots = if self.train.exposure { self.train.max_keyframes + 1 } else { 0 };
         Ok(model)
     }
 
@@ -158,8 +170,8 @@ impl NerfConfig {
         if !(t.transmittance_loss.is_finite() && t.transmittance_loss >= 0.0) {
             return Err(format!("train: transmittance_loss {} must be ≥ 0", t.transmittance_loss));
         }
-        if !(pos(t.huber_delta) && t.max_keyframes > 0) {
-            return Err("train: huber_delta > 0 and max_keyframes ≥ 1".into());
+        if !(pos(t.huber_delta) && (1..=MAX_KEYFRAMES).contains(&t.max_keyframes)) {
+            return Err(format!("train: huber_delta > 0 and max_keyframes in 1..={MAX_KEYFRAMES}"));
         }
         Ok(())
     }

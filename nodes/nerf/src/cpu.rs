@@ -56,6 +56,8 @@ pub struct CpuBackend {
     v: Vec<f32>,
     adam_step: u64,
     blocks: Vec<Block>,
+    /// Exposure slots in use ([`NerfBackend::set_exposure_slots`]).
+    exposure_in_use: Vec<bool>,
 }
 
 impl CpuBackend {
@@ -71,6 +73,7 @@ impl CpuBackend {
             v: vec![0.0; n],
             adam_step: 0,
             blocks: Vec::new(),
+            exposure_in_use: Vec::new(),
         }
     }
     /// The parameters.
@@ -113,7 +116,15 @@ impl CpuBackend {
         let (md, mm) = md.split_at_mut(mo);
         let (vd, vm) = vd.split_at_mut(mo);
         adam_update(&k, pd, gd, md, vd, false);
+        // the medium, then the keyframe exposures at the base rate
+        let eo = self.model.exposure_offset() - self.model.medium_offset();
+        let (pm, pe) = pm.split_at_mut(eo);
+        let (gm, ge) = gm.split_at_mut(eo);
+        let (mm, me) = mm.split_at_mut(eo);
+        let (vm, ve) = vm.split_at_mut(eo);
         adam_update(&AdamConsts { lr: k.lr * a.medium_lr_factor, ..k }, pm, gm, mm, vm, false);
+        adam_update(&k, pe, ge, me, ve, false);
+        self.model.center_exposures(&mut self.params, &self.exposure_in_use);
     }
 }
 
@@ -287,6 +298,7 @@ impl Block {
         self.grad_dense.iter_mut().for_each(|g| *g = 0.0);
         let water_off = model.water_offset() - model.density_offset();
         let medium_off = model.medium_offset() - model.density_offset();
+        let exposure_off = model.exposure_offset() - model.density_offset();
         let medium = model.medium_of(params);
         let (far, min_t) = (march.far_m as f32, march.min_transmittance as f32);
         let (mut loss, mut sq) = (0.0f64, 0.0f64);
@@ -296,13 +308,20 @@ impl Block {
             let (sig, rgb) = (&acts.sigma[s.clone()], &acts.rgb[s.clone()]);
             let (t, dt) = (&self.samples.t[s.clone()], &self.samples.dt[s.clone()]);
             let out = composite::forward(sig, rgb, t, dt, &medium, &water, far, min_t);
+            // the keyframe's exposure scales what the ray composites to
+            let slot = model.exposure_slot(rays.slot(r));
+            let gain = model.exposure_gain(params, slot);
             let mut d_color = [0.0f32; 3];
             for c in 0..3 {
-                let err = out.rgb[c] - rays.targets[r][c];
+                let seen = gain[c] * out.rgb[c];
+                let err = seen - rays.targets[r][c];
                 let (l, g) = huber(err, weights.huber_delta);
                 loss += l as f64;
                 sq += (err * err) as f64;
-                d_color[c] = g * norm;
+                d_color[c] = g * norm * gain[c];
+                if let Some(s) = slot {
+                    self.grad_dense[exposure_off + 3 * s + c] += g * norm * seen;
+                }
             }
             let d_medium = composite::backward(
                 sig,
@@ -442,6 +461,17 @@ impl NerfBackend for CpuBackend {
                 o.copy_from_slice(&acts.sigma[..pts.len()]);
             })
         });
+        Ok(())
+    }
+
+    fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError> {
+        let o = self.model.exposure_offset();
+        for &s in reset.iter().filter(|&&s| s < self.model.exposure_slots) {
+            for i in o + 3 * s..o + 3 * s + 3 {
+                (self.params[i], self.m[i], self.v[i]) = (0.0, 0.0, 0.0);
+            }
+        }
+        self.exposure_in_use = in_use.to_vec();
         Ok(())
     }
 

@@ -9,6 +9,7 @@
 //! All parameters live in one flat vector:
 //! `[hash table | density MLP | color MLP | water | medium]`.
 
+use crate::backend::MAX_LOG_EXPOSURE;
 use crate::composite::{Medium, MediumGrad};
 use crate::hashgrid::{HashGrid, HashGridConfig, HashGridError};
 use crate::mlp::Mlp;
@@ -44,6 +45,9 @@ pub struct Model {
     /// Whether the medium is modelled (else its coefficients are held at zero: plain
     /// compositing with the water color as background).
     pub medium: bool,
+    /// Keyframe exposure slots: 3 parameters each (ln of the per-channel gain), after the
+    /// medium's; 0 = no exposure term.
+    pub exposure_slots: usize,
 }
 
 /// Per-sample work buffers of a batch (reused between batches; they only grow).
@@ -92,7 +96,7 @@ impl Model {
         let grid = HashGrid::new(grid)?;
         let density = Mlp::new(&[grid.output_dim(), WIDTH, DENSITY_OUT]);
         let color = Mlp::new(&[DENSITY_OUT + SH_DIM, WIDTH, WIDTH, 3]);
-        Ok(Model { grid, density, color, log_density_offset: initial_density.ln(), medium: true })
+        Ok(Model { grid, density, color, log_density_offset: initial_density.ln(), medium: true, exposure_slots: 0 })
     }
     /// Offset of the density MLP's weights.
     pub fn density_offset(&self) -> usize {
@@ -110,9 +114,26 @@ impl Model {
     pub fn medium_offset(&self) -> usize {
         self.water_offset() + SH_DIM * 3
     }
+    /// Offset of the keyframe exposures (3 × [`Model::exposure_slots`]).
+    pub fn exposure_offset(&self) -> usize {
+        self.medium_offset() + MEDIUM_PARAMS
+    }
     /// All parameters.
     pub fn param_count(&self) -> usize {
-        self.medium_offset() + MEDIUM_PARAMS
+        self.exposure_offset() + 3 * self.exposure_slots
+    }
+    /// The exposure slot a ray's `slot` refers to, if the model has it.
+    #[inline]
+    pub fn exposure_slot(&self, slot: Option<u32>) -> Option<usize> {
+        slot.map(|s| s as usize).filter(|&s| s < self.exposure_slots)
+    }
+    /// Per-channel gain of an exposure slot (ones without one).
+    #[inline]
+    pub fn exposure_gain<T: Real>(&self, params: &[T], slot: Option<usize>) -> [T; 3] {
+        match slot {
+            Some(s) => std::array::from_fn(|c| params[self.exposure_offset() + 3 * s + c].exp()),
+            None => [T::one(); 3],
+        }
     }
     /// Parameters outside the hash table (dense part, updated every step).
     pub fn dense_range(&self) -> std::ops::Range<usize> {
@@ -134,10 +155,29 @@ impl Model {
         let (d, c, w) = (self.density_offset(), self.color_offset(), self.water_offset());
         self.density.init(&mut rng, &mut p[d..c]);
         self.color.init(&mut rng, &mut p[c..w]);
-        for v in &mut p[self.medium_offset()..] {
+        for v in &mut p[self.medium_offset()..self.exposure_offset()] {
             *v = T::c(INITIAL_MEDIUM_COEFFICIENT.ln());
         }
         p
+    }
+
+    /// Holds the exposures' mean at 0 (the gains' geometric mean at 1) per channel over the
+    /// slots `in_use`, and each within ±[`MAX_LOG_EXPOSURE`]: the scene's brightness and the
+    /// keyframes' common exposure would otherwise trade freely. Slots not in use are left alone.
+    pub fn center_exposures(&self, params: &mut [f32], in_use: &[bool]) {
+        let o = self.exposure_offset();
+        let slots = self.exposure_slots.min(in_use.len());
+        let exp = &mut params[o..o + 3 * slots];
+        let used = in_use[..slots].iter().filter(|&&u| u).count();
+        if used == 0 {
+            return;
+        }
+        for c in 0..3 {
+            let mean = (0..slots).filter(|&s| in_use[s]).map(|s| exp[3 * s + c]).sum::<f32>() / used as f32;
+            for s in (0..slots).filter(|&s| in_use[s]) {
+                exp[3 * s + c] = (exp[3 * s + c] - mean).clamp(-MAX_LOG_EXPOSURE, MAX_LOG_EXPOSURE);
+            }
+        }
     }
 
     /// The medium of the parameters (clear when the model has none).

@@ -33,6 +33,8 @@ pub struct Keyframe {
     pub pose: Isometry3<f64>,
     /// RGB8 pixels.
     pub rgb: Vec<u8>,
+    /// Its exposure slot in the model (unique among the keyframes held).
+    pub exposure_slot: u32,
     pub(crate) camera: Camera,
 }
 
@@ -234,7 +236,15 @@ impl Trainer {
         self.grid.cover_frustum(&camera, &intrinsics, m.near_m as f32, m.far_m as f32);
         let id = self.next_id;
         self.next_id += 1;
-        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, camera });
+        // the lowest slot no keyframe holds (there is one more slot than keyframes kept)
+        let mut taken = vec![false; self.config.train.max_keyframes + 1];
+        for k in &self.keyframes {
+            if let Some(t) = taken.get_mut(k.exposure_slot as usize) {
+                *t = true;
+            }
+        }
+        let exposure_slot = taken.iter().position(|t| !t).unwrap_or(0) as u32;
+        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, camera });
         while self.keyframes.len() > self.config.train.max_keyframes {
             let victim = most_redundant(&self.keyframes);
             log::debug!(
@@ -245,7 +255,33 @@ impl Trainer {
             self.keyframes.remove(victim);
             self.counters.evicted_keyframes += 1;
         }
+        self.sync_exposure_slots(&[exposure_slot as usize])?;
         Ok(id)
+    }
+
+    /// The learnt exposure of each keyframe (in [`Trainer::keyframes`] order): per-channel
+    /// gains, whose geometric mean over the keyframes is 1; all ones without the exposure term
+    /// or when a GPU's parameters cannot be read.
+    pub fn exposures(&self) -> Vec<[f32; 3]> {
+        let model = self.backend.model();
+        let dense = self.backend.dense_params();
+        let at = |k: &Keyframe, c: usize| {
+            let slot = model.exposure_slot(Some(k.exposure_slot))?;
+            dense.get(model.exposure_offset() - model.density_offset() + 3 * slot + c).map(|v| v.exp())
+        };
+        self.keyframes.iter().map(|k| std::array::from_fn(|c| at(k, c).unwrap_or(1.0))).collect()
+    }
+
+    /// Tells the backend which exposure slots the keyframes hold, resetting `fresh` ones.
+    pub(crate) fn sync_exposure_slots(&mut self, fresh: &[usize]) -> Result<(), NerfError> {
+        let mut in_use = vec![false; self.backend.model().exposure_slots];
+        for k in &self.keyframes {
+            if let Some(u) = in_use.get_mut(k.exposure_slot as usize) {
+                *u = true;
+            }
+        }
+        self.backend.set_exposure_slots(&in_use, fresh)?;
+        Ok(())
     }
 
     /// Re-evaluates the occupancy grid with the current model.
@@ -295,6 +331,7 @@ impl Trainer {
         self.batch.clear();
         for _ in 0..rays {
             let kf = &self.keyframes[self.rng.below(self.keyframes.len() as u64) as usize];
+            self.batch.slots.push(kf.exposure_slot);
             let (w, h) = (kf.intrinsics.width as u64, kf.intrinsics.height as u64);
             let px = self.rng.below(w * h) as usize;
             let (u, v) = ((px as u64 % w) as f32, (px as u64 / w) as f32);

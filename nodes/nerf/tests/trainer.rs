@@ -55,6 +55,35 @@ fn learns_the_scene_and_renders_a_held_out_view() {
 }
 
 #[test]
+fn each_keyframe_gets_its_own_exposure_and_renders_use_the_mean() {
+    let all = views(8, 48, 36, 1.6);
+    // keyframes alternately 25 % darker and brighter than the scene
+    let gains = [0.75f32, 1.25];
+    let mut t = Trainer::new(small_config()).unwrap();
+    for (i, v) in all.iter().enumerate() {
+        let g = gains[i % 2];
+        let px: Vec<u8> = v.rgb.iter().map(|&p| (p as f32 * g).round().min(255.0) as u8).collect();
+        t.add_keyframe(KeyframeImage::Rgb8(&px), v.intrinsics, v.pose).unwrap();
+    }
+    for _ in 0..150 {
+        t.step().unwrap();
+    }
+    let e = t.exposures();
+    assert_eq!(e.len(), 8);
+    let log_mean: f32 = e.iter().flat_map(|g| g.iter()).map(|g| g.ln()).sum::<f32>() / 24.0;
+    assert!(log_mean.abs() < 1e-3, "the gains' geometric mean drifted: ln {log_mean}");
+    for (i, g) in e.iter().enumerate() {
+        let mean = g.iter().sum::<f32>() / 3.0;
+        // the truth relative to the keyframes' geometric mean: 0.866 and 1.443
+        if i % 2 == 0 {
+            assert!(mean < 0.95, "keyframe {i} (darkened) got gain {g:?}");
+        } else {
+            assert!(mean > 1.05, "keyframe {i} (brightened) got gain {g:?}");
+        }
+    }
+}
+
+#[test]
 fn bad_input_gets_clear_errors() {
     let v = &views(1, 16, 12, 0.0)[0];
     let mut t = Trainer::new(small_config()).unwrap();
@@ -136,6 +165,15 @@ fn the_keyframe_cap_evicts_the_most_redundant() {
     assert_eq!(t.counters().evicted_keyframes, 1);
     let kept: Vec<u64> = t.keyframes().iter().map(|k| k.id).collect();
     assert!(!kept.contains(&ids[1]) && kept.contains(&ids[0]) && kept.contains(&ids[2]), "{kept:?}");
+    // exposure slots: distinct, and the evicted keyframe's is given to the next one
+    let slots = |t: &Trainer| t.keyframes().iter().map(|k| k.exposure_slot).collect::<Vec<_>>();
+    assert_eq!(slots(&t), vec![0, 2, 3]);
+    let mut other = v[2].pose;
+    other.translation.y += 1.5;
+    t.add_keyframe(KeyframeImage::Rgb8(&v[2].rgb), v[2].intrinsics, other).unwrap();
+    let s = slots(&t);
+    assert!(s.contains(&1) && s.len() == 3, "{s:?}");
+    assert!(s.iter().all(|&x| x < 4) && s.iter().collect::<std::collections::HashSet<_>>().len() == 3, "{s:?}");
 }
 
 #[test]
@@ -159,6 +197,11 @@ fn checkpoints_restore_everything_and_reject_damage() {
     let a = t.render(&all[1].pose, &all[1].intrinsics).unwrap();
     let b = back.render(&all[1].pose, &all[1].intrinsics).unwrap();
     assert_eq!(a.rgb, b.rgb);
+    assert_eq!(back.exposures(), t.exposures());
+    assert_eq!(
+        back.keyframes().iter().map(|k| k.exposure_slot).collect::<Vec<_>>(),
+        t.keyframes().iter().map(|k| k.exposure_slot).collect::<Vec<_>>()
+    );
     // training goes on from the restored state
     back.step().unwrap();
     assert_eq!(back.step_count(), t.step_count() + 1);

@@ -569,6 +569,7 @@ fn main() -> anyhow::Result<()> {
                     s.held_out,
                     a.out.display()
                 );
+                println!("keyframe exposure gains {:.3}–{:.3}", s.exposure_range[0], s.exposure_range[1]);
                 print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
             }
         }

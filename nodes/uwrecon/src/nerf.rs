@@ -79,8 +79,19 @@ pub struct TrainSummary {
     pub backend: String,
     /// The fitted water (zero coefficients without a medium model).
     pub water: uw_nerf::WaterEstimate,
+    /// Smallest and largest learnt keyframe exposure gain over keyframes and channels (both 1
+    /// without the exposure term, `train.exposure`).
+    pub exposure_range: [f32; 2],
     /// Evaluations (the baselines first).
     pub eval: Vec<EvalRow>,
+}
+
+/// Smallest and largest of the keyframes' per-channel exposure gains ([1, 1] for none).
+pub fn exposure_range(gains: &[[f32; 3]]) -> [f32; 2] {
+    let all = gains.iter().flatten();
+    let lo = all.clone().copied().fold(f32::INFINITY, f32::min);
+    let hi = all.copied().fold(f32::NEG_INFINITY, f32::max);
+    if lo.is_finite() && hi.is_finite() { [lo, hi] } else { [1.0, 1.0] }
 }
 
 /// The checkpoint file of a model folder (or the file itself when `model` is one).
@@ -293,6 +304,7 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
         skipped_steps: trainer.counters().skipped_steps,
         backend: trainer.backend_description(),
         water: trainer.water(),
+        exposure_range: exposure_range(&trainer.exposures()),
         eval,
     };
     uw_common::write_atomic(&model.join("eval.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;

@@ -39,6 +39,7 @@ pub enum Buf {
     ParamsT,
     /// Rendered rays' marching and compositing state between rounds.
     RayState,
+    ExposureInUse,
 }
 
 const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
@@ -80,7 +81,7 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 13] = [
+pub const KERNELS: [KernelSpec; 14] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [NETWORK], [Params, Rays, Samples, Control, Acts]),
@@ -90,10 +91,11 @@ pub const KERNELS: [KernelSpec; 13] = [
     kernel!("transpose", [], [Params, ParamsT]),
     kernel!("backward", [], [ParamsT, Samples, Control, Acts, Dacts, GradHash], true),
     kernel!("weight_grad", [], [Control, Acts, Dacts, Partials]),
-    kernel!("reduce", [], [Control, Partials, RayGrads, GradDense]),
+    kernel!("reduce", [], [Control, Partials, RayGrads, GradDense, Rays]),
     kernel!("adam_prepare", [], [Control]),
     kernel!("adam", [], [Control, Params, GradHash, GradDense, AdamM, AdamV]),
     kernel!("march_round", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control, RayState]),
+    kernel!("exposure_center", [], [Control, Params, ExposureInUse]),
 ];
 
 /// Index into [`KERNELS`].
@@ -126,6 +128,7 @@ pub enum Kernel {
     Adam,
     /// One round of marching rendered rays.
     MarchRound,
+    ExposureCenter,
 }
 
 impl KernelSpec {

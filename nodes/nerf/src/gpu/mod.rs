@@ -21,7 +21,9 @@ pub use context::{AdapterFilter, GpuContext, GpuError};
 pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
 
 use crate::NerfError;
-use crate::backend::{AdamStep, BackendError, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
+use crate::backend::{
+    AdamStep, BackendError, BackendState, LossWeights, MediumView, NO_EXPOSURE, NerfBackend, RayBatch, StepStats,
+};
 use crate::cpu::CpuBackend;
 use crate::march::MarchConfig;
 use crate::model::{DENSITY_OUT, Model, WIDTH};
@@ -126,13 +128,15 @@ pub struct GpuConfig {
     mlp_params: u32,
     dense_params: u32,
     round: u32,
+    exposure_offset: u32,
+    exposure_slots: u32,
     scales: [f32; 32],
 }
 
 /// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.
-const RAY_STRIDE: usize = 10;
+const RAY_STRIDE: usize = 11;
 const SAMPLE_STRIDE: usize = 6;
-const RAY_GRAD_STRIDE: usize = 56;
+const RAY_GRAD_STRIDE: usize = 59;
 const RAY_STATE_STRIDE: usize = 14;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 const RENDER_ROUND: usize = 24;
@@ -184,6 +188,8 @@ struct Buffers {
     adam_v: wgpu::Buffer,
     params_t: wgpu::Buffer,
     ray_state: wgpu::Buffer,
+    /// One word per exposure slot: whether a keyframe holds it.
+    exposure_in_use: wgpu::Buffer,
     /// Render colors and densities come back through this.
     readback: wgpu::Buffer,
 }
@@ -208,6 +214,7 @@ impl Buffers {
             Buf::AdamV => &self.adam_v,
             Buf::ParamsT => &self.params_t,
             Buf::RayState => &self.ray_state,
+            Buf::ExposureInUse => &self.exposure_in_use,
         }
     }
 }
@@ -349,6 +356,12 @@ impl GpuBackend {
             adam_v: storage(device, "adam_v", 4 * p, wgpu::BufferUsages::empty()),
             params_t: storage(device, "params_t", 4 * mlp, wgpu::BufferUsages::empty()),
             ray_state: storage(device, "ray_state", 0, wgpu::BufferUsages::empty()),
+            exposure_in_use: storage(
+                device,
+                "exposure_in_use",
+                4 * model.exposure_slots as u64,
+                wgpu::BufferUsages::empty(),
+            ),
             readback: map_buffer(device, "readback", 16),
         };
         let mut scales = [0.0f32; 32];
@@ -396,6 +409,8 @@ impl GpuBackend {
             mlp_params: mlp as u32,
             dense_params: (p - hash) as u32,
             round: 0,
+            exposure_offset: model.exposure_offset() as u32,
+            exposure_slots: model.exposure_slots as u32,
             scales,
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
@@ -556,6 +571,7 @@ impl GpuBackend {
             self.packed.extend_from_slice(&rays.dirs[r]);
             self.packed.extend_from_slice(&t);
             self.packed.push(j);
+            self.packed.push(f32::from_bits(rays.slot(r).unwrap_or(NO_EXPOSURE)));
         }
         self.ctx.queue.write_buffer(&self.bufs.rays, 0, bytemuck::cast_slice(&self.packed));
     }
@@ -747,6 +763,7 @@ impl NerfBackend for GpuBackend {
             self.dispatch(&mut pass, Kernel::Reduce, ((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
             self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
+            self.dispatch(&mut pass, Kernel::ExposureCenter, (1, 1));
         }
         enc.copy_buffer_to_buffer(&self.bufs.control, 0, &staging, 0, 4 * CONTROL_WORDS as u64);
         self.ctx.queue.submit([enc.finish()]);
@@ -844,6 +861,24 @@ impl NerfBackend for GpuBackend {
         Ok(())
     }
 
+    fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError> {
+        self.ctx.check()?;
+        let slots = self.model.exposure_slots;
+        let words: Vec<u32> = (0..slots).map(|s| in_use.get(s).copied().unwrap_or(false) as u32).collect();
+        let q = &self.ctx.queue;
+        if !words.is_empty() {
+            q.write_buffer(&self.bufs.exposure_in_use, 0, bytemuck::cast_slice(&words));
+        }
+        let o = self.model.exposure_offset();
+        for &s in reset.iter().filter(|&&s| s < slots) {
+            let at = 4 * (o + 3 * s) as u64;
+            for buf in [&self.bufs.params, &self.bufs.adam_m, &self.bufs.adam_v] {
+                q.write_buffer(buf, at, bytemuck::cast_slice(&[0.0f32; 3]));
+            }
+        }
+        Ok(())
+    }
+
     fn state(&self) -> Result<BackendState, BackendError> {
         let n = self.model.param_count();
         let params = self.read_buffer(&self.bufs.params, 0, n)?;
@@ -896,6 +931,7 @@ impl GpuBackend {
             (Kernel::Reduce, Some(((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1))),
             (Kernel::AdamPrepare, Some((1, 1))),
             (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
+            (Kernel::ExposureCenter, Some((1, 1))),
         ];
         steps
             .into_iter()

@@ -23,7 +23,7 @@ fn context(float_atomics: bool) -> Option<GpuContext> {
 fn config() -> NerfConfig {
     let mut c = NerfConfig {
         grid: HashGridConfig { levels: 8, log2_table_size: 12, max_resolution: 256.0, ..Default::default() },
-        train: TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, ..Default::default() },
+        train: TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, max_keyframes: 7, ..Default::default() },
         ..Default::default()
     };
     c.march.far_m = 6.0;
@@ -31,8 +31,11 @@ fn config() -> NerfConfig {
     c
 }
 
-/// A model with varied densities and colors, a murky medium, an occupancy grid that skips
-/// some space, and rays with targets from a view of the analytic scene.
+/// Exposure slots the fixture's rays use (slot 6 is left unused, ray 7k has none).
+const FIXTURE_SLOTS: [bool; 8] = [true, true, true, true, true, false, true, false];
+
+/// A model with varied densities and colors, a murky medium, keyframe exposures, an occupancy
+/// grid that skips some space, and rays with targets from a view of the analytic scene.
 struct Fixture {
     cfg: NerfConfig,
     model: Model,
@@ -49,8 +52,11 @@ fn fixture(n_rays: usize) -> Fixture {
     for p in &mut params[..model.grid.param_count()] {
         *p = rng.range(-0.5, 0.5) as f32;
     }
-    for (i, p) in params[model.medium_offset()..].iter_mut().enumerate() {
+    for (i, p) in params[model.medium_offset()..model.exposure_offset()].iter_mut().enumerate() {
         *p = (0.2 + 0.05 * i as f32).ln();
+    }
+    for p in &mut params[model.exposure_offset()..] {
+        *p = rng.range(-0.2, 0.2) as f32;
     }
     let n = params.len();
     let state = BackendState { params, adam_m: vec![0.0; n], adam_v: vec![0.0; n], adam_step: 0 };
@@ -73,6 +79,8 @@ fn fixture(n_rays: usize) -> Fixture {
         let px = (w as usize).min(23) * 32 + (u as usize).min(31);
         rays.targets.push(std::array::from_fn(|k| v.rgb[3 * px + k] as f32 / 255.0));
         rays.jitter.push(rng.uniform_f32());
+        let r = rays.slots.len();
+        rays.slots.push(if r % 7 == 0 { NO_EXPOSURE } else { [0, 1, 2, 3, 4, 6][r % 6] });
     }
     Fixture { cfg, model, state, grid, rays }
 }
@@ -80,8 +88,10 @@ fn fixture(n_rays: usize) -> Fixture {
 fn backends(f: &Fixture, ctx: GpuContext) -> (CpuBackend, GpuBackend) {
     let mut cpu = CpuBackend::new(f.model.clone(), 0);
     cpu.load_state(f.state.clone()).unwrap();
+    cpu.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
     let mut gpu = GpuBackend::new(ctx, f.model.clone(), 0).unwrap();
     gpu.load_state(f.state.clone()).unwrap();
+    gpu.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
     (cpu, gpu)
 }
 
@@ -187,7 +197,8 @@ fn one_step_matches(ctx: GpuContext) {
         ("density MLP", m.density_offset()..m.color_offset()),
         ("color MLP", m.color_offset()..m.water_offset()),
         ("water color", m.water_offset()..m.medium_offset()),
-        ("medium", m.medium_offset()..m.param_count()),
+        ("medium", m.medium_offset()..m.exposure_offset()),
+        ("exposure", m.exposure_offset()..m.param_count()),
     ];
     for (name, range) in parts {
         let d = relative_difference(&sg.adam_m[range.clone()], &sc.adam_m[range.clone()]);
