@@ -131,6 +131,15 @@ fn train_step_no_medium(bencher: divan::Bencher) {
     bencher.counter(ItemsCount::new(samples)).bench_local(|| t.step().expect("keyframes present"));
 }
 
+/// The same without the keyframe exposures (`train.exposure: false`): their cost per step.
+#[divan::bench(sample_count = 20, sample_size = 1)]
+fn train_step_no_exposure(bencher: divan::Bencher) {
+    let mut config = NerfConfig::default();
+    config.train.exposure = false;
+    let (mut t, samples) = warm_trainer_with(config);
+    bencher.counter(ItemsCount::new(samples)).bench_local(|| t.step().expect("keyframes present"));
+}
+
 /// Compositing forward + backward of 4096 rays of 64 samples, with a murky medium and clear
 /// (items: samples).
 #[divan::bench(args = [true, false])]
