@@ -180,8 +180,67 @@ impl Process {
 }
 
 impl Drop for Process {
+    /// Kills the program and everything it started (a launcher's nodes would otherwise
+    /// outlive a failed test and slow down the tests after it).
     fn drop(&mut self) {
+        let below = descendants(self.child.id());
         let _ = self.child.kill();
         let _ = self.child.wait();
+        for pid in below {
+            let _ = Command::new("kill").args(["-KILL", &pid.to_string()]).status();
+        }
+    }
+}
+
+/// The processes below `pid` (children, their children, ...), from `/proc`.
+fn descendants(pid: u32) -> Vec<u32> {
+    let Ok(dir) = std::fs::read_dir("/proc") else { return Vec::new() };
+    // (pid, parent pid) of every process: the field after the parenthesised command name
+    let parents: Vec<(u32, u32)> = dir
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|p| {
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
+            let ppid = stat.get(stat.rfind(')')? + 1..)?.split_whitespace().nth(1)?.parse().ok()?;
+            Some((p, ppid))
+        })
+        .collect();
+    let mut out = Vec::new();
+    let mut frontier = vec![pid];
+    while let Some(p) = frontier.pop() {
+        for &(c, _) in parents.iter().filter(|(_, pp)| *pp == p) {
+            if !out.contains(&c) {
+                out.push(c);
+                frontier.push(c);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dropping_a_process_kills_what_it_started() {
+        if !run_inside("netns::tests::dropping_a_process_kills_what_it_started") {
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = Process::start("sh", &["-c", "sleep 60 & echo $!; wait"], &[], 0, dir.path());
+        let t = std::time::Instant::now();
+        while p.log().trim().is_empty() {
+            assert!(t.elapsed().as_secs() < 10, "sh printed nothing");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let sleeper: u32 = p.log().lines().next().and_then(|l| l.trim().parse().ok()).expect("a pid");
+        assert!(descendants(p.child.id()).contains(&sleeper));
+        drop(p);
+        // killed, then reaped by whoever adopted it
+        let t = std::time::Instant::now();
+        while std::fs::read_to_string(format!("/proc/{sleeper}/stat")).is_ok_and(|s| !s.contains(") Z")) {
+            assert!(t.elapsed().as_secs() < 10, "the child's child survived");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
     }
 }
