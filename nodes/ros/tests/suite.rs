@@ -375,7 +375,11 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
     .unwrap();
     let bin = Path::new(env!("CARGO_BIN_EXE_nerf_node")).parent().unwrap();
     let launcher = root.join("launch_scripts/uwrecon_launch.sh");
+    // as from a terminal: a test run started in the background (`&` without job control)
+    // inherits SIGINT ignored, and bash cannot trap a signal ignored when it started
     let args = [
+        "--default-signal=INT",
+        launcher.to_str().unwrap(),
         "--bin",
         bin.to_str().unwrap(),
         "--bag",
@@ -387,7 +391,7 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
     ]
     .map(String::from);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut launch = Process::start(launcher.to_str().unwrap(), &args, &[], DOMAIN + 1, dir.path());
+    let mut launch = Process::start("env", &args, &[], DOMAIN + 1, dir.path());
     let t = Instant::now();
     while !launch.log().contains("[launch] bag_play finished") {
         launch.assert_running();
