@@ -7,7 +7,7 @@
 //! above is brighter than from below).
 //!
 //! All parameters live in one flat vector:
-//! `[hash table | density MLP | color MLP | water | medium]`.
+//! `[hash table | density MLP | color MLP | water | medium | keyframe exposures]`.
 
 use crate::backend::MAX_LOG_EXPOSURE;
 use crate::composite::{Medium, MediumGrad};

@@ -237,13 +237,8 @@ impl Trainer {
         let id = self.next_id;
         self.next_id += 1;
         // the lowest slot no keyframe holds (there is one more slot than keyframes kept)
-        let mut taken = vec![false; self.config.train.max_keyframes + 1];
-        for k in &self.keyframes {
-            if let Some(t) = taken.get_mut(k.exposure_slot as usize) {
-                *t = true;
-            }
-        }
-        let exposure_slot = taken.iter().position(|t| !t).unwrap_or(0) as u32;
+        let exposure_slot =
+            self.slots_held(self.config.train.max_keyframes + 1).iter().position(|t| !t).unwrap_or(0) as u32;
         self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, camera });
         while self.keyframes.len() > self.config.train.max_keyframes {
             let victim = most_redundant(&self.keyframes);
@@ -274,14 +269,20 @@ impl Trainer {
 
     /// Tells the backend which exposure slots the keyframes hold, resetting `fresh` ones.
     pub(crate) fn sync_exposure_slots(&mut self, fresh: &[usize]) -> Result<(), NerfError> {
-        let mut in_use = vec![false; self.backend.model().exposure_slots];
-        for k in &self.keyframes {
-            if let Some(u) = in_use.get_mut(k.exposure_slot as usize) {
-                *u = true;
-            }
-        }
+        let in_use = self.slots_held(self.backend.model().exposure_slots);
         self.backend.set_exposure_slots(&in_use, fresh)?;
         Ok(())
+    }
+
+    /// Which of the first `slots` exposure slots the keyframes hold.
+    fn slots_held(&self, slots: usize) -> Vec<bool> {
+        let mut held = vec![false; slots];
+        for k in &self.keyframes {
+            if let Some(h) = held.get_mut(k.exposure_slot as usize) {
+                *h = true;
+            }
+        }
+        held
     }
 
     /// Re-evaluates the occupancy grid with the current model.
