@@ -7,6 +7,8 @@
 //! densely, and hashing wraps negative and far coordinates alike. Parameters are level-major
 //! (`[level][entry][feature]`), so the backward pass can run one level per thread with no atomics.
 
+use std::any::TypeId;
+
 use serde::{Deserialize, Serialize};
 
 use crate::real::Real;
@@ -172,7 +174,8 @@ impl HashGrid {
             let table = &params[level * self.level_params()..(level + 1) * self.level_params()];
             let scale = T::c(self.scales[level] * self.inv_scene_scale);
             let dst = &mut out[level * f * n..(level + 1) * f * n];
-            for (i, p) in positions.iter().enumerate() {
+            let done = simd::encode_level(self, level, table, positions, dst);
+            for (i, p) in positions.iter().enumerate().skip(done) {
                 let (idx, w) = self.corners_scaled(scale, p);
                 for k in 0..f {
                     let mut a = T::zero();
@@ -186,29 +189,134 @@ impl HashGrid {
     }
 
     /// Adds the gradient of one level's table (`grad_level`, T·F values) for the positions and
-    /// output gradients `d_out` (feature-major like [`HashGrid::encode`]'s output).
+    /// output gradients `d_out` (feature-major like [`HashGrid::encode`]'s output). Positions
+    /// whose output gradient is zero touch nothing.
     pub fn backward_level<T: Real>(&self, level: usize, positions: &[[T; 3]], d_out: &[T], grad_level: &mut [T]) {
         let (f, n) = (self.features, positions.len());
         let scale = T::c(self.scales[level] * self.inv_scene_scale);
         let src = &d_out[level * f * n..(level + 1) * f * n];
-        let mut g = [T::zero(); 8];
         for (i, p) in positions.iter().enumerate() {
-            let mut any = false;
-            for k in 0..f {
-                g[k] = src[k * n + i];
-                any |= g[k] != T::zero();
-            }
-            if !any {
+            if (0..f).all(|k| src[k * n + i] == T::zero()) {
                 continue;
             }
             let (idx, w) = self.corners_scaled(scale, p);
             for c in 0..8 {
                 let dst = &mut grad_level[idx[c] * f..idx[c] * f + f];
                 for k in 0..f {
-                    dst[k] = dst[k] + w[c] * g[k];
+                    dst[k] = dst[k] + w[c] * src[k * n + i];
                 }
             }
         }
+    }
+}
+
+/// `s` as a slice of `U` when `T` is `U` (the f32 fast paths of generic code).
+fn same_type<T: 'static, U: 'static>(s: &[T]) -> Option<&[U]> {
+    // SAFETY: T and U are the same type, so the pointer, length and lifetime carry over.
+    (TypeId::of::<T>() == TypeId::of::<U>())
+        .then(|| unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<U>(), s.len()) })
+}
+
+/// [`same_type`] for a mutable slice.
+fn same_type_mut<T: 'static, U: 'static>(s: &mut [T]) -> Option<&mut [U]> {
+    // SAFETY: as in `same_type`; the borrow stays unique.
+    (TypeId::of::<T>() == TypeId::of::<U>())
+        .then(|| unsafe { std::slice::from_raw_parts_mut(s.as_mut_ptr().cast::<U>(), s.len()) })
+}
+
+/// Eight positions at a time in AVX2 (detected at run time), for f32 only; the scalar loops
+/// take the rest.
+mod simd {
+    use super::{HashGrid, PRIMES, same_type, same_type_mut};
+    use crate::real::Real;
+
+    /// Encodes the leading multiple of 8 of `positions` on `level` into `dst` (laid out as in
+    /// [`HashGrid::encode`] for all `positions.len()`); returns how many it did (0 when `T`
+    /// is not f32 or the CPU lacks AVX2/FMA).
+    pub(super) fn encode_level<T: Real>(
+        grid: &HashGrid,
+        level: usize,
+        table: &[T],
+        positions: &[[T; 3]],
+        dst: &mut [T],
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            let (Some(table), Some(positions), Some(dst)) =
+                (same_type::<T, f32>(table), same_type::<[T; 3], [f32; 3]>(positions), same_type_mut::<T, f32>(dst))
+            else {
+                return 0;
+            };
+            let scale = (grid.scales[level] * grid.inv_scene_scale) as f32;
+            let (f, mask) = (grid.features, (grid.table_size - 1) as u32);
+            assert!(table.len() >= grid.table_size * f && dst.len() >= positions.len() * f, "encode: buffer sizes");
+            // SAFETY: AVX2 and FMA were just detected; the assert above bounds every access
+            // (the gathers read table entries `(hash & mask)·F + k < T·F`).
+            return unsafe { encode_level_avx2(scale, mask, f, table, positions, dst) };
+        }
+        let _ = (grid, level, table, positions, dst);
+        0
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn encode_level_avx2(
+        scale: f32,
+        mask: u32,
+        f: usize,
+        table: &[f32],
+        positions: &[[f32; 3]],
+        dst: &mut [f32],
+    ) -> usize {
+        use std::arch::x86_64::*;
+        let n = positions.len();
+        let full = n / 8 * 8;
+        let (vs, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
+        let (vmask, ione) = (_mm256_set1_epi32(mask as i32), _mm256_set1_epi32(1));
+        let primes = [
+            _mm256_set1_epi32(PRIMES[0] as i32),
+            _mm256_set1_epi32(PRIMES[1] as i32),
+            _mm256_set1_epi32(PRIMES[2] as i32),
+        ];
+        let mut coord = [[0.0f32; 8]; 3];
+        for i in (0..full).step_by(8) {
+            for (j, p) in positions[i..i + 8].iter().enumerate() {
+                for d in 0..3 {
+                    coord[d][j] = p[d];
+                }
+            }
+            // per axis: the two hashed coordinates and the two weights, as in `corners_scaled`
+            let mut h = [[_mm256_setzero_si256(); 2]; 3];
+            let mut w = [[_mm256_setzero_ps(); 2]; 3];
+            for d in 0..3 {
+                // SAFETY: reads the 8 values of a local array.
+                let x = unsafe { _mm256_loadu_ps(coord[d].as_ptr()) };
+                let x = _mm256_add_ps(_mm256_mul_ps(x, vs), half);
+                let fl = _mm256_floor_ps(x);
+                let frac = _mm256_sub_ps(x, fl);
+                let b = _mm256_cvttps_epi32(fl);
+                h[d] = [_mm256_mullo_epi32(b, primes[d]), _mm256_mullo_epi32(_mm256_add_epi32(b, ione), primes[d])];
+                w[d] = [_mm256_sub_ps(one, frac), frac];
+            }
+            let mut acc = [_mm256_setzero_ps(); 8];
+            for c in 0..8 {
+                let (bx, by, bz) = (c & 1, (c >> 1) & 1, c >> 2);
+                let idx = _mm256_and_si256(_mm256_xor_si256(_mm256_xor_si256(h[0][bx], h[1][by]), h[2][bz]), vmask);
+                let wc = _mm256_mul_ps(_mm256_mul_ps(w[0][bx], w[1][by]), w[2][bz]);
+                let base = _mm256_mullo_epi32(idx, _mm256_set1_epi32(f as i32));
+                for (k, a) in acc.iter_mut().enumerate().take(f) {
+                    let off = _mm256_add_epi32(base, _mm256_set1_epi32(k as i32));
+                    // SAFETY: every lane's offset is at most mask·F + F − 1 < T·F ≤ table.len().
+                    let v = unsafe { _mm256_i32gather_ps::<4>(table.as_ptr(), off) };
+                    *a = _mm256_fmadd_ps(wc, v, *a);
+                }
+            }
+            for (k, a) in acc.iter().enumerate().take(f) {
+                // SAFETY: writes the 8 values of a bounds-checked subslice.
+                unsafe { _mm256_storeu_ps(dst[k * n + i..k * n + i + 8].as_mut_ptr(), *a) };
+            }
+        }
+        full
     }
 }
 
@@ -217,16 +325,19 @@ mod tests {
     use super::*;
     use uw_common::Rng;
 
-    fn small() -> HashGrid {
-        HashGrid::new(&HashGridConfig {
+    fn small_config() -> HashGridConfig {
+        HashGridConfig {
             levels: 4,
             features_per_level: 2,
             log2_table_size: 8,
             base_resolution: 4.0,
             max_resolution: 32.0,
             scene_scale_m: 2.0,
-        })
-        .unwrap()
+        }
+    }
+
+    fn small() -> HashGrid {
+        HashGrid::new(&small_config()).unwrap()
     }
 
     #[test]
@@ -259,6 +370,59 @@ mod tests {
         g.encode(&params, &[[x + 1e-9, 0.3, 0.2]], &mut b);
         for (u, v) in a.iter().zip(&b) {
             assert!((u - v).abs() < 1e-6, "{u} vs {v}");
+        }
+    }
+
+    #[test]
+    fn f32_encoding_matches_f64_for_every_feature_count() {
+        // f32 takes the SIMD path where the CPU has AVX2 (8 positions at a time, then the scalar
+        // loop for the rest); f64 always the scalar loop
+        for features in [1, 2, 4, 8] {
+            let g = HashGrid::new(&HashGridConfig { features_per_level: features, ..small_config() }).unwrap();
+            let mut rng = Rng::new(3, features as u64);
+            let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
+            let pos: Vec<[f64; 3]> =
+                (0..45).map(|_| [rng.range(-9.0, 9.0), rng.range(-9.0, 9.0), rng.range(-9.0, 9.0)]).collect();
+            let mut want = vec![0.0; pos.len() * g.output_dim()];
+            g.encode(&params, &pos, &mut want);
+            let p32: Vec<f32> = params.iter().map(|&p| p as f32).collect();
+            let pos32: Vec<[f32; 3]> = pos.iter().map(|p| p.map(|x| x as f32)).collect();
+            let mut got = vec![0.0f32; want.len()];
+            g.encode(&p32, &pos32, &mut got);
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!((*a as f64 - b).abs() < 1e-4, "F={features} value {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_batch_encodes_like_its_positions_one_by_one() {
+        // longer than the prefetch pipeline and not a multiple of the SIMD width
+        let g = small();
+        let mut rng = Rng::new(4, 0);
+        let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let pos: Vec<[f64; 3]> =
+            (0..37).map(|_| [rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(-5.0, 5.0)]).collect();
+        let n = pos.len();
+        let mut batch = vec![0.0; n * g.output_dim()];
+        g.encode(&params, &pos, &mut batch);
+        let mut one = vec![0.0; g.output_dim()];
+        for (i, p) in pos.iter().enumerate() {
+            g.encode(&params, std::slice::from_ref(p), &mut one);
+            for (j, v) in one.iter().enumerate() {
+                assert_eq!(batch[j * n + i], *v, "position {i}, output {j}");
+            }
+        }
+        // the backward pass of the batch is the sum of the single positions' ones
+        let d_out: Vec<f64> = (0..n * g.output_dim()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let (mut batch_grad, mut sum_grad) = (vec![0.0; g.level_params()], vec![0.0; g.level_params()]);
+        g.backward_level(3, &pos, &d_out, &mut batch_grad);
+        for (i, p) in pos.iter().enumerate() {
+            let d: Vec<f64> = (0..g.output_dim()).map(|j| d_out[j * n + i]).collect();
+            g.backward_level(3, std::slice::from_ref(p), &d, &mut sum_grad);
+        }
+        for (a, b) in batch_grad.iter().zip(&sum_grad) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
         }
     }
 
