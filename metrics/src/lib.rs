@@ -34,6 +34,29 @@ fn check(a: &[u8], b: &[u8], width: usize, height: usize) -> Result<(), SizeMism
     Ok(())
 }
 
+/// Per-channel gains `g` that minimise Σ (g_c·estimate − truth)² over the pixels of columns
+/// `columns` (RGB8, `width × height`): the exposure of `truth` relative to `estimate`. A
+/// channel the estimate leaves black there keeps gain 1.
+pub fn fit_channel_gains(
+    estimate: &[u8],
+    truth: &[u8],
+    width: usize,
+    height: usize,
+    columns: std::ops::Range<usize>,
+) -> Result<[f64; 3], SizeMismatch> {
+    check(estimate, truth, width, height)?;
+    let (mut et, mut ee) = ([0f64; 3], [0f64; 3]);
+    for (i, (e, t)) in estimate.chunks_exact(3).zip(truth.chunks_exact(3)).enumerate() {
+        if columns.contains(&(i % width)) {
+            for c in 0..3 {
+                et[c] += e[c] as f64 * t[c] as f64;
+                ee[c] += e[c] as f64 * e[c] as f64;
+            }
+        }
+    }
+    Ok(std::array::from_fn(|c| if ee[c] > 0.0 { et[c] / ee[c] } else { 1.0 }))
+}
+
 /// Mean squared error over all channels.
 pub fn mse(a: &[u8], b: &[u8]) -> f64 {
     if a.is_empty() {
@@ -230,6 +253,26 @@ mod tests {
         assert!(contrast_snr(&flat, &tinted, 16, 16).unwrap().abs() < 0.05);
         let half: Vec<u8> = tinted.iter().zip(&flat).map(|(t, f)| ((*t as u16 + *f as u16) / 2) as u8).collect();
         assert!((contrast_snr(&half, &tinted, 16, 16).unwrap() - 6.0).abs() < 0.3);
+    }
+
+    #[test]
+    fn channel_gains_recover_an_exposure_from_the_given_columns() {
+        let (w, h) = (8, 4);
+        let est: Vec<u8> = (0..w * h * 3).map(|i| (40 + i % 97) as u8).collect();
+        let mut truth: Vec<u8> =
+            est.iter().enumerate().map(|(i, v)| (*v as f64 * [1.2, 0.9, 1.0][i % 3]) as u8).collect();
+        // columns 4.. are not looked at
+        for (i, v) in truth.iter_mut().enumerate() {
+            if (i / 3) % w >= 4 {
+                *v = 0;
+            }
+        }
+        let g = fit_channel_gains(&est, &truth, w, h, 0..4).unwrap();
+        for (got, want) in g.iter().zip([1.2, 0.9, 1.0]) {
+            assert!((got - want).abs() < 0.02, "{g:?}");
+        }
+        assert_eq!(fit_channel_gains(&vec![0; w * h * 3], &truth, w, h, 0..4).unwrap(), [1.0; 3]);
+        assert!(fit_channel_gains(&est, &truth[..9], w, h, 0..4).is_err());
     }
 
     #[test]

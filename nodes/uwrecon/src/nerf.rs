@@ -54,6 +54,11 @@ pub struct EvalRow {
     pub frames: usize,
     /// Mean contrast SNR, dB.
     pub csnr_db: f64,
+    /// Mean contrast SNR, dB, with each held-out frame's exposure fitted (NeRF-W's protocol for
+    /// models with per-image appearance): per-channel gains fitted on the left half of the frame,
+    /// the right half scored. Frames flicker in brightness in ways no model can predict; this
+    /// says how much of the error is that.
+    pub csnr_exposure_fitted_db: f64,
     /// Mean PSNR, dB.
     pub psnr_db: f64,
     /// Mean SSIM.
@@ -111,17 +116,39 @@ pub fn load_config(path: &Path) -> anyhow::Result<NerfConfig> {
 /// Scores of one render against its real frame.
 pub(crate) struct Scores {
     csnr: f64,
+    csnr_exposure_fitted: f64,
     psnr: f64,
     ssim: f64,
 }
 
-/// Contrast SNR, PSNR and SSIM of `pred` against `truth` (RGB8, `w × h`).
+/// Contrast SNR, PSNR and SSIM of `pred` against `truth` (RGB8, `w × h`), and the contrast SNR
+/// with the frame's exposure fitted ([`EvalRow::csnr_exposure_fitted_db`]).
 pub(crate) fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores> {
     Ok(Scores {
         csnr: uw_metrics::contrast_snr(pred, truth, w, h)?,
+        csnr_exposure_fitted: exposure_fitted_csnr(pred, truth, w, h)?,
         psnr: uw_metrics::psnr(pred, truth, w, h)?,
         ssim: uw_metrics::ssim(pred, truth, w, h)?,
     })
+}
+
+/// Contrast SNR of the right half of `pred` against that of `truth` after scaling each channel
+/// of `pred` by the gain that fits the left halves best (the plain cSNR for frames 1 px wide).
+fn exposure_fitted_csnr(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<f64> {
+    let split = w / 2;
+    if split == 0 {
+        return Ok(uw_metrics::contrast_snr(pred, truth, w, h)?);
+    }
+    let gain = uw_metrics::fit_channel_gains(pred, truth, w, h, 0..split)?;
+    let right = |img: &[u8], gain: [f64; 3]| -> Vec<u8> {
+        img.chunks_exact(3 * w)
+            .flat_map(|row| row[3 * split..].chunks_exact(3))
+            .flat_map(|px| {
+                std::array::from_fn::<u8, 3, _>(|c| (px[c] as f64 * gain[c]).round().clamp(0.0, 255.0) as u8)
+            })
+            .collect()
+    };
+    Ok(uw_metrics::contrast_snr(&right(pred, gain), &right(truth, [1.0; 3]), w - split, h)?)
 }
 
 /// The mean of scores as a row.
@@ -133,6 +160,7 @@ pub(crate) fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow
         step,
         frames: s.len(),
         csnr_db: s.iter().map(|x| x.csnr).sum::<f64>() / n,
+        csnr_exposure_fitted_db: s.iter().map(|x| x.csnr_exposure_fitted).sum::<f64>() / n,
         psnr_db: s.iter().map(|x| x.psnr).sum::<f64>() / n,
         ssim: s.iter().map(|x| x.ssim).sum::<f64>() / n,
     }
@@ -362,13 +390,13 @@ pub(crate) fn write_depth_png(path: &Path, r: &uw_nerf::Rendered, far_m: f32) ->
 /// A table of evaluation rows.
 pub fn render_eval_table(rows: &[EvalRow]) -> String {
     let mut s = format!(
-        "{:<18} {:>8} {:>7} {:>7} {:>10} {:>9} {:>7}\n",
-        "method", "train s", "step", "frames", "cSNR dB", "PSNR dB", "SSIM"
+        "{:<18} {:>8} {:>7} {:>7} {:>10} {:>9} {:>7} {:>12}\n",
+        "method", "train s", "step", "frames", "cSNR dB", "PSNR dB", "SSIM", "cSNR exp-fit"
     );
     for r in rows {
         s += &format!(
-            "{:<18} {:>8.1} {:>7} {:>7} {:>10.2} {:>9.2} {:>7.4}\n",
-            r.method, r.train_seconds, r.step, r.frames, r.csnr_db, r.psnr_db, r.ssim
+            "{:<18} {:>8.1} {:>7} {:>7} {:>10.2} {:>9.2} {:>7.4} {:>12.2}\n",
+            r.method, r.train_seconds, r.step, r.frames, r.csnr_db, r.psnr_db, r.ssim, r.csnr_exposure_fitted_db
         );
     }
     s

@@ -346,9 +346,14 @@ fn train_then_render_a_dense_dataset() {
     assert_eq!(summary["steps"], 60);
     assert_eq!(summary["held_out"].as_u64().unwrap() as usize, frames.div_ceil(8));
     let eval = summary["eval"].as_array().unwrap();
-    let score = |m: &str| eval.iter().rev().find(|r| r["method"] == m).unwrap()["csnr_db"].as_f64().unwrap();
-    // the model already beats both trivial baselines on the held-out frames
-    assert!(score("nerf") > score("flat mean color") + 1.0 && score("nerf") > score("per-row mean") + 1.0, "{eval:?}");
+    let field = |m: &str, f: &str| eval.iter().rev().find(|r| r["method"] == m).unwrap()[f].as_f64().unwrap();
+    // the model already beats both trivial baselines on the held-out frames, also with each
+    // frame's exposure fitted (which cannot lift a flat image)
+    for f in ["csnr_db", "csnr_exposure_fitted_db"] {
+        let nerf = field("nerf", f);
+        assert!(nerf > field("flat mean color", f) + 1.0 && nerf > field("per-row mean", f) + 1.0, "{f}: {eval:?}");
+    }
+    assert!(field("flat mean color", "csnr_exposure_fitted_db") < 0.5, "{eval:?}");
     assert!(model.join("checkpoint.uwnerf").exists() && model.join("eval.json").exists());
     assert!(model.join("holdout/frame_0000.png").exists());
 
