@@ -247,68 +247,95 @@ mod simd {
             else {
                 return 0;
             };
-            let scale = (grid.scales[level] * grid.inv_scene_scale) as f32;
-            let (f, mask) = (grid.features, (grid.table_size - 1) as u32);
+            let f = grid.features;
             assert!(table.len() >= grid.table_size * f && dst.len() >= positions.len() * f, "encode: buffer sizes");
             // SAFETY: AVX2 and FMA were just detected; the assert above bounds every access
             // (the gathers read table entries `(hash & mask)·F + k < T·F`).
-            return unsafe { encode_level_avx2(scale, mask, f, table, positions, dst) };
+            return unsafe { encode_level_avx2(&Lanes::new(grid, level), table, positions, dst) };
         }
         let _ = (grid, level, table, positions, dst);
         0
     }
 
+    /// What the corner lanes of one level need.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn encode_level_avx2(
+    struct Lanes {
         scale: f32,
         mask: u32,
-        f: usize,
-        table: &[f32],
-        positions: &[[f32; 3]],
-        dst: &mut [f32],
-    ) -> usize {
-        use std::arch::x86_64::*;
-        let n = positions.len();
-        let full = n / 8 * 8;
-        let (vs, half, one) = (_mm256_set1_ps(scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
-        let (vmask, ione) = (_mm256_set1_epi32(mask as i32), _mm256_set1_epi32(1));
-        let primes = [
-            _mm256_set1_epi32(PRIMES[0] as i32),
-            _mm256_set1_epi32(PRIMES[1] as i32),
-            _mm256_set1_epi32(PRIMES[2] as i32),
-        ];
-        let mut coord = [[0.0f32; 8]; 3];
-        for i in (0..full).step_by(8) {
-            for (j, p) in positions[i..i + 8].iter().enumerate() {
-                for d in 0..3 {
-                    coord[d][j] = p[d];
-                }
+        features: usize,
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    impl Lanes {
+        fn new(grid: &HashGrid, level: usize) -> Self {
+            Lanes {
+                scale: (grid.scales[level] * grid.inv_scene_scale) as f32,
+                mask: (grid.table_size - 1) as u32,
+                features: grid.features,
             }
-            // per axis: the two hashed coordinates and the two weights, as in `corners_scaled`
+        }
+
+        /// For 8 positions: per corner, each lane's first table offset (entry · F) and its
+        /// trilinear weight, computed as `HashGrid::corners_scaled` does.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        fn corners(
+            &self,
+            positions: &[[f32; 3]; 8],
+        ) -> ([std::arch::x86_64::__m256i; 8], [std::arch::x86_64::__m256; 8]) {
+            use std::arch::x86_64::*;
+            let (vs, half, one) = (_mm256_set1_ps(self.scale), _mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
+            let (vmask, ione, vf) =
+                (_mm256_set1_epi32(self.mask as i32), _mm256_set1_epi32(1), _mm256_set1_epi32(self.features as i32));
+            // per axis: the two hashed coordinates and the two weights
             let mut h = [[_mm256_setzero_si256(); 2]; 3];
             let mut w = [[_mm256_setzero_ps(); 2]; 3];
             for d in 0..3 {
+                let coord: [f32; 8] = std::array::from_fn(|j| positions[j][d]);
+                let prime = _mm256_set1_epi32(PRIMES[d] as i32);
                 // SAFETY: reads the 8 values of a local array.
-                let x = unsafe { _mm256_loadu_ps(coord[d].as_ptr()) };
+                let x = unsafe { _mm256_loadu_ps(coord.as_ptr()) };
                 let x = _mm256_add_ps(_mm256_mul_ps(x, vs), half);
                 let fl = _mm256_floor_ps(x);
                 let frac = _mm256_sub_ps(x, fl);
                 let b = _mm256_cvttps_epi32(fl);
-                h[d] = [_mm256_mullo_epi32(b, primes[d]), _mm256_mullo_epi32(_mm256_add_epi32(b, ione), primes[d])];
+                h[d] = [_mm256_mullo_epi32(b, prime), _mm256_mullo_epi32(_mm256_add_epi32(b, ione), prime)];
                 w[d] = [_mm256_sub_ps(one, frac), frac];
             }
-            let mut acc = [_mm256_setzero_ps(); 8];
+            let mut offsets = [_mm256_setzero_si256(); 8];
+            let mut weights = [_mm256_setzero_ps(); 8];
             for c in 0..8 {
                 let (bx, by, bz) = (c & 1, (c >> 1) & 1, c >> 2);
                 let idx = _mm256_and_si256(_mm256_xor_si256(_mm256_xor_si256(h[0][bx], h[1][by]), h[2][bz]), vmask);
-                let wc = _mm256_mul_ps(_mm256_mul_ps(w[0][bx], w[1][by]), w[2][bz]);
-                let base = _mm256_mullo_epi32(idx, _mm256_set1_epi32(f as i32));
+                offsets[c] = _mm256_mullo_epi32(idx, vf);
+                weights[c] = _mm256_mul_ps(_mm256_mul_ps(w[0][bx], w[1][by]), w[2][bz]);
+            }
+            (offsets, weights)
+        }
+    }
+
+    /// Eight positions of `positions` as an array (the caller passes whole chunks).
+    #[cfg(target_arch = "x86_64")]
+    fn eight(positions: &[[f32; 3]], i: usize) -> &[[f32; 3]; 8] {
+        positions[i..i + 8].try_into().unwrap_or(&[[0.0; 3]; 8])
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn encode_level_avx2(lanes: &Lanes, table: &[f32], positions: &[[f32; 3]], dst: &mut [f32]) -> usize {
+        use std::arch::x86_64::*;
+        let (n, f) = (positions.len(), lanes.features);
+        let full = n / 8 * 8;
+        for i in (0..full).step_by(8) {
+            let (offsets, weights) = lanes.corners(eight(positions, i));
+            let mut acc = [_mm256_setzero_ps(); 8];
+            for c in 0..8 {
                 for (k, a) in acc.iter_mut().enumerate().take(f) {
-                    let off = _mm256_add_epi32(base, _mm256_set1_epi32(k as i32));
-                    // SAFETY: every lane's offset is at most mask·F + F − 1 < T·F ≤ table.len().
+                    let off = _mm256_add_epi32(offsets[c], _mm256_set1_epi32(k as i32));
+                    // SAFETY: every lane's offset is at most mask·F + F − 1 < T·F ≤ table.len()
+                    // (checked by the caller).
                     let v = unsafe { _mm256_i32gather_ps::<4>(table.as_ptr(), off) };
-                    *a = _mm256_fmadd_ps(wc, v, *a);
+                    *a = _mm256_fmadd_ps(weights[c], v, *a);
                 }
             }
             for (k, a) in acc.iter().enumerate().take(f) {
@@ -374,7 +401,7 @@ mod tests {
     }
 
     #[test]
-    fn f32_encoding_matches_f64_for_every_feature_count() {
+    fn f32_encoding_and_gradient_match_f64_for_every_feature_count() {
         // f32 takes the SIMD path where the CPU has AVX2 (8 positions at a time, then the scalar
         // loop for the rest); f64 always the scalar loop
         for features in [1, 2, 4, 8] {
@@ -391,6 +418,19 @@ mod tests {
             g.encode(&p32, &pos32, &mut got);
             for (i, (a, b)) in got.iter().zip(&want).enumerate() {
                 assert!((*a as f64 - b).abs() < 1e-4, "F={features} value {i}: {a} vs {b}");
+            }
+            // and the table's gradient, some positions without one
+            let d_out: Vec<f64> =
+                (0..want.len()).map(|i| if (i % pos.len()) % 5 == 1 { 0.0 } else { rng.range(-1.0, 1.0) }).collect();
+            let d32: Vec<f32> = d_out.iter().map(|&d| d as f32).collect();
+            for level in 0..g.levels() {
+                let mut want = vec![0.0; g.level_params()];
+                g.backward_level(level, &pos, &d_out, &mut want);
+                let mut got = vec![0.0f32; g.level_params()];
+                g.backward_level(level, &pos32, &d32, &mut got);
+                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert!((*a as f64 - b).abs() < 1e-4, "F={features} level {level} entry {i}: {a} vs {b}");
+                }
             }
         }
     }

@@ -60,12 +60,23 @@ impl Hasher for BlockHasher {
         self.0
     }
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+        // an `[i32; 3]` key arrives as its 12 bytes in one call: a word at a time
+        let mut words = bytes.chunks_exact(4);
+        for w in &mut words {
+            self.write_u32(u32::from_le_bytes([w[0], w[1], w[2], w[3]]));
+        }
+        for &b in words.remainder() {
+            self.write_u32(b as u32);
         }
     }
+    fn write_u32(&mut self, v: u32) {
+        self.0 = (self.0.rotate_left(5) ^ v as u64).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+    }
     fn write_i32(&mut self, v: i32) {
-        self.0 = (self.0.rotate_left(5) ^ v as u32 as u64).wrapping_mul(0x51_7C_C1_B7_27_22_0A_95);
+        self.write_u32(v as u32);
+    }
+    fn write_usize(&mut self, _len: usize) {
+        // the length prefix of an array key: always 3
     }
 }
 
