@@ -367,6 +367,13 @@ mod tests {
         HashGrid::new(&small_config()).unwrap()
     }
 
+    /// Random parameters of `g` and `n` random positions within ±`extent` m.
+    fn random_inputs(g: &HashGrid, rng: &mut Rng, n: usize, extent: f64) -> (Vec<f64>, Vec<[f64; 3]>) {
+        let params = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let pos = (0..n).map(|_| [(); 3].map(|_| rng.range(-extent, extent))).collect();
+        (params, pos)
+    }
+
     #[test]
     fn scales_follow_tiny_cuda_nn() {
         let g = HashGrid::new(&HashGridConfig::default()).unwrap();
@@ -407,9 +414,7 @@ mod tests {
         for features in [1, 2, 4, 8] {
             let g = HashGrid::new(&HashGridConfig { features_per_level: features, ..small_config() }).unwrap();
             let mut rng = Rng::new(3, features as u64);
-            let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
-            let pos: Vec<[f64; 3]> =
-                (0..45).map(|_| [rng.range(-9.0, 9.0), rng.range(-9.0, 9.0), rng.range(-9.0, 9.0)]).collect();
+            let (params, pos) = random_inputs(&g, &mut rng, 45, 9.0);
             let mut want = vec![0.0; pos.len() * g.output_dim()];
             g.encode(&params, &pos, &mut want);
             let p32: Vec<f32> = params.iter().map(|&p| p as f32).collect();
@@ -437,12 +442,10 @@ mod tests {
 
     #[test]
     fn a_batch_encodes_like_its_positions_one_by_one() {
-        // longer than the prefetch pipeline and not a multiple of the SIMD width
+        // not a multiple of the SIMD width
         let g = small();
         let mut rng = Rng::new(4, 0);
-        let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
-        let pos: Vec<[f64; 3]> =
-            (0..37).map(|_| [rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(-5.0, 5.0)]).collect();
+        let (params, pos) = random_inputs(&g, &mut rng, 37, 5.0);
         let n = pos.len();
         let mut batch = vec![0.0; n * g.output_dim()];
         g.encode(&params, &pos, &mut batch);
@@ -470,9 +473,7 @@ mod tests {
     fn backward_matches_finite_differences() {
         let g = small();
         let mut rng = Rng::new(2, 0);
-        let params: Vec<f64> = (0..g.param_count()).map(|_| rng.range(-1.0, 1.0)).collect();
-        let pos: Vec<[f64; 3]> =
-            (0..5).map(|_| [rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0)]).collect();
+        let (params, pos) = random_inputs(&g, &mut rng, 5, 3.0);
         let d_out: Vec<f64> = (0..5 * g.output_dim()).map(|_| rng.range(-1.0, 1.0)).collect();
         let loss = |p: &[f64]| {
             let mut out = vec![0.0; 5 * g.output_dim()];
