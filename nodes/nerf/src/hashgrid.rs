@@ -211,6 +211,7 @@ impl HashGrid {
 }
 
 /// `s` as a slice of `U` when `T` is `U` (the f32 fast paths of generic code).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn same_type<T: 'static, U: 'static>(s: &[T]) -> Option<&[U]> {
     // SAFETY: T and U are the same type, so the pointer, length and lifetime carry over.
     (TypeId::of::<T>() == TypeId::of::<U>())
@@ -218,6 +219,7 @@ fn same_type<T: 'static, U: 'static>(s: &[T]) -> Option<&[U]> {
 }
 
 /// [`same_type`] for a mutable slice.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn same_type_mut<T: 'static, U: 'static>(s: &mut [T]) -> Option<&mut [U]> {
     // SAFETY: as in `same_type`; the borrow stays unique.
     (TypeId::of::<T>() == TypeId::of::<U>())
@@ -227,6 +229,7 @@ fn same_type_mut<T: 'static, U: 'static>(s: &mut [T]) -> Option<&mut [U]> {
 /// Eight positions at a time in AVX2 (detected at run time), for f32 only; the scalar loops
 /// take the rest.
 mod simd {
+    #[cfg_attr(not(target_arch = "x86_64"), allow(unused_imports))]
     use super::{HashGrid, PRIMES, same_type, same_type_mut};
     use crate::real::Real;
 
