@@ -878,8 +878,8 @@ fn flooded_nodes_keep_running_with_flat_memory() {
     };
     let (mut sent, mut received) = (0u64, 0u64);
     let mut samples = Vec::new();
-    // UW_FLOOD_SECONDS lengthens the flood for a manual check (default 16)
-    let seconds: u64 = std::env::var("UW_FLOOD_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(16);
+    // UW_FLOOD_SECONDS lengthens the flood for a manual check (default 20)
+    let seconds: u64 = std::env::var("UW_FLOOD_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(20);
     let start = Instant::now();
     let mut next_sample = Duration::from_secs(4);
     while start.elapsed() < Duration::from_secs(seconds) {
@@ -909,7 +909,10 @@ fn flooded_nodes_keep_running_with_flat_memory() {
         "flood: {sent} frames per topic in {seconds} s, {received} enhanced by enhance_node; RSS (enhance, keyframe) MiB every 4 s: {samples:?}"
     );
     assert!(received > 0, "enhance_node published nothing under the flood");
-    let (first, last) = (samples[0], *samples.last().unwrap());
+    // growth is measured from the second sample (8 s in): on a loaded machine the nodes were
+    // still filling their queues and buffers at the first (144 MiB at 4 s, then 259, 257, 250)
+    assert!(samples.len() >= 3, "{samples:?}");
+    let (first, last) = (samples[1], *samples.last().unwrap());
     for (name, a, b) in [("enhance_node", first.0, last.0), ("keyframe_node", first.1, last.1)] {
         assert!(b < a * 1.25 + 30.0, "{name} grew from {a:.0} MiB to {b:.0} MiB under the flood: {samples:?}");
     }
