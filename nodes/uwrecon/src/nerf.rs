@@ -140,15 +140,13 @@ fn exposure_fitted_csnr(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow
         return Ok(uw_metrics::contrast_snr(pred, truth, w, h)?);
     }
     let gain = uw_metrics::fit_channel_gains(pred, truth, w, h, 0..split)?;
-    let right = |img: &[u8], gain: [f64; 3]| -> Vec<u8> {
-        img.chunks_exact(3 * w)
-            .flat_map(|row| row[3 * split..].chunks_exact(3))
-            .flat_map(|px| {
-                std::array::from_fn::<u8, 3, _>(|c| (px[c] as f64 * gain[c]).round().clamp(0.0, 255.0) as u8)
-            })
-            .collect()
-    };
-    Ok(uw_metrics::contrast_snr(&right(pred, gain), &right(truth, [1.0; 3]), w - split, h)?)
+    let right =
+        |img: &[u8]| -> Vec<u8> { img.chunks_exact(3 * w).flat_map(|row| &row[3 * split..]).copied().collect() };
+    let mut pred_right = right(pred);
+    for (i, v) in pred_right.iter_mut().enumerate() {
+        *v = (*v as f64 * gain[i % 3]).round().clamp(0.0, 255.0) as u8;
+    }
+    Ok(uw_metrics::contrast_snr(&pred_right, &right(truth), w - split, h)?)
 }
 
 /// The mean of scores as a row.
@@ -404,6 +402,24 @@ pub fn render_eval_table(rows: &[EvalRow]) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn exposure_fitting_forgives_a_global_gain_but_not_a_wrong_picture() {
+        let (w, h) = (32, 16);
+        let truth: Vec<u8> = (0..w * h * 3).map(|i| (60 + (i * 37) % 150) as u8).collect();
+        let darker: Vec<u8> =
+            truth.iter().enumerate().map(|(i, v)| (*v as f64 * [0.8, 0.9, 0.7][i % 3]) as u8).collect();
+        let s = super::score(&darker, &truth, w, h).unwrap();
+        assert!(s.csnr < 10.0 && s.csnr_exposure_fitted > 25.0, "{} {}", s.csnr, s.csnr_exposure_fitted);
+        // a picture whose right half is wrong stays wrong, whatever gain fits its left half
+        let mut wrong = truth.clone();
+        for (i, v) in wrong.iter_mut().enumerate() {
+            if (i / 3) % w >= w / 2 {
+                *v = 255 - *v;
+            }
+        }
+        assert!(super::score(&wrong, &truth, w, h).unwrap().csnr_exposure_fitted < 0.0);
+    }
+
     #[test]
     fn documented_params_file_holds_the_defaults() {
         let p = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
