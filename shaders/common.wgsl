@@ -57,6 +57,8 @@ const SH_DIM: u32 = 16u;
 const COLOR_IN: u32 = 32u;
 const MAX_ENC: u32 = 64u;
 const MAX_LOG_DENSITY: f32 = 15.0;
+// composite::MIN_SURFACE_OPACITY (a test compares them)
+const MIN_SURFACE_OPACITY: f32 = 0.05;
 // ln 10: the largest medium coefficient is 10 per metre
 const MAX_MEDIUM_LOG: f32 = 2.302585092994046;
 // floats per sample in the samples buffer: position, t, dt, ray index (bits)

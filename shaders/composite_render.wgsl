@@ -1,7 +1,7 @@
 // One round of compositing rendered rays: each ray's samples of the round are added to its
 // compositing state (`ray_state`, as the CPU's `Accumulator`), stopping once the transmittance
 // falls below `cfg.min_transmittance`; the ray's color through the water (or water-free) and
-// depth so far go to `ray_out` (4 floats per ray), final after the last round.
+// surface depth so far go to `ray_out` (4 floats per ray), final after the last round.
 
 @group(0) @binding(1) var<storage, read> params: array<f32>;
 @group(0) @binding(2) var<storage, read> rays: array<f32>;
@@ -43,5 +43,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     ray_out[4u * r] = c.x;
     ray_out[4u * r + 1u] = c.y;
     ray_out[4u * r + 2u] = c.z;
-    ray_out[4u * r + 3u] = acc.depth + acc.trans * cfg.far;
+    // the surface depth (composite::Composited::surface_depth): the object-weighted mean distance
+    // where the object opacity reaches MIN_SURFACE_OPACITY, exactly `far` otherwise
+    let depth = acc.depth + acc.trans * cfg.far;
+    let opacity = 1.0 - acc.trans;
+    var surface = cfg.far;
+    if (opacity >= MIN_SURFACE_OPACITY) {
+        surface = min((depth - acc.trans * cfg.far) / opacity, cfg.far);
+    }
+    ray_out[4u * r + 3u] = surface;
 }

@@ -167,7 +167,9 @@ pub trait NerfBackend: Send {
     fn flush(&mut self) -> Result<StepStats, BackendError> {
         Ok(StepStats::default())
     }
-    /// Renders rays: color and distance along the ray. Returns the samples evaluated.
+    /// Renders rays: color and the distance along the ray to the surface it sees
+    /// ([`crate::composite::Composited::surface_depth`]: exactly `far` for none). Returns the
+    /// samples evaluated.
     #[allow(clippy::too_many_arguments)]
     fn render_rays(
         &mut self,

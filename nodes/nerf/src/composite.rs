@@ -51,6 +51,13 @@ impl<T: Real> Medium<T> {
     }
 }
 
+/// Least object opacity (`1 − T` after the last sample) for a ray to have a surface in
+/// [`Composited::surface_depth`]. On the bundled dive, where every ray meets the seabed within
+/// 4.1 m, the field learns the seabed as a half-transparent layer (median opacity about 0.5 along
+/// a ray after a few hundred steps); 0.05 keeps a depth for nearly all of its rays while a ray
+/// through open water, whose opacity stays near 0, has none.
+pub const MIN_SURFACE_OPACITY: f64 = 0.05;
+
 /// What a ray composites to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Composited<T> {
@@ -62,6 +69,24 @@ pub struct Composited<T> {
     pub transmittance: T,
     /// Samples used before early termination.
     pub used: usize,
+}
+
+impl<T: Real> Composited<T> {
+    /// Distance to what the ray sees: the mean sample distance weighted by the object weights,
+    /// `Σ w_i·s_i / Σ w_i`, for a ray whose object opacity `Σ w_i = 1 − T` reaches
+    /// [`MIN_SURFACE_OPACITY`]; exactly `far` (nothing within the visibility range) otherwise.
+    /// Unlike [`Composited::depth`] it does not count the transmittance left at `far`, so a
+    /// half-transparent surface (the water behind it filling in the rest of the color) keeps
+    /// its own distance instead of one pulled metres towards `far`.
+    pub fn surface_depth(&self, far: T) -> T {
+        let opacity = T::one() - self.transmittance;
+        // a NaN opacity fails the comparison too: no surface
+        if opacity >= T::c(MIN_SURFACE_OPACITY) {
+            ((self.depth - self.transmittance * far) / opacity).min(far)
+        } else {
+            far
+        }
+    }
 }
 
 /// Compositing state of one ray, fed sample after sample (rays can be composited in rounds).
@@ -268,6 +293,32 @@ mod tests {
             Some(v)
         });
         (sigma, rgb, t.collect(), dt)
+    }
+
+    /// A half-transparent layer keeps its own distance; a ray through (nearly) clear water has
+    /// no surface.
+    #[test]
+    fn surface_depth_ignores_the_transmittance_left() {
+        let (far, none, bg) = (20.0f64, Medium::clear(), [0.0f64; 3]);
+        // a layer at 2.0–2.1 m of optical depth ln 2 in all: half the light passes
+        let t = [2.0, 2.05];
+        let dt = [0.05, 0.05];
+        let sigma = [2f64.ln() / 0.1; 2];
+        let layer = forward(&sigma, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert!((layer.transmittance - 0.5).abs() < 1e-12);
+        assert!(layer.depth > 10.0, "the expected depth counts the rest at far: {}", layer.depth);
+        let d = layer.surface_depth(far);
+        assert!(d > 2.0 && d < 2.05, "surface depth {d}");
+        // below MIN_SURFACE_OPACITY: nothing, exactly `far`
+        let faint = [0.5 * MIN_SURFACE_OPACITY / 0.1; 2];
+        let thin = forward(&faint, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert!(1.0 - thin.transmittance < MIN_SURFACE_OPACITY);
+        assert_eq!(thin.surface_depth(far), far);
+        let clear = forward(&[0.0; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert_eq!(clear.surface_depth(far), far);
+        // an opaque hit: the expected depth and the surface depth agree
+        let hit = forward(&[1e4; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert!((hit.surface_depth(far) - hit.depth).abs() < 1e-9);
     }
 
     #[test]

@@ -245,7 +245,7 @@ impl Block {
             };
             let out = self.state[k].1.finish(&water, far);
             rgb[k] = out.rgb;
-            depth[k] = out.depth;
+            depth[k] = out.surface_depth(far);
         }
         evaluated
     }

@@ -1,6 +1,9 @@
 //! Restored frames: an input frame with the water taken out, by inverting the image formation
 //! with the NeRF's depth at the frame's pose and the fitted medium,
-//! `J = (I − c_med·(1 − exp(−β_b·r)))·exp(β_a·r)`, `r` the distance along each pixel's ray.
+//! `J = (I − c_med·(1 − exp(−β_b·r)))·exp(β_a·r)`, `r` the distance along each pixel's ray to
+//! the surface it sees ([`crate::composite::Composited::surface_depth`]: the expected ray depth
+//! would count a half-transparent seabed's leftover transmittance at `far`, and `exp(β_a·r)`
+//! then clamps nearly every pixel).
 //!
 //! This keeps the frame's own detail (a render of the water-free field would be as sharp as the
 //! NeRF only). Pixels whose ray meets nothing within the visibility range (`far`) have no
@@ -83,9 +86,16 @@ impl Trainer {
                 let (x0, tx) = (fx as usize, fx.fract());
                 let x1 = (x0 + 1).min(dw - 1);
                 let d = |x: usize, y: usize| depth.depth[y * dw + x];
-                let top = d(x0, y0) + tx * (d(x1, y0) - d(x0, y0));
-                let bottom = d(x0, y1) + tx * (d(x1, y1) - d(x0, y1));
-                let z = top + ty * (bottom - top);
+                let taps = [d(x0, y0), d(x1, y0), d(x0, y1), d(x1, y1)];
+                let z = if taps.iter().all(|&z| z < far) {
+                    let top = taps[0] + tx * (taps[1] - taps[0]);
+                    let bottom = taps[2] + tx * (taps[3] - taps[2]);
+                    top + ty * (bottom - top)
+                } else {
+                    // beside a pixel without a surface (`far`): the nearest tap, not a blend
+                    // of a surface with the visibility limit
+                    taps[(tx >= 0.5) as usize + 2 * (ty >= 0.5) as usize]
+                };
                 let dir = camera.pixel_dir(intrinsics, u as f32 + 0.5, v as f32 + 0.5);
                 let cos = (dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2]).max(1e-3);
                 let range = z / cos;

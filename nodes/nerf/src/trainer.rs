@@ -47,7 +47,9 @@ pub struct Rendered {
     pub height: u32,
     /// RGB in [0, 1], row-major.
     pub rgb: Vec<[f32; 3]>,
-    /// Depth along the optical axis (z), metres; `far` where nothing was hit.
+    /// Depth along the optical axis (z) of the surface each pixel sees
+    /// ([`crate::composite::Composited::surface_depth`]), metres; exactly `far` where no
+    /// surface is within the visibility range.
     pub depth: Vec<f32>,
     /// Samples evaluated.
     pub samples: usize,
@@ -417,8 +419,12 @@ impl Trainer {
         let mut depth = vec![0.0; w * h];
         let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth)?;
         let fwd = camera.forward();
+        let far = self.config.march.far_m as f32;
         for (d, dir) in depth.iter_mut().zip(&rays.dirs) {
-            *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];
+            // `far` (no surface) stays exactly `far`, whatever the pixel's angle
+            if *d < far {
+                *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];
+            }
         }
         Ok(Rendered { width: intrinsics.width, height: intrinsics.height, rgb, depth, samples })
     }

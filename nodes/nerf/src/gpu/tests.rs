@@ -136,6 +136,23 @@ fn the_config_struct_matches_the_shaders() {
     assert_eq!(layouter[handle].size as usize, std::mem::size_of::<GpuConfig>());
 }
 
+/// Constants the shaders repeat by hand have the Rust values.
+#[test]
+fn the_shader_constants_match_the_rust_ones() {
+    use wgpu::naga;
+    let src = KERNELS[Kernel::CompositeRender as usize].source(false);
+    let module = naga::front::wgsl::parse_str(&src).unwrap();
+    let value = |name: &str| {
+        let (_, c) = module.constants.iter().find(|(_, c)| c.name.as_deref() == Some(name)).unwrap();
+        match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::F32(v)) => v,
+            ref e => panic!("{name}: {e:?}"),
+        }
+    };
+    assert_eq!(value("MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
+    assert_eq!(value("MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
+}
+
 #[test]
 fn densities_match_the_cpu() {
     let Some(ctx) = context(true) else { return };
