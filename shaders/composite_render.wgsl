@@ -1,7 +1,8 @@
 // One round of compositing rendered rays: each ray's samples of the round are added to its
 // compositing state (`ray_state`, as the CPU's `Accumulator`), stopping once the transmittance
-// falls below `cfg.min_transmittance`; the ray's color through the water (or water-free) and
-// surface depth so far go to `ray_out` (4 floats per ray), final after the last round.
+// falls below `cfg.min_transmittance`; the ray's color through the water (or the water-free
+// surface color) and surface depth so far go to `ray_out` (4 floats per ray), final after the
+// last round.
 
 @group(0) @binding(1) var<storage, read> params: array<f32>;
 @group(0) @binding(2) var<storage, read> rays: array<f32>;
@@ -39,10 +40,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if (cfg.with_water != 0u) {
         water = water_color(ray_dir(r));
     }
-    let c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
-    ray_out[4u * r] = c.x;
-    ray_out[4u * r + 1u] = c.y;
-    ray_out[4u * r + 2u] = c.z;
+    var c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
     // the surface depth (composite::Composited::surface_depth): the object-weighted mean distance
     // where the object opacity reaches MIN_SURFACE_OPACITY, exactly `far` otherwise
     let depth = acc.depth + acc.trans * cfg.far;
@@ -51,5 +49,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if (opacity >= MIN_SURFACE_OPACITY) {
         surface = min((depth - acc.trans * cfg.far) / opacity, cfg.far);
     }
+    if (cfg.with_water == 0u) {
+        // water-free: the surface color (composite::Composited::surface_color), black for none
+        c = vec3<f32>(0.0);
+        if (opacity >= MIN_SURFACE_OPACITY) {
+            c = min(acc.rgb / opacity, vec3<f32>(1.0));
+        }
+    }
+    ray_out[4u * r] = c.x;
+    ray_out[4u * r + 1u] = c.y;
+    ray_out[4u * r + 2u] = c.z;
     ray_out[4u * r + 3u] = surface;
 }

@@ -27,7 +27,8 @@ nerf_node:
     # Resolution of those renders, fraction of the keyframe's, (0, 1].
     render_scale: 0.5
     # Renders (periodic and requested) through the water (true) or of the water-free scene
-    # (false: the object field without attenuation and backscatter, black where nothing is hit).
+    # (false: the object field's color without attenuation and backscatter, divided by its
+    # opacity along the ray; black where nothing is hit).
     render_water: true
     # With each periodic render, also publish the latest keyframe with the water taken out on
     # nerf/restored (rgb8, full resolution): J = (I - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with the

@@ -140,7 +140,9 @@ pub enum MediumView {
     /// Through the water.
     #[default]
     WithWater,
-    /// Without it.
+    /// Without it: the object field's color divided by its opacity along the ray
+    /// ([`crate::composite::Composited::surface_color`]), black where no surface is within the
+    /// visibility range.
     WaterFree,
 }
 

@@ -89,6 +89,20 @@ impl<T: Real> Composited<T> {
     }
 }
 
+impl<T: Real> Composited<T> {
+    /// The color of what the ray sees divided by the object opacity, `Σ w_i·c_i / Σ w_i` (the
+    /// water-free render: `rgb` composited without medium and water color), where the opacity
+    /// reaches [`MIN_SURFACE_OPACITY`]; black otherwise.
+    pub fn surface_color(&self) -> [T; 3] {
+        let opacity = T::one() - self.transmittance;
+        if opacity >= T::c(MIN_SURFACE_OPACITY) {
+            self.rgb.map(|c| (c / opacity).min(T::one()))
+        } else {
+            [T::zero(); 3]
+        }
+    }
+}
+
 /// Compositing state of one ray, fed sample after sample (rays can be composited in rounds).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Accumulator<T> {
@@ -295,8 +309,8 @@ mod tests {
         (sigma, rgb, t.collect(), dt)
     }
 
-    /// A half-transparent layer keeps its own distance; a ray through (nearly) clear water has
-    /// no surface.
+    /// A half-transparent layer keeps its own distance and color; a ray through (nearly) clear
+    /// water has no surface.
     #[test]
     fn surface_depth_ignores_the_transmittance_left() {
         let (far, none, bg) = (20.0f64, Medium::clear(), [0.0f64; 3]);
@@ -319,6 +333,14 @@ mod tests {
         // an opaque hit: the expected depth and the surface depth agree
         let hit = forward(&[1e4; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert!((hit.surface_depth(far) - hit.depth).abs() < 1e-9);
+        // the water-free color: the layer's own color, not half of it; black without a surface
+        let c = [0.8, 0.4, 0.2];
+        let layer = forward(&sigma, &[c; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert!((layer.rgb[0] - 0.4).abs() < 1e-12, "composited {:?}", layer.rgb);
+        let seen = layer.surface_color();
+        assert!(seen.iter().zip(&c).all(|(a, b)| (a - b).abs() < 1e-12), "{seen:?}");
+        let thin = forward(&faint, &[c; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert_eq!(thin.surface_color(), [0.0; 3]);
     }
 
     #[test]

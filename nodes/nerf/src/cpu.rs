@@ -244,7 +244,10 @@ impl Block {
                 MediumView::WaterFree => [0.0; 3],
             };
             let out = self.state[k].1.finish(&water, far);
-            rgb[k] = out.rgb;
+            rgb[k] = match view {
+                MediumView::WithWater => out.rgb,
+                MediumView::WaterFree => out.surface_color(),
+            };
             depth[k] = out.surface_depth(far);
         }
         evaluated

@@ -27,7 +27,8 @@ pub struct NodeSettings {
     /// Resolution of those renders, fraction of the keyframe's, (0, 1]. Default 0.5.
     pub render_scale: f64,
     /// Renders (periodic and requested) show the scene through the water (true) or the
-    /// water-free scene (false: the object field without attenuation and backscatter).
+    /// water-free scene (false: [`crate::MediumView::WaterFree`], the object field's color
+    /// without attenuation and backscatter, divided by its opacity along the ray).
     /// Default true.
     pub render_water: bool,
     /// With each periodic render, also publish the latest keyframe with the water taken out

@@ -127,8 +127,9 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
         /// `on`: the scene through the water, as the camera sees it; `off`: the water-free
-        /// scene (the NeRF's object field without attenuation and backscatter; black where no
-        /// surface is within the visibility range).
+        /// scene (the color of the NeRF's object field without attenuation and backscatter,
+        /// divided by its opacity along the ray; black where no surface is within the
+        /// visibility range).
         #[arg(long, value_enum, default_value_t = Medium::On)]
         medium: Medium,
         /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
