@@ -43,11 +43,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     var c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
     // the surface depth (composite::Composited::surface_depth): the object-weighted mean distance
     // where the object opacity reaches MIN_SURFACE_OPACITY, exactly `far` otherwise
-    let depth = acc.depth + acc.trans * cfg.far;
+    // (`acc.depth` is Σ w_i·s_i: the objects' part alone)
     let opacity = 1.0 - acc.trans;
     var surface = cfg.far;
     if (opacity >= MIN_SURFACE_OPACITY) {
-        surface = min((depth - acc.trans * cfg.far) / opacity, cfg.far);
+        surface = min(acc.depth / opacity, cfg.far);
     }
     if (cfg.with_water == 0u) {
         // water-free: the surface color (composite::Composited::surface_color), black for none
