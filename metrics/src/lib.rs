@@ -57,6 +57,62 @@ pub fn fit_channel_gains(
     Ok(std::array::from_fn(|c| if ee[c] > 0.0 { et[c] / ee[c] } else { 1.0 }))
 }
 
+/// The best global per-channel affine color map `truth ≈ gain_c·estimate + offset_c`, by least
+/// squares over every pixel of every pair added: the oracle that bounds any global color
+/// correction of `estimate` (issue 10's protocol). Values are gray levels.
+#[derive(Debug, Clone, Default)]
+pub struct ChannelAffineFit {
+    n: f64,
+    sx: [f64; 3],
+    sy: [f64; 3],
+    sxx: [f64; 3],
+    sxy: [f64; 3],
+}
+
+impl ChannelAffineFit {
+    /// Adds the pixels of one pair of RGB8 images (`width × height`).
+    pub fn add(&mut self, estimate: &[u8], truth: &[u8], width: usize, height: usize) -> Result<(), SizeMismatch> {
+        check(estimate, truth, width, height)?;
+        for (e, t) in estimate.chunks_exact(3).zip(truth.chunks_exact(3)) {
+            for c in 0..3 {
+                let (x, y) = (e[c] as f64, t[c] as f64);
+                self.sx[c] += x;
+                self.sy[c] += y;
+                self.sxx[c] += x * x;
+                self.sxy[c] += x * y;
+            }
+        }
+        self.n += (width * height) as f64;
+        Ok(())
+    }
+
+    /// Per channel `[gain, offset]` (offset in gray levels); a channel the estimate leaves
+    /// constant gets gain 0 and the truth's mean, none added gives the identity.
+    pub fn solve(&self) -> [[f64; 2]; 3] {
+        std::array::from_fn(|c| {
+            if self.n == 0.0 {
+                return [1.0, 0.0];
+            }
+            let (mx, my) = (self.sx[c] / self.n, self.sy[c] / self.n);
+            let var = self.sxx[c] / self.n - mx * mx;
+            let cov = self.sxy[c] / self.n - mx * my;
+            let gain = if var > 1e-9 { cov / var } else { 0.0 };
+            [gain, my - gain * mx]
+        })
+    }
+}
+
+/// `estimate` mapped by per-channel `[gain, offset]` ([`ChannelAffineFit::solve`]) into `out`,
+/// rounded and clamped to gray levels; `out` is resized to match.
+pub fn apply_channel_affine(estimate: &[u8], coefficients: &[[f64; 2]; 3], out: &mut Vec<u8>) {
+    out.clear();
+    out.extend(estimate.chunks_exact(3).flat_map(|px| {
+        std::array::from_fn::<u8, 3, _>(|c| {
+            (coefficients[c][0] * px[c] as f64 + coefficients[c][1]).round().clamp(0.0, 255.0) as u8
+        })
+    }));
+}
+
 /// Mean squared error over all channels.
 pub fn mse(a: &[u8], b: &[u8]) -> f64 {
     if a.is_empty() {
@@ -253,6 +309,37 @@ mod tests {
         assert!(contrast_snr(&flat, &tinted, 16, 16).unwrap().abs() < 0.05);
         let half: Vec<u8> = tinted.iter().zip(&flat).map(|(t, f)| ((*t as u16 + *f as u16) / 2) as u8).collect();
         assert!((contrast_snr(&half, &tinted, 16, 16).unwrap() - 6.0).abs() < 0.3);
+    }
+
+    #[test]
+    fn channel_affine_fit_recovers_gain_and_offset_over_several_images() {
+        let (w, h) = (8, 4);
+        let a: Vec<u8> = (0..w * h * 3).map(|i| (20 + i * 5 % 150) as u8).collect();
+        let b: Vec<u8> = a.iter().map(|v| 200 - v).collect();
+        let map = |x: &[u8]| -> Vec<u8> {
+            x.iter()
+                .enumerate()
+                .map(|(i, v)| ([1.2, 0.5, 1.0][i % 3] * *v as f64 + [-10.0, 30.0, 0.0][i % 3]).round() as u8)
+                .collect()
+        };
+        let mut fit = ChannelAffineFit::default();
+        fit.add(&a, &map(&a), w, h).unwrap();
+        fit.add(&b, &map(&b), w, h).unwrap();
+        let k = fit.solve();
+        for (c, (g, o)) in [(1.2, -10.0), (0.5, 30.0), (1.0, 0.0)].into_iter().enumerate() {
+            assert!((k[c][0] - g).abs() < 0.01 && (k[c][1] - o).abs() < 1.0, "channel {c}: {:?}", k[c]);
+        }
+        let mut out = Vec::new();
+        apply_channel_affine(&a, &k, &mut out);
+        assert!(out.iter().zip(map(&a)).all(|(x, y)| x.abs_diff(y) <= 1));
+        // a constant channel: its best map is the truth's mean; nothing added: the identity
+        let flat = vec![100u8; w * h * 3];
+        let mut fit = ChannelAffineFit::default();
+        fit.add(&flat, &a, w, h).unwrap();
+        let mean_r = a.iter().step_by(3).map(|v| *v as f64).sum::<f64>() / (w * h) as f64;
+        assert!((fit.solve()[0][1] - mean_r).abs() < 1e-9 && fit.solve()[0][0] == 0.0);
+        assert_eq!(ChannelAffineFit::default().solve(), [[1.0, 0.0]; 3]);
+        assert!(fit.add(&flat, &a[..3], w, h).is_err());
     }
 
     #[test]

@@ -108,3 +108,78 @@ fn sharpness_matches_opencv_laplacian_variance() {
         assert!(rel < 1e-6 || (ours - r).abs() < 1e-9, "{}: {ours} vs OpenCV {r}", p.display());
     }
 }
+
+/// The restoration report's oracle (the best global per-channel affine map of the raw frames to
+/// the truth) and its scores, against `restoration_scores.py` (numpy's least squares,
+/// scikit-image's SSIM) on a real underwater test image and its water-free truth.
+#[test]
+fn affine_oracle_matches_numpy_and_scikit_image() {
+    let data = uw_tests::workspace_root().join("tests/data");
+    let dir = tempfile::tempdir().unwrap();
+    let (truth_dir, raw_dir) = (dir.path().join("truth"), dir.path().join("raw"));
+    let load = |name: &str| image::open(data.join(name)).unwrap().into_rgb8();
+    let (truth, raw) = (load("clean_160x120.png"), load("underwater_160x120.png"));
+    // two frames: the image and its mirror, so the fit pools pixels over frames
+    let frames = [
+        (raw.clone(), truth.clone()),
+        (image::imageops::flip_horizontal(&raw), image::imageops::flip_horizontal(&truth)),
+    ];
+    for (d, pick) in [(&truth_dir, 1), (&raw_dir, 0)] {
+        std::fs::create_dir_all(d).unwrap();
+        for (i, f) in frames.iter().enumerate() {
+            [&f.0, &f.1][pick].save(d.join(format!("frame_{i:04}.png"))).unwrap();
+        }
+    }
+    let out = run_python("restoration_scores.py", &[truth_dir.as_os_str(), raw_dir.as_os_str()]);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let row = |name: &str| -> Vec<f64> {
+        let line = text.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("{name}: {text}"));
+        line[name.len()..].split_whitespace().map(|v| v.parse().unwrap()).collect()
+    };
+    let theirs_coef: Vec<f64> = text
+        .lines()
+        .next()
+        .and_then(|l| l.split_once("):"))
+        .map(|(_, c)| {
+            c.split(|ch: char| !(ch.is_ascii_digit() || ch == '.' || ch == '-'))
+                .filter_map(|v| v.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert_eq!(theirs_coef.len(), 6, "{text}");
+
+    let (w, h) = (truth.width() as usize, truth.height() as usize);
+    let mut fit = uw_metrics::ChannelAffineFit::default();
+    for (r, t) in &frames {
+        fit.add(r.as_raw(), t.as_raw(), w, h).unwrap();
+    }
+    let ours = fit.solve();
+    for c in 0..3 {
+        assert!((ours[c][0] - theirs_coef[2 * c]).abs() < 1e-3, "gain {c}: {ours:?} vs {theirs_coef:?}");
+        assert!((ours[c][1] / 255.0 - theirs_coef[2 * c + 1]).abs() < 1e-3, "offset {c}: {ours:?} vs {theirs_coef:?}");
+    }
+    let mean = |f: &dyn Fn(&[u8], &[u8]) -> f64| -> [f64; 2] {
+        let mut corrected = Vec::new();
+        let (mut raw_sum, mut fit_sum) = (0.0, 0.0);
+        for (r, t) in &frames {
+            uw_metrics::apply_channel_affine(r.as_raw(), &ours, &mut corrected);
+            raw_sum += f(r.as_raw(), t.as_raw());
+            fit_sum += f(&corrected, t.as_raw());
+        }
+        [raw_sum / 2.0, fit_sum / 2.0]
+    };
+    let ssim = mean(&|a, b| uw_metrics::ssim(a, b, w, h).unwrap());
+    let psnr = mean(&|a, b| uw_metrics::psnr(a, b, w, h).unwrap());
+    let csnr = mean(&|a, b| uw_metrics::contrast_snr(a, b, w, h).unwrap());
+    let (raw_row, oracle_row) = (row("raw"), row("oracle affine"));
+    // raw: the same 8-bit images on both sides (the script prints 4 and 2 decimals); the
+    // oracle: ours is rounded to 8 bits
+    assert!((ssim[0] - raw_row[0]).abs() < 6e-5 && (psnr[0] - raw_row[1]).abs() < 6e-3, "{ssim:?} {psnr:?}: {text}");
+    assert!((csnr[0] - raw_row[2]).abs() < 6e-3, "cSNR {csnr:?}: {text}");
+    assert!((ssim[1] - oracle_row[0]).abs() < 2e-3, "SSIM {ssim:?}: {text}");
+    assert!(
+        (psnr[1] - oracle_row[1]).abs() < 0.05 && (csnr[1] - oracle_row[2]).abs() < 0.05,
+        "{psnr:?} {csnr:?}: {text}"
+    );
+    assert!(psnr[1] > psnr[0] + 1.0, "the oracle corrects the tint: {psnr:?}");
+}

@@ -16,7 +16,7 @@ use crate::NerfError;
 use crate::backend::MediumView;
 use crate::camera::{Camera, Intrinsics};
 use crate::composite::Medium;
-use crate::trainer::Trainer;
+use crate::trainer::{Rendered, Trainer};
 
 /// A restored frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +63,26 @@ impl Trainer {
             return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
         }
         let depth = self.render_scaled(pose, intrinsics, depth_scale, MediumView::WaterFree)?;
+        self.restore_with_depth(rgb, pose, intrinsics, &depth)
+    }
+
+    /// [`Trainer::restore`] with the depth of `depth`, a render at `pose` of any size (e.g. the
+    /// water-free render of the same pose, so that one render gives both).
+    pub fn restore_with_depth(
+        &self,
+        rgb: &[u8],
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        depth: &Rendered,
+    ) -> Result<Restored, NerfError> {
+        intrinsics.validate().map_err(NerfError::BadRequest)?;
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+        if rgb.len() != w * h * 3 {
+            return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
+        }
+        if depth.width == 0 || depth.height == 0 || depth.depth.len() != (depth.width * depth.height) as usize {
+            return Err(NerfError::BadRequest("empty or inconsistent depth render".into()));
+        }
         let origin = self.origin().ok_or(NerfError::NoKeyframes)?;
         let camera = Camera::from_pose(pose, &origin);
         let fitted = self.fitted_water();

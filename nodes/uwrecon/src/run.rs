@@ -235,6 +235,28 @@ pub struct NerfReport {
     pub true_water: Option<uw_nerf::WaterEstimate>,
 }
 
+/// The water taken out, scored against a synthetic dive's water-free truth (its
+/// `NAME.gt/clean/`) at the held-out frames: the frames as they came, the best global
+/// per-channel affine correction of the raw frames to the truth (an oracle: it is fitted on
+/// the truth itself), the enhanced frames, the frames restored with the NeRF's depth and fitted
+/// medium, and the water-free renders at their poses.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RestorationReport {
+    /// Held-out frames with a truth image, scored.
+    pub frames: usize,
+    /// Which frames were restored: those the NeRF trained on (`enhanced` or `raw`).
+    pub restored_from: String,
+    /// Scores against the truth (`method`: `raw`, `oracle affine (raw)`, `enhanced`,
+    /// `restored`, `water-free render`; `csnr_exposure_fitted_db` as in the held-out table).
+    pub scores: Vec<EvalRow>,
+    /// The oracle's per-channel `[gain, offset]` (R, G, B; offset in gray levels).
+    pub oracle_affine: [[f64; 2]; 3],
+    /// Share of the restored pixels whose ray met no surface within `far_m` (black).
+    pub no_surface_fraction: f64,
+    /// Share of the restored pixels with a channel clamped to [0, 1].
+    pub clamped_fraction: f64,
+}
+
 /// Wall time of each stage, seconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct StageTimes {
@@ -252,7 +274,7 @@ pub struct StageTimes {
     pub train_live: f64,
     /// Training after the bag.
     pub train: f64,
-    /// Held-out renders and scores.
+    /// Held-out renders and scores (restoration scores included).
     pub evaluate: f64,
     /// Fly-through renders.
     pub flythrough: f64,
@@ -281,6 +303,8 @@ pub struct RunReport {
     pub keyframes: KeyframeReport,
     /// NeRF.
     pub nerf: NerfReport,
+    /// Restoration against the ground truth (synthetic dives with held-out frames only).
+    pub restoration: Option<RestorationReport>,
     /// Stage times, seconds.
     pub timings_s: StageTimes,
     /// Peak resident memory, MiB (Linux; 0 elsewhere).
@@ -332,7 +356,10 @@ struct HeldFrame {
     index: usize,
     stamp_ns: u64,
     pose: Isometry3<f64>,
+    /// The frame as trained on (enhanced unless `--no-enhance`).
     image: image::RgbImage,
+    /// The raw frame, kept beside an enhanced `image` where there is a truth to score it against.
+    raw: Option<image::RgbImage>,
 }
 
 /// Every `stride`-th posed frame, at most `cap`: beyond, every other one goes and the stride
@@ -473,6 +500,93 @@ fn evaluate(
     let row = mean_row("nerf", training.seconds, training.trainer.step_count(), &scores);
     recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
     Ok(row)
+}
+
+/// Scores the held-out frames as they came, the oracle affine correction, the restored frames
+/// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]); writes
+/// `restored/`, `water_free/` and `truth/` into `holdout_dir`. None when no held-out frame has
+/// a truth image of the camera's size.
+fn restoration(
+    training: &mut Training,
+    held: &[HeldFrame],
+    truth_dir: &Path,
+    intr: &Intrinsics,
+    enhanced: bool,
+    holdout_dir: &Path,
+) -> anyhow::Result<Option<RestorationReport>> {
+    let (w, h) = (intr.width as usize, intr.height as usize);
+    let mut pairs = Vec::new();
+    for f in held {
+        let path = truth_dir.join(format!("frame_{:04}.png", f.index));
+        let Ok(img) = image::open(&path) else { continue };
+        let img = img.into_rgb8();
+        if (img.width(), img.height()) == (intr.width, intr.height) {
+            pairs.push((f, img));
+        } else {
+            log::warn!("{}: {}x{}, not the camera's {w}x{h}: not scored", path.display(), img.width(), img.height());
+        }
+    }
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    for sub in ["restored", "water_free", "truth"] {
+        std::fs::create_dir_all(holdout_dir.join(sub))
+            .with_context(|| format!("creating {}", holdout_dir.display()))?;
+    }
+    fn raw_of(f: &HeldFrame) -> &[u8] {
+        f.raw.as_ref().unwrap_or(&f.image).as_raw()
+    }
+    let mut fit = uw_metrics::ChannelAffineFit::default();
+    for (f, truth) in &pairs {
+        fit.add(raw_of(f), truth.as_raw(), w, h)?;
+    }
+    let oracle_affine = fit.solve();
+    let mut kinds: Vec<(&str, Vec<Scores>)> = vec![("raw", vec![]), ("oracle affine (raw)", vec![])];
+    if enhanced {
+        kinds.push(("enhanced", vec![]));
+    }
+    kinds.push(("restored", vec![]));
+    kinds.push(("water-free render", vec![]));
+    let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    let mut corrected = Vec::new();
+    for (f, truth) in &pairs {
+        if training.interrupt.load(Ordering::Relaxed) {
+            break;
+        }
+        let t = truth.as_raw();
+        let name = format!("frame_{:04}.png", f.index);
+        let water_free = training.trainer.render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
+        let restored = training.trainer.restore_with_depth(f.image.as_raw(), &f.pose, intr, &water_free)?;
+        pixels += w * h;
+        no_surface += restored.no_surface;
+        clamped += restored.clamped;
+        uw_metrics::apply_channel_affine(raw_of(f), &oracle_affine, &mut corrected);
+        let water_free = water_free.to_rgb8();
+        let mut next = kinds.iter_mut();
+        let mut push = |img: &[u8]| -> anyhow::Result<()> {
+            next.next().context("score kinds")?.1.push(score(img, t, w, h)?);
+            Ok(())
+        };
+        push(raw_of(f))?;
+        push(&corrected)?;
+        if enhanced {
+            push(f.image.as_raw())?;
+        }
+        push(&restored.rgb)?;
+        push(&water_free)?;
+        crate::nerf::write_rgb_png(&holdout_dir.join("restored").join(&name), intr.width, intr.height, restored.rgb)?;
+        crate::nerf::write_rgb_png(&holdout_dir.join("water_free").join(&name), intr.width, intr.height, water_free)?;
+        crate::frames::write_png(&holdout_dir.join("truth").join(&name), truth)?;
+    }
+    let (seconds, step) = (training.seconds, training.trainer.step_count());
+    Ok(Some(RestorationReport {
+        frames: kinds[0].1.len(),
+        restored_from: if enhanced { "enhanced" } else { "raw" }.into(),
+        scores: kinds.iter().map(|(name, s)| mean_row(name, seconds, step, s)).collect(),
+        oracle_affine,
+        no_surface_fraction: no_surface as f64 / pixels.max(1) as f64,
+        clamped_fraction: clamped as f64 / pixels.max(1) as f64,
+    }))
 }
 
 /// Runs the chain on `bag` into `out` (see the module documentation).
@@ -644,7 +758,8 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         output_s += t_o.elapsed().as_secs_f64();
 
         if holdout.takes(posed_index) {
-            holdout.push(HeldFrame { index, stamp_ns: f.stamp_ns, pose: f.camera_pose, image: f.image });
+            let raw = if truth_dir.is_some() && opts.enhance { f.raw } else { None };
+            holdout.push(HeldFrame { index, stamp_ns: f.stamp_ns, pose: f.camera_pose, image: f.image, raw });
             continue;
         }
         let t_k = Instant::now();
@@ -830,6 +945,9 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         real.finish(&nav.info, bag_path, &topic, &world)?;
         let row = evaluate(&mut training, &held, &intr, None, Some(&holdout_dir), &mut recorder, opts.progress)?;
         report.nerf.eval.push(row);
+        if let Some(truth) = &truth_dir {
+            report.restoration = restoration(&mut training, &held, truth, &intr, opts.enhance, &holdout_dir)?;
+        }
     }
     occupancy(&training, &mut recorder);
     eval_s += t_e.elapsed().as_secs_f64();
@@ -983,6 +1101,19 @@ pub fn render_markdown(r: &RunReport) -> String {
     for (name, w) in rows {
         s += &format!("| {name} | {} | {} | {} |\n", fmt3(&w.attenuation), fmt3(&w.backscatter), fmt3(&w.color));
     }
+    if let Some(x) = &r.restoration {
+        s += &format!(
+            "\n## Restoration against the ground truth\n\n{} held-out frames, the {} frames restored ({:.1} % of their pixels without a surface within `far_m`, black; {:.1} % clamped). The oracle affine is the best global per-channel gain and offset of the raw frames to the truth itself (R, G, B: {}), which bounds any global color correction.\n\n| frames | cSNR dB | PSNR dB | SSIM |\n|---|---|---|---|\n",
+            x.frames,
+            x.restored_from,
+            100.0 * x.no_surface_fraction,
+            100.0 * x.clamped_fraction,
+            x.oracle_affine.iter().map(|[g, o]| format!("{g:.3}·x{o:+.1}")).collect::<Vec<_>>().join(", ")
+        );
+        for row in &x.scores {
+            s += &format!("| {} | {:.2} | {:.2} | {:.4} |\n", row.method, row.csnr_db, row.psnr_db, row.ssim);
+        }
+    }
     let t = &r.timings_s;
     s += "\n## Timings (s)\n\n| navigation | decode | enhance | enhancement metrics | keyframes | train (live) | train | evaluate | fly-through | output | total |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
     s += &format!(
@@ -1000,7 +1131,7 @@ pub fn render_markdown(r: &RunReport) -> String {
         t.total
     );
     s += &format!("Peak memory (RSS): {:.0} MiB.\n\n", r.peak_rss_mib);
-    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, `uwrecon export --model model`)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
+    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, `uwrecon export --model model`)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/holdout/restored/`, `water_free/`, `truth/` (synthetic dives): the held-out frames restored, the water-free renders at their poses, and the truth they are scored against\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
     s
 }
 
@@ -1044,6 +1175,18 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
             "water true:   attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}\n",
             t.attenuation, t.backscatter, t.color
         );
+    }
+    if let Some(x) = &r.restoration {
+        s += &format!(
+            "\nrestoration against the ground truth ({} held-out frames, {} frames restored):\n",
+            x.frames, x.restored_from
+        );
+        for row in &x.scores {
+            s += &format!(
+                "  {:<20} cSNR {:>6.2} dB  PSNR {:>6.2} dB  SSIM {:.4}\n",
+                row.method, row.csnr_db, row.psnr_db, row.ssim
+            );
+        }
     }
     s += &format!("\nreport: {}\n", out.join("report.md").display());
     if let Some(rrd) = &r.recording {

@@ -560,12 +560,33 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     let true_water = &report["nerf"]["true_water"];
     assert_eq!(true_water["attenuation"][0], 0.45, "{true_water}");
     assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("true (dive.json)"));
+    // restoration against the water-free truth at the held-out frames
+    let r = &report["restoration"];
+    assert_eq!(r["frames"], 5, "{r}");
+    assert_eq!(r["restored_from"], "enhanced");
+    let rows: Vec<&serde_json::Value> = r["scores"].as_array().unwrap().iter().collect();
+    let methods: Vec<&str> = rows.iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["raw", "oracle affine (raw)", "enhanced", "restored", "water-free render"], "{r}");
+    for row in &rows {
+        assert_eq!(row["frames"], 5);
+        for k in ["csnr_db", "psnr_db", "ssim"] {
+            assert!(row[k].as_f64().is_some_and(f64::is_finite), "{row}");
+        }
+    }
+    // least squares over the frames: never worse than the identity map (up to 8-bit rounding)
+    let psnr = |i: usize| rows[i]["psnr_db"].as_f64().unwrap();
+    assert!(psnr(1) > psnr(0) - 0.05, "{r}");
+    assert!(r["oracle_affine"][0][0].as_f64().unwrap() > 1.0, "red is the channel the water takes: {r}");
+    for k in ["no_surface_fraction", "clamped_fraction"] {
+        assert!((0.0..=1.0).contains(&r[k].as_f64().unwrap()), "{r}");
+    }
     for stage in ["decode", "enhance", "keyframes", "train_live", "train", "evaluate", "total"] {
         assert!(report["timings_s"][stage].as_f64().unwrap() > 0.0, "{stage}");
     }
     assert!(report["peak_rss_mib"].as_f64().unwrap() > 10.0);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| CLAHE alone |") && md.contains("| per-row mean |"), "{md}");
+    assert!(md.contains("## Restoration against the ground truth") && md.contains("| water-free render |"), "{md}");
 
     // the keyframes are a nerfstudio dataset; the held-out frames one too, beside their renders
     let t: serde_json::Value =
@@ -574,7 +595,7 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     for f in t["frames"].as_array().unwrap() {
         assert!(out.join("keyframes").join(f["file_path"].as_str().unwrap()).exists());
     }
-    for sub in ["images", "render", "depth", "compare"] {
+    for sub in ["images", "render", "depth", "compare", "restored", "water_free", "truth"] {
         let n = std::fs::read_dir(out.join("renders/holdout").join(sub)).unwrap().count();
         assert_eq!(n, 5, "renders/holdout/{sub}");
     }
