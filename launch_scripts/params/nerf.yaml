@@ -32,7 +32,10 @@ nerf_node:
     render_water: true
     # With each periodic render, also publish the latest keyframe with the water taken out on
     # nerf/restored (rgb8, full resolution): J = (I - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with the
-    # NeRF's distance r (rendered at render_scale) and its fitted medium.
+    # NeRF's distance r (rendered at render_scale) and its fitted medium. The medium is fitted
+    # to the keyframes as they come: it is the raw water only when keyframe_node is fed raw
+    # frames (the usual chain feeds it camera/enhanced; see README, "Restore from a model
+    # trained on the raw frames").
     publish_restored: false
     # Resolution of renders asked for on nerf/render_request, fraction of the latest
     # keyframe's, (0, 1].

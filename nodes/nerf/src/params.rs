@@ -33,7 +33,8 @@ pub struct NodeSettings {
     pub render_water: bool,
     /// With each periodic render, also publish the latest keyframe with the water taken out
     /// (the NeRF's depth and fitted medium inverted on the keyframe's own pixels, full
-    /// resolution, depth at `render_scale`) on `nerf/restored`. Default false.
+    /// resolution, depth at `render_scale`) on `nerf/restored`; the water of raw frames only
+    /// when the keyframes are raw frames. Default false.
     pub publish_restored: bool,
     /// Resolution of renders requested on `nerf/render_request`, fraction of the latest
     /// keyframe's, (0, 1]. Default 1.

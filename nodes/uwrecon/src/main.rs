@@ -141,7 +141,9 @@ enum Command {
     /// J = (I − c_med·(1 − e^(−β_b·r)))·e^(β_a·r), r the NeRF's distance along each pixel's ray
     /// at the frame's pose, β and c_med the fitted medium; writes OUT/frame_%04d.png in bag
     /// order (the numbering of `uwrecon frames`). Frames without a pose are skipped; pixels with
-    /// no surface within the visibility range are black.
+    /// no surface within the visibility range are black. The raw frames are restored: use a
+    /// model trained on them (`uwrecon run --no-enhance`); one trained on enhanced frames has
+    /// fitted the water the enhancement left, not the water of the raw frames.
     Restore {
         /// The bag (.mcap) the model was trained on.
         bag: PathBuf,

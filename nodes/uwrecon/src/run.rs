@@ -1113,6 +1113,9 @@ pub fn render_markdown(r: &RunReport) -> String {
         for row in &x.scores {
             s += &format!("| {} | {:.2} | {:.2} | {:.4} |\n", row.method, row.csnr_db, row.psnr_db, row.ssim);
         }
+        if r.enhanced {
+            s += "\nThe NeRF trained on enhanced frames, so its medium is the water the enhancement left, not the water of the raw frames: restoration is meant for a model trained on the raw frames (`--no-enhance`).\n";
+        }
     }
     let t = &r.timings_s;
     s += "\n## Timings (s)\n\n| navigation | decode | enhance | enhancement metrics | keyframes | train (live) | train | evaluate | fly-through | output | total |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
