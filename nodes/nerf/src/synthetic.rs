@@ -37,11 +37,19 @@ pub fn pose(i: usize, n: usize, length: f64) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(x, 0.1 * (i as f64).sin(), 2.0), UnitQuaternion::from_rotation_matrix(&rot))
 }
 
-/// Renders the scene from `pose`.
+/// The water of [`render`]: per-channel attenuation (= backscatter) per metre and color.
+pub const WATER: ([f64; 3], [f64; 3]) = ([0.35, 0.12, 0.1], [0.05, 0.3, 0.4]);
+
+/// Renders the scene from `pose`, through [`WATER`].
 pub fn render(intr: &Intrinsics, pose: &Isometry3<f64>) -> Vec<u8> {
+    render_through(intr, pose, &WATER.0, &WATER.1)
+}
+
+/// Renders the scene from `pose` through water of attenuation `beta` per metre (also its
+/// backscatter) and color `water`; `beta` 0 is clear water, where rays that miss the seabed
+/// see black.
+pub fn render_through(intr: &Intrinsics, pose: &Isometry3<f64>, beta: &[f64; 3], water: &[f64; 3]) -> Vec<u8> {
     let cam = Camera::from_pose(pose, &Vector3::zeros());
-    let beta = [0.35, 0.12, 0.1];
-    let water = [0.05, 0.3, 0.4];
     let mut out = Vec::with_capacity(intr.width as usize * intr.height as usize * 3);
     for v in 0..intr.height {
         for u in 0..intr.width {
@@ -54,7 +62,8 @@ pub fn render(intr: &Intrinsics, pose: &Isometry3<f64>) -> Vec<u8> {
                 ([0.0; 3], f64::INFINITY)
             };
             for k in 0..3 {
-                let att = (-beta[k] * r).exp();
+                // clear water: no attenuation even at infinity (0·∞ would be NaN)
+                let att = if beta[k] > 0.0 { (-beta[k] * r).exp() } else { 1.0 };
                 let val = c[k] * att + water[k] * (1.0 - att);
                 out.push((val.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
             }
@@ -63,14 +72,19 @@ pub fn render(intr: &Intrinsics, pose: &Isometry3<f64>) -> Vec<u8> {
     out
 }
 
-/// `n` views of `width × height` along a glide of `length` metres.
+/// `n` views of `width × height` along a glide of `length` metres, through [`WATER`].
 pub fn views(n: usize, width: u32, height: u32, length: f64) -> Vec<View> {
+    views_through(n, width, height, length, &WATER.0, &WATER.1)
+}
+
+/// [`views`] through the water of [`render_through`].
+pub fn views_through(n: usize, width: u32, height: u32, length: f64, beta: &[f64; 3], water: &[f64; 3]) -> Vec<View> {
     let f = 0.8 * width as f64;
     let intr = Intrinsics { width, height, fx: f, fy: f, cx: width as f64 / 2.0, cy: height as f64 / 2.0 };
     (0..n)
         .map(|i| {
             let pose = pose(i, n, length);
-            View { intrinsics: intr, rgb: render(&intr, &pose), pose }
+            View { intrinsics: intr, rgb: render_through(&intr, &pose, beta, water), pose }
         })
         .collect()
 }

@@ -83,6 +83,37 @@ fn each_keyframe_gets_its_own_exposure_and_renders_use_the_mean() {
     }
 }
 
+/// Issue 10's clear-water case: on a scene without water the medium's coefficients stay finite
+/// and small (they do not blow up), its renders finite, and the red attenuation is far below
+/// what the same scene through water gives. (They stay near their initial 0.1 per metre
+/// rather than going to 0: 0.07–0.14 after 600 steps; see the README.)
+#[test]
+fn clear_water_keeps_the_medium_small_and_finite() {
+    let fitted = |beta: &[f64; 3]| {
+        let mut t = Trainer::new(small_config()).unwrap();
+        for v in uw_nerf::synthetic::views_through(8, 48, 36, 1.6, beta, &uw_nerf::synthetic::WATER.1) {
+            t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+        }
+        for _ in 0..150 {
+            t.step().unwrap();
+        }
+        let w = t.water();
+        let all: Vec<f64> = w.attenuation.iter().chain(&w.backscatter).copied().collect();
+        assert!(all.iter().all(|c| c.is_finite() && *c >= 0.0), "{w:?}");
+        let intrinsics = t.keyframes()[0].intrinsics;
+        let rendered = t.render(&uw_nerf::synthetic::pose(3, 8, 1.6), &intrinsics).unwrap();
+        assert!(rendered.rgb.iter().flatten().all(|c| c.is_finite()));
+        w
+    };
+    let clear = fitted(&[0.0; 3]);
+    let wet = fitted(&uw_nerf::synthetic::WATER.0);
+    let initial = uw_nerf::model::INITIAL_MEDIUM_COEFFICIENT;
+    for c in 0..3 {
+        assert!(clear.attenuation[c] < 2.5 * initial && clear.backscatter[c] < 2.5 * initial, "clear water: {clear:?}");
+    }
+    assert!(wet.attenuation[0] > 2.0 * clear.attenuation[0], "through water {wet:?}, clear {clear:?}");
+}
+
 #[test]
 fn bad_input_gets_clear_errors() {
     let v = &views(1, 16, 12, 0.0)[0];
