@@ -11,6 +11,8 @@
 //!   color right (DESIGN.md's evaluation protocol). Var is taken per channel about the
 //!   channel's own mean: underwater frames are strongly tinted, and a variance about the gray
 //!   mean would credit a flat image of the right tint with several dB of "contrast".
+//! - [`ChannelAffineFit`]: the best global per-channel affine color map of one set of frames to
+//!   another (least squares), the oracle bound on any global color correction.
 //! - [`flicker`]: RMS of the temporal second difference of the per-frame channel means, in gray
 //!   levels: brightness or color jumps between consecutive frames, insensitive to the slow
 //!   drift that camera motion causes.

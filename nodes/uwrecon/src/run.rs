@@ -505,7 +505,7 @@ fn evaluate(
 /// Scores the held-out frames as they came, the oracle affine correction, the restored frames
 /// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]); writes
 /// `restored/`, `water_free/` and `truth/` into `holdout_dir`. None when no held-out frame has
-/// a truth image of the camera's size.
+/// a readable truth image of the camera's size (or an interrupt came first).
 fn restoration(
     training: &mut Training,
     held: &[HeldFrame],
@@ -518,8 +518,16 @@ fn restoration(
     let mut pairs = Vec::new();
     for f in held {
         let path = truth_dir.join(format!("frame_{:04}.png", f.index));
-        let Ok(img) = image::open(&path) else { continue };
-        let img = img.into_rgb8();
+        if !path.is_file() {
+            continue;
+        }
+        let img = match image::open(&path) {
+            Ok(img) => img.into_rgb8(),
+            Err(e) => {
+                log::warn!("{}: {e}: not scored", path.display());
+                continue;
+            }
+        };
         if (img.width(), img.height()) == (intr.width, intr.height) {
             pairs.push((f, img));
         } else {
@@ -577,6 +585,9 @@ fn restoration(
         crate::nerf::write_rgb_png(&holdout_dir.join("restored").join(&name), intr.width, intr.height, restored.rgb)?;
         crate::nerf::write_rgb_png(&holdout_dir.join("water_free").join(&name), intr.width, intr.height, water_free)?;
         crate::frames::write_png(&holdout_dir.join("truth").join(&name), truth)?;
+    }
+    if kinds[0].1.is_empty() {
+        return Ok(None); // interrupted before the first frame
     }
     let (seconds, step) = (training.seconds, training.trainer.step_count());
     Ok(Some(RestorationReport {
