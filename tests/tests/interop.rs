@@ -186,7 +186,11 @@ fn definitions_equal_rosbags_generated_ros2_definitions() {
 #[test]
 fn rerun_sdk_reads_the_run_recording() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = uw_tests::workspace_root().join("bags/dive_raw_small.mcap");
+    // bags/dive_raw_small.mcap remade with its ground truth beside it (not committed), so that
+    // the restoration against the truth is recorded too
+    let bag = dir.path().join("dive_raw_small.mcap");
+    let synth = uwrecon::synth::SynthConfig { seed: 2, duration: 4.0, width: 160, height: 120, ..Default::default() };
+    uwrecon::synth::write_dive(&synth, &bag).unwrap();
     let out = dir.path().join("run");
     let mut config = uwrecon::run::RunConfig::default();
     // a small model: the debug build trains it in seconds
@@ -246,6 +250,12 @@ fn rerun_sdk_reads_the_run_recording() {
     assert!(has("/nerf/holdout/frame_0020/render", "Image:buffer"));
     assert!(has("/nerf/holdout/frame_0020/depth", "DepthImage:meter"));
     assert!(has("/nerf/holdout/frame_0020/real", "EncodedImage:blob"));
+    assert!(report.restoration.is_some());
+    for sub in ["restored", "water_free", "truth"] {
+        let entity = format!("/nerf/holdout/frame_0020/{sub}");
+        assert_eq!(e[&entity]["decoded"], serde_json::json!([160, 120]), "{entity}");
+        assert_eq!(e[&entity]["timelines"], serde_json::json!(["bag_time"]), "{entity}");
+    }
     assert_eq!(e["/odom/flythrough/render"]["rows"], 2);
     assert!(has("/odom/flythrough", "Pinhole:image_from_camera"));
     assert!(e["/odom/nerf/occupied"]["points"].as_u64().unwrap() > 100);

@@ -504,8 +504,10 @@ fn evaluate(
 
 /// Scores the held-out frames as they came, the oracle affine correction, the restored frames
 /// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]); writes
-/// `restored/`, `water_free/` and `truth/` into `holdout_dir`. None when no held-out frame has
-/// a readable truth image of the camera's size (or an interrupt came first).
+/// `restored/`, `water_free/` and `truth/` into `holdout_dir` and the recording
+/// (`nerf/holdout/frame_%04d/{restored,water_free,truth}` at the frame's bag time). None when
+/// no held-out frame has a readable truth image of the camera's size (or an interrupt came
+/// first).
 fn restoration(
     training: &mut Training,
     held: &[HeldFrame],
@@ -513,6 +515,7 @@ fn restoration(
     intr: &Intrinsics,
     enhanced: bool,
     holdout_dir: &Path,
+    recorder: &mut Recorder,
 ) -> anyhow::Result<Option<RestorationReport>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
     let mut pairs = Vec::new();
@@ -582,9 +585,14 @@ fn restoration(
         }
         push(&restored.rgb)?;
         push(&water_free)?;
-        crate::nerf::write_rgb_png(&holdout_dir.join("restored").join(&name), intr.width, intr.height, restored.rgb)?;
-        crate::nerf::write_rgb_png(&holdout_dir.join("water_free").join(&name), intr.width, intr.height, water_free)?;
+        let entity = format!("nerf/holdout/frame_{:04}", f.index);
+        for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
+            let img = image::RgbImage::from_raw(intr.width, intr.height, rgb).context("image size")?;
+            crate::frames::write_png(&holdout_dir.join(sub).join(&name), &img)?;
+            recorder.image(&format!("{entity}/{sub}"), f.stamp_ns, &img);
+        }
         crate::frames::write_png(&holdout_dir.join("truth").join(&name), truth)?;
+        recorder.image(&format!("{entity}/truth"), f.stamp_ns, truth);
     }
     if kinds[0].1.is_empty() {
         return Ok(None); // interrupted before the first frame
@@ -957,7 +965,8 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         let row = evaluate(&mut training, &held, &intr, None, Some(&holdout_dir), &mut recorder, opts.progress)?;
         report.nerf.eval.push(row);
         if let Some(truth) = &truth_dir {
-            report.restoration = restoration(&mut training, &held, truth, &intr, opts.enhance, &holdout_dir)?;
+            report.restoration =
+                restoration(&mut training, &held, truth, &intr, opts.enhance, &holdout_dir, &mut recorder)?;
         }
     }
     occupancy(&training, &mut recorder);
