@@ -143,7 +143,9 @@ enum Command {
     /// order (the numbering of `uwrecon frames`). Frames without a pose are skipped; pixels with
     /// no surface within the visibility range are black. The raw frames are restored: use a
     /// model trained on them (`uwrecon run --no-enhance`); one trained on enhanced frames has
-    /// fitted the water the enhancement left, not the water of the raw frames.
+    /// fitted the water the enhancement left, not the water of the raw frames. With a synthetic
+    /// dive's truth beside the bag (NAME.gt/clean/), the raw and restored frames are scored
+    /// against it (cSNR, PSNR, SSIM).
     Restore {
         /// The bag (.mcap) the model was trained on.
         bag: PathBuf,
@@ -424,6 +426,15 @@ fn main() -> anyhow::Result<()> {
                 "medium: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
                 w.attenuation, w.backscatter, w.color
             );
+            if let Some(rows) = &s.vs_truth {
+                println!("against the water-free truth ({} frames):", rows[0].frames);
+                for r in rows {
+                    println!(
+                        "  {:<9} cSNR {:>6.2} dB  PSNR {:>6.2} dB  SSIM {:.4}",
+                        r.method, r.csnr_db, r.psnr_db, r.ssim
+                    );
+                }
+            }
         }
         Command::Export { model, ply, scale, backend, quiet } => {
             let s = uwrecon::export::export_ply(&model, &ply, scale, backend, !quiet)?;

@@ -42,7 +42,7 @@ pub struct TrainOptions {
 }
 
 /// Scores of renders against held-out frames at one moment of training.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalRow {
     /// What was scored (`nerf`, `flat mean`, `row mean`).
     pub method: String,

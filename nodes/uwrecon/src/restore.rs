@@ -26,6 +26,10 @@ pub struct RestoreSummary {
     pub no_surface_fraction: f64,
     /// Share of the written pixels with a channel clamped to [0, 1].
     pub clamped_fraction: f64,
+    /// Against a synthetic dive's water-free truth (`NAME.gt/clean/`, when there is one): the
+    /// raw frames and the restored ones (cSNR, PSNR, SSIM, means over the frames with a truth;
+    /// `train_seconds` 0: a checkpoint does not keep it).
+    pub vs_truth: Option<[crate::nerf::EvalRow; 2]>,
 }
 
 /// Restores every frame of `bag` (image `topic`, default the only one) with the model in
@@ -46,6 +50,8 @@ pub fn restore_bag(
     let mut ingest = Ingest::new(&nav, None)?;
     let mut summary = RestoreSummary::default();
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    let truth_dir = crate::synth::clean_truth_dir(bag.path());
+    let (mut raw_scores, mut restored_scores) = (Vec::new(), Vec::new());
     crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "restore", |index, result| {
         summary.frames += 1;
         let f = match result {
@@ -71,11 +77,25 @@ pub fn restore_bag(
         pixels += (r.width * r.height) as usize;
         no_surface += r.no_surface;
         clamped += r.clamped;
+        if let Some(truth) =
+            truth_dir.as_ref().and_then(|d| crate::synth::clean_truth_frame(d, index, r.width, r.height))
+        {
+            let (w, h) = (r.width as usize, r.height as usize);
+            raw_scores.push(crate::nerf::score(f.image.as_raw(), truth.as_raw(), w, h)?);
+            restored_scores.push(crate::nerf::score(&r.rgb, truth.as_raw(), w, h)?);
+        }
         crate::nerf::write_rgb_png(&out.join(format!("frame_{index:04}.png")), r.width, r.height, r.rgb)?;
         summary.restored += 1;
         Ok(())
     })?;
     summary.no_surface_fraction = no_surface as f64 / pixels.max(1) as f64;
     summary.clamped_fraction = clamped as f64 / pixels.max(1) as f64;
+    if !raw_scores.is_empty() {
+        let step = trainer.step_count();
+        summary.vs_truth = Some([
+            crate::nerf::mean_row("raw", 0.0, step, &raw_scores),
+            crate::nerf::mean_row("restored", 0.0, step, &restored_scores),
+        ]);
+    }
     Ok(summary)
 }

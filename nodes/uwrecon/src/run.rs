@@ -518,25 +518,10 @@ fn restoration(
     recorder: &mut Recorder,
 ) -> anyhow::Result<Option<RestorationReport>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
-    let mut pairs = Vec::new();
-    for f in held {
-        let path = truth_dir.join(format!("frame_{:04}.png", f.index));
-        if !path.is_file() {
-            continue;
-        }
-        let img = match image::open(&path) {
-            Ok(img) => img.into_rgb8(),
-            Err(e) => {
-                log::warn!("{}: {e}: not scored", path.display());
-                continue;
-            }
-        };
-        if (img.width(), img.height()) == (intr.width, intr.height) {
-            pairs.push((f, img));
-        } else {
-            log::warn!("{}: {}x{}, not the camera's {w}x{h}: not scored", path.display(), img.width(), img.height());
-        }
-    }
+    let pairs: Vec<(&HeldFrame, image::RgbImage)> = held
+        .iter()
+        .filter_map(|f| Some((f, crate::synth::clean_truth_frame(truth_dir, f.index, intr.width, intr.height)?)))
+        .collect();
     if pairs.is_empty() {
         return Ok(None);
     }
@@ -650,8 +635,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     recorder.world(&world, &trajectory);
     let mut output_s = t_out.elapsed().as_secs_f64();
 
-    let truth_dir = bag_path.with_extension("gt").join("clean");
-    let truth_dir = truth_dir.is_dir().then_some(truth_dir);
+    let truth_dir = crate::synth::clean_truth_dir(bag_path);
     let mut ingest = Ingest::new(&nav, opts.enhance.then(|| opts.config.enhance.clone()))?;
     let mut clahe = Enhancer::new(EnhanceConfig {
         temporal: false,
@@ -759,10 +743,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
             enh_scores.flicker.push(f.image.as_raw());
         }
         if posed_index.is_multiple_of(opts.metrics_every) {
-            let truth = truth_dir.as_ref().and_then(|d| {
-                let img = image::open(d.join(format!("frame_{index:04}.png"))).ok()?.into_rgb8();
-                ((img.width(), img.height()) == (w as u32, h as u32)).then_some(img)
-            });
+            let truth = truth_dir.as_ref().and_then(|d| crate::synth::clean_truth_frame(d, index, w as u32, h as u32));
             let truth = truth.as_ref().map(|t| t.as_raw().as_slice());
             raw_scores.add(raw.as_raw(), w, h, truth)?;
             clahe_scores.add(&clahe_buf, w, h, truth)?;
@@ -1012,7 +993,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     report.nerf.occupied_cells = training.trainer.occupancy().occupied_count();
     report.nerf.cells = training.trainer.occupancy().cell_count();
     report.nerf.water = training.trainer.water();
-    report.nerf.true_water = true_water(&bag_path.with_extension("gt").join("dive.json"));
+    report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
     let t_r = Instant::now();
     recorder.finish()?;
     if opts.record {

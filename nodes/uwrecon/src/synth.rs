@@ -546,6 +546,31 @@ pub fn truth_dir_for(bag: &Path) -> PathBuf {
     bag.with_file_name(format!("{stem}.gt"))
 }
 
+/// The water-free truth folder of a bag (`NAME.gt/clean/`), when there is one.
+pub fn clean_truth_dir(bag: &Path) -> Option<PathBuf> {
+    Some(truth_dir_for(bag).join("clean")).filter(|d| d.is_dir())
+}
+
+/// The water-free truth of frame `index` in `clean_dir` when it exists, decodes and is
+/// `width × height` (a damaged or mis-sized one is logged and skipped).
+pub fn clean_truth_frame(clean_dir: &Path, index: usize, width: u32, height: u32) -> Option<image::RgbImage> {
+    let path = clean_dir.join(format!("frame_{index:04}.png"));
+    if !path.is_file() {
+        return None;
+    }
+    match image::open(&path) {
+        Ok(img) if (img.width(), img.height()) == (width, height) => Some(img.into_rgb8()),
+        Ok(img) => {
+            log::warn!("{}: {}x{}, not {width}x{height}: not scored", path.display(), img.width(), img.height());
+            None
+        }
+        Err(e) => {
+            log::warn!("{}: {e}: not scored", path.display());
+            None
+        }
+    }
+}
+
 fn ns(t: f64) -> u64 {
     (t * 1e9).round().max(0.0) as u64
 }

@@ -330,8 +330,9 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
 #[test]
 fn train_then_render_a_dense_dataset() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
+    // the bundled small dive remade with its ground truth beside it (for `restore`'s scores)
+    let bag = dir.path().join("dive_raw_small.mcap");
+    ok(&["synth", "--out", s(&bag), "--size", "160x120", "--duration", "4", "--seed", "2"]);
     let data = dir.path().join("data");
     ok(&["keyframes", s(&bag), "--out", s(&data), "--all-frames", "--no-enhance", "--quiet"]);
     let t: serde_json::Value = serde_json::from_slice(&std::fs::read(data.join("transforms.json")).unwrap()).unwrap();
@@ -413,6 +414,16 @@ fn train_then_render_a_dense_dataset() {
     let out =
         ok(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"]);
     assert!(out.contains("medium: attenuation"), "{out}");
+    // scored against the dive's water-free truth, every frame
+    assert!(out.contains(&format!("against the water-free truth ({frames} frames)")), "{out}");
+    let ssim_of = |name: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with("  ") && l.trim_start().starts_with(name) && l.contains("SSIM"))
+            .unwrap_or_else(|| panic!("{name}: {out}"));
+        line.rsplit("SSIM ").next().unwrap().trim().parse().unwrap()
+    };
+    assert!((0.0..=1.0).contains(&ssim_of("raw")) && (0.0..=1.0).contains(&ssim_of("restored")), "{out}");
     let written = std::fs::read_dir(&restored).unwrap().count();
     assert_eq!(written, frames, "{out}");
     let r = image::open(restored.join("frame_0000.png")).unwrap();
