@@ -88,8 +88,9 @@ nerf_node:
     occupancy:
       # Cell size of the occupancy grid, metres (cells exist where a keyframe looked).
       cell_m: 0.25
-      # Decay of a cell's density estimate per update, (0, 1].
-      decay: 0.95
+      # Decay of a cell's density estimate per update, (0, 1]. Instant-NGP's 0.95 made the
+      # grid shrink during long runs on the bundled dive (views worse after 300 s); 0.97 keeps it.
+      decay: 0.97
       # A cell stays occupied while sigma * min_step_m exceeds min(threshold, mean).
       threshold: 0.01
       # Training steps between occupancy updates, >= 1.

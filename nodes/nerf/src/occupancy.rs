@@ -21,7 +21,12 @@ use uw_common::Rng;
 pub struct OccupancyConfig {
     /// Cell size in metres. Default 0.25.
     pub cell_m: f64,
-    /// Decay of a cell's density estimate per update. Default 0.95.
+    /// Decay of a cell's density estimate per update, (0, 1]. Default 0.97, slower than
+    /// Instant-NGP's 0.95: on the bundled dive, whose seabed the field learns as a
+    /// half-transparent layer, 0.95 let the estimates of its thin cells fall below the threshold
+    /// between random hits, so the grid kept shrinking after ≈ 3000 steps and the views got
+    /// worse the longer it trained (held-out cSNR 8.8 dB after 300 s, 8.2 dB after 600 s);
+    /// 0.97 keeps the grid steady (8.8 and 8.9 dB).
     pub decay: f64,
     /// A cell is occupied while σ·min_step_m (its optical thickness over the smallest marching
     /// step, as Instant-NGP measures it) exceeds min(threshold, the mean over cells).
@@ -40,7 +45,7 @@ impl Default for OccupancyConfig {
     fn default() -> Self {
         OccupancyConfig {
             cell_m: 0.25,
-            decay: 0.95,
+            decay: 0.97,
             threshold: 0.01,
             update_interval: 16,
             random_cells_per_update: 16384,
