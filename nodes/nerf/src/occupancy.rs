@@ -23,9 +23,9 @@ pub struct OccupancyConfig {
     pub cell_m: f64,
     /// Decay of a cell's density estimate per update, (0, 1]. Default 0.97, slower than
     /// Instant-NGP's 0.95: on the bundled dive, whose seabed the field learns as a
-    /// half-transparent layer, 0.95 let the estimates of its thin cells fall below the threshold
-    /// between random hits, so the grid kept shrinking after ≈ 3000 steps and the views got
-    /// worse the longer it trained (held-out cSNR 8.8 dB after 300 s, 8.2 dB after 600 s);
+    /// half-transparent layer, the grid kept shrinking after ≈ 3000 steps with 0.95 (presumably
+    /// its thin cells' estimates falling below the threshold between random hits) and the views
+    /// got worse the longer it trained (held-out cSNR 8.8 dB after 300 s, 8.2 dB after 600 s);
     /// 0.97 keeps the grid steady (8.8 and 8.9 dB).
     pub decay: f64,
     /// A cell is occupied while σ·min_step_m (its optical thickness over the smallest marching
