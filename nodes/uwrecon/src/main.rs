@@ -190,8 +190,29 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Score folders of frames: SSIM and PSNR against a ground-truth folder (matched by file
-    /// name), UCIQE, UIQM and flicker.
+    /// The noise-free view of a synthetic dive at the poses of a transforms.json, written to
+    /// OUT/<basename of file_path>.png: what a perfect model renders there (no flicker, blur or
+    /// sensor noise). With --pose-samples N, its mean over N draws of the dive's odometry noise:
+    /// the best any model can predict at a pose known only through that odometry. Score it as a
+    /// render: `uwrecon eval OUT --truth DATASET/images`.
+    Truth {
+        /// The dive's ground-truth folder (NAME.gt, as `synth` writes it) or its bag.
+        dive: PathBuf,
+        /// The transforms.json with the poses (e.g. the dataset `keyframes --all-frames` wrote).
+        #[arg(long)]
+        transforms: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Only frames 0, K, 2K, … (those `uwrecon train --holdout K` holds out); 0: every frame.
+        #[arg(long, default_value_t = 0)]
+        every: usize,
+        /// Draws of the odometry noise to average, 0-4096 (0: the pose itself).
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=4096))]
+        pose_samples: u16,
+    },
+    /// Score folders of frames: SSIM, PSNR and contrast SNR against a ground-truth folder
+    /// (matched by file name), UCIQE, UIQM and flicker.
     Eval {
         /// Folders of frames to score.
         #[arg(required = true)]
@@ -594,6 +615,10 @@ fn main() -> anyhow::Result<()> {
             };
             let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, view, backend)?;
             println!("rendered {n} frames to {}", out.display());
+        }
+        Command::Truth { dive, transforms, out, every, pose_samples } => {
+            let n = uwrecon::synth::write_truth_views(&dive, &transforms, &out, every, pose_samples as usize)?;
+            println!("wrote {n} views to {}", out.display());
         }
         Command::Eval { folders, truth, json } => {
             let rows = folders

@@ -19,6 +19,8 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
+
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -400,8 +402,10 @@ pub struct Frame {
     pub blur: u32,
 }
 
-/// Renders frame `index` at camera pose `cam` (camera-to-world, optical axes).
-pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, index: u64) -> Frame {
+/// The noise-free observation at camera pose `cam` (camera-to-world, optical axes): the
+/// observed radiance before gain, blur and noise (row-major, [0, 1] per channel), the
+/// water-free radiance and the z-depth.
+fn observe(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>) -> (Vec<[f64; 3]>, image::RgbImage, Vec<f32>) {
     let (w, h) = (config.width as usize, config.height as usize);
     let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
     let water = &config.water;
@@ -452,6 +456,13 @@ pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, i
         obs.extend(o);
         depth.extend(d);
     }
+    (obs, clean, depth)
+}
+
+/// Renders frame `index` at camera pose `cam` (camera-to-world, optical axes).
+pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, index: u64) -> Frame {
+    let (w, h) = (config.width as usize, config.height as usize);
+    let (obs, clean, depth) = observe(scene, config, cam);
     let mut rng = Rng::new(config.seed, 1000 + index);
     let gain = (1.0 + config.flicker * rng.normal()).clamp(0.7, 1.3);
     let blur = if rng.uniform() < config.blur_fraction { rng.range(4.0, 10.0) as u32 } else { 0 };
@@ -463,6 +474,103 @@ pub fn render_frame(scene: &Scene, config: &SynthConfig, cam: &Isometry3<f64>, i
         observed.put_pixel((i % w) as u32, (i / w) as u32, image::Rgb(val));
     }
     Frame { observed, clean, depth, gain, blur }
+}
+
+/// The best prediction of the noise-free observation at a camera pose `cam` known only up to
+/// the dive's odometry noise: the mean of `samples` noise-free observations (before gain, blur
+/// and noise) at poses drawn as the bag's `/odom` draws its errors, the base pose
+/// (`cam` · mount⁻¹) shifted by N(0, σ_pos) per axis and turned by N(0, σ_yaw) about the vertical.
+/// With `samples` 0 it is the noise-free observation at `cam` itself. `stream` seeds the draws.
+pub fn expected_observation(
+    scene: &Scene,
+    config: &SynthConfig,
+    cam: &Isometry3<f64>,
+    samples: usize,
+    stream: u64,
+) -> image::RgbImage {
+    let (w, h) = (config.width as usize, config.height as usize);
+    let mount = camera_mount();
+    let base = cam * mount.inverse();
+    let (pos_noise, yaw_noise) = config.odom_noise;
+    let mut rng = Rng::new(config.seed, 5000 + stream);
+    let mut sum = vec![[0.0f64; 3]; w * h];
+    for _ in 0..samples.max(1) {
+        let pose = if samples == 0 {
+            *cam
+        } else {
+            let shift = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * pos_noise;
+            let turn = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_noise * rng.normal());
+            Isometry3::from_parts(Translation3::from(base.translation.vector + shift), turn * base.rotation) * mount
+        };
+        for (acc, px) in sum.iter_mut().zip(observe(scene, config, &pose).0) {
+            (0..3).for_each(|c| acc[c] += px[c]);
+        }
+    }
+    let n = samples.max(1) as f64;
+    let mut img = image::RgbImage::new(config.width, config.height);
+    for (i, px) in sum.iter().enumerate() {
+        img.put_pixel((i % w) as u32, (i / w) as u32, image::Rgb(px.map(|c| to_u8(c / n))));
+    }
+    img
+}
+
+/// Writes [`expected_observation`] of the synthetic dive whose truth is in `truth_dir`
+/// (`NAME.gt/`, or the bag beside it) at the poses of `transforms` (frames 0, K, 2K, … with
+/// `every` K > 0, else all) to `out/<basename of file_path>.png`; returns how many. The
+/// transforms' intrinsics must be the dive's.
+pub fn write_truth_views(
+    truth_dir: &Path,
+    transforms: &Path,
+    out: &Path,
+    every: usize,
+    samples: usize,
+) -> anyhow::Result<usize> {
+    let dir = if truth_dir.is_dir() { truth_dir.to_path_buf() } else { truth_dir_for(truth_dir) };
+    let dive_json = dir.join("dive.json");
+    let text = std::fs::read(&dive_json).with_context(|| format!("reading {}", dive_json.display()))?;
+    let dive: DiveTruth = serde_json::from_slice(&text).with_context(|| format!("parsing {}", dive_json.display()))?;
+    let config = dive.config;
+    anyhow::ensure!(
+        (1..=8192).contains(&config.width) && (1..=8192).contains(&config.height),
+        "{}: image size {}x{} out of range",
+        dive_json.display(),
+        config.width,
+        config.height
+    );
+    let t = uw_nerf::dataset::Transforms::read(transforms)?;
+    let scene = Scene::new(&config);
+    let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut written = 0;
+    for (i, frame) in t.frames.iter().enumerate() {
+        if every > 0 && !i.is_multiple_of(every) {
+            continue;
+        }
+        let (k, cam) = t.frame_camera(i).map_err(anyhow::Error::msg)?;
+        let same = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1.0);
+        anyhow::ensure!(
+            (k.width, k.height) == (config.width, config.height)
+                && same(k.fx, fx)
+                && same(k.fy, fy)
+                && same(k.cx, cx)
+                && same(k.cy, cy),
+            "frame {}: intrinsics {}x{} f {:.2}/{:.2} c {:.2}/{:.2} are not the dive's ({}x{} f {fx:.2}/{fy:.2} c {cx:.2}/{cy:.2})",
+            frame.file_path,
+            k.width,
+            k.height,
+            k.fx,
+            k.fy,
+            k.cx,
+            k.cy,
+            config.width,
+            config.height
+        );
+        let img = expected_observation(&scene, &config, &cam, samples, i as u64);
+        let path = out.join(crate::nerf::png_name(&frame.file_path));
+        crate::frames::write_png(&path, &img)?;
+        written += 1;
+    }
+    Ok(written)
 }
 
 fn to_u8(v: f64) -> u8 {
@@ -758,6 +866,37 @@ mod tests {
         assert!(mean(&f.observed, 0) < 0.6 * mean(&f.clean, 0));
         assert!(mean(&f.observed, 2) > mean(&f.observed, 0));
         assert!(f.depth.iter().all(|d| *d > 0.5 && *d < 10.0), "every ray hits the seabed");
+    }
+
+    #[test]
+    fn expected_observation_averages_over_the_odometry_noise() {
+        let still =
+            SynthConfig { width: 48, height: 32, flicker: 0.0, blur_fraction: 0.0, noise: 0.0, ..Default::default() };
+        let scene = Scene::new(&still);
+        let cam = base_pose(2.0) * camera_mount();
+        // at the pose itself it is the frame without flicker, blur and noise
+        let exact = expected_observation(&scene, &still, &cam, 0, 0);
+        assert_eq!(exact, render_frame(&scene, &still, &cam, 0).observed);
+        // without odometry noise every draw is the pose itself
+        let exact_odom = SynthConfig { odom_noise: (0.0, 0.0), ..still.clone() };
+        assert_eq!(expected_observation(&scene, &exact_odom, &cam, 4, 0), exact);
+        // with it, the mean over draws is a blurred version: less detail, the same brightness
+        let noisy = SynthConfig { odom_noise: (0.03, 0.01), ..still.clone() };
+        let mean = expected_observation(&scene, &noisy, &cam, 16, 0);
+        let detail = |img: &image::RgbImage| {
+            let g = |x: u32, y: u32| img.get_pixel(x, y).0.iter().map(|&v| v as f64).sum::<f64>();
+            let (w, h) = img.dimensions();
+            let mut s = 0.0;
+            for y in 1..h - 1 {
+                for x in 1..w - 1 {
+                    s += (4.0 * g(x, y) - g(x - 1, y) - g(x + 1, y) - g(x, y - 1) - g(x, y + 1)).powi(2);
+                }
+            }
+            s
+        };
+        assert!(detail(&mean) < 0.7 * detail(&exact), "{} vs {}", detail(&mean), detail(&exact));
+        let brightness = |img: &image::RgbImage| img.pixels().map(|p| p[1] as f64).sum::<f64>() / (48.0 * 32.0);
+        assert!((brightness(&mean) - brightness(&exact)).abs() < 3.0);
     }
 
     #[test]

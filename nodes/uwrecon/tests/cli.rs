@@ -358,6 +358,27 @@ fn train_then_render_a_dense_dataset() {
     assert!(model.join("checkpoint.uwnerf").exists() && model.join("eval.json").exists());
     assert!(model.join("holdout/frame_0000.png").exists());
 
+    // the truth at the held-out poses: a perfect model beats the trained one, and its mean over
+    // the odometry noise (the best prediction from those poses) beats the exact view
+    let (exact, expected) = (dir.path().join("truth_exact"), dir.path().join("truth_expected"));
+    let gt = dir.path().join("dive_raw_small.gt");
+    let tj = data.join("transforms.json");
+    assert!(ok(&["truth", s(&gt), "--transforms", s(&tj), "--out", s(&exact), "--every", "8"]).contains("wrote"));
+    ok(&["truth", s(&bag), "--transforms", s(&tj), "--out", s(&expected), "--every", "8", "--pose-samples", "24"]);
+    assert_eq!(std::fs::read_dir(&exact).unwrap().count(), frames.div_ceil(8));
+    let scores: Vec<serde_json::Value> =
+        serde_json::from_str(&ok(&["eval", "--truth", s(&data.join("images")), s(&exact), s(&expected), "--json"]))
+            .unwrap();
+    let (csnr_exact, csnr_expected) = (scores[0]["csnr"].as_f64().unwrap(), scores[1]["csnr"].as_f64().unwrap());
+    assert!(csnr_exact > field("nerf", "csnr_db"), "truth {csnr_exact} dB, model {eval:?}");
+    assert!(csnr_expected > csnr_exact, "mean over the pose noise {csnr_expected} dB, exact view {csnr_exact} dB");
+    // intrinsics that are not the dive's are refused
+    let mut other: serde_json::Value = serde_json::from_slice(&std::fs::read(&tj).unwrap()).unwrap();
+    other["fl_x"] = serde_json::json!(100.0);
+    let other_tj = dir.path().join("other.json");
+    std::fs::write(&other_tj, other.to_string()).unwrap();
+    fails(&["truth", s(&gt), "--transforms", s(&other_tj), "--out", s(&exact)], "are not the dive's");
+
     // render the dataset's poses at half size, with depth
     let renders = dir.path().join("renders");
     ok(&[
