@@ -95,8 +95,10 @@ nerf_node:
       threshold: 0.01
       # Training steps between occupancy updates, >= 1.
       update_interval: 16
-      # Cells evaluated per update besides the occupied and never evaluated ones.
-      random_cells_per_update: 16384
+      # Cells evaluated per update besides the occupied and never evaluated ones: how fast a
+      # dropped cell that the field fills again comes back (16384 let the grid shrink during
+      # training more often on the bundled dive; see README, "Long training").
+      random_cells_per_update: 65536
       # Most cells (5 bytes each).
       max_cells: 8000000
     train:

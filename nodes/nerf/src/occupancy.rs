@@ -35,7 +35,7 @@ pub struct OccupancyConfig {
     /// Training steps between updates. Default 16.
     pub update_interval: u64,
     /// Cells evaluated per update besides the occupied ones and those never evaluated.
-    /// Default 16384.
+    /// Default 65536.
     pub random_cells_per_update: usize,
     /// Most cells (memory bound: 5 bytes each). Default 8 000 000.
     pub max_cells: usize,
@@ -48,7 +48,7 @@ impl Default for OccupancyConfig {
             decay: 0.97,
             threshold: 0.01,
             update_interval: 16,
-            random_cells_per_update: 16384,
+            random_cells_per_update: 65536,
             max_cells: 8_000_000,
         }
     }
