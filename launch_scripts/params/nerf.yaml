@@ -110,8 +110,9 @@ nerf_node:
       # Adam.
       learning_rate: 0.01
       # The water medium's 6 parameters learn at learning_rate times this, (0, 1000]: at 1 they
-      # barely moved while the object field learnt the water as a fog.
-      medium_learning_rate_factor: 10.0
+      # barely moved while the object field learnt the water as a fog; at 10 one seed in four
+      # collapsed on the bundled dive (see README, "Long training").
+      medium_learning_rate_factor: 3.0
       beta1: 0.9
       beta2: 0.99
       epsilon: 1.0e-15

@@ -24,9 +24,9 @@ pub struct TrainConfig {
     /// Adam learning rate. Default 1e-2.
     pub learning_rate: f64,
     /// The water medium's 6 parameters (ln of its coefficients) learn at `learning_rate`
-    /// times this, > 0. Default 10: at 1 they stayed near their initial values on the
-    /// bundled dive while the object field learnt the water as a fog; at 10 the fitted
-    /// attenuation came within 0.05/m of the truth and the held-out views improved.
+    /// times this, > 0. Default 3: at 1 they stayed near their initial values on the
+    /// bundled dive while the object field learnt the water as a fog; at 10 one seed in four
+    /// collapsed (its occupancy grid shrank and its held-out views got worse as it trained).
     pub medium_learning_rate_factor: f64,
     /// Adam β1. Default 0.9.
     pub beta1: f64,
@@ -70,7 +70,7 @@ impl Default for TrainConfig {
             min_rays_per_step: 512,
             max_rays_per_step: 8192,
             learning_rate: 1e-2,
-            medium_learning_rate_factor: 10.0,
+            medium_learning_rate_factor: 3.0,
             beta1: 0.9,
             beta2: 0.99,
             epsilon: 1e-15,

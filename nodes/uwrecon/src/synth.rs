@@ -86,6 +86,36 @@ impl Default for SynthConfig {
     }
 }
 
+impl SynthConfig {
+    /// Errs when a value is out of its range (image size 16–4096, duration up to an hour,
+    /// rates, visibility up to 1000 m, odometry noise up to 1 m and 1 rad).
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.width >= 16 && self.height >= 16 && self.width <= 4096 && self.height <= 4096,
+            "image size {}x{} out of range (16..=4096)",
+            self.width,
+            self.height
+        );
+        anyhow::ensure!(
+            self.duration > 0.0 && self.duration <= 3600.0,
+            "duration {} s out of range (0, 3600]",
+            self.duration
+        );
+        anyhow::ensure!(
+            self.fps > 0.0 && self.fps <= 120.0 && self.odom_rate > 0.0 && self.odom_rate <= 1000.0,
+            "rates out of range"
+        );
+        anyhow::ensure!(
+            self.water.max_range > 0.0 && self.water.max_range <= 1000.0,
+            "visibility {} m out of range (0, 1000]",
+            self.water.max_range
+        );
+        let (p, y) = self.odom_noise;
+        anyhow::ensure!((0.0..=1.0).contains(&p) && (0.0..=1.0).contains(&y), "odometry noise ({p}, {y}) out of range");
+        Ok(())
+    }
+}
+
 /// Water of the image formation model, per channel (R, G, B).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct WaterParams {
@@ -530,13 +560,7 @@ pub fn write_truth_views(
     let text = std::fs::read(&dive_json).with_context(|| format!("reading {}", dive_json.display()))?;
     let dive: DiveTruth = serde_json::from_slice(&text).with_context(|| format!("parsing {}", dive_json.display()))?;
     let config = dive.config;
-    anyhow::ensure!(
-        (1..=8192).contains(&config.width) && (1..=8192).contains(&config.height),
-        "{}: image size {}x{} out of range",
-        dive_json.display(),
-        config.width,
-        config.height
-    );
+    config.validate().with_context(|| dive_json.display().to_string())?;
     let t = uw_nerf::dataset::Transforms::read(transforms)?;
     let scene = Scene::new(&config);
     let (fx, fy, cx, cy) = intrinsics(config.width, config.height);
@@ -688,21 +712,7 @@ fn ns(t: f64) -> u64 {
 /// `clean/frame_%04d.png` (water-free radiance) and `depth/frame_%04d.png` (16-bit z-depth in
 /// millimetres, 0 = no hit). Both are written under temporary names and renamed into place.
 pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummary> {
-    anyhow::ensure!(
-        config.width >= 16 && config.height >= 16 && config.width <= 4096 && config.height <= 4096,
-        "image size {}x{} out of range (16..=4096)",
-        config.width,
-        config.height
-    );
-    anyhow::ensure!(
-        config.duration > 0.0 && config.duration <= 3600.0,
-        "duration {} s out of range (0, 3600]",
-        config.duration
-    );
-    anyhow::ensure!(
-        config.fps > 0.0 && config.fps <= 120.0 && config.odom_rate > 0.0 && config.odom_rate <= 1000.0,
-        "rates out of range"
-    );
+    config.validate()?;
     let scene = Scene::new(config);
     let truth_dir = truth_dir_for(bag);
     let part_dir = truth_dir.with_extension("gt.part");

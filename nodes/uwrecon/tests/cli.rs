@@ -378,6 +378,8 @@ fn train_then_render_a_dense_dataset() {
     let other_tj = dir.path().join("other.json");
     std::fs::write(&other_tj, other.to_string()).unwrap();
     fails(&["truth", s(&gt), "--transforms", s(&other_tj), "--out", s(&exact)], "are not the dive's");
+    // a folder without a dive's truth
+    fails(&["truth", s(&data), "--transforms", s(&tj), "--out", s(&exact)], "dive.json");
 
     // render the dataset's poses at half size, with depth
     let renders = dir.path().join("renders");
