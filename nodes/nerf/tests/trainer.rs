@@ -90,7 +90,10 @@ fn each_keyframe_gets_its_own_exposure_and_renders_use_the_mean() {
 #[test]
 fn clear_water_keeps_the_medium_small_and_finite() {
     let fitted = |beta: &[f64; 3]| {
-        let mut t = Trainer::new(small_config()).unwrap();
+        // the medium at 10x the learning rate (the default is 3x) so that 150 steps suffice
+        let mut config = small_config();
+        config.train.medium_learning_rate_factor = 10.0;
+        let mut t = Trainer::new(config).unwrap();
         for v in uw_nerf::synthetic::views_through(8, 48, 36, 1.6, beta, &uw_nerf::synthetic::WATER.1) {
             t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
         }
