@@ -89,7 +89,8 @@ nerf_node:
       # Cell size of the occupancy grid, metres (cells exist where a keyframe looked).
       cell_m: 0.25
       # Decay of a cell's density estimate per update, (0, 1]. Instant-NGP's 0.95 made the
-      # grid shrink during long runs on the bundled dive (views worse after 300 s); 0.97 keeps it.
+      # grid shrink during long runs on the bundled dive (views worse after 300 s); 0.97 kept it
+      # for seed 0 (other seeds needed the slower medium_learning_rate_factor too).
       decay: 0.97
       # A cell stays occupied while sigma * min_step_m exceeds min(threshold, mean).
       threshold: 0.01
