@@ -7,6 +7,7 @@
 pub mod clahe;
 pub mod color;
 pub mod correction;
+pub mod denoise;
 mod pipeline;
 mod pixels;
 pub mod retinex;

@@ -1,0 +1,184 @@
+//! Noise estimation and total-variation denoising of one image plane in [0, 1] (e.g. a channel
+//! of a restored frame, whose sensor noise the inverse attenuation `exp(β·r)` has amplified).
+//!
+//! [`noise_sigma`] is Immerkær's estimate ("Fast noise variance estimation", 1996);
+//! [`TvDenoiser`] minimises `½‖u − f‖² + weight·TV(u)` with Chambolle's projection algorithm
+//! ("An algorithm for total variation minimization and applications", 2004), with the step,
+//! stopping rule and boundary handling of scikit-image's `denoise_tv_chambolle`, so that the two
+//! agree (tested against it in `uw_tests`).
+
+/// Standard deviation of white Gaussian noise in the `width`×`height` plane (row-major),
+/// estimated from the plane's response to a mask that cancels linear structure:
+/// `σ = √(π/2) / (6·(W−2)·(H−2)) · Σ |I ∗ N|`, `N = [1 −2 1; −2 4 −2; 1 −2 1]`.
+/// 0 for planes smaller than 3×3 or a `plane` that is not `width·height` long.
+pub fn noise_sigma(plane: &[f32], width: usize, height: usize) -> f32 {
+    if width < 3 || height < 3 || plane.len() != width * height {
+        return 0.0;
+    }
+    let mut sum = 0.0f64;
+    for y in 1..height - 1 {
+        let (up, row, down) = (&plane[(y - 1) * width..y * width], &plane[y * width..(y + 1) * width], &plane[(y + 1) * width..(y + 2) * width]);
+        for x in 1..width - 1 {
+            let corners = up[x - 1] + up[x + 1] + down[x - 1] + down[x + 1];
+            let edges = up[x] + down[x] + row[x - 1] + row[x + 1];
+            sum += f64::from(corners - 2.0 * edges + 4.0 * row[x]).abs();
+        }
+    }
+    let n = ((width - 2) * (height - 2)) as f64;
+    ((std::f64::consts::FRAC_PI_2).sqrt() * sum / (6.0 * n)) as f32
+}
+
+/// Total-variation denoiser with its scratch buffers (grown to the largest plane seen).
+#[derive(Debug, Default, Clone)]
+pub struct TvDenoiser {
+    /// Dual variable, rows (y) and columns (x).
+    py: Vec<f32>,
+    px: Vec<f32>,
+}
+
+impl TvDenoiser {
+    /// Iterations at most (scikit-image's default).
+    pub const MAX_ITERATIONS: usize = 200;
+    /// Stopping tolerance on the relative change of the energy (scikit-image's default).
+    pub const TOLERANCE: f64 = 2e-4;
+
+    /// A denoiser without buffers yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Writes the TV-denoised `src` (`width`×`height`, row-major) to `dst` (same size) and
+    /// returns the iterations run. A larger `weight` smooths more (scikit-image's `weight`); a
+    /// `weight` that is not positive and finite, or a plane with a wrong length, copies `src`
+    /// (as far as both reach) and returns 0.
+    pub fn denoise(&mut self, src: &[f32], width: usize, height: usize, weight: f32, dst: &mut [f32]) -> usize {
+        let n = width * height;
+        if !(weight > 0.0 && weight.is_finite()) || src.len() != n || dst.len() != n || n == 0 {
+            let m = src.len().min(dst.len());
+            dst[..m].copy_from_slice(&src[..m]);
+            return 0;
+        }
+        self.py.clear();
+        self.py.resize(n, 0.0);
+        self.px.clear();
+        self.px.resize(n, 0.0);
+        let (py, px) = (&mut self.py, &mut self.px);
+        const TAU: f32 = 0.25; // 1 / (2 · dimensions)
+        let mut e_init = 0.0f64;
+        let mut e_prev = 0.0f64;
+        for it in 0..Self::MAX_ITERATIONS {
+            // u = f − div p (the divergence with the boundary terms of scikit-image)
+            let mut energy = 0.0f64;
+            for i in 0..n {
+                let (x, y) = (i % width, i / width);
+                let mut d = -(py[i] + px[i]);
+                if y > 0 {
+                    d += py[i - width];
+                }
+                if x > 0 {
+                    d += px[i - 1];
+                }
+                dst[i] = src[i] + d;
+                energy += f64::from(d * d);
+            }
+            // p ← (p − τ·∇u) / (1 + τ/weight·|∇u|), forward differences, zero at the far edges
+            let mut tv = 0.0f64;
+            for i in 0..n {
+                let (x, y) = (i % width, i / width);
+                let gy = if y + 1 < height { dst[i + width] - dst[i] } else { 0.0 };
+                let gx = if x + 1 < width { dst[i + 1] - dst[i] } else { 0.0 };
+                let norm = (gy * gy + gx * gx).sqrt();
+                tv += f64::from(norm);
+                let scale = 1.0 + norm * TAU / weight;
+                py[i] = (py[i] - TAU * gy) / scale;
+                px[i] = (px[i] - TAU * gx) / scale;
+            }
+            energy = (energy + f64::from(weight) * tv) / n as f64;
+            if it == 0 {
+                if energy == 0.0 {
+                    return 1; // a constant plane: nothing to smooth
+                }
+                (e_init, e_prev) = (energy, energy);
+            } else if (e_prev - energy).abs() < Self::TOLERANCE * e_init {
+                return it + 1;
+            } else {
+                e_prev = energy;
+            }
+        }
+        Self::MAX_ITERATIONS
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic standard normal draws (Box–Muller on a 64-bit LCG).
+    fn normals(n: usize, mut state: u64) -> Vec<f32> {
+        let mut uniform = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        (0..n).map(|_| ((-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos()) as f32).collect()
+    }
+
+    #[test]
+    fn noise_sigma_recovers_white_noise_and_ignores_ramps() {
+        let (w, h) = (96, 64);
+        for sigma in [0.01f32, 0.05] {
+            // a linear ramp plus noise: the mask cancels the ramp
+            let plane: Vec<f32> = normals(w * h, 7)
+                .iter()
+                .enumerate()
+                .map(|(i, z)| 0.2 + 0.003 * (i % w) as f32 + 0.002 * (i / w) as f32 + sigma * z)
+                .collect();
+            let est = noise_sigma(&plane, w, h);
+            assert!((est / sigma - 1.0).abs() < 0.1, "sigma {sigma}: estimated {est}");
+        }
+        let ramp: Vec<f32> = (0..w * h).map(|i| 0.001 * (i % w) as f32).collect();
+        assert!(noise_sigma(&ramp, w, h) < 1e-5);
+        assert_eq!(noise_sigma(&[0.5; 4], 2, 2), 0.0);
+        assert_eq!(noise_sigma(&[0.5; 8], 3, 3), 0.0, "wrong length");
+    }
+
+    #[test]
+    fn tv_denoising_brings_a_noisy_step_closer_to_the_clean_one() {
+        let (w, h) = (40, 30);
+        let clean: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 0.2 } else { 0.7 }).collect();
+        let noisy: Vec<f32> = clean.iter().zip(normals(w * h, 3)).map(|(c, z)| c + 0.05 * z).collect();
+        let mut out = vec![0.0; w * h];
+        let mut tv = TvDenoiser::new();
+        let iterations = tv.denoise(&noisy, w, h, 0.1, &mut out);
+        assert!(iterations > 1 && iterations <= TvDenoiser::MAX_ITERATIONS);
+        let rms = |a: &[f32]| (a.iter().zip(&clean).map(|(x, c)| (x - c).powi(2)).sum::<f32>() / (w * h) as f32).sqrt();
+        assert!(rms(&out) < 0.5 * rms(&noisy), "denoised rms {} vs noisy {}", rms(&out), rms(&noisy));
+        // the edge survives: the two halves stay apart
+        let mean = |x0: usize, x1: usize| {
+            (0..h).flat_map(|y| (x0..x1).map(move |x| (x, y))).map(|(x, y)| out[y * w + x]).sum::<f32>()
+                / ((x1 - x0) * h) as f32
+        };
+        assert!(mean(w / 2, w) - mean(0, w / 2) > 0.4);
+        // the mean is kept (TV denoising preserves it)
+        let (m_in, m_out) = (noisy.iter().sum::<f32>(), out.iter().sum::<f32>());
+        assert!((m_in - m_out).abs() / (w * h) as f32 <= 1e-5);
+    }
+
+    #[test]
+    fn tv_denoising_leaves_constant_planes_and_refuses_bad_weights() {
+        let mut tv = TvDenoiser::new();
+        let flat = vec![0.4f32; 12];
+        let mut out = vec![0.0; 12];
+        assert_eq!(tv.denoise(&flat, 4, 3, 0.1, &mut out), 1);
+        assert_eq!(out, flat);
+        let noisy: Vec<f32> = normals(12, 1);
+        for weight in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            out.fill(9.0);
+            assert_eq!(tv.denoise(&noisy, 4, 3, weight, &mut out), 0);
+            assert_eq!(out, noisy);
+        }
+        // mismatched sizes: no panic, a copy of what fits
+        let mut short = vec![0.0; 5];
+        assert_eq!(tv.denoise(&noisy, 4, 3, 0.1, &mut short), 0);
+        assert_eq!(short, noisy[..5]);
+    }
+}
