@@ -31,12 +31,20 @@ nerf_node:
     # opacity along the ray; black where nothing is hit).
     render_water: true
     # With each periodic render, also publish the latest keyframe with the water taken out on
-    # nerf/restored (rgb8, full resolution): J = (I - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with the
-    # NeRF's distance r (rendered at render_scale) and its fitted medium. The medium is fitted
+    # nerf/restored (rgb8, full resolution): J = (I/g - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with
+    # the NeRF's distance r (rendered at render_scale), its fitted medium and the keyframe's
+    # exposure g (restore_exposure), then denoised (restore_denoise). The medium is fitted
     # to the keyframes as they come: it is the raw water only when keyframe_node is fed raw
     # frames (the usual chain feeds it camera/enhanced; see README, "Restore from a model
     # trained on the raw frames").
     publish_restored: false
+    # Divide each restored keyframe by its exposure relative to the model first (one gain,
+    # fitted to a render through the water at its pose, within [1/2, 2]), so that auto-exposure
+    # flicker is not restored with the scene.
+    restore_exposure: true
+    # Total-variation denoising of the restored frames, weight this many times each channel's
+    # estimated noise (exp(b_a*r) amplifies the sensor noise, most in red), 0-20; 0 = off.
+    restore_denoise: 2.0
     # Resolution of renders asked for on nerf/render_request, fraction of the latest
     # keyframe's, (0, 1].
     request_scale: 1.0

@@ -191,7 +191,9 @@ fn tv_denoising_matches_scikit_image() {
     use uw_enhance::denoise::TvDenoiser;
     let dir = tempfile::tempdir().unwrap();
     let mut tv = TvDenoiser::new();
-    for (i, &(w, h, weight)) in [(64usize, 48usize, 0.02f32), (97, 61, 0.05), (160, 120, 0.2), (5, 3, 0.1)].iter().enumerate() {
+    for (i, &(w, h, weight)) in
+        [(64usize, 48usize, 0.02f32), (97, 61, 0.05), (160, 120, 0.2), (5, 3, 0.1)].iter().enumerate()
+    {
         let plane: Vec<f32> = gray(w, h, 10 + i as u64).iter().map(|&v| v as f32 / 255.0).collect();
         let input = dir.path().join(format!("tv{i}.f32"));
         let output = dir.path().join(format!("tv{i}_out.f32"));
@@ -201,8 +203,11 @@ fn tv_denoising_matches_scikit_image() {
             "skimage_tv.py",
             &[input.as_os_str(), output.as_os_str(), OsStr::new(&ws), OsStr::new(&hs), OsStr::new(&weight_s)],
         );
-        let reference: Vec<f32> =
-            std::fs::read(&output).unwrap().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let reference: Vec<f32> = std::fs::read(&output)
+            .unwrap()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
         assert_eq!(reference.len(), w * h);
         let mut ours = vec![0.0; w * h];
         let iterations = tv.denoise(&plane, w, h, weight, &mut ours);
@@ -210,6 +215,9 @@ fn tv_denoising_matches_scikit_image() {
         let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         let changed = plane.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(changed > 0.01, "{w}x{h}: the reference hardly changed the plane ({changed})");
-        assert!(worst < 1e-3, "{w}x{h} weight {weight}: worst difference {worst} (denoising moved values by up to {changed})");
+        assert!(
+            worst < 1e-3,
+            "{w}x{h} weight {weight}: worst difference {worst} (denoising moved values by up to {changed})"
+        );
     }
 }

@@ -17,7 +17,11 @@ pub fn noise_sigma(plane: &[f32], width: usize, height: usize) -> f32 {
     }
     let mut sum = 0.0f64;
     for y in 1..height - 1 {
-        let (up, row, down) = (&plane[(y - 1) * width..y * width], &plane[y * width..(y + 1) * width], &plane[(y + 1) * width..(y + 2) * width]);
+        let (up, row, down) = (
+            &plane[(y - 1) * width..y * width],
+            &plane[y * width..(y + 1) * width],
+            &plane[(y + 1) * width..(y + 2) * width],
+        );
         for x in 1..width - 1 {
             let corners = up[x - 1] + up[x + 1] + down[x - 1] + down[x + 1];
             let edges = up[x] + down[x] + row[x - 1] + row[x + 1];

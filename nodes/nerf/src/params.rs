@@ -36,6 +36,13 @@ pub struct NodeSettings {
     /// resolution, depth at `render_scale`) on `nerf/restored`; the water of raw frames only
     /// when the keyframes are raw frames. Default false.
     pub publish_restored: bool,
+    /// Restored frames are first divided by their exposure relative to the model (one gain,
+    /// fitted to a render through the water at the keyframe's pose), so that auto-exposure
+    /// flicker is not restored with the scene. Default true.
+    pub restore_exposure: bool,
+    /// Total-variation denoising of the restored frames, weight this many times each channel's
+    /// estimated noise (`exp(β_a·r)` amplifies the sensor noise), 0–20; 0 = off. Default 2.
+    pub restore_denoise: f32,
     /// Resolution of renders requested on `nerf/render_request`, fraction of the latest
     /// keyframe's, (0, 1]. Default 1.
     pub request_scale: f64,
@@ -62,6 +69,8 @@ impl Default for NodeSettings {
             render_scale: 0.5,
             render_water: true,
             publish_restored: false,
+            restore_exposure: true,
+            restore_denoise: 2.0,
             request_scale: 1.0,
             max_pending_requests: 4,
             status_rate_hz: 1.0,
@@ -73,7 +82,7 @@ impl Default for NodeSettings {
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 13] = [
+    pub const KEYS: [&'static str; 15] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -82,12 +91,23 @@ impl NodeSettings {
         "render_scale",
         "render_water",
         "publish_restored",
+        "restore_exposure",
+        "restore_denoise",
         "request_scale",
         "max_pending_requests",
         "status_rate_hz",
         "keyframe_queue",
         "world_frame",
     ];
+
+    /// How restored frames are made (depth at `render_scale`).
+    pub fn restore_options(&self) -> crate::restore::RestoreOptions {
+        crate::restore::RestoreOptions {
+            depth_scale: self.render_scale,
+            exposure: self.restore_exposure,
+            denoise: self.restore_denoise,
+        }
+    }
 
     /// Checks every range; the error names the parameter.
     pub fn validate(&self) -> Result<(), String> {
@@ -101,6 +121,9 @@ impl NodeSettings {
         }
         if !fraction(self.render_scale) {
             return Err(format!("render_scale {} outside (0, 1]", self.render_scale));
+        }
+        if !(0.0..=20.0).contains(&self.restore_denoise) {
+            return Err(format!("restore_denoise {} outside 0..=20", self.restore_denoise));
         }
         if !fraction(self.request_scale) {
             return Err(format!("request_scale {} outside (0, 1]", self.request_scale));

@@ -1,9 +1,12 @@
 //! Restored frames: an input frame with the water taken out, by inverting the image formation
 //! with the NeRF's depth at the frame's pose and the fitted medium,
-//! `J = (I − c_med·(1 − exp(−β_b·r)))·exp(β_a·r)`, `r` the distance along each pixel's ray to
+//! `J = (I/g − c_med·(1 − exp(−β_b·r)))·exp(β_a·r)`, `r` the distance along each pixel's ray to
 //! the surface it sees ([`crate::composite::Composited::surface_depth`]: the expected ray depth
 //! would count a half-transparent seabed's leftover transmittance at `far`, and `exp(β_a·r)`
-//! then clamps nearly every pixel).
+//! then clamps nearly every pixel), `g` the frame's exposure relative to the model (fitted to a
+//! render through the water; 1 when [`RestoreOptions::exposure`] is off). `exp(β_a·r)`
+//! amplifies the sensor noise, so the result is then denoised (total variation, a weight
+//! proportional to each channel's estimated noise; [`RestoreOptions::denoise`]).
 //!
 //! This keeps the frame's own detail (a render of the water-free field would be as sharp as the
 //! NeRF only). Pixels whose ray meets nothing within the visibility range (`far`) have no
@@ -11,12 +14,57 @@
 //! and are counted; restored values outside [0, 1] are clamped and counted.
 
 use nalgebra::Isometry3;
+use uw_enhance::denoise::{TvDenoiser, noise_sigma};
 
 use crate::NerfError;
 use crate::backend::MediumView;
 use crate::camera::{Camera, Intrinsics};
 use crate::composite::Medium;
 use crate::trainer::{Rendered, Trainer};
+
+/// Fraction of the frame's resolution of the render through the water that a frame's exposure
+/// is fitted to ([`RestoreOptions::exposure`]): one gain needs few pixels.
+pub const EXPOSURE_RENDER_SCALE: f64 = 0.25;
+
+/// Largest exposure correction: fitted gains are clamped to `[1/this, this]`.
+pub const MAX_EXPOSURE_CORRECTION: f32 = 2.0;
+
+/// How [`Trainer::restore`] restores a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestoreOptions {
+    /// Fraction of the frame's resolution the depth is rendered at (interpolated bilinearly to
+    /// full size), in (0, 1]. Default 0.5.
+    pub depth_scale: f64,
+    /// Divide the frame by its exposure relative to the model first: one gain, the least-squares
+    /// fit of the frame to a render through the water at its pose (at
+    /// [`EXPOSURE_RENDER_SCALE`]), clamped to [`MAX_EXPOSURE_CORRECTION`]. The frame-to-frame
+    /// flicker of auto exposure is then not restored with the scene (`exp(β_a·r)` would amplify
+    /// it too). Default true.
+    pub exposure: bool,
+    /// Total-variation denoising of the restored frame ([`uw_enhance::denoise`]) with a weight
+    /// of this many times each channel's estimated noise: `exp(β_a·r)` amplifies the sensor
+    /// noise, most in red. 0 turns it off; at most 20. Default 2.
+    pub denoise: f32,
+}
+
+impl Default for RestoreOptions {
+    fn default() -> Self {
+        RestoreOptions { depth_scale: 0.5, exposure: true, denoise: 2.0 }
+    }
+}
+
+impl RestoreOptions {
+    /// Checks the ranges; the error names the option.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.depth_scale > 0.0 && self.depth_scale <= 1.0) {
+            return Err(format!("depth scale {} outside (0, 1]", self.depth_scale));
+        }
+        if !(0.0..=20.0).contains(&self.denoise) {
+            return Err(format!("denoise strength {} outside [0, 20]", self.denoise));
+        }
+        Ok(())
+    }
+}
 
 /// A restored frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +79,12 @@ pub struct Restored {
     pub no_surface: usize,
     /// Pixels with a channel clamped to [0, 1].
     pub clamped: usize,
+    /// Exposure gain the frame was divided by (1 without [`RestoreOptions::exposure`], or when
+    /// nothing could be fitted).
+    pub exposure_gain: f32,
+    /// Estimated noise of each restored channel before denoising ([`noise_sigma`]), in [0, 1]
+    /// units.
+    pub noise_sigma: [f32; 3],
 }
 
 /// The water-free color of an observed color `i` (in [0, 1]) at distance `range` through
@@ -46,36 +100,76 @@ pub fn restore_pixel(i: &[f32; 3], water: &[f32; 3], medium: &Medium<f32>, range
     (j, clamped)
 }
 
+/// The gain `g` that makes `g·render` closest to the rgb8 `frame` (`width`×`height`) in least
+/// squares, each render pixel compared with the mean of the frame's pixels it covers; `None`
+/// when the render is empty, black or not finite. Not clamped.
+pub fn exposure_gain(frame: &[u8], width: usize, height: usize, render: &Rendered) -> Option<f32> {
+    let (rw, rh) = (render.width as usize, render.height as usize);
+    if rw == 0 || rh == 0 || render.rgb.len() != rw * rh || frame.len() != width * height * 3 {
+        return None;
+    }
+    let (mut cross, mut square) = (0.0f64, 0.0f64);
+    for ry in 0..rh {
+        let (y0, y1) = (ry * height / rh, ((ry + 1) * height / rh).max(ry * height / rh + 1).min(height));
+        for rx in 0..rw {
+            let (x0, x1) = (rx * width / rw, ((rx + 1) * width / rw).max(rx * width / rw + 1).min(width));
+            let mut mean = [0.0f64; 3];
+            for y in y0..y1 {
+                for px in frame[(y * width + x0) * 3..(y * width + x1) * 3].chunks_exact(3) {
+                    for c in 0..3 {
+                        mean[c] += f64::from(px[c]) / 255.0;
+                    }
+                }
+            }
+            let count = ((y1 - y0) * (x1 - x0)).max(1) as f64;
+            for (c, m) in mean.iter().enumerate() {
+                let r = f64::from(render.rgb[ry * rw + rx][c]);
+                if r.is_finite() {
+                    cross += m / count * r;
+                    square += r * r;
+                }
+            }
+        }
+    }
+    let gain = (cross / square) as f32;
+    (square > 1e-9 && gain.is_finite() && gain > 0.0).then_some(gain)
+}
+
 impl Trainer {
     /// Restores the rgb8 frame `rgb` seen by a camera at `pose` (c2w, odom, optical axes) with
-    /// `intrinsics`; the depth is rendered at `depth_scale` times the resolution, in (0, 1], and
-    /// interpolated bilinearly.
+    /// `intrinsics`, as `options` say.
     pub fn restore(
         &mut self,
         rgb: &[u8],
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
-        depth_scale: f64,
+        options: &RestoreOptions,
     ) -> Result<Restored, NerfError> {
+        options.validate().map_err(NerfError::BadRequest)?;
         intrinsics.validate().map_err(NerfError::BadRequest)?;
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         if rgb.len() != w * h * 3 {
             return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
         }
-        let depth = self.render_scaled(pose, intrinsics, depth_scale, MediumView::WaterFree)?;
-        self.restore_with_depth(rgb, pose, intrinsics, &depth)
+        let depth = self.render_scaled(pose, intrinsics, options.depth_scale, MediumView::WaterFree)?;
+        self.restore_with_depth(rgb, pose, intrinsics, &depth, options)
     }
 
     /// [`Trainer::restore`] with the depth of `depth`, a render at `pose` of any size (e.g. the
-    /// water-free render of the same pose, so that one render gives both).
+    /// water-free render of the same pose, so that one render gives both);
+    /// `options.depth_scale` is not used.
     pub fn restore_with_depth(
-        &self,
+        &mut self,
         rgb: &[u8],
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         depth: &Rendered,
+        options: &RestoreOptions,
     ) -> Result<Restored, NerfError> {
         intrinsics.validate().map_err(NerfError::BadRequest)?;
+        if !(0.0..=20.0).contains(&options.denoise) {
+            return Err(NerfError::BadRequest(format!("denoise strength {} outside [0, 20]", options.denoise)));
+        }
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         if rgb.len() != w * h * 3 {
             return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
@@ -83,19 +177,27 @@ impl Trainer {
         if depth.width == 0 || depth.height == 0 || depth.depth.len() != (depth.width * depth.height) as usize {
             return Err(NerfError::BadRequest("empty or inconsistent depth render".into()));
         }
+        let gain = if options.exposure {
+            let through = self.render_scaled(pose, intrinsics, EXPOSURE_RENDER_SCALE, MediumView::WithWater)?;
+            match exposure_gain(rgb, w, h, &through) {
+                Some(g) => g.clamp(1.0 / MAX_EXPOSURE_CORRECTION, MAX_EXPOSURE_CORRECTION),
+                None => {
+                    log::debug!("restore: no exposure to fit (a black or empty render); gain 1");
+                    1.0
+                }
+            }
+        } else {
+            1.0
+        };
         let origin = self.origin().ok_or(NerfError::NoKeyframes)?;
         let camera = Camera::from_pose(pose, &origin);
         let fitted = self.fitted_water();
         let far = self.config.march.far_m as f32;
         let fwd = camera.forward();
         let (dw, dh) = (depth.width as usize, depth.height as usize);
-        let mut out = Restored {
-            width: intrinsics.width,
-            height: intrinsics.height,
-            rgb: vec![0; w * h * 3],
-            no_surface: 0,
-            clamped: 0,
-        };
+        // restored channels as planes, for the noise estimate and the denoising
+        let mut planes = [vec![0.0f32; w * h], vec![0.0f32; w * h], vec![0.0f32; w * h]];
+        let (mut no_surface, mut clamped) = (0usize, 0usize);
         for v in 0..h {
             // the depth image's pixel centres, in its own pixel units
             let fy = (((v as f32 + 0.5) * dh as f32 / h as f32) - 0.5).clamp(0.0, (dh - 1) as f32);
@@ -119,18 +221,40 @@ impl Trainer {
                 let dir = camera.pixel_dir(intrinsics, u as f32 + 0.5, v as f32 + 0.5);
                 let cos = (dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2]).max(1e-3);
                 let range = z / cos;
-                let px = &mut out.rgb[(v * w + u) * 3..][..3];
                 if !(range.is_finite() && range < 0.999 * far) {
-                    out.no_surface += 1;
+                    no_surface += 1;
                     continue; // stays black
                 }
                 let water = fitted.color(&dir);
-                let observed: [f32; 3] = std::array::from_fn(|c| rgb[(v * w + u) * 3 + c] as f32 / 255.0);
-                let (j, clamped) = restore_pixel(&observed, &water, &fitted.medium, range);
-                for c in 0..3 {
-                    px[c] = (j[c] * 255.0 + 0.5) as u8;
+                let observed: [f32; 3] = std::array::from_fn(|c| rgb[(v * w + u) * 3 + c] as f32 / 255.0 / gain);
+                let (j, was_clamped) = restore_pixel(&observed, &water, &fitted.medium, range);
+                for (plane, value) in planes.iter_mut().zip(j) {
+                    plane[v * w + u] = value;
                 }
-                out.clamped += clamped as usize;
+                clamped += was_clamped as usize;
+            }
+        }
+        let sigma = [0, 1, 2].map(|c| noise_sigma(&planes[c], w, h));
+        if options.denoise > 0.0 {
+            let mut tv = TvDenoiser::new();
+            let mut smooth = vec![0.0f32; w * h];
+            for (plane, s) in planes.iter_mut().zip(sigma) {
+                tv.denoise(plane, w, h, options.denoise * s, &mut smooth);
+                std::mem::swap(plane, &mut smooth);
+            }
+        }
+        let mut out = Restored {
+            width: intrinsics.width,
+            height: intrinsics.height,
+            rgb: vec![0; w * h * 3],
+            no_surface,
+            clamped,
+            exposure_gain: gain,
+            noise_sigma: sigma,
+        };
+        for (i, px) in out.rgb.chunks_exact_mut(3).enumerate() {
+            for c in 0..3 {
+                px[c] = (planes[c][i].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
             }
         }
         Ok(out)
@@ -165,5 +289,50 @@ mod tests {
         // clear water: unchanged
         let (back, clamped) = restore_pixel(&j, &water, &Medium::clear(), 3.0);
         assert_eq!((back, clamped), (j, false));
+    }
+
+    fn render(width: u32, height: u32, rgb: impl Fn(usize) -> [f32; 3]) -> Rendered {
+        let n = (width * height) as usize;
+        Rendered { width, height, rgb: (0..n).map(rgb).collect(), depth: vec![1.0; n], samples: 0 }
+    }
+
+    /// A frame `gain` times brighter than the model's render (block by block) gives `gain`,
+    /// whatever the render's size.
+    #[test]
+    fn exposure_gain_fits_one_gain_over_blocks() {
+        let (w, h) = (12usize, 9usize);
+        let base = |x: usize, y: usize| [0.1 + 0.05 * (x / 4) as f32, 0.2 + 0.04 * (y / 3) as f32, 0.3];
+        for gain in [0.8f32, 1.0, 1.25] {
+            let frame: Vec<u8> =
+                (0..w * h).flat_map(|i| base(i % w, i / w).map(|v| (v * gain * 255.0).round() as u8)).collect();
+            let model = render(3, 3, |i| base(4 * (i % 3), 3 * (i / 3)));
+            let fitted = exposure_gain(&frame, w, h, &model).unwrap();
+            assert!((fitted - gain).abs() < 0.01, "gain {gain}: fitted {fitted}");
+        }
+        // a render larger than the frame still pairs every render pixel with a frame pixel
+        let frame = vec![100u8; 2 * 2 * 3];
+        let fitted = exposure_gain(&frame, 2, 2, &render(5, 3, |_| [0.5; 3])).unwrap();
+        assert!((fitted - 100.0 / 255.0 / 0.5).abs() < 1e-4, "{fitted}");
+        // nothing to fit: a black, empty or NaN render, a frame of the wrong size
+        let frame = vec![50u8; w * h * 3];
+        assert_eq!(exposure_gain(&frame, w, h, &render(3, 3, |_| [0.0; 3])), None);
+        assert_eq!(exposure_gain(&frame, w, h, &render(0, 0, |_| [0.5; 3])), None);
+        assert_eq!(exposure_gain(&frame, w, h, &render(3, 3, |_| [f32::NAN; 3])), None);
+        assert_eq!(exposure_gain(&frame[3..], w, h, &render(3, 3, |_| [0.5; 3])), None);
+    }
+
+    #[test]
+    fn restore_options_check_their_ranges() {
+        assert!(RestoreOptions::default().validate().is_ok());
+        for bad in [
+            RestoreOptions { depth_scale: 0.0, ..Default::default() },
+            RestoreOptions { depth_scale: 1.5, ..Default::default() },
+            RestoreOptions { depth_scale: f64::NAN, ..Default::default() },
+            RestoreOptions { denoise: -1.0, ..Default::default() },
+            RestoreOptions { denoise: 21.0, ..Default::default() },
+            RestoreOptions { denoise: f32::NAN, ..Default::default() },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
     }
 }

@@ -138,9 +138,11 @@ enum Command {
         backend: BackendChoice,
     },
     /// Restore every frame of a bag (the water taken out) with a trained model:
-    /// J = (I − c_med·(1 − e^(−β_b·r)))·e^(β_a·r), r the NeRF's distance along each pixel's ray
-    /// at the frame's pose, β and c_med the fitted medium; writes OUT/frame_%04d.png in bag
-    /// order (the numbering of `uwrecon frames`). Frames without a pose are skipped; pixels with
+    /// J = (I/g − c_med·(1 − e^(−β_b·r)))·e^(β_a·r), r the NeRF's distance along each pixel's ray
+    /// at the frame's pose, β and c_med the fitted medium, g the frame's exposure relative to
+    /// the model (fitted to a render through the water), then denoised (total variation: e^(β_a·r)
+    /// amplifies the sensor noise); writes OUT/frame_%04d.png in bag order (the numbering of
+    /// `uwrecon frames`). Frames without a pose are skipped; pixels with
     /// no surface within the visibility range are black. The raw frames are restored: use a
     /// model trained on them (`uwrecon run --no-enhance`); one trained on enhanced frames has
     /// fitted the water the enhancement left, not the water of the raw frames. With a synthetic
@@ -162,6 +164,14 @@ enum Command {
         /// in (0, 1].
         #[arg(long, default_value_t = 0.5)]
         depth_scale: f64,
+        /// Do not divide each frame by its exposure relative to the model (one gain, fitted by
+        /// least squares to a render through the water at the frame's pose, within [1/2, 2]).
+        #[arg(long)]
+        no_exposure: bool,
+        /// Total-variation denoising of the restored frames, weight this many times each
+        /// channel's estimated noise, in [0, 20]; 0 turns it off.
+        #[arg(long, default_value_t = 2.0)]
+        denoise: f32,
         /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
         /// GPU adapter, software ones such as lavapipe included; an error without one).
         #[arg(long, default_value = "auto", value_parser = parse_backend)]
@@ -424,14 +434,16 @@ fn main() -> anyhow::Result<()> {
             let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
             print!("{}", uwrecon::run::render_summary(&report, &a.out));
         }
-        Command::Restore { bag, model, out, topic, depth_scale, backend, quiet } => {
+        Command::Restore { bag, model, out, topic, depth_scale, no_exposure, denoise, backend, quiet } => {
+            let options = uw_nerf::restore::RestoreOptions { depth_scale, exposure: !no_exposure, denoise };
+            options.validate().map_err(|e| anyhow::anyhow!("--depth-scale/--denoise: {e}"))?;
             let reader = uw_bag::BagReader::open(&bag)?;
             let mut trainer = uw_nerf::Trainer::load_on(&uwrecon::nerf::checkpoint_path(&model), backend)?;
             log::info!("NeRF backend: {}", trainer.backend_description());
             if !trainer.config().medium {
                 log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
             }
-            let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), depth_scale, !quiet)?;
+            let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), &options, !quiet)?;
             let w = trainer.water();
             println!(
                 "restored {} of {} frames to {} ({} without a pose, {} skipped); pixels without a surface {:.1}%, clamped {:.1}%",
@@ -446,6 +458,10 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "medium: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
                 w.attenuation, w.backscatter, w.color
+            );
+            println!(
+                "exposure gains {:.3}–{:.3}; noise of the restored channels before denoising {:.4?}",
+                s.exposure_gain_range.0, s.exposure_gain_range.1, s.mean_noise_sigma
             );
             if let Some(rows) = &s.vs_truth {
                 println!("against the water-free truth ({} frames):", rows[0].frames);

@@ -8,6 +8,7 @@ use anyhow::Context;
 use uw_bag::BagReader;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::Trainer;
+use uw_nerf::restore::RestoreOptions;
 
 use crate::dive::{Ingest, Ingested, Navigation};
 
@@ -26,6 +27,11 @@ pub struct RestoreSummary {
     pub no_surface_fraction: f64,
     /// Share of the written pixels with a channel clamped to [0, 1].
     pub clamped_fraction: f64,
+    /// Smallest and largest exposure gain the frames were divided by (1, 1 without the
+    /// exposure fit).
+    pub exposure_gain_range: (f32, f32),
+    /// Mean estimated noise of the restored channels (R, G, B) before denoising.
+    pub mean_noise_sigma: [f32; 3],
     /// Against a synthetic dive's water-free truth (`NAME.gt/clean/`, when there is one): the
     /// raw frames and the restored ones (cSNR, PSNR, SSIM, means over the frames with a truth;
     /// `train_seconds` 0: a checkpoint does not keep it).
@@ -33,16 +39,16 @@ pub struct RestoreSummary {
 }
 
 /// Restores every frame of `bag` (image `topic`, default the only one) with the model in
-/// `trainer` into `out`; the depth is rendered at `depth_scale` of the camera's resolution.
+/// `trainer` into `out`, as `options` say.
 pub fn restore_bag(
     bag: &BagReader,
     trainer: &mut Trainer,
     out: &Path,
     topic: Option<&str>,
-    depth_scale: f64,
+    options: &RestoreOptions,
     progress: bool,
 ) -> anyhow::Result<RestoreSummary> {
-    anyhow::ensure!(depth_scale > 0.0 && depth_scale <= 1.0, "--depth-scale {depth_scale} outside (0, 1]");
+    options.validate().map_err(|e| anyhow::anyhow!("restore options: {e}"))?;
     let topic = crate::frames::choose_image_topic(bag, topic)?;
     let nav = Navigation::load(bag, &KeyframeParams::default())?;
     let intrinsics = crate::run::intrinsics_of(&nav.info)?;
@@ -50,6 +56,7 @@ pub fn restore_bag(
     let mut ingest = Ingest::new(&nav, None)?;
     let mut summary = RestoreSummary::default();
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    let (mut gains, mut sigma_sum) = ((f32::INFINITY, f32::NEG_INFINITY), [0.0f32; 3]);
     let truth_dir = crate::synth::clean_truth_dir(bag.path());
     let (mut raw_scores, mut restored_scores) = (Vec::new(), Vec::new());
     crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "restore", |index, result| {
@@ -66,7 +73,7 @@ pub fn restore_bag(
                 return Ok(());
             }
         };
-        let r = match trainer.restore(f.image.as_raw(), &f.camera_pose, &intrinsics, depth_scale) {
+        let r = match trainer.restore(f.image.as_raw(), &f.camera_pose, &intrinsics, options) {
             Ok(r) => r,
             Err(e) => {
                 log::warn!("frame {index}: {e}");
@@ -77,6 +84,10 @@ pub fn restore_bag(
         pixels += (r.width * r.height) as usize;
         no_surface += r.no_surface;
         clamped += r.clamped;
+        gains = (gains.0.min(r.exposure_gain), gains.1.max(r.exposure_gain));
+        for (sum, s) in sigma_sum.iter_mut().zip(r.noise_sigma) {
+            *sum += s;
+        }
         if let Some(truth) =
             truth_dir.as_ref().and_then(|d| crate::synth::clean_truth_frame(d, index, r.width, r.height))
         {
@@ -90,6 +101,10 @@ pub fn restore_bag(
     })?;
     summary.no_surface_fraction = no_surface as f64 / pixels.max(1) as f64;
     summary.clamped_fraction = clamped as f64 / pixels.max(1) as f64;
+    if summary.restored > 0 {
+        summary.exposure_gain_range = gains;
+        summary.mean_noise_sigma = sigma_sum.map(|s| s / summary.restored as f32);
+    }
     if !raw_scores.is_empty() {
         let step = trainer.step_count();
         summary.vs_truth = Some([

@@ -552,7 +552,13 @@ fn restoration(
         let t = truth.as_raw();
         let name = format!("frame_{:04}.png", f.index);
         let water_free = training.trainer.render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
-        let restored = training.trainer.restore_with_depth(f.image.as_raw(), &f.pose, intr, &water_free)?;
+        let restored = training.trainer.restore_with_depth(
+            f.image.as_raw(),
+            &f.pose,
+            intr,
+            &water_free,
+            &uw_nerf::restore::RestoreOptions::default(),
+        )?;
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;

@@ -452,6 +452,14 @@ fn train_then_render_a_dense_dataset() {
     let r = image::open(restored.join("frame_0000.png")).unwrap();
     assert_eq!((r.width(), r.height()), (160, 120));
     fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0"], "depth-scale");
+    fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--denoise", "25"], "denoise");
+    // the exposure fit and the denoising are printed, and turning them off changes the frames
+    assert!(out.contains("exposure gains") && out.contains("before denoising"), "{out}");
+    let plain = dir.path().join("restored_plain");
+    let plain_args = ["restore", s(&bag), "--model", s(&model), "--out", s(&plain), "--depth-scale", "0.25", "--quiet"];
+    ok(&[&plain_args[..], &["--no-exposure", "--denoise", "0"]].concat());
+    let p = image::open(plain.join("frame_0000.png")).unwrap();
+    assert_ne!(p.as_bytes(), r.as_bytes(), "--no-exposure --denoise 0 must change the restored frame");
 
     // resuming continues the step count
     let out =

@@ -266,7 +266,7 @@ impl Worker {
         if self.latest_rgb.is_empty() {
             return; // resumed from a checkpoint: no keyframe pixels received yet
         }
-        match self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, self.settings.render_scale) {
+        match self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, &self.settings.restore_options()) {
             Ok(restored) => {
                 let _ = self.out.send(Output::Restored { header, restored });
             }
