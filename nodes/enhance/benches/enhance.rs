@@ -71,3 +71,26 @@ fn clahe_only_gray_1280x720(bencher: Bencher) {
     let p = ClaheParams { tiles_x: 8, tiles_y: 8, clip_limit: 2.0 };
     bencher.bench_local(|| c.apply(&p, &src, W, H, &mut dst, 1.0));
 }
+
+/// One channel of a restored frame: noise estimate and TV denoising at twice it (what
+/// `uwrecon restore` does per channel), at the bundled dive's 320×240 and at 1280×720.
+fn tv_denoise(bencher: Bencher, w: usize, h: usize) {
+    use uw_enhance::denoise::{TvDenoiser, noise_sigma};
+    let src: Vec<f32> = frame(0).chunks_exact(3).take(w * h).map(|p| p[0] as f32 / 255.0).collect();
+    let mut out = vec![0.0f32; w * h];
+    let mut tv = TvDenoiser::new();
+    bencher.bench_local(|| {
+        let sigma = noise_sigma(&src, w, h);
+        tv.denoise(&src, w, h, 2.0 * sigma, &mut out)
+    });
+}
+
+#[divan::bench]
+fn tv_denoise_channel_320x240(bencher: Bencher) {
+    tv_denoise(bencher, 320, 240);
+}
+
+#[divan::bench]
+fn tv_denoise_channel_1280x720(bencher: Bencher) {
+    tv_denoise(bencher, W, H);
+}
