@@ -2,10 +2,11 @@
 //! of a restored frame, whose sensor noise the inverse attenuation `exp(β·r)` has amplified).
 //!
 //! [`noise_sigma`] is Immerkær's estimate ("Fast noise variance estimation", 1996);
-//! [`TvDenoiser`] minimises `½‖u − f‖² + weight·TV(u)` with Chambolle's projection algorithm
-//! ("An algorithm for total variation minimization and applications", 2004), with the step,
-//! stopping rule and boundary handling of scikit-image's `denoise_tv_chambolle`, so that the two
-//! agree (tested against it in `uw_tests`).
+//! [`TvDenoiser`] minimises `½‖u − f‖² + Σ_x weight(x)·|∇u(x)|` with Chambolle's projection
+//! algorithm ("An algorithm for total variation minimization and applications", 2004), with
+//! the step, stopping rule and boundary handling of scikit-image's `denoise_tv_chambolle`, so
+//! that the two agree for a constant weight (tested against it in `uw_tests`); a weight per
+//! pixel smooths more where the noise is larger (restored frames: where the water was deeper).
 
 /// Standard deviation of white Gaussian noise in the `width`×`height` plane (row-major),
 /// estimated from the plane's response to a mask that cancels linear structure:
@@ -56,11 +57,46 @@ impl TvDenoiser {
     /// `weight` that is not positive and finite, or a plane with a wrong length, copies `src`
     /// (as far as both reach) and returns 0.
     pub fn denoise(&mut self, src: &[f32], width: usize, height: usize, weight: f32, dst: &mut [f32]) -> usize {
+        if !(weight > 0.0 && weight.is_finite()) {
+            return copy(src, dst);
+        }
+        self.run(src, width, height, |_| weight, dst)
+    }
+
+    /// [`TvDenoiser::denoise`] with a weight per pixel (`weights`, `width`×`height`); a pixel
+    /// whose weight is not positive and finite is not smoothed at all (its weight is taken as
+    /// vanishingly small). Wrong lengths copy `src` and return 0.
+    pub fn denoise_weighted(
+        &mut self,
+        src: &[f32],
+        width: usize,
+        height: usize,
+        weights: &[f32],
+        dst: &mut [f32],
+    ) -> usize {
+        if weights.len() != width * height {
+            return copy(src, dst);
+        }
+        self.run(
+            src,
+            width,
+            height,
+            |i| if weights[i] > 0.0 && weights[i].is_finite() { weights[i] } else { 1e-12 },
+            dst,
+        )
+    }
+
+    fn run(
+        &mut self,
+        src: &[f32],
+        width: usize,
+        height: usize,
+        weight: impl Fn(usize) -> f32,
+        dst: &mut [f32],
+    ) -> usize {
         let n = width * height;
-        if !(weight > 0.0 && weight.is_finite()) || src.len() != n || dst.len() != n || n == 0 {
-            let m = src.len().min(dst.len());
-            dst[..m].copy_from_slice(&src[..m]);
-            return 0;
+        if src.len() != n || dst.len() != n || n == 0 {
+            return copy(src, dst);
         }
         self.py.clear();
         self.py.resize(n, 0.0);
@@ -92,12 +128,13 @@ impl TvDenoiser {
                 let gy = if y + 1 < height { dst[i + width] - dst[i] } else { 0.0 };
                 let gx = if x + 1 < width { dst[i + 1] - dst[i] } else { 0.0 };
                 let norm = (gy * gy + gx * gx).sqrt();
-                tv += f64::from(norm);
-                let scale = 1.0 + norm * TAU / weight;
+                let w = weight(i);
+                tv += f64::from(w * norm);
+                let scale = 1.0 + norm * TAU / w;
                 py[i] = (py[i] - TAU * gy) / scale;
                 px[i] = (px[i] - TAU * gx) / scale;
             }
-            energy = (energy + f64::from(weight) * tv) / n as f64;
+            energy = (energy + tv) / n as f64;
             if it == 0 {
                 if energy == 0.0 {
                     return 1; // a constant plane: nothing to smooth
@@ -111,6 +148,13 @@ impl TvDenoiser {
         }
         Self::MAX_ITERATIONS
     }
+}
+
+/// Copies what fits of `src` into `dst`; 0 iterations.
+fn copy(src: &[f32], dst: &mut [f32]) -> usize {
+    let m = src.len().min(dst.len());
+    dst[..m].copy_from_slice(&src[..m]);
+    0
 }
 
 #[cfg(test)]
@@ -184,5 +228,33 @@ mod tests {
         let mut short = vec![0.0; 5];
         assert_eq!(tv.denoise(&noisy, 4, 3, 0.1, &mut short), 0);
         assert_eq!(short, noisy[..5]);
+        assert_eq!(tv.denoise_weighted(&noisy, 4, 3, &[0.1; 5], &mut out), 0);
+        assert_eq!(out, noisy);
+    }
+
+    /// A uniform weight per pixel is the constant weight; a larger weight on one half smooths
+    /// that half more, and a zero weight leaves its pixels alone.
+    #[test]
+    fn weighted_tv_smooths_where_the_weight_is() {
+        let (w, h) = (32, 24);
+        let noisy: Vec<f32> = normals(w * h, 5).iter().map(|z| 0.5 + 0.05 * z).collect();
+        let mut tv = TvDenoiser::new();
+        let (mut constant, mut uniform) = (vec![0.0; w * h], vec![0.0; w * h]);
+        let a = tv.denoise(&noisy, w, h, 0.08, &mut constant);
+        let b = tv.denoise_weighted(&noisy, w, h, &vec![0.08; w * h], &mut uniform);
+        assert_eq!((a, &constant), (b, &uniform));
+        let left_heavy: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 0.1 } else { 0.01 }).collect();
+        let mut out = vec![0.0; w * h];
+        tv.denoise_weighted(&noisy, w, h, &left_heavy, &mut out);
+        let spread = |x0: usize, x1: usize, img: &[f32]| {
+            let v: Vec<f32> = (0..h).flat_map(|y| (x0 + 1..x1 - 1).map(move |x| y * w + x)).map(|i| img[i]).collect();
+            let m = v.iter().sum::<f32>() / v.len() as f32;
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / v.len() as f32).sqrt()
+        };
+        assert!(spread(0, w / 2, &out) < 0.5 * spread(w / 2, w, &out), "the heavy half is smoother");
+        let zero: Vec<f32> = vec![0.0; w * h];
+        tv.denoise_weighted(&noisy, w, h, &zero, &mut out);
+        let moved = out.iter().zip(&noisy).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(moved < 1e-6, "zero weights moved a pixel by {moved}");
     }
 }

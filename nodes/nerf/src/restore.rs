@@ -6,7 +6,8 @@
 //! then clamps nearly every pixel), `g` the frame's exposure relative to the model (fitted to a
 //! render through the water; 1 when [`RestoreOptions::exposure`] is off). `exp(β_a·r)`
 //! amplifies the sensor noise, so the result is then denoised (total variation, a weight
-//! proportional to each channel's estimated noise; [`RestoreOptions::denoise`]).
+//! proportional to each channel's estimated noise and to `exp(β_a·r)` at each pixel;
+//! [`RestoreOptions::denoise`]).
 //!
 //! This keeps the frame's own detail (a render of the water-free field would be as sharp as the
 //! NeRF only). Pixels whose ray meets nothing within the visibility range (`far`) have no
@@ -42,8 +43,9 @@ pub struct RestoreOptions {
     /// it too). Default true.
     pub exposure: bool,
     /// Total-variation denoising of the restored frame ([`uw_enhance::denoise`]) with a weight
-    /// of this many times each channel's estimated noise: `exp(β_a·r)` amplifies the sensor
-    /// noise, most in red. 0 turns it off; at most 20. Default 2.
+    /// of this many times each channel's estimated noise, spread over the pixels in proportion
+    /// to `exp(β_a·r)`, which amplified the sensor noise there (most in red, most where the
+    /// water is deepest). 0 turns it off; at most 20. Default 2.
     pub denoise: f32,
 }
 
@@ -135,6 +137,23 @@ pub fn exposure_gain(frame: &[u8], width: usize, height: usize, render: &Rendere
     (square > 1e-9 && gain.is_finite() && gain > 0.0).then_some(gain)
 }
 
+/// Per-pixel TV weights for one channel: `mean_weight` times the noise amplification
+/// `exp(β_a·r)` at each pixel's distance `ranges` (0: no surface, amplification 1), normalised to
+/// a root mean square of 1 over the frame, so that `mean_weight` (the channel's noise times
+/// [`RestoreOptions::denoise`]) sets the overall strength and the far pixels, whose noise the
+/// water amplified most, get the most smoothing.
+fn denoise_weights(ranges: &[f32], attenuation: f32, mean_weight: f32, weights: &mut [f32]) {
+    for (wt, r) in weights.iter_mut().zip(ranges) {
+        // capped: a wild attenuation or range must not overflow to Inf
+        *wt = (attenuation * r).min(30.0).exp();
+    }
+    let rms = (weights.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>() / weights.len().max(1) as f64).sqrt();
+    let scale = if rms > 0.0 && rms.is_finite() { mean_weight / rms as f32 } else { mean_weight };
+    for wt in weights.iter_mut() {
+        *wt *= scale;
+    }
+}
+
 impl Trainer {
     /// Restores the rgb8 frame `rgb` seen by a camera at `pose` (c2w, odom, optical axes) with
     /// `intrinsics`, as `options` say.
@@ -197,6 +216,8 @@ impl Trainer {
         let (dw, dh) = (depth.width as usize, depth.height as usize);
         // restored channels as planes, for the noise estimate and the denoising
         let mut planes = [vec![0.0f32; w * h], vec![0.0f32; w * h], vec![0.0f32; w * h]];
+        // distance to the surface per pixel (0 where there is none), for the denoising weights
+        let mut ranges = vec![0.0f32; w * h];
         let (mut no_surface, mut clamped) = (0usize, 0usize);
         for v in 0..h {
             // the depth image's pixel centres, in its own pixel units
@@ -231,15 +252,17 @@ impl Trainer {
                 for (plane, value) in planes.iter_mut().zip(j) {
                     plane[v * w + u] = value;
                 }
+                ranges[v * w + u] = range;
                 clamped += was_clamped as usize;
             }
         }
         let sigma = [0, 1, 2].map(|c| noise_sigma(&planes[c], w, h));
         if options.denoise > 0.0 {
             let mut tv = TvDenoiser::new();
-            let mut smooth = vec![0.0f32; w * h];
-            for (plane, s) in planes.iter_mut().zip(sigma) {
-                tv.denoise(plane, w, h, options.denoise * s, &mut smooth);
+            let (mut smooth, mut weights) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
+            for (c, (plane, s)) in planes.iter_mut().zip(sigma).enumerate() {
+                denoise_weights(&ranges, fitted.medium.attenuation[c], options.denoise * s, &mut weights);
+                tv.denoise_weighted(plane, w, h, &weights, &mut smooth);
                 std::mem::swap(plane, &mut smooth);
             }
         }
@@ -319,6 +342,24 @@ mod tests {
         assert_eq!(exposure_gain(&frame, w, h, &render(0, 0, |_| [0.5; 3])), None);
         assert_eq!(exposure_gain(&frame, w, h, &render(3, 3, |_| [f32::NAN; 3])), None);
         assert_eq!(exposure_gain(&frame[3..], w, h, &render(3, 3, |_| [0.5; 3])), None);
+    }
+
+    #[test]
+    fn denoise_weights_follow_the_amplification_at_the_requested_strength() {
+        let ranges = [0.0f32, 1.0, 2.0, 4.0];
+        let mut weights = [0.0f32; 4];
+        denoise_weights(&ranges, 0.5, 0.03, &mut weights);
+        for k in 1..4 {
+            let expected = (0.5 * (ranges[k] - ranges[k - 1])).exp();
+            assert!((weights[k] / weights[k - 1] - expected).abs() < 1e-4, "{weights:?}");
+        }
+        let rms = (weights.iter().map(|v| v * v).sum::<f32>() / 4.0).sqrt();
+        assert!((rms - 0.03).abs() < 1e-6, "{rms}");
+        // clear water: the same weight everywhere; absurd water: finite weights
+        denoise_weights(&ranges, 0.0, 0.03, &mut weights);
+        assert!(weights.iter().all(|w| (w - 0.03).abs() < 1e-7), "{weights:?}");
+        denoise_weights(&[1e30, 0.0], 1e3, 0.03, &mut weights[..2]);
+        assert!(weights[..2].iter().all(|w| w.is_finite() && *w >= 0.0), "{weights:?}");
     }
 
     #[test]
