@@ -59,6 +59,8 @@ const MAX_ENC: u32 = 64u;
 const MAX_LOG_DENSITY: f32 = 15.0;
 // composite::MIN_SURFACE_OPACITY (a test compares them)
 const MIN_SURFACE_OPACITY: f32 = 0.05;
+// composite::SURFACE_OPACITY (a test compares them)
+const SURFACE_OPACITY: f32 = 0.25;
 // ln 10: the largest medium coefficient is 10 per metre
 const MAX_MEDIUM_LOG: f32 = 2.302585092994046;
 // floats per sample in the samples buffer: position, t, dt, ray index (bits)
@@ -74,8 +76,9 @@ const MAX_LOG_EXPOSURE: f32 = 3.0;
 const RAY_GRAD_STRIDE: u32 = 59u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
 // depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
-// (pending optical depth of the current cell, distance where the ray leaves it)
-const RAY_STATE_STRIDE: u32 = 14u;
+// (pending optical depth of the current cell, distance where the ray leaves it), and where the
+// object opacity first reached SURFACE_OPACITY (negative: not yet)
+const RAY_STATE_STRIDE: u32 = 15u;
 // samples per ray and round of a render (the CPU backend's RENDER_ROUND)
 const RENDER_ROUND: u32 = 24u;
 // control words

@@ -70,6 +70,9 @@ struct Accum {
     depth: f32,
     trans: f32,
     used: u32,
+    // distance of the first sample where the object opacity reached SURFACE_OPACITY; negative
+    // before
+    crossing: f32,
 }
 
 // Adds the samples `base..base + count` to `acc`, stopping once the transmittance falls below
@@ -90,11 +93,14 @@ fn accumulate(acc: ptr<function, Accum>, base: u32, count: u32, m: Medium) {
         (*acc).depth += w * t;
         (*acc).trans = (*acc).trans * (1.0 - alpha);
         (*acc).used++;
+        if ((*acc).crossing < 0.0 && 1.0 - (*acc).trans >= SURFACE_OPACITY) {
+            (*acc).crossing = t;
+        }
     }
 }
 
 fn composite_forward(base: u32, count: u32, m: Medium, water: vec3<f32>) -> Composited {
-    var acc = Accum(vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 1.0, 0u);
+    var acc = Accum(vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 1.0, 0u, -1.0);
     accumulate(&acc, base, count, m);
     var out: Composited;
     out.rgb = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);

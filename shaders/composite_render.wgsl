@@ -26,6 +26,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         ray_state[k + 10u],
         ray_state[k + 11u],
         0u,
+        ray_state[k + 14u],
     );
     accumulate(&acc, ray_samples[2u * r], ray_samples[2u * r + 1u], m);
     ray_state[k + 4u] = acc.rgb.x;
@@ -36,18 +37,24 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     ray_state[k + 9u] = acc.backscattered.z;
     ray_state[k + 10u] = acc.depth;
     ray_state[k + 11u] = acc.trans;
+    ray_state[k + 14u] = acc.crossing;
     var water = vec3<f32>(0.0);
     if (cfg.with_water != 0u) {
         water = water_color(ray_dir(r));
     }
     var c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
-    // the surface depth (composite::Composited::surface_depth): the object-weighted mean distance
-    // where the object opacity reaches MIN_SURFACE_OPACITY, exactly `far` otherwise
-    // (`acc.depth` is Σ w_i·s_i: the objects' part alone)
+    // the surface depth (composite::Composited::surface_depth): where the object opacity first
+    // reached SURFACE_OPACITY; for a fainter ray that reaches MIN_SURFACE_OPACITY the
+    // object-weighted mean distance (`acc.depth` is Σ w_i·s_i: the objects' part alone);
+    // exactly `far` otherwise
     let opacity = 1.0 - acc.trans;
     var surface = cfg.far;
     if (opacity >= MIN_SURFACE_OPACITY) {
-        surface = min(acc.depth / opacity, cfg.far);
+        if (acc.crossing >= 0.0) {
+            surface = min(acc.crossing, cfg.far);
+        } else {
+            surface = min(acc.depth / opacity, cfg.far);
+        }
     }
     if (cfg.with_water == 0u) {
         // water-free: the surface color (composite::Composited::surface_color), black for none

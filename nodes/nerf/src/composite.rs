@@ -58,6 +58,15 @@ impl<T: Real> Medium<T> {
 /// through open water, whose opacity stays near 0, has none.
 pub const MIN_SURFACE_OPACITY: f64 = 0.05;
 
+/// Object opacity (`1 − T`) at which a ray meets its surface in
+/// [`Composited::surface_depth`]: the distance of the first sample where the opacity reaches
+/// it. A solid surface reaches it at its front. On the bundled dive the seabed is learnt as a
+/// half-transparent layer with density trailing behind it, which pulls the weighted mean
+/// distance beyond the seabed (by up to 2 m where it is far); at 0.25 the seabed pixels of a
+/// 300 s model were 0.06 m near of the true depth (median), and restoring with that depth and
+/// the true water scored 8.5 dB cSNR against the truth, against 3.6 dB with the mean.
+pub const SURFACE_OPACITY: f64 = 0.25;
+
 /// What a ray composites to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Composited<T> {
@@ -69,12 +78,16 @@ pub struct Composited<T> {
     pub transmittance: T,
     /// Samples used before early termination.
     pub used: usize,
+    /// Distance of the first sample at which the object opacity reached [`SURFACE_OPACITY`];
+    /// negative when it never did.
+    pub crossing: T,
 }
 
 impl<T: Real> Composited<T> {
-    /// Distance to what the ray sees: the mean sample distance weighted by the object weights,
-    /// `Σ w_i·s_i / Σ w_i`, for a ray whose object opacity `Σ w_i = 1 − T` reaches
-    /// [`MIN_SURFACE_OPACITY`]; exactly `far` (nothing within the visibility range) otherwise.
+    /// Distance to what the ray sees: where the object opacity `Σ w_i = 1 − T` first reached
+    /// [`SURFACE_OPACITY`] ([`Composited::crossing`]); for a fainter ray whose opacity still
+    /// reaches [`MIN_SURFACE_OPACITY`], the mean sample distance weighted by the object weights,
+    /// `Σ w_i·s_i / Σ w_i`; exactly `far` (nothing within the visibility range) otherwise.
     /// Unlike [`Composited::depth`] it does not count the transmittance left at `far`, so a
     /// half-transparent surface (the water behind it filling in the rest of the color) keeps
     /// its own distance instead of one pulled metres towards `far`.
@@ -82,7 +95,11 @@ impl<T: Real> Composited<T> {
         let opacity = T::one() - self.transmittance;
         // a NaN opacity fails the comparison too: no surface
         if opacity >= T::c(MIN_SURFACE_OPACITY) {
-            ((self.depth - self.transmittance * far) / opacity).min(far)
+            if self.crossing >= T::zero() {
+                self.crossing.min(far)
+            } else {
+                ((self.depth - self.transmittance * far) / opacity).min(far)
+            }
         } else {
             far
         }
@@ -112,11 +129,20 @@ pub struct Accumulator<T> {
     depth: T,
     trans: T,
     used: usize,
+    /// See [`Composited::crossing`].
+    crossing: T,
 }
 
 impl<T: Real> Default for Accumulator<T> {
     fn default() -> Self {
-        Accumulator { rgb: [T::zero(); 3], backscattered: [T::zero(); 3], depth: T::zero(), trans: T::one(), used: 0 }
+        Accumulator {
+            rgb: [T::zero(); 3],
+            backscattered: [T::zero(); 3],
+            depth: T::zero(),
+            trans: T::one(),
+            used: 0,
+            crossing: -T::one(),
+        }
     }
 }
 
@@ -143,6 +169,9 @@ impl<T: Real> Accumulator<T> {
         self.depth = self.depth + w * t;
         self.trans = self.trans * (T::one() - alpha);
         self.used += 1;
+        if self.crossing < T::zero() && T::one() - self.trans >= T::c(SURFACE_OPACITY) {
+            self.crossing = t;
+        }
     }
     /// The ray's result with the medium color `water` (zero for the water-free scene).
     pub fn finish(&self, water: &[T; 3], far: T) -> Composited<T> {
@@ -150,7 +179,13 @@ impl<T: Real> Accumulator<T> {
         for k in 0..3 {
             c[k] = c[k] + water[k] * (T::one() - self.backscattered[k]);
         }
-        Composited { rgb: c, depth: self.depth + self.trans * far, transmittance: self.trans, used: self.used }
+        Composited {
+            rgb: c,
+            depth: self.depth + self.trans * far,
+            transmittance: self.trans,
+            used: self.used,
+            crossing: self.crossing,
+        }
     }
 }
 
@@ -321,8 +356,9 @@ mod tests {
         let layer = forward(&sigma, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert!((layer.transmittance - 0.5).abs() < 1e-12);
         assert!(layer.depth > 10.0, "the expected depth counts the rest at far: {}", layer.depth);
-        let d = layer.surface_depth(far);
-        assert!(d > 2.0 && d < 2.05, "surface depth {d}");
+        // its first sample already holds 1 − √½ ≈ 0.29 of opacity (≥ SURFACE_OPACITY): the front
+        assert_eq!(layer.crossing, 2.0);
+        assert_eq!(layer.surface_depth(far), 2.0);
         // below MIN_SURFACE_OPACITY: nothing, exactly `far`
         let faint = [0.5 * MIN_SURFACE_OPACITY / 0.1; 2];
         let thin = forward(&faint, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
@@ -330,6 +366,21 @@ mod tests {
         assert_eq!(thin.surface_depth(far), far);
         let clear = forward(&[0.0; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert_eq!(clear.surface_depth(far), far);
+        // a layer too faint to reach SURFACE_OPACITY: the object-weighted mean distance
+        let weak = [0.15 / 0.1; 2]; // opacity 1 − e^(−0.15) ≈ 0.14
+        let weak = forward(&weak, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        assert!(weak.crossing < 0.0);
+        let d = weak.surface_depth(far);
+        assert!(d > 2.0 && d < 2.05, "surface depth {d}");
+        // a front surface with density trailing 3 m behind it: the front, where the weighted
+        // mean would lie metres behind
+        let ts: Vec<f64> = (0..61).map(|i| 2.0 + 0.05 * i as f64).collect();
+        let mut trail = vec![0.3; 61];
+        trail[0] = 10.0; // opacity 1 − e^(−0.5) ≈ 0.39 at 2.0 m
+        let trailing = forward(&trail, &vec![[0.5; 3]; 61], &ts, &[0.05; 61], &none, &bg, far, 1e-4);
+        assert_eq!(trailing.surface_depth(far), 2.0);
+        let mean = (trailing.depth - trailing.transmittance * far) / (1.0 - trailing.transmittance);
+        assert!(mean > 2.5, "the weighted mean {mean} is pulled behind the front");
         // an opaque hit: the expected depth and the surface depth agree
         let hit = forward(&[1e4; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert!((hit.surface_depth(far) - hit.depth).abs() < 1e-9);

@@ -137,7 +137,7 @@ pub struct GpuConfig {
 const RAY_STRIDE: usize = 11;
 const SAMPLE_STRIDE: usize = 6;
 const RAY_GRAD_STRIDE: usize = 59;
-const RAY_STATE_STRIDE: usize = 14;
+const RAY_STATE_STRIDE: usize = 15;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 const RENDER_ROUND: usize = 24;
 /// Control words (see `common.wgsl`).

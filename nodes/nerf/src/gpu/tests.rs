@@ -150,6 +150,7 @@ fn the_shader_constants_match_the_rust_ones() {
         }
     };
     assert_eq!(value("MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
+    assert_eq!(value("SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
     assert_eq!(value("MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
 }
 
