@@ -63,7 +63,7 @@ pub const MIN_SURFACE_OPACITY: f64 = 0.05;
 /// it. A solid surface reaches it at its front. On the bundled dive the seabed is learnt as a
 /// half-transparent layer with density trailing behind it, which pulls the weighted mean
 /// distance beyond the seabed (by up to 2 m where it is far); at 0.25 the seabed pixels of a
-/// 300 s model were 0.06 m near of the true depth (median), and restoring with that depth and
+/// 300 s model were 0.06 m nearer than the true depth (median), and restoring with that depth and
 /// the true water scored 8.5 dB cSNR against the truth, against 3.6 dB with the mean.
 pub const SURFACE_OPACITY: f64 = 0.25;
 
