@@ -17,6 +17,18 @@ fn small_config() -> NerfConfig {
     }
 }
 
+/// A trainer of [`small_config`] with every view as a keyframe, after `steps` steps.
+fn trained_on(all: &[uw_nerf::synthetic::View], steps: usize) -> Trainer {
+    let mut t = Trainer::new(small_config()).unwrap();
+    for v in all {
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    for _ in 0..steps {
+        t.step().unwrap();
+    }
+    t
+}
+
 fn csnr(truth: &[u8], pred: &[u8]) -> f64 {
     let n = truth.len() as f64;
     let mean = truth.iter().map(|&v| v as f64).sum::<f64>() / n;
@@ -215,13 +227,7 @@ fn checkpoints_restore_everything_and_reject_damage() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("model.uwnerf");
     let all = views(3, 24, 18, 1.0);
-    let mut t = Trainer::new(small_config()).unwrap();
-    for v in &all {
-        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
-    }
-    for _ in 0..20 {
-        t.step().unwrap();
-    }
+    let mut t = trained_on(&all, 20);
     t.save(&path).unwrap();
     let mut back = Trainer::load(&path).unwrap();
     assert_eq!(back.step_count(), t.step_count());
@@ -265,13 +271,7 @@ fn restore_takes_out_the_exposure_and_the_amplified_noise() {
     use uw_enhance::denoise::noise_sigma;
     use uw_nerf::restore::RestoreOptions;
     let all = views(8, 48, 36, 1.6);
-    let mut t = Trainer::new(small_config()).unwrap();
-    for v in &all {
-        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
-    }
-    for _ in 0..150 {
-        t.step().unwrap();
-    }
+    let mut t = trained_on(&all, 150);
     let v = &all[3];
     let brighter: Vec<u8> = v.rgb.iter().map(|&x| (x as f32 * 1.15).round().min(255.0) as u8).collect();
     let mean_abs =
