@@ -39,6 +39,8 @@ pub struct TvDenoiser {
     /// Dual variable, rows (y) and columns (x).
     py: Vec<f32>,
     px: Vec<f32>,
+    /// Weight per pixel, positive and finite.
+    weights: Vec<f32>,
 }
 
 impl TvDenoiser {
@@ -60,7 +62,9 @@ impl TvDenoiser {
         if !(weight > 0.0 && weight.is_finite()) {
             return copy(src, dst);
         }
-        self.run(src, width, height, |_| weight, dst)
+        self.weights.clear();
+        self.weights.resize(width * height, weight);
+        self.run(src, width, height, dst)
     }
 
     /// [`TvDenoiser::denoise`] with a weight per pixel (`weights`, `width`×`height`); a pixel
@@ -77,23 +81,13 @@ impl TvDenoiser {
         if weights.len() != width * height {
             return copy(src, dst);
         }
-        self.run(
-            src,
-            width,
-            height,
-            |i| if weights[i] > 0.0 && weights[i].is_finite() { weights[i] } else { 1e-12 },
-            dst,
-        )
+        self.weights.clear();
+        self.weights.extend(weights.iter().map(|&w| if w > 0.0 && w.is_finite() { w } else { 1e-12 }));
+        self.run(src, width, height, dst)
     }
 
-    fn run(
-        &mut self,
-        src: &[f32],
-        width: usize,
-        height: usize,
-        weight: impl Fn(usize) -> f32,
-        dst: &mut [f32],
-    ) -> usize {
+    /// The iterations, with the weights of `self.weights` (`width`×`height` of them).
+    fn run(&mut self, src: &[f32], width: usize, height: usize, dst: &mut [f32]) -> usize {
         let n = width * height;
         if src.len() != n || dst.len() != n || n == 0 {
             return copy(src, dst);
@@ -102,37 +96,41 @@ impl TvDenoiser {
         self.py.resize(n, 0.0);
         self.px.clear();
         self.px.resize(n, 0.0);
-        let (py, px) = (&mut self.py, &mut self.px);
+        let (py, px, weights) = (&mut self.py, &mut self.px, &self.weights);
         const TAU: f32 = 0.25; // 1 / (2 · dimensions)
         let mut e_init = 0.0f64;
         let mut e_prev = 0.0f64;
         for it in 0..Self::MAX_ITERATIONS {
             // u = f − div p (the divergence with the boundary terms of scikit-image)
             let mut energy = 0.0f64;
-            for i in 0..n {
-                let (x, y) = (i % width, i / width);
-                let mut d = -(py[i] + px[i]);
-                if y > 0 {
-                    d += py[i - width];
+            for y in 0..height {
+                for x in 0..width {
+                    let i = y * width + x;
+                    let mut d = -(py[i] + px[i]);
+                    if y > 0 {
+                        d += py[i - width];
+                    }
+                    if x > 0 {
+                        d += px[i - 1];
+                    }
+                    dst[i] = src[i] + d;
+                    energy += f64::from(d * d);
                 }
-                if x > 0 {
-                    d += px[i - 1];
-                }
-                dst[i] = src[i] + d;
-                energy += f64::from(d * d);
             }
             // p ← (p − τ·∇u) / (1 + τ/weight·|∇u|), forward differences, zero at the far edges
             let mut tv = 0.0f64;
-            for i in 0..n {
-                let (x, y) = (i % width, i / width);
-                let gy = if y + 1 < height { dst[i + width] - dst[i] } else { 0.0 };
-                let gx = if x + 1 < width { dst[i + 1] - dst[i] } else { 0.0 };
-                let norm = (gy * gy + gx * gx).sqrt();
-                let w = weight(i);
-                tv += f64::from(w * norm);
-                let scale = 1.0 + norm * TAU / w;
-                py[i] = (py[i] - TAU * gy) / scale;
-                px[i] = (px[i] - TAU * gx) / scale;
+            for y in 0..height {
+                for x in 0..width {
+                    let i = y * width + x;
+                    let gy = if y + 1 < height { dst[i + width] - dst[i] } else { 0.0 };
+                    let gx = if x + 1 < width { dst[i + 1] - dst[i] } else { 0.0 };
+                    let norm = (gy * gy + gx * gx).sqrt();
+                    let w = weights[i];
+                    tv += f64::from(w * norm);
+                    let scale = 1.0 + norm * TAU / w;
+                    py[i] = (py[i] - TAU * gy) / scale;
+                    px[i] = (px[i] - TAU * gx) / scale;
+                }
             }
             energy = (energy + tv) / n as f64;
             if it == 0 {

@@ -122,9 +122,8 @@ impl NodeSettings {
         if !fraction(self.render_scale) {
             return Err(format!("render_scale {} outside (0, 1]", self.render_scale));
         }
-        if !(0.0..=20.0).contains(&self.restore_denoise) {
-            return Err(format!("restore_denoise {} outside 0..=20", self.restore_denoise));
-        }
+        // render_scale is in range here: only the denoise strength can fail
+        self.restore_options().validate().map_err(|e| format!("restore_denoise: {e}"))?;
         if !fraction(self.request_scale) {
             return Err(format!("request_scale {} outside (0, 1]", self.request_scale));
         }

@@ -176,7 +176,7 @@ impl Trainer {
 
     /// [`Trainer::restore`] with the depth of `depth`, a render at `pose` of any size (e.g. the
     /// water-free render of the same pose, so that one render gives both);
-    /// `options.depth_scale` is not used.
+    /// `options.depth_scale` is checked but not used.
     pub fn restore_with_depth(
         &mut self,
         rgb: &[u8],
@@ -185,10 +185,8 @@ impl Trainer {
         depth: &Rendered,
         options: &RestoreOptions,
     ) -> Result<Restored, NerfError> {
+        options.validate().map_err(NerfError::BadRequest)?;
         intrinsics.validate().map_err(NerfError::BadRequest)?;
-        if !(0.0..=20.0).contains(&options.denoise) {
-            return Err(NerfError::BadRequest(format!("denoise strength {} outside [0, 20]", options.denoise)));
-        }
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         if rgb.len() != w * h * 3 {
             return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
