@@ -31,18 +31,30 @@ nerf_node:
     # opacity along the ray; black where nothing is hit).
     render_water: true
     # With each periodic render, also publish the latest keyframe with the water taken out on
-    # nerf/restored (rgb8, full resolution): J = (I/g - c_med*(1 - exp(-b_b*r)))*exp(b_a*r), with
-    # the NeRF's distance r (rendered at render_scale), its fitted medium and the keyframe's
-    # exposure g (restore_exposure), then denoised (restore_denoise). The medium is fitted
-    # to the keyframes as they come: it is the raw water only when keyframe_node is fed raw
-    # frames (the usual chain feeds it camera/enhanced; see README, "Restore from a model
-    # trained on the raw frames"). This is the NeRF's own water; offline, `uwrecon restore`
-    # fits the water to a whole bag's frames instead (its default --water fit), which restores
-    # the colors far better (README, "The water medium and uwrecon restore").
+    # nerf/restored (rgb8, full resolution): J = (I/g - B_inf*(1 - exp(-b_b*r)))*exp(b_d*r), with
+    # the NeRF's distance r (rendered at render_scale), the water (restore_water) and the
+    # keyframe's exposure gain g, then denoised (restore_denoise). The water is the raw water
+    # only when keyframe_node is fed raw frames (the usual chain feeds it camera/enhanced; see
+    # README, "Restore from a model trained on the raw frames").
     publish_restored: false
-    # Divide each restored keyframe by its exposure relative to the model first (one gain,
-    # fitted to a render through the water at its pose, within [1/2, 2]), so that auto-exposure
-    # flicker is not restored with the scene.
+    # Where that water comes from: fit = fitted to the keyframes with the NeRF's depth (each
+    # surface point one color from every keyframe that sees it, the gains from pairs of
+    # keyframes that see a point at the same range; as `uwrecon restore --water fit` does with
+    # a whole bag), refitted every water_refit_interval_s; until a fit succeeds (too few surface
+    # points seen by 4 or more keyframes early on), the NeRF's own water. model = the NeRF's own
+    # medium and water color (restores the colors far less well: README, "The water medium and
+    # uwrecon restore").
+    restore_water: fit
+    # Seconds from the start of one water refit to the next, > 0. A refit renders the depth of
+    # up to water_fit_max_keyframes keyframes, one between two training steps, within a fifth
+    # of the time, then fits (a fraction of a second for 64 keyframes of 320x240).
+    water_refit_interval_s: 30.0
+    # Most keyframes in a water fit, an even sample of those held (4-1000).
+    water_fit_max_keyframes: 64
+    # With restore_water: model, divide each restored keyframe by its exposure relative to the
+    # model first (one gain, fitted to a render through the water at its pose, within
+    # [1/2, 2]), so that auto-exposure flicker is not restored with the scene. With fit, the
+    # gains come from the fit.
     restore_exposure: true
     # Total-variation denoising of the restored frames, weight this many times each channel's
     # estimated noise (exp(b_a*r) amplifies the sensor noise, most in red), 0-20; 0 = off.

@@ -20,6 +20,7 @@ pub mod cpu;
 pub mod dataset;
 pub mod gpu;
 pub mod hashgrid;
+pub mod keyframe_water;
 pub mod march;
 pub mod mlp;
 pub mod model;

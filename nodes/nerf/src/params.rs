@@ -32,13 +32,25 @@ pub struct NodeSettings {
     /// Default true.
     pub render_water: bool,
     /// With each periodic render, also publish the latest keyframe with the water taken out
-    /// (the NeRF's depth and fitted medium inverted on the keyframe's own pixels, full
-    /// resolution, depth at `render_scale`) on `nerf/restored`; the water of raw frames only
-    /// when the keyframes are raw frames. Default false.
+    /// (the NeRF's depth at the keyframe's pose, at `render_scale`, and the water inverted on
+    /// the keyframe's own pixels, full resolution) on `nerf/restored`; the water of raw frames
+    /// only when the keyframes are raw frames. Default false.
     pub publish_restored: bool,
-    /// Restored frames are first divided by their exposure relative to the model (one gain,
-    /// fitted to a render through the water at the keyframe's pose), so that auto-exposure
-    /// flicker is not restored with the scene. Default true.
+    /// The water restored frames are taken out of: `fit`, fitted to the keyframes with the
+    /// NeRF's depth ([`crate::keyframe_water`], refitted every `water_refit_interval_s`; the
+    /// NeRF's own water until the first fit succeeds), or `model`, the NeRF's own medium and
+    /// water color. Default `fit`.
+    pub restore_water: crate::restore::WaterSource,
+    /// Seconds from the start of one water refit to the next, > 0 (each refit renders the
+    /// depth of up to `water_fit_max_keyframes` keyframes, a piece at a time between training
+    /// steps, within a fifth of the time). Default 30.
+    pub water_refit_interval_s: f64,
+    /// Most keyframes in a water fit (an even sample of those held), 4–1000. Default 64.
+    pub water_fit_max_keyframes: usize,
+    /// With `restore_water: model`: restored frames are first divided by their exposure
+    /// relative to the model (one gain, fitted to a render through the water at the keyframe's
+    /// pose), so that auto-exposure flicker is not restored with the scene (with `fit` the
+    /// gains come from the fit). Default true.
     pub restore_exposure: bool,
     /// Total-variation denoising of the restored frames, weight this many times each channel's
     /// estimated noise (`exp(β_a·r)` amplifies the sensor noise), 0–20; 0 = off. Default 2.
@@ -69,6 +81,9 @@ impl Default for NodeSettings {
             render_scale: 0.5,
             render_water: true,
             publish_restored: false,
+            restore_water: crate::restore::WaterSource::Fit,
+            water_refit_interval_s: 30.0,
+            water_fit_max_keyframes: 64,
             restore_exposure: true,
             restore_denoise: 2.0,
             request_scale: 1.0,
@@ -82,7 +97,7 @@ impl Default for NodeSettings {
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 15] = [
+    pub const KEYS: [&'static str; 18] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -91,6 +106,9 @@ impl NodeSettings {
         "render_scale",
         "render_water",
         "publish_restored",
+        "restore_water",
+        "water_refit_interval_s",
+        "water_fit_max_keyframes",
         "restore_exposure",
         "restore_denoise",
         "request_scale",
@@ -109,6 +127,16 @@ impl NodeSettings {
         }
     }
 
+    /// How the water of restored frames is fitted to the keyframes (with `restore_water: fit`).
+    pub fn keyframe_water(&self) -> crate::keyframe_water::KeyframeWaterSettings {
+        crate::keyframe_water::KeyframeWaterSettings {
+            refit_interval_s: self.water_refit_interval_s,
+            max_keyframes: self.water_fit_max_keyframes,
+            depth_scale: self.render_scale,
+            ..Default::default()
+        }
+    }
+
     /// Checks every range; the error names the parameter.
     pub fn validate(&self) -> Result<(), String> {
         let rate = |v: f64| v.is_finite() && v >= 0.0;
@@ -124,6 +152,16 @@ impl NodeSettings {
         }
         // render_scale is in range here: only the denoise strength can fail
         self.restore_options().validate().map_err(|e| format!("restore_denoise: {e}"))?;
+        if !(self.water_refit_interval_s.is_finite() && self.water_refit_interval_s > 0.0) {
+            return Err(format!("water_refit_interval_s {} must be > 0", self.water_refit_interval_s));
+        }
+        if !(4..=crate::water_fit::MAX_VIEWS).contains(&self.water_fit_max_keyframes) {
+            return Err(format!(
+                "water_fit_max_keyframes {} outside 4..={}",
+                self.water_fit_max_keyframes,
+                crate::water_fit::MAX_VIEWS
+            ));
+        }
         if !fraction(self.request_scale) {
             return Err(format!("request_scale {} outside (0, 1]", self.request_scale));
         }
@@ -231,5 +269,17 @@ mod tests {
         assert!(e.contains("backend") && e.contains("cuda"), "{e}");
         let p: NerfNodeParams = serde_json::from_str(r#"{"backend": "gpu"}"#).unwrap();
         assert_eq!(p.node.backend, crate::BackendChoice::Gpu);
+        let p: NerfNodeParams = serde_json::from_str(r#"{"restore_water": "model"}"#).unwrap();
+        assert_eq!(p.node.restore_water, crate::restore::WaterSource::Model);
+        let e = serde_json::from_str::<NerfNodeParams>(r#"{"restore_water": "lake"}"#).unwrap_err().to_string();
+        assert!(e.contains("restore_water") && e.contains("lake"), "{e}");
+        let mut s = NodeSettings { water_refit_interval_s: 0.0, ..Default::default() };
+        assert!(s.validate().unwrap_err().contains("water_refit_interval_s"));
+        s.water_refit_interval_s = 30.0;
+        s.water_fit_max_keyframes = 2;
+        assert!(s.validate().unwrap_err().contains("water_fit_max_keyframes"));
+        s.water_fit_max_keyframes = 64;
+        assert!(s.validate().is_ok());
+        assert!(s.keyframe_water().validate().is_ok());
     }
 }

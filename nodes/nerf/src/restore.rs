@@ -70,6 +70,39 @@ impl RestoreOptions {
     }
 }
 
+/// Where the water that frames are restored through comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WaterSource {
+    /// Fitted to many frames with the NeRF's depth ([`crate::water_fit`]): one color per surface
+    /// point from every view, the exposure gains from equal-range pairs.
+    #[default]
+    Fit,
+    /// The NeRF's own medium and direction-dependent water color, each frame's exposure fitted
+    /// to a render through them.
+    Model,
+}
+
+impl std::str::FromStr for WaterSource {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fit" => Ok(WaterSource::Fit),
+            "model" => Ok(WaterSource::Model),
+            _ => Err(format!("water {s:?}: expected fit or model")),
+        }
+    }
+}
+
+impl std::fmt::Display for WaterSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            WaterSource::Fit => "fit",
+            WaterSource::Model => "model",
+        })
+    }
+}
+
 /// The water a frame is restored through.
 #[derive(Debug, Clone, Copy)]
 pub enum RestoreWater<'a> {

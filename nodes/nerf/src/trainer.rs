@@ -73,6 +73,15 @@ pub struct WaterEstimate {
     pub color: [f64; 3],
 }
 
+impl WaterEstimate {
+    /// The medium and the mean water color, as a starting point of [`crate::water_fit::fit_water`].
+    pub fn as_prior(&self) -> (Medium<f32>, [f32; 3]) {
+        let medium =
+            Medium { attenuation: self.attenuation.map(|v| v as f32), backscatter: self.backscatter.map(|v| v as f32) };
+        (medium, self.color.map(|v| v as f32))
+    }
+}
+
 /// The fitted medium and the water color's weights, for evaluating the water color along any
 /// direction.
 pub(crate) struct FittedWater {

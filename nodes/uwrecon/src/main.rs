@@ -171,7 +171,7 @@ enum Command {
         /// get their gain from the fitted points); falls back to `model`, and says so, when too
         /// few points are seen from several views. `model`: the NeRF's own medium and
         /// direction-dependent water color.
-        #[arg(long, value_enum, default_value_t = uwrecon::restore::WaterSource::Fit)]
+        #[arg(long, default_value = "fit", value_parser = parse_water)]
         water: uwrecon::restore::WaterSource,
         /// With `--water model`: do not divide each frame by its exposure relative to the model
         /// (one gain, fitted by least squares to a render through the water at the frame's pose,
@@ -386,6 +386,10 @@ struct SynthArgs {
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn parse_backend(s: &str) -> Result<BackendChoice, String> {
+    s.parse()
+}
+
+fn parse_water(s: &str) -> Result<uwrecon::restore::WaterSource, String> {
     s.parse()
 }
 

@@ -10,6 +10,7 @@ use uw_bag::BagReader;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::Trainer;
 use uw_nerf::camera::Intrinsics;
+pub use uw_nerf::restore::WaterSource;
 use uw_nerf::restore::{RestoreOptions, RestoreWater};
 use uw_nerf::water_fit::{DepthImage, FitView, WaterFit, WaterFitOptions, fit_water};
 
@@ -44,19 +45,6 @@ pub struct RestoreSummary {
     /// raw frames and the restored ones (cSNR, PSNR, SSIM, means over the frames with a truth;
     /// `train_seconds` 0: a checkpoint does not keep it).
     pub vs_truth: Option<[crate::nerf::EvalRow; 2]>,
-}
-
-/// Where the water that frames are restored through comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum WaterSource {
-    /// Fitted to the bag's frames with the NeRF's depth ([`uw_nerf::water_fit`]): one color per
-    /// surface point from every view, the exposure gains from equal-range pairs.
-    #[default]
-    Fit,
-    /// The NeRF's own medium and direction-dependent water color, each frame's exposure fitted
-    /// to a render through them.
-    Model,
 }
 
 /// The water frames were restored through.
@@ -160,11 +148,11 @@ pub(crate) fn fit_frames_water(trainer: &Trainer, frames: &[FitFrame], intrinsic
     let floor = sharpness.get(sharpness.len() / 2).map_or(0.0, |m| FIT_MIN_RELATIVE_SHARPNESS * m);
     let taking: Vec<usize> = (0..frames.len()).filter(|&k| frames[k].sharpness >= floor).collect();
     let views: Vec<FitView> = taking.iter().map(|&k| frames[k].view()).collect();
-    let medium = uw_nerf::composite::Medium { attenuation: report.attenuation, backscatter: report.backscatter };
+    let (medium, color) = trainer.water().as_prior();
     let far = trainer.config().march.far_m as f32;
     let mut gains = vec![None; frames.len()];
     let started = std::time::Instant::now();
-    match fit_water(&views, intrinsics, far, Some((&medium, &report.color)), &WaterFitOptions::default()) {
+    match fit_water(&views, intrinsics, far, Some((&medium, &color)), &WaterFitOptions::default()) {
         Ok(fit) => {
             log::info!(
                 "water fitted to {} frames ({} points, {} observations) in {:.1} s",

@@ -465,7 +465,7 @@ fn train_then_render_a_dense_dataset() {
     assert_ne!(p.as_bytes(), r.as_bytes(), "--water model --no-exposure --denoise 0 must change the restored frame");
     let bad = uwrecon(&[&plain_args[..], &["--water", "lake"]].concat());
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(bad.status.code() == Some(2) && err.contains("lake") && err.contains("fit, model"), "{err}");
+    assert!(bad.status.code() == Some(2) && err.contains("lake") && err.contains("expected fit or model"), "{err}");
 
     // resuming continues the step count
     let out =

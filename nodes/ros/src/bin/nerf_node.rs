@@ -5,7 +5,8 @@
 //! y down, z forward; rendered with the latest keyframe's intrinsics times `request_scale`).
 //! Publishes `nerf/render` (sensor_msgs/Image rgb8; through the water or water-free,
 //! `render_water`), `nerf/restored` (the latest keyframe with the water taken out, when
-//! `publish_restored`) and `nerf/depth` (sensor_msgs/Image 32FC1,
+//! `publish_restored`: through a water fitted to the keyframes, refitted in pieces between
+//! training steps, or the NeRF's own, `restore_water`) and `nerf/depth` (sensor_msgs/Image 32FC1,
 //! metres along the optical axis, the far plane where nothing was hit), sensor-data QoS: the
 //! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
 //! frame), and the view of every request, with the request's header. Periodic renders take at
@@ -29,8 +30,10 @@ use nalgebra::Isometry3;
 use uw_msgs::geometry::pose_to_isometry;
 use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
 use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
+use uw_nerf::keyframe_water::{KeyframeWater, WaterWork};
 use uw_nerf::params::{NerfNodeParams, NodeSettings};
-use uw_nerf::restore::Restored;
+use uw_nerf::restore::{RestoreWater, Restored, WaterSource};
+use uw_nerf::water_fit::{FitView, WaterFitOptions};
 use uw_nerf::{Intrinsics, KeyframeImage, MediumView, Rendered, Trainer};
 use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
 
@@ -150,6 +153,10 @@ struct Worker {
     latest: Option<(Intrinsics, Isometry3<f64>, Header)>,
     /// The latest keyframe's pixels (kept when restored frames are published).
     latest_rgb: Vec<u8>,
+    /// The latest keyframe's id in the trainer.
+    latest_id: Option<u64>,
+    /// The water fitted to the keyframes (restored frames through a fitted water).
+    water: Option<KeyframeWater>,
     /// The rerun sink: training scalars and renders.
     recorder: uw_record::Recorder,
     started: Instant,
@@ -171,8 +178,9 @@ impl Worker {
         while !self.stop.load(Ordering::SeqCst) {
             while let Ok(kf) = self.keyframes.try_recv() {
                 match self.trainer.add_keyframe(KeyframeImage::Rgb8(&kf.rgb), kf.intrinsics, kf.pose) {
-                    Ok(_) => {
+                    Ok(id) => {
                         self.latest = Some((kf.intrinsics, kf.pose, kf.header));
+                        self.latest_id = Some(id);
                         if self.settings.publish_restored {
                             self.latest_rgb = kf.rgb;
                         }
@@ -196,6 +204,9 @@ impl Worker {
                 // periodic renders take at most a fifth of the worker's time, whatever the rate
                 let took = now.elapsed();
                 next_render = Instant::now() + every.max(took * 4);
+            }
+            if !self.halted {
+                self.advance_water(now);
             }
             if self.trainer.keyframes().is_empty() || self.halted {
                 std::thread::sleep(Duration::from_millis(10));
@@ -260,13 +271,60 @@ impl Worker {
         }
     }
 
-    /// The latest keyframe with the water taken out, for `nerf/restored`.
+    /// One piece of the water refit's work, when due.
+    fn advance_water(&mut self, now: Instant) {
+        let Some(water) = &mut self.water else { return };
+        let problem = match water.advance(&mut self.trainer, now) {
+            Ok(WaterWork::Fitted) => {
+                if let Some(fit) = water.fit() {
+                    log::info!(
+                        "water refitted to {} keyframes ({} surface points, {} observations): attenuation {:.3?} /m, \
+                         backscatter {:.3?} /m, veiling light {:.3?}",
+                        water.fitted_keyframes().len(),
+                        fit.points.len(),
+                        fit.observations,
+                        fit.medium.attenuation,
+                        fit.medium.backscatter,
+                        fit.water
+                    );
+                }
+                None
+            }
+            Ok(WaterWork::Failed(e)) => {
+                let keeping = if water.fit().is_some() { "the last fit" } else { "the NeRF's own water" };
+                log::warn!("water refit failed ({e}); restored frames keep {keeping}");
+                None
+            }
+            Ok(WaterWork::Idle | WaterWork::Rendered) => None,
+            Err(e) => Some(e.to_string()),
+        };
+        if let Some(e) = problem {
+            self.problem("water refit failed", e);
+        }
+    }
+
+    /// The latest keyframe with the water taken out, for `nerf/restored`: through the water
+    /// fitted to the keyframes when there is a fit, else through the NeRF's own.
     fn restore_latest(&mut self) {
         let Some((intrinsics, pose, header)) = self.latest.clone() else { return };
         if self.latest_rgb.is_empty() {
             return; // resumed from a checkpoint: no keyframe pixels received yet
         }
-        match self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, &self.settings.restore_options()) {
+        let options = self.settings.restore_options();
+        let restored = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
+            Some((water, fit)) => {
+                self.trainer.surface_depth(&pose, &intrinsics, options.depth_scale).and_then(|depth| {
+                    let far = self.trainer.config().march.far_m as f32;
+                    let view = FitView { rgb: &self.latest_rgb, depth: &depth, pose };
+                    // too few fitted points in view: the fit's mean gain
+                    let gain = water.gain(self.latest_id, &view, &intrinsics, far).unwrap_or(1.0);
+                    let through = RestoreWater::Fitted { fit, gain };
+                    self.trainer.restore_through(&self.latest_rgb, &pose, &intrinsics, &depth, through, &options)
+                })
+            }
+            None => self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, &options),
+        };
+        match restored {
             Ok(restored) => {
                 let _ = self.out.send(Output::Restored { header, restored });
             }
@@ -345,6 +403,12 @@ fn main() -> anyhow::Result<()> {
         let header = Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() };
         (k.intrinsics, k.pose, header)
     });
+    let trainer_latest_id = trainer.keyframes().iter().map(|k| k.id).max();
+    let water = if settings.publish_restored && settings.restore_water == WaterSource::Fit {
+        Some(KeyframeWater::new(settings.keyframe_water(), WaterFitOptions::default())?)
+    } else {
+        None
+    };
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
     let (out_tx, out_rx) = std::sync::mpsc::channel();
     let requests = Arc::new(Mutex::new(VecDeque::new()));
@@ -358,6 +422,8 @@ fn main() -> anyhow::Result<()> {
         stop: stop.clone(),
         latest,
         latest_rgb: Vec::new(),
+        latest_id: trainer_latest_id,
+        water,
         recorder,
         started: Instant::now(),
         halted: false,
