@@ -40,17 +40,25 @@ nerf_node:
     # Where that water comes from: fit = fitted to the keyframes with the NeRF's depth (each
     # surface point one color from every keyframe that sees it, the gains from pairs of
     # keyframes that see a point at the same range; as `uwrecon restore --water fit` does with
-    # a whole bag), refitted every water_refit_interval_s; until a fit succeeds (too few surface
-    # points seen by 4 or more keyframes early on), the NeRF's own water. model = the NeRF's own
+    # a whole bag), refitted every water_refit_interval_s; until a fit is good enough (too few
+    # surface points seen by 4 or more keyframes early on, or see
+    # water_fit_min_depth_agreement), the NeRF's own water. model = the NeRF's own
     # medium and water color (restores the colors far less well: README, "The water medium and
     # uwrecon restore").
     restore_water: fit
     # Seconds from the start of one water refit to the next, > 0. A refit renders the depth of
     # up to water_fit_max_keyframes keyframes, one between two training steps, within a fifth
-    # of the time, then fits (a fraction of a second for 64 keyframes of 320x240).
+    # of the time, then fits (every keyframe seeding points).
     water_refit_interval_s: 30.0
     # Most keyframes in a water fit, an even sample of those held (4-1000).
     water_fit_max_keyframes: 64
+    # A water fit is used only when the NeRF's depth agrees between the keyframes (within 3 %)
+    # at this share or more of the projections of its surface points into other keyframes,
+    # 0-1: a young model's depth disagrees, and a fit on it can restore worse than the NeRF's
+    # own water (on the bundled dive: 28-39 % in the first 80 s, 46-58 % later, 59-65 % for
+    # models trained 3-5 min). Occlusions lower it on rugged ground. A fit whose veiling light
+    # ends at its bound (the ranges do not pin the water down) is not used either.
+    water_fit_min_depth_agreement: 0.42
     # With restore_water: model, divide each restored keyframe by its exposure relative to the
     # model first (one gain, fitted to a render through the water at its pose, within
     # [1/2, 2]), so that auto-exposure flicker is not restored with the scene. With fit, the

@@ -23,11 +23,26 @@ pub struct KeyframeWaterSettings {
     pub depth_scale: f64,
     /// Share of the wall-clock time the refit's work may take, (0, 1].
     pub work_share: f64,
+    /// Fewest [`WaterFit::depth_agreement`] a fit needs to be used, [0, 1]: the depth of a
+    /// model still learning the scene disagrees between keyframes, and a fit on it can
+    /// restore worse than the NeRF's own water.
+    pub min_depth_agreement: f32,
+    /// The fit's own settings; by default those of [`WaterFitOptions::default`] except that
+    /// every keyframe seeds surface points (`seed_every` 1): keyframes are few and far apart,
+    /// and more points steady the fit.
+    pub fit: WaterFitOptions,
 }
 
 impl Default for KeyframeWaterSettings {
     fn default() -> Self {
-        KeyframeWaterSettings { refit_interval_s: 30.0, max_keyframes: 64, depth_scale: 0.5, work_share: 0.2 }
+        KeyframeWaterSettings {
+            refit_interval_s: 30.0,
+            max_keyframes: 64,
+            depth_scale: 0.5,
+            work_share: 0.2,
+            min_depth_agreement: 0.42,
+            fit: WaterFitOptions { seed_every: 1, ..WaterFitOptions::default() },
+        }
     }
 }
 
@@ -46,7 +61,10 @@ impl KeyframeWaterSettings {
         if !(self.work_share > 0.0 && self.work_share <= 1.0) {
             return Err(format!("work share {} outside (0, 1]", self.work_share));
         }
-        Ok(())
+        if !(0.0..=1.0).contains(&self.min_depth_agreement) {
+            return Err(format!("min depth agreement {} outside [0, 1]", self.min_depth_agreement));
+        }
+        self.fit.validate()
     }
 }
 
@@ -60,7 +78,8 @@ pub enum WaterWork {
     /// The refit finished: the new fit is in use.
     Fitted,
     /// The refit failed (e.g. too few surface points seen by several keyframes, as early in
-    /// training); the earlier fit, if any, stays in use.
+    /// training) or its fit was not trusted (too little depth agreement, a veiling light at
+    /// its bound); the earlier fit, if any, stays in use.
     Failed(String),
 }
 
@@ -87,7 +106,6 @@ struct Current {
 /// [`KeyframeWaterSettings::refit_interval_s`].
 pub struct KeyframeWater {
     settings: KeyframeWaterSettings,
-    options: WaterFitOptions,
     round: Option<Round>,
     last_start: Option<Instant>,
     current: Option<Current>,
@@ -98,10 +116,9 @@ pub struct KeyframeWater {
 impl KeyframeWater {
     /// No fit yet; the first refit starts at the first [`KeyframeWater::advance`] that finds
     /// enough keyframes.
-    pub fn new(settings: KeyframeWaterSettings, options: WaterFitOptions) -> Result<Self, NerfError> {
+    pub fn new(settings: KeyframeWaterSettings) -> Result<Self, NerfError> {
         settings.validate().map_err(|e| NerfError::BadRequest(format!("keyframe water: {e}")))?;
-        options.validate().map_err(|e| NerfError::BadRequest(format!("keyframe water: {e}")))?;
-        Ok(KeyframeWater { settings, options, round: None, last_start: None, current: None, refits: 0, failures: 0 })
+        Ok(KeyframeWater { settings, round: None, last_start: None, current: None, refits: 0, failures: 0 })
     }
 
     /// The fit in use, if any.
@@ -172,7 +189,7 @@ impl KeyframeWater {
     fn start(&self, trainer: &Trainer, now: Instant) -> Option<Round> {
         let intrinsics = trainer.keyframes().last()?.intrinsics;
         let ids: Vec<u64> = trainer.keyframes().iter().filter(|k| k.intrinsics == intrinsics).map(|k| k.id).collect();
-        if ids.len() < self.options.min_views {
+        if ids.len() < self.settings.fit.min_views {
             return None;
         }
         let n = ids.len().min(self.settings.max_keyframes);
@@ -193,7 +210,13 @@ impl KeyframeWater {
         }
         let (medium, color) = trainer.water().as_prior();
         let far = trainer.config().march.far_m as f32;
-        match fit_water(&views, &round.intrinsics, far, Some((&medium, &color)), &self.options) {
+        let fitted = fit_water(&views, &round.intrinsics, far, Some((&medium, &color)), &self.settings.fit)
+            .map_err(|e| match e {
+                NerfError::BadRequest(why) => why,
+                other => other.to_string(),
+            })
+            .and_then(|fit| self.trusted(fit));
+        match fitted {
             Ok(fit) => {
                 self.refits += 1;
                 self.current = Some(Current { fit, keyframes });
@@ -201,9 +224,28 @@ impl KeyframeWater {
             }
             Err(e) => {
                 self.failures += 1;
-                WaterWork::Failed(e.to_string())
+                WaterWork::Failed(e)
             }
         }
+    }
+
+    /// `fit` when it can be trusted, else why not.
+    fn trusted(&self, fit: WaterFit) -> Result<WaterFit, String> {
+        if fit.depth_agreement < self.settings.min_depth_agreement {
+            return Err(format!(
+                "the depth agrees between keyframes at {:.0}% of the points' projections, under the {:.0}% a fit needs \
+                 (the model is still learning the scene)",
+                100.0 * fit.depth_agreement,
+                100.0 * self.settings.min_depth_agreement
+            ));
+        }
+        if let Some(c) = fit.unbounded_channel() {
+            return Err(format!(
+                "the veiling light of channel {c} ended at its bound {}: the keyframes' ranges do not pin the water down",
+                crate::water_fit::MAX_VEILING_LIGHT
+            ));
+        }
+        Ok(fit)
     }
 
     /// The exposure gain of a frame of the size `intrinsics` gives, seen as `view`: its gain in
@@ -214,7 +256,7 @@ impl KeyframeWater {
         keyframe
             .and_then(|id| current.keyframes.iter().position(|k| *k == id))
             .and_then(|slot| current.fit.gains.get(slot).copied())
-            .or_else(|| current.fit.gain_of(view, intrinsics, far, &self.options))
+            .or_else(|| current.fit.gain_of(view, intrinsics, far, &self.settings.fit))
     }
 }
 
@@ -238,10 +280,16 @@ mod tests {
     #[test]
     fn refits_in_pieces_within_its_share_and_interval() {
         let mut t = trainer(12, 40);
-        let settings = KeyframeWaterSettings { refit_interval_s: 10.0, max_keyframes: 8, ..Default::default() };
         // a model this young has depth within about 20 %, not the 3 % a real fit asks for
-        let options = WaterFitOptions { depth_tolerance: 0.3, pair_range_tolerance: 0.1, ..Default::default() };
-        let mut water = KeyframeWater::new(settings, options).expect("valid settings");
+        let fit = WaterFitOptions { depth_tolerance: 0.3, pair_range_tolerance: 0.1, ..Default::default() };
+        let settings = KeyframeWaterSettings {
+            refit_interval_s: 10.0,
+            max_keyframes: 8,
+            min_depth_agreement: 0.0,
+            fit,
+            ..Default::default()
+        };
+        let mut water = KeyframeWater::new(settings).expect("valid settings");
         let t0 = Instant::now();
         // all the time in the world: one depth per call, then the fit
         let far_later = t0 + Duration::from_secs(3600);
@@ -281,6 +329,18 @@ mod tests {
         assert!(gain.is_some_and(|g| (g - 1.0).abs() < 0.05), "gain {gain:?}");
         let other_size = Intrinsics { width: 32, ..between.intrinsics };
         assert_eq!(water.gain(None, &view, &other_size, far), None, "pixels that do not fit the intrinsics");
+        // a fit on depth that agrees less than asked is not used
+        let strict = KeyframeWaterSettings { min_depth_agreement: 1.0, ..settings };
+        let mut untrusting = KeyframeWater::new(strict).expect("valid settings");
+        let outcome = loop {
+            match untrusting.advance(&mut t, if untrusting.refitting() { far_later } else { t0 }).expect("advance") {
+                WaterWork::Rendered | WaterWork::Idle => {}
+                done => break done,
+            }
+        };
+        assert!(matches!(&outcome, WaterWork::Failed(e) if e.contains("depth agrees")), "{outcome:?}");
+        assert!(untrusting.fit().is_none());
+        assert_eq!(untrusting.refits(), (0, 1));
         // the next refit waits for the interval from the last one's start
         assert_eq!(water.advance(&mut t, t0 + Duration::from_secs(9)).expect("advance"), WaterWork::Idle);
         assert_eq!(water.advance(&mut t, t0 + Duration::from_secs(10)).expect("advance"), WaterWork::Rendered);
@@ -289,7 +349,7 @@ mod tests {
     #[test]
     fn waits_for_enough_keyframes_and_skips_evicted_ones() {
         let mut t = trainer(3, 0);
-        let mut water = KeyframeWater::new(KeyframeWaterSettings::default(), WaterFitOptions::default()).expect("ok");
+        let mut water = KeyframeWater::new(KeyframeWaterSettings::default()).expect("ok");
         let t0 = Instant::now();
         let later = t0 + Duration::from_secs(3600);
         // three keyframes, four views needed
@@ -327,8 +387,16 @@ mod tests {
             (KeyframeWaterSettings { max_keyframes: MAX_VIEWS + 1, ..Default::default() }, "max keyframes"),
             (KeyframeWaterSettings { depth_scale: 0.0, ..Default::default() }, "depth scale"),
             (KeyframeWaterSettings { work_share: 1.5, ..Default::default() }, "work share"),
+            (KeyframeWaterSettings { min_depth_agreement: -0.1, ..Default::default() }, "min depth agreement"),
+            (
+                KeyframeWaterSettings {
+                    fit: WaterFitOptions { min_views: 1, ..Default::default() },
+                    ..Default::default()
+                },
+                "min_views",
+            ),
         ] {
-            let Err(e) = KeyframeWater::new(settings, WaterFitOptions::default()) else {
+            let Err(e) = KeyframeWater::new(settings) else {
                 panic!("{settings:?} accepted");
             };
             assert!(e.to_string().contains(what), "{e}");

@@ -47,6 +47,10 @@ pub struct NodeSettings {
     pub water_refit_interval_s: f64,
     /// Most keyframes in a water fit (an even sample of those held), 4–1000. Default 64.
     pub water_fit_max_keyframes: usize,
+    /// A water fit is used only when the NeRF's depth agrees between the keyframes at least at
+    /// this share of the fitted points' projections ([`crate::water_fit::WaterFit::depth_agreement`]),
+    /// 0–1. Default 0.42.
+    pub water_fit_min_depth_agreement: f32,
     /// With `restore_water: model`: restored frames are first divided by their exposure
     /// relative to the model (one gain, fitted to a render through the water at the keyframe's
     /// pose), so that auto-exposure flicker is not restored with the scene (with `fit` the
@@ -84,6 +88,7 @@ impl Default for NodeSettings {
             restore_water: crate::restore::WaterSource::Fit,
             water_refit_interval_s: 30.0,
             water_fit_max_keyframes: 64,
+            water_fit_min_depth_agreement: 0.42,
             restore_exposure: true,
             restore_denoise: 2.0,
             request_scale: 1.0,
@@ -97,7 +102,7 @@ impl Default for NodeSettings {
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 18] = [
+    pub const KEYS: [&'static str; 19] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -109,6 +114,7 @@ impl NodeSettings {
         "restore_water",
         "water_refit_interval_s",
         "water_fit_max_keyframes",
+        "water_fit_min_depth_agreement",
         "restore_exposure",
         "restore_denoise",
         "request_scale",
@@ -133,6 +139,7 @@ impl NodeSettings {
             refit_interval_s: self.water_refit_interval_s,
             max_keyframes: self.water_fit_max_keyframes,
             depth_scale: self.render_scale,
+            min_depth_agreement: self.water_fit_min_depth_agreement,
             ..Default::default()
         }
     }
@@ -161,6 +168,9 @@ impl NodeSettings {
                 self.water_fit_max_keyframes,
                 crate::water_fit::MAX_VIEWS
             ));
+        }
+        if !(0.0..=1.0).contains(&self.water_fit_min_depth_agreement) {
+            return Err(format!("water_fit_min_depth_agreement {} outside [0, 1]", self.water_fit_min_depth_agreement));
         }
         if !fraction(self.request_scale) {
             return Err(format!("request_scale {} outside (0, 1]", self.request_scale));

@@ -196,6 +196,20 @@ pub struct WaterFit {
     pub pairs: usize,
     /// Root mean square residual per channel, in [0, 1] units.
     pub rms: [f32; 3],
+    /// Share of the seeded surface points' projections into the other views (in frame, where
+    /// that view sees a surface) at which that view's own depth agrees within
+    /// [`WaterFitOptions::depth_tolerance`]: near 1 for a consistent depth (occlusions aside),
+    /// low for the depth of a model still learning the scene.
+    pub depth_agreement: f32,
+}
+
+impl WaterFit {
+    /// A channel whose veiling light ended at its bound ([`MAX_VEILING_LIGHT`]): there the
+    /// frames' ranges did not pin the water down (the backscatter curve went linear in range,
+    /// `β_b → 0` with `B∞` as large as allowed), and the fit is not to be trusted.
+    pub fn unbounded_channel(&self) -> Option<usize> {
+        self.water.iter().position(|&b| f64::from(b) >= MAX_VEILING_LIGHT * (1.0 - 1e-4))
+    }
 }
 
 /// One observation of a surface point.
@@ -251,16 +265,22 @@ fn project(world_to_camera: &Isometry3<f64>, intrinsics: &Intrinsics, p: &Point3
     (x > m && x < w - m && y > m && y < h - m).then(|| (x, y, c.z, c.coords.norm()))
 }
 
+/// What step 1 found.
+struct Correspondences {
+    points: Vec<Point3<f64>>,
+    observations: Vec<Observation>,
+    /// Projections of seeded points into other views that see a surface there, and those of
+    /// them where the depths agree.
+    projections: usize,
+    agreeing: usize,
+}
+
 /// Finds the surface points and their observations (step 1).
-fn correspondences(
-    views: &[FitView],
-    intrinsics: &Intrinsics,
-    far: f32,
-    options: &WaterFitOptions,
-) -> (Vec<Point3<f64>>, Vec<Observation>) {
+fn correspondences(views: &[FitView], intrinsics: &Intrinsics, far: f32, options: &WaterFitOptions) -> Correspondences {
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
     let inverse: Vec<Isometry3<f64>> = views.iter().map(|v| v.pose.inverse()).collect();
     let (mut points, mut observations) = (Vec::new(), Vec::new());
+    let (mut projections, mut agreeing) = (0usize, 0usize);
     for (s, seed) in views.iter().enumerate().step_by(options.seed_every) {
         let mut rng = SplitMix(s as u64);
         for _ in 0..options.points_per_view {
@@ -278,7 +298,12 @@ fn correspondences(
             for (k, (view, to_camera)) in views.iter().zip(&inverse).enumerate() {
                 let Some((x, y, zc, range)) = project(to_camera, intrinsics, &world) else { continue };
                 let Some(own) = view.depth.at(x as usize, y as usize, w, h, far) else { continue };
-                if (f64::from(own) - zc).abs() > options.depth_tolerance * zc {
+                let agrees = (f64::from(own) - zc).abs() <= options.depth_tolerance * zc;
+                if k != s {
+                    projections += 1;
+                    agreeing += usize::from(agrees);
+                }
+                if !agrees {
                     continue; // hidden behind something else in this view
                 }
                 observations.push(Observation { point: points.len(), view: k, range, rgb: sample(view.rgb, w, x, y) });
@@ -290,7 +315,7 @@ fn correspondences(
             }
         }
     }
-    (points, observations)
+    Correspondences { points, observations, projections, agreeing }
 }
 
 /// The log gain of each view from the equal-range pairs (step 2), and how many pairs there were
@@ -495,7 +520,8 @@ pub fn fit_water(
         crate::camera::validate_pose(&view.pose)
             .map_err(|e| NerfError::BadRequest(format!("water fit: view {k}: {e}")))?;
     }
-    let (points, observations) = correspondences(views, intrinsics, far, options);
+    let Correspondences { points, observations, projections, agreeing } =
+        correspondences(views, intrinsics, far, options);
     if points.len() < options.min_points {
         return Err(NerfError::BadRequest(format!(
             "water fit: only {} surface points are seen by {} or more views (need {}): too little overlap or \
@@ -559,6 +585,7 @@ pub fn fit_water(
         observations: observations.len(),
         pairs,
         rms,
+        depth_agreement: agreeing as f32 / projections.max(1) as f32,
     })
 }
 
@@ -678,6 +705,12 @@ mod tests {
     fn fit_recovers_the_water_and_the_gains_of_a_survey() {
         let (views, gains) = survey(&TRUE_MEDIUM, &TRUE_WATER);
         let fit = fit_water(&fit_views(&views), &intrinsics(), 20.0, None, &options()).unwrap();
+        // exact depth agrees wherever a point is in view (no occlusions on this seabed)
+        assert!(fit.depth_agreement > 0.95, "depth agreement {}", fit.depth_agreement);
+        assert_eq!(fit.unbounded_channel(), None);
+        let mut at_bound = fit.clone();
+        at_bound.water[1] = MAX_VEILING_LIGHT as f32;
+        assert_eq!(at_bound.unbounded_channel(), Some(1));
         assert!(
             fit.points.len() > 500 && fit.pairs > 1000 && fit.views_with_pairs == 30,
             "{} points, {} pairs, {} views with pairs",

@@ -472,11 +472,12 @@ fn main() -> anyhow::Result<()> {
             if let Some(w) = &s.water {
                 match w.source {
                     uwrecon::restore::WaterSource::Fit => println!(
-                        "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+                        "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}, depth agreement {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
                         w.fit_frames,
                         w.fit_points,
                         w.fit_observations,
                         w.fit_rms,
+                        100.0 * w.fit_depth_agreement,
                         w.attenuation,
                         w.backscatter,
                         w.color

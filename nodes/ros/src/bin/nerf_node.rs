@@ -33,7 +33,7 @@ use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
 use uw_nerf::keyframe_water::{KeyframeWater, WaterWork};
 use uw_nerf::params::{NerfNodeParams, NodeSettings};
 use uw_nerf::restore::{RestoreWater, Restored, WaterSource};
-use uw_nerf::water_fit::{FitView, WaterFitOptions};
+use uw_nerf::water_fit::FitView;
 use uw_nerf::{Intrinsics, KeyframeImage, MediumView, Rendered, Trainer};
 use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
 
@@ -278,11 +278,12 @@ impl Worker {
             Ok(WaterWork::Fitted) => {
                 if let Some(fit) = water.fit() {
                     log::info!(
-                        "water refitted to {} keyframes ({} surface points, {} observations): attenuation {:.3?} /m, \
-                         backscatter {:.3?} /m, veiling light {:.3?}",
+                        "water refitted to {} keyframes ({} surface points, {} observations, depth agreement \
+                         {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
                         water.fitted_keyframes().len(),
                         fit.points.len(),
                         fit.observations,
+                        100.0 * fit.depth_agreement,
                         fit.medium.attenuation,
                         fit.medium.backscatter,
                         fit.water
@@ -405,7 +406,7 @@ fn main() -> anyhow::Result<()> {
     });
     let trainer_latest_id = trainer.keyframes().iter().map(|k| k.id).max();
     let water = if settings.publish_restored && settings.restore_water == WaterSource::Fit {
-        Some(KeyframeWater::new(settings.keyframe_water(), WaterFitOptions::default())?)
+        Some(KeyframeWater::new(settings.keyframe_water())?)
     } else {
         None
     };
