@@ -66,6 +66,9 @@ pub struct WaterReport {
     pub fit_observations: usize,
     /// Root mean square residual of the fit per channel.
     pub fit_rms: [f32; 3],
+    /// How consistent the NeRF's depth was across the fit's frames
+    /// ([`uw_nerf::water_fit::WaterFit::depth_agreement`]; 0 for the model).
+    pub fit_depth_agreement: f32,
     /// Why the fit was not used, when it failed.
     pub fit_failed: Option<String>,
 }
@@ -135,6 +138,7 @@ fn model_report(trainer: &Trainer) -> WaterReport {
         fit_points: 0,
         fit_observations: 0,
         fit_rms: [0.0; 3],
+        fit_depth_agreement: 0.0,
         fit_failed: None,
     }
 }
@@ -173,6 +177,7 @@ pub(crate) fn fit_frames_water(trainer: &Trainer, frames: &[FitFrame], intrinsic
                 fit_points: fit.points.len(),
                 fit_observations: fit.observations,
                 fit_rms: fit.rms,
+                fit_depth_agreement: fit.depth_agreement,
                 fit_failed: None,
             };
             FramesWater { fit: Some(fit), gains, report }
