@@ -46,7 +46,7 @@ nerf_node:
     # medium and water color (restores the colors far less well: README, "The water medium and
     # uwrecon restore").
     restore_water: fit
-    # Seconds from the start of one water refit to the next, > 0. A refit renders the depth of
+    # Seconds from the start of one water refit to the next, (0, 1e7]. A refit renders the depth of
     # up to water_fit_max_keyframes keyframes, one between two training steps, within a fifth
     # of the time, then fits (every keyframe seeding points).
     water_refit_interval_s: 30.0

@@ -12,10 +12,13 @@ use crate::Trainer;
 use crate::camera::Intrinsics;
 use crate::water_fit::{DepthImage, FitView, MAX_VIEWS, WaterFit, WaterFitOptions, fit_water};
 
+/// Longest refit interval, seconds (about 4 months).
+pub const MAX_REFIT_INTERVAL_S: f64 = 1e7;
+
 /// How [`KeyframeWater`] keeps its fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeyframeWaterSettings {
-    /// Seconds from the start of one refit to the start of the next, > 0.
+    /// Seconds from the start of one refit to the start of the next, in (0, 10⁷].
     pub refit_interval_s: f64,
     /// Most keyframes in a fit (an even sample of those held), 4..=[`MAX_VIEWS`].
     pub max_keyframes: usize,
@@ -49,8 +52,8 @@ impl Default for KeyframeWaterSettings {
 impl KeyframeWaterSettings {
     /// Checks every range; the error names the field.
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.refit_interval_s.is_finite() && self.refit_interval_s > 0.0) {
-            return Err(format!("refit interval {} s is not positive", self.refit_interval_s));
+        if !(self.refit_interval_s > 0.0 && self.refit_interval_s <= MAX_REFIT_INTERVAL_S) {
+            return Err(format!("refit interval {} s outside (0, {MAX_REFIT_INTERVAL_S}]", self.refit_interval_s));
         }
         if !(4..=MAX_VIEWS).contains(&self.max_keyframes) {
             return Err(format!("max keyframes {} outside 4..={MAX_VIEWS}", self.max_keyframes));
@@ -150,8 +153,9 @@ impl KeyframeWater {
         let round = match &mut self.round {
             Some(round) => round,
             None => {
+                // in range: validated at construction
                 let interval = Duration::from_secs_f64(self.settings.refit_interval_s);
-                if self.last_start.is_some_and(|t| now < t + interval) {
+                if self.last_start.and_then(|t| t.checked_add(interval)).is_some_and(|next| now < next) {
                     return Ok(WaterWork::Idle);
                 }
                 let Some(round) = self.start(trainer, now) else { return Ok(WaterWork::Idle) };
@@ -383,6 +387,7 @@ mod tests {
         for (settings, what) in [
             (KeyframeWaterSettings { refit_interval_s: 0.0, ..Default::default() }, "refit interval"),
             (KeyframeWaterSettings { refit_interval_s: f64::NAN, ..Default::default() }, "refit interval"),
+            (KeyframeWaterSettings { refit_interval_s: 1e30, ..Default::default() }, "refit interval"),
             (KeyframeWaterSettings { max_keyframes: 3, ..Default::default() }, "max keyframes"),
             (KeyframeWaterSettings { max_keyframes: MAX_VIEWS + 1, ..Default::default() }, "max keyframes"),
             (KeyframeWaterSettings { depth_scale: 0.0, ..Default::default() }, "depth scale"),

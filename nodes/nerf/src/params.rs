@@ -41,7 +41,7 @@ pub struct NodeSettings {
     /// NeRF's own water until the first fit succeeds), or `model`, the NeRF's own medium and
     /// water color. Default `fit`.
     pub restore_water: crate::restore::WaterSource,
-    /// Seconds from the start of one water refit to the next, > 0 (each refit renders the
+    /// Seconds from the start of one water refit to the next, in (0, 1e7] (each refit renders the
     /// depth of up to `water_fit_max_keyframes` keyframes, a piece at a time between training
     /// steps, within a fifth of the time). Default 30.
     pub water_refit_interval_s: f64,
@@ -159,8 +159,9 @@ impl NodeSettings {
         }
         // render_scale is in range here: only the denoise strength can fail
         self.restore_options().validate().map_err(|e| format!("restore_denoise: {e}"))?;
-        if !(self.water_refit_interval_s.is_finite() && self.water_refit_interval_s > 0.0) {
-            return Err(format!("water_refit_interval_s {} must be > 0", self.water_refit_interval_s));
+        let most = crate::keyframe_water::MAX_REFIT_INTERVAL_S;
+        if !(self.water_refit_interval_s > 0.0 && self.water_refit_interval_s <= most) {
+            return Err(format!("water_refit_interval_s {} outside (0, {most}]", self.water_refit_interval_s));
         }
         if !(4..=crate::water_fit::MAX_VIEWS).contains(&self.water_fit_max_keyframes) {
             return Err(format!(
