@@ -120,7 +120,7 @@ impl KeyframeWater {
     /// No fit yet; the first refit starts at the first [`KeyframeWater::advance`] that finds
     /// enough keyframes.
     pub fn new(settings: KeyframeWaterSettings) -> Result<Self, NerfError> {
-        settings.validate().map_err(|e| NerfError::BadRequest(format!("keyframe water: {e}")))?;
+        settings.validate().map_err(|e| NerfError::Config(format!("keyframe water: {e}")))?;
         Ok(KeyframeWater { settings, round: None, last_start: None, current: None, refits: 0, failures: 0 })
     }
 
@@ -215,10 +215,7 @@ impl KeyframeWater {
         let (medium, color) = trainer.water().as_prior();
         let far = trainer.config().march.far_m as f32;
         let fitted = fit_water(&views, &round.intrinsics, far, Some((&medium, &color)), &self.settings.fit)
-            .map_err(|e| match e {
-                NerfError::BadRequest(why) => why,
-                other => other.to_string(),
-            })
+            .map_err(|e| e.to_string())
             .and_then(|fit| self.trusted(fit));
         match fitted {
             Ok(fit) => {

@@ -54,6 +54,9 @@ pub enum NerfError {
     /// A render request was rejected.
     #[error("render request rejected: {0}")]
     BadRequest(String),
+    /// The water could not be fitted ([`water_fit::fit_water`]).
+    #[error("water fit: {0}")]
+    WaterFit(String),
     /// A checkpoint could not be read.
     #[error("checkpoint {path}: {reason}")]
     Checkpoint {

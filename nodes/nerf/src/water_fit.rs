@@ -497,34 +497,30 @@ pub fn fit_water(
     prior: Option<(&Medium<f32>, &[f32; 3])>,
     options: &WaterFitOptions,
 ) -> Result<WaterFit, NerfError> {
-    options.validate().map_err(|e| NerfError::BadRequest(format!("water fit: {e}")))?;
-    intrinsics.validate().map_err(NerfError::BadRequest)?;
+    options.validate().map_err(NerfError::WaterFit)?;
+    intrinsics.validate().map_err(NerfError::WaterFit)?;
     if !(far.is_finite() && far > 0.0) {
-        return Err(NerfError::BadRequest(format!("water fit: visibility {far} is not a positive distance")));
+        return Err(NerfError::WaterFit(format!("visibility {far} is not a positive distance")));
     }
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
     if w <= 2 * MARGIN + 1 || h <= 2 * MARGIN + 1 {
-        return Err(NerfError::BadRequest(format!("water fit: {w}x{h} frames are too small")));
+        return Err(NerfError::WaterFit(format!("{w}x{h} frames are too small")));
     }
     if views.len() > MAX_VIEWS {
-        return Err(NerfError::BadRequest(format!("water fit: {} views, at most {MAX_VIEWS}", views.len())));
+        return Err(NerfError::WaterFit(format!("{} views, at most {MAX_VIEWS}", views.len())));
     }
     for (k, view) in views.iter().enumerate() {
         if view.rgb.len() != w * h * 3 {
-            return Err(NerfError::BadRequest(format!(
-                "water fit: view {k} has {} bytes, not {w}x{h} rgb8",
-                view.rgb.len()
-            )));
+            return Err(NerfError::WaterFit(format!("view {k} has {} bytes, not {w}x{h} rgb8", view.rgb.len())));
         }
-        view.depth.validate().map_err(|e| NerfError::BadRequest(format!("water fit: view {k}: {e}")))?;
-        crate::camera::validate_pose(&view.pose)
-            .map_err(|e| NerfError::BadRequest(format!("water fit: view {k}: {e}")))?;
+        view.depth.validate().map_err(|e| NerfError::WaterFit(format!("view {k}: {e}")))?;
+        crate::camera::validate_pose(&view.pose).map_err(|e| NerfError::WaterFit(format!("view {k}: {e}")))?;
     }
     let Correspondences { points, observations, projections, agreeing } =
         correspondences(views, intrinsics, far, options);
     if points.len() < options.min_points {
-        return Err(NerfError::BadRequest(format!(
-            "water fit: only {} surface points are seen by {} or more views (need {}): too little overlap or \
+        return Err(NerfError::WaterFit(format!(
+            "only {} surface points are seen by {} or more views (need {}): too little overlap or \
              too little surface within the visibility range",
             points.len(),
             options.min_views,

@@ -276,7 +276,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     assert!(saved_step > 0 && saved_keyframes > 0);
     drop(saved);
     let restarted = wall_ns();
-    let mut nerf = nerf_node(dir.path(), &as_str(&nerf_rec));
+    let mut nerf = nerf_node(dir.path(), &[nerf_rec[0].as_str(), &nerf_rec[1], "-p", "publish_restored:=true"]);
     // only status from the new process counts (a reliable reader may still hold the old one's)
     let fresh = move |st: &TrainingStatus| st.header.stamp.as_nanos() > restarted;
     probe.until("status after the restart", Duration::from_secs(60), &mut [&mut nerf], |s| s.status.iter().any(fresh));
@@ -295,6 +295,11 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
         probe.poll();
         nerf.assert_running();
     }
+    // and restores its newest keyframe from the pixels in the checkpoint (the stamp a resumed
+    // model's periodic views carry: none)
+    probe.until("a restored keyframe from the resumed model", Duration::from_secs(60), &mut [&mut nerf], |s| {
+        s.restored.iter().any(|r| r.header.stamp == Time::default())
+    });
 
     // 4. bad input on its topics is rejected while it runs on; a new keyframe is trained on.
     // Published again every second until it is seen: messages sent before the restarted node's

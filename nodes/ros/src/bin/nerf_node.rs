@@ -309,7 +309,11 @@ impl Worker {
     fn restore_latest(&mut self) {
         let Some((intrinsics, pose, header)) = self.latest.clone() else { return };
         if self.latest_rgb.is_empty() {
-            return; // resumed from a checkpoint: no keyframe pixels received yet
+            // resumed from a checkpoint: the newest keyframe's pixels are in the model
+            match self.latest_id.and_then(|id| self.trainer.keyframes().iter().find(|k| k.id == id)) {
+                Some(kf) => self.latest_rgb = kf.rgb.clone(),
+                None => return,
+            }
         }
         let options = self.settings.restore_options();
         let restored = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
