@@ -3,11 +3,11 @@
 # (no Rust toolchain or network needed there). Writes its logs and JSON to OUT ($OUT, else
 # ./gpu-check-out), at most 8 files, each as soon as its step ends.
 #
-#   quick (about 4 min on a datacenter GPU): the adapter, uw_nerf's GPU-vs-CPU equality tests
+#   quick (an estimated 4 min on a datacenter GPU): the adapter, uw_nerf's GPU-vs-CPU equality tests
 #         (UW_REQUIRE_GPU=1), the GPU benchmarks, and 60 s of training on the bundled dive
 #         scored on its held-out frames at 30 s and 60 s (the goal: cSNR >= 15 dB
 #         within 60 s).
-#   table (about 7 min): the quality-vs-time table, 300 s on the GPU scored at 30, 60, 120 and
+#   table (an estimated 7 min): the quality-vs-time table, 300 s on the GPU scored at 30, 60, 120 and
 #         300 s, and 60 s on the same machine's CPU cores for comparison.
 #
 # Knobs for a trial run on a slow adapter: GPU_CHECK_SECONDS (training seconds of quick),
