@@ -33,7 +33,7 @@ use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
 use uw_nerf::keyframe_water::{KeyframeWater, WaterWork};
 use uw_nerf::params::{NerfNodeParams, NodeSettings};
 use uw_nerf::restore::{RestoreWater, Restored, WaterSource};
-use uw_nerf::water_fit::FitView;
+use uw_nerf::water_fit::{DepthImage, FitView};
 use uw_nerf::{Intrinsics, KeyframeImage, MediumView, Rendered, Trainer};
 use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
 
@@ -190,16 +190,18 @@ impl Worker {
             }
             let job = self.requests.lock().ok().and_then(|mut q| q.pop_front());
             if let Some(job) = job {
-                self.render(job);
+                let _ = self.render(job);
             }
             let now = Instant::now();
             if let (Some(every), Some((_, pose, header))) = (render_every, &self.latest)
                 && now >= next_render
             {
                 let job = RenderJob { header: header.clone(), pose: *pose, scale: s.render_scale };
-                self.render(job);
-                if s.publish_restored {
-                    self.restore_latest();
+                // the restored keyframe takes its depth from this render (same pose and scale)
+                if let Some(depth) = self.render(job)
+                    && s.publish_restored
+                {
+                    self.restore_latest(&depth);
                 }
                 // periodic renders take at most a fifth of the worker's time, whatever the rate
                 let took = now.elapsed();
@@ -255,19 +257,26 @@ impl Worker {
         let _ = self.out.send(Output::Problem(kind, detail));
     }
 
-    fn render(&mut self, job: RenderJob) {
+    /// Renders `job` and sends it; returns the render's surface depth (the same through the
+    /// water or water-free).
+    fn render(&mut self, job: RenderJob) -> Option<DepthImage> {
         let Some((intrinsics, _, _)) = self.latest else {
             self.problem("render request before the first keyframe", "nothing to render yet".into());
-            return;
+            return None;
         };
         let view = if self.settings.render_water { MediumView::WithWater } else { MediumView::WaterFree };
         match self.trainer.render_scaled(&job.pose, &intrinsics, job.scale, view) {
             Ok(rendered) => {
                 let secs = self.started.elapsed().as_secs_f64();
                 self.recorder.render("nerf/render", self.trainer.step_count(), secs, &rendered, None);
+                let depth = rendered.depth_image();
                 let _ = self.out.send(Output::Render { header: job.header, rendered });
+                Some(depth)
             }
-            Err(e) => self.problem("render failed", e.to_string()),
+            Err(e) => {
+                self.problem("render failed", e.to_string());
+                None
+            }
         }
     }
 
@@ -304,9 +313,10 @@ impl Worker {
         }
     }
 
-    /// The latest keyframe with the water taken out, for `nerf/restored`: through the water
-    /// fitted to the keyframes when there is a fit, else through the NeRF's own.
-    fn restore_latest(&mut self) {
+    /// The latest keyframe with the water taken out, for `nerf/restored`, with the NeRF's
+    /// `depth` at its pose: through the water fitted to the keyframes when there is a fit, else
+    /// through the NeRF's own.
+    fn restore_latest(&mut self, depth: &DepthImage) {
         let Some((intrinsics, pose, header)) = self.latest.clone() else { return };
         if self.latest_rgb.is_empty() {
             // resumed from a checkpoint: the newest keyframe's pixels are in the model
@@ -316,19 +326,17 @@ impl Worker {
             }
         }
         let options = self.settings.restore_options();
-        let restored = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
+        let through = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
             Some((water, fit)) => {
-                self.trainer.surface_depth(&pose, &intrinsics, options.depth_scale).and_then(|depth| {
-                    let far = self.trainer.config().march.far_m as f32;
-                    let view = FitView { rgb: &self.latest_rgb, depth: &depth, pose };
-                    // too few fitted points in view: the fit's mean gain
-                    let gain = water.gain(self.latest_id, &view, &intrinsics, far).unwrap_or(1.0);
-                    let through = RestoreWater::Fitted { fit, gain };
-                    self.trainer.restore_through(&self.latest_rgb, &pose, &intrinsics, &depth, through, &options)
-                })
+                let far = self.trainer.config().march.far_m as f32;
+                let view = FitView { rgb: &self.latest_rgb, depth, pose };
+                // too few fitted points in view: the fit's mean gain
+                let gain = water.gain(self.latest_id, &view, &intrinsics, far).unwrap_or(1.0);
+                RestoreWater::Fitted { fit, gain }
             }
-            None => self.trainer.restore(&self.latest_rgb, &pose, &intrinsics, &options),
+            None => RestoreWater::Model,
         };
+        let restored = self.trainer.restore_through(&self.latest_rgb, &pose, &intrinsics, depth, through, &options);
         match restored {
             Ok(restored) => {
                 let _ = self.out.send(Output::Restored { header, restored });
