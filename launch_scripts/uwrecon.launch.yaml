@@ -11,7 +11,7 @@ launch:
   - arg:
       name: bin
       default: target/release
-      description: folder of the node binaries (cargo build --release -p uw_ros)
+      description: folder of the node binaries (cargo build --release --workspace --bins)
   - arg:
       name: params
       default: $(dirname)/params/overrides.yaml

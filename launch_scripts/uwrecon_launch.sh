@@ -14,7 +14,7 @@
 #   --namespace NS      run the suite in namespace NS (e.g. /rov1)
 #   --bin DIR           folder of the node binaries (default: $UWRECON_BIN, else
 #                       ${CARGO_TARGET_DIR:-target}/release; build them with
-#                       `cargo build --release -p uw_ros`)
+#                       `cargo build --release --workspace --bins`)
 #   --stop-after-bag S  stop the suite S seconds after bag_play has finished (default: run until
 #                       Ctrl-C)
 #   -h, --help          this text
@@ -46,7 +46,7 @@ if [[ -z "$bin" ]]; then
   bin=$target/release
 fi
 for exe in enhance_node keyframe_node nerf_node bag_play; do
-  [[ -x "$bin/$exe" ]] || { echo "uwrecon_launch: $bin/$exe not found: cargo build --release -p uw_ros, or --bin DIR" >&2; exit 2; }
+  [[ -x "$bin/$exe" ]] || { echo "uwrecon_launch: $bin/$exe not found: cargo build --release --workspace --bins, or --bin DIR" >&2; exit 2; }
 done
 [[ -z "$bag" || -f "$bag" ]] || { echo "uwrecon_launch: no bag $bag" >&2; exit 2; }
 [[ -z "$params" || -f "$params" ]] || { echo "uwrecon_launch: no params file $params" >&2; exit 2; }

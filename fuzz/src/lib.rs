@@ -126,7 +126,7 @@ pub fn params_yaml(data: &[u8]) -> bool {
     let Ok(text) = std::str::from_utf8(data) else { return false };
     let mut any = false;
     for node in ["enhance_node", "keyframe_node", "nerf_node"] {
-        let mut merged = serde_yaml::Mapping::new();
+        let mut merged = uw_common::params::Mapping::new();
         if uw_common::params::merge_file(text, &["/**", node], &mut merged).is_err() {
             return false;
         }
@@ -136,9 +136,8 @@ pub fn params_yaml(data: &[u8]) -> bool {
             }
             "keyframe_node" => uw_common::params::typed::<uw_keyframe::params::KeyframeParams>(&merged)
                 .is_ok_and(|c| c.validate().is_ok()),
-            _ => {
-                uw_common::params::typed::<uw_nerf::params::NerfNodeParams>(&merged).is_ok_and(|c| c.validate().is_ok())
-            }
+            _ => uw_common::params::typed::<uw_session::params::NerfNodeParams>(&merged)
+                .is_ok_and(|c| c.validate().is_ok()),
         };
     }
     any

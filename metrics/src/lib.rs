@@ -8,7 +8,7 @@
 //!   `structural_similarity(…, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
 //!   data_range=255, channel_axis=2)`, and the tests check it against scikit-image.
 //! - [`contrast_snr`]: 10·log10(Var(truth) / MSE), 0 dB for an image that only gets the mean
-//!   color right (DESIGN.md's evaluation protocol). Var is taken per channel about the
+//!   color right (docs/evaluation.md). Var is taken per channel about the
 //!   channel's own mean: underwater frames are strongly tinted, and a variance about the gray
 //!   mean would credit a flat image of the right tint with several dB of "contrast".
 //! - [`ChannelAffineFit`]: the best global per-channel affine color map of one set of frames to

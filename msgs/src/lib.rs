@@ -10,12 +10,14 @@
 //! (u32 length, then the bytes) in one copy. (cdr-encoding 0.10 wrote no length prefix for
 //! `serialize_bytes`; the `wire_compat` tests pin the behaviour we rely on.)
 
+pub mod camera;
 pub mod cdr;
 mod definitions;
 pub mod geometry;
 pub mod image_conv;
 pub mod types;
 
+pub use camera::Intrinsics;
 pub use cdr::{CdrError, ENCAPSULATION_CDR_LE, decode, encode};
 pub use types::*;
 

@@ -7,6 +7,7 @@ pub mod fs;
 pub mod params;
 pub mod proc;
 pub mod rng;
+pub mod yaml;
 
 pub use fs::{replace_dir, write_atomic, write_atomic_with};
 pub use rng::Rng;

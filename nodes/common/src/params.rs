@@ -2,18 +2,21 @@
 //! mapping, `name:=value` overrides, and typed parameters whose errors name the parameter.
 
 use serde::de::DeserializeOwned;
-use serde_yaml::{Mapping, Value};
+use serde_json::{Map, Value};
+
+/// The merged parameters of a node: names (groups nested) to values.
+pub type Mapping = Map<String, Value>;
 
 /// Merges the `ros__parameters` of each of `sections` (in order, later ones win) of the params
 /// file `text` into `into`. Sections that are absent are skipped.
 pub fn merge_file(text: &str, sections: &[&str], into: &mut Mapping) -> Result<(), String> {
-    let doc: Value = serde_yaml::from_str(text).map_err(|e| e.to_string())?;
-    let Value::Mapping(top) = doc else {
+    let doc = crate::yaml::parse(text).map_err(|e| e.to_string())?;
+    let Value::Object(top) = doc else {
         return Err("expected NODE: ros__parameters: {...}".into());
     };
     for key in sections {
         match top.get(*key).map(|n| n.get("ros__parameters")) {
-            Some(Some(Value::Mapping(section))) => {
+            Some(Some(Value::Object(section))) => {
                 for (k, v) in section {
                     into.insert(k.clone(), v.clone());
                 }
@@ -33,22 +36,22 @@ pub fn set(into: &mut Mapping, name: &str, value: &str) -> Result<(), String> {
     let value: Value = if value.is_empty() {
         Value::String(String::new())
     } else {
-        serde_yaml::from_str(value).unwrap_or_else(|_| Value::String(value.to_string()))
+        crate::yaml::parse(value).unwrap_or_else(|_| Value::String(value.to_string()))
     };
     let mut parts: Vec<&str> = name.split('.').collect();
     let last = parts.pop().unwrap_or_default();
     let mut map = into;
     for p in parts {
-        let entry = map.entry(Value::String(p.to_string())).or_insert_with(|| Value::Mapping(Mapping::new()));
-        if !entry.is_mapping() {
-            *entry = Value::Mapping(Mapping::new());
+        let entry = map.entry(p.to_string()).or_insert_with(|| Value::Object(Mapping::new()));
+        if !entry.is_object() {
+            *entry = Value::Object(Mapping::new());
         }
-        let Value::Mapping(inner) = entry else {
+        let Value::Object(inner) = entry else {
             return Err(format!("parameter {name}: {p} is not a group"));
         };
         map = inner;
     }
-    map.insert(Value::String(last.to_string()), value);
+    map.insert(last.to_string(), value);
     Ok(())
 }
 
@@ -65,7 +68,7 @@ pub fn typed_value<T: DeserializeOwned>(value: Value) -> Result<T, String> {
 
 /// Deserializes merged parameters into a configuration type `T`; the error names the parameter.
 pub fn typed<T: DeserializeOwned>(params: &Mapping) -> Result<T, String> {
-    typed_value(Value::Mapping(params.clone()))
+    typed_value(Value::Object(params.clone()))
 }
 
 #[cfg(test)]

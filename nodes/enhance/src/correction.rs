@@ -1,6 +1,6 @@
 //! Statistical color correction.
 //!
-//! Paper eq. 1 with DESIGN.md's erratum, [`ColorMode::Paper`]:
+//! Paper eq. 1 with its erratum (docs/conventions.md), [`ColorMode::Paper`]:
 //! `U_c = 255/2 · (1 + (S_c − M_c) / (μ·V_c))`, M_c the mean and V_c the standard deviation of
 //! channel c, clipped to [0, 255]: every channel is mapped to mean 127.5 and standard
 //! deviation 127.5/μ.
@@ -9,8 +9,7 @@
 //! `U_c = M̄ + (S_c − M_c) / V_c · V̂`, M̄ the mean of the three channel means (the frame keeps
 //! its brightness) and V̂ the largest channel standard deviation (weak channels are stretched
 //! to the strongest, none is flattened). Eq. 1 forces a gray world: on a beige seabed it turns
-//! the sand blue-white and halves SSIM against the water-free truth, where this keeps it
-//! (measured on the bundled dives, see the issue notes).
+//! the sand blue-white, where this keeps it (docs/benchmarks.md, "Enhancement").
 //!
 //! Temporal mode separates exposure from color: each frame's channel statistics are divided by
 //! its overall level ℓ (the mean of the three channel means) and smoothed across frames, and

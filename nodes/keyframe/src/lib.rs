@@ -1,4 +1,4 @@
-//! Keyframe selection (paper §3.2 with DESIGN.md's errata): camera poses from an odometry
+//! Keyframe selection (paper §3.2 with the errata of docs/conventions.md): camera poses from an odometry
 //! buffer and the static TF chain, Laplacian sharpness, and (next) scoring and selection.
 
 pub mod params;

@@ -12,7 +12,7 @@
 //!
 //! Frames that pass are candidates; after `window` candidates the best-scoring one becomes the
 //! keyframe (and [`Selector::finish`] decides a partial window at the end of a stream). The
-//! score is DESIGN.md's normalized importance
+//! score is the normalized importance (docs/conventions.md)
 //! `I = w1·S/S_ref + w2·min(d/d_ref, 1) + (1 − w1 − w2)·min(θ/θ_ref, 1)`, with S the sharpness,
 //! S_ref the median sharpness of the history, d and θ the displacement and viewing-axis angle
 //! from the last keyframe, d_ref = 2·min_translation and θ_ref = 2·min_rotation. The angle is
@@ -28,8 +28,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SelectorConfig {
-    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.1 (0.25 left gaps
-    /// that cost the NeRF 3 dB of held-out cSNR on the bundled dive).
+    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.1 (0.25 left
+    /// gaps in the NeRF's coverage: docs/nerf.md, "Why the defaults").
     pub min_translation: f64,
     /// Minimum viewing-axis rotation from the last keyframe, radians, > 0. Default 0.087 (≈ 5°).
     pub min_rotation: f64,
@@ -154,7 +154,7 @@ pub struct Selected {
     pub keyframe_index: u32,
 }
 
-/// Viewing-axis angle between two camera-to-world poses (DESIGN.md's corrected formula).
+/// Viewing-axis angle between two camera-to-world poses (the corrected formula of docs/conventions.md).
 pub fn viewing_angle(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
     let za = a.rotation * nalgebra::Vector3::z();
     let zb = b.rotation * nalgebra::Vector3::z();
@@ -257,6 +257,51 @@ impl Selector {
     }
 }
 
+/// A [`Selector`] that holds each candidate's payload (its image, say) until its window closes,
+/// and hands back the chosen keyframe's: the one place callers keep candidates.
+#[derive(Debug, Clone)]
+pub struct CandidateGate<T> {
+    selector: Selector,
+    held: Vec<(usize, T)>,
+}
+
+impl<T> CandidateGate<T> {
+    /// A gate over a selector with a validated configuration.
+    pub fn new(config: SelectorConfig) -> Result<Self, SelectorConfigError> {
+        Ok(CandidateGate { selector: Selector::new(config)?, held: Vec::new() })
+    }
+
+    /// Keyframes chosen so far.
+    pub fn count(&self) -> u32 {
+        self.selector.count()
+    }
+
+    /// Offers a frame with its payload, made only when the frame becomes a candidate; returns
+    /// the verdict and, when a window closes, the keyframe chosen with its payload. Payloads of
+    /// the candidates not chosen are dropped.
+    pub fn offer(&mut self, frame: Frame, payload: impl FnOnce() -> T) -> (Verdict, Option<(Selected, T)>) {
+        let index = frame.index;
+        let (verdict, chosen) = self.selector.offer(frame);
+        if verdict == Verdict::Candidate {
+            self.held.push((index, payload()));
+        }
+        (verdict, chosen.and_then(|sel| self.take(sel)))
+    }
+
+    /// Chooses among the candidates of an unfinished window (end of a stream).
+    pub fn finish(&mut self) -> Option<(Selected, T)> {
+        let sel = self.selector.finish()?;
+        self.take(sel)
+    }
+
+    fn take(&mut self, sel: Selected) -> Option<(Selected, T)> {
+        let at = self.held.iter().position(|(i, _)| *i == sel.frame.index);
+        let payload = at.map(|at| self.held.swap_remove(at).1);
+        self.held.clear();
+        payload.map(|p| (sel, p))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -336,5 +381,28 @@ mod tests {
         ] {
             assert!(Selector::new(cfg).unwrap_err().to_string().contains(name));
         }
+    }
+    #[test]
+    fn gate_hands_back_the_chosen_payload() {
+        let cfg = SelectorConfig { window: 3, max_rate_hz: 100.0, min_translation: 0.05, ..Default::default() };
+        let mut gate = CandidateGate::new(cfg.clone()).unwrap();
+        let mut plain = Selector::new(cfg).unwrap();
+        let mut chosen = Vec::new();
+        for i in 0..20 {
+            let f = frame(i, i as f64 * 0.1, 100.0 + (i % 4) as f64);
+            let (v, k) = gate.offer(f.clone(), || format!("image {i}"));
+            let (pv, pk) = plain.offer(f);
+            assert_eq!(v, pv);
+            assert_eq!(k.as_ref().map(|k| &k.0), pk.as_ref());
+            if let Some((sel, payload)) = k {
+                assert_eq!(payload, format!("image {}", sel.frame.index), "the payload of another frame");
+                chosen.push(sel.frame.index);
+            }
+            assert!(gate.held.len() < 3, "payloads of closed windows are dropped");
+        }
+        let last = gate.finish();
+        assert_eq!(last.as_ref().map(|k| &k.0), plain.finish().as_ref());
+        assert!(chosen.len() >= 3, "{} keyframes", chosen.len());
+        assert!(last.is_none_or(|(s, p)| p == format!("image {}", s.frame.index)));
     }
 }

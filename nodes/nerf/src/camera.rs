@@ -2,57 +2,8 @@
 //! in the odom frame.
 
 use nalgebra::{Isometry3, Vector3};
-use serde::{Deserialize, Serialize};
 
-/// Pinhole intrinsics of an image of `width × height` pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
-    /// Focal length x, pixels.
-    pub fx: f64,
-    /// Focal length y, pixels.
-    pub fy: f64,
-    /// Principal point x, pixels.
-    pub cx: f64,
-    /// Principal point y, pixels.
-    pub cy: f64,
-}
-
-/// Largest image side accepted (memory of a render is bounded by it).
-pub const MAX_SIDE: u32 = 16384;
-
-impl Intrinsics {
-    /// From a row-major 3×3 camera matrix `k` (ROS CameraInfo's `k`) and the image size;
-    /// call [`Intrinsics::validate`] before use.
-    pub fn from_matrix(width: u32, height: u32, k: &[f64; 9]) -> Self {
-        Intrinsics { width, height, fx: k[0], fy: k[4], cx: k[2], cy: k[5] }
-    }
-
-    /// Checks sizes and finiteness.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.width == 0 || self.height == 0 || self.width > MAX_SIDE || self.height > MAX_SIDE {
-            return Err(format!("image size {}x{} outside 1..={MAX_SIDE}", self.width, self.height));
-        }
-        let ok = |v: f64| v.is_finite();
-        if !(ok(self.fx) && ok(self.fy) && self.fx > 0.0 && self.fy > 0.0 && ok(self.cx) && ok(self.cy)) {
-            return Err(format!(
-                "intrinsics fx {} fy {} cx {} cy {}: focal lengths must be finite and > 0, centre finite",
-                self.fx, self.fy, self.cx, self.cy
-            ));
-        }
-        Ok(())
-    }
-    /// The same camera at `scale` times the resolution (at least 1×1).
-    pub fn scaled(&self, scale: f64) -> Intrinsics {
-        let w = ((self.width as f64 * scale).round() as u32).max(1);
-        let h = ((self.height as f64 * scale).round() as u32).max(1);
-        let (sx, sy) = (w as f64 / self.width as f64, h as f64 / self.height as f64);
-        Intrinsics { width: w, height: h, fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
-    }
-}
+pub use uw_msgs::camera::{Intrinsics, IntrinsicsError, MAX_SIDE};
 
 /// A camera relative to the model origin, in f32 for ray generation.
 #[derive(Debug, Clone, Copy, PartialEq)]

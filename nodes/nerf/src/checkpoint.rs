@@ -14,10 +14,10 @@ use std::path::Path;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::NerfError;
 use crate::backend::BackendState;
 use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::config::NerfConfig;
+use crate::error::NerfError;
 use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
 use crate::trainer::{Keyframe, Trainer, TrainerCounters};

@@ -60,11 +60,9 @@ pub const MIN_SURFACE_OPACITY: f64 = 0.05;
 
 /// Object opacity (`1 − T`) at which a ray meets its surface in
 /// [`Composited::surface_depth`]: the distance of the first sample where the opacity reaches
-/// it. A solid surface reaches it at its front. On the bundled dive the seabed is learnt as a
-/// half-transparent layer with density trailing behind it, which pulls the weighted mean
-/// distance beyond the seabed (by up to 2 m where it is far); at 0.25 the seabed pixels of a
-/// 300 s model were 0.06 m nearer than the true depth (median), and restoring with that depth and
-/// the true water scored 8.5 dB cSNR against the truth, against 3.6 dB with the mean.
+/// it. A solid surface reaches it at its front; a half-transparent one (with density trailing
+/// behind it) would pull the weighted mean distance beyond the surface, so the first crossing is
+/// used (what it measured: docs/medium.md, "Surface depth").
 pub const SURFACE_OPACITY: f64 = 0.25;
 
 /// What a ray composites to.

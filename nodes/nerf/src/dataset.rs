@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector4};
 use serde::{Deserialize, Serialize};
 
-use crate::NerfError;
 use crate::camera::Intrinsics;
+use crate::error::NerfError;
 
 /// Largest `transforms.json` read (bytes).
 const MAX_TRANSFORMS_BYTES: u64 = 256 << 20;

@@ -22,12 +22,8 @@ pub struct OccupancyConfig {
     /// Cell size in metres. Default 0.25.
     pub cell_m: f64,
     /// Decay of a cell's density estimate per update, (0, 1]. Default 0.97, slower than
-    /// Instant-NGP's 0.95: on the bundled dive, whose seabed the field learns as a
-    /// half-transparent layer, the grid kept shrinking after ≈ 3000 steps with 0.95 (presumably
-    /// its thin cells' estimates falling below the threshold between random hits) and the views
-    /// got worse the longer it trained (seed 0: held-out cSNR 8.8 dB after 300 s, 8.2 dB after
-    /// 600 s); 0.97 kept it steady for seed 0 (8.8 and 8.9 dB) but not for every seed, which
-    /// the medium's slower learning rate (`TrainConfig::medium_learning_rate_factor`) fixed.
+    /// Instant-NGP's 0.95, which let the grid of a half-transparent seabed shrink as training
+    /// went on (docs/nerf.md, "Why the defaults").
     pub decay: f64,
     /// A cell is occupied while σ·min_step_m (its optical thickness over the smallest marching
     /// step, as Instant-NGP measures it) exceeds min(threshold, the mean over cells).

@@ -88,3 +88,32 @@ pub fn views_through(n: usize, width: u32, height: u32, length: f64, beta: &[f64
         })
         .collect()
 }
+
+/// A model small enough for debug-build tests and smoke runs (8 levels of 2^15 entries).
+pub fn small_config() -> crate::NerfConfig {
+    crate::NerfConfig {
+        grid: crate::config::HashGridConfig {
+            levels: 8,
+            log2_table_size: 15,
+            max_resolution: 512.0,
+            ..Default::default()
+        },
+        train: crate::config::TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+/// A CPU trainer of [`small_config`] with every view as a keyframe, after `steps` steps.
+///
+/// # Panics
+/// When a view is not a valid keyframe or a step fails: it is for tests and benchmarks.
+pub fn trained_on(views: &[View], steps: usize) -> crate::Trainer {
+    let mut t = crate::Trainer::new(small_config()).expect("the small config is valid");
+    for v in views {
+        t.add_keyframe(crate::KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).expect("a synthetic view");
+    }
+    for _ in 0..steps {
+        t.step().expect("a training step");
+    }
+    t
+}

@@ -3,12 +3,12 @@
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::NerfError;
 use crate::backend::{AdamStep, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
 use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::composite::Medium;
 use crate::config::NerfConfig;
 use crate::cpu::RAYS_PER_BLOCK;
+use crate::error::NerfError;
 use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
 use uw_common::Rng;
@@ -74,7 +74,7 @@ pub struct WaterEstimate {
 }
 
 impl WaterEstimate {
-    /// The medium and the mean water color, as a starting point of [`crate::water_fit::fit_water`].
+    /// The medium and the mean water color, as a starting point of a water fit (`uw_water::fit`).
     pub fn as_prior(&self) -> (Medium<f32>, [f32; 3]) {
         let medium =
             Medium { attenuation: self.attenuation.map(|v| v as f32), backscatter: self.backscatter.map(|v| v as f32) };
@@ -84,14 +84,15 @@ impl WaterEstimate {
 
 /// The fitted medium and the water color's weights, for evaluating the water color along any
 /// direction.
-pub(crate) struct FittedWater {
-    pub(crate) medium: Medium<f32>,
+pub struct FittedWater {
+    /// Attenuation and backscatter.
+    pub medium: Medium<f32>,
     weights: Vec<f32>,
 }
 
 impl FittedWater {
     /// The water color seen along the unit direction `dir` (model frame).
-    pub(crate) fn color(&self, dir: &[f32; 3]) -> [f32; 3] {
+    pub fn color(&self, dir: &[f32; 3]) -> [f32; 3] {
         crate::model::water_from(&self.weights, dir)
     }
 }
@@ -216,7 +217,7 @@ impl Trainer {
         intrinsics: Intrinsics,
         pose: Isometry3<f64>,
     ) -> Result<u64, NerfError> {
-        intrinsics.validate().map_err(NerfError::BadKeyframe)?;
+        intrinsics.validate().map_err(|e| NerfError::BadKeyframe(e.to_string()))?;
         validate_pose(&pose).map_err(NerfError::BadKeyframe)?;
         let n = intrinsics.width as usize * intrinsics.height as usize * 3;
         let rgb = match image {
@@ -396,7 +397,7 @@ impl Trainer {
     }
 
     /// The medium and the water-color weights of the backend's current parameters.
-    pub(crate) fn fitted_water(&self) -> FittedWater {
+    pub fn fitted_water(&self) -> FittedWater {
         let dense = self.backend.dense_params();
         let model = self.backend.model();
         let at = |offset: usize| dense.get(offset - model.density_offset()..).unwrap_or(&[]);
@@ -412,7 +413,7 @@ impl Trainer {
         view: MediumView,
     ) -> Result<Rendered, NerfError> {
         let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
-        intrinsics.validate().map_err(NerfError::BadRequest)?;
+        intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
         validate_pose(pose).map_err(NerfError::BadRequest)?;
         let camera = Camera::from_pose(pose, &origin);
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);

@@ -2,32 +2,10 @@
 //! restores itself from a checkpoint.
 
 use uw_nerf::backend::{AdamStep, LossWeights, NerfBackend, RayBatch};
-use uw_nerf::config::{HashGridConfig, NerfConfig, TrainConfig};
 use uw_nerf::cpu::CpuBackend;
 use uw_nerf::occupancy::OccupancyGrid;
-use uw_nerf::synthetic::views;
+use uw_nerf::synthetic::{small_config, trained_on, views};
 use uw_nerf::{KeyframeImage, NerfError, Trainer};
-
-/// A model small enough for debug-build tests.
-fn small_config() -> NerfConfig {
-    NerfConfig {
-        grid: HashGridConfig { levels: 8, log2_table_size: 15, max_resolution: 512.0, ..Default::default() },
-        train: TrainConfig { samples_per_step: 8192, min_rays_per_step: 256, ..Default::default() },
-        ..Default::default()
-    }
-}
-
-/// A trainer of [`small_config`] with every view as a keyframe, after `steps` steps.
-fn trained_on(all: &[uw_nerf::synthetic::View], steps: usize) -> Trainer {
-    let mut t = Trainer::new(small_config()).unwrap();
-    for v in all {
-        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
-    }
-    for _ in 0..steps {
-        t.step().unwrap();
-    }
-    t
-}
 
 fn csnr(truth: &[u8], pred: &[u8]) -> f64 {
     let n = truth.len() as f64;
@@ -98,7 +76,7 @@ fn each_keyframe_gets_its_own_exposure_and_renders_use_the_mean() {
 /// Issue 10's clear-water case: on a scene without water the medium's coefficients stay finite
 /// and small (they do not blow up), its renders finite, and the red attenuation is far below
 /// what the same scene through water gives. (They stay near their initial 0.1 per metre
-/// rather than going to 0: 0.07–0.14 after 600 steps; see the README.)
+/// rather than going to 0: 0.07–0.14 after 600 steps; see docs/nerf.md.)
 #[test]
 fn clear_water_keeps_the_medium_small_and_finite() {
     let fitted = |beta: &[f64; 3]| {
@@ -261,52 +239,4 @@ fn checkpoints_restore_everything_and_reject_damage() {
     let unwritable = dir.path().join("missing-dir").join("x.uwnerf");
     assert!(t.save(&unwritable).is_err());
     assert!(Trainer::load(&path).is_ok());
-}
-
-/// `Trainer::restore` on a trained model: a frame shot 15 % brighter restores like the frame
-/// itself once its exposure is fitted (and brighter without the fit), and the denoising lowers
-/// the noise that the inversion amplified.
-#[test]
-fn restore_takes_out_the_exposure_and_the_amplified_noise() {
-    use uw_enhance::denoise::noise_sigma;
-    use uw_nerf::restore::RestoreOptions;
-    let all = views(8, 48, 36, 1.6);
-    let mut t = trained_on(&all, 150);
-    let v = &all[3];
-    let brighter: Vec<u8> = v.rgb.iter().map(|&x| (x as f32 * 1.15).round().min(255.0) as u8).collect();
-    let mean_abs =
-        |a: &[u8], b: &[u8]| a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / a.len() as f64;
-    let mut restore = |rgb: &[u8], options: RestoreOptions| t.restore(rgb, &v.pose, &v.intrinsics, &options).unwrap();
-    let fitted = RestoreOptions { denoise: 0.0, ..Default::default() };
-    let plain = RestoreOptions { exposure: false, denoise: 0.0, ..Default::default() };
-    let (a, b) = (restore(&v.rgb, fitted), restore(&brighter, fitted));
-    let ratio = b.exposure_gain / a.exposure_gain;
-    assert!((ratio - 1.15).abs() < 0.03, "gains {} and {}", a.exposure_gain, b.exposure_gain);
-    let (pa, pb) = (restore(&v.rgb, plain), restore(&brighter, plain));
-    assert_eq!((pa.exposure_gain, pb.exposure_gain), (1.0, 1.0));
-    let (with_fit, without) = (mean_abs(&a.rgb, &b.rgb), mean_abs(&pa.rgb, &pb.rgb));
-    assert!(
-        with_fit < 0.3 * without,
-        "brighter frame restored {with_fit:.2} levels off with the fit, {without:.2} without"
-    );
-
-    // sensor noise (±8 levels, deterministic): the denoised restoration is smoother
-    let mut state = 12345u64;
-    let noisy: Vec<u8> = v
-        .rgb
-        .iter()
-        .map(|&x| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (x as i32 + ((state >> 33) % 17) as i32 - 8).clamp(0, 255) as u8
-        })
-        .collect();
-    let raw = restore(&noisy, fitted);
-    let smooth = restore(&noisy, RestoreOptions::default());
-    let (w, h) = (v.intrinsics.width as usize, v.intrinsics.height as usize);
-    for c in 0..3 {
-        let plane: Vec<f32> = smooth.rgb.iter().skip(c).step_by(3).map(|&x| x as f32 / 255.0).collect();
-        let after = noise_sigma(&plane, w, h);
-        assert!(raw.noise_sigma[c] > 0.0, "{:?}", raw.noise_sigma);
-        assert!(after < 0.7 * raw.noise_sigma[c], "channel {c}: noise {} before, {after} after", raw.noise_sigma[c]);
-    }
 }

@@ -9,10 +9,43 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use nalgebra::Isometry3;
 use rerun::RecordingStream;
-use uw_nerf::Intrinsics;
+use uw_msgs::Intrinsics;
+
+/// Why a recording could not start or be completed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The recording file could not be created, synced or moved to its name.
+    #[error("{what} {}: {source}", path.display())]
+    File {
+        /// What was being done.
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The viewer URL is not one.
+    #[error("--rerun-connect {0:?}: not a viewer's proxy URL (rerun+http://HOST:PORT/proxy)")]
+    Url(String),
+    /// The recording stream failed.
+    #[error("rerun recording: {0}")]
+    Stream(String),
+}
+
+/// A rendered view as the recorder takes it: 8-bit RGB and depth in metres, row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct RenderView<'a> {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// RGB8 pixels.
+    pub rgb: &'a [u8],
+    /// Depth along the optical axis, metres.
+    pub depth: &'a [f32],
+}
 
 /// Timeline of bag (header) time.
 pub const BAG_TIME: &str = "bag_time";
@@ -59,28 +92,30 @@ impl Recorder {
 
     /// Records to `path` (through `path.part`) and, with `connect`, streams to the viewer at that
     /// URL as well (e.g. `rerun+http://127.0.0.1:9876/proxy`).
-    pub fn create(path: Option<&Path>, connect: Option<&str>) -> anyhow::Result<Self> {
+    pub fn create(path: Option<&Path>, connect: Option<&str>) -> Result<Self, RecordError> {
         let builder = rerun::RecordingStreamBuilder::new("uwrecon");
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
         let mut file = None;
         if let Some(path) = path {
             let part = uw_common::fs::part_path(path);
-            let sink = rerun::sink::FileSink::new(&part).with_context(|| format!("creating {}", part.display()))?;
+            let sink = rerun::sink::FileSink::new(&part).map_err(|e| RecordError::File {
+                what: "creating",
+                path: part.clone(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
             sinks.push(Box::new(sink));
             file = Some((part, path.to_path_buf()));
         }
         if let Some(url) = connect {
-            let rerun::external::re_uri::RedapUri::Proxy(uri) =
-                url.parse().with_context(|| format!("--rerun-connect {url:?} is not a rerun URL"))?
-            else {
-                anyhow::bail!("--rerun-connect {url:?}: not a viewer's proxy URL (rerun+http://HOST:PORT/proxy)");
+            let Ok(rerun::external::re_uri::RedapUri::Proxy(uri)) = url.parse() else {
+                return Err(RecordError::Url(url.to_string()));
             };
             sinks.push(Box::new(rerun::sink::GrpcSink::new(uri)));
         }
         if sinks.is_empty() {
             return Ok(Self::disabled());
         }
-        let rec = builder.set_sinks(sinks).context("starting the rerun recording")?;
+        let rec = builder.set_sinks(sinks).map_err(|e| RecordError::Stream(format!("starting: {e}")))?;
         Ok(Recorder { rec: Some(rec), file, warned: false })
     }
 
@@ -211,7 +246,7 @@ impl Recorder {
         entity: &str,
         step: u64,
         train_seconds: f64,
-        rendered: &uw_nerf::Rendered,
+        rendered: &RenderView,
         real: Option<&image::RgbImage>,
     ) {
         let Some(rec) = self.rec.clone() else { return };
@@ -224,11 +259,11 @@ impl Recorder {
         &self,
         rec: &RecordingStream,
         entity: &str,
-        rendered: &uw_nerf::Rendered,
+        rendered: &RenderView,
         real: Option<&image::RgbImage>,
     ) -> rerun::RecordingStreamResult<()> {
         let size = [rendered.width, rendered.height];
-        rec.log(format!("{entity}/render"), &rerun::Image::from_rgb24(rendered.to_rgb8(), size))?;
+        rec.log(format!("{entity}/render"), &rerun::Image::from_rgb24(rendered.rgb.to_vec(), size))?;
         let depth: Vec<u8> = rendered.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         rec.log(
             format!("{entity}/depth"),
@@ -248,7 +283,7 @@ impl Recorder {
         n: usize,
         pose: &Isometry3<f64>,
         intr: &Intrinsics,
-        rendered: &uw_nerf::Rendered,
+        rendered: &RenderView,
     ) {
         let Some(rec) = self.rec.clone() else { return };
         rec.reset_time();
@@ -274,15 +309,15 @@ impl Recorder {
     }
 
     /// Flushes everything and moves the file to its final name.
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    pub fn finish(mut self) -> Result<(), RecordError> {
         if let Some(rec) = self.rec.take() {
-            rec.flush_blocking().context("flushing the rerun recording")?;
+            rec.flush_blocking().map_err(|e| RecordError::Stream(format!("flushing: {e}")))?;
             rec.disconnect();
         }
         if let Some((part, path)) = self.file.take() {
-            std::fs::File::open(&part).and_then(|f| f.sync_all()).with_context(|| part.display().to_string())?;
-            std::fs::rename(&part, &path)
-                .with_context(|| format!("moving {} to {}", part.display(), path.display()))?;
+            let file_error = |what: &'static str, path: PathBuf| move |source| RecordError::File { what, path, source };
+            std::fs::File::open(&part).and_then(|f| f.sync_all()).map_err(file_error("syncing", part.clone()))?;
+            std::fs::rename(&part, &path).map_err(file_error("moving to its name", part.clone()))?;
             uw_common::fs::sync_parent(&path);
         }
         Ok(())

@@ -5,13 +5,13 @@
 //! enhancement stages off (what DDS transport and image conversion cost) and with the full
 //! chain (defaults). `UW_BENCH_SECONDS` sets the measured time per run (default 20).
 //!
-//! `cargo bench -p uw_ros --bench large_images`
+//! `cargo build --release --workspace --bins`, then `cargo bench -p uw_ros --bench large_images`
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use uw_msgs::{Header, Image, Time};
-use uw_ros::netns::Process;
+use uw_netns::Process;
 use uw_ros::{Qos, RosArgs, RosNode};
 
 const WIDTH: u32 = 1280;
@@ -45,7 +45,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 fn run(label: &str, params: &[&str], domain: u16, seconds: f64) {
     let dir = std::env::temp_dir();
-    let mut node = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], params, domain, &dir);
+    let mut node = Process::start(&uw_netns::node_exe("enhance_node"), &[], params, domain, &dir);
     // SAFETY: the probe's DDS context is created right after, on this thread
     unsafe { std::env::set_var("ROS_DOMAIN_ID", domain.to_string()) };
     let mut probe = RosNode::new(&RosArgs::default(), "bench_probe").expect("probe node");
@@ -121,7 +121,7 @@ fn run(label: &str, params: &[&str], domain: u16, seconds: f64) {
 }
 
 fn main() {
-    if let Some(code) = uw_ros::netns::reexec_inside() {
+    if let Some(code) = uw_netns::reexec_inside() {
         std::process::exit(code);
     }
     let seconds: f64 = std::env::var("UW_BENCH_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(20.0);

@@ -5,13 +5,13 @@
 //! received (and the enhance latency p50/p99), keyframes received, and both nodes' RSS; then the
 //! nodes' own counters (in, out, rejected, dropped) at shutdown.
 //!
-//! `cargo bench -p uw_ros --bench soak`
+//! `cargo build --release --workspace --bins`, then `cargo bench -p uw_ros --bench soak`
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use uw_msgs::*;
-use uw_ros::netns::Process;
+use uw_netns::Process;
 use uw_ros::{Qos, RosArgs, RosNode};
 
 const WIDTH: u32 = 1280;
@@ -54,13 +54,13 @@ struct Minute {
 }
 
 fn main() {
-    if let Some(code) = uw_ros::netns::reexec_inside() {
+    if let Some(code) = uw_netns::reexec_inside() {
         std::process::exit(code);
     }
     let seconds: f64 = std::env::var("UW_SOAK_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(600.0);
     let dir = tempfile::tempdir().expect("scratch folder");
-    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], DOMAIN, dir.path());
-    let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], DOMAIN, dir.path());
+    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &[], DOMAIN, dir.path());
+    let mut keyframe = Process::start(&uw_netns::node_exe("keyframe_node"), &[], &[], DOMAIN, dir.path());
     // SAFETY: set before this process creates its DDS context, on this thread
     unsafe { std::env::set_var("ROS_DOMAIN_ID", DOMAIN.to_string()) };
     let mut probe = RosNode::new(&RosArgs::default(), "soak_probe").expect("probe node");

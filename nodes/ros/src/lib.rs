@@ -1,11 +1,11 @@
 //! The ROS 2 runtime every uwrecon node shares: context and node creation (with
 //! `ROS_DOMAIN_ID`, namespace and node-name remapping), `--ros-args` and params files, topic
-//! remapping, the QoS profiles of DESIGN.md, Ctrl-C / SIGTERM shutdown, `/rosout` logging,
-//! periodic diagnostics. The node binaries in `src/bin/` are thin wiring of the libraries
-//! (`uw_enhance`, ...) to this runtime.
+//! remapping, the QoS profiles of docs/conventions.md, Ctrl-C / SIGTERM shutdown, `/rosout` logging,
+//! periodic diagnostics. The node binaries live with their stages (`nodes/enhance/node`,
+//! `nodes/keyframe/node`, `nodes/nerf/node`, `nodes/bag/node`): thin wiring of the libraries to
+//! this runtime.
 
 pub mod args;
-pub mod netns;
 pub mod params;
 
 use std::sync::Arc;
@@ -13,14 +13,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
-use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
-};
+use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions};
 use uw_msgs::RosMessage;
 
 pub use args::RosArgs;
+/// The DDS publisher and subscription types the runtime hands out.
+pub use ros2_client::{Publisher, Subscription};
 
-/// QoS profiles of DESIGN.md.
+/// QoS profiles (docs/conventions.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Qos {
     /// Camera and render topics: best effort, volatile, keep last 5.
@@ -317,12 +317,12 @@ pub struct NodeStart<P> {
 pub const RUNTIME_PARAMS: [&str; 2] = ["rerun_url", "rerun_save"];
 
 /// Removes the [`RUNTIME_PARAMS`] from `merged` and opens the recorder they ask for.
-fn take_recorder(merged: &mut serde_yaml::Mapping, node: &str) -> anyhow::Result<uw_record::Recorder> {
+fn take_recorder(merged: &mut uw_common::params::Mapping, node: &str) -> anyhow::Result<uw_record::Recorder> {
     let mut take = |key: &str| -> anyhow::Result<Option<String>> {
         match merged.remove(key) {
             None => Ok(None),
-            Some(serde_yaml::Value::String(s)) if s.is_empty() => Ok(None),
-            Some(serde_yaml::Value::String(s)) => Ok(Some(s)),
+            Some(serde_json::Value::String(s)) if s.is_empty() => Ok(None),
+            Some(serde_json::Value::String(s)) => Ok(Some(s)),
             Some(other) => anyhow::bail!("parameters of {node}: {key}: expected a string, got {other:?}"),
         }
     };

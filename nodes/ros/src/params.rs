@@ -6,7 +6,7 @@
 //! `[8, 8]`, `balance`). Unknown names and values of the wrong type are errors naming them.
 
 use serde::de::DeserializeOwned;
-use serde_yaml::Mapping;
+use uw_common::params::Mapping;
 
 use crate::RosArgs;
 
@@ -55,7 +55,7 @@ pub fn typed<T: DeserializeOwned>(params: &Mapping, node: &str) -> Result<T, Par
 #[cfg(test)]
 mod tests {
     use super::*;
-    use serde_yaml::Value;
+    use serde_json::Value;
 
     #[test]
     fn layering() {
@@ -73,7 +73,7 @@ mod tests {
         assert_eq!(get("a"), Value::from(1));
         assert_eq!(get("b"), Value::from(2));
         assert_eq!(get("c"), Value::from(3));
-        assert_eq!(get("d"), serde_yaml::from_str::<Value>("[8, 8]").unwrap());
+        assert_eq!(get("d"), serde_json::json!([8, 8]));
         assert_eq!(get("g").get("h").cloned(), Some(Value::from(0.5)));
         let missing = RosArgs { params_files: vec!["/nonexistent.yaml".into()], ..Default::default() };
         assert!(collect(&missing, "node", "/").unwrap_err().to_string().contains("/nonexistent.yaml"));
@@ -107,5 +107,30 @@ mod tests {
         assert!(e.contains("inner") && e.contains("nam"), "{e}");
         let empty = collect(&args(&[("rate", "2"), ("inner.name", "")]), "n", "/").unwrap();
         assert_eq!(typed::<Demo>(&empty, "n").unwrap().inner.name, "");
+    }
+
+    /// Every shipped params file loads as each node reads it, and the defaults files say exactly
+    /// the defaults of the types (so the file and the code cannot drift apart).
+    #[test]
+    fn every_shipped_params_file_loads_and_the_defaults_files_are_the_defaults() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch_scripts/params");
+        let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+        files.sort();
+        assert_eq!(files.len(), 4, "{files:?}");
+        for file in &files {
+            let args = RosArgs { params_files: vec![file.display().to_string()], ..Default::default() };
+            let defaults = file.file_name().and_then(|n| n.to_str()) != Some("overrides.yaml");
+            let of = |node: &str| collect(&args, node, "/").unwrap();
+            let enhance: uw_enhance::EnhanceConfig = typed(&of("enhance_node"), "enhance_node").unwrap();
+            let keyframe: uw_keyframe::params::KeyframeParams = typed(&of("keyframe_node"), "keyframe_node").unwrap();
+            let nerf: uw_session::params::NerfNodeParams = typed(&of("nerf_node"), "nerf_node").unwrap();
+            if defaults {
+                assert_eq!(enhance, uw_enhance::EnhanceConfig::default(), "{}", file.display());
+                assert_eq!(keyframe, uw_keyframe::params::KeyframeParams::default(), "{}", file.display());
+                assert_eq!(nerf, uw_session::params::NerfNodeParams::default(), "{}", file.display());
+            }
+        }
+        let text = std::fs::read_to_string(dir.join("nerf.yaml")).unwrap();
+        assert!(text.contains("render_rate_hz: 0.5"), "the defaults file is the one tested");
     }
 }

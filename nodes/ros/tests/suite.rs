@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use uw_msgs::geometry::pose_to_isometry;
 use uw_msgs::*;
-use uw_ros::netns::Process;
+use uw_netns::Process;
 use uw_ros::{Qos, RosArgs, RosNode};
 
 const DOMAIN: u16 = 41;
@@ -174,7 +174,7 @@ fn nerf_node(dir: &Path, extra: &[&str]) -> Process {
         "train.samples_per_step:=8192",
     ];
     params.extend_from_slice(extra);
-    Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, DOMAIN, dir)
+    Process::start(&uw_netns::node_exe("nerf_node"), &[], &params, DOMAIN, dir)
 }
 
 /// nerf_node with a small model and no periodic renders, checkpointing to `checkpoint` every
@@ -194,12 +194,12 @@ fn small_nerf_node(domain: u16, dir: &Path, checkpoint: &str, interval_s: f64, e
         "render_rate_hz:=0.0",
     ];
     params.extend_from_slice(extra);
-    Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir)
+    Process::start(&uw_netns::node_exe("nerf_node"), &[], &params, domain, dir)
 }
 
 #[test]
 fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
-    if !uw_ros::netns::run_inside("replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill") {
+    if !uw_netns::run_inside("replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill") {
         return;
     }
     let dir = join_domain(DOMAIN);
@@ -207,13 +207,13 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let record = |file: &str| ["-p".to_string(), format!("rerun_save:=rec/{file}")];
     let (enhance_rec, keyframe_rec, nerf_rec) = (record("enhance.rrd"), record("keyframe.rrd"), record("nerf.rrd"));
     let mut enhance =
-        Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &as_str(&enhance_rec), DOMAIN, dir.path());
+        Process::start(&uw_netns::node_exe("enhance_node"), &[], &as_str(&enhance_rec), DOMAIN, dir.path());
     let mut keyframe =
-        Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &as_str(&keyframe_rec), DOMAIN, dir.path());
+        Process::start(&uw_netns::node_exe("keyframe_node"), &[], &as_str(&keyframe_rec), DOMAIN, dir.path());
     let mut nerf = nerf_node(dir.path(), &["-p", "publish_restored:=true"]);
     let mut probe = Probe::new();
     let bag_arg = bag.to_str().unwrap();
-    let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag_arg, "--delay", "3"], &[], DOMAIN, dir.path());
+    let mut play = Process::start(&uw_netns::node_exe("bag_play"), &[bag_arg, "--delay", "3"], &[], DOMAIN, dir.path());
 
     // 1. the replay flows through: enhanced frames, keyframes, a periodic render with depth, status
     probe.until(
@@ -367,7 +367,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
 
 #[test]
 fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
-    if !uw_ros::netns::run_inside("shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c") {
+    if !uw_netns::run_inside("shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c") {
         return;
     }
     let root = repo("");
@@ -378,7 +378,8 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
         "nerf_node:\n  ros__parameters:\n    checkpoint_path: ckpt/nerf.uwnerf\n    grid:\n      log2_table_size: 14\n",
     )
     .unwrap();
-    let bin = Path::new(env!("CARGO_BIN_EXE_nerf_node")).parent().unwrap();
+    let nerf_exe = uw_netns::node_exe("nerf_node");
+    let bin = Path::new(&nerf_exe).parent().unwrap();
     let launcher = root.join("launch_scripts/uwrecon_launch.sh");
     // as from a terminal: a test run started in the background (`&` without job control)
     // inherits SIGINT ignored, and bash cannot trap a signal ignored when it started
@@ -434,8 +435,8 @@ fn shell_launcher_replays_a_dive_and_stops_everything_on_ctrl_c() {
 fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
     let root = repo("launch_scripts");
     let text = std::fs::read_to_string(root.join("uwrecon.launch.yaml")).unwrap();
-    let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
-    let entries = doc["launch"].as_sequence().expect("launch: [...]");
+    let doc = uw_common::yaml::parse(&text).unwrap();
+    let entries = doc["launch"].as_array().expect("launch: [...]");
     let mut defaults = std::collections::HashMap::new();
     for e in entries {
         if let Some(arg) = e.get("arg") {
@@ -463,7 +464,7 @@ fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
             "keyframe_node" => {
                 drop(uw_ros::params::typed::<uw_keyframe::params::KeyframeParams>(&merged, &exe).unwrap())
             }
-            "nerf_node" => drop(uw_ros::params::typed::<uw_nerf::params::NerfNodeParams>(&merged, &exe).unwrap()),
+            "nerf_node" => drop(uw_ros::params::typed::<uw_session::params::NerfNodeParams>(&merged, &exe).unwrap()),
             "bag_play" => assert!(args.params_files.is_empty()),
             other => panic!("unknown executable {other}"),
         }
@@ -543,14 +544,14 @@ fn check_enhanced_from_peer(lines: &[serde_json::Value], stdout: &str) -> u64 {
 /// hand) publishes sensor_msgs/Image to enhance_node and receives the enhanced frames.
 #[test]
 fn cyclone_dds_peer_exchanges_images_with_enhance_node() {
-    if !uw_ros::netns::run_inside("cyclone_dds_peer_exchanges_images_with_enhance_node") {
+    if !uw_netns::run_inside("cyclone_dds_peer_exchanges_images_with_enhance_node") {
         return;
     }
     let (python, script) = python_script("cyclone_peer.py");
     let domain = DOMAIN + 5;
     let dir = tempfile::tempdir().unwrap();
     let mut enhance =
-        Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &["-p", "temporal:=false"], domain, dir.path());
+        Process::start(&uw_netns::node_exe("enhance_node"), &[], &["-p", "temporal:=false"], domain, dir.path());
     let out = std::process::Command::new(&python)
         .arg(&script)
         .args([&domain.to_string(), "--want", "3", "--timeout", "60"])
@@ -573,14 +574,14 @@ fn cyclone_dds_peer_exchanges_images_with_enhance_node() {
 /// by field, the pixels by CRC-32 against what our side computes and receives.
 #[test]
 fn real_ros2_peer_exchanges_images_with_our_nodes() {
-    if !uw_ros::netns::run_inside("real_ros2_peer_exchanges_images_with_our_nodes") {
+    if !uw_netns::run_inside("real_ros2_peer_exchanges_images_with_our_nodes") {
         return;
     }
     let (python, script) = python_script("rclpy_peer.py");
     let domain = DOMAIN + 2;
     let dir = join_domain(domain);
     let stateless = ["-p", "temporal:=false"];
-    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &stateless, domain, dir.path());
+    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &stateless, domain, dir.path());
     let nerf_params = [
         "-p",
         "render_rate_hz:=4.0",
@@ -593,7 +594,7 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
         "-p",
         "train.samples_per_step:=4096",
     ];
-    let mut nerf = Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &nerf_params, domain, dir.path());
+    let mut nerf = Process::start(&uw_netns::node_exe("nerf_node"), &[], &nerf_params, domain, dir.path());
     let mut probe = Probe::new();
     let mut peer = std::process::Command::new(&python)
         .arg(&script)
@@ -669,7 +670,7 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
 /// local.
 #[test]
 fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
-    if !uw_ros::netns::run_inside("bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static") {
+    if !uw_netns::run_inside("bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static") {
         return;
     }
     let domain = DOMAIN + 3;
@@ -700,7 +701,7 @@ fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
         "--linger",
         "3",
     ];
-    let mut play = Process::start(env!("CARGO_BIN_EXE_bag_play"), &args, &[], domain, dir.path());
+    let mut play = Process::start(&uw_netns::node_exe("bag_play"), &args, &[], domain, dir.path());
     let (mut got, mut ticks, mut frames) = (Vec::new(), Vec::new(), 0);
     let t = Instant::now();
     while play.child.try_wait().unwrap().is_none() {
@@ -729,7 +730,7 @@ fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
     // /tf_static is latched: a subscriber that joins after the replay still gets it, while
     // bag_play lingers
     let mut play = Process::start(
-        env!("CARGO_BIN_EXE_bag_play"),
+        &uw_netns::node_exe("bag_play"),
         &[bag.to_str().unwrap(), "--topics", "/tf_static", "--delay", "0", "--linger", "20"],
         &[],
         domain,
@@ -756,20 +757,28 @@ fn bag_play_filters_remaps_and_publishes_clock_and_latched_tf_static() {
 /// type, naming the parameter (inside the namespace all the same, should it get further).
 #[test]
 fn nodes_refuse_bad_params_naming_them() {
-    if !uw_ros::netns::run_inside("nodes_refuse_bad_params_naming_them") {
+    if !uw_netns::run_inside("nodes_refuse_bad_params_naming_them") {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("bad.yaml");
     let cases = [
-        (env!("CARGO_BIN_EXE_enhance_node"), "enhance_node:\n  ros__parameters:\n    clahe_clip: high\n", "clahe_clip"),
         (
-            env!("CARGO_BIN_EXE_keyframe_node"),
+            &uw_netns::node_exe("enhance_node"),
+            "enhance_node:\n  ros__parameters:\n    clahe_clip: high\n",
+            "clahe_clip",
+        ),
+        (
+            &uw_netns::node_exe("keyframe_node"),
             "keyframe_node:\n  ros__parameters:\n    selection:\n      min_translaton: 0.2\n",
             "min_translaton",
         ),
-        (env!("CARGO_BIN_EXE_nerf_node"), "nerf_node:\n  ros__parameters:\n    train:\n      seed: -3\n", "train.seed"),
-        (env!("CARGO_BIN_EXE_nerf_node"), "/**:\n  ros__parameters:\n    rerun_save: 5\n", "rerun_save"),
+        (
+            &uw_netns::node_exe("nerf_node"),
+            "nerf_node:\n  ros__parameters:\n    train:\n      seed: -3\n",
+            "train.seed",
+        ),
+        (&uw_netns::node_exe("nerf_node"), "/**:\n  ros__parameters:\n    rerun_save: 5\n", "rerun_save"),
     ];
     for (exe, yaml, name) in cases {
         std::fs::write(&file, yaml).unwrap();
@@ -787,7 +796,7 @@ fn nodes_refuse_bad_params_naming_them() {
 /// restarted on it resumes without manual steps.
 #[test]
 fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
-    if !uw_ros::netns::run_inside("killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model") {
+    if !uw_netns::run_inside("killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model") {
         return;
     }
     let domain = DOMAIN + 6;
@@ -806,7 +815,7 @@ fn killing_nerf_node_while_it_checkpoints_never_leaves_an_unreadable_model() {
         "-p",
         "status_rate_hz:=10.0",
     ];
-    let start = || Process::start(env!("CARGO_BIN_EXE_nerf_node"), &[], &params, domain, dir.path());
+    let start = || Process::start(&uw_netns::node_exe("nerf_node"), &[], &params, domain, dir.path());
     let ckpt = dir.path().join("ckpt/nerf.uwnerf");
     let part = uw_common::fs::part_path(&ckpt);
     let probe = Probe::new();
@@ -860,13 +869,13 @@ fn rss_mib(pid: u32) -> f64 {
 /// keep the last 5, keyframe_node's waiting queue holds `image_queue` frames).
 #[test]
 fn flooded_nodes_keep_running_with_flat_memory() {
-    if !uw_ros::netns::run_inside("flooded_nodes_keep_running_with_flat_memory") {
+    if !uw_netns::run_inside("flooded_nodes_keep_running_with_flat_memory") {
         return;
     }
     let domain = DOMAIN + 7;
     let dir = join_domain(domain);
-    let mut enhance = Process::start(env!("CARGO_BIN_EXE_enhance_node"), &[], &[], domain, dir.path());
-    let mut keyframe = Process::start(env!("CARGO_BIN_EXE_keyframe_node"), &[], &[], domain, dir.path());
+    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &[], domain, dir.path());
+    let mut keyframe = Process::start(&uw_netns::node_exe("keyframe_node"), &[], &[], domain, dir.path());
     let mut probe = RosNode::new(&RosArgs::default(), "flood").unwrap();
     let raw = probe.publisher::<Image>("camera/image_raw", Qos::SensorData).unwrap();
     let direct = probe.publisher::<Image>("camera/enhanced", Qos::SensorData).unwrap();
@@ -929,7 +938,7 @@ fn flooded_nodes_keep_running_with_flat_memory() {
 /// bag_play replaying the small bundled dive again and again.
 fn replay_in_a_loop(domain: u16, dir: &Path) -> Process {
     let bag = repo("bags/dive_raw_small.mcap");
-    Process::start(env!("CARGO_BIN_EXE_bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir)
+    Process::start(&uw_netns::node_exe("bag_play"), &[bag.to_str().unwrap(), "--loop"], &[], domain, dir)
 }
 
 /// Publishes synthetic keyframes to nerf_node until its first checkpoint is at `ckpt`.
@@ -980,14 +989,14 @@ fn bag_counts_by_python(path: &Path) -> std::collections::BTreeMap<String, usize
 /// bag is finished (summary, index) under its name.
 #[test]
 fn bag_record_loses_at_most_the_last_flush_interval_when_killed() {
-    if !uw_ros::netns::run_inside("bag_record_loses_at_most_the_last_flush_interval_when_killed") {
+    if !uw_netns::run_inside("bag_record_loses_at_most_the_last_flush_interval_when_killed") {
         return;
     }
     let domain = DOMAIN + 8;
     let dir = join_domain(domain);
     let record = |out: &str| {
         let args = ["-o", out, "--flush-interval", "0.5", "/camera/image_raw", "/odom", "/tf_static"];
-        Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path())
+        Process::start(&uw_netns::node_exe("bag_record"), &args, &[], domain, dir.path())
     };
     let mut killed = record("rec/killed.mcap");
     let mut stopped = record("rec/stopped.mcap");
@@ -1026,13 +1035,13 @@ fn bag_record_loses_at_most_the_last_flush_interval_when_killed() {
 /// the file and the cause, leaving a bag readable up to its last flushed chunk.
 #[test]
 fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
-    if !uw_ros::netns::run_inside("a_full_disk_gives_clear_errors_and_keeps_the_last_good_files") {
+    if !uw_netns::run_inside("a_full_disk_gives_clear_errors_and_keeps_the_last_good_files") {
         return;
     }
     let domain = DOMAIN + 9;
     let dir = join_domain(domain);
     let small = dir.path().join("small");
-    uw_ros::netns::mount_small_disk(&small, 24 * 1024).expect("a tmpfs in the test's mount namespace");
+    uw_netns::mount_small_disk(&small, 24 * 1024).expect("a tmpfs in the test's mount namespace");
     let ckpt = small.join("model/nerf.uwnerf");
     let mut nerf = small_nerf_node(domain, dir.path(), &ckpt.display().to_string(), 0.5, &[]);
     let probe = Probe::new();
@@ -1077,10 +1086,10 @@ fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
 
     // bag_record onto a 2 MiB disk: the 10 Hz 160×120 camera fills it in about 4 s
     let tiny = dir.path().join("tiny");
-    uw_ros::netns::mount_small_disk(&tiny, 2 * 1024).unwrap();
+    uw_netns::mount_small_disk(&tiny, 2 * 1024).unwrap();
     let out = tiny.join("dive.mcap");
     let args = ["-o", out.to_str().unwrap(), "--flush-interval", "0.2", "--compression", "none", "/camera/image_raw"];
-    let mut rec = Process::start(env!("CARGO_BIN_EXE_bag_record"), &args, &[], domain, dir.path());
+    let mut rec = Process::start(&uw_netns::node_exe("bag_record"), &args, &[], domain, dir.path());
     let mut play = replay_in_a_loop(domain, dir.path());
     let status = rec.wait(Duration::from_secs(60));
     let log = rec.log();
@@ -1098,7 +1107,7 @@ fn a_full_disk_gives_clear_errors_and_keeps_the_last_good_files() {
 /// trains on.
 #[test]
 fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
-    if !uw_ros::netns::run_inside("the_suite_recovers_when_each_node_is_killed_and_restarted") {
+    if !uw_netns::run_inside("the_suite_recovers_when_each_node_is_killed_and_restarted") {
         return;
     }
     let domain = DOMAIN + 10;
@@ -1107,7 +1116,7 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
     let start_nerf =
         || small_nerf_node(domain, dir.path(), "model/nerf.uwnerf", interval_s, &["-p", "status_rate_hz:=4.0"]);
     let start = |exe: &str, params: &[&str]| Process::start(exe, &[], params, domain, dir.path());
-    let (enhance_exe, keyframe_exe) = (env!("CARGO_BIN_EXE_enhance_node"), env!("CARGO_BIN_EXE_keyframe_node"));
+    let (enhance_exe, keyframe_exe) = (&uw_netns::node_exe("enhance_node"), &uw_netns::node_exe("keyframe_node"));
     let mut enhance = start(enhance_exe, &[]);
     let mut keyframe = start(keyframe_exe, &[]);
     let mut nerf = start_nerf();

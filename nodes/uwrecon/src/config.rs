@@ -8,23 +8,23 @@ use anyhow::Context;
 use serde::de::DeserializeOwned;
 
 /// The YAML document of `path`.
-pub(crate) fn read_yaml(path: &Path) -> anyhow::Result<serde_yaml::Value> {
+pub(crate) fn read_yaml(path: &Path) -> anyhow::Result<serde_json::Value> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", path.display()))
+    uw_common::yaml::parse(&text).with_context(|| format!("{} is not YAML", path.display()))
 }
 
 /// The `ros__parameters` of the first of `nodes` present in `doc`, else its `section`.
 pub(crate) fn stage_section<'a>(
-    doc: &'a serde_yaml::Value,
+    doc: &'a serde_json::Value,
     nodes: &[&str],
     section: &str,
-) -> Option<&'a serde_yaml::Value> {
+) -> Option<&'a serde_json::Value> {
     nodes.iter().find_map(|k| doc.get(k).and_then(|n| n.get("ros__parameters"))).or_else(|| doc.get(section))
 }
 
 /// Parses a stage's parameters; unknown names are errors that name them (the configs deny
 /// unknown fields).
-pub(crate) fn parse_stage<T: DeserializeOwned>(v: serde_yaml::Value, path: &Path, section: &str) -> anyhow::Result<T> {
+pub(crate) fn parse_stage<T: DeserializeOwned>(v: serde_json::Value, path: &Path, section: &str) -> anyhow::Result<T> {
     serde_path_to_error::deserialize(v).map_err(|e| {
         let at = e.path().to_string();
         let name = if at == "." { String::new() } else { format!(" {at}") };

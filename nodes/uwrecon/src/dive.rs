@@ -2,6 +2,7 @@
 //! transforms, the intrinsics), and the nerfstudio dataset they write.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
 use nalgebra::Isometry3;
@@ -123,6 +124,11 @@ impl Navigation {
                 self.base_frame
             )),
         }
+    }
+
+    /// The camera's validated intrinsics, from the bag's camera info.
+    pub fn intrinsics(&self) -> anyhow::Result<uw_msgs::Intrinsics> {
+        uw_msgs::Intrinsics::from_camera_info(&self.info).context("camera info")
     }
 
     /// "images span A–B s, odometry spans C–D s": for messages about frames without a pose.
@@ -260,25 +266,46 @@ pub enum Ingested {
     Posed(PosedFrame),
 }
 
-/// Runs every image message of `topic` through `ingest` in bag order (with a progress bar
-/// labelled `label` when `progress`), handing each index and result to `each`. Frames without
-/// a pose are logged once, the first time; `each` counts them.
+/// How [`ingest_topic`] goes through a topic.
+#[derive(Debug, Clone, Copy)]
+pub struct IngestLoop<'a> {
+    /// Label of the progress bar.
+    pub label: &'static str,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Keep each decoded frame beside the enhanced one ([`PosedFrame::raw`]).
+    pub keep_raw: bool,
+    /// Stop before the next message once this is set (an interrupt).
+    pub stop: Option<&'a AtomicBool>,
+}
+
+impl IngestLoop<'_> {
+    /// A loop labelled `label`, with a progress bar when `progress`, keeping nothing raw and
+    /// never stopped early.
+    pub fn new(label: &'static str, progress: bool) -> Self {
+        IngestLoop { label, progress, keep_raw: false, stop: None }
+    }
+}
+
+/// Runs every image message of `topic` through `ingest` in bag order, handing each index and
+/// result to `each`. Frames without a pose are logged once, the first time; `each` counts them.
 pub fn ingest_topic(
     bag: &BagReader,
     topic: &str,
     ingest: &mut Ingest,
-    progress: bool,
-    label: &'static str,
+    how: IngestLoop,
     mut each: impl FnMut(usize, Ingested) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
-    let bar = crate::progress::bar(progress, total, label);
+    let bar = crate::progress::bar(how.progress, crate::frames::message_count(bag, topic)?, how.label);
     let mut logged_no_pose = false;
     let options = ReadOptions { topics: Some(vec![topic.to_string()]), ..Default::default() };
     for (index, m) in bag.messages(&options)?.enumerate() {
+        if how.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+            break;
+        }
         let m = m?;
         bar.inc(1);
-        let result = ingest.process(index, &m.channel.type_name, &m.data, false)?;
+        let result = ingest.process(index, &m.channel.type_name, &m.data, how.keep_raw)?;
         if let Ingested::NoPose { reason, .. } = &result
             && !logged_no_pose
         {

@@ -93,7 +93,7 @@ pub fn enhance_frames(
         };
     match source {
         FrameSource::Bag { bag, topic } => {
-            let total = crate::frames::image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0);
+            let total = crate::frames::message_count(bag, &topic)?;
             let bar = crate::progress::bar(progress, total, "enhance");
             let opts = ReadOptions { topics: Some(vec![topic.clone()]), ..Default::default() };
             for (i, msg) in bag.messages(&opts)?.enumerate() {

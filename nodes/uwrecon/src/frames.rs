@@ -19,6 +19,11 @@ pub fn image_topics(bag: &BagReader) -> Result<Vec<(String, String, u64)>, uw_ba
     Ok(topics)
 }
 
+/// Messages on `topic` (0 when it is not in the bag).
+pub fn message_count(bag: &BagReader, topic: &str) -> Result<u64, uw_bag::BagError> {
+    Ok(image_topics(bag)?.iter().find(|t| t.0 == topic).map(|t| t.2).unwrap_or(0))
+}
+
 /// Picks the image topic: the one given, or the only image topic of the bag.
 pub fn choose_image_topic(bag: &BagReader, topic: Option<&str>) -> anyhow::Result<String> {
     let topics = image_topics(bag)?;

@@ -2,16 +2,15 @@
 //! as a nerfstudio dataset (`images/*.png` + `transforms.json`, OpenGL camera axes, poses in
 //! the odometry frame).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::Context;
 use uw_bag::BagReader;
 use uw_enhance::EnhanceConfig;
 use uw_keyframe::params::KeyframeParams;
-use uw_keyframe::select::{Frame, Selected, Selector, Verdict};
+use uw_keyframe::select::{CandidateGate, Frame, Selected};
 
-use crate::dive::{DatasetRecord, DatasetWriter, Ingest, Ingested, Navigation};
+use crate::dive::{DatasetRecord, DatasetWriter, Ingest, IngestLoop, Ingested, Navigation};
 
 /// Options of a run.
 #[derive(Debug, Clone)]
@@ -63,16 +62,14 @@ pub fn select_keyframes(
     let topic = crate::frames::choose_image_topic(bag, opts.topic.as_deref())?;
     let nav = Navigation::load(bag, &opts.params)?;
     let mut dataset = DatasetWriter::create(out)?;
-    let mut selector = Selector::new(opts.params.selection.clone())?;
+    let mut selector = CandidateGate::new(opts.params.selection.clone())?;
     let mut ingest = Ingest::new(&nav, opts.enhance.clone())?;
     let mut summary = KeyframeSummary::default();
-    let mut held: HashMap<usize, image::RgbImage> = HashMap::new();
-    let write = |sel: Selected, held: &mut HashMap<usize, image::RgbImage>, dataset: &mut DatasetWriter| {
-        let img = held.remove(&sel.frame.index).context("candidate image missing")?;
+    let write = |(sel, img): (Selected, image::RgbImage), dataset: &mut DatasetWriter| {
         let f = &sel.frame;
         dataset.add(&img, f.index, f.stamp_ns, &f.camera_pose, f.sharpness, sel.score)
     };
-    crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "keyframes", |index, result| {
+    crate::dive::ingest_topic(bag, &topic, &mut ingest, IngestLoop::new("keyframes", progress), |index, result| {
         summary.frames += 1;
         let f = match result {
             Ingested::Posed(f) => f,
@@ -91,19 +88,15 @@ pub fn select_keyframes(
             return Ok(());
         }
         let frame = Frame { index, stamp_ns: f.stamp_ns, camera_pose: f.camera_pose, sharpness: f.sharpness };
-        let (verdict, chosen) = selector.offer(frame);
+        let (verdict, chosen) = selector.offer(frame, || f.image);
         *summary.verdicts.entry(format!("{verdict:?}")).or_default() += 1;
-        if verdict == Verdict::Candidate {
-            held.insert(index, f.image);
-        }
-        if let Some(sel) = chosen {
-            write(sel, &mut held, &mut dataset)?;
-            held.clear();
+        if let Some(chosen) = chosen {
+            write(chosen, &mut dataset)?;
         }
         Ok(())
     })?;
-    if let Some(sel) = selector.finish() {
-        write(sel, &mut held, &mut dataset)?;
+    if let Some(chosen) = selector.finish() {
+        write(chosen, &mut dataset)?;
     }
     dataset.finish(&nav.info, bag.path(), &topic, &nav.world_frame)?;
     summary.keyframes = dataset.records;

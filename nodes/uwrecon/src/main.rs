@@ -148,48 +148,7 @@ enum Command {
     /// fitted the water the enhancement left, not the water of the raw frames. With a synthetic
     /// dive's truth beside the bag (NAME.gt/clean/), the raw and restored frames are scored
     /// against it (cSNR, PSNR, SSIM).
-    Restore {
-        /// The bag (.mcap) the model was trained on.
-        bag: PathBuf,
-        /// Model folder (or its checkpoint.uwnerf).
-        #[arg(long)]
-        model: PathBuf,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Image topic (default: the bag's only image topic).
-        #[arg(long)]
-        topic: Option<String>,
-        /// Render the depth at this fraction of the resolution (interpolated to full size),
-        /// in (0, 1].
-        #[arg(long, default_value_t = 0.5)]
-        depth_scale: f64,
-        /// Where the water comes from. `fit` (default): fitted to the bag's frames with the
-        /// NeRF's depth, each surface point one color from every view that sees it, the
-        /// exposure gains from pairs of views that see a point at the same range (up to
-        /// 512 MiB of frames, at most 400, evenly spread over the bag, take part; the others
-        /// get their gain from the fitted points); falls back to `model`, and says so, when too
-        /// few points are seen from several views. `model`: the NeRF's own medium and
-        /// direction-dependent water color.
-        #[arg(long, default_value = "fit", value_parser = parse_water)]
-        water: uwrecon::restore::WaterSource,
-        /// With `--water model`: do not divide each frame by its exposure relative to the model
-        /// (one gain, fitted by least squares to a render through the water at the frame's pose,
-        /// within [1/2, 2]).
-        #[arg(long)]
-        no_exposure: bool,
-        /// Total-variation denoising of the restored frames, weight this many times each
-        /// channel's estimated noise, in [0, 20]; 0 turns it off.
-        #[arg(long, default_value_t = 2.0)]
-        denoise: f32,
-        /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
-        /// GPU adapter, software ones such as lavapipe included; an error without one).
-        #[arg(long, default_value = "auto", value_parser = parse_backend)]
-        backend: BackendChoice,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Restore(RestoreArgs),
     /// Write a colored point cloud (binary PLY, odom frame, metres) of a trained NeRF: every
     /// keyframe rendered, each pixel that ends on a surface becomes a point.
     Export {
@@ -244,6 +203,51 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `uwrecon restore`'s arguments.
+#[derive(clap::Args, Debug)]
+struct RestoreArgs {
+    /// The bag (.mcap) the model was trained on.
+    bag: PathBuf,
+    /// Model folder (or its checkpoint.uwnerf).
+    #[arg(long)]
+    model: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image topic (default: the bag's only image topic).
+    #[arg(long)]
+    topic: Option<String>,
+    /// Render the depth at this fraction of the resolution (interpolated to full size),
+    /// in (0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    depth_scale: f64,
+    /// Where the water comes from. `fit` (default): fitted to the bag's frames with the
+    /// NeRF's depth, each surface point one color from every view that sees it, the
+    /// exposure gains from pairs of views that see a point at the same range (up to
+    /// 512 MiB of frames, at most 400, evenly spread over the bag, take part; the others
+    /// get their gain from the fitted points); falls back to `model`, and says so, when too
+    /// few points are seen from several views. `model`: the NeRF's own medium and
+    /// direction-dependent water color.
+    #[arg(long, default_value = "fit", value_parser = parse_water)]
+    water: uwrecon::restore::WaterSource,
+    /// With `--water model`: do not divide each frame by its exposure relative to the model
+    /// (one gain, fitted by least squares to a render through the water at the frame's pose,
+    /// within [1/2, 2]).
+    #[arg(long)]
+    no_exposure: bool,
+    /// Total-variation denoising of the restored frames, weight this many times each
+    /// channel's estimated noise, in [0, 20]; 0 turns it off.
+    #[arg(long, default_value_t = 2.0)]
+    denoise: f32,
+    /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
+    /// GPU adapter, software ones such as lavapipe included; an error without one).
+    #[arg(long, default_value = "auto", value_parser = parse_backend)]
+    backend: BackendChoice,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -400,114 +404,164 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+/// `uwrecon run`: the whole chain, stopped cleanly by Ctrl-C.
+fn run_command(a: RunArgs) -> anyhow::Result<()> {
+    let mut config = match &a.config {
+        Some(p) => uwrecon::run::load_run_config(p)?,
+        None => Default::default(),
+    };
+    if let Some(seed) = a.seed {
+        config.nerf.train.seed = seed;
+    }
+    let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = interrupt.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            eprintln!("second interrupt: exiting now (the last checkpoint stays intact)");
+            std::process::exit(130);
+        }
+        eprintln!("interrupt: saving the model and the report (Ctrl-C again to quit at once)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    let opts = uwrecon::run::RunOptions {
+        image_topic: a.image_topic,
+        enhance: !a.no_enhance,
+        config,
+        budget: match a.steps {
+            Some(n) => uwrecon::nerf::Budget::Steps(n),
+            None => uwrecon::nerf::Budget::Seconds(a.time_budget),
+        },
+        live_share: a.live_share,
+        holdout: a.holdout,
+        max_holdout: a.max_holdout,
+        eval_frames: a.eval_frames,
+        all_frames: a.all_frames,
+        flythrough_frames: a.flythrough,
+        flythrough_scale: a.flythrough_scale,
+        checkpoint_every: a.checkpoint_every,
+        record: !a.no_recording,
+        rerun_connect: a.rerun_connect,
+        progress: !a.quiet,
+        interrupt,
+        backend: a.backend,
+        ..Default::default()
+    };
+    let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
+    print!("{}", uwrecon::run::render_summary(&report, &a.out));
+    Ok(())
+}
+
+/// `uwrecon restore`: the bag's frames with the water taken out, and what it used.
+fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
+    let RestoreArgs { bag, model, out, topic, depth_scale, water, no_exposure, denoise, backend, quiet } = a;
+    let options = uw_water::restore::RestoreOptions { depth_scale, exposure: !no_exposure, denoise };
+    options.validate().map_err(|e| anyhow::anyhow!("--depth-scale/--denoise: {e}"))?;
+    let reader = uw_bag::BagReader::open(&bag)?;
+    let mut trainer = uw_nerf::Trainer::load_on(&uwrecon::nerf::checkpoint_path(&model), backend)?;
+    log::info!("NeRF backend: {}", trainer.backend_description());
+    if !trainer.config().medium && water == uwrecon::restore::WaterSource::Model {
+        log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
+    }
+    let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), water, &options, !quiet)?;
+    println!(
+        "restored {} of {} frames to {} ({} without a pose, {} skipped); pixels without a surface {:.1}%, clamped {:.1}%",
+        s.restored,
+        s.frames,
+        out.display(),
+        s.no_pose,
+        s.skipped,
+        100.0 * s.no_surface_fraction,
+        100.0 * s.clamped_fraction
+    );
+    if let Some(w) = &s.water {
+        match w.source {
+            uwrecon::restore::WaterSource::Fit => println!(
+                "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}, depth agreement {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+                w.fit_frames,
+                w.fit_points,
+                w.fit_observations,
+                w.fit_rms,
+                100.0 * w.fit_depth_agreement,
+                w.attenuation,
+                w.backscatter,
+                w.color
+            ),
+            uwrecon::restore::WaterSource::Model => println!(
+                "the NeRF's water{}: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
+                w.fit_failed.as_ref().map(|e| format!(" (the fit failed: {e})")).unwrap_or_default(),
+                w.attenuation,
+                w.backscatter,
+                w.color
+            ),
+        }
+    }
+    if s.gain_fallbacks > 0 {
+        println!("{} frames outside the fit had no gain to fit (divided by 1)", s.gain_fallbacks);
+    }
+    println!(
+        "exposure gains {:.3}–{:.3}; noise of the restored channels before denoising {:.4?}",
+        s.exposure_gain_range.0, s.exposure_gain_range.1, s.mean_noise_sigma
+    );
+    if let Some(rows) = &s.vs_truth {
+        println!("against the water-free truth ({} frames):", rows[0].frames);
+        for r in rows {
+            println!("  {:<9} cSNR {:>6.2} dB  PSNR {:>6.2} dB  SSIM {:.4}", r.method, r.csnr_db, r.psnr_db, r.ssim);
+        }
+    }
+    Ok(())
+}
+
+/// `uwrecon train`: the NeRF on a dataset, with held-out scores.
+fn train_command(a: TrainArgs) -> anyhow::Result<()> {
+    let mut config = match &a.config {
+        Some(p) => uwrecon::nerf::load_config(p)?,
+        None => uw_nerf::NerfConfig::default(),
+    };
+    if let Some(seed) = a.seed {
+        config.train.seed = seed;
+    }
+    let budget = match (a.time_budget, a.steps) {
+        (_, Some(n)) => uwrecon::nerf::Budget::Steps(n),
+        (Some(s), None) => uwrecon::nerf::Budget::Seconds(s),
+        (None, None) => uwrecon::nerf::Budget::Seconds(300.0),
+    };
+    let opts = uwrecon::nerf::TrainOptions {
+        config,
+        budget,
+        holdout: a.holdout,
+        eval_at: a.eval_at,
+        checkpoint_every: a.checkpoint_every,
+        resume: a.resume,
+        progress: !a.quiet,
+        backend: a.backend,
+    };
+    let s = uwrecon::nerf::train(&a.dataset, &a.out, &opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "{} steps in {:.1} s on {} ({:.0} samples/s, {} skipped), {} training frames, {} held out; model in {}",
+            s.steps,
+            s.train_seconds,
+            s.backend,
+            s.samples_per_second,
+            s.skipped_steps,
+            s.train_frames,
+            s.held_out,
+            a.out.display()
+        );
+        println!("keyframe exposure gains {:.3}–{:.3}", s.exposure_range[0], s.exposure_range[1]);
+        print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
+    }
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run(a) => {
-            let mut config = match &a.config {
-                Some(p) => uwrecon::run::load_run_config(p)?,
-                None => Default::default(),
-            };
-            if let Some(seed) = a.seed {
-                config.nerf.train.seed = seed;
-            }
-            let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let flag = interrupt.clone();
-            ctrlc::set_handler(move || {
-                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-                    eprintln!("second interrupt: exiting now (the last checkpoint stays intact)");
-                    std::process::exit(130);
-                }
-                eprintln!("interrupt: saving the model and the report (Ctrl-C again to quit at once)");
-            })
-            .context("installing the Ctrl-C handler")?;
-            let opts = uwrecon::run::RunOptions {
-                image_topic: a.image_topic,
-                enhance: !a.no_enhance,
-                config,
-                budget: match a.steps {
-                    Some(n) => uwrecon::nerf::Budget::Steps(n),
-                    None => uwrecon::nerf::Budget::Seconds(a.time_budget),
-                },
-                live_share: a.live_share,
-                holdout: a.holdout,
-                max_holdout: a.max_holdout,
-                eval_frames: a.eval_frames,
-                all_frames: a.all_frames,
-                flythrough_frames: a.flythrough,
-                flythrough_scale: a.flythrough_scale,
-                checkpoint_every: a.checkpoint_every,
-                record: !a.no_recording,
-                rerun_connect: a.rerun_connect,
-                progress: !a.quiet,
-                interrupt,
-                backend: a.backend,
-                ..Default::default()
-            };
-            let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;
-            print!("{}", uwrecon::run::render_summary(&report, &a.out));
-        }
-        Command::Restore { bag, model, out, topic, depth_scale, water, no_exposure, denoise, backend, quiet } => {
-            let options = uw_nerf::restore::RestoreOptions { depth_scale, exposure: !no_exposure, denoise };
-            options.validate().map_err(|e| anyhow::anyhow!("--depth-scale/--denoise: {e}"))?;
-            let reader = uw_bag::BagReader::open(&bag)?;
-            let mut trainer = uw_nerf::Trainer::load_on(&uwrecon::nerf::checkpoint_path(&model), backend)?;
-            log::info!("NeRF backend: {}", trainer.backend_description());
-            if !trainer.config().medium && water == uwrecon::restore::WaterSource::Model {
-                log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
-            }
-            let s =
-                uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), water, &options, !quiet)?;
-            println!(
-                "restored {} of {} frames to {} ({} without a pose, {} skipped); pixels without a surface {:.1}%, clamped {:.1}%",
-                s.restored,
-                s.frames,
-                out.display(),
-                s.no_pose,
-                s.skipped,
-                100.0 * s.no_surface_fraction,
-                100.0 * s.clamped_fraction
-            );
-            if let Some(w) = &s.water {
-                match w.source {
-                    uwrecon::restore::WaterSource::Fit => println!(
-                        "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}, depth agreement {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
-                        w.fit_frames,
-                        w.fit_points,
-                        w.fit_observations,
-                        w.fit_rms,
-                        100.0 * w.fit_depth_agreement,
-                        w.attenuation,
-                        w.backscatter,
-                        w.color
-                    ),
-                    uwrecon::restore::WaterSource::Model => println!(
-                        "the NeRF's water{}: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
-                        w.fit_failed.as_ref().map(|e| format!(" (the fit failed: {e})")).unwrap_or_default(),
-                        w.attenuation,
-                        w.backscatter,
-                        w.color
-                    ),
-                }
-            }
-            if s.gain_fallbacks > 0 {
-                println!("{} frames outside the fit had no gain to fit (divided by 1)", s.gain_fallbacks);
-            }
-            println!(
-                "exposure gains {:.3}–{:.3}; noise of the restored channels before denoising {:.4?}",
-                s.exposure_gain_range.0, s.exposure_gain_range.1, s.mean_noise_sigma
-            );
-            if let Some(rows) = &s.vs_truth {
-                println!("against the water-free truth ({} frames):", rows[0].frames);
-                for r in rows {
-                    println!(
-                        "  {:<9} cSNR {:>6.2} dB  PSNR {:>6.2} dB  SSIM {:.4}",
-                        r.method, r.csnr_db, r.psnr_db, r.ssim
-                    );
-                }
-            }
-        }
+        Command::Run(a) => run_command(a)?,
+        Command::Restore(a) => restore_command(a)?,
         Command::Export { model, ply, scale, backend, quiet } => {
             let s = uwrecon::export::export_ply(&model, &ply, scale, backend, !quiet)?;
             println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
@@ -617,48 +671,7 @@ fn main() -> anyhow::Result<()> {
                 s.undecodable
             );
         }
-        Command::Train(a) => {
-            let mut config = match &a.config {
-                Some(p) => uwrecon::nerf::load_config(p)?,
-                None => uw_nerf::NerfConfig::default(),
-            };
-            if let Some(seed) = a.seed {
-                config.train.seed = seed;
-            }
-            let budget = match (a.time_budget, a.steps) {
-                (_, Some(n)) => uwrecon::nerf::Budget::Steps(n),
-                (Some(s), None) => uwrecon::nerf::Budget::Seconds(s),
-                (None, None) => uwrecon::nerf::Budget::Seconds(300.0),
-            };
-            let opts = uwrecon::nerf::TrainOptions {
-                config,
-                budget,
-                holdout: a.holdout,
-                eval_at: a.eval_at,
-                checkpoint_every: a.checkpoint_every,
-                resume: a.resume,
-                progress: !a.quiet,
-                backend: a.backend,
-            };
-            let s = uwrecon::nerf::train(&a.dataset, &a.out, &opts)?;
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
-            } else {
-                println!(
-                    "{} steps in {:.1} s on {} ({:.0} samples/s, {} skipped), {} training frames, {} held out; model in {}",
-                    s.steps,
-                    s.train_seconds,
-                    s.backend,
-                    s.samples_per_second,
-                    s.skipped_steps,
-                    s.train_frames,
-                    s.held_out,
-                    a.out.display()
-                );
-                println!("keyframe exposure gains {:.3}–{:.3}", s.exposure_range[0], s.exposure_range[1]);
-                print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
-            }
-        }
+        Command::Train(a) => train_command(a)?,
         Command::Render { model, transforms, out, depth, scale, medium, backend } => {
             let view = match medium {
                 Medium::On => uw_nerf::MediumView::WithWater,

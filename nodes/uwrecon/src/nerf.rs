@@ -1,5 +1,5 @@
 //! `uwrecon train` and `uwrecon render`: the NeRF of `uw_nerf` on a nerfstudio dataset, with
-//! held-out evaluation (DESIGN.md's protocol) and renders at the poses of a `transforms.json`.
+//! held-out evaluation (docs/evaluation.md) and renders at the poses of a `transforms.json`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,8 +7,8 @@ use std::time::Instant;
 use anyhow::Context;
 use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
-use uw_nerf::params::NerfNodeParams;
 use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+use uw_session::params::NerfNodeParams;
 
 /// How long to train.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -424,7 +424,7 @@ mod tests {
     fn documented_params_file_holds_the_defaults() {
         let p = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
             .join("../../launch_scripts/params/nerf.yaml");
-        let params: uw_nerf::params::NerfNodeParams = crate::config::load_section(&p, "nerf_node", "nerf").unwrap();
-        assert_eq!(params, uw_nerf::params::NerfNodeParams::default());
+        let params: uw_session::params::NerfNodeParams = crate::config::load_section(&p, "nerf_node", "nerf").unwrap();
+        assert_eq!(params, uw_session::params::NerfNodeParams::default());
     }
 }

@@ -1,5 +1,5 @@
 //! `uwrecon restore`: every frame of a bag with the water taken out, by the NeRF's depth at the
-//! frame's pose and a water fitted to the bag's frames ([`uw_nerf::water_fit`]) or the NeRF's own
+//! frame's pose and a water fitted to the bag's frames ([`uw_water::fit`]) or the NeRF's own
 //! ([`uw_nerf::Trainer::restore`]), as `DIR/frame_%04d.png` in bag order (the numbering of
 //! `uwrecon frames`).
 
@@ -10,11 +10,11 @@ use uw_bag::BagReader;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::Trainer;
 use uw_nerf::camera::Intrinsics;
-pub use uw_nerf::restore::WaterSource;
-use uw_nerf::restore::{RestoreOptions, RestoreWater};
-use uw_nerf::water_fit::{DepthImage, FitView, WaterFit, WaterFitOptions, fit_water};
+use uw_water::fit::{DepthImage, FitView, WaterFit, WaterFitOptions, fit_water};
+pub use uw_water::restore::WaterSource;
+use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
 
-use crate::dive::{Ingest, Ingested, Navigation};
+use crate::dive::{Ingest, IngestLoop, Ingested, Navigation};
 use crate::sample::EvenSample;
 
 /// What a restore run did.
@@ -67,7 +67,7 @@ pub struct WaterReport {
     /// Root mean square residual of the fit per channel.
     pub fit_rms: [f32; 3],
     /// How consistent the NeRF's depth was across the fit's frames
-    /// ([`uw_nerf::water_fit::WaterFit::depth_agreement`]; 0 for the model).
+    /// ([`uw_water::fit::WaterFit::depth_agreement`]; 0 for the model).
     pub fit_depth_agreement: f32,
     /// Why the fit was not used, when it failed.
     pub fit_failed: Option<String>,
@@ -204,7 +204,7 @@ pub fn restore_bag(
     options.validate().map_err(|e| anyhow::anyhow!("restore options: {e}"))?;
     let topic = crate::frames::choose_image_topic(bag, topic)?;
     let nav = Navigation::load(bag, &KeyframeParams::default())?;
-    let intrinsics = crate::run::intrinsics_of(&nav.info)?;
+    let intrinsics = nav.intrinsics()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let far = trainer.config().march.far_m as f32;
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
@@ -214,7 +214,7 @@ pub fn restore_bag(
     let frames_water = if water == WaterSource::Fit {
         let mut ingest = Ingest::new(&nav, None)?;
         let mut posed = 0usize;
-        crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "depth", |index, result| {
+        crate::dive::ingest_topic(bag, &topic, &mut ingest, IngestLoop::new("depth", progress), |index, result| {
             let Ingested::Posed(f) = result else { return Ok(()) };
             if sample.takes(posed) {
                 match trainer.surface_depth(&f.camera_pose, &intrinsics, options.depth_scale) {
@@ -243,7 +243,7 @@ pub fn restore_bag(
     let (mut gains, mut sigma_sum) = ((f32::INFINITY, f32::NEG_INFINITY), [0.0f32; 3]);
     let truth_dir = crate::synth::clean_truth_dir(bag.path());
     let (mut raw_scores, mut restored_scores) = (Vec::new(), Vec::new());
-    crate::dive::ingest_topic(bag, &topic, &mut ingest, progress, "restore", |index, result| {
+    crate::dive::ingest_topic(bag, &topic, &mut ingest, IngestLoop::new("restore", progress), |index, result| {
         summary.frames += 1;
         let f = match result {
             Ingested::Posed(f) => f,

@@ -10,78 +10,28 @@
 //! Buffers are made once and grow only when a step asks for more samples or rays than they
 //! hold (or the occupancy grid outgrows its copy); pipelines are made once.
 
+mod buffers;
+mod choice;
 mod context;
 mod kernels;
+mod profile;
 
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 
+use buffers::{Buffers, map_buffer, map_for_read, storage, take_mapped};
+pub use choice::{BackendChoice, make_backend};
 pub use context::{AdapterFilter, GpuContext, GpuError};
 pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
 
-use crate::NerfError;
 use crate::backend::{
     AdamStep, BackendError, BackendState, LossWeights, MediumView, NO_EXPOSURE, NerfBackend, RayBatch, StepStats,
 };
-use crate::cpu::CpuBackend;
 use crate::march::MarchConfig;
 use crate::model::{DENSITY_OUT, Model, WIDTH};
 use crate::occupancy::OccupancyGrid;
 use crate::sh::SH_DIM;
-
-/// Which backend trains and renders.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BackendChoice {
-    /// A hardware GPU when one is usable, else the CPU (a software adapter such as lavapipe is
-    /// slower than the CPU backend and is never chosen).
-    #[default]
-    Auto,
-    /// The CPU backend.
-    Cpu,
-    /// The GPU backend on the best adapter, software ones included; an error without one.
-    Gpu,
-}
-
-impl std::str::FromStr for BackendChoice {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "auto" => Ok(BackendChoice::Auto),
-            "cpu" => Ok(BackendChoice::Cpu),
-            "gpu" => Ok(BackendChoice::Gpu),
-            _ => Err(format!("backend {s:?}: expected auto, cpu or gpu")),
-        }
-    }
-}
-
-impl std::fmt::Display for BackendChoice {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            BackendChoice::Auto => "auto",
-            BackendChoice::Cpu => "cpu",
-            BackendChoice::Gpu => "gpu",
-        })
-    }
-}
-
-/// The backend `choice` names for `model`, initialized from `seed`. Under `Auto` a GPU that
-/// cannot be used is logged and the CPU backend is returned; under `Gpu` it is an error.
-pub fn make_backend(model: Model, seed: u64, choice: BackendChoice) -> Result<Box<dyn NerfBackend>, NerfError> {
-    let gpu = |filter| GpuContext::new(filter).and_then(|ctx| GpuBackend::new(ctx, model.clone(), seed));
-    match choice {
-        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(model, seed))),
-        BackendChoice::Gpu => Ok(Box::new(gpu(AdapterFilter::Any).map_err(BackendError::from)?)),
-        BackendChoice::Auto => match gpu(AdapterFilter::Hardware) {
-            Ok(b) => Ok(Box::new(b)),
-            Err(e) => {
-                log::info!("backend auto: {e}; training on the CPU");
-                Ok(Box::new(CpuBackend::new(model, seed)))
-            }
-        },
-    }
-}
 
 /// The configuration every kernel reads (binding 0), field for field `Config` of
 /// `shaders/common.wgsl`.
@@ -168,94 +118,6 @@ fn floats_per_sample_acts(enc: usize) -> u64 {
 }
 fn floats_per_sample_dacts() -> u64 {
     (WIDTH + DENSITY_OUT + 2 * WIDTH + 3 + 1 + 3) as u64
-}
-
-struct Buffers {
-    config: wgpu::Buffer,
-    occupancy: wgpu::Buffer,
-    rays: wgpu::Buffer,
-    ray_samples: wgpu::Buffer,
-    samples: wgpu::Buffer,
-    control: wgpu::Buffer,
-    params: wgpu::Buffer,
-    acts: wgpu::Buffer,
-    dacts: wgpu::Buffer,
-    ray_grads: wgpu::Buffer,
-    grad_hash: wgpu::Buffer,
-    grad_dense: wgpu::Buffer,
-    partials: wgpu::Buffer,
-    adam_m: wgpu::Buffer,
-    adam_v: wgpu::Buffer,
-    params_t: wgpu::Buffer,
-    ray_state: wgpu::Buffer,
-    /// One word per exposure slot: whether a keyframe holds it.
-    exposure_in_use: wgpu::Buffer,
-    /// Render colors and densities come back through this.
-    readback: wgpu::Buffer,
-}
-
-impl Buffers {
-    fn get(&self, b: Buf) -> &wgpu::Buffer {
-        match b {
-            Buf::Config => &self.config,
-            Buf::Occupancy => &self.occupancy,
-            Buf::Rays => &self.rays,
-            Buf::RaySamples => &self.ray_samples,
-            Buf::Samples => &self.samples,
-            Buf::Control => &self.control,
-            Buf::Params => &self.params,
-            Buf::Acts => &self.acts,
-            Buf::Dacts => &self.dacts,
-            Buf::RayGrads => &self.ray_grads,
-            Buf::GradHash => &self.grad_hash,
-            Buf::GradDense => &self.grad_dense,
-            Buf::Partials => &self.partials,
-            Buf::AdamM => &self.adam_m,
-            Buf::AdamV => &self.adam_v,
-            Buf::ParamsT => &self.params_t,
-            Buf::RayState => &self.ray_state,
-            Buf::ExposureInUse => &self.exposure_in_use,
-        }
-    }
-}
-
-fn storage(device: &wgpu::Device, label: &str, bytes: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: bytes.max(16).next_multiple_of(16),
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC | extra,
-        mapped_at_creation: false,
-    })
-}
-
-fn map_buffer(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: bytes.max(16).next_multiple_of(16),
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    })
-}
-
-/// Starts mapping the first `bytes` of `buffer` for reading: the status becomes 1 once mapped,
-/// 2 when mapping failed.
-fn map_for_read(buffer: &wgpu::Buffer, bytes: u64) -> Arc<AtomicU8> {
-    let status = Arc::new(AtomicU8::new(0));
-    let s = status.clone();
-    buffer
-        .slice(..bytes)
-        .map_async(wgpu::MapMode::Read, move |r| s.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release));
-    status
-}
-
-/// The words of the first `bytes` of a mapped buffer; unmaps it.
-fn take_mapped(buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u32>, BackendError> {
-    let words = {
-        let view = buffer.slice(..bytes).get_mapped_range().map_err(gpu_err)?;
-        bytemuck::cast_slice::<u8, u32>(&view).to_vec()
-    };
-    buffer.unmap();
-    Ok(words)
 }
 
 /// A step whose control words are being read back.
@@ -901,55 +763,6 @@ impl NerfBackend for GpuBackend {
         enc.clear_buffer(&self.bufs.grad_dense, 0, None);
         q.submit([enc.finish()]);
         self.wait().map_err(|e| e.to_string())
-    }
-}
-
-impl GpuBackend {
-    /// Diagnostics: one training step submitted kernel by kernel, each waited for; returns
-    /// (kernel, seconds) in order (for the benchmarks: where a step's time goes).
-    pub fn profile_step(
-        &mut self,
-        rays: &RayBatch,
-        grid: &OccupancyGrid,
-        march: &MarchConfig,
-        loss: &LossWeights,
-        adam: &AdamStep,
-    ) -> Result<Vec<(&'static str, f64)>, BackendError> {
-        self.ctx.check()?;
-        let n = rays.len().min(self.ray_capacity);
-        self.prepare_step(rays, n, grid, march, loss, adam);
-        self.wait()?;
-        let mlp = (self.base.mlp_params as usize).div_ceil(64) as u32;
-        let steps: Vec<(Kernel, Option<(u32, u32)>)> = vec![
-            (Kernel::March, Some(groups_2d(n))),
-            (Kernel::DispatchArgs, Some((1, 1))),
-            (Kernel::Forward, None),
-            (Kernel::CompositeTrain, Some(groups_2d(n))),
-            (Kernel::Transpose, Some((mlp, 1))),
-            (Kernel::Backward, None),
-            (Kernel::WeightGrad, Some((mlp, K_SPLITS))),
-            (Kernel::Reduce, Some(((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1))),
-            (Kernel::AdamPrepare, Some((1, 1))),
-            (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
-            (Kernel::ExposureCenter, Some((1, 1))),
-        ];
-        steps
-            .into_iter()
-            .map(|(k, g)| {
-                let t0 = std::time::Instant::now();
-                let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-                {
-                    let mut pass = enc.begin_compute_pass(&Default::default());
-                    match g {
-                        Some(g) => self.dispatch(&mut pass, k, g),
-                        None => self.dispatch_per_sample(&mut pass, k),
-                    }
-                }
-                self.ctx.queue.submit([enc.finish()]);
-                self.wait()?;
-                Ok((KERNELS[k as usize].name, t0.elapsed().as_secs_f64()))
-            })
-            .collect()
     }
 }
 

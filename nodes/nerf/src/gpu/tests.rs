@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::config::{HashGridConfig, NerfConfig, TrainConfig};
+use crate::cpu::CpuBackend;
 use crate::synthetic::views;
 use crate::{KeyframeImage, NerfError, Trainer};
 use uw_common::Rng;

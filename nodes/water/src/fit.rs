@@ -19,8 +19,8 @@
 //!    the same water, so the ratio of their brightness is the ratio of the two views' gains,
 //!    whatever the water. The log gains are the least-squares solution of all such pairs (a weak
 //!    prior at 1 keeps views without pairs at 1), normalised to a geometric mean of 1. Fitting the
-//!    gains together with the water instead trades them off against the attenuation (on the
-//!    bundled dive that cost the restoration 11 dB).
+//!    gains together with the water instead trades them off against the attenuation
+//!    (docs/medium.md).
 //! 3. Water: per channel, the three parameters that minimise the squared residuals with each
 //!    point's `J_p` solved in closed form (variable projection), by Levenberg–Marquardt from two
 //!    starts, within bounds (`β` in [0, 5] per metre, `B∞` in [0, 1.5]); then again with a weak
@@ -29,9 +29,9 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
-use crate::NerfError;
-use crate::camera::Intrinsics;
-use crate::composite::Medium;
+use crate::WaterError;
+use uw_nerf::Intrinsics;
+use uw_nerf::composite::Medium;
 
 /// Smallest and largest `β_d`, `β_b` the fit gives (per metre).
 pub const BETA_RANGE: (f64, f64) = (0.0, 5.0);
@@ -56,6 +56,11 @@ pub struct DepthImage {
 }
 
 impl DepthImage {
+    /// The depth of a render.
+    pub fn of(rendered: &uw_nerf::Rendered) -> Self {
+        DepthImage { width: rendered.width, height: rendered.height, z: rendered.depth.clone() }
+    }
+
     /// Checks that the size and the values' count agree and are not empty.
     pub fn validate(&self) -> Result<(), String> {
         if self.width == 0 || self.height == 0 || self.z.len() != self.width as usize * self.height as usize {
@@ -496,30 +501,30 @@ pub fn fit_water(
     far: f32,
     prior: Option<(&Medium<f32>, &[f32; 3])>,
     options: &WaterFitOptions,
-) -> Result<WaterFit, NerfError> {
-    options.validate().map_err(NerfError::WaterFit)?;
-    intrinsics.validate().map_err(NerfError::WaterFit)?;
+) -> Result<WaterFit, WaterError> {
+    options.validate().map_err(WaterError::Fit)?;
+    intrinsics.validate().map_err(|e| WaterError::Fit(e.to_string()))?;
     if !(far.is_finite() && far > 0.0) {
-        return Err(NerfError::WaterFit(format!("visibility {far} is not a positive distance")));
+        return Err(WaterError::Fit(format!("visibility {far} is not a positive distance")));
     }
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
     if w <= 2 * MARGIN + 1 || h <= 2 * MARGIN + 1 {
-        return Err(NerfError::WaterFit(format!("{w}x{h} frames are too small")));
+        return Err(WaterError::Fit(format!("{w}x{h} frames are too small")));
     }
     if views.len() > MAX_VIEWS {
-        return Err(NerfError::WaterFit(format!("{} views, at most {MAX_VIEWS}", views.len())));
+        return Err(WaterError::Fit(format!("{} views, at most {MAX_VIEWS}", views.len())));
     }
     for (k, view) in views.iter().enumerate() {
         if view.rgb.len() != w * h * 3 {
-            return Err(NerfError::WaterFit(format!("view {k} has {} bytes, not {w}x{h} rgb8", view.rgb.len())));
+            return Err(WaterError::Fit(format!("view {k} has {} bytes, not {w}x{h} rgb8", view.rgb.len())));
         }
-        view.depth.validate().map_err(|e| NerfError::WaterFit(format!("view {k}: {e}")))?;
-        crate::camera::validate_pose(&view.pose).map_err(|e| NerfError::WaterFit(format!("view {k}: {e}")))?;
+        view.depth.validate().map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
+        uw_nerf::camera::validate_pose(&view.pose).map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
     }
     let Correspondences { points, observations, projections, agreeing } =
         correspondences(views, intrinsics, far, options);
     if points.len() < options.min_points {
-        return Err(NerfError::WaterFit(format!(
+        return Err(WaterError::Fit(format!(
             "only {} surface points are seen by {} or more views (need {}): too little overlap or \
              too little surface within the visibility range",
             points.len(),
@@ -617,216 +622,4 @@ impl WaterFit {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::{Matrix3 as M3, Rotation3, Translation3, UnitQuaternion};
-
-    const TRUE_MEDIUM: Medium<f32> = Medium { attenuation: [0.45, 0.11, 0.09], backscatter: [0.40, 0.18, 0.15] };
-    const TRUE_WATER: [f32; 3] = [0.07, 0.30, 0.38];
-
-    fn intrinsics() -> Intrinsics {
-        Intrinsics { width: 80, height: 60, fx: 64.0, fy: 64.0, cx: 40.0, cy: 30.0 }
-    }
-
-    /// A textured seabed (the plane z = 0), water-free, smooth enough that the farthest pixels
-    /// (0.5 m of seabed) do not blur it (blur at range would pass for water).
-    fn seabed(x: f64, y: f64) -> [f64; 3] {
-        let k = 0.55 + 0.25 * (1.3 * x).sin() * (0.9 * y).cos() + 0.15 * (2.9 * x + 0.7 * y).sin();
-        [0.75 * k, 0.6 * k, 0.45 * k]
-    }
-
-    /// A camera 2 m above the seabed at `x` along the survey line, looking forward and 50° down.
-    fn pose(x: f64) -> Isometry3<f64> {
-        let (s, c) = 50f64.to_radians().sin_cos();
-        let (right, down, forward) =
-            (Vector3::new(0.0, -1.0, 0.0), Vector3::new(-s, 0.0, -c), Vector3::new(c, 0.0, -s));
-        let rotation = Rotation3::from_matrix_unchecked(M3::from_columns(&[right, down, forward]));
-        Isometry3::from_parts(Translation3::new(x, 0.1 * x.sin(), 2.0), UnitQuaternion::from_rotation_matrix(&rotation))
-    }
-
-    /// What a camera at `pose` with exposure `gain` sees through `medium`, and its z-depth.
-    fn view(pose: &Isometry3<f64>, gain: f64, medium: &Medium<f32>, water: &[f32; 3]) -> (Vec<u8>, DepthImage) {
-        let intr = intrinsics();
-        let (w, h) = (intr.width as usize, intr.height as usize);
-        let (mut rgb, mut z) = (Vec::with_capacity(w * h * 3), Vec::with_capacity(w * h));
-        for v in 0..h {
-            for u in 0..w {
-                let cam = Vector3::new((u as f64 + 0.5 - intr.cx) / intr.fx, (v as f64 + 0.5 - intr.cy) / intr.fy, 1.0);
-                let d = pose.rotation * cam;
-                let t = -pose.translation.vector.z / d.z;
-                let hit = pose.translation.vector + d * t;
-                let range = t * cam.norm();
-                let j = seabed(hit.x, hit.y);
-                for c in 0..3 {
-                    let i = j[c] * (-f64::from(medium.attenuation[c]) * range).exp()
-                        + f64::from(water[c]) * (1.0 - (-f64::from(medium.backscatter[c]) * range).exp());
-                    rgb.push((gain * i * 255.0).round().clamp(0.0, 255.0) as u8);
-                }
-                z.push(t as f32);
-            }
-        }
-        (rgb, DepthImage { width: intr.width, height: intr.height, z })
-    }
-
-    type SurveyView = (Vec<u8>, DepthImage, Isometry3<f64>);
-
-    /// A survey of 30 views 0.1 m apart with a flickering exposure, and the gains.
-    fn survey(medium: &Medium<f32>, water: &[f32; 3]) -> (Vec<SurveyView>, Vec<f64>) {
-        let gains: Vec<f64> = (0..30).map(|k| 1.0 + 0.08 * (k as f64 * 2.7).sin()).collect();
-        let views = gains
-            .iter()
-            .enumerate()
-            .map(|(k, g)| {
-                let p = pose(0.1 * k as f64);
-                let (rgb, depth) = view(&p, *g, medium, water);
-                (rgb, depth, p)
-            })
-            .collect();
-        (views, gains)
-    }
-
-    fn fit_views(views: &[SurveyView]) -> Vec<FitView<'_>> {
-        views.iter().map(|(rgb, depth, pose)| FitView { rgb, depth, pose: *pose }).collect()
-    }
-
-    fn options() -> WaterFitOptions {
-        WaterFitOptions { seed_every: 3, ..Default::default() }
-    }
-
-    fn veil(medium: &Medium<f32>, water: &[f32; 3], c: usize, r: f32) -> f32 {
-        water[c] * (1.0 - (-medium.backscatter[c] * r).exp())
-    }
-
-    #[test]
-    fn fit_recovers_the_water_and_the_gains_of_a_survey() {
-        let (views, gains) = survey(&TRUE_MEDIUM, &TRUE_WATER);
-        let fit = fit_water(&fit_views(&views), &intrinsics(), 20.0, None, &options()).unwrap();
-        // exact depth agrees wherever a point is in view (no occlusions on this seabed)
-        assert!(fit.depth_agreement > 0.95, "depth agreement {}", fit.depth_agreement);
-        assert_eq!(fit.unbounded_channel(), None);
-        let mut at_bound = fit.clone();
-        at_bound.water[1] = MAX_VEILING_LIGHT as f32;
-        assert_eq!(at_bound.unbounded_channel(), Some(1));
-        assert!(
-            fit.points.len() > 500 && fit.pairs > 1000 && fit.views_with_pairs == 30,
-            "{} points, {} pairs, {} views with pairs",
-            fit.points.len(),
-            fit.pairs,
-            fit.views_with_pairs
-        );
-        // gains up to one common factor (the geometric mean)
-        let mean = (gains.iter().map(|g| g.ln()).sum::<f64>() / gains.len() as f64).exp();
-        for (fitted, truth) in fit.gains.iter().zip(&gains) {
-            assert!((f64::from(*fitted) - truth / mean).abs() < 0.01, "gain {fitted} vs {}", truth / mean);
-        }
-        for c in 0..3 {
-            let (a, t) = (fit.medium.attenuation[c], TRUE_MEDIUM.attenuation[c]);
-            assert!((a - t).abs() < 0.1 * t, "channel {c}: attenuation {a} vs {t}");
-            for r in [2.5f32, 4.0, 6.0] {
-                let (b, t) = (veil(&fit.medium, &fit.water, c, r), veil(&TRUE_MEDIUM, &TRUE_WATER, c, r));
-                // backscatter and attenuation trade off a little within the noise
-                assert!((b - t).abs() < 0.02, "channel {c} at {r} m: backscatter {b} vs {t}");
-            }
-            assert!(fit.rms[c] < 0.01, "{:?}", fit.rms);
-        }
-        // the points' water-free colors (×mean gain: the fit's units)
-        let mut errors: Vec<f64> = fit
-            .points
-            .iter()
-            .flat_map(|p| {
-                let j = seabed(p.position.x, p.position.y);
-                (0..3).map(move |c| (f64::from(p.color[c]) * mean - j[c]).abs())
-            })
-            .collect();
-        errors.sort_by(f64::total_cmp);
-        assert!(errors[errors.len() / 2] < 0.02, "median color error {}", errors[errors.len() / 2]);
-        // a view left out of the fit gets its gain from the fitted points
-        let (rgb, depth) = view(&pose(1.05), 1.1, &TRUE_MEDIUM, &TRUE_WATER);
-        let left_out = FitView { rgb: &rgb, depth: &depth, pose: pose(1.05) };
-        let g = fit.gain_of(&left_out, &intrinsics(), 20.0, &options()).unwrap();
-        assert!((f64::from(g) - 1.1 / mean).abs() < 0.02, "{g} vs {}", 1.1 / mean);
-    }
-
-    /// The prior `β_b = β_d` gives way where the ranges tell them apart: backscatter three times
-    /// the attenuation comes out as such.
-    #[test]
-    fn prior_gives_way_to_ranges_that_tell_backscatter_apart() {
-        let medium = Medium { attenuation: [0.2, 0.1, 0.08], backscatter: [0.6, 0.3, 0.24] };
-        let water = [0.1f32, 0.3, 0.35];
-        let (views, _) = survey(&medium, &water);
-        let fit = fit_water(&fit_views(&views), &intrinsics(), 20.0, None, &options()).unwrap();
-        for c in 0..3 {
-            let (a, t) = (fit.medium.attenuation[c], medium.attenuation[c]);
-            assert!((a - t).abs() < 0.15 * t, "channel {c}: attenuation {a} vs {t} ({:?})", fit.medium);
-            for r in [2.5f32, 4.0, 6.0] {
-                let (b, t) = (veil(&fit.medium, &fit.water, c, r), veil(&medium, &water, c, r));
-                assert!((b - t).abs() < 0.02, "channel {c} at {r} m: backscatter {b} vs {t} ({:?})", fit.medium);
-            }
-        }
-        let ratio: Vec<f32> = (0..3).map(|c| fit.medium.backscatter[c] / fit.medium.attenuation[c]).collect();
-        assert!(ratio.iter().all(|r| *r > 2.0), "β_b/β_d {ratio:?}");
-    }
-
-    #[test]
-    fn clear_water_fits_no_water() {
-        let (views, gains) = survey(&Medium::clear(), &[0.0; 3]);
-        let fit =
-            fit_water(&fit_views(&views), &intrinsics(), 20.0, Some((&TRUE_MEDIUM, &TRUE_WATER)), &options()).unwrap();
-        for c in 0..3 {
-            assert!(fit.medium.attenuation[c] < 0.02, "{:?} {:?}", fit.medium, fit.water);
-            for r in [2.5f32, 6.0] {
-                assert!(veil(&fit.medium, &fit.water, c, r).abs() < 0.01, "{:?} {:?}", fit.medium, fit.water);
-            }
-        }
-        let mean = (gains.iter().map(|g| g.ln()).sum::<f64>() / gains.len() as f64).exp();
-        for (fitted, truth) in fit.gains.iter().zip(&gains) {
-            assert!((f64::from(*fitted) - truth / mean).abs() < 0.01, "gain {fitted} vs {}", truth / mean);
-        }
-    }
-
-    #[test]
-    fn bad_views_get_clear_errors() {
-        let (views, _) = survey(&TRUE_MEDIUM, &TRUE_WATER);
-        let mut fv = fit_views(&views[..6]);
-        let short = vec![0u8; 10];
-        fv[2].rgb = &short;
-        let e = fit_water(&fv, &intrinsics(), 20.0, None, &options()).unwrap_err().to_string();
-        assert!(e.contains("view 2") && e.contains("bytes"), "{e}");
-        // only water in view: nothing to fit
-        let water_only = DepthImage { width: 80, height: 60, z: vec![f32::INFINITY; 80 * 60] };
-        let fv: Vec<FitView> =
-            views.iter().map(|(rgb, _, pose)| FitView { rgb, depth: &water_only, pose: *pose }).collect();
-        let e = fit_water(&fv, &intrinsics(), 20.0, None, &options()).unwrap_err().to_string();
-        assert!(e.contains("surface points"), "{e}");
-        // NaN depths are no surface, a NaN pose is refused, a wrong-sized depth is refused
-        let nan = DepthImage { width: 80, height: 60, z: vec![f32::NAN; 80 * 60] };
-        let fv: Vec<FitView> = views.iter().map(|(rgb, _, pose)| FitView { rgb, depth: &nan, pose: *pose }).collect();
-        assert!(fit_water(&fv, &intrinsics(), 20.0, None, &options()).is_err());
-        let mut fv = fit_views(&views[..6]);
-        fv[1].pose.translation.vector.x = f64::NAN;
-        assert!(fit_water(&fv, &intrinsics(), 20.0, None, &options()).unwrap_err().to_string().contains("view 1"));
-        let small = DepthImage { width: 2, height: 2, z: vec![1.0; 3] };
-        let mut fv = fit_views(&views[..6]);
-        fv[0].depth = &small;
-        assert!(fit_water(&fv, &intrinsics(), 20.0, None, &options()).is_err());
-        assert!(fit_water(&fit_views(&views), &intrinsics(), f32::NAN, None, &options()).is_err());
-        let many: Vec<FitView> = fit_views(&views).into_iter().cycle().take(MAX_VIEWS + 1).collect();
-        let e = fit_water(&many, &intrinsics(), 20.0, None, &options()).unwrap_err().to_string();
-        assert!(e.contains("at most"), "{e}");
-        assert!(WaterFitOptions { min_views: 1, ..Default::default() }.validate().is_err());
-        assert!(WaterFitOptions { depth_tolerance: 0.0, ..Default::default() }.validate().is_err());
-    }
-
-    #[test]
-    fn depth_image_interpolates_and_keeps_water_apart() {
-        let d = DepthImage { width: 2, height: 1, z: vec![1.0, 3.0] };
-        // a 4-wide frame: its pixel centres fall at 0.25, 0.75, 1.25, 1.75 of the depth's
-        assert_eq!(d.at(0, 0, 4, 1, 10.0), Some(1.0));
-        assert_eq!(d.at(1, 0, 4, 1, 10.0), Some(1.5));
-        assert_eq!(d.at(2, 0, 4, 1, 10.0), Some(2.5));
-        let far = DepthImage { width: 2, height: 1, z: vec![1.0, 10.0] };
-        assert_eq!(far.at(1, 0, 4, 1, 10.0), Some(1.0));
-        assert_eq!(far.at(2, 0, 4, 1, 10.0), None);
-        assert!(DepthImage { width: 2, height: 2, z: vec![1.0] }.validate().is_err());
-    }
-}
+mod tests;

@@ -8,6 +8,24 @@ use std::process::Command;
 
 const INSIDE: &str = "UW_NETNS_INSIDE";
 
+/// The path of the node binary `name` built beside the running test or benchmark
+/// (`target/<profile>/<name>`). `cargo test --workspace` builds every node package's binaries,
+/// since each package has integration tests of its own.
+///
+/// # Panics
+/// When the binary is not there, saying how to build it.
+pub fn node_exe(name: &str) -> String {
+    let exe = std::env::current_exe().expect("own executable path");
+    let dir = exe.parent().and_then(|deps| deps.parent()).expect("the test runs from target/<profile>/deps");
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --bins` (with the test's profile) first",
+        path.display()
+    );
+    path.display().to_string()
+}
+
 /// True when this process already runs inside the private namespace.
 pub fn inside() -> bool {
     std::env::var_os(INSIDE).is_some()
@@ -223,7 +241,7 @@ mod tests {
 
     #[test]
     fn dropping_a_process_kills_what_it_started() {
-        if !run_inside("netns::tests::dropping_a_process_kills_what_it_started") {
+        if !run_inside("tests::dropping_a_process_kills_what_it_started") {
             return;
         }
         let dir = tempfile::tempdir().unwrap();

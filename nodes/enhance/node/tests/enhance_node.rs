@@ -48,12 +48,12 @@ fn frame(k: i32) -> Image {
 
 #[test]
 fn enhances_frames_and_survives_bad_ones() {
-    if !uw_ros::netns::run_inside("enhances_frames_and_survives_bad_ones") {
+    if !uw_netns::run_inside("enhances_frames_and_survives_bad_ones") {
         return;
     }
     // SAFETY: single-threaded at this point; the variable is read by the DDS context below
     unsafe { std::env::set_var("ROS_DOMAIN_ID", "17") };
-    let mut child = uw_ros::netns::spawn_node(
+    let mut child = uw_netns::spawn_node(
         env!("CARGO_BIN_EXE_enhance_node"),
         &["-r", "__ns:=/rov", "-p", "clahe_tiles:=[4, 4]"],
         17,

@@ -44,10 +44,10 @@ fn image(k: u64, stamp: u64) -> Image {
 
 #[test]
 fn publishes_keyframes_with_poses() {
-    if !uw_ros::netns::run_inside("publishes_keyframes_with_poses") {
+    if !uw_netns::run_inside("publishes_keyframes_with_poses") {
         return;
     }
-    let mut child = uw_ros::netns::spawn_node(
+    let mut child = uw_netns::spawn_node(
         env!("CARGO_BIN_EXE_keyframe_node"),
         &["-p", "selection.min_translation:=0.3", "-p", "selection.window:=1"],
         23,

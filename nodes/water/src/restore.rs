@@ -1,12 +1,12 @@
 //! Restored frames: an input frame with the water taken out, by inverting the image formation
 //! with the NeRF's depth at the frame's pose and a water,
 //! `J = (I/g − c_med·(1 − exp(−β_b·r)))·exp(β_a·r)`, `r` the distance along each pixel's ray to
-//! the surface it sees ([`crate::composite::Composited::surface_depth`]: the expected ray depth
+//! the surface it sees ([`uw_nerf::composite::Composited::surface_depth`]: the expected ray depth
 //! would count a half-transparent seabed's leftover transmittance at `far`, and `exp(β_a·r)`
 //! then clamps nearly every pixel). The water ([`RestoreWater`]) is the NeRF's own medium and
 //! direction-dependent color, with `g` the frame's exposure relative to the model (fitted to a
 //! render through the water; 1 when [`RestoreOptions::exposure`] is off), or one fitted to many
-//! frames ([`crate::water_fit`]) with the frame's gain from that fit. `exp(β_a·r)` amplifies the
+//! frames ([`crate::fit`]) with the frame's gain from that fit. `exp(β_a·r)` amplifies the
 //! sensor noise, so the result is then denoised (total variation, a weight proportional to each
 //! channel's estimated noise and to `exp(β_a·r)` at each pixel; [`RestoreOptions::denoise`]).
 //!
@@ -18,12 +18,13 @@
 use nalgebra::Isometry3;
 use uw_enhance::denoise::{TvDenoiser, noise_sigma};
 
-use crate::NerfError;
-use crate::backend::MediumView;
-use crate::camera::{Camera, Intrinsics};
-use crate::composite::Medium;
-use crate::trainer::{Rendered, Trainer};
-use crate::water_fit::{DepthImage, WaterFit};
+use crate::WaterError;
+use crate::fit::{DepthImage, WaterFit};
+use uw_nerf::Intrinsics;
+use uw_nerf::MediumView;
+use uw_nerf::camera::Camera;
+use uw_nerf::composite::Medium;
+use uw_nerf::{Rendered, Trainer};
 
 /// Fraction of the frame's resolution of the render through the water that a frame's exposure
 /// is fitted to ([`RestoreOptions::exposure`]): one gain needs few pixels.
@@ -32,7 +33,7 @@ pub const EXPOSURE_RENDER_SCALE: f64 = 0.25;
 /// Largest exposure correction: fitted gains are clamped to `[1/this, this]`.
 pub const MAX_EXPOSURE_CORRECTION: f32 = 2.0;
 
-/// How [`Trainer::restore`] restores a frame.
+/// How [`Restore::restore`] restores a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RestoreOptions {
     /// Fraction of the frame's resolution the depth is rendered at (interpolated bilinearly to
@@ -74,7 +75,7 @@ impl RestoreOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum WaterSource {
-    /// Fitted to many frames with the NeRF's depth ([`crate::water_fit`]): one color per surface
+    /// Fitted to many frames with the NeRF's depth ([`crate::fit`]): one color per surface
     /// point from every view, the exposure gains from equal-range pairs.
     #[default]
     Fit,
@@ -109,7 +110,7 @@ pub enum RestoreWater<'a> {
     /// The NeRF's own medium and its direction-dependent water color, and the frame's exposure
     /// fitted to a render through them ([`RestoreOptions::exposure`]).
     Model,
-    /// A water fitted to many views ([`crate::water_fit`]) and the frame's exposure gain in it.
+    /// A water fitted to many views ([`crate::fit`]) and the frame's exposure gain in it.
     Fitted {
         /// The fit.
         fit: &'a WaterFit,
@@ -204,63 +205,41 @@ fn denoise_weights(ranges: &[f32], attenuation: f32, mean_weight: f32, weights: 
     }
 }
 
-impl Rendered {
-    /// The render's depth alone.
-    pub fn depth_image(&self) -> DepthImage {
-        DepthImage { width: self.width, height: self.height, z: self.depth.clone() }
-    }
-}
-
-impl Trainer {
+/// Restoration on a trained NeRF: its depth at a frame's pose, and the frame with the water
+/// inverted through it.
+pub trait Restore {
     /// Restores the rgb8 frame `rgb` seen by a camera at `pose` (c2w, odom, optical axes) with
     /// `intrinsics`, as `options` say.
-    pub fn restore(
+    fn restore(
         &mut self,
         rgb: &[u8],
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         options: &RestoreOptions,
-    ) -> Result<Restored, NerfError> {
-        options.validate().map_err(NerfError::BadRequest)?;
-        intrinsics.validate().map_err(NerfError::BadRequest)?;
-        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
-        if rgb.len() != w * h * 3 {
-            return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
-        }
-        let depth = self.surface_depth(pose, intrinsics, options.depth_scale)?;
-        self.restore_through(rgb, pose, intrinsics, &depth, RestoreWater::Model, options)
-    }
-
-    /// [`Trainer::restore`] with the depth of `depth`, a render at `pose` of any size (e.g. the
+    ) -> Result<Restored, WaterError>;
+    /// [`Restore::restore`] with the depth of `depth`, a render at `pose` of any size (e.g. the
     /// water-free render of the same pose, so that one render gives both);
     /// `options.depth_scale` is checked but not used.
-    pub fn restore_with_depth(
+    fn restore_with_depth(
         &mut self,
         rgb: &[u8],
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         depth: &Rendered,
         options: &RestoreOptions,
-    ) -> Result<Restored, NerfError> {
-        self.restore_through(rgb, pose, intrinsics, &depth.depth_image(), RestoreWater::Model, options)
-    }
-
+    ) -> Result<Restored, WaterError>;
     /// The NeRF's surface depth at `pose`, rendered at `scale` of the resolution of `intrinsics`
-    /// (what [`Trainer::restore`] and a [`crate::water_fit`] need).
-    pub fn surface_depth(
+    /// (what [`Restore::restore`] and a [`crate::fit`] need).
+    fn surface_depth(
         &mut self,
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         scale: f64,
-    ) -> Result<DepthImage, NerfError> {
-        let r = self.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?;
-        Ok(DepthImage { width: r.width, height: r.height, z: r.depth })
-    }
-
+    ) -> Result<DepthImage, WaterError>;
     /// Restores the rgb8 frame `rgb` at `pose` with the z-depth `depth` (any size) through
     /// `water`; `options.depth_scale` is checked but not used, `options.exposure` only with
     /// [`RestoreWater::Model`].
-    pub fn restore_through(
+    fn restore_through(
         &mut self,
         rgb: &[u8],
         pose: &Isometry3<f64>,
@@ -268,14 +247,64 @@ impl Trainer {
         depth: &DepthImage,
         water: RestoreWater,
         options: &RestoreOptions,
-    ) -> Result<Restored, NerfError> {
-        options.validate().map_err(NerfError::BadRequest)?;
-        intrinsics.validate().map_err(NerfError::BadRequest)?;
+    ) -> Result<Restored, WaterError>;
+}
+
+impl Restore for Trainer {
+    fn restore(
+        &mut self,
+        rgb: &[u8],
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        options: &RestoreOptions,
+    ) -> Result<Restored, WaterError> {
+        options.validate().map_err(WaterError::BadRequest)?;
+        intrinsics.validate().map_err(|e| WaterError::BadRequest(e.to_string()))?;
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         if rgb.len() != w * h * 3 {
-            return Err(NerfError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
+            return Err(WaterError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
         }
-        depth.validate().map_err(|e| NerfError::BadRequest(format!("depth: {e}")))?;
+        let depth = self.surface_depth(pose, intrinsics, options.depth_scale)?;
+        self.restore_through(rgb, pose, intrinsics, &depth, RestoreWater::Model, options)
+    }
+
+    fn restore_with_depth(
+        &mut self,
+        rgb: &[u8],
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        depth: &Rendered,
+        options: &RestoreOptions,
+    ) -> Result<Restored, WaterError> {
+        self.restore_through(rgb, pose, intrinsics, &DepthImage::of(depth), RestoreWater::Model, options)
+    }
+
+    fn surface_depth(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        scale: f64,
+    ) -> Result<DepthImage, WaterError> {
+        let r = self.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?;
+        Ok(DepthImage { width: r.width, height: r.height, z: r.depth })
+    }
+
+    fn restore_through(
+        &mut self,
+        rgb: &[u8],
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        depth: &DepthImage,
+        water: RestoreWater,
+        options: &RestoreOptions,
+    ) -> Result<Restored, WaterError> {
+        options.validate().map_err(WaterError::BadRequest)?;
+        intrinsics.validate().map_err(|e| WaterError::BadRequest(e.to_string()))?;
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+        if rgb.len() != w * h * 3 {
+            return Err(WaterError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
+        }
+        depth.validate().map_err(|e| WaterError::BadRequest(format!("depth: {e}")))?;
         let nerf_water = self.fitted_water();
         let (gain, medium) = match water {
             RestoreWater::Model if options.exposure => {
@@ -292,7 +321,7 @@ impl Trainer {
             RestoreWater::Model => (1.0, nerf_water.medium),
             RestoreWater::Fitted { fit, gain } => {
                 if !(gain.is_finite() && gain > 0.0) {
-                    return Err(NerfError::BadRequest(format!("exposure gain {gain} is not positive")));
+                    return Err(WaterError::BadRequest(format!("exposure gain {gain} is not positive")));
                 }
                 (gain, fit.medium)
             }
@@ -301,9 +330,9 @@ impl Trainer {
             RestoreWater::Model => nerf_water.color(dir),
             RestoreWater::Fitted { fit, .. } => fit.water,
         };
-        let origin = self.origin().ok_or(NerfError::NoKeyframes)?;
+        let origin = self.origin().ok_or(WaterError::Nerf(uw_nerf::NerfError::NoKeyframes))?;
         let camera = Camera::from_pose(pose, &origin);
-        let far = self.config.march.far_m as f32;
+        let far = self.config().march.far_m as f32;
         let fwd = camera.forward();
         // restored channels as planes, for the noise estimate and the denoising
         let mut planes = [vec![0.0f32; w * h], vec![0.0f32; w * h], vec![0.0f32; w * h]];

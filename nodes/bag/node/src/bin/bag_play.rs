@@ -90,7 +90,7 @@ fn publisher_for(
     visit_known_type(type_name, Make { node, topic, qos }).transpose()
 }
 
-/// The recorded QoS, else the DESIGN.md profile of the type.
+/// The recorded QoS, else the conventional profile of the type (docs/conventions.md).
 fn qos_of(recorded: Option<TopicQos>, topic: &str, type_name: &str) -> Qos {
     match recorded {
         Some(TopicQos::SensorData) => Qos::SensorData,

@@ -6,14 +6,20 @@
 
 use serde::{Deserialize, Deserializer, Serialize};
 
-use crate::NerfConfig;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use uw_nerf::{MediumView, NerfConfig};
+use uw_water::restore::WaterSource;
+
+use crate::{RestoredOutput, SessionConfig};
 
 /// What nerf_node does around training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NodeSettings {
     /// `auto` (a hardware GPU when there is one, else the CPU), `cpu` or `gpu`. Default `auto`.
-    pub backend: crate::BackendChoice,
+    pub backend: uw_nerf::BackendChoice,
     /// Checkpoint file; empty = no checkpoints. Default `nerf_node/checkpoint.uwnerf` (relative to
     /// the working directory).
     pub checkpoint_path: String,
@@ -27,7 +33,7 @@ pub struct NodeSettings {
     /// Resolution of those renders, fraction of the keyframe's, (0, 1]. Default 0.5.
     pub render_scale: f64,
     /// Renders (periodic and requested) show the scene through the water (true) or the
-    /// water-free scene (false: [`crate::MediumView::WaterFree`], the object field's color
+    /// water-free scene (false: [`uw_nerf::MediumView::WaterFree`], the object field's color
     /// without attenuation and backscatter, divided by its opacity along the ray).
     /// Default true.
     pub render_water: bool,
@@ -37,10 +43,10 @@ pub struct NodeSettings {
     /// only when the keyframes are raw frames. Default false.
     pub publish_restored: bool,
     /// The water restored frames are taken out of: `fit`, fitted to the keyframes with the
-    /// NeRF's depth ([`crate::keyframe_water`], refitted every `water_refit_interval_s`; the
+    /// NeRF's depth ([`uw_water::keyframes`], refitted every `water_refit_interval_s`; the
     /// NeRF's own water until the first fit succeeds), or `model`, the NeRF's own medium and
     /// water color. Default `fit`.
-    pub restore_water: crate::restore::WaterSource,
+    pub restore_water: uw_water::restore::WaterSource,
     /// Seconds from the start of one water refit to the next, in (0, 1e7] (each refit renders the
     /// depth of up to `water_fit_max_keyframes` keyframes, a piece at a time between training
     /// steps, within a fifth of the time). Default 30.
@@ -48,7 +54,7 @@ pub struct NodeSettings {
     /// Most keyframes in a water fit (an even sample of those held), 4–1000. Default 64.
     pub water_fit_max_keyframes: usize,
     /// A water fit is used only when the NeRF's depth agrees between the keyframes at least at
-    /// this share of the fitted points' projections ([`crate::water_fit::WaterFit::depth_agreement`]),
+    /// this share of the fitted points' projections ([`uw_water::fit::WaterFit::depth_agreement`]),
     /// 0–1. Default 0.42.
     pub water_fit_min_depth_agreement: f32,
     /// With `restore_water: model`: restored frames are first divided by their exposure
@@ -77,7 +83,7 @@ pub struct NodeSettings {
 impl Default for NodeSettings {
     fn default() -> Self {
         NodeSettings {
-            backend: crate::BackendChoice::Auto,
+            backend: uw_nerf::BackendChoice::Auto,
             checkpoint_path: "nerf_node/checkpoint.uwnerf".into(),
             checkpoint_interval_s: 60.0,
             resume: true,
@@ -85,7 +91,7 @@ impl Default for NodeSettings {
             render_scale: 0.5,
             render_water: true,
             publish_restored: false,
-            restore_water: crate::restore::WaterSource::Fit,
+            restore_water: uw_water::restore::WaterSource::Fit,
             water_refit_interval_s: 30.0,
             water_fit_max_keyframes: 64,
             water_fit_min_depth_agreement: 0.42,
@@ -125,8 +131,8 @@ impl NodeSettings {
     ];
 
     /// How restored frames are made (depth at `render_scale`).
-    pub fn restore_options(&self) -> crate::restore::RestoreOptions {
-        crate::restore::RestoreOptions {
+    pub fn restore_options(&self) -> uw_water::restore::RestoreOptions {
+        uw_water::restore::RestoreOptions {
             depth_scale: self.render_scale,
             exposure: self.restore_exposure,
             denoise: self.restore_denoise,
@@ -134,13 +140,32 @@ impl NodeSettings {
     }
 
     /// How the water of restored frames is fitted to the keyframes (with `restore_water: fit`).
-    pub fn keyframe_water(&self) -> crate::keyframe_water::KeyframeWaterSettings {
-        crate::keyframe_water::KeyframeWaterSettings {
+    pub fn keyframe_water(&self) -> uw_water::keyframes::KeyframeWaterSettings {
+        uw_water::keyframes::KeyframeWaterSettings {
             refit_interval_s: self.water_refit_interval_s,
             max_keyframes: self.water_fit_max_keyframes,
             depth_scale: self.render_scale,
             min_depth_agreement: self.water_fit_min_depth_agreement,
             ..Default::default()
+        }
+    }
+
+    /// The session nerf_node runs with these settings: no selection (keyframe_node selects).
+    pub fn session_config(&self) -> SessionConfig {
+        let period = |hz: f64| (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
+        SessionConfig {
+            checkpoint: (!self.checkpoint_path.is_empty()).then(|| PathBuf::from(&self.checkpoint_path)),
+            checkpoint_every: (self.checkpoint_interval_s > 0.0)
+                .then(|| Duration::from_secs_f64(self.checkpoint_interval_s)),
+            render_every: period(self.render_rate_hz),
+            render_scale: self.render_scale,
+            render_view: if self.render_water { MediumView::WithWater } else { MediumView::WaterFree },
+            restored: self.publish_restored.then(|| RestoredOutput {
+                options: self.restore_options(),
+                fitted_water: (self.restore_water == WaterSource::Fit).then(|| self.keyframe_water()),
+            }),
+            status_every: period(self.status_rate_hz),
+            selection: None,
         }
     }
 
@@ -159,15 +184,15 @@ impl NodeSettings {
         }
         // render_scale is in range here: only the denoise strength can fail
         self.restore_options().validate().map_err(|e| format!("restore_denoise: {e}"))?;
-        let most = crate::keyframe_water::MAX_REFIT_INTERVAL_S;
+        let most = uw_water::keyframes::MAX_REFIT_INTERVAL_S;
         if !(self.water_refit_interval_s > 0.0 && self.water_refit_interval_s <= most) {
             return Err(format!("water_refit_interval_s {} outside (0, {most}]", self.water_refit_interval_s));
         }
-        if !(4..=crate::water_fit::MAX_VIEWS).contains(&self.water_fit_max_keyframes) {
+        if !(4..=uw_water::fit::MAX_VIEWS).contains(&self.water_fit_max_keyframes) {
             return Err(format!(
                 "water_fit_max_keyframes {} outside 4..={}",
                 self.water_fit_max_keyframes,
-                crate::water_fit::MAX_VIEWS
+                uw_water::fit::MAX_VIEWS
             ));
         }
         if !(0.0..=1.0).contains(&self.water_fit_min_depth_agreement) {
@@ -279,9 +304,9 @@ mod tests {
         let e = serde_json::from_str::<NerfNodeParams>(r#"{"backend": "cuda"}"#).unwrap_err().to_string();
         assert!(e.contains("backend") && e.contains("cuda"), "{e}");
         let p: NerfNodeParams = serde_json::from_str(r#"{"backend": "gpu"}"#).unwrap();
-        assert_eq!(p.node.backend, crate::BackendChoice::Gpu);
+        assert_eq!(p.node.backend, uw_nerf::BackendChoice::Gpu);
         let p: NerfNodeParams = serde_json::from_str(r#"{"restore_water": "model"}"#).unwrap();
-        assert_eq!(p.node.restore_water, crate::restore::WaterSource::Model);
+        assert_eq!(p.node.restore_water, uw_water::restore::WaterSource::Model);
         let e = serde_json::from_str::<NerfNodeParams>(r#"{"restore_water": "lake"}"#).unwrap_err().to_string();
         assert!(e.contains("restore_water") && e.contains("lake"), "{e}");
         let mut s = NodeSettings { water_refit_interval_s: 0.0, ..Default::default() };
@@ -292,5 +317,16 @@ mod tests {
         s.water_fit_max_keyframes = 64;
         assert!(s.validate().is_ok());
         assert!(s.keyframe_water().validate().is_ok());
+        s.publish_restored = true;
+        s.render_water = false;
+        let c = s.session_config();
+        assert!(c.validate().is_ok());
+        assert_eq!(c.render_every, Some(Duration::from_secs(2)));
+        assert_eq!(c.render_view, MediumView::WaterFree);
+        assert_eq!(c.restored.and_then(|r| r.fitted_water), Some(s.keyframe_water()));
+        s.checkpoint_path.clear();
+        s.render_rate_hz = 0.0;
+        let c = s.session_config();
+        assert_eq!((c.checkpoint, c.render_every), (None, None));
     }
 }

@@ -1,4 +1,4 @@
-//! A water fitted to the trainer's own keyframes ([`crate::water_fit`]) and refitted as the
+//! A water fitted to the trainer's own keyframes ([`crate::fit`]) and refitted as the
 //! model trains, for restoring frames live (nerf_node's `nerf/restored`). The work (one
 //! keyframe's depth render at a time, then the fit) comes in small pieces between training
 //! steps and takes at most a set share of the wall-clock time.
@@ -7,10 +7,12 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Isometry3;
 
-use crate::NerfError;
-use crate::Trainer;
-use crate::camera::Intrinsics;
-use crate::water_fit::{DepthImage, FitView, MAX_VIEWS, WaterFit, WaterFitOptions, fit_water};
+use crate::WaterError;
+use crate::fit::{DepthImage, FitView, MAX_VIEWS, WaterFit, WaterFitOptions, fit_water};
+use uw_nerf::Intrinsics;
+use uw_nerf::Trainer;
+
+use crate::restore::Restore;
 
 /// Longest refit interval, seconds (about 4 months).
 pub const MAX_REFIT_INTERVAL_S: f64 = 1e7;
@@ -119,8 +121,8 @@ pub struct KeyframeWater {
 impl KeyframeWater {
     /// No fit yet; the first refit starts at the first [`KeyframeWater::advance`] that finds
     /// enough keyframes.
-    pub fn new(settings: KeyframeWaterSettings) -> Result<Self, NerfError> {
-        settings.validate().map_err(|e| NerfError::Config(format!("keyframe water: {e}")))?;
+    pub fn new(settings: KeyframeWaterSettings) -> Result<Self, WaterError> {
+        settings.validate().map_err(|e| WaterError::Fit(format!("keyframe water settings: {e}")))?;
         Ok(KeyframeWater { settings, round: None, last_start: None, current: None, refits: 0, failures: 0 })
     }
 
@@ -149,7 +151,7 @@ impl KeyframeWater {
     /// keyframe's size are held), renders one keyframe's depth, or fits. Work is due while it
     /// has taken at most `work_share` of the time since its refit started. A keyframe evicted
     /// during a refit is left out of it. Errors are the backend's (a render that failed).
-    pub fn advance(&mut self, trainer: &mut Trainer, now: Instant) -> Result<WaterWork, NerfError> {
+    pub fn advance(&mut self, trainer: &mut Trainer, now: Instant) -> Result<WaterWork, WaterError> {
         let round = match &mut self.round {
             Some(round) => round,
             None => {
@@ -243,7 +245,7 @@ impl KeyframeWater {
         if let Some(c) = fit.unbounded_channel() {
             return Err(format!(
                 "the veiling light of channel {c} ended at its bound {}: the keyframes' ranges do not pin the water down",
-                crate::water_fit::MAX_VEILING_LIGHT
+                crate::fit::MAX_VEILING_LIGHT
             ));
         }
         Ok(fit)
@@ -264,8 +266,8 @@ impl KeyframeWater {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::views;
-    use crate::{KeyframeImage, NerfConfig};
+    use uw_nerf::synthetic::views;
+    use uw_nerf::{KeyframeImage, NerfConfig};
 
     fn trainer(n_views: usize, steps: usize) -> Trainer {
         let mut t = Trainer::new(NerfConfig::default()).expect("default config");

@@ -7,14 +7,14 @@
 //! camera mount are known; bad odometry, images without a pose and undecodable images are
 //! counted and logged once each. Parameters: launch_scripts/params/keyframe.yaml.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use nalgebra::Isometry3;
 use uw_keyframe::params::KeyframeParams;
 use uw_keyframe::poses::{PoseBuffer, PoseLookupError, StaticTransforms};
-use uw_keyframe::select::{Frame, Selector, Verdict};
+use uw_keyframe::select::{CandidateGate, Frame, Selected, Verdict};
 use uw_keyframe::sharpness::sharpness;
 use uw_msgs::geometry::isometry_to_pose;
 use uw_msgs::image_conv::image_to_rgb8;
@@ -28,6 +28,57 @@ struct Held {
     image: Image,
     info: CameraInfo,
     pose: Isometry3<f64>,
+}
+
+/// Where chosen keyframes go: the keyframes topic, the path of their poses, the recording.
+struct KeyframeOutput {
+    keyframes: uw_ros::Publisher<Keyframe>,
+    path_pub: uw_ros::Publisher<Path>,
+    path: Path,
+    world_frame: String,
+}
+
+impl KeyframeOutput {
+    /// Publishes a chosen keyframe (header in the world frame, the image's stamp) and the path
+    /// with it; returns whether the keyframe went out, and the problems met.
+    fn publish(
+        &mut self,
+        sel: Selected,
+        h: Held,
+        recorder: &mut uw_record::Recorder,
+    ) -> (bool, Vec<(&'static str, String)>) {
+        let mut met = Vec::new();
+        let header = Header { stamp: h.image.header.stamp, frame_id: self.world_frame.clone() };
+        let camera_pose = isometry_to_pose(&h.pose);
+        if recorder.enabled()
+            && let Ok(rgb) = image_to_rgb8(&h.image)
+            && let Ok(intr) = uw_msgs::Intrinsics::from_camera_info(&h.info)
+        {
+            recorder.keyframe(&self.world_frame, sel.frame.index, header.stamp.as_nanos(), &h.pose, &intr, &rgb);
+        }
+        let kf = Keyframe {
+            header: header.clone(),
+            image: h.image,
+            camera_info: h.info,
+            camera_pose,
+            sharpness: sel.frame.sharpness,
+            score: sel.score,
+            index: sel.keyframe_index,
+        };
+        let sent = match self.keyframes.publish(kf) {
+            Ok(()) => true,
+            Err(e) => {
+                met.push(("publish failed", format!("{e:?}")));
+                false
+            }
+        };
+        self.path.header.stamp = header.stamp;
+        self.path.poses.push(PoseStamped { header, pose: camera_pose });
+        if let Err(e) = self.path_pub.publish(self.path.clone()) {
+            met.push(("path publish failed", format!("{e:?}")));
+        }
+        (sent, met)
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -45,18 +96,19 @@ fn main() -> anyhow::Result<()> {
     let infos = node.subscribe::<CameraInfo>("camera/camera_info", Qos::SensorData)?;
     let odoms = node.subscribe::<Odometry>("odom", Qos::SensorData)?;
     let statics = node.subscribe::<TFMessage>("/tf_static", Qos::TransientLocal)?;
-    let keyframes = node.publisher::<Keyframe>("keyframes", Qos::Reliable)?;
-    let path_pub = node.publisher::<Path>("keyframes/path", Qos::Reliable)?;
+    let mut output = KeyframeOutput {
+        keyframes: node.publisher::<Keyframe>("keyframes", Qos::Reliable)?,
+        path_pub: node.publisher::<Path>("keyframes/path", Qos::Reliable)?,
+        path: Path { header: Header { frame_id: params.world_frame.clone(), ..Default::default() }, poses: Vec::new() },
+        world_frame: params.world_frame.clone(),
+    };
 
     let mut poses = PoseBuffer::new(params.odom_buffer, params.max_odom_gap_ns());
     let mut tf = StaticTransforms::default();
     let mut info: Option<CameraInfo> = None;
     let mut base_frame = String::from("base_link");
     let mut queue: VecDeque<(usize, Image)> = VecDeque::new();
-    let mut selector = Selector::new(params.selection.clone())?;
-    let mut held: HashMap<usize, Held> = HashMap::new();
-    let mut path =
-        Path { header: Header { frame_id: params.world_frame.clone(), ..Default::default() }, poses: Vec::new() };
+    let mut selector = CandidateGate::<Held>::new(params.selection.clone())?;
     let mut diag = Diagnostics::default();
     let mut problems = Problems::default();
     let mut gray = Vec::new();
@@ -148,56 +200,22 @@ fn main() -> anyhow::Result<()> {
             };
             let s = sharpness(rgb.as_raw(), rgb.width() as usize, rgb.height() as usize, &mut gray);
             let pose = base * mount;
-            let (verdict, chosen) = selector.offer(Frame { index, stamp_ns: stamp, camera_pose: pose, sharpness: s });
-            if verdict == Verdict::Candidate {
-                held.insert(
-                    index,
-                    Held { image: uw_msgs::image_conv::rgb8_to_image(&rgb, img.header.clone()), info: ci, pose },
-                );
-            } else if verdict == Verdict::CapReached && !cap_logged {
+            let frame = Frame { index, stamp_ns: stamp, camera_pose: pose, sharpness: s };
+            let held = || Held { image: uw_msgs::image_conv::rgb8_to_image(&rgb, img.header.clone()), info: ci, pose };
+            let (verdict, chosen) = selector.offer(frame, held);
+            if verdict == Verdict::CapReached && !cap_logged {
                 log::warn!("{name}: max_keyframes ({}) reached: no more keyframes", params.selection.max_keyframes);
                 cap_logged = true;
             }
-            if let Some(sel) = chosen {
-                if let Some(h) = held.remove(&sel.frame.index) {
-                    let header = Header { stamp: h.image.header.stamp, frame_id: params.world_frame.clone() };
-                    let camera_pose = isometry_to_pose(&h.pose);
-                    if recorder.enabled()
-                        && let Ok(rgb) = image_to_rgb8(&h.image)
-                    {
-                        let intr = uw_nerf::Intrinsics::from_matrix(h.info.width, h.info.height, &h.info.k);
-                        recorder.keyframe(
-                            &params.world_frame,
-                            sel.frame.index,
-                            header.stamp.as_nanos(),
-                            &h.pose,
-                            &intr,
-                            &rgb,
-                        );
-                    }
-                    let kf = Keyframe {
-                        header: header.clone(),
-                        image: h.image,
-                        camera_info: h.info,
-                        camera_pose,
-                        sharpness: sel.frame.sharpness,
-                        score: sel.score,
-                        index: sel.keyframe_index,
-                    };
-                    match keyframes.publish(kf) {
-                        Ok(()) => {
-                            diag.frames_out += 1;
-                            diag.latency_sum += start.elapsed().as_secs_f64();
-                        }
-                        Err(e) => problems.note(&name, "publish failed", format!("{e:?}")),
-                    }
-                    path.header.stamp = header.stamp;
-                    path.poses.push(PoseStamped { header, pose: camera_pose });
-                    if let Err(e) = path_pub.publish(path.clone()) {
-                        problems.note(&name, "path publish failed", format!("{e:?}"));
-                    }
+            if let Some((sel, h)) = chosen {
+                let (sent, met) = output.publish(sel, h, &mut recorder);
+                if sent {
+                    diag.frames_out += 1;
+                    diag.latency_sum += start.elapsed().as_secs_f64();
                 }
-                held.clear();
+                for (kind, detail) in met {
+                    problems.note(&name, kind, detail);
+                }
             }
         }
         diag.maybe_report(&name, Duration::from_secs(10));

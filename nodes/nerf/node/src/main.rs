@@ -1,0 +1,391 @@
+//! nerf_node: trains the NeRF on the keyframes as they arrive and renders it.
+//!
+//! Subscribes `keyframes` (uw_msgs/Keyframe, reliable) and `nerf/render_request`
+//! (geometry_msgs/PoseStamped: the camera_optical_frame pose in the keyframes' world frame, x right,
+//! y down, z forward; rendered with the latest keyframe's intrinsics times `request_scale`).
+//! Publishes `nerf/render` (sensor_msgs/Image rgb8; through the water or water-free,
+//! `render_water`), `nerf/restored` (the latest keyframe with the water taken out, when
+//! `publish_restored`: through a water fitted to the keyframes, refitted in pieces between
+//! training steps, or the NeRF's own, `restore_water`) and `nerf/depth` (sensor_msgs/Image 32FC1,
+//! metres along the optical axis, the far plane where nothing was hit), sensor-data QoS: the
+//! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
+//! frame), and the view of every request, with the request's header. Periodic renders take at
+//! most a fifth of the training thread's time (a render that took d seconds delays the next by
+//! at least 4·d). Publishes `nerf/status` (uw_msgs/TrainingStatus, reliable).
+//!
+//! A worker thread owns the session (`uw_session::Session`: training, periodic renders,
+//! restored frames, status, checkpoints) and runs it continuously once the first keyframe is
+//! in; DDS input and output stay on the main thread. The model is checkpointed atomically every
+//! `checkpoint_interval_s` and at shutdown (SIGINT/SIGTERM), and resumed from the checkpoint at
+//! start. Parameters: launch_scripts/params/nerf.yaml.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::Context;
+use nalgebra::Isometry3;
+use uw_msgs::geometry::pose_to_isometry;
+use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
+use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
+use uw_nerf::{Intrinsics, Rendered, Trainer};
+use uw_record::RenderView;
+use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
+use uw_session::params::NerfNodeParams;
+use uw_session::{Event, Observer, ObserverError, PosedImage, Session};
+use uw_water::restore::Restored;
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// A keyframe decoded and checked on the main thread, ready for the session; its tag is the
+/// keyframe image's header (stamp, camera frame), which periodic renders of its view carry.
+type Incoming = PosedImage<Header>;
+
+/// What to render.
+struct RenderJob {
+    header: Header,
+    pose: Isometry3<f64>,
+    /// Fraction of the latest keyframe's resolution.
+    scale: f64,
+}
+
+/// What the worker hands back to be published.
+enum Output {
+    Render { header: Header, rendered: Rendered },
+    Restored { header: Header, restored: Restored },
+    Status(TrainingStatus),
+    Problem(&'static str, String),
+}
+
+fn now() -> Time {
+    let ns = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+    Time::from_nanos(ns)
+}
+
+/// The trainer from the checkpoint (when `resume` and it exists) or a new one. An unreadable
+/// checkpoint is moved aside, never overwritten.
+fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> {
+    let node = &params.node;
+    if node.checkpoint_path.is_empty() {
+        return Ok(Trainer::on(params.nerf.clone(), node.backend)?);
+    }
+    let path = Path::new(&node.checkpoint_path);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating the checkpoint folder {}", dir.display()))?;
+    }
+    if node.resume && path.exists() {
+        match Trainer::load_on(path, node.backend) {
+            Ok(t) => {
+                log::info!(
+                    "{name}: resumed from {} at step {} with {} keyframes",
+                    path.display(),
+                    t.step_count(),
+                    t.keyframes().len()
+                );
+                if t.config() != &params.nerf {
+                    log::warn!(
+                        "{name}: the checkpoint's model parameters differ from the node's: the checkpoint's are used"
+                    );
+                }
+                return Ok(t);
+            }
+            // the backend failed, not the file: keep it
+            Err(e @ uw_nerf::NerfError::Backend(_)) => return Err(e.into()),
+            Err(e) => {
+                let aside = PathBuf::from(format!("{}.unreadable", path.display()));
+                log::error!("{name}: {e}; moving it to {} and starting afresh", aside.display());
+                std::fs::rename(path, &aside).with_context(|| format!("moving {} aside", path.display()))?;
+            }
+        }
+    }
+    Ok(Trainer::on(params.nerf.clone(), node.backend)?)
+}
+
+/// Decodes and checks a keyframe message.
+fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
+    in_world(&kf.header, world_frame)?;
+    let image = image_to_rgb8(&kf.image).map_err(|e| e.to_string())?;
+    let ci = &kf.camera_info;
+    if (ci.width, ci.height) != (image.width(), image.height()) {
+        return Err(format!(
+            "camera_info is {}x{} but the image is {}x{}",
+            ci.width,
+            ci.height,
+            image.width(),
+            image.height()
+        ));
+    }
+    let intrinsics = Intrinsics::from_camera_info(ci).map_err(|e| e.to_string())?;
+    let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
+    uw_nerf::camera::validate_pose(&pose)?;
+    let tag = Header { stamp: kf.image.header.stamp, frame_id: kf.image.header.frame_id };
+    Ok(PosedImage {
+        index: kf.index as usize,
+        stamp_ns: tag.stamp.as_nanos(),
+        pose,
+        intrinsics,
+        sharpness: kf.sharpness,
+        image,
+        tag,
+    })
+}
+
+/// Checks that a pose is in the model's frame (an empty frame_id counts as it).
+fn in_world(header: &Header, world_frame: &str) -> Result<(), String> {
+    let frame = &header.frame_id;
+    if frame.is_empty() || frame == world_frame {
+        Ok(())
+    } else {
+        Err(format!("pose in frame {frame:?}, the model lives in {world_frame:?}"))
+    }
+}
+
+/// The session's observer on the training thread: renders, restored frames, status and problems
+/// go to the main thread to be published; training scalars and renders to the rerun recording.
+struct Outbox {
+    out: Sender<Output>,
+    recorder: uw_record::Recorder,
+    started: Instant,
+}
+
+impl Observer<Header> for Outbox {
+    fn observe(&mut self, event: &Event<'_, Header>) -> Result<(), ObserverError> {
+        // a closed channel means the main thread is going: nothing left to publish to
+        let _ = match event {
+            Event::Render { tag, rendered, step, .. } => {
+                let secs = self.started.elapsed().as_secs_f64();
+                if self.recorder.enabled() {
+                    let rgb = rendered.to_rgb8();
+                    let view = RenderView {
+                        width: rendered.width,
+                        height: rendered.height,
+                        rgb: &rgb,
+                        depth: &rendered.depth,
+                    };
+                    self.recorder.render("nerf/render", *step, secs, &view, None);
+                }
+                self.out.send(Output::Render { header: (*tag).clone(), rendered: (*rendered).clone() })
+            }
+            Event::Restored { tag, restored } => {
+                self.out.send(Output::Restored { header: (*tag).clone(), restored: (*restored).clone() })
+            }
+            Event::Status(s) => {
+                self.recorder.training(s.step, s.seconds, s.loss, s.samples_per_ray);
+                self.out.send(Output::Status(TrainingStatus {
+                    header: Header { stamp: now(), frame_id: String::new() },
+                    iterations: s.step,
+                    loss: s.loss,
+                    psnr: s.psnr_db,
+                    keyframes: s.keyframes as u32,
+                    samples_per_second: s.samples_per_second as f32,
+                    backend: s.backend.clone(),
+                }))
+            }
+            Event::Problem { kind, detail } => self.out.send(Output::Problem(kind, detail.clone())),
+            Event::Keyframe { .. } | Event::Step { .. } | Event::Checkpoint { .. } => Ok(()),
+        };
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<(), ObserverError> {
+        let recorder = std::mem::replace(&mut self.recorder, uw_record::Recorder::disabled());
+        if let Err(e) = recorder.finish() {
+            let _ = self.out.send(Output::Problem("rerun recording failed", format!("{e:#}")));
+        }
+        Ok(())
+    }
+}
+
+/// The training thread: hands keyframes and render jobs to the session between its rounds.
+struct Worker {
+    session: Session<Header, Outbox>,
+    keyframes: Receiver<Incoming>,
+    requests: Arc<Mutex<VecDeque<RenderJob>>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Worker {
+    fn run(mut self) -> Result<(), uw_session::SessionError> {
+        while !self.stop.load(Ordering::SeqCst) {
+            while let Ok(kf) = self.keyframes.try_recv() {
+                if let Err(e) = self.session.add_keyframe(kf, 0.0) {
+                    self.session.report("keyframe rejected by the trainer", e.to_string())?;
+                }
+            }
+            let job = self.requests.lock().ok().and_then(|mut q| q.pop_front());
+            if let Some(job) = job {
+                self.session.render_request(&job.pose, job.scale, &job.header)?;
+            }
+            if !self.session.tick(Instant::now())?.trained {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        self.session.finish().map(drop)
+    }
+}
+
+fn depth_image(r: &Rendered, header: Header) -> Image {
+    let data = r.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+    Image {
+        header,
+        height: r.height,
+        width: r.width,
+        encoding: "32FC1".into(),
+        is_bigendian: 0,
+        step: r.width * 4,
+        data,
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let Some(uw_ros::NodeStart { args, name, params, recorder }) =
+        uw_ros::start_node::<NerfNodeParams>("nerf_node", include_str!("../../../../launch_scripts/params/nerf.yaml"))?
+    else {
+        return Ok(());
+    };
+    params.validate().map_err(|e| anyhow::anyhow!("parameters of {name}: {e}"))?;
+    let shutdown = Shutdown::install()?;
+    let trainer = open_trainer(&params, &name)?;
+    log::info!("{name}: backend {}", trainer.backend_description());
+    let mut node = RosNode::new(&args, "nerf_node")?;
+    let keyframes = node.subscribe::<Keyframe>("keyframes", Qos::Reliable)?;
+    let requests_sub = node.subscribe::<PoseStamped>("nerf/render_request", Qos::Reliable)?;
+    let render_pub = node.publisher::<Image>("nerf/render", Qos::SensorData)?;
+    let depth_pub = node.publisher::<Image>("nerf/depth", Qos::SensorData)?;
+    let restored_pub = node.publisher::<Image>("nerf/restored", Qos::SensorData)?;
+    let status_pub = node.publisher::<TrainingStatus>("nerf/status", Qos::Reliable)?;
+
+    let settings = params.node.clone();
+    let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
+    let (out_tx, out_rx) = std::sync::mpsc::channel();
+    let requests = Arc::new(Mutex::new(VecDeque::new()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let outbox = Outbox { out: out_tx, recorder, started: Instant::now() };
+    let mut session = Session::new(trainer, settings.session_config(), outbox)?;
+    // after a resume, renders work before the next keyframe: from the newest one in the model
+    session.adopt_newest_keyframe(Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() });
+    let worker = Worker { session, keyframes: kf_rx, requests: requests.clone(), stop: stop.clone() };
+    let handle = std::thread::Builder::new().name("nerf-trainer".into()).spawn(move || worker.run())?;
+    log::info!(
+        "{name}: {} + {} → {}, {}, {}",
+        node.resolve("keyframes"),
+        node.resolve("nerf/render_request"),
+        node.resolve("nerf/render"),
+        node.resolve("nerf/depth"),
+        node.resolve("nerf/status")
+    );
+
+    let mut diag = Diagnostics::default();
+    let mut problems = Problems::default();
+    let mut worker_alive = true;
+    while !shutdown.requested() && worker_alive {
+        let mut busy = drain(&keyframes, |m| {
+            diag.frames_in += 1;
+            let checked = m.map_err(|e| format!("undecodable: {e}")).and_then(|kf| incoming(kf, &settings.world_frame));
+            match checked {
+                Ok(kf) => match kf_tx.try_send(kf) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        diag.dropped += 1;
+                        problems.note(&name, "keyframe dropped", "the trainer's queue is full");
+                    }
+                    Err(TrySendError::Disconnected(_)) => worker_alive = false,
+                },
+                Err(e) => {
+                    diag.rejected += 1;
+                    problems.note(&name, "keyframe rejected", e);
+                }
+            }
+        });
+        busy |= drain(&requests_sub, |m| {
+            let job = m.map_err(|e| format!("undecodable: {e}")).and_then(|req| {
+                in_world(&req.header, &settings.world_frame)?;
+                let pose = pose_to_isometry(&req.pose).map_err(|e| e.to_string())?;
+                uw_nerf::camera::validate_pose(&pose)?;
+                Ok(RenderJob { header: req.header, pose, scale: settings.request_scale })
+            });
+            match job {
+                Ok(job) => {
+                    if let Ok(mut q) = requests.lock() {
+                        if q.len() >= settings.max_pending_requests {
+                            q.pop_front();
+                            diag.dropped += 1;
+                            problems.note(&name, "render request dropped", "too many waiting");
+                        }
+                        q.push_back(job);
+                    }
+                }
+                Err(e) => {
+                    diag.rejected += 1;
+                    problems.note(&name, "render request rejected", e);
+                }
+            }
+        });
+        while let Ok(out) = out_rx.try_recv() {
+            busy = true;
+            match out {
+                Output::Render { header, rendered } => {
+                    let Some(rgb) = image::RgbImage::from_raw(rendered.width, rendered.height, rendered.to_rgb8())
+                    else {
+                        continue;
+                    };
+                    let sent = render_pub.publish(rgb8_to_image(&rgb, header.clone()));
+                    let sent_depth = depth_pub.publish(depth_image(&rendered, header));
+                    match (sent, sent_depth) {
+                        (Ok(()), Ok(())) => diag.frames_out += 1,
+                        (Err(e), _) | (_, Err(e)) => problems.note(&name, "render publish failed", format!("{e:?}")),
+                    }
+                }
+                Output::Restored { header, restored } => {
+                    let Some(rgb) = image::RgbImage::from_raw(restored.width, restored.height, restored.rgb) else {
+                        continue;
+                    };
+                    if let Err(e) = restored_pub.publish(rgb8_to_image(&rgb, header)) {
+                        problems.note(&name, "restored publish failed", format!("{e:?}"));
+                    }
+                }
+                Output::Status(s) => {
+                    if let Err(e) = status_pub.publish(s) {
+                        problems.note(&name, "status publish failed", format!("{e:?}"));
+                    }
+                }
+                Output::Problem(kind, detail) => problems.note(&name, kind, detail),
+            }
+        }
+        if handle.is_finished() {
+            worker_alive = false;
+        }
+        diag.maybe_report(&name, Duration::from_secs(10));
+        if !busy {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    let worker_result = handle.join();
+    while let Ok(out) = out_rx.try_recv() {
+        match out {
+            Output::Status(s) => {
+                let _ = status_pub.publish(s);
+            }
+            Output::Problem(kind, detail) => problems.note(&name, kind, detail),
+            Output::Render { .. } | Output::Restored { .. } => {}
+        }
+    }
+    log::info!(
+        "{name}: shutting down after {} keyframes in, {} renders out, {} rejected, {} dropped ({})",
+        diag.frames_in,
+        diag.frames_out,
+        diag.rejected,
+        diag.dropped,
+        problems.summary()
+    );
+    match worker_result {
+        Ok(result) => result.with_context(|| format!("{name}: the training thread stopped"))?,
+        Err(_) => anyhow::bail!("{name}: the training thread panicked"),
+    }
+    Ok(())
+}

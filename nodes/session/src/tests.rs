@@ -1,0 +1,219 @@
+//! The session on the analytic scene with a small model: what it tells its observer, its
+//! schedules, its checkpoints, and what it does with bad input.
+
+use std::sync::{Arc, Mutex};
+
+use uw_nerf::config::{HashGridConfig, TrainConfig};
+use uw_nerf::synthetic::{View, views};
+use uw_nerf::{BackendChoice, NerfConfig};
+
+use super::*;
+
+fn small_config() -> NerfConfig {
+    NerfConfig {
+        grid: HashGridConfig { levels: 4, log2_table_size: 12, max_resolution: 128.0, ..Default::default() },
+        train: TrainConfig { samples_per_step: 2048, min_rays_per_step: 64, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+fn trainer() -> Trainer {
+    Trainer::on(small_config(), BackendChoice::Cpu).unwrap()
+}
+
+/// What the observer saw, shared with the test.
+#[derive(Debug, Clone, PartialEq)]
+enum Seen {
+    Keyframe { id: u64, tag: String },
+    Step { step: u64, steps: u64 },
+    Render { tag: String, periodic: bool, width: u32 },
+    Restored { tag: String, width: u32 },
+    Status { keyframes: usize },
+    Checkpoint { step: u64 },
+    Problem(&'static str),
+}
+
+#[derive(Clone, Default)]
+struct Log {
+    seen: Arc<Mutex<Vec<Seen>>>,
+    /// Fail on the n-th event.
+    fail_at: Option<usize>,
+    finished: Arc<Mutex<bool>>,
+}
+
+impl Log {
+    fn seen(&self) -> Vec<Seen> {
+        self.seen.lock().unwrap().clone()
+    }
+}
+
+impl Observer<String> for Log {
+    fn observe(&mut self, event: &Event<'_, String>) -> Result<(), ObserverError> {
+        let mut seen = self.seen.lock().unwrap();
+        if self.fail_at == Some(seen.len()) {
+            return Err("the disk is full".into());
+        }
+        seen.push(match event {
+            Event::Keyframe { id, frame, .. } => Seen::Keyframe { id: *id, tag: frame.tag.clone() },
+            Event::Step { step, clock, .. } => Seen::Step { step: *step, steps: clock.steps },
+            Event::Render { tag, rendered, periodic, .. } => {
+                Seen::Render { tag: (*tag).clone(), periodic: *periodic, width: rendered.width }
+            }
+            Event::Restored { tag, restored } => Seen::Restored { tag: (*tag).clone(), width: restored.width },
+            Event::Status(s) => Seen::Status { keyframes: s.keyframes },
+            Event::Checkpoint { step, .. } => Seen::Checkpoint { step: *step },
+            Event::Problem { kind, .. } => Seen::Problem(kind),
+        });
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<(), ObserverError> {
+        *self.finished.lock().unwrap() = true;
+        Ok(())
+    }
+}
+
+fn posed(i: usize, v: &View, sharpness: f64) -> PosedImage<String> {
+    PosedImage {
+        index: i,
+        stamp_ns: i as u64 * 200_000_000,
+        pose: v.pose,
+        intrinsics: v.intrinsics,
+        sharpness,
+        image: RgbImage::from_raw(v.intrinsics.width, v.intrinsics.height, v.rgb.clone()).unwrap(),
+        tag: format!("frame {i}"),
+    }
+}
+
+#[test]
+fn selection_hands_the_chosen_frames_to_the_trainer_with_their_tags() {
+    let all = views(12, 32, 24, 2.4);
+    let selection = SelectorConfig { window: 2, min_translation: 0.05, ..Default::default() };
+    let config = SessionConfig { selection: Some(selection.clone()), ..Default::default() };
+    let log = Log::default();
+    let mut session = Session::new(trainer(), config, log.clone()).unwrap();
+    let mut plain = uw_keyframe::select::Selector::new(selection).unwrap();
+    let mut expected: Vec<usize> = Vec::new();
+    let mut closed_at: Vec<usize> = Vec::new();
+    let chosen_now = |closed: &[usize], i: usize| closed.last() == Some(&i);
+    for (i, v) in all.iter().enumerate() {
+        let frame = posed(i, v, 100.0 + (i % 3) as f64);
+        let (verdict, chosen) =
+            plain.offer(Frame { index: i, stamp_ns: frame.stamp_ns, camera_pose: v.pose, sharpness: frame.sharpness });
+        if let Some(s) = chosen {
+            expected.push(s.frame.index);
+            closed_at.push(i);
+        }
+        let offered = session.offer(frame).unwrap();
+        assert_eq!(offered.verdict, Some(verdict));
+        assert_eq!(session.trainer().keyframes().len(), expected.len(), "after frame {i}");
+        assert_eq!(offered.keyframe.is_some(), chosen_now(&closed_at, i), "after frame {i}");
+    }
+    expected.extend(plain.finish().map(|s| s.frame.index));
+    session.finish_selection().unwrap();
+    let tags: Vec<String> = log
+        .seen()
+        .into_iter()
+        .filter_map(|s| match s {
+            Seen::Keyframe { tag, .. } => Some(tag),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(tags, expected.iter().map(|i| format!("frame {i}")).collect::<Vec<_>>());
+    assert_eq!(session.trainer().keyframes().len(), expected.len());
+    for _ in 0..3 {
+        session.step().unwrap();
+    }
+    let clock = session.clock();
+    assert_eq!(clock.steps, 3);
+    assert!(clock.samples > 0 && clock.seconds > 0.0 && clock.samples_per_second() > 0.0);
+    assert_eq!(log.seen().last(), Some(&Seen::Step { step: 3, steps: 3 }));
+}
+
+#[test]
+fn a_live_session_renders_restores_reports_and_checkpoints_on_schedule() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model").join("checkpoint.uwnerf");
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    let config = SessionConfig {
+        checkpoint: Some(path.clone()),
+        checkpoint_every: Some(Duration::from_millis(1)),
+        render_every: Some(Duration::from_millis(1)),
+        render_scale: 0.5,
+        restored: Some(RestoredOutput {
+            options: RestoreOptions { depth_scale: 0.5, ..Default::default() },
+            fitted_water: None,
+        }),
+        status_every: Some(Duration::from_millis(1)),
+        ..Default::default()
+    };
+    let log = Log::default();
+    let mut session = Session::new(trainer(), config.clone(), log.clone()).unwrap();
+    // nothing to train or render yet: a request is a problem, a tick does nothing but report
+    session.render_request(&Isometry3::identity(), 1.0, &"request 0".to_string()).unwrap();
+    assert_eq!(log.seen(), vec![Seen::Problem("render request before the first keyframe")]);
+    std::thread::sleep(Duration::from_millis(2));
+    assert!(!session.tick(Instant::now()).unwrap().trained);
+    assert!(!path.exists(), "a checkpoint without a keyframe");
+
+    let all = views(4, 32, 24, 1.0);
+    for (i, v) in all.iter().enumerate() {
+        session.add_keyframe(posed(i, v, 1.0), 0.0).unwrap();
+    }
+    let mut trained = 0;
+    for _ in 0..4 {
+        std::thread::sleep(Duration::from_millis(2));
+        trained += session.tick(Instant::now()).unwrap().trained as usize;
+    }
+    assert_eq!(trained, 4);
+    session.render_request(&all[1].pose, 1.0, &"request 1".to_string()).unwrap();
+    let seen = log.seen();
+    let has = |s: &Seen| seen.contains(s);
+    assert!(has(&Seen::Render { tag: "frame 3".into(), periodic: true, width: 16 }), "{seen:?}");
+    assert!(has(&Seen::Restored { tag: "frame 3".into(), width: 32 }), "{seen:?}");
+    assert!(has(&Seen::Render { tag: "request 1".into(), periodic: false, width: 32 }), "{seen:?}");
+    assert!(has(&Seen::Status { keyframes: 4 }), "{seen:?}");
+    assert!(seen.iter().any(|s| matches!(s, Seen::Checkpoint { .. })), "{seen:?}");
+    assert!(!seen.iter().any(|s| matches!(s, Seen::Problem(k) if *k != "render request before the first keyframe")));
+    let (trainer, log) = session.finish().unwrap();
+    assert!(*log.finished.lock().unwrap());
+    let saved = Trainer::load_on(&path, BackendChoice::Cpu).unwrap();
+    assert_eq!((saved.step_count(), saved.keyframes().len()), (trainer.step_count(), 4));
+
+    // resumed: the newest keyframe's view is rendered and restored before any new keyframe
+    let log = Log::default();
+    let mut session = Session::new(saved, config, log.clone()).unwrap();
+    session.adopt_newest_keyframe("resumed".into());
+    std::thread::sleep(Duration::from_millis(2));
+    assert!(session.tick(Instant::now()).unwrap().trained);
+    let seen = log.seen();
+    assert!(seen.contains(&Seen::Render { tag: "resumed".into(), periodic: true, width: 16 }), "{seen:?}");
+    assert!(seen.contains(&Seen::Restored { tag: "resumed".into(), width: 32 }), "{seen:?}");
+}
+
+#[test]
+fn bad_configurations_and_failing_observers_stop_the_session_with_a_reason() {
+    for (config, words) in [
+        (SessionConfig { render_scale: 0.0, ..Default::default() }, "render scale"),
+        (SessionConfig { checkpoint_every: Some(Duration::ZERO), ..Default::default() }, "checkpoint interval"),
+        (
+            SessionConfig { selection: Some(SelectorConfig { window: 0, ..Default::default() }), ..Default::default() },
+            "window",
+        ),
+    ] {
+        let e = Session::<(), ()>::new(trainer(), config, ()).err().expect("accepted");
+        assert!(e.to_string().contains(words), "{e}");
+    }
+    let all = views(2, 32, 24, 1.0);
+    let log = Log { fail_at: Some(1), ..Default::default() };
+    let mut session = Session::new(trainer(), SessionConfig::default(), log).unwrap();
+    session.add_keyframe(posed(0, &all[0], 1.0), 0.0).unwrap();
+    let e = session.add_keyframe(posed(1, &all[1], 1.0), 0.0).unwrap_err();
+    assert!(matches!(e, SessionError::Observer(_)) && e.to_string().contains("disk is full"), "{e}");
+    // a keyframe the trainer rejects is an error, and the session holds what it had
+    let mut bad = posed(2, &all[1], 1.0);
+    bad.intrinsics.fx = f64::NAN;
+    let e = session.add_keyframe(bad, 0.0).unwrap_err();
+    assert!(matches!(e, SessionError::Nerf(NerfError::BadKeyframe(_))), "{e}");
+    assert_eq!(session.trainer().keyframes().len(), 2);
+}

@@ -1,0 +1,215 @@
+//! The held-out frames of `uwrecon run`: renders at their poses scored against them, and, on a
+//! synthetic dive, the water taken out scored against the water-free truth.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context;
+use nalgebra::Isometry3;
+use uw_nerf::Intrinsics;
+use uw_record::RenderView;
+use uw_water::fit::{DepthImage, FitView};
+use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
+
+use super::RunSession;
+use super::report::RestorationReport;
+use crate::nerf::{EvalRow, Scores, mean_row, score};
+
+/// A frame held out for evaluation.
+pub(super) struct HeldFrame {
+    pub index: usize,
+    pub stamp_ns: u64,
+    pub pose: Isometry3<f64>,
+    /// The frame as trained on (enhanced unless `--no-enhance`).
+    pub image: image::RgbImage,
+    /// The raw frame, kept beside an enhanced `image` where there is a truth to score it against.
+    pub raw: Option<image::RgbImage>,
+}
+
+/// Scores renders at the held-out poses (`subset` of them evenly spread, or all), writing the
+/// renders when `write` names the holdout folder.
+pub(super) fn evaluate(
+    session: &mut RunSession,
+    held: &[HeldFrame],
+    intr: &Intrinsics,
+    subset: Option<usize>,
+    write: Option<&Path>,
+    interrupt: &AtomicBool,
+    progress: bool,
+) -> anyhow::Result<EvalRow> {
+    session.flush()?;
+    let pick: Vec<&HeldFrame> = match subset {
+        Some(k) if k < held.len() => (0..k.max(1)).map(|i| &held[i * held.len() / k.max(1)]).collect(),
+        _ => held.iter().collect(),
+    };
+    let bar = crate::progress::bar(progress, pick.len() as u64, "evaluate");
+    let far = session.trainer().config().march.far_m as f32;
+    let (w, h) = (intr.width as usize, intr.height as usize);
+    let mut scores: Vec<Scores> = Vec::new();
+    for f in pick {
+        if interrupt.load(Ordering::Relaxed) {
+            break;
+        }
+        let r = session.trainer_mut().render(&f.pose, intr)?;
+        let rgb = r.to_rgb8();
+        scores.push(score(&rgb, f.image.as_raw(), w, h)?);
+        if let Some(dir) = write {
+            let name = format!("frame_{:04}.png", f.index);
+            crate::nerf::write_rgb_png(&dir.join("render").join(&name), r.width, r.height, rgb.clone())?;
+            crate::nerf::write_depth_png(&dir.join("depth").join(&name), &r, far)?;
+            let mut both = image::RgbImage::new(2 * intr.width, intr.height);
+            image::imageops::replace(&mut both, &f.image, 0, 0);
+            let rendered = image::RgbImage::from_raw(r.width, r.height, rgb).context("render size")?;
+            image::imageops::replace(&mut both, &rendered, intr.width as i64, 0);
+            crate::frames::write_png(&dir.join("compare").join(&name), &both)?;
+            let (step, seconds) = (session.trainer().step_count(), session.clock().seconds);
+            let entity = format!("nerf/holdout/frame_{:04}", f.index);
+            let view = RenderView { width: r.width, height: r.height, rgb: rendered.as_raw(), depth: &r.depth };
+            session.observer_mut().recorder.render(&entity, step, seconds, &view, Some(&f.image));
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let row = mean_row("nerf", session.clock().seconds, session.trainer().step_count(), &scores);
+    session.observer_mut().recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
+    Ok(row)
+}
+
+/// Scores the held-out frames as they came, the oracle affine correction, the restored frames
+/// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]); writes
+/// `restored/`, `water_free/` and `truth/` into `holdout_dir` and the recording
+/// (`nerf/holdout/frame_%04d/{restored,water_free,truth}` at the frame's bag time). None when
+/// no held-out frame has a readable truth image of the camera's size (or an interrupt came
+/// first).
+pub(super) fn restoration(
+    session: &mut RunSession,
+    held: &[HeldFrame],
+    truth_dir: &Path,
+    intr: &Intrinsics,
+    enhanced: bool,
+    holdout_dir: &Path,
+    interrupt: &AtomicBool,
+) -> anyhow::Result<Option<RestorationReport>> {
+    let (w, h) = (intr.width as usize, intr.height as usize);
+    let pairs: Vec<(&HeldFrame, image::RgbImage)> = held
+        .iter()
+        .filter_map(|f| Some((f, crate::synth::clean_truth_frame(truth_dir, f.index, intr.width, intr.height)?)))
+        .collect();
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    for sub in ["restored", "water_free", "truth"] {
+        std::fs::create_dir_all(holdout_dir.join(sub))
+            .with_context(|| format!("creating {}", holdout_dir.display()))?;
+    }
+    fn raw_of(f: &HeldFrame) -> &[u8] {
+        f.raw.as_ref().unwrap_or(&f.image).as_raw()
+    }
+    let mut fit = uw_metrics::ChannelAffineFit::default();
+    for (f, truth) in &pairs {
+        fit.add(raw_of(f), truth.as_raw(), w, h)?;
+    }
+    let oracle_affine = fit.solve();
+    let mut kinds: Vec<(&str, Vec<Scores>)> = vec![("raw", vec![]), ("oracle affine (raw)", vec![])];
+    if enhanced {
+        kinds.push(("enhanced", vec![]));
+    }
+    kinds.push(("restored", vec![]));
+    kinds.push(("water-free render", vec![]));
+    // the water, fitted to the keyframes and the held-out frames (the frames the NeRF trained on)
+    let mut fit_frames = Vec::new();
+    let mut gray = Vec::new();
+    let same_camera: Vec<&uw_nerf::trainer::Keyframe> =
+        session.trainer().keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
+    // within the fit's frame limit, the keyframes evenly thinned
+    let room = crate::restore::FIT_MAX_FRAMES.saturating_sub(pairs.len()).max(1);
+    let keyframes: Vec<(Vec<u8>, Isometry3<f64>)> =
+        same_camera.iter().step_by(same_camera.len().div_ceil(room).max(1)).map(|k| (k.rgb.clone(), k.pose)).collect();
+    let held_rgb = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), f.pose));
+    for (k, (rgb, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
+        let depth = session.trainer_mut().surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
+        let sharpness = uw_keyframe::sharpness::sharpness(&rgb, w, h, &mut gray);
+        fit_frames.push(crate::restore::FitFrame { index: k, sharpness, rgb, depth, pose });
+    }
+    let held_slot = fit_frames.len() - pairs.len();
+    let frames_water = crate::restore::fit_frames_water(session.trainer(), &fit_frames, intr);
+    drop(fit_frames);
+    let far = session.trainer().config().march.far_m as f32;
+    let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    let mut corrected = Vec::new();
+    for (slot, (f, truth)) in pairs.iter().enumerate() {
+        if interrupt.load(Ordering::Relaxed) {
+            break;
+        }
+        let t = truth.as_raw();
+        let name = format!("frame_{:04}.png", f.index);
+        let water_free = session.trainer_mut().render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
+        let depth = DepthImage::of(&water_free);
+        let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose: f.pose };
+        let water = match (&frames_water.fit, frames_water.gain(Some(held_slot + slot), view, intr, far)) {
+            (Some(fit), Some(gain)) => RestoreWater::Fitted { fit, gain },
+            _ => RestoreWater::Model,
+        };
+        let restored = session.trainer_mut().restore_through(
+            f.image.as_raw(),
+            &f.pose,
+            intr,
+            &depth,
+            water,
+            &RestoreOptions::default(),
+        )?;
+        pixels += w * h;
+        no_surface += restored.no_surface;
+        clamped += restored.clamped;
+        uw_metrics::apply_channel_affine(raw_of(f), &oracle_affine, &mut corrected);
+        let water_free = water_free.to_rgb8();
+        let mut next = kinds.iter_mut();
+        let mut push = |img: &[u8]| -> anyhow::Result<()> {
+            next.next().context("score kinds")?.1.push(score(img, t, w, h)?);
+            Ok(())
+        };
+        push(raw_of(f))?;
+        push(&corrected)?;
+        if enhanced {
+            push(f.image.as_raw())?;
+        }
+        push(&restored.rgb)?;
+        push(&water_free)?;
+        let entity = format!("nerf/holdout/frame_{:04}", f.index);
+        for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
+            let img = image::RgbImage::from_raw(intr.width, intr.height, rgb).context("image size")?;
+            crate::frames::write_png(&holdout_dir.join(sub).join(&name), &img)?;
+            session.observer_mut().recorder.image(&format!("{entity}/{sub}"), f.stamp_ns, &img);
+        }
+        crate::frames::write_png(&holdout_dir.join("truth").join(&name), truth)?;
+        session.observer_mut().recorder.image(&format!("{entity}/truth"), f.stamp_ns, truth);
+    }
+    if kinds[0].1.is_empty() {
+        return Ok(None); // interrupted before the first frame
+    }
+    let (seconds, step) = (session.clock().seconds, session.trainer().step_count());
+    Ok(Some(RestorationReport {
+        frames: kinds[0].1.len(),
+        restored_from: if enhanced { "enhanced" } else { "raw" }.into(),
+        scores: kinds.iter().map(|(name, s)| mean_row(name, seconds, step, s)).collect(),
+        oracle_affine,
+        no_surface_fraction: no_surface as f64 / pixels.max(1) as f64,
+        clamped_fraction: clamped as f64 / pixels.max(1) as f64,
+        water: frames_water.report,
+    }))
+}
+
+/// The water parameters of a synthetic dive's `dive.json`, when there is one.
+pub(super) fn true_water(dive_json: &std::path::Path) -> Option<uw_nerf::WaterEstimate> {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dive_json).ok()?).ok()?;
+    let w = &v["config"]["water"];
+    let three = |key: &str| -> Option<[f64; 3]> {
+        let a = w[key].as_array()?;
+        Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?, a.get(2)?.as_f64()?])
+    };
+    Some(uw_nerf::WaterEstimate {
+        attenuation: three("beta_d")?,
+        backscatter: three("beta_b")?,
+        color: three("veiling_light")?,
+    })
+}

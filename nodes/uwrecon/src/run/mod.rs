@@ -1,0 +1,577 @@
+//! `uwrecon run`: the whole chain on a dive log in one process, without DDS, through the same
+//! libraries as the nodes: decode, enhance (temporal), select keyframes with poses from the
+//! odometry and `/tf_static`, train the NeRF incrementally in bag order, keep training until
+//! the budget is spent, then score held-out frames, render a fly-through, and write the model,
+//! the keyframes dataset, the renders, `report.json`/`report.md` and `recording.rrd`.
+//!
+//! "Incrementally in bag order": while the bag streams in, the trainer gets the share
+//! `live_share` of the budget, spread over the frames in proportion to how far the stream has
+//! come; keyframes join the trainer as they are selected, the way nerf_node sees them live.
+
+mod holdout;
+mod report;
+mod stream;
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nalgebra::Isometry3;
+use uw_bag::BagReader;
+use uw_enhance::EnhanceConfig;
+use uw_keyframe::params::KeyframeParams;
+use uw_nerf::{Intrinsics, NerfConfig, Trainer};
+use uw_record::{Recorder, RenderView};
+use uw_session::{Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
+
+use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
+use crate::nerf::Budget;
+use holdout::{HeldFrame, evaluate, restoration, true_water};
+pub use report::*;
+
+/// Every stage's parameters: one YAML with the nodes' sections (`enhance_node:`,
+/// `keyframe_node:`, `nerf_node:` with `ros__parameters:`) or plain `enhance:`, `keyframe:`,
+/// `nerf:` sections; a stage left out keeps its defaults.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunConfig {
+    /// Enhancement (enhance_node's parameters).
+    pub enhance: EnhanceConfig,
+    /// Poses and selection (keyframe_node's).
+    pub keyframe: KeyframeParams,
+    /// The NeRF (nerf_node's).
+    pub nerf: NerfConfig,
+}
+
+const STAGES: [(&str, &str); 3] = [("enhance_node", "enhance"), ("keyframe_node", "keyframe"), ("nerf_node", "nerf")];
+
+/// Reads a [`RunConfig`]; unknown sections and unknown or mistyped parameters are errors that
+/// name them.
+pub fn load_run_config(path: &Path) -> anyhow::Result<RunConfig> {
+    let doc = crate::config::read_yaml(path)?;
+    let map = match &doc {
+        serde_json::Value::Object(m) => m,
+        serde_json::Value::Null => &Default::default(),
+        _ => anyhow::bail!("{}: expected sections {:?}", path.display(), STAGES),
+    };
+    for key in map.keys() {
+        let k = key.as_str();
+        anyhow::ensure!(
+            STAGES.iter().any(|(node, section)| k == *node || k == *section),
+            "{}: unknown section {key:?} (known: enhance_node/enhance, keyframe_node/keyframe, nerf_node/nerf)",
+            path.display()
+        );
+    }
+    let stage = |node: &str, section: &str| crate::config::stage_section(&doc, &[node], section).cloned();
+    let mut c = RunConfig::default();
+    if let Some(v) = stage("enhance_node", "enhance") {
+        c.enhance = crate::config::parse_stage(v, path, "enhance")?;
+    }
+    if let Some(v) = stage("keyframe_node", "keyframe") {
+        c.keyframe = crate::config::parse_stage(v, path, "keyframe")?;
+    }
+    if let Some(v) = stage("nerf_node", "nerf") {
+        let p: uw_session::params::NerfNodeParams = crate::config::parse_stage(v, path, "nerf")?;
+        p.node.validate().map_err(|e| anyhow::anyhow!("{}: nerf: {e}", path.display()))?;
+        c.nerf = p.nerf;
+    }
+    c.enhance.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    c.keyframe.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    c.nerf.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(c)
+}
+
+/// Options of `uwrecon run`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Image topic (default: the bag's only image topic).
+    pub image_topic: Option<String>,
+    /// Enhance frames (off: train on the raw frames).
+    pub enhance: bool,
+    /// Stage parameters.
+    pub config: RunConfig,
+    /// Training budget (evaluation, rendering and checkpoints not counted).
+    pub budget: Budget,
+    /// Share of the budget trained while the bag streams in, [0, 1].
+    pub live_share: f64,
+    /// Hold out every K-th posed frame for evaluation (0 = none).
+    pub holdout: usize,
+    /// Most held-out frames kept (evenly thinned beyond), ≥ 1.
+    pub max_holdout: usize,
+    /// Held-out frames scored at the intermediate evaluations (all at the end).
+    pub eval_frames: usize,
+    /// Train on every posed frame that is not held out instead of the selected keyframes.
+    pub all_frames: bool,
+    /// Frames of the fly-through along the trajectory (0 = none).
+    pub flythrough_frames: usize,
+    /// Resolution of the fly-through, fraction of the camera's, (0, 1].
+    pub flythrough_scale: f64,
+    /// Enhancement quality scored on every N-th frame (flicker on all), ≥ 1.
+    pub metrics_every: usize,
+    /// Wall-clock seconds between checkpoints (0 = only at the end).
+    pub checkpoint_every: f64,
+    /// Write `recording.rrd`.
+    pub record: bool,
+    /// Also stream the recording to the viewer at this URL.
+    pub rerun_connect: Option<String>,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Set (e.g. by Ctrl-C) to stop early: the model and report are saved, the run fails.
+    pub interrupt: Arc<AtomicBool>,
+    /// Which backend trains the NeRF.
+    pub backend: uw_nerf::BackendChoice,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            image_topic: None,
+            enhance: true,
+            config: RunConfig::default(),
+            budget: Budget::Seconds(120.0),
+            live_share: 0.5,
+            holdout: 8,
+            max_holdout: 32,
+            eval_frames: 3,
+            all_frames: false,
+            flythrough_frames: 20,
+            flythrough_scale: 0.5,
+            metrics_every: 8,
+            checkpoint_every: 60.0,
+            record: true,
+            rerun_connect: None,
+            progress: false,
+            interrupt: Arc::new(AtomicBool::new(false)),
+            backend: uw_nerf::BackendChoice::Auto,
+        }
+    }
+}
+
+fn peak_rss_mib() -> f64 {
+    uw_common::proc::status_mib(None, "VmHWM").unwrap_or(0.0)
+}
+
+/// The training budget spent, as a fraction of the whole.
+fn spent(budget: Budget, clock: TrainClock) -> f64 {
+    match budget {
+        Budget::Seconds(s) if s > 0.0 => clock.seconds / s,
+        Budget::Steps(n) if n > 0 => clock.steps as f64 / n as f64,
+        _ => 1.0,
+    }
+}
+
+/// Fails early and clearly when `out` cannot be written.
+fn check_writable(out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    let probe = out.join(".uwrecon-write-test");
+    std::fs::write(&probe, b"").with_context(|| format!("cannot write to the output folder {}", out.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// What `uwrecon run`'s session tells: keyframes to the dataset and the recording, training
+/// scalars to the recording. The run feeds the recorder the rest (frames, evaluations).
+pub(crate) struct RunObserver {
+    recorder: Recorder,
+    dataset: DatasetWriter,
+    world: String,
+    intrinsics: Intrinsics,
+}
+
+impl RunObserver {
+    /// Records a streamed frame at its bag time.
+    fn frame(
+        &mut self,
+        stamp_ns: u64,
+        raw: Option<&image::RgbImage>,
+        enhanced: Option<&image::RgbImage>,
+        pose: &Isometry3<f64>,
+    ) {
+        self.recorder.frame(&self.world, stamp_ns, raw, enhanced, pose, &self.intrinsics);
+    }
+}
+
+impl Observer<()> for RunObserver {
+    fn observe(&mut self, event: &Event<'_, ()>) -> Result<(), ObserverError> {
+        match event {
+            Event::Keyframe { frame: f, score, .. } => {
+                self.dataset.add(&f.image, f.index, f.stamp_ns, &f.pose, f.sharpness, *score)?;
+                self.recorder.keyframe(&self.world, f.index, f.stamp_ns, &f.pose, &f.intrinsics, &f.image);
+            }
+            Event::Step { step, clock, stats } if stats.steps > 0 => {
+                let per_ray = stats.samples as f64 / stats.rays.max(1) as f64;
+                self.recorder.training(*step, clock.seconds, stats.loss, per_ray);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// The session `uwrecon run` drives: frames carry no tag beyond their index and stamp.
+pub(crate) type RunSession = Session<(), RunObserver>;
+
+impl RunOptions {
+    /// Checks the ranges the stages' own configurations do not.
+    fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!((0.0..=1.0).contains(&self.live_share), "--live-share must be in [0, 1]");
+        anyhow::ensure!(
+            self.max_holdout >= 1 && self.metrics_every >= 1,
+            "--max-holdout and metrics stride must be >= 1"
+        );
+        anyhow::ensure!(
+            self.flythrough_scale > 0.0 && self.flythrough_scale <= 1.0,
+            "--flythrough-scale must be in (0, 1]"
+        );
+        Ok(())
+    }
+
+    /// The session of a run writing its checkpoint to `checkpoint`.
+    fn session_config(&self, checkpoint: &Path) -> SessionConfig {
+        SessionConfig {
+            checkpoint: Some(checkpoint.to_path_buf()),
+            checkpoint_every: (self.checkpoint_every > 0.0).then(|| Duration::from_secs_f64(self.checkpoint_every)),
+            selection: (!self.all_frames).then(|| self.config.keyframe.selection.clone()),
+            ..SessionConfig::default()
+        }
+    }
+}
+
+/// Runs the chain on `bag` into `out` (see the module documentation).
+pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<RunReport> {
+    let started = Instant::now();
+    opts.validate()?;
+    check_writable(out)?;
+    let bag = BagReader::open(bag_path)?;
+    // the folders of an earlier run: their files would mix with this run's
+    for sub in ["keyframes", "renders"] {
+        let d = out.join(sub);
+        if d.is_dir() {
+            std::fs::remove_dir_all(&d).with_context(|| format!("removing the earlier {}", d.display()))?;
+        }
+    }
+    let topic = crate::frames::choose_image_topic(&bag, opts.image_topic.as_deref())?;
+    let mut report = RunReport {
+        bag: bag_path.display().to_string(),
+        image_topic: topic.clone(),
+        enhanced: opts.enhance,
+        ..Default::default()
+    };
+    let t_nav = Instant::now();
+    let nav = Navigation::load(&bag, &opts.config.keyframe)?;
+    let intr = nav.intrinsics()?;
+    report.timings_s.navigation = t_nav.elapsed().as_secs_f64();
+
+    let t_out = Instant::now();
+    let recorder = open_recorder(opts, out, &nav)?;
+    let mut output_s = t_out.elapsed().as_secs_f64();
+
+    let model_dir = out.join("model");
+    std::fs::create_dir_all(&model_dir).with_context(|| format!("creating {}", model_dir.display()))?;
+    let checkpoint = model_dir.join(uw_nerf::checkpoint::FILE_NAME);
+    let observer = RunObserver {
+        recorder,
+        dataset: DatasetWriter::create(&out.join("keyframes"))?,
+        world: nav.world_frame.clone(),
+        intrinsics: intr,
+    };
+    let trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
+    let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
+    report.nerf.backend = session.trainer().backend_description();
+    log::info!("NeRF backend: {}", report.nerf.backend);
+
+    // the bag streams in: selection and live training
+    let truth_dir = crate::synth::clean_truth_dir(bag_path);
+    let mut ingest = Ingest::new(&nav, opts.enhance.then(|| opts.config.enhance.clone()))?;
+    let total = crate::frames::message_count(&bag, &topic)?;
+    let mut stream = stream::Stream::new(opts, truth_dir.clone(), total)?;
+    let how = IngestLoop { keep_raw: true, stop: Some(&opts.interrupt), ..IngestLoop::new("ingest", opts.progress) };
+    crate::dive::ingest_topic(&bag, &topic, &mut ingest, how, |index, result| {
+        stream.take(index, result, &mut session)
+    })?;
+    report.interrupted = opts.interrupt.load(Ordering::Relaxed);
+    session.finish_selection()?;
+    let (first_stamp, last_stamp) = (stream.first_stamp, stream.last_stamp);
+    let (held, enhancement, frames, verdicts, record_s) = stream.finish(&ingest, &mut report.timings_s);
+    output_s += record_s;
+    report.enhancement = enhancement;
+    report.frames = frames;
+    report.keyframes.verdicts = verdicts;
+    report.nerf.live_steps = session.clock().steps;
+    report.keyframes.selected = session.observer().dataset.records.len();
+    check_stream(&report, bag_path, &topic, &nav, (first_stamp, last_stamp), opts)?;
+    session.observer().dataset.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
+    if !session.has_keyframes() {
+        anyhow::ensure!(
+            report.interrupted,
+            "{}: no keyframe was selected ({:?})",
+            bag_path.display(),
+            report.keyframes.verdicts
+        );
+        anyhow::bail!("interrupted before the first keyframe: nothing to save");
+    }
+
+    // baselines of the evaluation protocol from the training frames
+    let train_px: Vec<&[u8]> = session.trainer().keyframes().iter().map(|k| k.rgb.as_slice()).collect();
+    let held_px: Vec<&[u8]> = held.iter().map(|f| f.image.as_raw().as_slice()).collect();
+    report.nerf.eval =
+        crate::nerf::baselines(&train_px, &held_px, intr.width as usize, intr.height as usize)?.unwrap_or_default();
+
+    let (train_s, paused) = train_after_bag(&mut session, &held, &intr, opts, &mut report)?;
+    report.timings_s.train = train_s;
+    output_s += paused.output;
+    let mut eval_s = paused.evaluate;
+
+    // the model first: whatever happens next, it is saved
+    let t_c = Instant::now();
+    session.save_checkpoint()?;
+    output_s += t_c.elapsed().as_secs_f64();
+    let t_e = Instant::now();
+    let holdout_dir = out.join("renders").join("holdout");
+    if !held.is_empty() && !report.interrupted {
+        for sub in ["render", "depth", "compare"] {
+            std::fs::create_dir_all(holdout_dir.join(sub))
+                .with_context(|| format!("creating {}", holdout_dir.display()))?;
+        }
+        let mut real = DatasetWriter::create(&holdout_dir)?;
+        for f in &held {
+            real.add(&f.image, f.index, f.stamp_ns, &f.pose, 0.0, 0.0)?;
+        }
+        real.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
+        let row = evaluate(&mut session, &held, &intr, None, Some(&holdout_dir), &opts.interrupt, opts.progress)?;
+        report.nerf.eval.push(row);
+        if let Some(truth) = &truth_dir {
+            report.restoration =
+                restoration(&mut session, &held, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt)?;
+        }
+    }
+    record_occupancy(&mut session);
+    eval_s += t_e.elapsed().as_secs_f64();
+    report.timings_s.evaluate = eval_s;
+
+    let t_f = Instant::now();
+    if opts.flythrough_frames > 0 && !report.interrupted && last_stamp > first_stamp {
+        flythrough(
+            &mut session,
+            &nav,
+            &ingest,
+            &out.join("renders").join("flythrough"),
+            (first_stamp, last_stamp),
+            opts,
+        )?;
+    }
+    report.timings_s.flythrough = t_f.elapsed().as_secs_f64();
+
+    // an interrupt during the renders leaves them incomplete: say so
+    report.interrupted |= opts.interrupt.load(Ordering::Relaxed);
+    session.flush()?;
+    report_model(&mut report, &session, bag_path);
+    let t_r = Instant::now();
+    let (_, observer) = session.into_parts();
+    observer.recorder.finish()?;
+    if opts.record {
+        report.recording = Some(out.join("recording.rrd").display().to_string());
+    }
+    output_s += t_r.elapsed().as_secs_f64();
+    report.timings_s.output = output_s;
+    report.timings_s.total = started.elapsed().as_secs_f64();
+    report.peak_rss_mib = peak_rss_mib();
+    write_report(out, &report)?;
+    if report.interrupted {
+        anyhow::bail!("interrupted: model ({} steps) and report saved in {}", report.nerf.steps, out.display());
+    }
+    Ok(report)
+}
+
+/// Fails with the reason when the stream gave nothing to reconstruct from (unless interrupted).
+fn check_stream(
+    report: &RunReport,
+    bag_path: &Path,
+    topic: &str,
+    nav: &Navigation,
+    (first_stamp, last_stamp): (u64, u64),
+    opts: &RunOptions,
+) -> anyhow::Result<()> {
+    let (f, bag_name) = (&report.frames, bag_path.display());
+    if report.interrupted {
+        return Ok(());
+    }
+    if f.images == 0 {
+        anyhow::bail!("{bag_name}: no messages on the image topic {topic}");
+    }
+    if f.posed == 0 {
+        if f.no_pose > 0 {
+            anyhow::bail!(
+                "{bag_name}: no image has an odometry pose ({}; largest gap interpolated: {} s)",
+                nav.describe_overlap(first_stamp, last_stamp),
+                opts.config.keyframe.max_odom_gap
+            );
+        }
+        anyhow::bail!(
+            "{bag_name}: no usable image ({} undecodable, {} of the wrong size)",
+            f.undecodable,
+            f.wrong_size
+        );
+    }
+    if f.posed < 2 {
+        anyhow::bail!(
+            "{bag_name}: only {} frame with a pose; a reconstruction needs at least 2 (and more to be any good)",
+            f.posed
+        );
+    }
+    Ok(())
+}
+
+/// Time the post-bag training loop paused for, seconds.
+#[derive(Default)]
+struct Paused {
+    evaluate: f64,
+    output: f64,
+}
+
+/// Trains after the bag until the budget is spent, with held-out evaluations at the end of
+/// the live share and half-way through the rest; returns the training seconds (pauses not
+/// counted) and the pauses.
+fn train_after_bag(
+    session: &mut RunSession,
+    held: &[HeldFrame],
+    intr: &Intrinsics,
+    opts: &RunOptions,
+    report: &mut RunReport,
+) -> anyhow::Result<(f64, Paused)> {
+    let intermediate = [opts.live_share, 0.5 * (1.0 + opts.live_share)];
+    let mut next_eval = 0;
+    let remaining = (1.0 - spent(opts.budget, session.clock())).max(0.0);
+    let bar_len = match opts.budget {
+        Budget::Seconds(s) => (remaining * s).ceil() as u64,
+        Budget::Steps(n) => (remaining * n as f64).ceil() as u64,
+    };
+    let bar = crate::progress::bar(opts.progress, bar_len, "train");
+    let start = session.clock();
+    let t_train = Instant::now();
+    let mut paused = Paused::default();
+    loop {
+        let fraction = spent(opts.budget, session.clock());
+        while next_eval < intermediate.len() && fraction >= intermediate[next_eval] && !report.interrupted {
+            next_eval += 1;
+            if !held.is_empty() {
+                let t = Instant::now();
+                let row = evaluate(session, held, intr, Some(opts.eval_frames), None, &opts.interrupt, false)?;
+                log::info!(
+                    "{:.0} s, step {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
+                    row.train_seconds,
+                    row.step,
+                    row.csnr_db,
+                    row.psnr_db,
+                    row.frames
+                );
+                report.nerf.eval.push(row);
+                record_occupancy(session);
+                paused.evaluate += t.elapsed().as_secs_f64();
+            }
+        }
+        if fraction >= 1.0 || report.interrupted {
+            break;
+        }
+        if opts.interrupt.load(Ordering::Relaxed) {
+            report.interrupted = true;
+            break;
+        }
+        session.step()?;
+        let clock = session.clock();
+        match opts.budget {
+            Budget::Seconds(_) => bar.set_position((clock.seconds - start.seconds) as u64),
+            Budget::Steps(_) => bar.set_position(clock.steps - start.steps),
+        }
+        if session.checkpoint_due(Instant::now()) {
+            let t = Instant::now();
+            session.save_checkpoint()?;
+            paused.output += t.elapsed().as_secs_f64();
+        }
+    }
+    bar.finish_and_clear();
+    let train_s = t_train.elapsed().as_secs_f64() - paused.evaluate - paused.output;
+    Ok((train_s, paused))
+}
+
+/// The occupied cells of the occupancy grid, in the recording.
+fn record_occupancy(session: &mut RunSession) {
+    let trainer = session.trainer();
+    let Some(o) = trainer.origin() else { return };
+    let centres: Vec<[f32; 3]> = trainer
+        .occupancy()
+        .occupied_centres()
+        .iter()
+        .map(|c| [c[0] + o.x as f32, c[1] + o.y as f32, c[2] + o.z as f32])
+        .collect();
+    let r = trainer.occupancy().cell_size() / 2.0;
+    let (step, seconds) = (trainer.step_count(), session.clock().seconds);
+    let observer = session.observer_mut();
+    observer.recorder.occupancy(&observer.world, step, seconds, &centres, r);
+}
+
+/// Renders `opts.flythrough_frames` views along the camera trajectory into `dir`.
+fn flythrough(
+    session: &mut RunSession,
+    nav: &Navigation,
+    ingest: &Ingest,
+    dir: &Path,
+    (first_stamp, last_stamp): (u64, u64),
+    opts: &RunOptions,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mount = ingest.mount().context("camera mount")?;
+    let n = opts.flythrough_frames;
+    let bar = crate::progress::bar(opts.progress, n as u64, "flythrough");
+    let small = session.observer().intrinsics.scaled(opts.flythrough_scale);
+    for i in 0..n {
+        if opts.interrupt.load(Ordering::Relaxed) {
+            break;
+        }
+        let t = first_stamp + ((last_stamp - first_stamp) as f64 * i as f64 / (n.max(2) - 1) as f64) as u64;
+        let Ok(base) = nav.poses.at(t) else { continue };
+        let pose = base * mount;
+        let r = session.trainer_mut().render(&pose, &small)?;
+        let rgb = r.to_rgb8();
+        let observer = session.observer_mut();
+        let view = RenderView { width: r.width, height: r.height, rgb: &rgb, depth: &r.depth };
+        observer.recorder.flythrough(&observer.world, i, &pose, &small, &view);
+        crate::nerf::write_rgb_png(&dir.join(format!("frame_{i:04}.png")), r.width, r.height, rgb)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
+/// The recording (`recording.rrd` and/or a viewer, or nothing), with the world frame and the
+/// odometry trajectory in it.
+fn open_recorder(opts: &RunOptions, out: &Path, nav: &Navigation) -> anyhow::Result<Recorder> {
+    let mut recorder = if opts.record || opts.rerun_connect.is_some() {
+        Recorder::create(opts.record.then(|| out.join("recording.rrd")).as_deref(), opts.rerun_connect.as_deref())?
+    } else {
+        Recorder::disabled()
+    };
+    let trajectory: Vec<[f32; 3]> =
+        nav.poses.iter().map(|(_, p)| p.translation.vector).map(|v| [v.x as f32, v.y as f32, v.z as f32]).collect();
+    recorder.world(&nav.world_frame, &trajectory);
+    Ok(recorder)
+}
+
+/// The model's part of the report: steps, speed, keyframes, occupancy, the water (and the true
+/// one of a synthetic dive).
+fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
+    let clock = session.clock();
+    let trainer = session.trainer();
+    let c = trainer.counters();
+    report.keyframes.in_model = trainer.keyframes().len();
+    report.keyframes.evicted = c.evicted_keyframes;
+    report.nerf.steps = trainer.step_count();
+    report.nerf.train_seconds = clock.seconds;
+    report.nerf.samples_per_second = clock.samples_per_second();
+    report.nerf.skipped_steps = c.skipped_steps;
+    report.nerf.occupied_cells = trainer.occupancy().occupied_count();
+    report.nerf.cells = trainer.occupancy().cell_count();
+    report.nerf.water = trainer.water();
+    report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
+}
