@@ -23,8 +23,7 @@ pub struct RayBatch {
 /// A ray slot meaning "no keyframe exposure".
 pub const NO_EXPOSURE: u32 = u32::MAX;
 
-/// Largest ln of an exposure gain (either sign): gains stay within ×/÷ 20.
-pub const MAX_LOG_EXPOSURE: f32 = 3.0;
+pub use crate::model::MAX_LOG_EXPOSURE;
 
 impl RayBatch {
     /// Empties the batch, keeping its memory.
@@ -98,7 +97,32 @@ pub struct StepStats {
 /// the backend is then unknown: restore from the last checkpoint.
 #[derive(Debug, Clone, thiserror::Error, PartialEq)]
 #[error(transparent)]
-pub struct BackendError(#[from] pub crate::gpu::GpuError);
+pub struct BackendError(#[from] pub GpuError);
+
+/// Why no usable GPU context could be made, or why it stopped working.
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+pub enum GpuError {
+    /// No adapter matched.
+    #[error("no GPU adapter found{0}")]
+    NoAdapter(String),
+    /// An adapter lacks a limit or feature the backend needs.
+    #[error("GPU adapter {adapter} cannot run the NeRF: {reason}")]
+    Unsupported {
+        /// The adapter's name.
+        adapter: String,
+        /// What it lacks.
+        reason: String,
+    },
+    /// The device could not be created.
+    #[error("GPU device request failed: {0}")]
+    Device(String),
+    /// The device was lost (driver reset, GPU removed, out of memory).
+    #[error("GPU device lost: {0}")]
+    Lost(String),
+    /// wgpu reported an error (validation, out of memory).
+    #[error("GPU error: {0}")]
+    Runtime(String),
+}
 
 /// Parameters and optimizer state, as a checkpoint stores them.
 #[derive(Debug, Clone, PartialEq)]

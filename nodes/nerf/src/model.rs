@@ -9,13 +9,15 @@
 //! All parameters live in one flat vector:
 //! `[hash table | density MLP | color MLP | water | medium | keyframe exposures]`.
 
-use crate::backend::MAX_LOG_EXPOSURE;
 use crate::composite::{Medium, MediumGrad};
 use crate::hashgrid::{HashGrid, HashGridConfig, HashGridError};
 use crate::mlp::Mlp;
 use crate::real::Real;
 use crate::sh::{self, SH_DIM};
 use uw_common::Rng;
+
+/// Largest ln of an exposure gain (either sign): gains stay within ×/÷ 20.
+pub const MAX_LOG_EXPOSURE: f32 = 3.0;
 
 /// Width of the hidden layers.
 pub const WIDTH: usize = 64;

@@ -3,6 +3,8 @@
 
 use std::sync::{Arc, Mutex};
 
+use crate::backend::GpuError;
+
 /// Which adapters a context may use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AdapterFilter {
@@ -10,31 +12,6 @@ pub enum AdapterFilter {
     Hardware,
     /// Any adapter, software rasterizers such as Mesa's lavapipe included (preferred last).
     Any,
-}
-
-/// Why no usable GPU context could be made, or why it stopped working.
-#[derive(Debug, Clone, thiserror::Error, PartialEq)]
-pub enum GpuError {
-    /// No adapter matched.
-    #[error("no GPU adapter found{0}")]
-    NoAdapter(String),
-    /// An adapter lacks a limit or feature the backend needs.
-    #[error("GPU adapter {adapter} cannot run the NeRF: {reason}")]
-    Unsupported {
-        /// The adapter's name.
-        adapter: String,
-        /// What it lacks.
-        reason: String,
-    },
-    /// The device could not be created.
-    #[error("GPU device request failed: {0}")]
-    Device(String),
-    /// The device was lost (driver reset, GPU removed, out of memory).
-    #[error("GPU device lost: {0}")]
-    Lost(String),
-    /// wgpu reported an error (validation, out of memory).
-    #[error("GPU error: {0}")]
-    Runtime(String),
 }
 
 /// A device, its queue and what the adapter offers.

@@ -20,9 +20,10 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 
+pub use crate::backend::GpuError;
 use buffers::{Buffers, map_buffer, map_for_read, storage, take_mapped};
 pub use choice::{BackendChoice, make_backend};
-pub use context::{AdapterFilter, GpuContext, GpuError};
+pub use context::{AdapterFilter, GpuContext};
 pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
 
 use crate::backend::{
