@@ -14,15 +14,20 @@ pub struct Camera {
     pub rot: [[f32; 3]; 3],
 }
 
+/// A pose that cannot place a camera.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct PoseError(String);
+
 /// Checks that a pose is finite and its rotation proper.
-pub fn validate_pose(pose: &Isometry3<f64>) -> Result<(), String> {
+pub fn validate_pose(pose: &Isometry3<f64>) -> Result<(), PoseError> {
     let m = pose.to_homogeneous();
     if !m.iter().all(|v| v.is_finite()) {
-        return Err("pose has non-finite values".into());
+        return Err(PoseError("pose has non-finite values".into()));
     }
     let q = pose.rotation.quaternion();
     if (q.norm() - 1.0).abs() > 1e-3 {
-        return Err(format!("pose rotation is not a unit quaternion (norm {})", q.norm()));
+        return Err(PoseError(format!("pose rotation is not a unit quaternion (norm {})", q.norm())));
     }
     Ok(())
 }

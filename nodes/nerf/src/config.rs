@@ -1,5 +1,6 @@
 //! The whole NeRF configuration, with documented defaults (serde: every field optional).
 
+use crate::error::NerfError;
 use serde::{Deserialize, Serialize};
 
 pub use crate::hashgrid::HashGridConfig;
@@ -125,8 +126,9 @@ impl Default for NerfConfig {
 
 impl NerfConfig {
     /// The network this configuration describes.
-    pub fn model(&self) -> Result<crate::model::Model, String> {
-        let mut model = crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| e.to_string())?;
+    pub fn model(&self) -> Result<crate::model::Model, NerfError> {
+        let mut model =
+            crate::model::Model::new(&self.grid, self.initial_density).map_err(|e| NerfError::Config(e.to_string()))?;
         model.medium = self.medium;
         // one spare slot: a new keyframe gets its slot before the cap evicts one
         model.exposure_slots = if self.train.exposure { self.train.max_keyframes + 1 } else { 0 };
@@ -134,8 +136,12 @@ impl NerfConfig {
     }
 
     /// Checks every range (the hash grid checks its own when the model is built).
-    pub fn validate(&self) -> Result<(), String> {
-        self.march.validate()?;
+    pub fn validate(&self) -> Result<(), NerfError> {
+        self.check().map_err(NerfError::Config)
+    }
+
+    fn check(&self) -> Result<(), String> {
+        self.march.check()?;
         let o = &self.occupancy;
         if !(o.cell_m.is_finite() && o.cell_m >= 0.01 && o.cell_m <= 100.0) {
             return Err(format!("occupancy.cell_m {} outside 0.01..=100", o.cell_m));

@@ -102,12 +102,16 @@ impl Transforms {
     }
 
     /// Parses JSON text.
-    pub fn parse(text: &[u8]) -> Result<Self, String> {
-        serde_json::from_slice(text).map_err(|e| e.to_string())
+    pub fn parse(text: &[u8]) -> Result<Self, NerfError> {
+        serde_json::from_slice(text).map_err(|e| NerfError::Dataset(e.to_string()))
     }
 
     /// Intrinsics and optical camera-to-world pose of frame `i`.
-    pub fn frame_camera(&self, i: usize) -> Result<(Intrinsics, Isometry3<f64>), String> {
+    pub fn frame_camera(&self, i: usize) -> Result<(Intrinsics, Isometry3<f64>), NerfError> {
+        self.frame_camera_checked(i).map_err(NerfError::Dataset)
+    }
+
+    fn frame_camera_checked(&self, i: usize) -> Result<(Intrinsics, Isometry3<f64>), String> {
         let f = self.frames.get(i).ok_or_else(|| format!("no frame {i}"))?;
         let pick = |a: Option<f64>, b: Option<f64>| a.or(b);
         let (top, own) = (&self.camera, &f.camera);
@@ -160,7 +164,7 @@ pub fn load_dataset(dir: &Path) -> Result<(Transforms, Vec<DatasetFrame>), NerfE
     let t = Transforms::read(&dir.join("transforms.json"))?;
     let mut frames = Vec::with_capacity(t.frames.len().min(100_000));
     for (i, f) in t.frames.iter().enumerate() {
-        let (intrinsics, pose) = t.frame_camera(i).map_err(NerfError::Dataset)?;
+        let (intrinsics, pose) = t.frame_camera(i)?;
         let path = resolve_image(dir, &f.file_path);
         let img = image::open(&path).map_err(|e| NerfError::Dataset(format!("{}: {e}", path.display())))?.to_rgb8();
         if img.width() != intrinsics.width || img.height() != intrinsics.height {
@@ -219,6 +223,6 @@ mod tests {
             br#"{"frames": [{"file_path": "a", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#,
         )
         .unwrap();
-        assert!(t.frame_camera(0).unwrap_err().contains("width"));
+        assert!(t.frame_camera(0).unwrap_err().to_string().contains("width"));
     }
 }

@@ -53,7 +53,11 @@ impl Default for MarchConfig {
 
 impl MarchConfig {
     /// Checks the ranges.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::error::NerfError> {
+        self.check().map_err(crate::error::NerfError::Config)
+    }
+
+    pub(crate) fn check(&self) -> Result<(), String> {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !(ok(self.near_m) && ok(self.far_m) && self.near_m < self.far_m) {
             return Err(format!("near_m {} and far_m {} must be > 0 with near < far", self.near_m, self.far_m));

@@ -144,15 +144,15 @@ impl Trainer {
 
     /// A trainer on the backend `choice` names ([`crate::gpu::make_backend`]).
     pub fn on(config: NerfConfig, choice: BackendChoice) -> Result<Self, NerfError> {
-        config.validate().map_err(NerfError::Config)?;
-        let model = config.model().map_err(NerfError::Config)?;
+        config.validate()?;
+        let model = config.model()?;
         let backend = crate::gpu::make_backend(model, config.train.seed, choice)?;
         Self::with_backend(config, backend)
     }
 
     /// A trainer on a given backend (its model must be built from `config.grid`).
     pub fn with_backend(config: NerfConfig, backend: Box<dyn NerfBackend>) -> Result<Self, NerfError> {
-        config.validate().map_err(NerfError::Config)?;
+        config.validate()?;
         let seed = config.train.seed;
         Ok(Trainer {
             grid: OccupancyGrid::new(config.occupancy.clone(), config.march.min_step_m),
@@ -218,7 +218,7 @@ impl Trainer {
         pose: Isometry3<f64>,
     ) -> Result<u64, NerfError> {
         intrinsics.validate().map_err(|e| NerfError::BadKeyframe(e.to_string()))?;
-        validate_pose(&pose).map_err(NerfError::BadKeyframe)?;
+        validate_pose(&pose).map_err(|e| NerfError::BadKeyframe(e.to_string()))?;
         let n = intrinsics.width as usize * intrinsics.height as usize * 3;
         let rgb = match image {
             KeyframeImage::Rgb8(px) => {
@@ -414,7 +414,7 @@ impl Trainer {
     ) -> Result<Rendered, NerfError> {
         let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
         intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
-        validate_pose(pose).map_err(NerfError::BadRequest)?;
+        validate_pose(pose).map_err(|e| NerfError::BadRequest(e.to_string()))?;
         let camera = Camera::from_pose(pose, &origin);
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let mut rays = RayBatch::default();

@@ -231,7 +231,7 @@ pub struct NerfNodeParams {
 impl NerfNodeParams {
     /// Checks both parts.
     pub fn validate(&self) -> Result<(), String> {
-        self.nerf.validate()?;
+        self.nerf.validate().map_err(|e| e.to_string())?;
         self.node.validate()
     }
 }

@@ -326,7 +326,7 @@ pub fn write_truth_views(
         if every > 0 && !i.is_multiple_of(every) {
             continue;
         }
-        let (k, cam) = t.frame_camera(i).map_err(anyhow::Error::msg)?;
+        let (k, cam) = t.frame_camera(i)?;
         let same = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1.0);
         anyhow::ensure!(
             (k.width, k.height) == (config.width, config.height)

@@ -121,7 +121,7 @@ fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
     }
     let intrinsics = Intrinsics::from_camera_info(ci).map_err(|e| e.to_string())?;
     let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
-    uw_nerf::camera::validate_pose(&pose)?;
+    uw_nerf::camera::validate_pose(&pose).map_err(|e| e.to_string())?;
     let tag = Header { stamp: kf.image.header.stamp, frame_id: kf.image.header.frame_id };
     Ok(PosedImage {
         index: kf.index as usize,
@@ -305,7 +305,7 @@ fn main() -> anyhow::Result<()> {
             let job = m.map_err(|e| format!("undecodable: {e}")).and_then(|req| {
                 in_world(&req.header, &settings.world_frame)?;
                 let pose = pose_to_isometry(&req.pose).map_err(|e| e.to_string())?;
-                uw_nerf::camera::validate_pose(&pose)?;
+                uw_nerf::camera::validate_pose(&pose).map_err(|e| e.to_string())?;
                 Ok(RenderJob { header: req.header, pose, scale: settings.request_scale })
             });
             match job {
