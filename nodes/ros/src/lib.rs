@@ -231,6 +231,21 @@ pub struct Diagnostics {
     last_report: Option<Instant>,
 }
 
+/// Ends a node: finishes its rerun recording and logs what it counted.
+pub fn finish_node(node: &str, recorder: uw_record::Recorder, diag: &Diagnostics, problems: &Problems) {
+    if let Err(e) = recorder.finish() {
+        log::error!("{node}: rerun recording: {e:#}");
+    }
+    log::info!(
+        "{node}: shutting down after {} frames in, {} out, {} rejected, {} dropped ({})",
+        diag.frames_in,
+        diag.frames_out,
+        diag.rejected,
+        diag.dropped,
+        problems.summary()
+    );
+}
+
 impl Diagnostics {
     /// Logs the counters every `period`.
     pub fn maybe_report(&mut self, node: &str, period: Duration) {

@@ -93,14 +93,6 @@ fn main() -> anyhow::Result<()> {
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-    if let Err(e) = recorder.finish() {
-        log::error!("{name}: rerun recording: {e:#}");
-    }
-    log::info!(
-        "{name}: shutting down after {} frames in, {} out, {} rejected",
-        diag.frames_in,
-        diag.frames_out,
-        diag.rejected
-    );
+    uw_ros::finish_node(&name, recorder, &diag, &uw_ros::Problems::default());
     Ok(())
 }
