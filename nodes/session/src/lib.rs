@@ -8,10 +8,12 @@
 //! goes to the [`Observer`] attached (the recorder, a report, a node's publishers) as
 //! [`Event`]s. No ROS and no command line: frontends are thin wiring over this.
 
+pub mod evaluation;
 pub mod observer;
 pub mod params;
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use image::RgbImage;
@@ -24,6 +26,7 @@ use uw_water::fit::{DepthImage, FitView};
 use uw_water::keyframes::{KeyframeWater, KeyframeWaterSettings, WaterWork};
 use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
 
+pub use evaluation::Budget;
 pub use observer::{Event, Observer, ObserverError};
 
 /// Periodic renders take at most this share of the session's time: a render that took `d`
@@ -189,6 +192,19 @@ pub struct Offered {
     pub keyframe: Option<u64>,
 }
 
+/// What one [`Session::train_until`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Trained {
+    /// Steps run.
+    pub steps: u64,
+    /// Seconds the observer had the model between steps ([`Observer::inspect`]).
+    pub inspect_seconds: f64,
+    /// Seconds spent writing checkpoints.
+    pub checkpoint_seconds: f64,
+    /// Ended by the stop flag rather than by `done`.
+    pub stopped: bool,
+}
+
 /// What one [`Session::tick`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Tick {
@@ -277,6 +293,13 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     /// The trainer and the observer, the session over (without [`Session::finish`]'s work).
     pub fn into_parts(self) -> (Trainer, O) {
         (self.trainer, self.observer)
+    }
+
+    /// The trainer and the observer, a GPU backend's steps flushed first (counted as
+    /// training), with the clock: to evaluate and record in one go.
+    pub fn flushed_parts(&mut self) -> Result<(&mut Trainer, &mut O, TrainClock), SessionError> {
+        self.flush()?;
+        Ok((&mut self.trainer, &mut self.observer, self.clock))
     }
 
     /// Training time and work so far.
@@ -379,6 +402,49 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         Ok(stats)
     }
 
+    /// Trains until `done(clock)` says so, the stop flag is set, or there is no keyframe to
+    /// train on, handing the observer the model between steps when it wants it and writing
+    /// checkpoints when due. The observer is asked before the first step too.
+    pub fn train_until(
+        &mut self,
+        mut done: impl FnMut(TrainClock) -> bool,
+        stop: Option<&AtomicBool>,
+        mut progress: impl FnMut(&Trainer, TrainClock),
+    ) -> Result<Trained, SessionError> {
+        let mut trained = Trained::default();
+        loop {
+            trained.inspect_seconds += self.inspect_if_wanted()?;
+            if done(self.clock) || !self.has_keyframes() {
+                break;
+            }
+            if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                trained.stopped = true;
+                break;
+            }
+            self.step()?;
+            trained.steps += 1;
+            progress(&self.trainer, self.clock);
+            if self.checkpoint_due(Instant::now()) {
+                let t = Instant::now();
+                self.save_checkpoint()?;
+                trained.checkpoint_seconds += t.elapsed().as_secs_f64();
+            }
+        }
+        Ok(trained)
+    }
+
+    /// Hands the observer the model when it wants it (steps in flight flushed first); returns
+    /// the seconds it kept it.
+    fn inspect_if_wanted(&mut self) -> Result<f64, SessionError> {
+        if !self.observer.wants_model(self.clock) {
+            return Ok(0.0);
+        }
+        self.flush()?;
+        let t = Instant::now();
+        self.observer.inspect(&mut self.trainer, self.clock).map_err(SessionError::Observer)?;
+        Ok(t.elapsed().as_secs_f64())
+    }
+
     /// Waits for a GPU backend's steps in flight (counted as training).
     pub fn flush(&mut self) -> Result<(), SessionError> {
         let t0 = Instant::now();
@@ -427,6 +493,12 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             self.advance_water(now)?;
         }
         let mut tick = Tick::default();
+        if !self.halted {
+            match self.inspect_if_wanted() {
+                Err(SessionError::Nerf(e)) => self.problem("flush before inspection failed", e.to_string())?,
+                other => drop(other?),
+            }
+        }
         if self.has_keyframes() && !self.halted {
             match self.step() {
                 Ok(_) => tick.trained = true,

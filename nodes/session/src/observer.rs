@@ -2,8 +2,8 @@
 
 use std::path::Path;
 
-use uw_nerf::Rendered;
 use uw_nerf::backend::StepStats;
+use uw_nerf::{Rendered, Trainer};
 use uw_water::restore::Restored;
 
 use crate::{PosedImage, SessionStatus, TrainClock};
@@ -77,6 +77,19 @@ pub trait Observer<T> {
     /// Takes one event.
     fn observe(&mut self, event: &Event<'_, T>) -> Result<(), ObserverError>;
 
+    /// Whether the observer wants the model now, asked between training steps (an evaluation
+    /// on its schedule, say). Default never.
+    fn wants_model(&self, _clock: TrainClock) -> bool {
+        false
+    }
+
+    /// The model between steps, with a GPU backend's steps flushed, when
+    /// [`Observer::wants_model`] said so: renders and scores go here. The time it takes is not
+    /// training time.
+    fn inspect(&mut self, _trainer: &mut Trainer, _clock: TrainClock) -> Result<(), ObserverError> {
+        Ok(())
+    }
+
     /// The session is over: flush what is buffered.
     fn finish(&mut self) -> Result<(), ObserverError> {
         Ok(())
@@ -93,6 +106,20 @@ impl<T, A: Observer<T>, B: Observer<T>> Observer<T> for (A, B) {
     fn observe(&mut self, event: &Event<'_, T>) -> Result<(), ObserverError> {
         self.0.observe(event)?;
         self.1.observe(event)
+    }
+
+    fn wants_model(&self, clock: TrainClock) -> bool {
+        self.0.wants_model(clock) || self.1.wants_model(clock)
+    }
+
+    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+        if self.0.wants_model(clock) {
+            self.0.inspect(trainer, clock)?;
+        }
+        if self.1.wants_model(clock) {
+            self.1.inspect(trainer, clock)?;
+        }
+        Ok(())
     }
 
     fn finish(&mut self) -> Result<(), ObserverError> {

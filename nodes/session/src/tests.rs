@@ -217,3 +217,64 @@ fn bad_configurations_and_failing_observers_stop_the_session_with_a_reason() {
     assert!(matches!(e, SessionError::Nerf(NerfError::BadKeyframe(_))), "{e}");
     assert_eq!(session.trainer().keyframes().len(), 2);
 }
+
+#[test]
+fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_when_asked() {
+    use crate::evaluation::{HeldFrame, HeldOut};
+    let all = views(10, 32, 24, 2.4);
+    let held: Vec<HeldFrame> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i % 3 == 1)
+        .map(|(index, v)| HeldFrame {
+            index,
+            stamp_ns: 0,
+            pose: v.pose,
+            intrinsics: v.intrinsics,
+            image: RgbImage::from_raw(v.intrinsics.width, v.intrinsics.height, v.rgb.clone()).unwrap(),
+            raw: None,
+        })
+        .collect();
+    let schedule = vec![Budget::Steps(8), Budget::Steps(3), Budget::Steps(3)];
+    let evaluation = HeldOut::new(held, schedule, Some(2), None);
+    let log = Log::default();
+    let mut session = Session::new(trainer(), SessionConfig::default(), (log.clone(), evaluation)).unwrap();
+    // before any keyframe: nothing to train, nothing due
+    let trained = session.train_until(|c| c.steps >= 10, None, |_, _| {}).unwrap();
+    assert_eq!(trained.steps, 0);
+    for (i, v) in all.iter().enumerate().filter(|(i, _)| i % 3 != 1) {
+        session.add_keyframe(posed(i, v, 100.0), 0.0).unwrap();
+    }
+    let mut seen_steps = Vec::new();
+    let trained = session.train_until(|c| c.steps >= 10, None, |_, c| seen_steps.push(c.steps)).unwrap();
+    assert_eq!((trained.steps, trained.stopped), (10, false));
+    assert_eq!(seen_steps, (1..=10).collect::<Vec<u64>>());
+    assert!(trained.inspect_seconds > 0.0);
+    // the two points at step 3 are scored once, then the one at step 8, each on 2 frames
+    let rows = session.observer().1.rows().to_vec();
+    assert_eq!(rows.iter().map(|r| (r.step, r.frames)).collect::<Vec<_>>(), vec![(3, 2), (8, 2)]);
+    assert!(rows.iter().all(|r| r.csnr_db.is_finite() && r.ssim > -1.0 && r.ssim <= 1.0), "{rows:?}");
+    assert!(rows[0].train_seconds < rows[1].train_seconds);
+    let evaluating = session.observer().1.seconds();
+    assert!(evaluating > 0.0 && evaluating <= trained.inspect_seconds, "{evaluating} {}", trained.inspect_seconds);
+    // the final evaluation on every frame, with each render handed over
+    let (trainer, (_, evaluation), clock) = session.flushed_parts().unwrap();
+    let mut handed = Vec::new();
+    let row = evaluation
+        .evaluate(trainer, clock, None, |f, r, rgb| {
+            handed.push((f.index, rgb.len() == (r.width * r.height * 3) as usize));
+            Ok(())
+        })
+        .unwrap()
+        .clone();
+    assert_eq!(handed, vec![(1, true), (4, true), (7, true)]);
+    assert_eq!((row.step, row.frames), (10, 3));
+    // what the caller does with a render fails: the evaluation says why
+    let err = evaluation.evaluate(trainer, clock, None, |_, _, _| Err("no space left".into())).unwrap_err();
+    assert!(err.to_string().contains("no space left"), "{err}");
+    // the stop flag ends training before the next step
+    let stop = AtomicBool::new(true);
+    let trained = session.train_until(|_| false, Some(&stop), |_, _| {}).unwrap();
+    assert_eq!((trained.steps, trained.stopped), (0, true));
+    assert_eq!(session.clock().steps, 10);
+}

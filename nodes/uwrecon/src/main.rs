@@ -428,8 +428,8 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         enhance: !a.no_enhance,
         config,
         budget: match a.steps {
-            Some(n) => uwrecon::nerf::Budget::Steps(n),
-            None => uwrecon::nerf::Budget::Seconds(a.time_budget),
+            Some(n) => uw_session::Budget::Steps(n),
+            None => uw_session::Budget::Seconds(a.time_budget),
         },
         live_share: a.live_share,
         holdout: a.holdout,
@@ -521,9 +521,9 @@ fn train_command(a: TrainArgs) -> anyhow::Result<()> {
         config.train.seed = seed;
     }
     let budget = match (a.time_budget, a.steps) {
-        (_, Some(n)) => uwrecon::nerf::Budget::Steps(n),
-        (Some(s), None) => uwrecon::nerf::Budget::Seconds(s),
-        (None, None) => uwrecon::nerf::Budget::Seconds(300.0),
+        (_, Some(n)) => uw_session::Budget::Steps(n),
+        (Some(s), None) => uw_session::Budget::Seconds(s),
+        (None, None) => uw_session::Budget::Seconds(300.0),
     };
     let opts = uwrecon::nerf::TrainOptions {
         config,
@@ -551,7 +551,7 @@ fn train_command(a: TrainArgs) -> anyhow::Result<()> {
             a.out.display()
         );
         println!("keyframe exposure gains {:.3}–{:.3}", s.exposure_range[0], s.exposure_range[1]);
-        print!("{}", uwrecon::nerf::render_eval_table(&s.eval));
+        print!("{}", uw_session::evaluation::EvalRow::table(&s.eval));
     }
     Ok(())
 }

@@ -2,22 +2,15 @@
 //! held-out evaluation (docs/evaluation.md) and renders at the poses of a `transforms.json`.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::Duration;
 
 use anyhow::Context;
 use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
 use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+use uw_session::evaluation::{EvalRow, HeldFrame, HeldOut, baselines};
 use uw_session::params::NerfNodeParams;
-
-/// How long to train.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Budget {
-    /// Seconds of training (evaluation and checkpoint time not counted).
-    Seconds(f64),
-    /// Training steps.
-    Steps(u64),
-}
+use uw_session::{Budget, Session, SessionConfig};
 
 /// Options of `uwrecon train`.
 #[derive(Debug, Clone)]
@@ -39,30 +32,6 @@ pub struct TrainOptions {
     pub progress: bool,
     /// Which backend trains.
     pub backend: uw_nerf::BackendChoice,
-}
-
-/// Scores of renders against held-out frames at one moment of training.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct EvalRow {
-    /// What was scored (`nerf`, `flat mean`, `row mean`).
-    pub method: String,
-    /// Seconds of training.
-    pub train_seconds: f64,
-    /// Steps done.
-    pub step: u64,
-    /// Held-out frames scored.
-    pub frames: usize,
-    /// Mean contrast SNR, dB.
-    pub csnr_db: f64,
-    /// Mean contrast SNR, dB, with each held-out frame's exposure fitted (NeRF-W's protocol for
-    /// models with per-image appearance): per-channel gains fitted on the left half of the frame,
-    /// the right half scored. Frames flicker in brightness in ways no model can predict; this
-    /// says how much of the error is that.
-    pub csnr_exposure_fitted_db: f64,
-    /// Mean PSNR, dB.
-    pub psnr_db: f64,
-    /// Mean SSIM.
-    pub ssim: f64,
 }
 
 /// What a training run did.
@@ -113,86 +82,6 @@ pub fn load_config(path: &Path) -> anyhow::Result<NerfConfig> {
     Ok(p.nerf)
 }
 
-/// Scores of one render against its real frame.
-pub(crate) struct Scores {
-    csnr: f64,
-    csnr_exposure_fitted: f64,
-    psnr: f64,
-    ssim: f64,
-}
-
-/// Contrast SNR, PSNR and SSIM of `pred` against `truth` (RGB8, `w × h`), and the contrast SNR
-/// with the frame's exposure fitted ([`EvalRow::csnr_exposure_fitted_db`]).
-pub(crate) fn score(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<Scores> {
-    Ok(Scores {
-        csnr: uw_metrics::contrast_snr(pred, truth, w, h)?,
-        csnr_exposure_fitted: exposure_fitted_csnr(pred, truth, w, h)?,
-        psnr: uw_metrics::psnr(pred, truth, w, h)?,
-        ssim: uw_metrics::ssim(pred, truth, w, h)?,
-    })
-}
-
-/// Contrast SNR of the right half of `pred` against that of `truth` after scaling each channel
-/// of `pred` by the gain that fits the left halves best (the plain cSNR for frames 1 px wide).
-fn exposure_fitted_csnr(pred: &[u8], truth: &[u8], w: usize, h: usize) -> anyhow::Result<f64> {
-    let split = w / 2;
-    if split == 0 {
-        return Ok(uw_metrics::contrast_snr(pred, truth, w, h)?);
-    }
-    let gain = uw_metrics::fit_channel_gains(pred, truth, w, h, 0..split)?;
-    let right =
-        |img: &[u8]| -> Vec<u8> { img.chunks_exact(3 * w).flat_map(|row| &row[3 * split..]).copied().collect() };
-    let mut pred_right = right(pred);
-    for (i, v) in pred_right.iter_mut().enumerate() {
-        *v = (*v as f64 * gain[i % 3]).round().clamp(0.0, 255.0) as u8;
-    }
-    Ok(uw_metrics::contrast_snr(&pred_right, &right(truth), w - split, h)?)
-}
-
-/// The mean of scores as a row.
-pub(crate) fn mean_row(method: &str, t: f64, step: u64, s: &[Scores]) -> EvalRow {
-    let n = s.len().max(1) as f64;
-    EvalRow {
-        method: method.into(),
-        train_seconds: t,
-        step,
-        frames: s.len(),
-        csnr_db: s.iter().map(|x| x.csnr).sum::<f64>() / n,
-        csnr_exposure_fitted_db: s.iter().map(|x| x.csnr_exposure_fitted).sum::<f64>() / n,
-        psnr_db: s.iter().map(|x| x.psnr).sum::<f64>() / n,
-        ssim: s.iter().map(|x| x.ssim).sum::<f64>() / n,
-    }
-}
-
-/// The trivial baselines of the evaluation protocol, scored on the held-out frames: a flat
-/// image of the training frames' mean color, and the per-row mean of the training frames.
-/// Frames are RGB8 of `w × h`; `None` when some frame has another size or there are none.
-pub(crate) fn baselines(train: &[&[u8]], held: &[&[u8]], w: usize, h: usize) -> anyhow::Result<Option<Vec<EvalRow>>> {
-    if train.is_empty() || train.iter().chain(held).any(|f| f.len() != w * h * 3) {
-        return Ok(None);
-    }
-    let mut rows = vec![[0f64; 3]; h];
-    for f in train {
-        for (i, px) in f.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                rows[i / w][c] += px[c] as f64;
-            }
-        }
-    }
-    let per_row = (train.len() * w) as f64;
-    rows.iter_mut().for_each(|r| r.iter_mut().for_each(|v| *v /= per_row));
-    let flat: [f64; 3] = std::array::from_fn(|c| rows.iter().map(|r| r[c]).sum::<f64>() / h as f64);
-    let to_u8 = |v: f64| v.round().clamp(0.0, 255.0) as u8;
-    let flat_img: Vec<u8> = (0..w * h).flat_map(|_| flat.map(to_u8)).collect();
-    let row_img: Vec<u8> = (0..w * h).flat_map(|i| rows[i / w].map(to_u8)).collect();
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    for f in held {
-        a.push(score(&flat_img, f, w, h)?);
-        b.push(score(&row_img, f, w, h)?);
-    }
-    Ok(Some(vec![mean_row("flat mean color", 0.0, 0, &a), mean_row("per-row mean", 0.0, 0, &b)]))
-}
-
 /// Writes RGB8 pixels as PNG.
 pub(crate) fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
     let img = image::RgbImage::from_raw(w, h, rgb).context("render size")?;
@@ -217,7 +106,7 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
     let held: Vec<&DatasetFrame> = frames.iter().enumerate().filter(|(i, _)| is_held(*i)).map(|f| f.1).collect();
     std::fs::create_dir_all(model).with_context(|| format!("creating {}", model.display()))?;
     let ckpt = checkpoint_path(model);
-    let mut trainer = if opts.resume && ckpt.exists() {
+    let trainer = if opts.resume && ckpt.exists() {
         let t = Trainer::load_on(&ckpt, opts.backend)?;
         log::info!("resumed {} at step {} with {} keyframes", ckpt.display(), t.step_count(), t.keyframes().len());
         t
@@ -241,92 +130,71 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
         f.iter().map(|f| f.image.as_raw().as_slice()).collect()
     }
     let mut eval = baselines(&pixels(&train_frames), &pixels(&held), w, h)?.unwrap_or_default();
-    let holdout_dir = model.join("holdout");
-    let evaluate = |trainer: &mut Trainer, t: f64, write: bool| -> anyhow::Result<EvalRow> {
-        let mut s = Vec::new();
-        for f in &held {
-            let r = trainer.render(&f.pose, &f.intrinsics)?;
-            let rgb = r.to_rgb8();
-            s.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
-            if write {
-                std::fs::create_dir_all(&holdout_dir)?;
-                write_rgb_png(&holdout_dir.join(png_name(&f.file_path)), r.width, r.height, rgb)?;
-            }
-        }
-        Ok(mean_row("nerf", t, trainer.step_count(), &s))
+    let held_frames = held
+        .iter()
+        .enumerate()
+        .map(|(index, f)| HeldFrame {
+            index,
+            stamp_ns: 0,
+            pose: f.pose,
+            intrinsics: f.intrinsics,
+            image: f.image.clone(),
+            raw: None,
+        })
+        .collect();
+    let schedule = opts.eval_at.iter().filter(|t| **t > 0.0).map(|t| Budget::Seconds(*t)).collect();
+    let config = SessionConfig {
+        checkpoint: Some(ckpt.clone()),
+        checkpoint_every: (opts.checkpoint_every > 0.0).then(|| Duration::from_secs_f64(opts.checkpoint_every)),
+        ..SessionConfig::default()
     };
-    let mut pending: Vec<f64> = opts.eval_at.iter().copied().filter(|t| *t > 0.0).collect();
-    pending.sort_by(f64::total_cmp);
+    let mut session = Session::<(), HeldOut>::new(trainer, config, HeldOut::new(held_frames, schedule, None, None))?;
     let bar_len = match opts.budget {
         Budget::Seconds(s) => s.ceil() as u64,
         Budget::Steps(n) => n,
     };
     let bar = crate::progress::bar(opts.progress, bar_len, "train");
-    let (mut trained, mut samples, mut steps) = (0.0f64, 0u64, 0u64);
-    let mut last_ckpt = Instant::now();
-    loop {
-        let done = match opts.budget {
-            Budget::Seconds(s) => trained >= s,
-            Budget::Steps(n) => steps >= n,
-        };
-        if done || (!held.is_empty() && pending.first().is_some_and(|&t| trained >= t)) {
-            // a GPU backend's steps still in flight count as training
-            let t0 = Instant::now();
-            samples += trainer.flush()?.samples as u64;
-            trained += t0.elapsed().as_secs_f64();
-        }
-        while !held.is_empty() && pending.first().is_some_and(|&t| trained >= t) {
-            pending.remove(0);
-            let row = evaluate(&mut trainer, trained, false)?;
-            log::info!(
-                "{:.0} s, step {}: held-out cSNR {:.2} dB, PSNR {:.2} dB",
-                trained,
-                row.step,
-                row.csnr_db,
-                row.psnr_db
-            );
-            eval.push(row);
-        }
-        if done {
-            break;
-        }
-        let t0 = Instant::now();
-        let st = trainer.step()?;
-        trained += t0.elapsed().as_secs_f64();
-        samples += st.samples as u64;
-        steps += 1;
-        if steps.is_multiple_of(50) {
-            log::debug!(
-                "step {}: loss {:.5}, {} rays, {:.1} samples/ray, {} of {} cells occupied",
-                trainer.step_count(),
-                st.loss,
-                st.rays,
-                st.samples as f64 / st.rays.max(1) as f64,
-                trainer.occupancy().occupied_count(),
-                trainer.occupancy().cell_count()
-            );
-        }
-        match opts.budget {
-            Budget::Seconds(_) => bar.set_position(trained as u64),
-            Budget::Steps(_) => bar.set_position(steps),
-        }
-        if opts.checkpoint_every > 0.0 && last_ckpt.elapsed().as_secs_f64() >= opts.checkpoint_every {
-            trainer.save(&ckpt)?;
-            last_ckpt = Instant::now();
-        }
-    }
+    session.train_until(
+        |clock| opts.budget.reached(clock),
+        None,
+        |trainer, clock| {
+            if clock.steps.is_multiple_of(50) {
+                let st = trainer.last_step();
+                log::debug!(
+                    "step {}: loss {:.5}, {} rays, {:.1} samples/ray, {} of {} cells occupied",
+                    trainer.step_count(),
+                    st.loss,
+                    st.rays,
+                    st.samples as f64 / st.rays.max(1) as f64,
+                    trainer.occupancy().occupied_count(),
+                    trainer.occupancy().cell_count()
+                );
+            }
+            bar.set_position(match opts.budget {
+                Budget::Seconds(_) => clock.seconds as u64,
+                Budget::Steps(_) => clock.steps,
+            });
+        },
+    )?;
     bar.finish_and_clear();
-    if !held.is_empty() {
-        let row = evaluate(&mut trainer, trained, true)?;
-        eval.push(row);
+    let (trainer, held_out, clock) = session.flushed_parts()?;
+    if !held_out.frames().is_empty() {
+        let holdout_dir = model.join("holdout");
+        std::fs::create_dir_all(&holdout_dir)?;
+        held_out.evaluate(trainer, clock, None, |f, r, rgb| {
+            let name = png_name(&held[f.index].file_path);
+            Ok(write_rgb_png(&holdout_dir.join(name), r.width, r.height, rgb.to_vec())?)
+        })?;
     }
-    trainer.save(&ckpt)?;
+    eval.extend(held_out.rows().iter().cloned());
+    session.save_checkpoint()?;
+    let (clock, trainer) = (session.clock(), session.trainer());
     let summary = TrainSummary {
         train_frames: train_frames.len(),
         held_out: held.len(),
         steps: trainer.step_count(),
-        train_seconds: trained,
-        samples_per_second: if trained > 0.0 { samples as f64 / trained } else { 0.0 },
+        train_seconds: clock.seconds,
+        samples_per_second: clock.samples_per_second(),
         skipped_steps: trainer.counters().skipped_steps,
         backend: trainer.backend_description(),
         water: trainer.water(),
@@ -385,41 +253,8 @@ pub(crate) fn write_depth_png(path: &Path, r: &uw_nerf::Rendered, far_m: f32) ->
     crate::frames::write_png(path, &img)
 }
 
-/// A table of evaluation rows.
-pub fn render_eval_table(rows: &[EvalRow]) -> String {
-    let mut s = format!(
-        "{:<18} {:>8} {:>7} {:>7} {:>10} {:>9} {:>7} {:>12}\n",
-        "method", "train s", "step", "frames", "cSNR dB", "PSNR dB", "SSIM", "cSNR exp-fit"
-    );
-    for r in rows {
-        s += &format!(
-            "{:<18} {:>8.1} {:>7} {:>7} {:>10.2} {:>9.2} {:>7.4} {:>12.2}\n",
-            r.method, r.train_seconds, r.step, r.frames, r.csnr_db, r.psnr_db, r.ssim, r.csnr_exposure_fitted_db
-        );
-    }
-    s
-}
-
 #[cfg(test)]
 mod tests {
-    #[test]
-    fn exposure_fitting_forgives_a_global_gain_but_not_a_wrong_picture() {
-        let (w, h) = (32, 16);
-        let truth: Vec<u8> = (0..w * h * 3).map(|i| (60 + (i * 37) % 150) as u8).collect();
-        let darker: Vec<u8> =
-            truth.iter().enumerate().map(|(i, v)| (*v as f64 * [0.8, 0.9, 0.7][i % 3]) as u8).collect();
-        let s = super::score(&darker, &truth, w, h).unwrap();
-        assert!(s.csnr < 10.0 && s.csnr_exposure_fitted > 25.0, "{} {}", s.csnr, s.csnr_exposure_fitted);
-        // a picture whose right half is wrong stays wrong, whatever gain fits its left half
-        let mut wrong = truth.clone();
-        for (i, v) in wrong.iter_mut().enumerate() {
-            if (i / 3) % w >= w / 2 {
-                *v = 255 - *v;
-            }
-        }
-        assert!(super::score(&wrong, &truth, w, h).unwrap().csnr_exposure_fitted < 0.0);
-    }
-
     #[test]
     fn documented_params_file_holds_the_defaults() {
         let p = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))

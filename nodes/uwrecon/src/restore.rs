@@ -44,7 +44,7 @@ pub struct RestoreSummary {
     /// Against a synthetic dive's water-free truth (`NAME.gt/clean/`, when there is one): the
     /// raw frames and the restored ones (cSNR, PSNR, SSIM, means over the frames with a truth;
     /// `train_seconds` 0: a checkpoint does not keep it).
-    pub vs_truth: Option<[crate::nerf::EvalRow; 2]>,
+    pub vs_truth: Option<[uw_session::evaluation::EvalRow; 2]>,
 }
 
 /// The water frames were restored through.
@@ -304,8 +304,8 @@ pub fn restore_bag(
             truth_dir.as_ref().and_then(|d| crate::synth::clean_truth_frame(d, index, r.width, r.height))
         {
             let (w, h) = (r.width as usize, r.height as usize);
-            raw_scores.push(crate::nerf::score(f.image.as_raw(), truth.as_raw(), w, h)?);
-            restored_scores.push(crate::nerf::score(&r.rgb, truth.as_raw(), w, h)?);
+            raw_scores.push(uw_session::evaluation::score(f.image.as_raw(), truth.as_raw(), w, h)?);
+            restored_scores.push(uw_session::evaluation::score(&r.rgb, truth.as_raw(), w, h)?);
         }
         crate::nerf::write_rgb_png(&out.join(format!("frame_{index:04}.png")), r.width, r.height, r.rgb)?;
         summary.restored += 1;
@@ -320,8 +320,8 @@ pub fn restore_bag(
     if !raw_scores.is_empty() {
         let step = trainer.step_count();
         summary.vs_truth = Some([
-            crate::nerf::mean_row("raw", 0.0, step, &raw_scores),
-            crate::nerf::mean_row("restored", 0.0, step, &restored_scores),
+            uw_session::evaluation::EvalRow::mean("raw", 0.0, step, &raw_scores),
+            uw_session::evaluation::EvalRow::mean("restored", 0.0, step, &restored_scores),
         ]);
     }
     Ok(summary)

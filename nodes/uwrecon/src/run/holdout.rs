@@ -11,68 +11,36 @@ use uw_record::RenderView;
 use uw_water::fit::{DepthImage, FitView};
 use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
 
-use super::RunSession;
 use super::report::RestorationReport;
-use crate::nerf::{EvalRow, Scores, mean_row, score};
+use super::{RunObserver, RunSession};
+use uw_session::evaluation::{EvalRow, HeldFrame, Scores, score};
 
-/// A frame held out for evaluation.
-pub(super) struct HeldFrame {
-    pub index: usize,
-    pub stamp_ns: u64,
-    pub pose: Isometry3<f64>,
-    /// The frame as trained on (enhanced unless `--no-enhance`).
-    pub image: image::RgbImage,
-    /// The raw frame, kept beside an enhanced `image` where there is a truth to score it against.
-    pub raw: Option<image::RgbImage>,
-}
-
-/// Scores renders at the held-out poses (`subset` of them evenly spread, or all), writing the
-/// renders when `write` names the holdout folder.
-pub(super) fn evaluate(
-    session: &mut RunSession,
-    held: &[HeldFrame],
-    intr: &Intrinsics,
-    subset: Option<usize>,
-    write: Option<&Path>,
-    interrupt: &AtomicBool,
-    progress: bool,
-) -> anyhow::Result<EvalRow> {
-    session.flush()?;
-    let pick: Vec<&HeldFrame> = match subset {
-        Some(k) if k < held.len() => (0..k.max(1)).map(|i| &held[i * held.len() / k.max(1)]).collect(),
-        _ => held.iter().collect(),
-    };
-    let bar = crate::progress::bar(progress, pick.len() as u64, "evaluate");
+/// The final evaluation, on every held-out frame: renders, depths and side-by-side comparisons
+/// written into `dir` (`render/`, `depth/`, `compare/`) and into the recording.
+pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool) -> anyhow::Result<()> {
     let far = session.trainer().config().march.far_m as f32;
-    let (w, h) = (intr.width as usize, intr.height as usize);
-    let mut scores: Vec<Scores> = Vec::new();
-    for f in pick {
-        if interrupt.load(Ordering::Relaxed) {
-            break;
-        }
-        let r = session.trainer_mut().render(&f.pose, intr)?;
-        let rgb = r.to_rgb8();
-        scores.push(score(&rgb, f.image.as_raw(), w, h)?);
-        if let Some(dir) = write {
-            let name = format!("frame_{:04}.png", f.index);
-            crate::nerf::write_rgb_png(&dir.join("render").join(&name), r.width, r.height, rgb.clone())?;
-            crate::nerf::write_depth_png(&dir.join("depth").join(&name), &r, far)?;
-            let mut both = image::RgbImage::new(2 * intr.width, intr.height);
-            image::imageops::replace(&mut both, &f.image, 0, 0);
-            let rendered = image::RgbImage::from_raw(r.width, r.height, rgb).context("render size")?;
-            image::imageops::replace(&mut both, &rendered, intr.width as i64, 0);
-            crate::frames::write_png(&dir.join("compare").join(&name), &both)?;
-            let (step, seconds) = (session.trainer().step_count(), session.clock().seconds);
-            let entity = format!("nerf/holdout/frame_{:04}", f.index);
-            let view = RenderView { width: r.width, height: r.height, rgb: rendered.as_raw(), depth: &r.depth };
-            session.observer_mut().recorder.render(&entity, step, seconds, &view, Some(&f.image));
-        }
+    let (trainer, observer, clock) = session.flushed_parts()?;
+    let RunObserver { held, recorder, .. } = observer;
+    let bar = crate::progress::bar(progress, held.frames().len() as u64, "evaluate");
+    let step = trainer.step_count();
+    let row = held.evaluate(trainer, clock, None, |f, r, rgb| {
+        let name = format!("frame_{:04}.png", f.index);
+        crate::nerf::write_rgb_png(&dir.join("render").join(&name), r.width, r.height, rgb.to_vec())?;
+        crate::nerf::write_depth_png(&dir.join("depth").join(&name), r, far)?;
+        let rendered = image::RgbImage::from_raw(r.width, r.height, rgb.to_vec()).context("render size")?;
+        let mut both = image::RgbImage::new(f.image.width() + r.width, f.image.height().max(r.height));
+        image::imageops::replace(&mut both, &f.image, 0, 0);
+        image::imageops::replace(&mut both, &rendered, f.image.width() as i64, 0);
+        crate::frames::write_png(&dir.join("compare").join(&name), &both)?;
+        let entity = format!("nerf/holdout/frame_{:04}", f.index);
+        let view = RenderView { width: r.width, height: r.height, rgb, depth: &r.depth };
+        recorder.render(&entity, step, clock.seconds, &view, Some(&f.image));
         bar.inc(1);
-    }
+        Ok(())
+    })?;
+    recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
     bar.finish_and_clear();
-    let row = mean_row("nerf", session.clock().seconds, session.trainer().step_count(), &scores);
-    session.observer_mut().recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
-    Ok(row)
+    Ok(())
 }
 
 /// Scores the held-out frames as they came, the oracle affine correction, the restored frames
@@ -83,7 +51,6 @@ pub(super) fn evaluate(
 /// first).
 pub(super) fn restoration(
     session: &mut RunSession,
-    held: &[HeldFrame],
     truth_dir: &Path,
     intr: &Intrinsics,
     enhanced: bool,
@@ -91,7 +58,10 @@ pub(super) fn restoration(
     interrupt: &AtomicBool,
 ) -> anyhow::Result<Option<RestorationReport>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
+    let (trainer, observer, clock) = session.flushed_parts()?;
+    let RunObserver { held, recorder, .. } = observer;
     let pairs: Vec<(&HeldFrame, image::RgbImage)> = held
+        .frames()
         .iter()
         .filter_map(|f| Some((f, crate::synth::clean_truth_frame(truth_dir, f.index, intr.width, intr.height)?)))
         .collect();
@@ -120,21 +90,21 @@ pub(super) fn restoration(
     let mut fit_frames = Vec::new();
     let mut gray = Vec::new();
     let same_camera: Vec<&uw_nerf::trainer::Keyframe> =
-        session.trainer().keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
+        trainer.keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
     // within the fit's frame limit, the keyframes evenly thinned
     let room = crate::restore::FIT_MAX_FRAMES.saturating_sub(pairs.len()).max(1);
     let keyframes: Vec<(Vec<u8>, Isometry3<f64>)> =
         same_camera.iter().step_by(same_camera.len().div_ceil(room).max(1)).map(|k| (k.rgb.clone(), k.pose)).collect();
     let held_rgb = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), f.pose));
     for (k, (rgb, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
-        let depth = session.trainer_mut().surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
+        let depth = trainer.surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
         let sharpness = uw_keyframe::sharpness::sharpness(&rgb, w, h, &mut gray);
         fit_frames.push(crate::restore::FitFrame { index: k, sharpness, rgb, depth, pose });
     }
     let held_slot = fit_frames.len() - pairs.len();
-    let frames_water = crate::restore::fit_frames_water(session.trainer(), &fit_frames, intr);
+    let frames_water = crate::restore::fit_frames_water(trainer, &fit_frames, intr);
     drop(fit_frames);
-    let far = session.trainer().config().march.far_m as f32;
+    let far = trainer.config().march.far_m as f32;
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
     let mut corrected = Vec::new();
     for (slot, (f, truth)) in pairs.iter().enumerate() {
@@ -143,21 +113,15 @@ pub(super) fn restoration(
         }
         let t = truth.as_raw();
         let name = format!("frame_{:04}.png", f.index);
-        let water_free = session.trainer_mut().render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
+        let water_free = trainer.render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
         let depth = DepthImage::of(&water_free);
         let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose: f.pose };
         let water = match (&frames_water.fit, frames_water.gain(Some(held_slot + slot), view, intr, far)) {
             (Some(fit), Some(gain)) => RestoreWater::Fitted { fit, gain },
             _ => RestoreWater::Model,
         };
-        let restored = session.trainer_mut().restore_through(
-            f.image.as_raw(),
-            &f.pose,
-            intr,
-            &depth,
-            water,
-            &RestoreOptions::default(),
-        )?;
+        let restored =
+            trainer.restore_through(f.image.as_raw(), &f.pose, intr, &depth, water, &RestoreOptions::default())?;
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;
@@ -179,19 +143,19 @@ pub(super) fn restoration(
         for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
             let img = image::RgbImage::from_raw(intr.width, intr.height, rgb).context("image size")?;
             crate::frames::write_png(&holdout_dir.join(sub).join(&name), &img)?;
-            session.observer_mut().recorder.image(&format!("{entity}/{sub}"), f.stamp_ns, &img);
+            recorder.image(&format!("{entity}/{sub}"), f.stamp_ns, &img);
         }
         crate::frames::write_png(&holdout_dir.join("truth").join(&name), truth)?;
-        session.observer_mut().recorder.image(&format!("{entity}/truth"), f.stamp_ns, truth);
+        recorder.image(&format!("{entity}/truth"), f.stamp_ns, truth);
     }
     if kinds[0].1.is_empty() {
         return Ok(None); // interrupted before the first frame
     }
-    let (seconds, step) = (session.clock().seconds, session.trainer().step_count());
+    let (seconds, step) = (clock.seconds, trainer.step_count());
     Ok(Some(RestorationReport {
         frames: kinds[0].1.len(),
         restored_from: if enhanced { "enhanced" } else { "raw" }.into(),
-        scores: kinds.iter().map(|(name, s)| mean_row(name, seconds, step, s)).collect(),
+        scores: kinds.iter().map(|(name, s)| EvalRow::mean(name, seconds, step, s)).collect(),
         oracle_affine,
         no_surface_fraction: no_surface as f64 / pixels.max(1) as f64,
         clamped_fraction: clamped as f64 / pixels.max(1) as f64,

@@ -24,11 +24,11 @@ use uw_enhance::EnhanceConfig;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::{Intrinsics, NerfConfig, Trainer};
 use uw_record::{Recorder, RenderView};
-use uw_session::{Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
+use uw_session::evaluation::{HeldOut, baselines};
+use uw_session::{Budget, Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
 
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
-use crate::nerf::Budget;
-use holdout::{HeldFrame, evaluate, restoration, true_water};
+use holdout::{evaluate_all, restoration, true_water};
 pub use report::*;
 
 /// Every stage's parameters: one YAML with the nodes' sections (`enhance_node:`,
@@ -152,15 +152,6 @@ fn peak_rss_mib() -> f64 {
     uw_common::proc::status_mib(None, "VmHWM").unwrap_or(0.0)
 }
 
-/// The training budget spent, as a fraction of the whole.
-fn spent(budget: Budget, clock: TrainClock) -> f64 {
-    match budget {
-        Budget::Seconds(s) if s > 0.0 => clock.seconds / s,
-        Budget::Steps(n) if n > 0 => clock.steps as f64 / n as f64,
-        _ => 1.0,
-    }
-}
-
 /// Fails early and clearly when `out` cannot be written.
 fn check_writable(out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
@@ -171,12 +162,14 @@ fn check_writable(out: &Path) -> anyhow::Result<()> {
 }
 
 /// What `uwrecon run`'s session tells: keyframes to the dataset and the recording, training
-/// scalars to the recording. The run feeds the recorder the rest (frames, evaluations).
+/// scalars to the recording, the held-out evaluations on their schedule (scores and the
+/// occupancy grid recorded with each). The run feeds the recorder the streamed frames.
 pub(crate) struct RunObserver {
     recorder: Recorder,
     dataset: DatasetWriter,
     world: String,
     intrinsics: Intrinsics,
+    held: HeldOut,
 }
 
 impl RunObserver {
@@ -189,6 +182,19 @@ impl RunObserver {
         pose: &Isometry3<f64>,
     ) {
         self.recorder.frame(&self.world, stamp_ns, raw, enhanced, pose, &self.intrinsics);
+    }
+
+    /// The occupied cells of the occupancy grid, in the recording.
+    fn record_occupancy(&mut self, trainer: &Trainer, seconds: f64) {
+        let Some(o) = trainer.origin() else { return };
+        let centres: Vec<[f32; 3]> = trainer
+            .occupancy()
+            .occupied_centres()
+            .iter()
+            .map(|c| [c[0] + o.x as f32, c[1] + o.y as f32, c[2] + o.z as f32])
+            .collect();
+        let r = trainer.occupancy().cell_size() / 2.0;
+        self.recorder.occupancy(&self.world, trainer.step_count(), seconds, &centres, r);
     }
 }
 
@@ -205,6 +211,19 @@ impl Observer<()> for RunObserver {
             }
             _ => {}
         }
+        Ok(())
+    }
+
+    fn wants_model(&self, clock: TrainClock) -> bool {
+        self.held.due(clock)
+    }
+
+    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+        Observer::<()>::inspect(&mut self.held, trainer, clock)?;
+        if let Some(row) = self.held.rows().last() {
+            self.recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
+        }
+        self.record_occupancy(trainer, clock.seconds);
         Ok(())
     }
 }
@@ -275,6 +294,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         dataset: DatasetWriter::create(&out.join("keyframes"))?,
         world: nav.world_frame.clone(),
         intrinsics: intr,
+        held: HeldOut::default(),
     };
     let trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
     let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
@@ -315,10 +335,18 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     // baselines of the evaluation protocol from the training frames
     let train_px: Vec<&[u8]> = session.trainer().keyframes().iter().map(|k| k.rgb.as_slice()).collect();
     let held_px: Vec<&[u8]> = held.iter().map(|f| f.image.as_raw().as_slice()).collect();
-    report.nerf.eval =
-        crate::nerf::baselines(&train_px, &held_px, intr.width as usize, intr.height as usize)?.unwrap_or_default();
+    report.nerf.eval = baselines(&train_px, &held_px, intr.width as usize, intr.height as usize)?.unwrap_or_default();
+    // the held-out evaluations: at the end of the live share, half-way through the rest, and
+    // (below) at the end
+    let schedule = if report.interrupted {
+        Vec::new()
+    } else {
+        vec![opts.budget.at(opts.live_share), opts.budget.at(0.5 * (1.0 + opts.live_share))]
+    };
+    let interrupt = Some(opts.interrupt.clone());
+    session.observer_mut().held = HeldOut::new(held, schedule, Some(opts.eval_frames), interrupt);
 
-    let (train_s, paused) = train_after_bag(&mut session, &held, &intr, opts, &mut report)?;
+    let (train_s, paused) = train_after_bag(&mut session, opts, &mut report)?;
     report.timings_s.train = train_s;
     output_s += paused.output;
     let mut eval_s = paused.evaluate;
@@ -329,24 +357,25 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     output_s += t_c.elapsed().as_secs_f64();
     let t_e = Instant::now();
     let holdout_dir = out.join("renders").join("holdout");
+    let held = session.observer().held.frames();
     if !held.is_empty() && !report.interrupted {
         for sub in ["render", "depth", "compare"] {
             std::fs::create_dir_all(holdout_dir.join(sub))
                 .with_context(|| format!("creating {}", holdout_dir.display()))?;
         }
         let mut real = DatasetWriter::create(&holdout_dir)?;
-        for f in &held {
+        for f in held {
             real.add(&f.image, f.index, f.stamp_ns, &f.pose, 0.0, 0.0)?;
         }
         real.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
-        let row = evaluate(&mut session, &held, &intr, None, Some(&holdout_dir), &opts.interrupt, opts.progress)?;
-        report.nerf.eval.push(row);
+        evaluate_all(&mut session, &holdout_dir, opts.progress)?;
         if let Some(truth) = &truth_dir {
-            report.restoration =
-                restoration(&mut session, &held, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt)?;
+            report.restoration = restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt)?;
         }
     }
-    record_occupancy(&mut session);
+    report.nerf.eval.extend(session.observer().held.rows().iter().cloned());
+    let (trainer, observer, clock) = session.flushed_parts()?;
+    observer.record_occupancy(trainer, clock.seconds);
     eval_s += t_e.elapsed().as_secs_f64();
     report.timings_s.evaluate = eval_s;
 
@@ -430,19 +459,14 @@ struct Paused {
     output: f64,
 }
 
-/// Trains after the bag until the budget is spent, with held-out evaluations at the end of
-/// the live share and half-way through the rest; returns the training seconds (pauses not
-/// counted) and the pauses.
+/// Trains after the bag until the budget is spent, with held-out evaluations on the observer's
+/// schedule; returns the training seconds (pauses not counted) and the pauses.
 fn train_after_bag(
     session: &mut RunSession,
-    held: &[HeldFrame],
-    intr: &Intrinsics,
     opts: &RunOptions,
     report: &mut RunReport,
 ) -> anyhow::Result<(f64, Paused)> {
-    let intermediate = [opts.live_share, 0.5 * (1.0 + opts.live_share)];
-    let mut next_eval = 0;
-    let remaining = (1.0 - spent(opts.budget, session.clock())).max(0.0);
+    let remaining = (1.0 - opts.budget.spent(session.clock())).max(0.0);
     let bar_len = match opts.budget {
         Budget::Seconds(s) => (remaining * s).ceil() as u64,
         Budget::Steps(n) => (remaining * n as f64).ceil() as u64,
@@ -450,65 +474,20 @@ fn train_after_bag(
     let bar = crate::progress::bar(opts.progress, bar_len, "train");
     let start = session.clock();
     let t_train = Instant::now();
-    let mut paused = Paused::default();
-    loop {
-        let fraction = spent(opts.budget, session.clock());
-        while next_eval < intermediate.len() && fraction >= intermediate[next_eval] && !report.interrupted {
-            next_eval += 1;
-            if !held.is_empty() {
-                let t = Instant::now();
-                let row = evaluate(session, held, intr, Some(opts.eval_frames), None, &opts.interrupt, false)?;
-                log::info!(
-                    "{:.0} s, step {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
-                    row.train_seconds,
-                    row.step,
-                    row.csnr_db,
-                    row.psnr_db,
-                    row.frames
-                );
-                report.nerf.eval.push(row);
-                record_occupancy(session);
-                paused.evaluate += t.elapsed().as_secs_f64();
-            }
-        }
-        if fraction >= 1.0 || report.interrupted {
-            break;
-        }
-        if opts.interrupt.load(Ordering::Relaxed) {
-            report.interrupted = true;
-            break;
-        }
-        session.step()?;
-        let clock = session.clock();
-        match opts.budget {
+    let budget = opts.budget;
+    let trained = session.train_until(
+        |clock| budget.reached(clock),
+        Some(&opts.interrupt),
+        |_, clock| match budget {
             Budget::Seconds(_) => bar.set_position((clock.seconds - start.seconds) as u64),
             Budget::Steps(_) => bar.set_position(clock.steps - start.steps),
-        }
-        if session.checkpoint_due(Instant::now()) {
-            let t = Instant::now();
-            session.save_checkpoint()?;
-            paused.output += t.elapsed().as_secs_f64();
-        }
-    }
+        },
+    )?;
+    report.interrupted |= trained.stopped;
     bar.finish_and_clear();
+    let paused = Paused { evaluate: trained.inspect_seconds, output: trained.checkpoint_seconds };
     let train_s = t_train.elapsed().as_secs_f64() - paused.evaluate - paused.output;
     Ok((train_s, paused))
-}
-
-/// The occupied cells of the occupancy grid, in the recording.
-fn record_occupancy(session: &mut RunSession) {
-    let trainer = session.trainer();
-    let Some(o) = trainer.origin() else { return };
-    let centres: Vec<[f32; 3]> = trainer
-        .occupancy()
-        .occupied_centres()
-        .iter()
-        .map(|c| [c[0] + o.x as f32, c[1] + o.y as f32, c[2] + o.z as f32])
-        .collect();
-    let r = trainer.occupancy().cell_size() / 2.0;
-    let (step, seconds) = (trainer.step_count(), session.clock().seconds);
-    let observer = session.observer_mut();
-    observer.recorder.occupancy(&observer.world, step, seconds, &centres, r);
 }
 
 /// Renders `opts.flythrough_frames` views along the camera trajectory into `dir`.

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::nerf::EvalRow;
+use uw_session::evaluation::EvalRow;
 
 /// Image quality of one kind of frame (means over the scored frames).
 #[derive(Debug, Clone, Default, Serialize)]
@@ -337,7 +337,7 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
         r.nerf.backend,
         r.peak_rss_mib
     );
-    s += &crate::nerf::render_eval_table(&r.nerf.eval);
+    s += &uw_session::evaluation::EvalRow::table(&r.nerf.eval);
     let w = &r.nerf.water;
     s += &format!(
         "\nwater fitted: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}\n",

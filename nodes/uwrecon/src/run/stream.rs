@@ -4,18 +4,17 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use uw_enhance::{EnhanceConfig, Enhancer};
 use uw_metrics::Flicker;
 use uw_session::PosedImage;
 
-use super::holdout::HeldFrame;
 use super::report::{EnhancementReport, FrameCounts, ImageScores, StageTimes};
-use super::{RunOptions, RunSession, spent};
+use super::{RunOptions, RunSession};
 use crate::dive::{Ingest, Ingested, PosedFrame};
 use crate::sample::EvenSample;
+use uw_session::evaluation::HeldFrame;
 
 /// Running sums of [`ImageScores`].
 #[derive(Default)]
@@ -164,7 +163,8 @@ impl<'o> Stream<'o> {
 
         if self.holdout.takes(posed_index) {
             let raw = if self.truth_dir.is_some() && self.opts.enhance { f.raw } else { None };
-            self.holdout.push(HeldFrame { index, stamp_ns: f.stamp_ns, pose: f.camera_pose, image: f.image, raw });
+            let (stamp_ns, pose, image) = (f.stamp_ns, f.camera_pose, f.image);
+            self.holdout.push(HeldFrame { index, stamp_ns, pose, intrinsics: intr, image, raw });
             return Ok(());
         }
         let t_k = Instant::now();
@@ -185,12 +185,8 @@ impl<'o> Stream<'o> {
         // live training: the share of the budget proportional to the stream so far
         let target = self.opts.live_share * (index + 1) as f64 / self.total.max(1) as f64;
         let t_l = Instant::now();
-        while session.has_keyframes()
-            && spent(self.opts.budget, session.clock()) < target
-            && !self.opts.interrupt.load(Ordering::Relaxed)
-        {
-            session.step()?;
-        }
+        let budget = self.opts.budget;
+        session.train_until(|clock| budget.spent(clock) >= target, Some(&self.opts.interrupt), |_, _| {})?;
         self.train_live_s += t_l.elapsed().as_secs_f64();
         Ok(())
     }
