@@ -24,7 +24,7 @@ use uw_enhance::EnhanceConfig;
 use uw_keyframe::params::KeyframeParams;
 use uw_nerf::{Intrinsics, NerfConfig, Trainer};
 use uw_record::{Recorder, RenderView};
-use uw_session::evaluation::{HeldOut, baselines};
+use uw_session::evaluation::{HeldFrame, HeldOut, baselines};
 use uw_session::{Budget, Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
 
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
@@ -332,19 +332,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         anyhow::bail!("interrupted before the first keyframe: nothing to save");
     }
 
-    // baselines of the evaluation protocol from the training frames
-    let train_px: Vec<&[u8]> = session.trainer().keyframes().iter().map(|k| k.rgb.as_slice()).collect();
-    let held_px: Vec<&[u8]> = held.iter().map(|f| f.image.as_raw().as_slice()).collect();
-    report.nerf.eval = baselines(&train_px, &held_px, intr.width as usize, intr.height as usize)?.unwrap_or_default();
-    // the held-out evaluations: at the end of the live share, half-way through the rest, and
-    // (below) at the end
-    let schedule = if report.interrupted {
-        Vec::new()
-    } else {
-        vec![opts.budget.at(opts.live_share), opts.budget.at(0.5 * (1.0 + opts.live_share))]
-    };
-    let interrupt = Some(opts.interrupt.clone());
-    session.observer_mut().held = HeldOut::new(held, schedule, Some(opts.eval_frames), interrupt);
+    hold_out(&mut session, held, opts, &mut report)?;
 
     let (train_s, paused) = train_after_bag(&mut session, opts, &mut report)?;
     report.timings_s.train = train_s;
@@ -411,6 +399,28 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         anyhow::bail!("interrupted: model ({} steps) and report saved in {}", report.nerf.steps, out.display());
     }
     Ok(report)
+}
+
+/// Scores the baselines on the held-out frames and hands those to the observer's evaluation:
+/// at the end of the live share, half-way through the rest (and, by the run, at the end).
+fn hold_out(
+    session: &mut RunSession,
+    held: Vec<HeldFrame>,
+    opts: &RunOptions,
+    report: &mut RunReport,
+) -> anyhow::Result<()> {
+    let intr = session.observer().intrinsics;
+    let train_px: Vec<&[u8]> = session.trainer().keyframes().iter().map(|k| k.rgb.as_slice()).collect();
+    let held_px: Vec<&[u8]> = held.iter().map(|f| f.image.as_raw().as_slice()).collect();
+    report.nerf.eval = baselines(&train_px, &held_px, intr.width as usize, intr.height as usize)?.unwrap_or_default();
+    let schedule = if report.interrupted {
+        Vec::new()
+    } else {
+        vec![opts.budget.at(opts.live_share), opts.budget.at(0.5 * (1.0 + opts.live_share))]
+    };
+    let interrupt = Some(opts.interrupt.clone());
+    session.observer_mut().held = HeldOut::new(held, schedule, Some(opts.eval_frames), interrupt);
+    Ok(())
 }
 
 /// Fails with the reason when the stream gave nothing to reconstruct from (unless interrupted).
