@@ -25,6 +25,11 @@ const C: [f64; 16] = [
     0.0,
 ];
 
+/// The constant (degree 0) basis function's value.
+pub fn constant_term() -> f32 {
+    C[0] as f32
+}
+
 /// Writes the 16 coefficients of the unit direction `d` to `out`.
 #[inline]
 pub fn encode<T: Real>(d: &[T; 3], out: &mut [T]) {

@@ -120,6 +120,8 @@ pub struct Trainer {
     pub(crate) counters: TrainerCounters,
     pub(crate) rng: Rng,
     samples_per_ray: f64,
+    /// The medium's coefficients are held (not learnt) while set ([`Trainer::set_water`]).
+    medium_held: bool,
     batch: RayBatch,
     /// Occupancy update buffers: cells, their random points, their densities.
     targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
@@ -165,6 +167,7 @@ impl Trainer {
             counters: TrainerCounters::default(),
             rng: Rng::new(seed, 21),
             samples_per_ray: 64.0,
+            medium_held: false,
             batch: RayBatch::default(),
             targets: (Vec::new(), Vec::new(), Vec::new()),
             last: StepStats::default(),
@@ -360,7 +363,7 @@ impl Trainer {
             beta1: t.beta1 as f32,
             beta2: t.beta2 as f32,
             epsilon: t.epsilon as f32,
-            medium_lr_factor: t.medium_learning_rate_factor as f32,
+            medium_lr_factor: if self.medium_held { 0.0 } else { t.medium_learning_rate_factor as f32 },
         };
         let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
         let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam)?;
@@ -403,6 +406,43 @@ impl Trainer {
         let at = |offset: usize| dense.get(offset - model.density_offset()..).unwrap_or(&[]);
         let medium = if model.medium { crate::model::medium_from(at(model.medium_offset())) } else { Medium::clear() };
         FittedWater { medium, weights: at(model.water_offset()).to_vec() }
+    }
+
+    /// Sets the model's water to `medium` and the veiling light `color` (the same along every
+    /// direction), their optimiser moments cleared; with `hold`, the medium's coefficients stay
+    /// at these values from now on (the water color keeps learning). Values are clamped to the
+    /// model's ranges. Nothing changes for a model without a medium.
+    pub fn set_water(&mut self, medium: &Medium<f32>, color: [f32; 3], hold: bool) -> Result<(), NerfError> {
+        let model = self.backend.model().clone();
+        if !model.medium {
+            return Ok(());
+        }
+        let mut state = self.backend.state()?;
+        let coefficients = medium.attenuation.iter().chain(&medium.backscatter);
+        let (mo, wo) = (model.medium_offset(), model.water_offset());
+        for (i, &c) in coefficients.enumerate() {
+            state.params[mo + i] = c.clamp(1e-4, crate::model::MAX_MEDIUM_COEFFICIENT as f32).ln();
+        }
+        // the constant SH term carries the color; the directional terms start at zero
+        let y00 = crate::sh::constant_term();
+        for j in 0..crate::sh::SH_DIM {
+            for k in 0..3 {
+                let p = color[k].clamp(1e-3, 1.0 - 1e-3);
+                state.params[wo + j * 3 + k] = if j == 0 { (p / (1.0 - p)).ln() / y00 } else { 0.0 };
+            }
+        }
+        for i in (wo..wo + crate::sh::SH_DIM * 3).chain(mo..mo + crate::model::MEDIUM_PARAMS) {
+            state.adam_m[i] = 0.0;
+            state.adam_v[i] = 0.0;
+        }
+        self.backend.load_state(state).map_err(|e| NerfError::BadRequest(format!("setting the water: {e}")))?;
+        self.medium_held = hold;
+        Ok(())
+    }
+
+    /// Whether the medium's coefficients are held ([`Trainer::set_water`]).
+    pub fn medium_held(&self) -> bool {
+        self.medium_held
     }
 
     /// [`Trainer::render`] through the water or of the water-free scene.

@@ -240,3 +240,37 @@ fn checkpoints_restore_everything_and_reject_damage() {
     assert!(t.save(&unwritable).is_err());
     assert!(Trainer::load(&path).is_ok());
 }
+
+/// Sets a water, checks the model has it, trains, and returns the medium after training.
+fn water_set_and_trained(t: &mut Trainer, hold: bool, steps: usize) -> uw_nerf::WaterEstimate {
+    use uw_nerf::composite::Medium;
+    let medium = Medium { attenuation: [0.42, 0.11, 0.07], backscatter: [0.3, 0.2, 0.1] };
+    t.set_water(&medium, [0.1, 0.35, 0.45], hold).unwrap();
+    let w = t.water();
+    let close = |a: [f64; 3], b: [f32; 3]| a.iter().zip(b).all(|(x, y)| (x - y as f64).abs() < 1e-5 * (1.0 + x.abs()));
+    assert!(close(w.attenuation, medium.attenuation) && close(w.backscatter, medium.backscatter), "{w:?}");
+    assert!(close(w.color, [0.1, 0.35, 0.45]), "the veiling light is the same along every direction: {w:?}");
+    assert_eq!(t.medium_held(), hold);
+    for _ in 0..steps {
+        t.step().unwrap();
+    }
+    t.flush().unwrap();
+    t.water()
+}
+
+#[test]
+fn a_water_set_in_the_model_is_held_while_training_or_learnt_from() {
+    let all = views(6, 32, 24, 1.2);
+    let mut t = Trainer::new(small_config()).unwrap();
+    for v in &all {
+        t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    for _ in 0..5 {
+        t.step().unwrap();
+    }
+    let held = water_set_and_trained(&mut t, true, 20);
+    assert_eq!(held.attenuation.map(|v| (v * 1e5).round()), [42_000.0, 11_000.0, 7_000.0]);
+    assert_eq!(held.backscatter.map(|v| (v * 1e5).round()), [30_000.0, 20_000.0, 10_000.0]);
+    let learnt = water_set_and_trained(&mut t, false, 20);
+    assert!(learnt.attenuation != held.attenuation || learnt.backscatter != held.backscatter, "{learnt:?}");
+}

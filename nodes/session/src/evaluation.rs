@@ -43,6 +43,15 @@ impl Budget {
         }
     }
 
+    /// Sorts points of one kind (all seconds or all steps) in training order.
+    pub fn sort(points: &mut [Budget]) {
+        let key = |b: &Budget| match b {
+            Budget::Seconds(s) => *s,
+            Budget::Steps(n) => *n as f64,
+        };
+        points.sort_by(|a, b| key(a).total_cmp(&key(b)));
+    }
+
     /// Whether `clock` has spent the whole budget.
     pub fn reached(&self, clock: TrainClock) -> bool {
         self.spent(clock) >= 1.0
@@ -242,11 +251,7 @@ impl HeldOut {
 
     /// Replaces the points still to be scored.
     pub fn set_schedule(&mut self, mut schedule: Vec<Budget>) {
-        let key = |b: &Budget| match b {
-            Budget::Seconds(s) => *s,
-            Budget::Steps(n) => *n as f64,
-        };
-        schedule.sort_by(|a, b| key(a).total_cmp(&key(b)));
+        Budget::sort(&mut schedule);
         self.pending = schedule;
     }
 

@@ -11,6 +11,7 @@
 pub mod evaluation;
 pub mod observer;
 pub mod params;
+pub mod water_feedback;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -278,3 +278,38 @@ fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_wh
     assert_eq!((trained.steps, trained.stopped), (0, true));
     assert_eq!(session.clock().steps, 10);
 }
+
+#[test]
+fn the_water_fitted_to_the_keyframes_is_fed_back_and_held_or_refused_with_the_reason() {
+    use crate::water_feedback::WaterFeedback;
+    use uw_water::fit::WaterFitOptions;
+    use uw_water::keyframes::KeyframeWaterSettings;
+    // as uw_water's own refit test: a model this young has depth within about 20 %
+    let fit = WaterFitOptions { depth_tolerance: 0.3, pair_range_tolerance: 0.1, ..Default::default() };
+    let settings = KeyframeWaterSettings { max_keyframes: 8, min_depth_agreement: 0.0, fit, ..Default::default() };
+    let mut trainer = trainer();
+    for v in views(12, 64, 48, 4.0) {
+        trainer.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    let feedback = WaterFeedback::new(settings, vec![Budget::Steps(40)], true).unwrap();
+    let mut session = Session::<String, _>::new(trainer, SessionConfig::default(), feedback).unwrap();
+    session.train_until(|c| c.steps >= 40, None, |_, _| {}).unwrap();
+    let log = session.observer().log().to_vec();
+    assert_eq!(log.len(), 1, "{log:?}");
+    let fed = log[0].water.expect("a fit, fed back");
+    assert_eq!((log[0].step, log[0].refused.as_deref()), (40, None));
+    assert!(session.trainer().medium_held());
+    // held while training on
+    session.train_until(|c| c.steps >= 43, None, |_, _| {}).unwrap();
+    let after = session.trainer().water();
+    assert_eq!((after.attenuation, after.backscatter), (fed.attenuation, fed.backscatter));
+    // a fit that is not trusted leaves the model's water as it was, and says why
+    let strict = KeyframeWaterSettings { min_depth_agreement: 1.0, ..settings };
+    let (trainer, _) = session.into_parts();
+    let feedback = WaterFeedback::new(strict, vec![Budget::Steps(1)], true).unwrap();
+    let mut session = Session::<String, _>::new(trainer, SessionConfig::default(), feedback).unwrap();
+    session.train_until(|c| c.steps >= 2, None, |_, _| {}).unwrap();
+    let log = session.observer().log();
+    assert!(log.len() == 1 && log[0].water.is_none(), "{log:?}");
+    assert!(log[0].refused.as_deref().is_some_and(|r| r.contains("depth agrees")), "{log:?}");
+}

@@ -337,6 +337,13 @@ struct RunArgs {
     /// Share of the budget trained while the bag streams in, in [0, 1].
     #[arg(long, default_value_t = 0.5)]
     live_share: f64,
+    /// Fractions of the budget at which the water is fitted to the keyframes and set in the
+    /// model, its medium then held (comma separated; none by default).
+    #[arg(long, value_delimiter = ',')]
+    water_feedback: Vec<f64>,
+    /// With --water-feedback: the model learns on from each fitted water instead of holding it.
+    #[arg(long)]
+    water_feedback_learn: bool,
     /// Train on every frame with a pose (not held out) instead of the selected keyframes.
     #[arg(long)]
     all_frames: bool,
@@ -432,6 +439,8 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
             None => uw_session::Budget::Seconds(a.time_budget),
         },
         live_share: a.live_share,
+        water_feedback: a.water_feedback,
+        hold_fed_water: !a.water_feedback_learn,
         holdout: a.holdout,
         max_holdout: a.max_holdout,
         eval_frames: a.eval_frames,

@@ -190,6 +190,22 @@ impl KeyframeWater {
         Ok(self.finish(trainer, round))
     }
 
+    /// A whole refit now, without sharing the time: [`WaterWork::Idle`] when there are too
+    /// few keyframes, else the fit's outcome. A refit in pieces under way is dropped.
+    pub fn refit_now(&mut self, trainer: &mut Trainer, now: Instant) -> Result<WaterWork, WaterError> {
+        self.round = None;
+        let Some(mut round) = self.start(trainer, now) else { return Ok(WaterWork::Idle) };
+        self.last_start = Some(now);
+        while let Some(id) = round.pending.pop() {
+            if let Some(kf) = trainer.keyframes().iter().find(|k| k.id == id) {
+                let pose = kf.pose;
+                let depth = trainer.surface_depth(&pose, &round.intrinsics, self.settings.depth_scale)?;
+                round.depths.push((id, pose, depth));
+            }
+        }
+        Ok(self.finish(trainer, round))
+    }
+
     /// A refit of an even sample of the keyframes of the latest one's size, when there are
     /// enough of them.
     fn start(&self, trainer: &Trainer, now: Instant) -> Option<Round> {

@@ -2,6 +2,7 @@
 //! in CI). With `UW_REQUIRE_GPU=1` a missing adapter fails these tests instead of skipping them.
 
 use super::*;
+use crate::composite::Medium;
 use crate::config::{HashGridConfig, NerfConfig, TrainConfig};
 use crate::cpu::CpuBackend;
 use crate::synthetic::views;
@@ -356,4 +357,30 @@ fn a_model_the_kernels_cannot_hold_is_refused_with_a_reason() {
     let e = make_backend(cfg.model().unwrap(), 0, BackendChoice::Gpu).map(|_| ()).unwrap_err();
     assert!(e.to_string().contains("at most 64 features"), "{e}");
     assert!(make_backend(cfg.model().unwrap(), 0, BackendChoice::Cpu).is_ok());
+}
+
+#[test]
+fn a_held_water_stays_put_on_the_gpu_as_on_the_cpu() {
+    let Some(_) = context(true) else { return };
+    let all = views(6, 32, 24, 1.2);
+    let medium = Medium { attenuation: [0.5, 0.2, 0.1], backscatter: [0.4, 0.15, 0.12] };
+    let mut media = Vec::new();
+    for choice in [BackendChoice::Cpu, BackendChoice::Gpu] {
+        let mut t = Trainer::on(config(), choice).unwrap();
+        for v in &all {
+            t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+        }
+        t.step().unwrap();
+        t.set_water(&medium, [0.2, 0.4, 0.5], true).unwrap();
+        for _ in 0..4 {
+            t.step().unwrap();
+        }
+        t.flush().unwrap();
+        let w = t.water();
+        media.push((w.attenuation, w.backscatter));
+    }
+    for (attenuation, backscatter) in media {
+        let off = attenuation.iter().zip(medium.attenuation).chain(backscatter.iter().zip(medium.backscatter));
+        assert!(off.map(|(a, b)| (a - b as f64).abs()).fold(0.0, f64::max) < 1e-5, "{attenuation:?} {backscatter:?}");
+    }
 }

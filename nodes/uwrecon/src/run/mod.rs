@@ -25,7 +25,9 @@ use uw_keyframe::params::KeyframeParams;
 use uw_nerf::{Intrinsics, NerfConfig, Trainer};
 use uw_record::{Recorder, RenderView};
 use uw_session::evaluation::{HeldFrame, HeldOut, baselines};
+use uw_session::water_feedback::WaterFeedback;
 use uw_session::{Budget, Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
+use uw_water::keyframes::KeyframeWaterSettings;
 
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
 use holdout::{evaluate_all, restoration, true_water};
@@ -95,6 +97,11 @@ pub struct RunOptions {
     pub budget: Budget,
     /// Share of the budget trained while the bag streams in, [0, 1].
     pub live_share: f64,
+    /// Fractions of the budget, in [0, 1], at which the water is fitted to the keyframes and
+    /// set in the model (none by default).
+    pub water_feedback: Vec<f64>,
+    /// Hold the model's medium at each water fed back (else it learns on from it).
+    pub hold_fed_water: bool,
     /// Hold out every K-th posed frame for evaluation (0 = none).
     pub holdout: usize,
     /// Most held-out frames kept (evenly thinned beyond), ≥ 1.
@@ -131,6 +138,8 @@ impl Default for RunOptions {
             config: RunConfig::default(),
             budget: Budget::Seconds(120.0),
             live_share: 0.5,
+            water_feedback: Vec::new(),
+            hold_fed_water: true,
             holdout: 8,
             max_holdout: 32,
             eval_frames: 3,
@@ -170,6 +179,7 @@ pub(crate) struct RunObserver {
     world: String,
     intrinsics: Intrinsics,
     held: HeldOut,
+    feedback: WaterFeedback,
 }
 
 impl RunObserver {
@@ -215,10 +225,16 @@ impl Observer<()> for RunObserver {
     }
 
     fn wants_model(&self, clock: TrainClock) -> bool {
-        self.held.due(clock)
+        self.held.due(clock) || Observer::<()>::wants_model(&self.feedback, clock)
     }
 
     fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+        if Observer::<()>::wants_model(&self.feedback, clock) {
+            Observer::<()>::inspect(&mut self.feedback, trainer, clock)?;
+        }
+        if !self.held.due(clock) {
+            return Ok(());
+        }
         Observer::<()>::inspect(&mut self.held, trainer, clock)?;
         if let Some(row) = self.held.rows().last() {
             self.recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
@@ -235,6 +251,10 @@ impl RunOptions {
     /// Checks the ranges the stages' own configurations do not.
     fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!((0.0..=1.0).contains(&self.live_share), "--live-share must be in [0, 1]");
+        anyhow::ensure!(
+            self.water_feedback.iter().all(|f| (0.0..=1.0).contains(f)),
+            "--water-feedback fractions must be in [0, 1]"
+        );
         anyhow::ensure!(
             self.max_holdout >= 1 && self.metrics_every >= 1,
             "--max-holdout and metrics stride must be >= 1"
@@ -295,6 +315,11 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         world: nav.world_frame.clone(),
         intrinsics: intr,
         held: HeldOut::default(),
+        feedback: WaterFeedback::new(
+            KeyframeWaterSettings::default(),
+            opts.water_feedback.iter().map(|f| opts.budget.at(*f)).collect(),
+            opts.hold_fed_water,
+        )?,
     };
     let trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
     let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
@@ -562,5 +587,6 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.occupied_cells = trainer.occupancy().occupied_count();
     report.nerf.cells = trainer.occupancy().cell_count();
     report.nerf.water = trainer.water();
+    report.nerf.water_feedback = session.observer().feedback.log().to_vec();
     report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
 }
