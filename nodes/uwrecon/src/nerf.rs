@@ -8,9 +8,10 @@ use anyhow::Context;
 use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
 use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+pub use uw_session::Budget;
 use uw_session::evaluation::{EvalRow, HeldFrame, HeldOut, baselines};
 use uw_session::params::NerfNodeParams;
-use uw_session::{Budget, Session, SessionConfig};
+use uw_session::{Session, SessionConfig};
 
 /// Options of `uwrecon train`.
 #[derive(Debug, Clone)]
