@@ -56,6 +56,17 @@ pub struct Rendered {
 }
 
 impl Rendered {
+    /// The depth as REP-118 has it, for a render whose visibility range is `far_m`: +∞ where
+    /// no surface is within it, NaN where the depth is not a number, metres elsewhere.
+    pub fn depth_rep118(&self, far_m: f32) -> Vec<f32> {
+        let of = |d: f32| match d {
+            d if d.is_nan() => f32::NAN,
+            d if d >= far_m => f32::INFINITY,
+            d => d,
+        };
+        self.depth.iter().map(|&d| of(d)).collect()
+    }
+
     /// 8-bit RGB pixels.
     pub fn to_rgb8(&self) -> Vec<u8> {
         self.rgb.iter().flat_map(|p| p.map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)).collect()

@@ -274,3 +274,17 @@ fn a_water_set_in_the_model_is_held_while_training_or_learnt_from() {
     let learnt = water_set_and_trained(&mut t, false, 20);
     assert!(learnt.attenuation != held.attenuation || learnt.backscatter != held.backscatter, "{learnt:?}");
 }
+
+#[test]
+fn depth_for_ros_is_infinite_where_nothing_was_hit_and_nan_where_invalid() {
+    let r = uw_nerf::Rendered {
+        width: 4,
+        height: 1,
+        rgb: vec![[0.0; 3]; 4],
+        depth: vec![1.25, 6.0, f32::NAN, 7.5],
+        samples: 0,
+    };
+    let d = r.depth_rep118(6.0);
+    assert_eq!((d[0], d[1], d[3]), (1.25, f32::INFINITY, f32::INFINITY));
+    assert!(d[2].is_nan());
+}

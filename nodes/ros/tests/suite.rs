@@ -238,7 +238,9 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let depth = &probe.seen.depths[0];
     assert_eq!((depth.width, depth.height, depth.encoding.as_str(), depth.step), (40, 30, "32FC1", 160));
     let metres: Vec<f32> = depth.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    assert!(metres.iter().all(|d| d.is_finite() && *d > 0.0), "depth {metres:?}");
+    // REP-118: metres where a surface was hit, +inf where none was within the visibility range
+    assert!(metres.iter().all(|d| *d > 0.0), "depth {metres:?}");
+    assert!(metres.iter().any(|d| d.is_finite()), "no surface in view: {metres:?}");
     // the latest keyframe with the water taken out: full size, the keyframe image's header
     let restored = &probe.seen.restored[0];
     assert_eq!((restored.width, restored.height, restored.encoding.as_str()), (160, 120, "rgb8"));

@@ -7,7 +7,8 @@
 //! `render_water`), `nerf/restored` (the latest keyframe with the water taken out, when
 //! `publish_restored`: through a water fitted to the keyframes, refitted in pieces between
 //! training steps, or the NeRF's own, `restore_water`) and `nerf/depth` (sensor_msgs/Image 32FC1,
-//! metres along the optical axis, the far plane where nothing was hit), sensor-data QoS: the
+//! metres along the optical axis, +inf where nothing was hit within `far_m` (REP-118), NaN where
+//! invalid), sensor-data QoS: the
 //! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
 //! frame), and the view of every request, with the request's header. Periodic renders take at
 //! most a fifth of the training thread's time (a render that took d seconds delays the next by
@@ -150,6 +151,8 @@ struct Outbox {
     out: Sender<Output>,
     recorder: uw_record::Recorder,
     started: Instant,
+    /// The model's visibility range: depth beyond it is no surface (+∞ on `nerf/depth`).
+    far_m: f32,
 }
 
 impl Observer<Header> for Outbox {
@@ -168,7 +171,9 @@ impl Observer<Header> for Outbox {
                     };
                     self.recorder.render("nerf/render", *step, secs, &view, None);
                 }
-                self.out.send(Output::Render { header: (*tag).clone(), rendered: (*rendered).clone() })
+                let mut rendered = (*rendered).clone();
+                rendered.depth = rendered.depth_rep118(self.far_m);
+                self.out.send(Output::Render { header: (*tag).clone(), rendered })
             }
             Event::Restored { tag, restored } => {
                 self.out.send(Output::Restored { header: (*tag).clone(), restored: (*restored).clone() })
@@ -264,7 +269,8 @@ fn main() -> anyhow::Result<()> {
     let (out_tx, out_rx) = std::sync::mpsc::channel();
     let requests = Arc::new(Mutex::new(VecDeque::new()));
     let stop = Arc::new(AtomicBool::new(false));
-    let outbox = Outbox { out: out_tx, recorder, started: Instant::now() };
+    let far_m = trainer.config().march.far_m as f32;
+    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m };
     let mut session = Session::new(trainer, settings.session_config(), outbox)?;
     // after a resume, renders work before the next keyframe: from the newest one in the model
     session.adopt_newest_keyframe(Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() });
