@@ -25,9 +25,9 @@ pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool)
     let step = trainer.step_count();
     let row = held.evaluate(trainer, clock, None, |f, r, rgb| {
         let name = format!("frame_{:04}.png", f.index);
-        crate::nerf::write_rgb_png(&dir.join("render").join(&name), r.width, r.height, rgb.to_vec())?;
-        crate::nerf::write_depth_png(&dir.join("depth").join(&name), r, far)?;
         let rendered = image::RgbImage::from_raw(r.width, r.height, rgb.to_vec()).context("render size")?;
+        crate::frames::write_png(&dir.join("render").join(&name), &rendered)?;
+        crate::nerf::write_depth_png(&dir.join("depth").join(&name), r, far)?;
         let mut both = image::RgbImage::new(f.image.width() + r.width, f.image.height().max(r.height));
         image::imageops::replace(&mut both, &f.image, 0, 0);
         image::imageops::replace(&mut both, &rendered, f.image.width() as i64, 0);
