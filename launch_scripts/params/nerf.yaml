@@ -79,6 +79,11 @@ nerf_node:
     # Frame of the keyframe poses and render requests (keyframe_node's world_frame); keyframes
     # and requests in another frame are rejected (an empty frame_id counts as this one).
     world_frame: odom
+    # With poses.enabled: the frame of the refined poses, published as map_frame -> world_frame
+    # on /tf (REP-105) and as the frame of nerf/path (a frame other than world_frame).
+    map_frame: map
+    # With poses.enabled: /tf and nerf/path messages per second, [0, 100] (0 = none).
+    pose_rate_hz: 1.0
     # --- the model and its training ---
     # Model the water (per-channel attenuation and backscatter, SeaThru-NeRF style): the object
     # field then holds the water-free scene. false: plain compositing with a learned water
@@ -168,3 +173,27 @@ nerf_node:
       exposure: true
       # Seed of initialization and ray sampling.
       seed: 0
+    # Pose refinement (docs/poses.md): a rotation and translation correction per keyframe,
+    # learnt with the field (CPU backend), held to odometry by two priors.
+    poses:
+      # Learn the corrections.
+      enabled: false
+      # Steps of the field alone before the poses learn.
+      warmup_steps: 300
+      # The corrections learn every this many steps (pose gradients cost about a fifth of a
+      # step on the CPU), >= 1.
+      update_interval: 3
+      # Adam step sizes (metres, radians), scaled by the field's learning-rate schedule.
+      translation_lr: 0.01
+      rotation_lr: 0.001
+      # Weight of the priors against the mean per-pixel loss.
+      prior_weight: 1.0e-5
+      # Sigma of the prior holding each keyframe to odometry.
+      prior_translation_m: 0.3
+      prior_rotation_rad: 0.05
+      # Sigma per sqrt(second) of the change of the correction between keyframes.
+      relative_translation_m: 0.02
+      relative_rotation_rad: 0.005
+      # A correction beyond these has diverged: its keyframe is dropped.
+      max_translation_m: 1.0
+      max_rotation_rad: 0.3

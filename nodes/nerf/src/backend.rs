@@ -18,6 +18,9 @@ pub struct RayBatch {
     pub jitter: Vec<f32>,
     /// Exposure slot of each ray's keyframe (training; [`NO_EXPOSURE`] or an empty list: none).
     pub slots: Vec<u32>,
+    /// Training: also compute each ray's loss gradient with respect to its origin and
+    /// direction ([`NerfBackend::ray_gradients`]), for pose refinement.
+    pub pose_gradients: bool,
 }
 
 /// A ray slot meaning "no keyframe exposure".
@@ -188,6 +191,12 @@ pub trait NerfBackend: Send {
         loss: &LossWeights,
         adam: &AdamStep,
     ) -> Result<StepStats, BackendError>;
+    /// The last step's loss gradient per ray with respect to its origin (3 values) and its
+    /// direction (3), when the step's batch asked for them ([`RayBatch::pose_gradients`]);
+    /// `None` from a backend that cannot compute them.
+    fn ray_gradients(&self) -> Option<&[[f32; 6]]> {
+        None
+    }
     /// Waits for every step submitted and returns the statistics of those not reported yet
     /// (`steps` = 0 when there are none, always on the CPU).
     fn flush(&mut self) -> Result<StepStats, BackendError> {

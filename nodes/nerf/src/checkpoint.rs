@@ -20,12 +20,16 @@ use crate::config::NerfConfig;
 use crate::error::NerfError;
 use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
+use crate::poses::{LearntCorrection, PoseCorrection, PoseCounters};
 use crate::trainer::{Keyframe, Trainer, TrainerCounters};
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"UWNERFCK";
-/// Format version this build reads and writes.
-pub const VERSION: u32 = 3;
+/// Format version this build writes. Version 4 added each keyframe's stamp and pose
+/// correction; version 3 files still load (no stamps, zero corrections).
+pub const VERSION: u32 = 4;
+/// The oldest format version this build reads.
+pub const OLDEST_READABLE_VERSION: u32 = 3;
 /// The checkpoint's name inside a model folder.
 pub const FILE_NAME: &str = "checkpoint.uwnerf";
 
@@ -44,6 +48,8 @@ struct Header {
     occupancy_cells: usize,
     keyframes: Vec<KeyframeHeader>,
     backend: String,
+    #[serde(default)]
+    pose_counters: PoseCounters,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -54,6 +60,10 @@ struct KeyframeHeader {
     /// x, y, z, w.
     rotation: [f64; 4],
     exposure_slot: u32,
+    #[serde(default)]
+    stamp_ns: Option<u64>,
+    #[serde(default)]
+    correction: PoseCorrection,
 }
 
 struct CrcWriter<'a> {
@@ -112,10 +122,13 @@ impl Trainer {
                         translation: [t.x, t.y, t.z],
                         rotation: [q.i, q.j, q.k, q.w],
                         exposure_slot: k.exposure_slot,
+                        stamp_ns: k.stamp_ns,
+                        correction: k.correction(),
                     }
                 })
                 .collect(),
             backend: self.backend.describe(),
+            pose_counters: self.counters.poses,
         };
         let json = serde_json::to_vec(&header).map_err(|e| NerfError::Io(path.into(), std::io::Error::other(e)))?;
         uw_common::write_atomic_with(path, |w| {
@@ -163,10 +176,10 @@ impl Trainer {
             return Err(bad("not a uwrecon NeRF checkpoint (magic missing)".into()));
         }
         let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        if version != VERSION {
+        if !(OLDEST_READABLE_VERSION..=VERSION).contains(&version) {
             return Err(bad(format!(
-                "format version {version}, this build reads version {VERSION}{}",
-                if version < VERSION {
+                "format version {version}, this build reads versions {OLDEST_READABLE_VERSION} to {VERSION}{}",
+                if version < OLDEST_READABLE_VERSION {
                     " (made by an older uwrecon: version 2 added the water medium; train again)"
                 } else {
                     ""
@@ -244,14 +257,20 @@ impl Trainer {
                 UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
             );
             validate_pose(&pose).map_err(|e| bad(format!("keyframe {}: {e}", k.id)))?;
+            if !k.correction.is_finite() {
+                return Err(bad(format!("keyframe {}: pose correction is not finite", k.id)));
+            }
             let rgb = take(3 * k.intrinsics.width as usize * k.intrinsics.height as usize).to_vec();
-            let camera = Camera::from_pose(&pose, &origin.unwrap_or_default());
+            let learnt = LearntCorrection::new(k.correction);
+            let camera = Camera::from_pose(&learnt.value.apply(&pose), &origin.unwrap_or_default());
             keyframes.push(Keyframe {
                 id: k.id,
                 intrinsics: k.intrinsics,
                 pose,
                 rgb,
                 exposure_slot: k.exposure_slot,
+                stamp_ns: k.stamp_ns,
+                learnt,
                 camera,
             });
         }
@@ -266,6 +285,7 @@ impl Trainer {
             skipped_steps: h.skipped_steps,
             evicted_keyframes: h.evicted_keyframes,
             occupancy_updates: h.occupancy_updates,
+            poses: h.pose_counters,
         };
         trainer.rng = uw_common::Rng::new(h.config.train.seed ^ h.step, 21);
         Ok(trainer)

@@ -109,6 +109,8 @@ pub struct NerfConfig {
     pub occupancy: OccupancyConfig,
     /// Training.
     pub train: TrainConfig,
+    /// Pose refinement.
+    pub poses: crate::poses::PoseRefineConfig,
 }
 
 impl Default for NerfConfig {
@@ -120,6 +122,7 @@ impl Default for NerfConfig {
             march: MarchConfig::default(),
             occupancy: OccupancyConfig::default(),
             train: TrainConfig::default(),
+            poses: Default::default(),
         }
     }
 }
@@ -142,6 +145,7 @@ impl NerfConfig {
 
     fn check(&self) -> Result<(), String> {
         self.march.check()?;
+        self.poses.check()?;
         let o = &self.occupancy;
         if !(o.cell_m.is_finite() && o.cell_m >= 0.01 && o.cell_m <= 100.0) {
             return Err(format!("occupancy.cell_m {} outside 0.01..=100", o.cell_m));

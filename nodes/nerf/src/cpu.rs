@@ -39,6 +39,9 @@ struct Block {
     d_enc: Vec<f32>,
     /// Gradient of the parameters after the hash table.
     grad_dense: Vec<f32>,
+    /// Pose gradients: per sample d loss / d position; per ray d loss / d origin, d direction.
+    d_pos: Vec<[f32; 3]>,
+    ray_grads: Vec<[f32; 6]>,
     /// Rendering: marching state and transmittance per ray, and the rays live in a round.
     state: Vec<(RayMarch, Accumulator<f32>)>,
     live: Vec<usize>,
@@ -58,6 +61,8 @@ pub struct CpuBackend {
     blocks: Vec<Block>,
     /// Exposure slots in use ([`NerfBackend::set_exposure_slots`]).
     exposure_in_use: Vec<bool>,
+    /// The last step's per-ray pose gradients ([`NerfBackend::ray_gradients`]).
+    ray_grads: Vec<[f32; 6]>,
 }
 
 impl CpuBackend {
@@ -74,6 +79,7 @@ impl CpuBackend {
             adam_step: 0,
             blocks: Vec::new(),
             exposure_in_use: Vec::new(),
+            ray_grads: Vec::new(),
         }
     }
     /// The parameters.
@@ -351,6 +357,31 @@ impl Block {
         self.loss = loss;
         self.sq_err = sq;
         model.backward(params, n, &self.d_sigma, &self.d_rgb, acts, &mut self.grad_dense, &mut self.d_enc);
+        self.ray_grads.clear();
+        if rays.pose_gradients {
+            self.ray_gradients(model, params, n);
+        }
+    }
+
+    /// Each ray's loss gradient with respect to its origin and direction, through the sample
+    /// positions `o + t·d` (the view direction's effect on color is left out: it is small and
+    /// smooth next to the field's).
+    fn ray_gradients(&mut self, model: &Model, params: &[f32], n: usize) {
+        self.d_pos.clear();
+        self.d_pos.resize(n, [0.0; 3]);
+        let table = &params[..model.density_offset()];
+        model.grid.position_gradient(table, &self.samples.pos, &self.d_enc, &mut self.d_pos);
+        for k in 0..self.samples.offsets.len() - 1 {
+            let mut g = [0.0f32; 6];
+            for i in self.samples.offsets[k]..self.samples.offsets[k + 1] {
+                let (p, t) = (self.d_pos[i], self.samples.t[i]);
+                for d in 0..3 {
+                    g[d] += p[d];
+                    g[3 + d] += t * p[d];
+                }
+            }
+            self.ray_grads.push(g);
+        }
     }
 }
 
@@ -376,6 +407,7 @@ impl NerfBackend for CpuBackend {
         adam: &AdamStep,
     ) -> Result<StepStats, BackendError> {
         let n_rays = rays.len();
+        self.ray_grads.clear();
         if n_rays == 0 {
             return Ok(StepStats { skipped: true, steps: 1, ..Default::default() });
         }
@@ -418,7 +450,17 @@ impl NerfBackend for CpuBackend {
             });
         }
         self.adam(adam);
+        self.ray_grads.clear();
+        if rays.pose_gradients {
+            for blk in &self.blocks[..nb] {
+                self.ray_grads.extend_from_slice(&blk.ray_grads);
+            }
+        }
         Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 })
+    }
+
+    fn ray_gradients(&self) -> Option<&[[f32; 6]]> {
+        Some(&self.ray_grads)
     }
 
     fn render_rays(

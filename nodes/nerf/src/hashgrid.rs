@@ -210,6 +210,46 @@ impl HashGrid {
     }
 }
 
+impl HashGrid {
+    /// Adds to `out[i]` the gradient with respect to position `i` (metres) of the scalar whose
+    /// gradient with respect to the encoding is `d_out` (feature-major like
+    /// [`HashGrid::encode`]'s output): the chain rule through each level's trilinear weights.
+    /// Positions whose output gradient is zero on a level skip that level.
+    pub fn position_gradient<T: Real>(&self, params: &[T], positions: &[[T; 3]], d_out: &[T], out: &mut [[T; 3]]) {
+        let (f, n) = (self.features, positions.len());
+        let half = T::c(0.5);
+        for level in 0..self.levels {
+            let table = &params[level * self.level_params()..(level + 1) * self.level_params()];
+            let scale = T::c(self.scales[level] * self.inv_scene_scale);
+            let src = &d_out[level * f * n..(level + 1) * f * n];
+            for (i, p) in positions.iter().enumerate() {
+                if (0..f).all(|k| src[k * n + i] == T::zero()) {
+                    continue;
+                }
+                let (idx, _) = self.corners_scaled(scale, p);
+                let frac: [T; 3] = std::array::from_fn(|d| (p[d] * scale + half).floor_frac().1);
+                // d(weight of corner c)/d(frac along axis a), per corner
+                let w1 = |a: usize, bit: usize| if bit == 1 { frac[a] } else { T::one() - frac[a] };
+                let sgn = |bit: usize| if bit == 1 { T::one() } else { -T::one() };
+                let mut g = [T::zero(); 3];
+                for (c, &entry) in idx.iter().enumerate() {
+                    let (bx, by, bz) = (c & 1, (c >> 1) & 1, c >> 2);
+                    let mut v = T::zero();
+                    for k in 0..f {
+                        v = v + src[k * n + i] * table[entry * f + k];
+                    }
+                    g[0] = g[0] + v * sgn(bx) * w1(1, by) * w1(2, bz);
+                    g[1] = g[1] + v * w1(0, bx) * sgn(by) * w1(2, bz);
+                    g[2] = g[2] + v * w1(0, bx) * w1(1, by) * sgn(bz);
+                }
+                for d in 0..3 {
+                    out[i][d] = out[i][d] + g[d] * scale;
+                }
+            }
+        }
+    }
+}
+
 /// `s` as a slice of `U` when `T` is `U` (the f32 fast paths of generic code).
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn same_type<T: 'static, U: 'static>(s: &[T]) -> Option<&[U]> {
@@ -497,5 +537,31 @@ mod tests {
             let fd = (up - loss(&p)) / 2e-6;
             assert!((fd - grad[i]).abs() < 1e-7, "entry {i}: fd {fd} vs {}", grad[i]);
         }
+    }
+    #[test]
+    fn position_gradient_matches_finite_differences() {
+        let g = small();
+        let mut rng = Rng::new(3, 0);
+        let (params, pos) = random_inputs(&g, &mut rng, 6, 3.0);
+        let d_out: Vec<f64> = (0..6 * g.output_dim()).map(|_| rng.range(-1.0, 1.0)).collect();
+        let loss = |pos: &[[f64; 3]]| {
+            let mut out = vec![0.0; 6 * g.output_dim()];
+            g.encode(&params, pos, &mut out);
+            out.iter().zip(&d_out).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let mut grad = vec![[0.0; 3]; 6];
+        g.position_gradient(&params, &pos, &d_out, &mut grad);
+        for i in 0..6 {
+            for d in 0..3 {
+                let mut p = pos.clone();
+                p[i][d] += 1e-7;
+                let up = loss(&p);
+                p[i][d] -= 2e-7;
+                let fd = (up - loss(&p)) / 2e-7;
+                let tol = 1e-4 * fd.abs().max(1.0);
+                assert!((fd - grad[i][d]).abs() < tol, "sample {i} axis {d}: fd {fd} vs {}", grad[i][d]);
+            }
+        }
+        assert!(grad.iter().flatten().any(|v| v.abs() > 1e-3), "a gradient that is not zero everywhere");
     }
 }

@@ -25,6 +25,7 @@ pub mod march;
 pub mod mlp;
 pub mod model;
 pub mod occupancy;
+pub mod poses;
 pub mod real;
 pub mod sh;
 pub mod synthetic;

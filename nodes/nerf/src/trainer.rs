@@ -11,7 +11,10 @@ use crate::cpu::RAYS_PER_BLOCK;
 use crate::error::NerfError;
 use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
+use crate::poses::{LearntCorrection, PoseCorrection, PoseCounters};
 use uw_common::Rng;
+
+mod refine;
 
 /// Pixels of a keyframe handed to [`Trainer::add_keyframe`], row-major RGB, no padding.
 #[derive(Debug, Clone, Copy)]
@@ -35,7 +38,23 @@ pub struct Keyframe {
     pub rgb: Vec<u8>,
     /// Its exposure slot in the model (unique among the keyframes held).
     pub exposure_slot: u32,
+    /// Image stamp, ns since the epoch, when known: pose corrections are interpolated in time.
+    pub stamp_ns: Option<u64>,
+    /// The pose correction it learns ([`crate::poses`]); the camera it trains is
+    /// `correction().apply(&pose)`.
+    pub(crate) learnt: LearntCorrection,
     pub(crate) camera: Camera,
+}
+
+impl Keyframe {
+    /// Its pose correction (zero until pose refinement moves it).
+    pub fn correction(&self) -> PoseCorrection {
+        self.learnt.value
+    }
+    /// The camera-to-world pose it trains: the odometry pose, corrected.
+    pub fn corrected_pose(&self) -> Isometry3<f64> {
+        self.learnt.value.apply(&self.pose)
+    }
 }
 
 /// A rendered view.
@@ -117,6 +136,8 @@ pub struct TrainerCounters {
     pub evicted_keyframes: u64,
     /// Occupancy updates done.
     pub occupancy_updates: u64,
+    /// Pose refinement.
+    pub poses: PoseCounters,
 }
 
 /// The trainer.
@@ -134,6 +155,10 @@ pub struct Trainer {
     /// The medium's coefficients are held (not learnt) while set ([`Trainer::set_water`]).
     medium_held: bool,
     batch: RayBatch,
+    /// The keyframe (index) of each ray of the batch, when the step refines poses.
+    batch_keyframes: Vec<u32>,
+    /// Pose refinement was asked for on a backend that cannot compute pose gradients (logged once).
+    pose_gradients_missing: bool,
     /// Occupancy update buffers: cells, their random points, their densities.
     targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
     last: StepStats,
@@ -180,6 +205,8 @@ impl Trainer {
             samples_per_ray: 64.0,
             medium_held: false,
             batch: RayBatch::default(),
+            batch_keyframes: Vec::new(),
+            pose_gradients_missing: false,
             targets: (Vec::new(), Vec::new(), Vec::new()),
             last: StepStats::default(),
         })
@@ -225,11 +252,25 @@ impl Trainer {
     /// Adds a keyframe: `image` (`intrinsics.width × height` RGB pixels) seen from the
     /// camera-to-world `pose` (odom, optical axes). Returns its id. Rejects wrong sizes,
     /// non-finite values and improper poses; evicts the most redundant keyframe at the cap.
+    /// Its stamp is unknown: see [`Trainer::add_keyframe_at`].
     pub fn add_keyframe(
         &mut self,
         image: KeyframeImage<'_>,
         intrinsics: Intrinsics,
         pose: Isometry3<f64>,
+    ) -> Result<u64, NerfError> {
+        self.add_keyframe_at(image, intrinsics, pose, None)
+    }
+
+    /// [`Trainer::add_keyframe`] with the image's stamp (ns since the epoch): its pose starts
+    /// from the correction interpolated from the keyframes around it in time
+    /// ([`Trainer::correction_at`]).
+    pub fn add_keyframe_at(
+        &mut self,
+        image: KeyframeImage<'_>,
+        intrinsics: Intrinsics,
+        pose: Isometry3<f64>,
+        stamp_ns: Option<u64>,
     ) -> Result<u64, NerfError> {
         intrinsics.validate().map_err(|e| NerfError::BadKeyframe(e.to_string()))?;
         validate_pose(&pose).map_err(|e| NerfError::BadKeyframe(e.to_string()))?;
@@ -256,8 +297,9 @@ impl Trainer {
                 px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8).collect()
             }
         };
+        let learnt = LearntCorrection::new(stamp_ns.map(|s| self.correction_at(s)).unwrap_or_default());
         let origin = *self.origin.get_or_insert(pose.translation.vector);
-        let camera = Camera::from_pose(&pose, &origin);
+        let camera = Camera::from_pose(&learnt.value.apply(&pose), &origin);
         let m = &self.config.march;
         self.grid.cover_frustum(&camera, &intrinsics, m.near_m as f32, m.far_m as f32);
         let id = self.next_id;
@@ -265,7 +307,7 @@ impl Trainer {
         // the lowest slot no keyframe holds (there is one more slot than keyframes kept)
         let exposure_slot =
             self.slots_held(self.config.train.max_keyframes + 1).iter().position(|t| !t).unwrap_or(0) as u32;
-        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, camera });
+        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, stamp_ns, learnt, camera });
         while self.keyframes.len() > self.config.train.max_keyframes {
             let victim = most_redundant(&self.keyframes);
             log::debug!(
@@ -356,8 +398,15 @@ impl Trainer {
         let want = (t.samples_per_step as f64 / self.samples_per_ray.max(1.0)) as usize;
         let rays = (want.clamp(t.min_rays_per_step, t.max_rays_per_step)).div_ceil(RAYS_PER_BLOCK) * RAYS_PER_BLOCK;
         self.batch.clear();
+        self.batch_keyframes.clear();
+        let refine = self.refining();
+        self.batch.pose_gradients = refine;
         for _ in 0..rays {
-            let kf = &self.keyframes[self.rng.below(self.keyframes.len() as u64) as usize];
+            let k = self.rng.below(self.keyframes.len() as u64) as usize;
+            if refine {
+                self.batch_keyframes.push(k as u32);
+            }
+            let kf = &self.keyframes[k];
             self.batch.slots.push(kf.exposure_slot);
             let (w, h) = (kf.intrinsics.width as u64, kf.intrinsics.height as u64);
             let px = self.rng.below(w * h) as usize;
@@ -379,6 +428,9 @@ impl Trainer {
         let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
         let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam)?;
         self.take_stats(stats);
+        if refine && !stats.skipped {
+            self.refine_poses()?;
+        }
         self.step += 1;
         Ok(stats)
     }

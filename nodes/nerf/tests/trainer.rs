@@ -288,3 +288,190 @@ fn depth_for_ros_is_infinite_where_nothing_was_hit_and_nan_where_invalid() {
     assert_eq!((d[0], d[1], d[3]), (1.25, f32::INFINITY, f32::INFINITY));
     assert!(d[2].is_nan());
 }
+
+/// The CPU backend's ray gradients (pose refinement's input) against finite differences of the
+/// loss as the rays' origins move: the loss is evaluated by steps at learning rate 0.
+#[test]
+fn ray_gradients_match_finite_differences_of_the_loss() {
+    let all = views(6, 32, 24, 1.2);
+    let mut t = trained_on(&all, 80);
+    let march = t.config().march.clone();
+    let v = &all[2];
+    let cam = uw_nerf::camera::Camera::from_pose(&v.pose, &t.origin().unwrap());
+    // a grid with every cell in view occupied: the trained one skips empty cells, and a sample
+    // that appears or vanishes as the rays move is a jump that finite differences cannot take
+    let mut grid = OccupancyGrid::new(t.config().occupancy.clone(), march.min_step_m);
+    grid.cover_frustum(&cam, &v.intrinsics, march.near_m as f32, march.far_m as f32);
+    let mut rays = RayBatch { pose_gradients: true, ..Default::default() };
+    for i in 0..256usize {
+        let (u, w) = ((i * 7) % 32, (i * 5) % 24);
+        rays.origins.push(cam.origin);
+        rays.dirs.push(cam.pixel_dir(&v.intrinsics, u as f32 + 0.5, w as f32 + 0.5));
+        let px = &v.rgb[(w * 32 + u) * 3..(w * 32 + u) * 3 + 3];
+        rays.targets.push([px[0], px[1], px[2]].map(|c| c as f32 / 255.0));
+        rays.jitter.push(0.37);
+    }
+    let still = AdamStep { lr: 0.0, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 0.0 };
+    let weights = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let backend = t.backend_mut();
+    // the loss with every origin shifted by `shift` and every direction turned by `turn`
+    // (axis × angle) about the camera centre
+    let mut loss_at = |shift: [f32; 3], turn: [f32; 3], rays: &mut RayBatch| {
+        let mut moved = rays.clone();
+        moved.pose_gradients = false;
+        moved.origins.iter_mut().for_each(|o| (0..3).for_each(|d| o[d] += shift[d]));
+        let r = nalgebra::Rotation3::from_scaled_axis(nalgebra::Vector3::from(turn));
+        for d in &mut moved.dirs {
+            let v = r * nalgebra::Vector3::from(*d);
+            *d = [v.x, v.y, v.z];
+        }
+        backend.train_step(&moved, &grid, &march, &weights, &still).unwrap().loss as f64
+    };
+    let eps = 5e-4f32;
+    let mut fd = [0.0f64; 6];
+    for d in 0..6 {
+        let mut s = [0.0; 6];
+        s[d] = eps;
+        let up = loss_at([s[0], s[1], s[2]], [s[3], s[4], s[5]], &mut rays);
+        s[d] = -eps;
+        fd[d] = (up - loss_at([s[0], s[1], s[2]], [s[3], s[4], s[5]], &mut rays)) / (2.0 * eps as f64);
+    }
+    backend.train_step(&rays, &grid, &march, &weights, &still).unwrap();
+    let grads = backend.ray_gradients().expect("the CPU backend computes ray gradients");
+    assert_eq!(grads.len(), 256);
+    let analytic: [f64; 3] = std::array::from_fn(|d| grads.iter().map(|g| g[d] as f64).sum());
+    let scale = fd[..3].iter().map(|v| v.abs()).fold(0.0, f64::max);
+    assert!(scale > 1e-4, "the loss does not change with the origin: {fd:?}");
+    for d in 0..3 {
+        assert!(
+            (analytic[d] - fd[d]).abs() < 0.1 * scale,
+            "axis {d}: analytic {analytic:?} vs finite differences {fd:?}"
+        );
+    }
+    // a turn: d loss / d ω = Σ d × ∂L/∂d; the view direction's effect on color (the color
+    // network's and the water's spherical harmonics) is left out, hence the loose bound
+    let mut turn = [0.0f64; 3];
+    for (g, d) in grads.iter().zip(&rays.dirs) {
+        let c = nalgebra::Vector3::from(*d).cross(&nalgebra::Vector3::new(g[3], g[4], g[5]));
+        (0..3).for_each(|a| turn[a] += c[a] as f64);
+    }
+    let scale = fd[3..].iter().map(|v| v.abs()).fold(0.0, f64::max);
+    for a in 0..3 {
+        // measured: within 25 % of the largest component on two axes, 55 % on the third
+        assert!(
+            (turn[a] - fd[3 + a]).abs() < 0.6 * scale && turn[a] * fd[3 + a] > 0.0,
+            "turn axis {a}: analytic {turn:?} vs {:?}",
+            &fd[3..]
+        );
+    }
+}
+
+/// Pose refinement on a glide whose odometry bulges sideways (30 cm at the middle; after the
+/// mean offset, which the field takes up, 6 cm RMS: two pixels' worth): the corrected
+/// keyframes are closer to the truth (up to a common offset) than odometry put them, the
+/// corrections stay within their bounds, and a stamp between keyframes gets the correction
+/// interpolated from them.
+#[test]
+fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
+    use nalgebra::{Isometry3, Translation3};
+    let n = 10;
+    let all = views(n, 96, 72, 2.7);
+    let drift = |i: usize| 0.3 * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
+    let mut config = small_config();
+    // every step, so that 300 updates fit in a short test
+    config.poses =
+        uw_nerf::poses::PoseRefineConfig { enabled: true, warmup_steps: 100, update_interval: 1, ..Default::default() };
+    let mut t = Trainer::new(config).unwrap();
+    let stamp = |i: usize| 1_000_000_000 * (i as u64 + 1);
+    for (i, v) in all.iter().enumerate() {
+        let odometry = Isometry3::from_parts(Translation3::new(0.0, drift(i), 0.0), Default::default()) * v.pose;
+        t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(stamp(i))).unwrap();
+    }
+    for _ in 0..400 {
+        t.step().unwrap();
+    }
+    // position error after the best common offset (the gauge: the field can sit anywhere)
+    let error = |corrected: bool| {
+        let offsets: Vec<_> = t
+            .keyframes()
+            .iter()
+            .zip(&all)
+            .map(|(kf, v)| {
+                (if corrected { kf.corrected_pose() } else { kf.pose }).translation.vector - v.pose.translation.vector
+            })
+            .collect();
+        let mean = offsets.iter().sum::<nalgebra::Vector3<f64>>() / n as f64;
+        (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
+    };
+    let (before, after) = (error(false), error(true));
+    assert!(after < 0.8 * before, "keyframe position error {before:.4} m → {after:.4} m");
+    let sizes = t.correction_sizes();
+    assert!(sizes.max_translation_m < 0.3 && sizes.keyframes == n, "{sizes:?}");
+    assert_eq!(t.counters().poses, Default::default());
+    // half-way between two keyframes: the mean of their corrections
+    let (a, b) = (t.keyframes()[3].correction(), t.keyframes()[4].correction());
+    let mid = t.correction_at((stamp(3) + stamp(4)) / 2);
+    assert!((mid.translation[1] - 0.5 * (a.translation[1] + b.translation[1])).abs() < 1e-9);
+    assert_eq!(t.correction_at(0), t.keyframes()[0].correction(), "held before the first keyframe");
+}
+
+/// A checkpoint keeps each keyframe's stamp and pose correction; one of format version 3 (no
+/// stamps, no corrections) still loads, with zero corrections.
+#[test]
+fn checkpoints_keep_pose_corrections_and_version_3_still_loads() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.uwnerf");
+    let all = views(4, 24, 18, 1.0);
+    let mut config = small_config();
+    config.poses = uw_nerf::poses::PoseRefineConfig { enabled: true, warmup_steps: 0, ..Default::default() };
+    let mut t = Trainer::new(config).unwrap();
+    for (i, v) in all.iter().enumerate() {
+        t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose, Some(10 + i as u64)).unwrap();
+    }
+    for _ in 0..10 {
+        t.step().unwrap();
+    }
+    assert!(t.correction_sizes().max_translation_m > 0.0, "the corrections learnt nothing");
+    t.save(&path).unwrap();
+    let back = Trainer::load(&path).unwrap();
+    // equal to the last bit JSON keeps (the header is JSON)
+    let close = |a: &uw_nerf::poses::PoseCorrection, b: &uw_nerf::poses::PoseCorrection| {
+        a.rotation
+            .iter()
+            .chain(&a.translation)
+            .zip(b.rotation.iter().chain(&b.translation))
+            .all(|(x, y)| (x - y).abs() < 1e-15)
+    };
+    for (a, b) in t.keyframes().iter().zip(back.keyframes()) {
+        assert_eq!(a.stamp_ns, b.stamp_ns);
+        assert!(close(&a.correction(), &b.correction()), "{:?} vs {:?}", a.correction(), b.correction());
+    }
+    assert!(close(&back.correction_at(11), &t.correction_at(11)));
+
+    // the same file as version 3 wrote it: the new header fields gone
+    let bytes = std::fs::read(&path).unwrap();
+    let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[20..20 + hlen]).unwrap();
+    header.as_object_mut().unwrap().remove("pose_counters");
+    header["config"].as_object_mut().unwrap().remove("poses");
+    for k in header["keyframes"].as_array_mut().unwrap() {
+        k.as_object_mut().unwrap().remove("stamp_ns");
+        k.as_object_mut().unwrap().remove("correction");
+    }
+    let json = serde_json::to_vec(&header).unwrap();
+    let mut old = Vec::new();
+    old.extend_from_slice(&bytes[..8]);
+    old.extend_from_slice(&3u32.to_le_bytes());
+    old.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    old.extend_from_slice(&json);
+    old.extend_from_slice(&bytes[20 + hlen..bytes.len() - 4]);
+    old.extend_from_slice(&crc32fast::hash(&old).to_le_bytes());
+    let v3 = Trainer::from_checkpoint_bytes(&old, &path).unwrap();
+    assert_eq!(v3.keyframes().len(), 4);
+    assert!(v3.keyframes().iter().all(|k| k.stamp_ns.is_none() && k.correction() == Default::default()));
+    assert!(!v3.config().poses.enabled);
+    // version 2 is refused with the reason
+    old[8..12].copy_from_slice(&2u32.to_le_bytes());
+    let e = Trainer::from_checkpoint_bytes(&old, &path).unwrap_err().to_string();
+    assert!(e.contains("version 2") && e.contains("older"), "{e}");
+}

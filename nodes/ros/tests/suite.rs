@@ -1177,3 +1177,56 @@ fn the_suite_recovers_when_each_node_is_killed_and_restarted() {
     }
     play.stop("TERM", Duration::from_secs(30));
 }
+
+/// nerf_node with pose refinement on publishes the correction as `map → odom` on `/tf` and the
+/// refined keyframe path in `map` on `nerf/path`, stamped at the newest keyframe.
+#[test]
+fn nerf_node_publishes_refined_poses_as_map_to_odom_and_a_path() {
+    if !uw_netns::run_inside("nerf_node_publishes_refined_poses_as_map_to_odom_and_a_path") {
+        return;
+    }
+    let domain = DOMAIN + 11;
+    let dir = join_domain(domain);
+    let extra = ["-p", "poses.enabled:=true", "-p", "poses.warmup_steps:=5", "-p", "pose_rate_hz:=5.0"];
+    let mut nerf = small_nerf_node(domain, dir.path(), "model/poses.uwnerf", 0.0, &extra);
+    let mut node = RosNode::new(&RosArgs::default(), "pose_probe").unwrap();
+    let tf = node.subscribe::<TFMessage>("/tf", Qos::Reliable).unwrap();
+    let path = node.subscribe::<uw_msgs::Path>("nerf/path", Qos::Reliable).unwrap();
+    let keyframes = node.publisher::<Keyframe>("keyframes", Qos::Reliable).unwrap();
+    let (mut last_tf, mut last_path) = (None, None);
+    let t = Instant::now();
+    let mut i = 0u32;
+    while last_path.as_ref().is_none_or(|p: &uw_msgs::Path| p.poses.len() < 4) || last_tf.is_none() {
+        assert!(t.elapsed() < Duration::from_secs(90), "no map → odom and path of 4 keyframes:\n{}", nerf.log());
+        nerf.assert_running();
+        // until the node has them (one published before discovery is lost)
+        if last_path.as_ref().is_none_or(|p: &uw_msgs::Path| p.poses.len() < 4) {
+            keyframes.publish(synthetic_keyframe(i, 0.2 * (i % 4) as f64)).unwrap();
+            i += 1;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        while let Ok(Some((m, _))) = tf.take() {
+            last_tf = Some(m);
+        }
+        while let Ok(Some((m, _))) = path.take() {
+            last_path = Some(m);
+        }
+    }
+    let tf = last_tf.unwrap();
+    let [edge] = tf.transforms.as_slice() else { panic!("one transform: {tf:?}") };
+    assert_eq!((edge.header.frame_id.as_str(), edge.child_frame_id.as_str()), ("map", "odom"));
+    let q = &edge.transform.rotation;
+    assert!(((q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt() - 1.0).abs() < 1e-6);
+    let path = last_path.unwrap();
+    assert_eq!(path.header.frame_id, "map");
+    let stamps: Vec<i32> = path.poses.iter().map(|p| p.header.stamp.sec).collect();
+    assert!(stamps.windows(2).all(|w| w[0] < w[1]), "the keyframes in time order: {stamps:?}");
+    assert_eq!(edge.header.stamp, path.poses.last().unwrap().header.stamp, "map → odom at the newest keyframe");
+    // each refined pose is its keyframe's odometry pose moved by at most the bounds
+    for p in &path.poses {
+        let refined = pose_to_isometry(&p.pose).unwrap();
+        let x = 0.2 * ((p.header.stamp.sec - 100) % 4) as f64;
+        assert!((refined.translation.x - x).abs() < 1.0, "{refined:?}");
+    }
+    assert!(nerf.stop("TERM", Duration::from_secs(60)).success(), "{}", nerf.log());
+}

@@ -296,7 +296,8 @@ impl HeldOut {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
                 break;
             }
-            let r = trainer.render(&f.pose, &f.intrinsics)?;
+            // at the pose the system has: odometry, with the correction refinement learnt
+            let r = trainer.render(&trainer.corrected_pose(&f.pose, Some(f.stamp_ns)), &f.intrinsics)?;
             let rgb = r.to_rgb8();
             scores.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
             each(f, &r, &rgb).map_err(EvaluationError::Output)?;

@@ -11,6 +11,7 @@
 pub mod evaluation;
 pub mod observer;
 pub mod params;
+pub mod trajectory;
 pub mod water_feedback;
 
 use std::path::PathBuf;
@@ -217,7 +218,9 @@ pub struct Tick {
 struct Latest<T> {
     id: Option<u64>,
     intrinsics: Intrinsics,
+    /// The pose odometry gave, and the image stamp (renders apply the correction at it).
     pose: Isometry3<f64>,
+    stamp_ns: Option<u64>,
     tag: T,
     /// Its pixels, kept for restored frames (empty after a resume until fetched from the model).
     rgb: Vec<u8>,
@@ -327,7 +330,14 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     /// periodic renders start before the next keyframe arrives.
     pub fn adopt_newest_keyframe(&mut self, tag: T) {
         if let Some(k) = self.trainer.keyframes().iter().max_by_key(|k| k.id) {
-            self.latest = Some(Latest { id: Some(k.id), intrinsics: k.intrinsics, pose: k.pose, tag, rgb: Vec::new() });
+            self.latest = Some(Latest {
+                id: Some(k.id),
+                intrinsics: k.intrinsics,
+                pose: k.pose,
+                stamp_ns: k.stamp_ns,
+                tag,
+                rgb: Vec::new(),
+            });
         }
     }
 
@@ -372,11 +382,22 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
 
     /// Adds a keyframe to the trainer (a frame already selected); returns its id.
     pub fn add_keyframe(&mut self, frame: PosedImage<T>, score: f64) -> Result<u64, SessionError> {
-        let id = self.trainer.add_keyframe(KeyframeImage::Rgb8(frame.image.as_raw()), frame.intrinsics, frame.pose)?;
+        let id = self.trainer.add_keyframe_at(
+            KeyframeImage::Rgb8(frame.image.as_raw()),
+            frame.intrinsics,
+            frame.pose,
+            Some(frame.stamp_ns),
+        )?;
         self.emit(Event::Keyframe { id, frame: &frame, score })?;
         let rgb = if self.config.restored.is_some() { frame.image.into_raw() } else { Vec::new() };
-        self.latest =
-            Some(Latest { id: Some(id), intrinsics: frame.intrinsics, pose: frame.pose, tag: frame.tag, rgb });
+        self.latest = Some(Latest {
+            id: Some(id),
+            intrinsics: frame.intrinsics,
+            pose: frame.pose,
+            stamp_ns: Some(frame.stamp_ns),
+            tag: frame.tag,
+            rgb,
+        });
         Ok(id)
     }
 
@@ -531,7 +552,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         if now < self.next_render {
             return Ok(());
         }
-        let (pose, tag) = (latest.pose, latest.tag.clone());
+        let (pose, tag) = (self.trainer.corrected_pose(&latest.pose, latest.stamp_ns), latest.tag.clone());
         let scale = self.config.render_scale;
         match self.render(&pose, scale, &tag, true) {
             // the restored keyframe takes its depth from this render (same pose and scale)
@@ -588,7 +609,8 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
                 None => return Ok(()),
             }
         }
-        let (intrinsics, pose, id) = (latest.intrinsics, latest.pose, latest.id);
+        let (intrinsics, pose, id) =
+            (latest.intrinsics, self.trainer.corrected_pose(&latest.pose, latest.stamp_ns), latest.id);
         let through = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
             Some((water, fit)) => {
                 let far = self.trainer.config().march.far_m as f32;

@@ -78,6 +78,13 @@ pub struct NodeSettings {
     /// and requests in another frame are rejected (an empty frame_id counts as this one).
     /// Default `odom`.
     pub world_frame: String,
+    /// With pose refinement on (`poses.enabled`): the frame of the corrected poses, published
+    /// as the `map_frame → world_frame` transform on `/tf` (REP-105) and as the frame of
+    /// `nerf/path`. Default `map`.
+    pub map_frame: String,
+    /// With pose refinement on: `/tf` and `nerf/path` messages per second, ≥ 0 (0 = none).
+    /// Default 1.
+    pub pose_rate_hz: f64,
 }
 
 impl Default for NodeSettings {
@@ -102,13 +109,15 @@ impl Default for NodeSettings {
             status_rate_hz: 1.0,
             keyframe_queue: 64,
             world_frame: "odom".into(),
+            map_frame: "map".into(),
+            pose_rate_hz: 1.0,
         }
     }
 }
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 19] = [
+    pub const KEYS: [&'static str; 21] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -128,6 +137,8 @@ impl NodeSettings {
         "status_rate_hz",
         "keyframe_queue",
         "world_frame",
+        "map_frame",
+        "pose_rate_hz",
     ];
 
     /// How restored frames are made (depth at `render_scale`).
@@ -209,6 +220,12 @@ impl NodeSettings {
         }
         if self.world_frame.is_empty() {
             return Err("world_frame must not be empty".into());
+        }
+        if self.map_frame.is_empty() || self.map_frame == self.world_frame {
+            return Err(format!("map_frame {:?} must be a frame other than world_frame", self.map_frame));
+        }
+        if !(self.pose_rate_hz.is_finite() && (0.0..=100.0).contains(&self.pose_rate_hz)) {
+            return Err(format!("pose_rate_hz {} outside [0, 100]", self.pose_rate_hz));
         }
         if !(1..=10000).contains(&self.keyframe_queue) {
             return Err(format!("keyframe_queue {} outside 1..=10000", self.keyframe_queue));

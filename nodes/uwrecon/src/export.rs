@@ -1,7 +1,8 @@
 //! `uwrecon export`: a colored point cloud of a trained NeRF as binary PLY. Like nerfstudio's
 //! `ns-export pointcloud`, every keyframe is rendered (at a reduced resolution) and each pixel
 //! whose ray ends on a surface within the visibility range becomes a point at its expected
-//! depth, with the rendered color; rays that only see water give no point.
+//! depth, with the rendered color; rays that only see water give no point. Also the model's
+//! keyframes with their refined poses as a nerfstudio `transforms.json`.
 
 use std::path::Path;
 
@@ -22,7 +23,7 @@ pub struct ExportSummary {
 fn points_of(trainer: &mut Trainer, k: usize, scale: f64, out: &mut Vec<([f32; 3], [u8; 3])>) -> anyhow::Result<()> {
     let (pose, intr) = {
         let kf = &trainer.keyframes()[k];
-        (kf.pose, kf.intrinsics.scaled(scale))
+        (kf.corrected_pose(), kf.intrinsics.scaled(scale))
     };
     let r = trainer.render(&pose, &intr)?;
     // a ray ending this close to `far` saw water, not a surface
@@ -78,4 +79,67 @@ pub fn export_ply(
     })
     .with_context(|| format!("writing {}", ply.display()))?;
     Ok(ExportSummary { points: points.len(), views })
+}
+
+/// What a transforms export wrote.
+#[derive(Debug, Clone, Copy)]
+pub struct TransformsSummary {
+    /// Keyframes written.
+    pub frames: usize,
+    /// Of them, with a pose correction.
+    pub corrected: usize,
+}
+
+/// Writes the model's keyframes as a nerfstudio dataset: their pixels to
+/// `images/kf_<id>.png` beside `out` and `out` (a `transforms.json`, atomically) with one frame
+/// each. `transform_matrix` is the refined camera-to-world pose (OpenGL axes, odom frame), the
+/// pose odometry gave under `odometry_transform_matrix`, the correction under
+/// `pose_correction`, and the image stamp under `timestamp_ns` (when the keyframe has one).
+pub fn export_transforms(model: &Path, out: &Path) -> anyhow::Result<TransformsSummary> {
+    use uw_nerf::dataset::{CameraFields, FrameEntry, Transforms, opengl_from_optical};
+    let trainer = Trainer::load(&crate::nerf::checkpoint_path(model))?;
+    let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).with_context(|| format!("creating {}", images.display()))?;
+    let mut frames = Vec::with_capacity(trainer.keyframes().len());
+    let mut corrected = 0;
+    for kf in trainer.keyframes() {
+        let (w, h) = (kf.intrinsics.width, kf.intrinsics.height);
+        let img = image::RgbImage::from_raw(w, h, kf.rgb.clone())
+            .ok_or_else(|| anyhow::anyhow!("keyframe {}: pixels do not fill {w}x{h}", kf.id))?;
+        let name = format!("kf_{:06}.png", kf.id);
+        crate::frames::write_png(&images.join(&name), &img)?;
+        let c = kf.correction();
+        corrected += usize::from(c != Default::default());
+        let mut extra = serde_json::Map::new();
+        if let Some(stamp) = kf.stamp_ns {
+            extra.insert("timestamp_ns".into(), stamp.into());
+        }
+        extra.insert("odometry_transform_matrix".into(), serde_json::to_value(opengl_from_optical(&kf.pose))?);
+        extra.insert(
+            "pose_correction".into(),
+            serde_json::json!({ "rotation_rad": c.rotation, "translation_m": c.translation }),
+        );
+        let k = &kf.intrinsics;
+        frames.push(FrameEntry {
+            file_path: format!("images/{name}"),
+            transform_matrix: opengl_from_optical(&kf.corrected_pose()),
+            camera: CameraFields {
+                fl_x: Some(k.fx),
+                fl_y: Some(k.fy),
+                cx: Some(k.cx),
+                cy: Some(k.cy),
+                w: Some(w),
+                h: Some(h),
+                camera_angle_x: None,
+            },
+            extra,
+        });
+    }
+    let mut extra = serde_json::Map::new();
+    extra.insert("camera_model".into(), "OPENCV".into());
+    let transforms = Transforms { camera: CameraFields::default(), frames, extra };
+    let json = serde_json::to_vec_pretty(&transforms)?;
+    uw_common::write_atomic(out, &json).with_context(|| format!("writing {}", out.display()))?;
+    Ok(TransformsSummary { frames: transforms.frames.len(), corrected })
 }

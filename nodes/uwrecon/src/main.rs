@@ -149,15 +149,20 @@ enum Command {
     /// dive's truth beside the bag (NAME.gt/clean/), the raw and restored frames are scored
     /// against it (cSNR, PSNR, SSIM).
     Restore(RestoreArgs),
-    /// Write a colored point cloud (binary PLY, odom frame, metres) of a trained NeRF: every
-    /// keyframe rendered, each pixel that ends on a surface becomes a point.
+    /// Write a colored point cloud (binary PLY, odom frame, metres) of a trained NeRF (every
+    /// keyframe rendered, each pixel that ends on a surface becomes a point) and/or its
+    /// keyframes with their refined poses as a nerfstudio transforms.json.
     Export {
         /// Model folder (or its checkpoint.uwnerf).
         #[arg(long)]
         model: PathBuf,
         /// Output .ply file.
+        #[arg(long, required_unless_present = "transforms")]
+        ply: Option<PathBuf>,
+        /// Output transforms.json: the keyframes' images go to images/ beside it;
+        /// transform_matrix is the refined pose, odometry_transform_matrix the pose odometry gave.
         #[arg(long)]
-        ply: PathBuf,
+        transforms: Option<PathBuf>,
         /// Render the keyframes at this fraction of their resolution, in (0, 1].
         #[arg(long, default_value_t = 0.25)]
         scale: f64,
@@ -341,6 +346,10 @@ struct RunArgs {
     /// model, its medium then held (comma separated; none by default).
     #[arg(long, value_delimiter = ',')]
     water_feedback: Vec<f64>,
+    /// Refine the keyframes' poses while the NeRF trains (CPU backend): held-out frames,
+    /// renders and the report use the corrected poses.
+    #[arg(long)]
+    refine_poses: bool,
     /// With --water-feedback: the model learns on from each fitted water instead of holding it.
     #[arg(long)]
     water_feedback_learn: bool,
@@ -378,18 +387,49 @@ struct SynthArgs {
     /// Seed of the scene layout and of every noise source.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Length of the dive in seconds.
-    #[arg(long, default_value_t = 12.0)]
-    duration: f64,
+    /// Length of the dive in seconds [default: 12 for a leg; two legs and a turn for a lawnmower].
+    #[arg(long)]
+    duration: Option<f64>,
     /// Camera frame rate in Hz.
     #[arg(long, default_value_t = 10.0)]
     fps: f64,
     /// Publish /camera/image_raw/compressed (jpeg) instead of raw /camera/image_raw.
     #[arg(long)]
     compressed: bool,
+    /// JPEG quality of a compressed dive (1–100).
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
+    /// The trajectory: one survey leg, or a lawnmower (parallel legs, every other one flown back).
+    #[arg(long, value_enum, default_value = "leg")]
+    survey: SurveyKind,
+    /// Lawnmower: length of each leg, metres.
+    #[arg(long, default_value_t = 5.0)]
+    leg_length: f64,
+    /// Lawnmower: distance between neighbouring legs, metres.
+    #[arg(long, default_value_t = 1.2)]
+    leg_spacing: f64,
+    /// What /odom reports: white noise around the exact pose, or dead reckoning that drifts
+    /// (DVL scale error, compass bias and heading-dependent error, heading random walk)
+    /// [default: white for a leg, dead-reckoning for a lawnmower].
+    #[arg(long, value_enum)]
+    odometry: Option<OdometryKind>,
     /// Image size WIDTHxHEIGHT.
     #[arg(long, default_value = "320x240", value_parser = parse_size)]
     size: (u32, u32),
+}
+
+/// `uwrecon synth --survey`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+enum SurveyKind {
+    Leg,
+    Lawnmower,
+}
+
+/// `uwrecon synth --odometry`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+enum OdometryKind {
+    White,
+    DeadReckoning,
 }
 
 /// Large per-frame buffers are reused instead of being returned to the OS and faulted in again.
@@ -417,6 +457,9 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         Some(p) => uwrecon::run::load_run_config(p)?,
         None => Default::default(),
     };
+    if a.refine_poses {
+        config.nerf.poses.enabled = true;
+    }
     if let Some(seed) = a.seed {
         config.nerf.train.seed = seed;
     }
@@ -571,16 +614,37 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Run(a) => run_command(a)?,
         Command::Restore(a) => restore_command(a)?,
-        Command::Export { model, ply, scale, backend, quiet } => {
-            let s = uwrecon::export::export_ply(&model, &ply, scale, backend, !quiet)?;
-            println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
+        Command::Export { model, ply, transforms, scale, backend, quiet } => {
+            if let Some(ply) = ply {
+                let s = uwrecon::export::export_ply(&model, &ply, scale, backend, !quiet)?;
+                println!("wrote {} points from {} keyframe views to {}", s.points, s.views, ply.display());
+            }
+            if let Some(out) = transforms {
+                let s = uwrecon::export::export_transforms(&model, &out)?;
+                println!("wrote {} keyframes ({} with a pose correction) to {}", s.frames, s.corrected, out.display());
+            }
         }
         Command::Synth(a) => {
+            use uwrecon::synth::{DeadReckoning, OdometryModel, Survey};
+            let survey = match a.survey {
+                SurveyKind::Leg => Survey::Leg,
+                SurveyKind::Lawnmower => Survey::Lawnmower { leg_length: a.leg_length, spacing: a.leg_spacing },
+            };
+            let odometry = match a.odometry.unwrap_or(match a.survey {
+                SurveyKind::Leg => OdometryKind::White,
+                SurveyKind::Lawnmower => OdometryKind::DeadReckoning,
+            }) {
+                OdometryKind::White => OdometryModel::White,
+                OdometryKind::DeadReckoning => OdometryModel::DeadReckoning(DeadReckoning::default()),
+            };
             let config = SynthConfig {
                 seed: a.seed,
-                duration: a.duration,
+                duration: a.duration.unwrap_or_else(|| survey.default_duration()),
                 fps: a.fps,
                 compressed: a.compressed,
+                jpeg_quality: a.jpeg_quality,
+                survey,
+                odometry,
                 width: a.size.0,
                 height: a.size.1,
                 ..Default::default()

@@ -2,7 +2,8 @@
 //!
 //! A textured seabed (a smooth height field with sand ripples and pebbles) carries rocks
 //! (spheres) and debris (boxes) that give parallax. An ROV flies a survey leg with sway, yaw and
-//! heave; a camera looks forward and down from a mount on `base_link`. Each frame is rendered by
+//! heave, or a lawnmower survey ([`Survey`]); a camera looks forward and down from a mount on
+//! `base_link`. Each frame is rendered by
 //! ray casting the water-free radiance `J` (albedo × sun and ambient light), then passed
 //! through the revised underwater image formation model (Akkaynak & Treibitz 2018):
 //!
@@ -13,7 +14,8 @@
 //! along a random direction, in image space) and Gaussian sensor noise. Values are display
 //! values in [0, 1] (no gamma curve is applied).
 //!
-//! The bag holds `/tf_static`, `/odom` (50 Hz, with small noise), `/camera/camera_info` and
+//! The bag holds `/tf_static`, `/odom` (50 Hz, with small white noise or drifting dead
+//! reckoning, [`OdometryModel`]), `/camera/camera_info` and
 //! `/camera/image_raw` (rgb8) or `/camera/image_raw/compressed` (jpeg). Ground truth goes to a
 //! folder beside the bag (`NAME.gt/`, see [`write_dive`]).
 
@@ -63,6 +65,10 @@ pub struct SynthConfig {
     pub odom_noise: (f64, f64),
     /// Time of the first message, seconds since the epoch. Default 1_700_000_000.
     pub start_time: f64,
+    /// The trajectory. Default: one survey leg.
+    pub survey: Survey,
+    /// What `/odom` reports. Default: white noise (`odom_noise`) around the exact pose.
+    pub odometry: OdometryModel,
 }
 
 impl Default for SynthConfig {
@@ -82,6 +88,8 @@ impl Default for SynthConfig {
             noise: 0.008,
             odom_noise: (0.005, 0.002),
             start_time: 1_700_000_000.0,
+            survey: Survey::Leg,
+            odometry: OdometryModel::White,
         }
     }
 }
@@ -112,6 +120,10 @@ impl SynthConfig {
         );
         let (p, y) = self.odom_noise;
         anyhow::ensure!((0.0..=1.0).contains(&p) && (0.0..=1.0).contains(&y), "odometry noise ({p}, {y}) out of range");
+        self.survey.validate()?;
+        if let OdometryModel::DeadReckoning(dr) = &self.odometry {
+            dr.validate()?;
+        }
         Ok(())
     }
 }
@@ -140,14 +152,10 @@ impl Default for WaterParams {
     }
 }
 
-fn survey_speed() -> f64 {
-    0.25
-}
-
 /// Exact pose of base_link in odom at time `t` (seconds from the start of the dive): a survey
 /// leg along +x with sway, yaw and heave, slight roll and pitch.
 pub fn base_pose(t: f64) -> Isometry3<f64> {
-    let x = survey_speed() * t - 1.0;
+    let x = SURVEY_SPEED * t - 1.0;
     let y = 0.35 * (0.4 * t).sin();
     let z = 2.0 + 0.12 * (0.3 * t).sin();
     let yaw = 0.18 * (0.25 * t + 0.5).sin();
@@ -434,6 +442,19 @@ pub fn truth_dir_for(bag: &Path) -> PathBuf {
     bag.with_file_name(format!("{stem}.gt"))
 }
 
+/// The exact camera-to-world poses of a synthetic dive's frames by image stamp (its
+/// `NAME.gt/frames.json`), when the bag has a readable truth beside it.
+pub fn true_camera_poses(bag: &Path) -> Option<std::collections::HashMap<u64, Isometry3<f64>>> {
+    let text = std::fs::read(truth_dir_for(bag).join("frames.json")).ok()?;
+    let frames: Vec<FrameTruth> = serde_json::from_slice(&text).ok()?;
+    let pose = |m: &[[f64; 4]; 4]| {
+        let rot = Matrix3::from_fn(|r, c| m[r][c]);
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rot));
+        Isometry3::from_parts(Translation3::new(m[0][3], m[1][3], m[2][3]), rotation)
+    };
+    Some(frames.iter().map(|f| (f.stamp_ns, pose(&f.camera_to_world))).collect())
+}
+
 /// The water-free truth folder of a bag (`NAME.gt/clean/`), when there is one.
 pub fn clean_truth_dir(bag: &Path) -> Option<PathBuf> {
     Some(truth_dir_for(bag).join("clean")).filter(|d| d.is_dir())
@@ -505,8 +526,14 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     let lead = 0.2;
     let n_odom = ((config.duration + 2.0 * lead) * config.odom_rate).ceil() as usize;
     let n_frames = (config.duration * config.fps).floor().max(1.0) as usize;
-    let mut odom_rng = Rng::new(config.seed, 2);
-    let (pos_noise, yaw_noise) = config.odom_noise;
+    let mut odometry = OdometrySource::new(
+        config.odometry,
+        config.odom_noise,
+        config.survey,
+        Rng::new(config.seed, 2),
+        config.odom_rate,
+        -lead,
+    );
     let mut odom_count = 0usize;
     let mut next_odom = 0usize;
     let mut frames = Vec::with_capacity(n_frames);
@@ -518,24 +545,19 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
             if t > until {
                 break;
             }
-            let pose = base_pose(t - lead);
+            let pose = config.survey.base_pose(t - lead);
             let dt = 1e-3;
-            let ahead = base_pose(t - lead + dt);
+            let ahead = config.survey.base_pose(t - lead + dt);
             let vel_world = (ahead.translation.vector - pose.translation.vector) / dt;
             let vel_body = pose.rotation.inverse() * vel_world;
             let dq = pose.rotation.inverse() * ahead.rotation;
             let ang_body = dq.scaled_axis() / dt;
-            let noisy = Isometry3::from_parts(
-                Translation3::from(
-                    pose.translation.vector
-                        + Vector3::new(odom_rng.normal(), odom_rng.normal(), odom_rng.normal()) * pos_noise,
-                ),
-                UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_noise * odom_rng.normal()) * pose.rotation,
-            );
+            let sample = odometry.next(t - lead);
+            let noisy = sample.pose;
             let mut cov = [0.0; 36];
             for i in 0..3 {
-                cov[i * 7] = pos_noise * pos_noise;
-                cov[(i + 3) * 7] = yaw_noise * yaw_noise;
+                cov[i * 7] = sample.position_sigma * sample.position_sigma;
+                cov[(i + 3) * 7] = sample.yaw_sigma * sample.yaw_sigma;
             }
             let stamp = ns(t0 + t);
             let odom = Odometry {
@@ -559,7 +581,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     for k in 0..n_frames {
         let t = lead + k as f64 / config.fps;
         write_odom_until(&mut writer, t, &mut next_odom)?;
-        let base = base_pose(t - lead);
+        let base = config.survey.base_pose(t - lead);
         let cam = base * mount;
         let frame = render_frame(&scene, config, &cam, k as u64);
         let stamp = ns(t0 + t);
@@ -595,7 +617,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
         config: config.clone(),
         intrinsics: [fx, fy, cx, cy],
         camera_mount: matrix_rows(&mount),
-        notes: "Poses are exact (the bag's /odom has noise). Matrices are row-major 4x4 in the odom frame; \
+        notes: "Poses are exact (the bag's /odom has noise or drifts: config.odometry). Matrices are row-major 4x4 in the odom frame; \
                 camera_to_world uses optical axes (x right, y down, z forward). clean/ holds the water-free \
                 radiance J; depth/ the z-depth in mm (16-bit, 0 = no hit). The observed image is \
                 I = J*exp(-beta_d*r) + B_inf*(1-exp(-beta_b*r)), r the range along the ray, then gain, blur, noise."
@@ -608,8 +630,10 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
 }
 
 mod scene;
+mod survey;
 
 pub use scene::Scene;
+pub use survey::{DeadReckoning, OdometryModel, OdometrySample, OdometrySource, SURVEY_SPEED, Survey};
 
 #[cfg(test)]
 mod tests;

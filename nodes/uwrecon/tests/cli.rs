@@ -208,6 +208,11 @@ fn bundled_bags_are_what_their_recipe_makes() {
     let (a, b) = (content(&bundled), content(&again));
     assert_eq!(a.len(), b.len());
     assert!(a == b, "bags/dive_raw_small.mcap differs from what its recipe makes now: regenerate it");
+    // and the lawnmower survey, dead reckoning included
+    let survey = dir.path().join("survey_lawnmower.mcap");
+    ok(&["synth", "--out", s(&survey), "--survey", "lawnmower", "--compressed", "--fps", "4", "--jpeg-quality", "80"]);
+    let (a, b) = (content(&root.join("bags/survey_lawnmower.mcap")), content(&survey));
+    assert!(a == b, "bags/survey_lawnmower.mcap differs from what its recipe makes now: regenerate it");
     // the jpeg dive reads and decodes
     let jpeg = root.join("bags/dive_jpeg.mcap");
     let info: serde_json::Value = serde_json::from_str(&ok(&["info", s(&jpeg), "--json"])).unwrap();
@@ -769,4 +774,63 @@ fn interrupted_run_saves_a_usable_model_and_report() {
         "0.25",
     ]);
     assert!(!out.join("model/checkpoint.uwnerf.part").exists());
+}
+
+/// A drifting lawnmower survey through `run --refine-poses`: the report gives the corrections
+/// and both trajectories' errors against the truth; `export --transforms` writes the keyframes
+/// with the refined pose and the odometry pose side by side.
+#[test]
+fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("survey.mcap");
+    ok(&["synth", "--out", s(&bag), "--survey", "lawnmower", "--leg-length", "2", "--size", "80x60", "--fps", "3"]);
+    let dive: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("survey.gt/dive.json")).unwrap()).unwrap();
+    assert_eq!(dive["config"]["odometry"]["kind"], "dead_reckoning", "the lawnmower's default odometry");
+    assert_eq!(dive["config"]["survey"]["kind"], "lawnmower");
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(&cfg, format!("{SMALL_NERF}  poses:\n    warmup_steps: 10\n    update_interval: 1\n")).unwrap();
+    let out = dir.path().join("run");
+    let stdout = ok(&[
+        "run",
+        s(&bag),
+        "--out",
+        s(&out),
+        "--steps",
+        "40",
+        "--config",
+        s(&cfg),
+        "--refine-poses",
+        "--flythrough",
+        "0",
+        "--no-recording",
+        "--quiet",
+    ]);
+    assert!(stdout.contains("pose corrections") && stdout.contains("keyframe trajectory odometry"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let poses = &report["nerf"]["poses"];
+    assert_eq!(poses["refined"], true);
+    let keyframes = poses["corrections"]["keyframes"].as_u64().unwrap();
+    assert!(keyframes >= 3, "{poses}");
+    assert!(poses["corrections"]["max_translation_m"].as_f64().unwrap() > 0.0, "the corrections learnt: {poses}");
+    let odometry = poses["odometry_error"]["unaligned_m"].as_f64().unwrap();
+    assert!(odometry > 0.02, "dead reckoning drifted: {poses}");
+    assert_eq!(poses["refined_error"]["poses"].as_u64(), Some(keyframes));
+
+    let transforms = dir.path().join("export/transforms.json");
+    let stdout = ok(&["export", "--model", s(&out.join("model")), "--transforms", s(&transforms)]);
+    assert!(stdout.contains(&format!("wrote {keyframes} keyframes")), "{stdout}");
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&transforms).unwrap()).unwrap();
+    let frames = t["frames"].as_array().unwrap();
+    assert_eq!(frames.len() as u64, keyframes);
+    let moved = frames.iter().filter(|f| f["transform_matrix"] != f["odometry_transform_matrix"]).count();
+    assert!(moved > 0, "refined poses differ from odometry somewhere");
+    for f in frames {
+        assert!(f["timestamp_ns"].as_u64().unwrap() > 1_700_000_000_000_000_000);
+        let img = dir.path().join("export").join(f["file_path"].as_str().unwrap());
+        assert_eq!(image::image_dimensions(&img).unwrap(), (80, 60));
+    }
+    // nerfstudio's reader (ours) takes the file back
+    let back = uw_nerf::dataset::Transforms::read(&transforms).unwrap();
+    assert_eq!(back.frame_camera(0).unwrap().0.width, 80);
 }

@@ -173,7 +173,7 @@ impl KeyframeWater {
         let t0 = Instant::now();
         if let Some(id) = round.pending.pop() {
             if let Some(kf) = trainer.keyframes().iter().find(|k| k.id == id) {
-                let pose = kf.pose;
+                let pose = kf.corrected_pose();
                 let result = trainer.surface_depth(&pose, &round.intrinsics, self.settings.depth_scale);
                 round.busy += t0.elapsed();
                 match result {
@@ -198,7 +198,7 @@ impl KeyframeWater {
         self.last_start = Some(now);
         while let Some(id) = round.pending.pop() {
             if let Some(kf) = trainer.keyframes().iter().find(|k| k.id == id) {
-                let pose = kf.pose;
+                let pose = kf.corrected_pose();
                 let depth = trainer.surface_depth(&pose, &round.intrinsics, self.settings.depth_scale)?;
                 round.depths.push((id, pose, depth));
             }

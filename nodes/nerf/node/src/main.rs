@@ -30,8 +30,11 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::Context;
 use nalgebra::Isometry3;
 use uw_msgs::geometry::pose_to_isometry;
+use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
 use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
-use uw_msgs::{Header, Image, Keyframe, PoseStamped, Time, TrainingStatus};
+use uw_msgs::{
+    Header, Image, Keyframe, Path as NavPath, PoseStamped, TFMessage, Time, TrainingStatus, TransformStamped,
+};
 use uw_nerf::{Intrinsics, Rendered, Trainer};
 use uw_record::RenderView;
 use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
@@ -56,9 +59,20 @@ struct RenderJob {
 
 /// What the worker hands back to be published.
 enum Output {
-    Render { header: Header, rendered: Rendered },
-    Restored { header: Header, restored: Restored },
+    Render {
+        header: Header,
+        rendered: Rendered,
+    },
+    Restored {
+        header: Header,
+        restored: Restored,
+    },
     Status(TrainingStatus),
+    /// Pose refinement's correction (`map → odom`) and the refined keyframe path.
+    Poses {
+        tf: TFMessage,
+        path: NavPath,
+    },
     Problem(&'static str, String),
 }
 
@@ -153,6 +167,41 @@ struct Outbox {
     started: Instant,
     /// The model's visibility range: depth beyond it is no surface (+∞ on `nerf/depth`).
     far_m: f32,
+    /// With pose refinement: when the next `/tf` and `nerf/path` are due, and how often.
+    poses: Option<PoseSchedule>,
+}
+
+/// When pose refinement's outputs are published, in which frames.
+struct PoseSchedule {
+    every: Duration,
+    next: Instant,
+    map_frame: String,
+    world_frame: String,
+}
+
+impl PoseSchedule {
+    /// `map → odom` at the newest keyframe's stamp, and the corrected keyframe path in `map`.
+    fn messages(&self, trainer: &Trainer) -> Option<(TFMessage, NavPath)> {
+        let (stamp, map_from_odom) = trainer.map_from_odom()?;
+        let header = Header { stamp: Time::from_nanos(stamp), frame_id: self.map_frame.clone() };
+        let tf = TFMessage {
+            transforms: vec![TransformStamped {
+                header: header.clone(),
+                child_frame_id: self.world_frame.clone(),
+                transform: isometry_to_transform(&map_from_odom),
+            }],
+        };
+        let mut keyframes: Vec<_> = trainer.keyframes().iter().collect();
+        keyframes.sort_by_key(|k| (k.stamp_ns, k.id));
+        let poses = keyframes
+            .iter()
+            .map(|k| PoseStamped {
+                header: Header { stamp: Time::from_nanos(k.stamp_ns.unwrap_or(0)), frame_id: self.map_frame.clone() },
+                pose: isometry_to_pose(&k.corrected_pose()),
+            })
+            .collect();
+        Some((tf, NavPath { header, poses }))
+    }
 }
 
 impl Observer<Header> for Outbox {
@@ -193,6 +242,20 @@ impl Observer<Header> for Outbox {
             Event::Problem { kind, detail } => self.out.send(Output::Problem(kind, detail.clone())),
             Event::Keyframe { .. } | Event::Step { .. } | Event::Checkpoint { .. } => Ok(()),
         };
+        Ok(())
+    }
+
+    fn wants_model(&self, _clock: uw_session::TrainClock) -> bool {
+        self.poses.as_ref().is_some_and(|p| Instant::now() >= p.next)
+    }
+
+    fn inspect(&mut self, trainer: &mut Trainer, _clock: uw_session::TrainClock) -> Result<(), ObserverError> {
+        if let Some(p) = &mut self.poses {
+            p.next = Instant::now() + p.every;
+            if let Some((tf, path)) = p.messages(trainer) {
+                let _ = self.out.send(Output::Poses { tf, path });
+            }
+        }
         Ok(())
     }
 
@@ -263,6 +326,14 @@ fn main() -> anyhow::Result<()> {
     let depth_pub = node.publisher::<Image>("nerf/depth", Qos::SensorData)?;
     let restored_pub = node.publisher::<Image>("nerf/restored", Qos::SensorData)?;
     let status_pub = node.publisher::<TrainingStatus>("nerf/status", Qos::Reliable)?;
+    let refining = trainer.config().poses.enabled && params.node.pose_rate_hz > 0.0;
+    let pose_pubs = match refining {
+        true => Some((
+            node.publisher::<TFMessage>("/tf", Qos::Reliable)?,
+            node.publisher::<NavPath>("nerf/path", Qos::Reliable)?,
+        )),
+        false => None,
+    };
 
     let settings = params.node.clone();
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
@@ -270,7 +341,13 @@ fn main() -> anyhow::Result<()> {
     let requests = Arc::new(Mutex::new(VecDeque::new()));
     let stop = Arc::new(AtomicBool::new(false));
     let far_m = trainer.config().march.far_m as f32;
-    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m };
+    let poses = refining.then(|| PoseSchedule {
+        every: Duration::from_secs_f64(1.0 / settings.pose_rate_hz),
+        next: Instant::now(),
+        map_frame: settings.map_frame.clone(),
+        world_frame: settings.world_frame.clone(),
+    });
+    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m, poses };
     let mut session = Session::new(trainer, settings.session_config(), outbox)?;
     // after a resume, renders work before the next keyframe: from the newest one in the model
     session.adopt_newest_keyframe(Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() });
@@ -359,6 +436,16 @@ fn main() -> anyhow::Result<()> {
                         problems.note(&name, "status publish failed", format!("{e:?}"));
                     }
                 }
+                Output::Poses { tf, path } => {
+                    if let Some((tf_pub, path_pub)) = &pose_pubs {
+                        if let Err(e) = tf_pub.publish(tf) {
+                            problems.note(&name, "map → odom publish failed", format!("{e:?}"));
+                        }
+                        if let Err(e) = path_pub.publish(path) {
+                            problems.note(&name, "nerf/path publish failed", format!("{e:?}"));
+                        }
+                    }
+                }
                 Output::Problem(kind, detail) => problems.note(&name, kind, detail),
             }
         }
@@ -378,7 +465,7 @@ fn main() -> anyhow::Result<()> {
                 let _ = status_pub.publish(s);
             }
             Output::Problem(kind, detail) => problems.note(&name, kind, detail),
-            Output::Render { .. } | Output::Restored { .. } => {}
+            Output::Render { .. } | Output::Restored { .. } | Output::Poses { .. } => {}
         }
     }
     log::info!(

@@ -93,9 +93,14 @@ pub(super) fn restoration(
         trainer.keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
     // within the fit's frame limit, the keyframes evenly thinned
     let room = crate::restore::FIT_MAX_FRAMES.saturating_sub(pairs.len()).max(1);
-    let keyframes: Vec<(Vec<u8>, Isometry3<f64>)> =
-        same_camera.iter().step_by(same_camera.len().div_ceil(room).max(1)).map(|k| (k.rgb.clone(), k.pose)).collect();
-    let held_rgb = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), f.pose));
+    let keyframes: Vec<(Vec<u8>, Isometry3<f64>)> = same_camera
+        .iter()
+        .step_by(same_camera.len().div_ceil(room).max(1))
+        .map(|k| (k.rgb.clone(), k.corrected_pose()))
+        .collect();
+    // held-out frames at the poses the system has: odometry, corrected
+    let posed = |f: &HeldFrame| trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
+    let held_rgb: Vec<_> = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), posed(f))).collect();
     for (k, (rgb, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
         let depth = trainer.surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
         let sharpness = uw_keyframe::sharpness::sharpness(&rgb, w, h, &mut gray);
@@ -113,15 +118,16 @@ pub(super) fn restoration(
         }
         let t = truth.as_raw();
         let name = format!("frame_{:04}.png", f.index);
-        let water_free = trainer.render_view(&f.pose, intr, uw_nerf::MediumView::WaterFree)?;
+        let pose = trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
+        let water_free = trainer.render_view(&pose, intr, uw_nerf::MediumView::WaterFree)?;
         let depth = DepthImage::of(&water_free);
-        let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose: f.pose };
+        let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose };
         let water = match (&frames_water.fit, frames_water.gain(Some(held_slot + slot), view, intr, far)) {
             (Some(fit), Some(gain)) => RestoreWater::Fitted { fit, gain },
             _ => RestoreWater::Model,
         };
         let restored =
-            trainer.restore_through(f.image.as_raw(), &f.pose, intr, &depth, water, &RestoreOptions::default())?;
+            trainer.restore_through(f.image.as_raw(), &pose, intr, &depth, water, &RestoreOptions::default())?;
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;

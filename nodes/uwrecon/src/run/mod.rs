@@ -545,7 +545,7 @@ fn flythrough(
         }
         let t = first_stamp + ((last_stamp - first_stamp) as f64 * i as f64 / (n.max(2) - 1) as f64) as u64;
         let Ok(base) = nav.poses.at(t) else { continue };
-        let pose = base * mount;
+        let pose = session.trainer().corrected_pose(&(base * mount), Some(t));
         let r = session.trainer_mut().render(&pose, &small)?;
         let rgb = r.to_rgb8();
         let observer = session.observer_mut();
@@ -589,4 +589,27 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.water = trainer.water();
     report.nerf.water_feedback = session.observer().feedback.log().to_vec();
     report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
+    report.nerf.poses = pose_report(trainer, bag_path);
+}
+
+/// The keyframes' corrections and, on a synthetic dive, their trajectory errors before and
+/// after refinement.
+fn pose_report(trainer: &Trainer, bag_path: &Path) -> report::PoseReport {
+    let mut r = report::PoseReport {
+        refined: trainer.config().poses.enabled,
+        corrections: trainer.correction_sizes(),
+        counters: trainer.counters().poses,
+        ..Default::default()
+    };
+    let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return r };
+    let (mut odometry, mut refined, mut exact) = (Vec::new(), Vec::new(), Vec::new());
+    for kf in trainer.keyframes() {
+        let Some(t) = kf.stamp_ns.and_then(|s| truth.get(&s)) else { continue };
+        odometry.push(kf.pose);
+        refined.push(kf.corrected_pose());
+        exact.push(*t);
+    }
+    r.odometry_error = uw_session::trajectory::trajectory_error(&odometry, &exact);
+    r.refined_error = uw_session::trajectory::trajectory_error(&refined, &exact);
+    r
 }

@@ -98,6 +98,23 @@ pub struct NerfReport {
     pub true_water: Option<uw_nerf::WaterEstimate>,
     /// The water fitted to the keyframes and fed back into the model (`--water-feedback`).
     pub water_feedback: Vec<uw_session::water_feedback::FedBack>,
+    /// Pose refinement (`--refine-poses`).
+    pub poses: PoseReport,
+}
+
+/// What pose refinement did to the keyframes' poses.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PoseReport {
+    /// Whether the poses were refined.
+    pub refined: bool,
+    /// Sizes of the keyframes' corrections.
+    pub corrections: uw_nerf::poses::CorrectionSizes,
+    /// Updates skipped and keyframes dropped.
+    pub counters: uw_nerf::poses::PoseCounters,
+    /// On a synthetic dive: the keyframes' camera trajectory error as odometry gave it.
+    pub odometry_error: Option<uw_session::trajectory::TrajectoryError>,
+    /// On a synthetic dive: the same after refinement.
+    pub refined_error: Option<uw_session::trajectory::TrajectoryError>,
 }
 
 /// The water taken out, scored against a synthetic dive's water-free truth (its
@@ -258,6 +275,10 @@ pub fn render_markdown(r: &RunReport) -> String {
     for (name, w) in rows {
         s += &format!("| {name} | {} | {} | {} |\n", fmt3(&w.attenuation), fmt3(&w.backscatter), fmt3(&w.color));
     }
+    let poses = pose_lines(&n.poses);
+    if !poses.is_empty() {
+        s += &format!("\n## Poses\n{poses}");
+    }
     if let Some(x) = &r.restoration {
         s += &format!(
             "\n## Restoration against the ground truth\n\n{} held-out frames, the {} frames restored ({:.1} % of their pixels without a surface within `far_m`, black; {:.1} % clamped). The oracle affine is the best global per-channel gain and offset of the raw frames to the truth itself (R, G, B: {}), which bounds any global color correction.\n\n| frames | cSNR dB | PSNR dB | SSIM |\n|---|---|---|---|\n",
@@ -351,6 +372,7 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
             t.attenuation, t.backscatter, t.color
         );
     }
+    s += &pose_lines(&r.nerf.poses);
     if let Some(x) = &r.restoration {
         s += &format!(
             "\nrestoration against the ground truth ({} held-out frames, {} frames restored):\n",
@@ -367,6 +389,31 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
     s += &format!("\nreport: {}\n", out.join("report.md").display());
     if let Some(rrd) = &r.recording {
         s += &format!("view:   rerun {rrd}\n");
+    }
+    s
+}
+
+/// The pose refinement lines of the summary: the corrections and, on a synthetic dive, the
+/// keyframes' trajectory error before and after.
+fn pose_lines(p: &PoseReport) -> String {
+    let mut s = String::new();
+    if p.refined {
+        let c = &p.corrections;
+        s += &format!(
+            "\npose corrections ({} keyframes): translation mean {:.3} m, max {:.3} m; rotation mean {:.2}°, max {:.2}°\n",
+            c.keyframes, c.mean_translation_m, c.max_translation_m, c.mean_rotation_deg, c.max_rotation_deg
+        );
+    }
+    let line = |name: &str, e: &Option<uw_session::trajectory::TrajectoryError>| match e {
+        Some(e) => format!(
+            "keyframe trajectory {name}: ATE {:.3} m (max {:.3} m), rotation {:.2}°, before alignment {:.3} m\n",
+            e.ate_m, e.max_m, e.rotation_deg, e.unaligned_m
+        ),
+        None => String::new(),
+    };
+    s += &line("odometry", &p.odometry_error);
+    if p.refined {
+        s += &line("refined ", &p.refined_error);
     }
     s
 }

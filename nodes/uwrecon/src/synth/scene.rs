@@ -76,25 +76,49 @@ pub struct Scene {
 
 const SEABED_TOP: f64 = 0.25;
 
+/// Where rocks and debris are strewn, and how many: 1.6 rocks and 0.35 pieces of debris per
+/// metre of a 5 m wide strip.
+struct Layout {
+    x: (f64, f64),
+    y: (f64, f64),
+    rocks: usize,
+    debris: usize,
+}
+
+impl Layout {
+    fn of(config: &SynthConfig) -> Self {
+        let (x0, x1, y0, y1) = config.survey.extent(config.duration);
+        // the leg's strip keeps the counts of the bundled dives exactly (x1 is its length)
+        let strip = match config.survey {
+            Survey::Leg => x1,
+            Survey::Lawnmower { .. } => (x1 - x0) * (y1 - y0) / 5.0,
+        };
+        Layout {
+            x: (x0, x1),
+            y: (y0, y1),
+            rocks: (strip * 1.6).ceil() as usize,
+            debris: (strip * 0.35).ceil() as usize,
+        }
+    }
+}
+
 impl Scene {
     /// A scene laid out along the survey leg of `config`.
     pub fn new(config: &SynthConfig) -> Self {
         let mut rng = Rng::new(config.seed, 1);
-        let length = survey_speed() * config.duration + 6.0;
+        let layout = Layout::of(config);
         let mut rocks = Vec::new();
-        let n_rocks = (length * 1.6).ceil() as usize;
-        for _ in 0..n_rocks {
-            let x = rng.range(-1.0, length);
-            let y = rng.range(-2.5, 2.5);
+        for _ in 0..layout.rocks {
+            let x = rng.range(layout.x.0, layout.x.1);
+            let y = rng.range(layout.y.0, layout.y.1);
             let radius = rng.range(0.15, 0.55);
             let center = Point3::new(x, y, seabed_height(x, y, config.seed) + radius * rng.range(0.1, 0.6));
             rocks.push(Sphere { center, radius, tint: rng.uniform() });
         }
         let mut debris = Vec::new();
-        let n_debris = (length * 0.35).ceil() as usize;
-        for _ in 0..n_debris {
-            let x = rng.range(0.0, length);
-            let y = rng.range(-2.0, 2.0);
+        for _ in 0..layout.debris {
+            let x = rng.range(layout.x.0 + 1.0, layout.x.1);
+            let y = rng.range(layout.y.0 + 0.5, layout.y.1 - 0.5);
             let (sx, sy, sz) = (rng.range(0.2, 0.9), rng.range(0.2, 0.6), rng.range(0.1, 0.5));
             let z0 = seabed_height(x, y, config.seed) - 0.05;
             debris.push(Boxy {

@@ -1,0 +1,124 @@
+//! Trajectory error: how far a trajectory's camera poses are from the true ones, before and
+//! after the best rigid alignment (ATE, Sturm et al. 2012, without scale: odometry is metric).
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Errors of one trajectory against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryError {
+    /// Poses compared.
+    pub poses: usize,
+    /// RMS position error after the best rigid alignment (ATE), metres.
+    pub ate_m: f64,
+    /// Largest position error after the alignment, metres.
+    pub max_m: f64,
+    /// RMS rotation error after the alignment, degrees.
+    pub rotation_deg: f64,
+    /// RMS position error as given (no alignment), metres.
+    pub unaligned_m: f64,
+}
+
+/// The rigid transform `T` minimising `Σ |T·a_i − b_i|²` (Kabsch), or None for fewer than 3
+/// points or non-finite ones.
+pub fn rigid_alignment(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometry3<f64>> {
+    if a.len() != b.len() || a.len() < 3 || !a.iter().chain(b).all(|v| v.iter().all(|x| x.is_finite())) {
+        return None;
+    }
+    let n = a.len() as f64;
+    let ca = a.iter().sum::<Vector3<f64>>() / n;
+    let cb = b.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (p, q) in a.iter().zip(b) {
+        h += (p - ca) * (q - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut d = Matrix3::identity();
+    if (v_t.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = v_t.transpose() * d * u.transpose();
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Some(Isometry3::from_parts(Translation3::from(cb - rotation * ca), rotation))
+}
+
+/// The error of `estimate` against `truth` (pairs in the same order), or None when there are
+/// fewer than 3 poses or they cannot be aligned.
+pub fn trajectory_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Option<TrajectoryError> {
+    let a: Vec<Vector3<f64>> = estimate.iter().map(|p| p.translation.vector).collect();
+    let b: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
+    let align = rigid_alignment(&a, &b)?;
+    let n = a.len() as f64;
+    let (mut sq, mut max, mut rot, mut raw) = (0.0, 0.0f64, 0.0, 0.0);
+    for ((e, t), (pa, pb)) in estimate.iter().zip(truth).zip(a.iter().zip(&b)) {
+        let d = (align * nalgebra::Point3::from(*pa)).coords - pb;
+        sq += d.norm_squared();
+        max = max.max(d.norm());
+        raw += (pa - pb).norm_squared();
+        let r = (align.rotation * e.rotation).angle_to(&t.rotation);
+        rot += r * r;
+    }
+    Some(TrajectoryError {
+        poses: a.len(),
+        ate_m: (sq / n).sqrt(),
+        max_m: max,
+        rotation_deg: (rot / n).sqrt().to_degrees(),
+        unaligned_m: (raw / n).sqrt(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn path() -> Vec<Isometry3<f64>> {
+        (0..20)
+            .map(|i| {
+                let t = i as f64 * 0.3;
+                Isometry3::from_parts(
+                    Translation3::new(t, (0.7 * t).sin(), 0.1 * t),
+                    UnitQuaternion::from_euler_angles(0.0, 0.1, 0.2 * t),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_rigidly_moved_trajectory_has_no_ate_but_its_offset() {
+        let truth = path();
+        let moved: Vec<_> = truth
+            .iter()
+            .map(|p| {
+                Isometry3::from_parts(
+                    Translation3::new(0.5, -0.2, 0.1),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3),
+                ) * p
+            })
+            .collect();
+        let e = trajectory_error(&moved, &truth).unwrap();
+        assert!(e.ate_m < 1e-9 && e.rotation_deg < 1e-6, "{e:?}");
+        assert!(e.unaligned_m > 0.3, "{e:?}");
+    }
+
+    #[test]
+    fn a_bent_trajectory_keeps_its_error_after_alignment() {
+        let truth = path();
+        let bent: Vec<_> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                Isometry3::from_parts(
+                    Translation3::new(0.0, if i % 2 == 0 { 0.1 } else { -0.1 }, 0.0),
+                    UnitQuaternion::identity(),
+                ) * p
+            })
+            .collect();
+        let e = trajectory_error(&bent, &truth).unwrap();
+        assert!((e.ate_m - 0.1).abs() < 0.02, "{e:?}");
+        assert!(trajectory_error(&bent[..2], &truth[..2]).is_none());
+        let mut nan = bent.clone();
+        nan[3].translation.x = f64::NAN;
+        assert!(trajectory_error(&nan, &truth).is_none());
+    }
+}
