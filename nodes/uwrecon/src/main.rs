@@ -432,6 +432,34 @@ enum OdometryKind {
     DeadReckoning,
 }
 
+/// The dive `uwrecon synth` makes of its flags.
+fn synth_config(a: &SynthArgs) -> SynthConfig {
+    use uwrecon::synth::{DeadReckoning, OdometryModel, Survey};
+    let survey = match a.survey {
+        SurveyKind::Leg => Survey::Leg,
+        SurveyKind::Lawnmower => Survey::Lawnmower { leg_length: a.leg_length, spacing: a.leg_spacing },
+    };
+    let odometry = match a.odometry.unwrap_or(match a.survey {
+        SurveyKind::Leg => OdometryKind::White,
+        SurveyKind::Lawnmower => OdometryKind::DeadReckoning,
+    }) {
+        OdometryKind::White => OdometryModel::White,
+        OdometryKind::DeadReckoning => OdometryModel::DeadReckoning(DeadReckoning::default()),
+    };
+    SynthConfig {
+        seed: a.seed,
+        duration: a.duration.unwrap_or_else(|| survey.default_duration()),
+        fps: a.fps,
+        compressed: a.compressed,
+        jpeg_quality: a.jpeg_quality,
+        survey,
+        odometry,
+        width: a.size.0,
+        height: a.size.1,
+        ..Default::default()
+    }
+}
+
 /// Large per-frame buffers are reused instead of being returned to the OS and faulted in again.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -625,30 +653,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Synth(a) => {
-            use uwrecon::synth::{DeadReckoning, OdometryModel, Survey};
-            let survey = match a.survey {
-                SurveyKind::Leg => Survey::Leg,
-                SurveyKind::Lawnmower => Survey::Lawnmower { leg_length: a.leg_length, spacing: a.leg_spacing },
-            };
-            let odometry = match a.odometry.unwrap_or(match a.survey {
-                SurveyKind::Leg => OdometryKind::White,
-                SurveyKind::Lawnmower => OdometryKind::DeadReckoning,
-            }) {
-                OdometryKind::White => OdometryModel::White,
-                OdometryKind::DeadReckoning => OdometryModel::DeadReckoning(DeadReckoning::default()),
-            };
-            let config = SynthConfig {
-                seed: a.seed,
-                duration: a.duration.unwrap_or_else(|| survey.default_duration()),
-                fps: a.fps,
-                compressed: a.compressed,
-                jpeg_quality: a.jpeg_quality,
-                survey,
-                odometry,
-                width: a.size.0,
-                height: a.size.1,
-                ..Default::default()
-            };
+            let config = synth_config(&a);
             let s = write_dive(&config, &a.out).with_context(|| format!("writing {}", a.out.display()))?;
             println!(
                 "wrote {} ({} frames, {} odometry messages) and ground truth in {}",

@@ -309,6 +309,72 @@ fn depth_image(r: &Rendered, header: Header) -> Image {
     }
 }
 
+/// nerf_node's publishers.
+struct Publishers {
+    render: uw_ros::Publisher<Image>,
+    depth: uw_ros::Publisher<Image>,
+    restored: uw_ros::Publisher<Image>,
+    status: uw_ros::Publisher<TrainingStatus>,
+    /// With pose refinement: `/tf` (`map → odom`) and `nerf/path`.
+    poses: Option<(uw_ros::Publisher<TFMessage>, uw_ros::Publisher<NavPath>)>,
+}
+
+impl Publishers {
+    fn new(node: &mut RosNode, refining: bool) -> anyhow::Result<Self> {
+        Ok(Publishers {
+            render: node.publisher("nerf/render", Qos::SensorData)?,
+            depth: node.publisher("nerf/depth", Qos::SensorData)?,
+            restored: node.publisher("nerf/restored", Qos::SensorData)?,
+            status: node.publisher("nerf/status", Qos::Reliable)?,
+            poses: match refining {
+                true => Some((node.publisher("/tf", Qos::Reliable)?, node.publisher("nerf/path", Qos::Reliable)?)),
+                false => None,
+            },
+        })
+    }
+
+    /// Publishes what the worker handed back; failures are noted, never fatal.
+    fn publish(&self, out: Output, name: &str, diag: &mut Diagnostics, problems: &mut Problems) {
+        match out {
+            Output::Render { header, rendered } => {
+                let Some(rgb) = image::RgbImage::from_raw(rendered.width, rendered.height, rendered.to_rgb8()) else {
+                    return;
+                };
+                let sent = self.render.publish(rgb8_to_image(&rgb, header.clone()));
+                let sent_depth = self.depth.publish(depth_image(&rendered, header));
+                match (sent, sent_depth) {
+                    (Ok(()), Ok(())) => diag.frames_out += 1,
+                    (Err(e), _) | (_, Err(e)) => problems.note(name, "render publish failed", format!("{e:?}")),
+                }
+            }
+            Output::Restored { header, restored } => {
+                let Some(rgb) = image::RgbImage::from_raw(restored.width, restored.height, restored.rgb) else {
+                    return;
+                };
+                if let Err(e) = self.restored.publish(rgb8_to_image(&rgb, header)) {
+                    problems.note(name, "restored publish failed", format!("{e:?}"));
+                }
+            }
+            Output::Status(s) => {
+                if let Err(e) = self.status.publish(s) {
+                    problems.note(name, "status publish failed", format!("{e:?}"));
+                }
+            }
+            Output::Poses { tf, path } => {
+                if let Some((tf_pub, path_pub)) = &self.poses {
+                    if let Err(e) = tf_pub.publish(tf) {
+                        problems.note(name, "map → odom publish failed", format!("{e:?}"));
+                    }
+                    if let Err(e) = path_pub.publish(path) {
+                        problems.note(name, "nerf/path publish failed", format!("{e:?}"));
+                    }
+                }
+            }
+            Output::Problem(kind, detail) => problems.note(name, kind, detail),
+        }
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let Some(uw_ros::NodeStart { args, name, params, recorder }) =
         uw_ros::start_node::<NerfNodeParams>("nerf_node", include_str!("../../../../launch_scripts/params/nerf.yaml"))?
@@ -322,18 +388,8 @@ fn main() -> anyhow::Result<()> {
     let mut node = RosNode::new(&args, "nerf_node")?;
     let keyframes = node.subscribe::<Keyframe>("keyframes", Qos::Reliable)?;
     let requests_sub = node.subscribe::<PoseStamped>("nerf/render_request", Qos::Reliable)?;
-    let render_pub = node.publisher::<Image>("nerf/render", Qos::SensorData)?;
-    let depth_pub = node.publisher::<Image>("nerf/depth", Qos::SensorData)?;
-    let restored_pub = node.publisher::<Image>("nerf/restored", Qos::SensorData)?;
-    let status_pub = node.publisher::<TrainingStatus>("nerf/status", Qos::Reliable)?;
     let refining = trainer.config().poses.enabled && params.node.pose_rate_hz > 0.0;
-    let pose_pubs = match refining {
-        true => Some((
-            node.publisher::<TFMessage>("/tf", Qos::Reliable)?,
-            node.publisher::<NavPath>("nerf/path", Qos::Reliable)?,
-        )),
-        false => None,
-    };
+    let publishers = Publishers::new(&mut node, refining)?;
 
     let settings = params.node.clone();
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
@@ -410,44 +466,7 @@ fn main() -> anyhow::Result<()> {
         });
         while let Ok(out) = out_rx.try_recv() {
             busy = true;
-            match out {
-                Output::Render { header, rendered } => {
-                    let Some(rgb) = image::RgbImage::from_raw(rendered.width, rendered.height, rendered.to_rgb8())
-                    else {
-                        continue;
-                    };
-                    let sent = render_pub.publish(rgb8_to_image(&rgb, header.clone()));
-                    let sent_depth = depth_pub.publish(depth_image(&rendered, header));
-                    match (sent, sent_depth) {
-                        (Ok(()), Ok(())) => diag.frames_out += 1,
-                        (Err(e), _) | (_, Err(e)) => problems.note(&name, "render publish failed", format!("{e:?}")),
-                    }
-                }
-                Output::Restored { header, restored } => {
-                    let Some(rgb) = image::RgbImage::from_raw(restored.width, restored.height, restored.rgb) else {
-                        continue;
-                    };
-                    if let Err(e) = restored_pub.publish(rgb8_to_image(&rgb, header)) {
-                        problems.note(&name, "restored publish failed", format!("{e:?}"));
-                    }
-                }
-                Output::Status(s) => {
-                    if let Err(e) = status_pub.publish(s) {
-                        problems.note(&name, "status publish failed", format!("{e:?}"));
-                    }
-                }
-                Output::Poses { tf, path } => {
-                    if let Some((tf_pub, path_pub)) = &pose_pubs {
-                        if let Err(e) = tf_pub.publish(tf) {
-                            problems.note(&name, "map → odom publish failed", format!("{e:?}"));
-                        }
-                        if let Err(e) = path_pub.publish(path) {
-                            problems.note(&name, "nerf/path publish failed", format!("{e:?}"));
-                        }
-                    }
-                }
-                Output::Problem(kind, detail) => problems.note(&name, kind, detail),
-            }
+            publishers.publish(out, &name, &mut diag, &mut problems);
         }
         if handle.is_finished() {
             worker_alive = false;
@@ -462,7 +481,7 @@ fn main() -> anyhow::Result<()> {
     while let Ok(out) = out_rx.try_recv() {
         match out {
             Output::Status(s) => {
-                let _ = status_pub.publish(s);
+                let _ = publishers.status.publish(s);
             }
             Output::Problem(kind, detail) => problems.note(&name, kind, detail),
             Output::Render { .. } | Output::Restored { .. } | Output::Poses { .. } => {}
