@@ -8,8 +8,9 @@ use rayon::prelude::*;
 use crate::backend::{AdamStep, BackendError, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
 use crate::composite::{self, Accumulator, Medium, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
-use crate::model::{Activations, Model};
+use crate::model::{Activations, DENSITY_OUT, Model};
 use crate::occupancy::OccupancyGrid;
+use crate::sh::{self, SH_DIM};
 
 /// Rays per block of work.
 pub const RAYS_PER_BLOCK: usize = 128;
@@ -42,6 +43,8 @@ struct Block {
     /// Pose gradients: per sample d loss / d position; per ray d loss / d origin, d direction.
     d_pos: Vec<[f32; 3]>,
     ray_grads: Vec<[f32; 6]>,
+    /// Pose gradients: per ray, d loss / d (the water color's SH encoding of its direction).
+    d_water_sh: Vec<[f32; SH_DIM]>,
     /// Rendering: marching state and transmittance per ray, and the rays live in a round.
     state: Vec<(RayMarch, Accumulator<f32>)>,
     live: Vec<usize>,
@@ -296,6 +299,7 @@ impl Block {
         norm: f32,
         acts: &mut Activations<f32>,
     ) {
+        let first = range.start;
         let n = self.samples.len();
         model.forward(params, &self.samples.pos, &self.samples.dir, acts);
         self.d_sigma.resize(n, 0.0);
@@ -311,6 +315,8 @@ impl Block {
         let medium = model.medium_of(params);
         let (far, min_t) = (march.far_m as f32, march.min_transmittance as f32);
         let (mut loss, mut sq) = (0.0f64, 0.0f64);
+        self.d_water_sh.clear();
+        let water_weights = &params[model.water_offset()..model.water_offset() + 3 * SH_DIM];
         for (k, r) in range.enumerate() {
             let s = self.samples.offsets[k]..self.samples.offsets[k + 1];
             let (water, shv) = model.water(params, &rays.dirs[r]);
@@ -352,6 +358,11 @@ impl Block {
                     / (3.0 * norm as f64);
             }
             Model::water_backward(&water, &shv, &d_medium.water, &mut self.grad_dense[water_off..medium_off]);
+            if rays.pose_gradients {
+                // the water color along the ray's direction: d loss / d its SH inputs
+                let dl: [f32; 3] = std::array::from_fn(|c| d_medium.water[c] * water[c] * (1.0 - water[c]));
+                self.d_water_sh.push(std::array::from_fn(|j| (0..3).map(|c| dl[c] * water_weights[j * 3 + c]).sum()));
+            }
             model.medium_backward(params, &d_medium, &mut self.grad_dense[medium_off..]);
         }
         self.loss = loss;
@@ -359,26 +370,34 @@ impl Block {
         model.backward(params, n, &self.d_sigma, &self.d_rgb, acts, &mut self.grad_dense, &mut self.d_enc);
         self.ray_grads.clear();
         if rays.pose_gradients {
-            self.ray_gradients(model, params, n);
+            self.ray_gradients(model, params, n, &rays.dirs[first..], acts);
         }
     }
 
-    /// Each ray's loss gradient with respect to its origin and direction, through the sample
-    /// positions `o + t·d` (the view direction's effect on color is left out: it is small and
-    /// smooth next to the field's).
-    fn ray_gradients(&mut self, model: &Model, params: &[f32], n: usize) {
+    /// Each ray's loss gradient with respect to its origin and direction: through the sample
+    /// positions `o + t·d`, and through the direction's spherical-harmonic encoding, the color
+    /// network's input and the water color's.
+    fn ray_gradients(&mut self, model: &Model, params: &[f32], n: usize, dirs: &[[f32; 3]], acts: &Activations<f32>) {
         self.d_pos.clear();
         self.d_pos.resize(n, [0.0; 3]);
         let table = &params[..model.density_offset()];
         model.grid.position_gradient(table, &self.samples.pos, &self.d_enc, &mut self.d_pos);
+        let cw = DENSITY_OUT + SH_DIM;
         for k in 0..self.samples.offsets.len() - 1 {
             let mut g = [0.0f32; 6];
+            let mut d_sh = self.d_water_sh.get(k).copied().unwrap_or([0.0; SH_DIM]);
             for i in self.samples.offsets[k]..self.samples.offsets[k + 1] {
                 let (p, t) = (self.d_pos[i], self.samples.t[i]);
                 for d in 0..3 {
                     g[d] += p[d];
                     g[3 + d] += t * p[d];
                 }
+                let row = &acts.d_col_in[i * cw + DENSITY_OUT..(i + 1) * cw];
+                (0..SH_DIM).for_each(|j| d_sh[j] += row[j]);
+            }
+            if let Some(dir) = dirs.get(k) {
+                let g_dir = sh::backward(dir, &d_sh);
+                (0..3).for_each(|d| g[3 + d] += g_dir[d]);
             }
             self.ray_grads.push(g);
         }

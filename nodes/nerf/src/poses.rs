@@ -7,8 +7,8 @@
 //! parts independent (no lever arm), and small corrections interpolate linearly between
 //! keyframes, so the correction at any stamp is defined ([`interpolate`]).
 //!
-//! The loss of a correction is the photometric loss of its keyframe's rays (gradient through
-//! the sample positions, [`crate::backend::NerfBackend::ray_gradients`]) plus two priors, each
+//! The loss of a correction is the photometric loss of its keyframe's rays (the gradient of
+//! [`crate::backend::NerfBackend::ray_gradients`]) plus two priors, each
 //! in the units of the mean per-pixel loss and divided by the number of keyframes, as the
 //! photometric gradient of one keyframe is:
 //! - an absolute prior `½·w·(|τ|²/σ_t² + |ω|²/σ_r²)` holding it to odometry (σ from the

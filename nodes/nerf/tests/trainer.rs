@@ -348,8 +348,8 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
             "axis {d}: analytic {analytic:?} vs finite differences {fd:?}"
         );
     }
-    // a turn: d loss / d ω = Σ d × ∂L/∂d; the view direction's effect on color (the color
-    // network's and the water's spherical harmonics) is left out, hence the loose bound
+    // a turn: d loss / d ω = Σ d × ∂L/∂d, the direction reaching the loss through the sample
+    // positions and through the color network's and the water's spherical harmonics
     let mut turn = [0.0f64; 3];
     for (g, d) in grads.iter().zip(&rays.dirs) {
         let c = nalgebra::Vector3::from(*d).cross(&nalgebra::Vector3::new(g[3], g[4], g[5]));
@@ -357,12 +357,7 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
     }
     let scale = fd[3..].iter().map(|v| v.abs()).fold(0.0, f64::max);
     for a in 0..3 {
-        // measured: within 25 % of the largest component on two axes, 55 % on the third
-        assert!(
-            (turn[a] - fd[3 + a]).abs() < 0.6 * scale && turn[a] * fd[3 + a] > 0.0,
-            "turn axis {a}: analytic {turn:?} vs {:?}",
-            &fd[3..]
-        );
+        assert!((turn[a] - fd[3 + a]).abs() < 0.1 * scale, "turn axis {a}: analytic {turn:?} vs {:?}", &fd[3..]);
     }
 }
 
