@@ -138,6 +138,18 @@ impl HashGrid {
 
     #[inline(always)]
     fn corners_scaled<T: Real>(&self, scale: T, pos: &[T; 3]) -> ([usize; 8], [T; 8]) {
+        let (idx, frac) = self.cell(scale, pos);
+        let wx = [T::one() - frac[0], frac[0]];
+        let wy = [T::one() - frac[1], frac[1]];
+        let wz = [T::one() - frac[2], frac[2]];
+        let w = std::array::from_fn(|c| wx[c & 1] * wy[(c >> 1) & 1] * wz[c >> 2]);
+        (idx, w)
+    }
+
+    /// The 8 corner entries of `pos` on the grid of scale `scale`, and where `pos` lies in its
+    /// cell (the fraction along each axis).
+    #[inline(always)]
+    fn cell<T: Real>(&self, scale: T, pos: &[T; 3]) -> ([usize; 8], [T; 3]) {
         let half = T::c(0.5);
         let mut base = [0u32; 3];
         let mut frac = [T::zero(); 3];
@@ -151,17 +163,8 @@ impl HashGrid {
         let hx = [base[0].wrapping_mul(PRIMES[0]), base[0].wrapping_add(1).wrapping_mul(PRIMES[0])];
         let hy = [base[1].wrapping_mul(PRIMES[1]), base[1].wrapping_add(1).wrapping_mul(PRIMES[1])];
         let hz = [base[2].wrapping_mul(PRIMES[2]), base[2].wrapping_add(1).wrapping_mul(PRIMES[2])];
-        let wx = [T::one() - frac[0], frac[0]];
-        let wy = [T::one() - frac[1], frac[1]];
-        let wz = [T::one() - frac[2], frac[2]];
-        let mut idx = [0usize; 8];
-        let mut w = [T::zero(); 8];
-        for c in 0..8 {
-            let (bx, by, bz) = (c & 1, (c >> 1) & 1, c >> 2);
-            idx[c] = ((hx[bx] ^ hy[by] ^ hz[bz]) & mask) as usize;
-            w[c] = wx[bx] * wy[by] * wz[bz];
-        }
-        (idx, w)
+        let idx = std::array::from_fn(|c| ((hx[c & 1] ^ hy[(c >> 1) & 1] ^ hz[c >> 2]) & mask) as usize);
+        (idx, frac)
     }
 
     /// Encodes `positions` (metres) into `out`, feature-major: feature `j` of sample `i` at
@@ -196,7 +199,7 @@ impl HashGrid {
         let scale = T::c(self.scales[level] * self.inv_scene_scale);
         let src = &d_out[level * f * n..(level + 1) * f * n];
         for (i, p) in positions.iter().enumerate() {
-            if (0..f).all(|k| src[k * n + i] == T::zero()) {
+            if untouched(src, f, n, i) {
                 continue;
             }
             let (idx, w) = self.corners_scaled(scale, p);
@@ -208,26 +211,22 @@ impl HashGrid {
             }
         }
     }
-}
 
-impl HashGrid {
     /// Adds to `out[i]` the gradient with respect to position `i` (metres) of the scalar whose
     /// gradient with respect to the encoding is `d_out` (feature-major like
     /// [`HashGrid::encode`]'s output): the chain rule through each level's trilinear weights.
     /// Positions whose output gradient is zero on a level skip that level.
     pub fn position_gradient<T: Real>(&self, params: &[T], positions: &[[T; 3]], d_out: &[T], out: &mut [[T; 3]]) {
         let (f, n) = (self.features, positions.len());
-        let half = T::c(0.5);
         for level in 0..self.levels {
             let table = &params[level * self.level_params()..(level + 1) * self.level_params()];
             let scale = T::c(self.scales[level] * self.inv_scene_scale);
             let src = &d_out[level * f * n..(level + 1) * f * n];
             for (i, p) in positions.iter().enumerate() {
-                if (0..f).all(|k| src[k * n + i] == T::zero()) {
+                if untouched(src, f, n, i) {
                     continue;
                 }
-                let (idx, _) = self.corners_scaled(scale, p);
-                let frac: [T; 3] = std::array::from_fn(|d| (p[d] * scale + half).floor_frac().1);
+                let (idx, frac) = self.cell(scale, p);
                 // d(weight of corner c)/d(frac along axis a), per corner
                 let w1 = |a: usize, bit: usize| if bit == 1 { frac[a] } else { T::one() - frac[a] };
                 let sgn = |bit: usize| if bit == 1 { T::one() } else { -T::one() };
@@ -248,6 +247,13 @@ impl HashGrid {
             }
         }
     }
+}
+
+/// Whether sample `i`'s `f` output gradients in the feature-major `src` (`n` samples) are all
+/// zero: it then adds nothing to any gradient.
+#[inline(always)]
+fn untouched<T: Real>(src: &[T], f: usize, n: usize, i: usize) -> bool {
+    (0..f).all(|k| src[k * n + i] == T::zero())
 }
 
 /// `s` as a slice of `U` when `T` is `U` (the f32 fast paths of generic code).
