@@ -174,26 +174,38 @@ nerf_node:
       # Seed of initialization and ray sampling.
       seed: 0
     # Pose refinement (docs/poses.md): a rotation and translation correction per keyframe,
-    # learnt with the field (CPU backend), held to odometry by two priors.
+    # learnt with the field (CPU backend) by Gauss-Newton steps, held to odometry by two priors.
     poses:
       # Learn the corrections.
       enabled: false
       # Steps of the field alone before the poses learn.
       warmup_steps: 300
-      # The corrections learn every this many steps (pose gradients cost about a fifth of a
-      # step on the CPU), >= 1.
-      update_interval: 3
-      # Adam step sizes (metres, radians), scaled by the field's learning-rate schedule.
-      translation_lr: 0.01
-      rotation_lr: 0.001
-      # Weight of the priors against the mean per-pixel loss.
-      prior_weight: 1.0e-5
+      # The training rays give pose gradients every this many steps (they cost about a fifth
+      # of a step on the CPU), >= 1.
+      gradient_interval: 3
+      # Each correction takes a Gauss-Newton step on its gathered gradients every this many
+      # steps, >= 1.
+      solve_interval: 30
+      # Coarse-to-fine annealing of the hash grid (BARF): the finer levels fade in over the
+      # first anneal_steps steps (0 = off), anneal_start_levels (>= 1) on from the start.
+      anneal_steps: 0
+      anneal_start_levels: 4
+      # Levenberg-Marquardt damping (the matrix's diagonal times 1 + this), >= 0.
+      damping: 0.5
+      # Largest step of one solve (metres, radians).
+      max_step_translation_m: 0.02
+      max_step_rotation_rad: 0.005
+      # Weight of the priors against the rays' log-likelihood, >= 0.
+      prior_weight: 1.0
       # Sigma of the prior holding each keyframe to odometry.
       prior_translation_m: 0.3
       prior_rotation_rad: 0.05
       # Sigma per sqrt(second) of the change of the correction between keyframes.
       relative_translation_m: 0.02
       relative_rotation_rad: 0.005
+      # Odometry faster than this between two keyframes (m/s) has jumped (a reset or a
+      # fault): the relative prior does not tie those two.
+      max_odometry_speed_mps: 3.0
       # A correction beyond these has diverged: its keyframe is dropped.
       max_translation_m: 1.0
       max_rotation_rad: 0.3

@@ -219,6 +219,11 @@ fn rerun_sdk_reads_the_run_recording() {
     assert_eq!(e["/odom"]["view_coordinates"], serde_json::json!([5, 4, 1]));
     assert!(e["/odom"]["static"].as_bool().unwrap());
     assert!(has("/odom/trajectory", "LineStrips3D:strips"));
+    // the keyframes' camera paths, as odometry gave them and refined, on the training timeline
+    for path in ["/odom/keyframe_path/odometry", "/odom/keyframe_path/refined"] {
+        assert!(has(path, "LineStrips3D:strips"), "{path}");
+        assert_eq!(e[path]["timelines"], serde_json::json!(["step", "train_time"]), "{path}");
+    }
     // raw and enhanced frames on bag time, decodable
     for f in ["/frames/raw", "/frames/enhanced"] {
         assert_eq!(e[f]["rows"], 40, "{f}");

@@ -21,6 +21,10 @@ pub struct RayBatch {
     /// Training: also compute each ray's loss gradient with respect to its origin and
     /// direction ([`NerfBackend::ray_gradients`]), for pose refinement.
     pub pose_gradients: bool,
+    /// The coarse-to-fine annealing of this step (BARF;
+    /// [`crate::poses::PoseRefineConfig::anneal_steps`]); the default weighs nothing. The CPU
+    /// backend honours it; the GPU backend, which computes no pose gradients, does not.
+    pub annealing: crate::poses::Annealing,
 }
 
 /// A ray slot meaning "no keyframe exposure".
@@ -196,6 +200,20 @@ pub trait NerfBackend: Send {
     /// `None` from a backend that cannot compute them.
     fn ray_gradients(&self) -> Option<&[[f32; 6]]> {
         None
+    }
+    /// The loss gradient per ray with respect to its origin and direction (then in
+    /// [`NerfBackend::ray_gradients`]) for `rays` (`pose_gradients` set) at the current
+    /// parameters, which stay as they are: test-time pose fitting against a frozen field.
+    /// `None` from a backend that cannot compute them.
+    fn frozen_ray_gradients(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        loss: &LossWeights,
+    ) -> Result<Option<StepStats>, BackendError> {
+        let _ = (rays, grid, march, loss);
+        Ok(None)
     }
     /// Waits for every step submitted and returns the statistics of those not reported yet
     /// (`steps` = 0 when there are none, always on the CPU).

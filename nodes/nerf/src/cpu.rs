@@ -10,6 +10,7 @@ use crate::composite::{self, Accumulator, Medium, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
 use crate::model::{Activations, DENSITY_OUT, Model};
 use crate::occupancy::OccupancyGrid;
+use crate::poses::Annealing;
 use crate::sh::{self, SH_DIM};
 
 /// Rays per block of work.
@@ -25,8 +26,15 @@ thread_local! {
     static SCRATCH: std::cell::RefCell<Activations<f32>> = std::cell::RefCell::new(Activations::default());
 }
 
-fn with_scratch<R>(f: impl FnOnce(&mut Activations<f32>) -> R) -> R {
-    SCRATCH.with(|s| f(&mut s.borrow_mut()))
+/// Runs `f` on the thread's activations, weighed by `annealing`.
+fn with_scratch<R>(annealing: &Annealing, f: impl FnOnce(&mut Activations<f32>) -> R) -> R {
+    SCRATCH.with(|s| {
+        let acts = &mut s.borrow_mut();
+        acts.level_weights.clear();
+        acts.level_weights.extend_from_slice(&annealing.levels);
+        acts.view_weight = annealing.view;
+        f(acts)
+    })
 }
 
 /// Points per block of a density query.
@@ -94,6 +102,43 @@ impl CpuBackend {
         while self.blocks.len() < n {
             self.blocks.push(Block { grad_dense: vec![0.0; dense], ..Default::default() });
         }
+    }
+
+    /// The forward and backward pass of a training step over `rays`, in blocks, the
+    /// parameters unchanged: each block's gradients, the per-ray pose gradients when the batch
+    /// asks for them (`ray_grads`), and the step's statistics with the blocks
+    /// used. None for an empty batch.
+    fn forward_backward(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        weights: &LossWeights,
+    ) -> Option<(usize, StepStats)> {
+        let n_rays = rays.len();
+        self.ray_grads.clear();
+        if n_rays == 0 {
+            return None;
+        }
+        let nb = n_rays.div_ceil(RAYS_PER_BLOCK);
+        self.ensure_blocks(nb);
+        let norm = 1.0 / (3 * n_rays) as f32;
+        let (model, params) = (&self.model, &self.params);
+        self.blocks[..nb].par_iter_mut().enumerate().for_each(|(b, blk)| {
+            let range = b * RAYS_PER_BLOCK..((b + 1) * RAYS_PER_BLOCK).min(n_rays);
+            blk.train(model, params, grid, march, rays, range, weights, norm);
+        });
+        let blocks = &self.blocks[..nb];
+        let loss = blocks.iter().map(|b| b.loss).sum::<f64>() * norm as f64;
+        let mse = blocks.iter().map(|b| b.sq_err).sum::<f64>() * norm as f64;
+        let samples = blocks.iter().map(|b| b.samples.len()).sum();
+        if rays.pose_gradients {
+            for blk in blocks {
+                self.ray_grads.extend_from_slice(&blk.ray_grads);
+            }
+        }
+        let stats = StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 };
+        Some((nb, stats))
     }
 
     fn adam(&mut self, a: &AdamStep) {
@@ -233,7 +278,7 @@ impl Block {
                 break;
             }
             evaluated += self.samples.len();
-            with_scratch(|acts| {
+            with_scratch(&rays.annealing, |acts| {
                 model.forward(params, &self.samples.pos, &self.samples.dir, acts);
                 for (j, &k) in self.live.iter().enumerate() {
                     let acc = &mut self.state[k].1;
@@ -284,7 +329,7 @@ impl Block {
         norm: f32,
     ) {
         self.march(grid, march, rays, range.clone());
-        with_scratch(|acts| self.train_samples(model, params, march, rays, range, loss, norm, acts));
+        with_scratch(&rays.annealing, |acts| self.train_samples(model, params, march, rays, range, loss, norm, acts));
     }
 
     /// The network part of [`Block::train`], with the thread's activation buffers.
@@ -393,7 +438,10 @@ impl Block {
                     g[3 + d] += t * p[d];
                 }
                 let row = &acts.d_col_in[i * cw + DENSITY_OUT..(i + 1) * cw];
-                (0..SH_DIM).for_each(|j| d_sh[j] += row[j]);
+                // the colour's view terms were weighed (annealing): so is their gradient
+                let view = acts.view_weight.unwrap_or(1.0);
+                d_sh[0] += row[0];
+                (1..SH_DIM).for_each(|j| d_sh[j] += view * row[j]);
             }
             if let Some(dir) = dirs.get(k) {
                 let g_dir = sh::backward(dir, &d_sh);
@@ -425,26 +473,13 @@ impl NerfBackend for CpuBackend {
         weights: &LossWeights,
         adam: &AdamStep,
     ) -> Result<StepStats, BackendError> {
-        let n_rays = rays.len();
-        self.ray_grads.clear();
-        if n_rays == 0 {
+        let Some((nb, stats)) = self.forward_backward(rays, grid, march, weights) else {
             return Ok(StepStats { skipped: true, steps: 1, ..Default::default() });
-        }
-        let nb = n_rays.div_ceil(RAYS_PER_BLOCK);
-        self.ensure_blocks(nb);
-        let norm = 1.0 / (3 * n_rays) as f32;
-        let (model, params) = (&self.model, &self.params);
-        self.blocks[..nb].par_iter_mut().enumerate().for_each(|(b, blk)| {
-            let range = b * RAYS_PER_BLOCK..((b + 1) * RAYS_PER_BLOCK).min(n_rays);
-            blk.train(model, params, grid, march, rays, range, weights, norm);
-        });
-        let blocks = &self.blocks[..nb];
-        let loss = blocks.iter().map(|b| b.loss).sum::<f64>() * norm as f64;
-        let mse = blocks.iter().map(|b| b.sq_err).sum::<f64>() * norm as f64;
-        let samples = blocks.iter().map(|b| b.samples.len()).sum();
+        };
         // hash table: one level per task
         let split = self.model.density_offset();
         let grid_enc = &self.model.grid;
+        let blocks = &self.blocks[..nb];
         self.grad[..split].par_chunks_mut(grid_enc.level_params()).enumerate().for_each(|(level, g)| {
             for blk in blocks {
                 grid_enc.backward_level(level, &blk.samples.pos, &blk.d_enc, g);
@@ -456,26 +491,28 @@ impl NerfBackend for CpuBackend {
                 *a += *b;
             }
         }
-        let finite = loss.is_finite() && gd.iter().all(|g| g.is_finite());
+        let finite = stats.loss.is_finite() && gd.iter().all(|g| g.is_finite());
         if !finite {
             self.grad.par_iter_mut().for_each(|g| *g = 0.0);
-            return Ok(StepStats {
-                loss: loss as f32,
-                mse: mse as f32,
-                rays: n_rays,
-                samples,
-                skipped: true,
-                steps: 1,
-            });
+            self.ray_grads.clear();
+            return Ok(StepStats { skipped: true, ..stats });
         }
         self.adam(adam);
-        self.ray_grads.clear();
-        if rays.pose_gradients {
-            for blk in &self.blocks[..nb] {
-                self.ray_grads.extend_from_slice(&blk.ray_grads);
-            }
-        }
-        Ok(StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 })
+        Ok(stats)
+    }
+
+    fn frozen_ray_gradients(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        weights: &LossWeights,
+    ) -> Result<Option<StepStats>, BackendError> {
+        let stats = match self.forward_backward(rays, grid, march, weights) {
+            Some((_, stats)) => StepStats { skipped: !stats.loss.is_finite(), ..stats },
+            None => StepStats { skipped: true, steps: 1, ..Default::default() },
+        };
+        Ok(Some(stats))
     }
 
     fn ray_gradients(&self) -> Option<&[[f32; 6]]> {
@@ -520,7 +557,7 @@ impl NerfBackend for CpuBackend {
         out.resize(points.len(), 0.0);
         let (model, params) = (&self.model, &self.params);
         points.par_chunks(POINTS_PER_BLOCK).zip(out.par_chunks_mut(POINTS_PER_BLOCK)).for_each(|(pts, o)| {
-            with_scratch(|acts| {
+            with_scratch(&Annealing::default(), |acts| {
                 model.density_forward(params, pts, acts);
                 o.copy_from_slice(&acts.sigma[..pts.len()]);
             })

@@ -79,6 +79,22 @@ pub struct Activations<T> {
     pub d_dens_out: Vec<T>,
     /// Gradient of the color MLP output.
     pub d_col_out: Vec<T>,
+    /// Weight of each hash-grid level's features (coarse-to-fine annealing, BARF); empty: all
+    /// ones. Set by the caller before each forward.
+    pub level_weights: Vec<T>,
+    /// Weight of the colour network's view-direction terms beyond the constant one
+    /// ([`crate::poses::Annealing::view`]); None: 1. Set likewise.
+    pub view_weight: Option<T>,
+}
+
+/// Scales each level's block of `block` values of a feature-major encoding (or its gradient)
+/// by its weight; nothing for no weights.
+fn weigh_levels<T: Real>(weights: &[T], block: usize, enc: &mut [T]) {
+    for (level, &w) in weights.iter().enumerate() {
+        if w != T::one() {
+            enc.get_mut(level * block..(level + 1) * block).into_iter().flatten().for_each(|v| *v = *v * w);
+        }
+    }
 }
 
 fn grow<T: Real>(v: &mut Vec<T>, n: usize) {
@@ -230,6 +246,7 @@ impl Model {
         let n = positions.len();
         self.reserve(a, n);
         self.grid.encode(&params[..self.grid.param_count()], positions, &mut a.enc);
+        weigh_levels(&a.level_weights, self.grid.features() * n, &mut a.enc);
         let dp = &params[self.density_offset()..self.color_offset()];
         self.density.forward(dp, &a.enc, true, n, &mut a.dens_hidden, &mut a.dens_out);
         for i in 0..n {
@@ -246,6 +263,9 @@ impl Model {
             let row = &mut a.col_in[i * w..(i + 1) * w];
             row[..DENSITY_OUT].copy_from_slice(&a.dens_out[i * DENSITY_OUT..(i + 1) * DENSITY_OUT]);
             sh::encode(&dirs[i], &mut row[DENSITY_OUT..]);
+            if let Some(w) = a.view_weight {
+                row[DENSITY_OUT + 1..].iter_mut().for_each(|v| *v = *v * w);
+            }
         }
         let cp = &params[self.color_offset()..self.water_offset()];
         self.color.forward(cp, &a.col_in, false, n, &mut a.col_hidden, &mut a.col_out);
@@ -308,6 +328,7 @@ impl Model {
             Some(d_enc),
             &mut a.scratch,
         );
+        weigh_levels(&a.level_weights, self.grid.features() * n, d_enc);
     }
 
     /// Water color seen along the unit direction `dir`, and its SH encoding (for the backward).
@@ -408,85 +429,92 @@ mod tests {
         let dt = vec![0.1; rays * per_ray];
         let targets = [[0.2, 0.5, 0.7], [0.9, 0.1, 0.3], [0.4, 0.4, 0.4]];
         let delta = 0.1;
-        let loss_and_grad = |p: &[f64], want_grad: bool| {
-            let mut a = Activations::default();
-            model.forward(p, &pos, &dirs, &mut a);
-            let n = pos.len();
-            let mut d_sigma = vec![0.0; n];
-            let mut d_rgb = vec![[0.0; 3]; n];
-            let mut grad = vec![0.0; model.param_count()];
-            let mut loss = 0.0;
-            for r in 0..rays {
-                let s = r * per_ray..(r + 1) * per_ray;
-                let (water, shv) = model.water(p, &dirs[r * per_ray]);
-                let medium = model.medium_of(p);
-                let out = composite::forward(
-                    &a.sigma[s.clone()],
-                    &a.rgb[s.clone()],
-                    &ts[s.clone()],
-                    &dt[s.clone()],
-                    &medium,
-                    &water,
-                    20.0,
-                    0.0,
-                );
-                let mut dc = [0.0; 3];
-                for c in 0..3 {
-                    let (l, g) = composite::huber(out.rgb[c] - targets[r][c], delta);
-                    loss += l;
-                    dc[c] = g;
+        // all levels, then the coarse-to-fine annealing's weights (the finest level off)
+        for (weights, view_weight) in [(vec![], None), (vec![1.0, 0.4, 0.0], Some(0.3))] {
+            let loss_and_grad = |p: &[f64], want_grad: bool| {
+                let mut a = Activations { level_weights: weights.clone(), view_weight, ..Default::default() };
+                model.forward(p, &pos, &dirs, &mut a);
+                let n = pos.len();
+                let mut d_sigma = vec![0.0; n];
+                let mut d_rgb = vec![[0.0; 3]; n];
+                let mut grad = vec![0.0; model.param_count()];
+                let mut loss = 0.0;
+                for r in 0..rays {
+                    let s = r * per_ray..(r + 1) * per_ray;
+                    let (water, shv) = model.water(p, &dirs[r * per_ray]);
+                    let medium = model.medium_of(p);
+                    let out = composite::forward(
+                        &a.sigma[s.clone()],
+                        &a.rgb[s.clone()],
+                        &ts[s.clone()],
+                        &dt[s.clone()],
+                        &medium,
+                        &water,
+                        20.0,
+                        0.0,
+                    );
+                    let mut dc = [0.0; 3];
+                    for c in 0..3 {
+                        let (l, g) = composite::huber(out.rgb[c] - targets[r][c], delta);
+                        loss += l;
+                        dc[c] = g;
+                    }
+                    let mg = composite::backward(
+                        &a.sigma[s.clone()],
+                        &a.rgb[s.clone()],
+                        &ts[s.clone()],
+                        &dt[s.clone()],
+                        &medium,
+                        &water,
+                        &out,
+                        &dc,
+                        0.0,
+                        &mut d_sigma[s.clone()],
+                        &mut d_rgb[s],
+                    );
+                    let wo = model.water_offset();
+                    Model::water_backward(&water, &shv, &mg.water, &mut grad[wo..wo + SH_DIM * 3]);
+                    let mo = model.medium_offset();
+                    model.medium_backward(p, &mg, &mut grad[mo..]);
                 }
-                let mg = composite::backward(
-                    &a.sigma[s.clone()],
-                    &a.rgb[s.clone()],
-                    &ts[s.clone()],
-                    &dt[s.clone()],
-                    &medium,
-                    &water,
-                    &out,
-                    &dc,
-                    0.0,
-                    &mut d_sigma[s.clone()],
-                    &mut d_rgb[s],
-                );
-                let wo = model.water_offset();
-                Model::water_backward(&water, &shv, &mg.water, &mut grad[wo..wo + SH_DIM * 3]);
-                let mo = model.medium_offset();
-                model.medium_backward(p, &mg, &mut grad[mo..]);
-            }
-            if want_grad {
-                let mut d_enc = vec![0.0; n * model.grid.output_dim()];
-                let split = model.density_offset();
-                let (gg, gd) = grad.split_at_mut(split);
-                model.backward(p, n, &d_sigma, &d_rgb, &mut a, gd, &mut d_enc);
-                for (l, chunk) in gg.chunks_mut(model.grid.level_params()).enumerate() {
-                    model.grid.backward_level(l, &pos, &d_enc, chunk);
+                if want_grad {
+                    let mut d_enc = vec![0.0; n * model.grid.output_dim()];
+                    let split = model.density_offset();
+                    let (gg, gd) = grad.split_at_mut(split);
+                    model.backward(p, n, &d_sigma, &d_rgb, &mut a, gd, &mut d_enc);
+                    for (l, chunk) in gg.chunks_mut(model.grid.level_params()).enumerate() {
+                        model.grid.backward_level(l, &pos, &d_enc, chunk);
+                    }
                 }
+                (loss, grad)
+            };
+            let (_, grad) = loss_and_grad(&params, true);
+            let mut checked = 0;
+            let h = 1e-6;
+            let nonzero: Vec<usize> = (0..params.len()).filter(|&i| grad[i] != 0.0).collect();
+            assert!(nonzero.len() > 100, "too few gradients: {}", nonzero.len());
+            // every part: some hash entries, density MLP, color MLP, water
+            let picks = nonzero
+                .iter()
+                .copied()
+                .step_by(nonzero.len() / 60 + 1)
+                .chain([model.water_offset() + 1, model.color_offset() + 5])
+                .chain(model.medium_offset()..model.param_count());
+            for i in picks {
+                let mut p = params.clone();
+                p[i] += h;
+                let up = loss_and_grad(&p, false).0;
+                p[i] -= 2.0 * h;
+                let fd = (up - loss_and_grad(&p, false).0) / (2.0 * h);
+                let tol = 1e-6 + 1e-4 * fd.abs();
+                assert!((fd - grad[i]).abs() < tol, "param {i}: fd {fd} vs analytic {}", grad[i]);
+                checked += 1;
             }
-            (loss, grad)
-        };
-        let (_, grad) = loss_and_grad(&params, true);
-        let mut checked = 0;
-        let h = 1e-6;
-        let nonzero: Vec<usize> = (0..params.len()).filter(|&i| grad[i] != 0.0).collect();
-        assert!(nonzero.len() > 100, "too few gradients: {}", nonzero.len());
-        // every part: some hash entries, density MLP, color MLP, water
-        let picks = nonzero
-            .iter()
-            .copied()
-            .step_by(nonzero.len() / 60 + 1)
-            .chain([model.water_offset() + 1, model.color_offset() + 5])
-            .chain(model.medium_offset()..model.param_count());
-        for i in picks {
-            let mut p = params.clone();
-            p[i] += h;
-            let up = loss_and_grad(&p, false).0;
-            p[i] -= 2.0 * h;
-            let fd = (up - loss_and_grad(&p, false).0) / (2.0 * h);
-            let tol = 1e-6 + 1e-4 * fd.abs();
-            assert!((fd - grad[i]).abs() < tol, "param {i}: fd {fd} vs analytic {}", grad[i]);
-            checked += 1;
+            assert!(checked > 40);
+            if !weights.is_empty() {
+                let finest = model.grid.level_params() * 2..model.grid.param_count();
+                assert!(grad[finest].iter().all(|&g| g == 0.0), "a level weighted 0 learns nothing");
+            }
         }
-        assert!(checked > 40);
     }
 }

@@ -7,18 +7,24 @@
 //! parts independent (no lever arm), and small corrections interpolate linearly between
 //! keyframes, so the correction at any stamp is defined ([`interpolate`]).
 //!
-//! The loss of a correction is the photometric loss of its keyframe's rays (the gradient of
-//! [`crate::backend::NerfBackend::ray_gradients`]) plus two priors, each
-//! in the units of the mean per-pixel loss and divided by the number of keyframes, as the
-//! photometric gradient of one keyframe is:
+//! A correction learns from its keyframe's rays in the training steps: each ray's gradient
+//! `q` of its squared colour error with respect to the six parameters (from
+//! [`crate::backend::NerfBackend::ray_gradients`]). Every `solve_interval` steps it takes one
+//! damped Gauss-Newton step on the rays gathered since its last one, with the field as it is:
+//! the rays' log-likelihood at the residual variance `s²` has the gradient `Σ q / s²` and, as
+//! `E[q qᵀ] = s²·JᵀJ`, the Gauss-Newton matrix `Σ q qᵀ / s⁴`. Unlike a gradient step (Adam was
+//! tried: see `docs/poses.md`), the step goes to the optimum the rays point at, so the noise of
+//! a few hundred rays leaves the correction near the optimum instead of random-walking. Each
+//! step is bounded. Two priors join the log-likelihood, weighted by `w`:
 //! - an absolute prior `½·w·(|τ|²/σ_t² + |ω|²/σ_r²)` holding it to odometry (σ from the
 //!   odometry's covariance where the keyframe has one);
 //! - a relative prior `½·w·|x_k − x_j|²/(σ²·Δt)` between keyframes consecutive in time:
-//!   odometry is good over short spans, so corrections change slowly along the trajectory.
+//!   odometry is good over short spans, so corrections change slowly along the trajectory
+//!   (each keyframe's step holds its neighbours where they are).
 //!
-//! Adam updates the corrections after the field has trained alone for a warm-up.
+//! The corrections learn after the field has trained alone for a warm-up.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Pose refinement settings (`NerfConfig::poses`).
@@ -30,18 +36,29 @@ pub struct PoseRefineConfig {
     /// Steps the field trains alone before the poses learn: a correction needs a field that
     /// already has the scene's shape. Default 300.
     pub warmup_steps: u64,
-    /// The corrections learn every this many steps (the pose gradients cost about a fifth of
-    /// a step on the CPU), ≥ 1. Default 3.
-    pub update_interval: u64,
-    /// Adam step of the translations, metres, scaled by the field's learning-rate schedule.
-    /// Default 1e-2 (each keyframe's gradient is noisy: Adam's step is this times its
-    /// signal-to-noise ratio).
-    pub translation_lr: f64,
-    /// Adam step of the rotations, radians, scaled likewise. Default 1e-3.
-    pub rotation_lr: f64,
-    /// Weight `w` of the priors (see the module docs). Default 1e-5 (one keyframe's
-    /// photometric gradient is of order 1e-3; 1e-3 already held the corrections to a tenth of
-    /// a test's drift).
+    /// The training step's rays give pose gradients every this many steps (they cost about a
+    /// fifth of a step on the CPU), ≥ 1. Default 3.
+    pub gradient_interval: u64,
+    /// Each keyframe's correction takes a Gauss-Newton step every this many steps, on the
+    /// gradients gathered since its last one (a keyframe with fewer than 64 rays gathered
+    /// waits), ≥ 1. Default 30.
+    pub solve_interval: u64,
+    /// Coarse-to-fine annealing of the hash grid (BARF): over the first this many training
+    /// steps the finer levels' features fade in one after another (0: off), so that while the
+    /// poses settle the field cannot learn the odometry's inconsistencies as detail. CPU
+    /// backend. Default 0.
+    pub anneal_steps: u64,
+    /// Levels on from the start of the annealing, ≥ 1. Default 4.
+    pub anneal_start_levels: usize,
+    /// Levenberg-Marquardt damping: the Gauss-Newton matrix's diagonal is scaled by 1 + this,
+    /// ≥ 0. Default 0.5.
+    pub damping: f64,
+    /// Largest translation of one step, metres. Default 0.02.
+    pub max_step_translation_m: f64,
+    /// Largest rotation of one step, radians. Default 0.005.
+    pub max_step_rotation_rad: f64,
+    /// Weight of the priors against the photometric term (both log-likelihoods; see the
+    /// module docs), ≥ 0. Default 1.
     pub prior_weight: f64,
     /// σ of the absolute prior's translation, metres, for a keyframe whose odometry gives no
     /// covariance. Default 0.3 (dead reckoning drifts by decimetres).
@@ -54,6 +71,10 @@ pub struct PoseRefineConfig {
     /// σ of the change of the rotation correction between keyframes, radians per √s.
     /// Default 0.005.
     pub relative_rotation_rad: f64,
+    /// Odometry moving faster than this between two keyframes consecutive in time (m/s) has
+    /// jumped (a reset or a fault): the relative prior does not tie those two, so one side
+    /// never drags the other. Default 3 (ROVs and AUVs fly below 2 m/s).
+    pub max_odometry_speed_mps: f64,
     /// A correction beyond this translation (metres) has diverged: its keyframe is dropped.
     /// Default 1.
     pub max_translation_m: f64,
@@ -66,14 +87,19 @@ impl Default for PoseRefineConfig {
         PoseRefineConfig {
             enabled: false,
             warmup_steps: 300,
-            update_interval: 3,
-            translation_lr: 1e-2,
-            rotation_lr: 1e-3,
-            prior_weight: 1e-5,
+            gradient_interval: 3,
+            solve_interval: 30,
+            anneal_steps: 0,
+            anneal_start_levels: 4,
+            damping: 0.5,
+            max_step_translation_m: 0.02,
+            max_step_rotation_rad: 0.005,
+            prior_weight: 1.0,
             prior_translation_m: 0.3,
             prior_rotation_rad: 0.05,
             relative_translation_m: 0.02,
             relative_rotation_rad: 0.005,
+            max_odometry_speed_mps: 3.0,
             max_translation_m: 1.0,
             max_rotation_rad: 0.3,
         }
@@ -83,29 +109,116 @@ impl Default for PoseRefineConfig {
 impl PoseRefineConfig {
     pub(crate) fn check(&self) -> Result<(), String> {
         let positive = [
-            self.translation_lr,
-            self.rotation_lr,
+            self.max_step_translation_m,
+            self.max_step_rotation_rad,
             self.prior_translation_m,
             self.prior_rotation_rad,
             self.relative_translation_m,
             self.relative_rotation_rad,
+            self.max_odometry_speed_mps,
             self.max_translation_m,
             self.max_rotation_rad,
         ];
         if !positive.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err("poses: learning rates, prior σ and bounds must be finite and > 0".into());
+            return Err("poses: step bounds, prior σ and bounds must be finite and > 0".into());
         }
-        if !(1..=1000).contains(&self.update_interval) {
-            return Err(format!("poses: update_interval {} outside 1..=1000", self.update_interval));
+        if !(1..=1000).contains(&self.gradient_interval) {
+            return Err(format!("poses: gradient_interval {} outside 1..=1000", self.gradient_interval));
         }
-        if !(self.prior_weight.is_finite() && self.prior_weight >= 0.0) {
-            return Err("poses: prior_weight must be finite and ≥ 0".into());
+        if !(1..=100_000).contains(&self.solve_interval) {
+            return Err(format!("poses: solve_interval {} outside 1..=100000", self.solve_interval));
         }
-        if self.translation_lr > 0.1 || self.rotation_lr > 0.1 {
-            return Err("poses: learning rates above 0.1 (m or rad per step) diverge".into());
+        if self.anneal_start_levels == 0 {
+            return Err("poses: anneal_start_levels must be ≥ 1".into());
+        }
+        for (name, v) in [("prior_weight", self.prior_weight), ("damping", self.damping)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("poses: {name} must be finite and ≥ 0"));
+            }
         }
         Ok(())
     }
+}
+
+/// What a coarse-to-fine annealing (BARF) weighs at one step: the hash-grid levels' features
+/// and the colour's view dependence. The default weighs nothing (all ones).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Annealing {
+    /// Weight of each level's features; empty: all ones.
+    pub levels: Vec<f32>,
+    /// Weight of the colour network's view-direction terms beyond the constant one (a
+    /// seabed is nearly Lambertian: while it is small, the colour cannot learn the odometry's
+    /// disagreement between views from opposite sides as view dependence); None: 1.
+    pub view: Option<f32>,
+}
+
+/// The annealing of `levels` hash-grid levels at `step` of `steps` with `start` levels on from
+/// the beginning: level `l ≥ start` fades in as `(1 − cos(π·x))/2`, `x = clamp(α − (l −
+/// start), 0, 1)`, `α` rising linearly from 0 to `levels − start` (BARF's schedule); the view
+/// dependence fades in with the finest level. Nothing when annealing is off or over.
+pub fn anneal(levels: usize, start: usize, steps: u64, step: u64) -> Annealing {
+    if steps == 0 || step >= steps || start >= levels {
+        return Annealing::default();
+    }
+    let alpha = (levels - start) as f64 * step as f64 / steps as f64;
+    let weights: Vec<f32> = (0..levels)
+        .map(|l| match l.checked_sub(start) {
+            None => 1.0,
+            Some(k) => {
+                let x = (alpha - k as f64).clamp(0.0, 1.0);
+                ((1.0 - (std::f64::consts::PI * x).cos()) / 2.0) as f32
+            }
+        })
+        .collect();
+    Annealing { view: weights.last().copied(), levels: weights }
+}
+
+/// Test-time pose fitting (BARF's evaluation protocol): the field frozen, a camera's pose
+/// fitted to its own image by Gauss-Newton steps ([`crate::Trainer::fit_pose`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseFitConfig {
+    /// Gauss-Newton steps. Default 10.
+    pub iterations: u32,
+    /// Rays drawn from the image per step. Default 1024.
+    pub rays: usize,
+    /// Levenberg-Marquardt damping. Default 0.5.
+    pub damping: f64,
+    /// Largest step, metres and radians. Defaults 0.02 and 0.005.
+    pub max_step_translation_m: f64,
+    /// See `max_step_translation_m`.
+    pub max_step_rotation_rad: f64,
+    /// σ of the prior holding the pose near where it started, metres and radians (what keeps
+    /// directions the image does not see determined). Defaults 0.3 and 0.05.
+    pub prior_translation_m: f64,
+    /// See `prior_translation_m`.
+    pub prior_rotation_rad: f64,
+}
+
+impl Default for PoseFitConfig {
+    fn default() -> Self {
+        PoseFitConfig {
+            iterations: 10,
+            rays: 1024,
+            damping: 0.5,
+            max_step_translation_m: 0.02,
+            max_step_rotation_rad: 0.005,
+            prior_translation_m: 0.3,
+            prior_rotation_rad: 0.05,
+        }
+    }
+}
+
+/// What a test-time pose fit found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFit {
+    /// The fitted camera-to-world pose.
+    pub pose: Isometry3<f64>,
+    /// The correction from the pose it started at.
+    pub correction: PoseCorrection,
+    /// Mean squared error per channel of the first and the last step's rays.
+    pub mse: [f64; 2],
+    /// Steps that moved the pose.
+    pub steps: u32,
 }
 
 /// A pose correction (see the module docs).
@@ -163,16 +276,37 @@ pub fn interpolate(known: &[(u64, PoseCorrection)], stamp_ns: u64) -> PoseCorrec
     }
 }
 
-/// A keyframe's correction while it learns: the value, its Adam moments and this step's
-/// gradient.
+/// Rays a keyframe gathers before its correction takes a step: the 6×6 Gauss-Newton matrix is
+/// estimated from them.
+pub(crate) const MIN_RAYS_PER_SOLVE: u32 = 64;
+
+/// Why a correction took no step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum SolveOutcome {
+    /// It moved.
+    Moved,
+    /// Too few rays gathered yet: they are kept for the next solve.
+    Waiting,
+    /// A gradient was not finite, or the system had no solution: nothing moved, the
+    /// gathered rays were dropped.
+    Rejected,
+}
+
+/// A keyframe's correction while it learns: the value and what its rays have told since its
+/// last step (see the module docs).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct LearntCorrection {
     pub(crate) value: PoseCorrection,
-    m: [f64; 6],
-    v: [f64; 6],
-    steps: u32,
-    grad: [f64; 6],
+    /// Σ of the rays' gradients of their squared error (rotation, translation).
+    grad: Vector6<f64>,
+    /// Σ of their outer products.
+    outer: Matrix6<f64>,
+    /// Σ of the mean squared error of the steps the rays came from.
+    squared_error: f64,
     rays: u32,
+    /// The priors' gradient and (diagonal) curvature, added just before a solve.
+    prior_grad: Vector6<f64>,
+    prior_curvature: Vector6<f64>,
 }
 
 impl LearntCorrection {
@@ -180,24 +314,35 @@ impl LearntCorrection {
         LearntCorrection { value, ..Default::default() }
     }
 
-    /// Adds one ray's gradient: `g` is d loss / d (origin, direction) of a ray along `dir`.
-    pub(crate) fn add_ray(&mut self, dir: &[f32; 3], g: &[f32; 6]) {
+    /// Adds one ray: `g` is d loss / d (origin, direction) of a ray along `dir` in a step whose
+    /// loss is `scale` times the sum of the rays' per-channel losses and whose mean squared
+    /// error per channel is `mse`.
+    pub(crate) fn add_ray(&mut self, dir: &[f32; 3], g: &[f32; 6], scale: f64, mse: f64) {
         let d = Vector3::new(dir[0] as f64, dir[1] as f64, dir[2] as f64);
         let g_d = Vector3::new(g[3] as f64, g[4] as f64, g[5] as f64);
         // a turn δω moves the direction by δω × d: d loss / d ω = d × g_d
-        let g_w = d.cross(&g_d);
-        for i in 0..3 {
-            self.grad[i] += g_w[i];
-            self.grad[3 + i] += g[i] as f64;
-        }
+        let g_w = d.cross(&g_d) / scale;
+        let g_o = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64) / scale;
+        let q = Vector6::new(g_w.x, g_w.y, g_w.z, g_o.x, g_o.y, g_o.z);
+        self.grad += q;
+        self.outer += q * q.transpose();
+        self.squared_error += mse;
         self.rays += 1;
     }
 
-    /// Adds the gradient of `½·w·Σ (x_i − target_i)²/σ_i²`.
+    /// Rays gathered since the last step.
+    #[cfg(test)]
+    fn rays(&self) -> u32 {
+        self.rays
+    }
+
+    /// Adds the prior `½·w·Σ (x_i − target_i)²/σ_i²`.
     pub(crate) fn add_prior(&mut self, target: &[f64; 6], weight: f64, sigma: &[f64; 6]) {
         let x = self.value.as_array();
         for i in 0..6 {
-            self.grad[i] += weight * (x[i] - target[i]) / (sigma[i] * sigma[i]);
+            let c = weight / (sigma[i] * sigma[i]);
+            self.prior_grad[i] += c * (x[i] - target[i]);
+            self.prior_curvature[i] += c;
         }
     }
 
@@ -206,32 +351,41 @@ impl LearntCorrection {
         self.value.as_array()
     }
 
-    /// One Adam step on this step's gradient with the step sizes `lr` (rotation, translation),
-    /// when a ray of its keyframe was in the step; returns false (changing nothing) when the
-    /// gradient is not finite. Clears the gradient either way.
-    pub(crate) fn update(&mut self, lr: [f64; 2]) -> bool {
-        let g = std::mem::take(&mut self.grad);
-        let rays = std::mem::take(&mut self.rays);
-        if !g.iter().all(|v| v.is_finite()) {
-            return false;
+    /// One damped Gauss-Newton step on what the rays told and the priors, each part of the
+    /// step bounded by `max_step` (radians, metres). The priors are cleared either way; the
+    /// rays are kept while fewer than [`MIN_RAYS_PER_SOLVE`] have come.
+    pub(crate) fn solve(&mut self, damping: f64, max_step: [f64; 2]) -> SolveOutcome {
+        let (prior_grad, prior_curvature) =
+            (std::mem::take(&mut self.prior_grad), std::mem::take(&mut self.prior_curvature));
+        if self.rays < MIN_RAYS_PER_SOLVE {
+            return SolveOutcome::Waiting;
         }
-        if rays == 0 {
-            return true;
-        }
-        const B1: f64 = 0.9;
-        const B2: f64 = 0.99;
-        self.steps += 1;
-        let t = self.steps as i32;
-        let (bc1, bc2) = (1.0 - B1.powi(t), 1.0 - B2.powi(t));
-        let mut x = self.value.as_array();
+        let gathered = std::mem::replace(self, LearntCorrection::new(self.value));
+        let s2 = (gathered.squared_error / gathered.rays as f64).max(1e-8);
+        // squared-error log-likelihood of the rays at residual variance s²: its gradient is
+        // Σ q / s², and E[q qᵀ] = s²·JᵀJ gives the Gauss-Newton matrix Σ q qᵀ / s⁴
+        let mut h = gathered.outer / (s2 * s2);
         for i in 0..6 {
-            self.m[i] = B1 * self.m[i] + (1.0 - B1) * g[i];
-            self.v[i] = B2 * self.v[i] + (1.0 - B2) * g[i] * g[i];
-            let rate = if i < 3 { lr[0] } else { lr[1] };
-            x[i] -= rate * (self.m[i] / bc1) / ((self.v[i] / bc2).sqrt() + 1e-12);
+            h[(i, i)] = h[(i, i)] * (1.0 + damping) + prior_curvature[i];
+        }
+        let g = gathered.grad / s2 + prior_grad;
+        if !(g.iter().all(|v| v.is_finite()) && h.iter().all(|v| v.is_finite())) {
+            return SolveOutcome::Rejected;
+        }
+        let Some(chol) = h.cholesky() else {
+            return SolveOutcome::Rejected;
+        };
+        let step = -chol.solve(&g);
+        let (turn, shift) = (step.fixed_rows::<3>(0).into_owned(), step.fixed_rows::<3>(3).into_owned());
+        let bounded = |v: Vector3<f64>, max: f64| if v.norm() > max { v * (max / v.norm()) } else { v };
+        let (turn, shift) = (bounded(turn, max_step[0]), bounded(shift, max_step[1]));
+        let mut x = self.value.as_array();
+        for i in 0..3 {
+            x[i] += turn[i];
+            x[3 + i] += shift[i];
         }
         self.value = PoseCorrection::from_array(x);
-        true
+        SolveOutcome::Moved
     }
 }
 
@@ -257,6 +411,10 @@ pub struct CorrectionSizes {
     pub mean_rotation_deg: f64,
     /// Largest rotation, degrees.
     pub max_rotation_deg: f64,
+    /// Pairs of keyframes consecutive in time whose odometry jumped between them
+    /// ([`PoseRefineConfig::max_odometry_speed_mps`]): not tied by the relative prior.
+    #[serde(default)]
+    pub odometry_jumps: usize,
 }
 
 impl CorrectionSizes {
@@ -309,36 +467,113 @@ mod tests {
         assert_eq!(interpolate(&same, 100).translation[0], 1.0);
     }
 
-    #[test]
-    fn adam_follows_the_gradient_and_refuses_nan() {
-        let mut c = LearntCorrection::new(PoseCorrection::default());
-        // a ray whose loss falls as the camera moves along +x
-        for _ in 0..10 {
-            c.add_ray(&[0.0, 0.0, 1.0], &[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-            assert!(c.update([1e-3, 1e-2]));
+    /// The gradient `g` (origin, direction) of a ray whose squared error is `½·(a·x − r)²` in
+    /// the correction's parameter `axis` (0-2 rotation, 3-5 translation; rotations through a
+    /// ray along +z), at `x`: what a backend reports for it.
+    fn ray_of_line(axis: usize, a: f64, r: f64, x: f64) -> ([f32; 3], [f32; 6]) {
+        let dq = a * (a * x - r);
+        let mut g = [0.0f32; 6];
+        match axis {
+            3..=5 => g[axis - 3] = dq as f32,
+            // a ray along +z: d × g_d is (−g_d.y, g_d.x, 0), so only turns about x and y
+            0 => g[4] = -dq as f32,
+            1 => g[3] = dq as f32,
+            _ => unreachable!(),
         }
-        assert!((c.value.translation[0] - 0.1).abs() < 1e-6, "{:?}", c.value);
-        assert_eq!(c.value.rotation, [0.0; 3]);
-        // the prior pulls back towards the target
-        let mut pulled = LearntCorrection::new(c.value);
-        pulled.add_prior(&[0.0; 6], 1.0, &[1.0; 6]);
-        pulled.rays = 1;
-        pulled.update([1e-3, 1e-2]);
-        assert!(pulled.value.translation[0] < c.value.translation[0]);
-        // a NaN gradient changes nothing
+        ([0.0, 0.0, 1.0], g)
+    }
+
+    #[test]
+    fn a_gauss_newton_step_goes_to_the_optimum_the_rays_point_at() {
+        // rays whose errors all vanish at τx = 0.05 (colour slope a, noise-free, the step's
+        // squared error what they see): one undamped step gets there, whatever the slope (a
+        // gradient step of fixed size would not)
+        for a in [0.5, 20.0] {
+            let mut c = LearntCorrection::new(PoseCorrection::default());
+            let mut rng = uw_common::Rng::new(1, 0);
+            for _ in 0..200 {
+                let (d, mut g) = ray_of_line(3, a, a * 0.05, 0.0);
+                // each ray also sees a little noise along τy
+                g[1] += 0.01 * (rng.uniform_f32() - 0.5);
+                c.add_ray(&d, &g, 1.0, (a * 0.05) * (a * 0.05));
+            }
+            // a faint prior keeps the rotations, which no ray sees, determined
+            c.add_prior(&[0.0; 6], 1e-6, &[1.0; 6]);
+            assert_eq!(c.solve(0.0, [1.0, 1.0]), SolveOutcome::Moved);
+            assert!((c.value.translation[0] - 0.05).abs() < 1e-3, "slope {a}: {:?}", c.value);
+            assert!(c.value.translation[1].abs() < 0.01 && c.value.rotation == [0.0; 3], "{:?}", c.value);
+        }
+    }
+
+    #[test]
+    fn steps_are_bounded_and_wait_for_rays_and_nan_moves_nothing() {
+        let mut c = LearntCorrection::new(PoseCorrection::default());
+        for _ in 0..MIN_RAYS_PER_SOLVE - 1 {
+            let (d, g) = ray_of_line(3, 1.0, 1.0, 0.0);
+            c.add_ray(&d, &g, 1.0, 1.0);
+        }
+        assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Waiting);
+        assert_eq!(c.rays(), MIN_RAYS_PER_SOLVE - 1, "the rays are kept");
+        let (d, g) = ray_of_line(3, 1.0, 1.0, 0.0);
+        c.add_ray(&d, &g, 1.0, 1.0);
+        c.add_prior(&[0.0; 6], 1e-6, &[1.0; 6]);
+        assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Moved);
+        // the optimum is 1 m away: one step of 1 cm
+        assert!((c.value.translation_norm() - 0.01).abs() < 1e-9, "{:?}", c.value);
+        assert_eq!(c.rays(), 0);
+        // a NaN gradient changes nothing and its rays are dropped
         let kept = c.value;
-        c.add_ray(&[0.0, 0.0, 1.0], &[f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        assert!(!c.update([1e-3, 1e-2]));
-        assert_eq!(c.value, kept);
+        for _ in 0..MIN_RAYS_PER_SOLVE {
+            c.add_ray(&[0.0, 0.0, 1.0], &[f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 1e-4);
+        }
+        assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Rejected);
+        assert_eq!((c.value, c.rays()), (kept, 0));
+    }
+
+    #[test]
+    fn the_prior_pulls_a_correction_the_rays_do_not_see_back_to_its_target() {
+        // rays that see τx (their optimum 1 cm along it) and nothing of τy: the rays decide τx
+        // (a weak prior barely moves it) and the prior alone τy (one step to its target)
+        let mut c = LearntCorrection::new(PoseCorrection { rotation: [0.0; 3], translation: [0.0, 0.004, 0.0] });
+        for _ in 0..MIN_RAYS_PER_SOLVE {
+            let (d, g) = ray_of_line(3, 1.0, 0.01, 0.0);
+            c.add_ray(&d, &g, 1.0, 1e-4);
+        }
+        c.add_prior(&[0.0; 6], 1.0, &[0.1; 6]);
+        assert_eq!(c.solve(0.0, [1.0, 1.0]), SolveOutcome::Moved);
+        assert!((c.value.translation[0] - 0.01).abs() < 1e-4, "{:?}", c.value);
+        assert!(c.value.translation[1].abs() < 1e-9, "{:?}", c.value);
+    }
+
+    #[test]
+    fn annealing_fades_the_fine_levels_in_one_after_another() {
+        assert_eq!(anneal(8, 2, 0, 5), Annealing::default(), "off");
+        assert_eq!(anneal(8, 2, 100, 100), Annealing::default(), "over");
+        let start = anneal(8, 2, 100, 0);
+        assert_eq!(start.levels, vec![1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(start.view, Some(0.0), "no view dependence at first");
+        // half-way: α = 3, levels 2-4 fully on, the rest off
+        let mid = anneal(8, 2, 100, 50);
+        assert_eq!(mid.levels, vec![1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+        // α = 3.3: level 5 part of the way in
+        let w = anneal(8, 2, 100, 55).levels[5];
+        assert!(w > 0.0 && w < 0.5, "{w}");
+        let late = anneal(8, 2, 100, 99);
+        assert!(late.levels.windows(2).all(|p| p[0] >= p[1]), "coarse before fine");
+        assert_eq!(late.view, late.levels.last().copied(), "the view dependence last");
     }
 
     #[test]
     fn a_direction_gradient_turns_the_camera_the_right_way() {
-        // the loss falls as the ray turns from +z towards +x: a turn about +y
+        // the error falls as the ray turns from +z towards +x: a turn about +y
         let mut c = LearntCorrection::new(PoseCorrection::default());
-        c.add_ray(&[0.0, 0.0, 1.0], &[0.0, 0.0, 0.0, -1.0, 0.0, 0.0]);
-        assert!(c.update([1e-3, 1e-3]));
+        for _ in 0..MIN_RAYS_PER_SOLVE {
+            let (d, g) = ray_of_line(1, 1.0, 0.01, 0.0);
+            c.add_ray(&d, &g, 1.0, 1e-4);
+        }
+        c.add_prior(&[0.0; 6], 1e-6, &[1.0; 6]);
+        assert_eq!(c.solve(0.0, [1.0, 1.0]), SolveOutcome::Moved);
         let turned = c.value.apply(&Isometry3::identity()) * Vector3::z();
-        assert!(turned.x > 0.0 && c.value.rotation[1] > 0.0, "{:?}", c.value);
+        assert!(turned.x > 0.0 && (c.value.rotation[1] - 0.01).abs() < 1e-4, "{:?}", c.value);
     }
 }

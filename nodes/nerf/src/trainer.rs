@@ -308,6 +308,9 @@ impl Trainer {
         let exposure_slot =
             self.slots_held(self.config.train.max_keyframes + 1).iter().position(|t| !t).unwrap_or(0) as u32;
         self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, stamp_ns, learnt, camera });
+        if self.config.poses.enabled {
+            self.check_odometry_jump(self.keyframes.len() - 1);
+        }
         while self.keyframes.len() > self.config.train.max_keyframes {
             let victim = most_redundant(&self.keyframes);
             log::debug!(
@@ -399,8 +402,9 @@ impl Trainer {
         let rays = (want.clamp(t.min_rays_per_step, t.max_rays_per_step)).div_ceil(RAYS_PER_BLOCK) * RAYS_PER_BLOCK;
         self.batch.clear();
         self.batch_keyframes.clear();
-        let refine = self.refining();
+        let refine = self.pose_gradient_step();
         self.batch.pose_gradients = refine;
+        self.batch.annealing = self.annealing();
         for _ in 0..rays {
             let k = self.rng.below(self.keyframes.len() as u64) as usize;
             if refine {
@@ -408,15 +412,7 @@ impl Trainer {
             }
             let kf = &self.keyframes[k];
             self.batch.slots.push(kf.exposure_slot);
-            let (w, h) = (kf.intrinsics.width as u64, kf.intrinsics.height as u64);
-            let px = self.rng.below(w * h) as usize;
-            let (u, v) = ((px as u64 % w) as f32, (px as u64 / w) as f32);
-            let d = kf.camera.pixel_dir(&kf.intrinsics, u + self.rng.uniform_f32(), v + self.rng.uniform_f32());
-            self.batch.origins.push(kf.camera.origin);
-            self.batch.dirs.push(d);
-            let c = &kf.rgb[px * 3..px * 3 + 3];
-            self.batch.targets.push([c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]);
-            self.batch.jitter.push(self.rng.uniform_f32());
+            push_random_ray(&mut self.batch, &mut self.rng, &kf.camera, &kf.intrinsics, &kf.rgb);
         }
         let adam = AdamStep {
             lr: self.config.learning_rate(self.step) as f32,
@@ -429,7 +425,10 @@ impl Trainer {
         let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam)?;
         self.take_stats(stats);
         if refine && !stats.skipped {
-            self.refine_poses()?;
+            self.gather_pose_gradients(stats.mse);
+        }
+        if self.pose_solve_step() {
+            self.solve_poses()?;
         }
         self.step += 1;
         Ok(stats)
@@ -528,6 +527,7 @@ impl Trainer {
             }
         }
         rays.jitter = vec![0.5; w * h];
+        rays.annealing = self.annealing();
         let mut rgb = vec![[0.0; 3]; w * h];
         let mut depth = vec![0.0; w * h];
         let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth)?;
@@ -566,6 +566,26 @@ impl Trainer {
         let scaled = if scale == 1.0 { *intrinsics } else { intrinsics.scaled(scale) };
         self.render_view(pose, &scaled, view)
     }
+}
+
+/// Adds the ray of a random pixel of `rgb` (RGB8 of `intrinsics`, seen by `camera`) to
+/// `batch`, jittered within the pixel, with the pixel's colour as its target.
+pub(crate) fn push_random_ray(
+    batch: &mut RayBatch,
+    rng: &mut Rng,
+    camera: &Camera,
+    intrinsics: &Intrinsics,
+    rgb: &[u8],
+) {
+    let (w, h) = (intrinsics.width as u64, intrinsics.height as u64);
+    let px = rng.below(w * h) as usize;
+    let (u, v) = ((px as u64 % w) as f32, (px as u64 / w) as f32);
+    let d = camera.pixel_dir(intrinsics, u + rng.uniform_f32(), v + rng.uniform_f32());
+    batch.origins.push(camera.origin);
+    batch.dirs.push(d);
+    let c = &rgb[px * 3..px * 3 + 3];
+    batch.targets.push([c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]);
+    batch.jitter.push(rng.uniform_f32());
 }
 
 /// Index of the keyframe nearest to another (camera centres in metres plus viewing-axis angle

@@ -362,7 +362,7 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
 }
 
 /// Pose refinement on a glide whose odometry bulges sideways (30 cm at the middle; after the
-/// mean offset, which the field takes up, 6 cm RMS: two pixels' worth): the corrected
+/// mean offset, which the field takes up, 11 cm RMS): the corrected
 /// keyframes are closer to the truth (up to a common offset) than odometry put them, the
 /// corrections stay within their bounds, and a stamp between keyframes gets the correction
 /// interpolated from them.
@@ -373,9 +373,17 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
     let all = views(n, 96, 72, 2.7);
     let drift = |i: usize| 0.3 * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
     let mut config = small_config();
-    // every step, so that 300 updates fit in a short test
-    config.poses =
-        uw_nerf::poses::PoseRefineConfig { enabled: true, warmup_steps: 100, update_interval: 1, ..Default::default() };
+    // gradients every step and a solve every fifth from step 20, so that 76 solves fit in a
+    // short test, while the encoding is annealed coarse to fine over the first 250 steps
+    config.poses = uw_nerf::poses::PoseRefineConfig {
+        enabled: true,
+        warmup_steps: 20,
+        gradient_interval: 1,
+        solve_interval: 5,
+        anneal_steps: 250,
+        anneal_start_levels: 2,
+        ..Default::default()
+    };
     let mut t = Trainer::new(config).unwrap();
     let stamp = |i: usize| 1_000_000_000 * (i as u64 + 1);
     for (i, v) in all.iter().enumerate() {
@@ -399,7 +407,7 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
         (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
     };
     let (before, after) = (error(false), error(true));
-    assert!(after < 0.8 * before, "keyframe position error {before:.4} m → {after:.4} m");
+    assert!(after < 0.7 * before, "keyframe position error {before:.4} m → {after:.4} m");
     let sizes = t.correction_sizes();
     assert!(sizes.max_translation_m < 0.3 && sizes.keyframes == n, "{sizes:?}");
     assert_eq!(t.counters().poses, Default::default());
@@ -410,6 +418,83 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
     assert_eq!(t.correction_at(0), t.keyframes()[0].correction(), "held before the first keyframe");
 }
 
+/// Test-time pose optimisation: with the field frozen, a held-out view whose pose is off by
+/// 4 cm and 1° is fitted back closer to its true pose, its error falls, and the field is
+/// unchanged (a render at the true pose is the same before and after). Bad input gets errors.
+#[test]
+fn a_held_out_pose_fitted_to_its_image_moves_towards_the_truth() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let all = views(9, 64, 48, 1.6);
+    let mut t = Trainer::new(small_config()).unwrap();
+    for (i, v) in all.iter().enumerate() {
+        if i != 4 {
+            t.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+        }
+    }
+    for _ in 0..300 {
+        t.step().unwrap();
+    }
+    let held = &all[4];
+    let before = t.render(&held.pose, &held.intrinsics).unwrap().rgb;
+    let off = Isometry3::from_parts(
+        Translation3::new(0.03, -0.02, 0.015),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 1f64.to_radians())),
+    );
+    let start = off * held.pose;
+    let fit = uw_nerf::poses::PoseFitConfig { iterations: 30, ..Default::default() };
+    let fitted = t.fit_pose(&held.rgb, &held.intrinsics, &start, &fit, 7).unwrap();
+    let error = |p: &Isometry3<f64>| (p.translation.vector - held.pose.translation.vector).norm();
+    let angle = |p: &Isometry3<f64>| p.rotation.angle_to(&held.pose.rotation);
+    assert!(
+        error(&fitted.pose) < 0.6 * error(&start) && angle(&fitted.pose) < 0.6 * angle(&start),
+        "{:.4} m, {:.3}° → {:.4} m, {:.3}° ({fitted:?})",
+        error(&start),
+        angle(&start).to_degrees(),
+        error(&fitted.pose),
+        angle(&fitted.pose).to_degrees()
+    );
+    assert!(fitted.mse[1] < fitted.mse[0], "{fitted:?}");
+    assert_eq!(t.render(&held.pose, &held.intrinsics).unwrap().rgb, before, "the field changed");
+    let e = t.fit_pose(&held.rgb[1..], &held.intrinsics, &start, &fit, 7).unwrap_err().to_string();
+    assert!(e.contains("RGB needs"), "{e}");
+    let mut bad = start;
+    bad.translation.vector.x = f64::NAN;
+    assert!(t.fit_pose(&held.rgb, &held.intrinsics, &bad, &fit, 7).is_err());
+}
+
+/// An odometry reset between two keyframes (4 m more in the second between them) is detected, and
+/// the two segments' corrections are not tied to each other: refinement runs on, nothing
+/// diverges, and neither side's corrections are dragged by the other's offset.
+#[test]
+fn an_odometry_jump_is_detected_and_unties_the_corrections_across_it() {
+    use nalgebra::{Isometry3, Translation3};
+    let all = views(8, 64, 48, 2.0);
+    let mut config = small_config();
+    config.poses = uw_nerf::poses::PoseRefineConfig {
+        enabled: true,
+        warmup_steps: 50,
+        gradient_interval: 1,
+        solve_interval: 5,
+        ..Default::default()
+    };
+    let mut t = Trainer::new(config).unwrap();
+    let reset = Isometry3::from_parts(Translation3::new(4.0, 0.0, 0.0), Default::default());
+    for (i, v) in all.iter().enumerate() {
+        // odometry reset after the fourth frame: the rest is reported 4 m off
+        let odometry = if i < 4 { v.pose } else { reset * v.pose };
+        t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(1_000_000_000 * (i as u64 + 1)))
+            .unwrap();
+    }
+    for _ in 0..150 {
+        t.step().unwrap();
+    }
+    let sizes = t.correction_sizes();
+    assert_eq!(sizes.odometry_jumps, 1, "{sizes:?}");
+    assert_eq!(sizes.keyframes, 8);
+    assert!(sizes.max_translation_m < 0.1, "{sizes:?}");
+    assert_eq!(t.counters().poses, Default::default());
+}
+
 /// A checkpoint keeps each keyframe's stamp and pose correction; one of format version 3 (no
 /// stamps, no corrections) still loads, with zero corrections.
 #[test]
@@ -418,7 +503,13 @@ fn checkpoints_keep_pose_corrections_and_version_3_still_loads() {
     let path = dir.path().join("model.uwnerf");
     let all = views(4, 24, 18, 1.0);
     let mut config = small_config();
-    config.poses = uw_nerf::poses::PoseRefineConfig { enabled: true, warmup_steps: 0, ..Default::default() };
+    config.poses = uw_nerf::poses::PoseRefineConfig {
+        enabled: true,
+        warmup_steps: 0,
+        gradient_interval: 1,
+        solve_interval: 2,
+        ..Default::default()
+    };
     let mut t = Trainer::new(config).unwrap();
     for (i, v) in all.iter().enumerate() {
         t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose, Some(10 + i as u64)).unwrap();

@@ -308,6 +308,31 @@ impl Recorder {
         self.check(r);
     }
 
+    /// The keyframes' camera paths (world frame) at a training step: as odometry gave them
+    /// (`{world}/keyframe_path/odometry`) and refined (`{world}/keyframe_path/refined`).
+    pub fn keyframe_paths(
+        &mut self,
+        world_frame: &str,
+        step: u64,
+        train_seconds: f64,
+        odometry: &[[f32; 3]],
+        refined: &[[f32; 3]],
+    ) {
+        let Some(rec) = self.rec.clone() else { return };
+        self.at_step(&rec, step, train_seconds);
+        let r = (|| {
+            for (name, path, color) in [("odometry", odometry, [255, 200, 0]), ("refined", refined, [0, 200, 255])] {
+                rec.log(
+                    format!("{world_frame}/keyframe_path/{name}"),
+                    &rerun::LineStrips3D::new([path.to_vec()])
+                        .with_colors([rerun::Color::from_rgb(color[0], color[1], color[2])]),
+                )?;
+            }
+            Ok(())
+        })();
+        self.check(r);
+    }
+
     /// Flushes everything and moves the file to its final name.
     pub fn finish(mut self) -> Result<(), RecordError> {
         if let Some(rec) = self.rec.take() {

@@ -3,6 +3,7 @@
 //! half and the other half scored), beside the trivial baselines. [`HeldOut`] is the observer
 //! that does it between training steps, on a schedule, where held-out frames exist.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -12,6 +13,7 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 use uw_metrics::SizeMismatch;
 use uw_msgs::Intrinsics;
+use uw_nerf::poses::PoseFitConfig;
 use uw_nerf::{NerfError, Rendered, Trainer};
 
 use crate::{Event, Observer, ObserverError, TrainClock};
@@ -216,6 +218,44 @@ pub struct HeldFrame {
     pub raw: Option<RgbImage>,
 }
 
+/// Where each held-out frame is rendered: each choice gives its own row, never in place of
+/// another (docs/evaluation.md).
+#[derive(Debug, Clone, Copy)]
+pub enum EvalPoses<'a> {
+    /// At the pose the system has: odometry, with the correction refinement learnt (row
+    /// `nerf`).
+    System,
+    /// At that pose fitted to the frame with the field frozen (BARF's test-time pose
+    /// optimisation; row `nerf, test-time poses`).
+    TestTime(&'a PoseFitConfig),
+    /// At given poses by frame stamp (a synthetic dive's truth, in the model's frame; row
+    /// `nerf, true poses`); frames without one are not scored.
+    Given(&'a HashMap<u64, Isometry3<f64>>),
+}
+
+impl EvalPoses<'_> {
+    /// The row's method name.
+    pub fn method(&self) -> &'static str {
+        match self {
+            EvalPoses::System => "nerf",
+            EvalPoses::TestTime(_) => "nerf, test-time poses",
+            EvalPoses::Given(_) => "nerf, true poses",
+        }
+    }
+
+    /// The pose to render frame `f` at (None: not scored).
+    fn pose_of(&self, trainer: &mut Trainer, f: &HeldFrame) -> Result<Option<Isometry3<f64>>, NerfError> {
+        let system = trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
+        Ok(match self {
+            EvalPoses::System => Some(system),
+            EvalPoses::TestTime(fit) => {
+                Some(trainer.fit_pose(f.image.as_raw(), &f.intrinsics, &system, fit, f.index as u64)?.pose)
+            }
+            EvalPoses::Given(poses) => poses.get(&f.stamp_ns).copied(),
+        })
+    }
+}
+
 /// The held-out evaluation, an observer: at each point of its schedule the session hands it the
 /// model between steps, and it scores renders at the held-out poses (`subset` of them, evenly
 /// spread). The frontend runs the final, complete evaluation itself ([`HeldOut::evaluate`]).
@@ -275,7 +315,7 @@ impl HeldOut {
         !self.frames.is_empty() && self.pending.first().is_some_and(|p| p.reached(clock))
     }
 
-    /// Scores renders at the poses of `subset` of the frames (`None`: all) and keeps the row;
+    /// Scores renders at `poses` of `subset` of the frames (`None`: all) and keeps the row;
     /// `each` gets every frame with its render and the render's RGB8 pixels (to write or record
     /// them). An evaluation stopped early scores the frames done.
     pub fn evaluate(
@@ -283,6 +323,7 @@ impl HeldOut {
         trainer: &mut Trainer,
         clock: TrainClock,
         subset: Option<usize>,
+        poses: EvalPoses<'_>,
         mut each: impl FnMut(&HeldFrame, &Rendered, &[u8]) -> Result<(), ObserverError>,
     ) -> Result<&EvalRow, EvaluationError> {
         let t0 = Instant::now();
@@ -296,17 +337,18 @@ impl HeldOut {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
                 break;
             }
-            // at the pose the system has: odometry, with the correction refinement learnt
-            let r = trainer.render(&trainer.corrected_pose(&f.pose, Some(f.stamp_ns)), &f.intrinsics)?;
+            let Some(pose) = poses.pose_of(trainer, f)? else { continue };
+            let r = trainer.render(&pose, &f.intrinsics)?;
             let rgb = r.to_rgb8();
             scores.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
             each(f, &r, &rgb).map_err(EvaluationError::Output)?;
         }
-        let row = EvalRow::mean("nerf", clock.seconds, trainer.step_count(), &scores);
+        let row = EvalRow::mean(poses.method(), clock.seconds, trainer.step_count(), &scores);
         log::info!(
-            "{:.0} s, step {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
+            "{:.0} s, step {}, {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
             row.train_seconds,
             row.step,
+            row.method,
             row.csnr_db,
             row.psnr_db,
             row.frames
@@ -333,7 +375,7 @@ impl<T> Observer<T> for HeldOut {
         while self.pending.first().is_some_and(|p| p.reached(clock)) {
             self.pending.remove(0);
         }
-        self.evaluate(trainer, clock, self.subset, |_, _, _| Ok(()))?;
+        self.evaluate(trainer, clock, self.subset, EvalPoses::System, |_, _, _| Ok(()))?;
         Ok(())
     }
 }

@@ -220,7 +220,7 @@ fn bad_configurations_and_failing_observers_stop_the_session_with_a_reason() {
 
 #[test]
 fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_when_asked() {
-    use crate::evaluation::{HeldFrame, HeldOut};
+    use crate::evaluation::{EvalPoses, HeldFrame, HeldOut};
     let all = views(10, 32, 24, 2.4);
     let held: Vec<HeldFrame> = all
         .iter()
@@ -261,7 +261,7 @@ fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_wh
     let (trainer, (_, evaluation), clock) = session.flushed_parts().unwrap();
     let mut handed = Vec::new();
     let row = evaluation
-        .evaluate(trainer, clock, None, |f, r, rgb| {
+        .evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
             handed.push((f.index, rgb.len() == (r.width * r.height * 3) as usize));
             Ok(())
         })
@@ -270,7 +270,9 @@ fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_wh
     assert_eq!(handed, vec![(1, true), (4, true), (7, true)]);
     assert_eq!((row.step, row.frames), (10, 3));
     // what the caller does with a render fails: the evaluation says why
-    let err = evaluation.evaluate(trainer, clock, None, |_, _, _| Err("no space left".into())).unwrap_err();
+    let err = evaluation
+        .evaluate(trainer, clock, None, EvalPoses::System, |_, _, _| Err("no space left".into()))
+        .unwrap_err();
     assert!(err.to_string().contains("no space left"), "{err}");
     // the stop flag ends training before the next step
     let stop = AtomicBool::new(true);

@@ -350,6 +350,10 @@ struct RunArgs {
     /// renders and the report use the corrected poses.
     #[arg(long)]
     refine_poses: bool,
+    /// Also score the held-out frames at poses fitted to each with the model frozen (BARF's
+    /// test-time pose optimisation), in a row of its own.
+    #[arg(long)]
+    test_time_poses: bool,
     /// With --water-feedback: the model learns on from each fitted water instead of holding it.
     #[arg(long)]
     water_feedback_learn: bool,
@@ -523,6 +527,7 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         rerun_connect: a.rerun_connect,
         progress: !a.quiet,
         interrupt,
+        test_time_poses: a.test_time_poses.then(Default::default),
         backend: a.backend,
         ..Default::default()
     };

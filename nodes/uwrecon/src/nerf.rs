@@ -9,7 +9,7 @@ use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
 use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
 pub use uw_session::Budget;
-use uw_session::evaluation::{EvalRow, HeldFrame, HeldOut, baselines};
+use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, HeldOut, baselines};
 use uw_session::params::NerfNodeParams;
 use uw_session::{Session, SessionConfig};
 
@@ -182,7 +182,7 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
     if !held_out.frames().is_empty() {
         let holdout_dir = model.join("holdout");
         std::fs::create_dir_all(&holdout_dir)?;
-        held_out.evaluate(trainer, clock, None, |f, r, rgb| {
+        held_out.evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
             let name = png_name(&held[f.index].file_path);
             Ok(write_rgb_png(&holdout_dir.join(name), r.width, r.height, rgb.to_vec())?)
         })?;

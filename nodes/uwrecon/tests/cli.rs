@@ -602,9 +602,13 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     // evaluation over training time: baselines, end of the bag, half-way, end
     let eval = report["nerf"]["eval"].as_array().unwrap();
     let methods: Vec<&str> = eval.iter().map(|r| r["method"].as_str().unwrap()).collect();
-    assert_eq!(methods, ["flat mean color", "per-row mean", "nerf", "nerf", "nerf"], "{eval:?}");
-    let last = eval.last().unwrap();
+    assert_eq!(methods, ["flat mean color", "per-row mean", "nerf", "nerf", "nerf", "nerf, true poses"], "{eval:?}");
+    let last = &eval[4];
     assert_eq!(last["frames"], 5);
+    // a synthetic dive is also scored at the true poses: with odometry this good, close to
+    // the score at the poses the system has
+    let at_truth = eval[5]["csnr_db"].as_f64().unwrap();
+    assert!((at_truth - last["csnr_db"].as_f64().unwrap()).abs() < 1.0, "{eval:?}");
     assert_eq!(last["step"], 80);
     assert!(last["csnr_db"].as_f64().unwrap() > eval[0]["csnr_db"].as_f64().unwrap() + 1.0, "{eval:?}");
     // the fitted water beside the dive's true one
@@ -789,7 +793,11 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     assert_eq!(dive["config"]["odometry"]["kind"], "dead_reckoning", "the lawnmower's default odometry");
     assert_eq!(dive["config"]["survey"]["kind"], "lawnmower");
     let cfg = dir.path().join("run.yaml");
-    std::fs::write(&cfg, format!("{SMALL_NERF}  poses:\n    warmup_steps: 10\n    update_interval: 1\n")).unwrap();
+    std::fs::write(
+        &cfg,
+        format!("{SMALL_NERF}  poses:\n    warmup_steps: 10\n    gradient_interval: 1\n    solve_interval: 5\n"),
+    )
+    .unwrap();
     let out = dir.path().join("run");
     let stdout = ok(&[
         "run",
@@ -801,6 +809,7 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
         "--config",
         s(&cfg),
         "--refine-poses",
+        "--test-time-poses",
         "--flythrough",
         "0",
         "--no-recording",
@@ -808,6 +817,16 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     ]);
     assert!(stdout.contains("pose corrections") && stdout.contains("keyframe trajectory odometry"), "{stdout}");
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    // each pose choice in its own row: the system's, test-time fitted, the truth's
+    let rows = report["nerf"]["eval"].as_array().unwrap();
+    let frames_of = |method: &str| {
+        let row = rows.iter().rev().find(|r| r["method"] == method);
+        row.and_then(|r| r["frames"].as_u64()).unwrap_or_else(|| panic!("no {method} row: {rows:?}"))
+    };
+    let held = frames_of("nerf");
+    assert!(held >= 1);
+    assert_eq!(frames_of("nerf, test-time poses"), held);
+    assert_eq!(frames_of("nerf, true poses"), held);
     let poses = &report["nerf"]["poses"];
     assert_eq!(poses["refined"], true);
     let keyframes = poses["corrections"]["keyframes"].as_u64().unwrap();

@@ -1,13 +1,19 @@
-//! The trainer's pose refinement ([`crate::poses`]): the keyframes' corrections learn from each
-//! step's ray gradients and the priors, and any stamp gets the correction interpolated between
-//! the keyframes around it.
+//! The trainer's pose refinement ([`crate::poses`]): the keyframes' corrections gather the
+//! training steps' ray gradients and take Gauss-Newton steps on them and the priors; any stamp
+//! gets the correction interpolated between the keyframes around it; and a held-out frame's
+//! pose can be fitted to the frozen field (test-time pose optimisation).
 
 use nalgebra::Isometry3;
+use uw_common::Rng;
 
-use super::Trainer;
-use crate::camera::Camera;
+use super::{Trainer, push_random_ray};
+use crate::backend::{LossWeights, RayBatch};
+use crate::camera::{Camera, Intrinsics, validate_pose};
 use crate::error::NerfError;
-use crate::poses::{CorrectionSizes, PoseCorrection, interpolate};
+use crate::poses::{
+    Annealing, CorrectionSizes, LearntCorrection, MIN_RAYS_PER_SOLVE, PoseCorrection, PoseFit, PoseFitConfig,
+    SolveOutcome, interpolate,
+};
 
 /// Shortest time between two keyframes the relative prior assumes, seconds (keyframes at one
 /// stamp would otherwise be tied rigidly).
@@ -15,14 +21,37 @@ const MIN_PRIOR_INTERVAL_S: f64 = 0.05;
 /// The interval the relative prior assumes between keyframes without stamps, seconds.
 const UNSTAMPED_INTERVAL_S: f64 = 1.0;
 
+/// Two keyframes consecutive in time ([`Trainer::time_links`]).
+struct Link {
+    a: usize,
+    b: usize,
+    seconds: f64,
+    jump: bool,
+}
+
 impl Trainer {
-    /// Whether this step refines poses: refinement is on and the warm-up is over.
-    pub(super) fn refining(&self) -> bool {
+    /// Whether this step's rays give pose gradients: refinement is on and the warm-up is over.
+    pub(super) fn pose_gradient_step(&self) -> bool {
         let p = &self.config.poses;
         p.enabled
             && self.step >= p.warmup_steps
-            && self.step.is_multiple_of(p.update_interval)
+            && self.step.is_multiple_of(p.gradient_interval)
             && !self.pose_gradients_missing
+    }
+
+    /// Whether the corrections take their Gauss-Newton steps after this step.
+    pub(super) fn pose_solve_step(&self) -> bool {
+        let p = &self.config.poses;
+        p.enabled && self.step >= p.warmup_steps && (self.step + 1).is_multiple_of(p.solve_interval)
+    }
+
+    /// This step's coarse-to-fine annealing (nothing when off or over).
+    pub(super) fn annealing(&self) -> Annealing {
+        let p = &self.config.poses;
+        if !p.enabled {
+            return Annealing::default();
+        }
+        crate::poses::anneal(self.config.grid.levels, p.anneal_start_levels, p.anneal_steps, self.step)
     }
 
     /// The correction at `stamp_ns`, interpolated between the stamped keyframes around it
@@ -50,40 +79,47 @@ impl Trainer {
         Some((newest.stamp_ns?, newest.corrected_pose() * newest.pose.inverse()))
     }
 
-    /// Sizes of the keyframes' corrections.
+    /// Sizes of the keyframes' corrections, and the odometry jumps between them.
     pub fn correction_sizes(&self) -> CorrectionSizes {
         let corrections: Vec<PoseCorrection> = self.keyframes.iter().map(|k| k.learnt.value).collect();
-        CorrectionSizes::of(&corrections)
+        let jumps = self.time_links().iter().filter(|l| l.jump).count();
+        CorrectionSizes { odometry_jumps: jumps, ..CorrectionSizes::of(&corrections) }
     }
 
-    /// One update of the corrections after a step: each keyframe's rays' gradients, the
-    /// priors, Adam; a keyframe whose correction left its bounds is dropped.
-    pub(super) fn refine_poses(&mut self) -> Result<(), NerfError> {
+    /// Gives each keyframe the pose gradients of its rays in the step just done (`mse`: the
+    /// step's mean squared error per channel).
+    pub(super) fn gather_pose_gradients(&mut self, mse: f32) {
         let Some(grads) = self.backend.ray_gradients() else {
             log::warn!(
                 "pose refinement: the {} backend computes no pose gradients; poses stay as given",
                 self.backend.describe()
             );
             self.pose_gradients_missing = true;
-            return Ok(());
+            return;
         };
         if grads.len() != self.batch.len() || self.batch_keyframes.len() != self.batch.len() {
-            return Ok(());
+            return;
         }
+        // the step's loss is the mean over rays and channels
+        let scale = 1.0 / (3 * self.batch.len()) as f64;
         for ((g, &k), dir) in grads.iter().zip(&self.batch_keyframes).zip(&self.batch.dirs) {
             if let Some(kf) = self.keyframes.get_mut(k as usize) {
-                kf.learnt.add_ray(dir, g);
+                kf.learnt.add_ray(dir, g, scale, mse as f64);
             }
         }
+    }
+
+    /// Each keyframe's correction takes its Gauss-Newton step on the gradients gathered and the
+    /// priors; a keyframe whose correction left its bounds is dropped.
+    pub(super) fn solve_poses(&mut self) -> Result<(), NerfError> {
         self.add_pose_priors();
         let p = &self.config.poses;
-        let schedule = self.config.learning_rate(self.step) / self.config.train.learning_rate;
-        let lr = [p.rotation_lr * schedule, p.translation_lr * schedule];
-        let mut skipped = false;
+        let max_step = [p.max_step_rotation_rad, p.max_step_translation_m];
+        let mut rejected = false;
         for kf in &mut self.keyframes {
-            skipped |= !kf.learnt.update(lr);
+            rejected |= kf.learnt.solve(p.damping, max_step) == SolveOutcome::Rejected;
         }
-        if skipped {
+        if rejected {
             self.counters.poses.skipped_updates += 1;
         }
         self.drop_diverged()?;
@@ -94,34 +130,144 @@ impl Trainer {
         Ok(())
     }
 
+    /// Test-time pose optimisation: fits the camera-to-world `pose` of `image` (RGB8 of
+    /// `intrinsics`) to the field, which stays as it is ([`PoseFitConfig`]); the rays are
+    /// drawn with `seed`, so the training's sampling is untouched. Errs on a bad image or pose,
+    /// or when the backend computes no pose gradients.
+    pub fn fit_pose(
+        &mut self,
+        image: &[u8],
+        intrinsics: &Intrinsics,
+        pose: &Isometry3<f64>,
+        fit: &PoseFitConfig,
+        seed: u64,
+    ) -> Result<PoseFit, NerfError> {
+        let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
+        intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
+        validate_pose(pose).map_err(|e| NerfError::BadRequest(e.to_string()))?;
+        let (w, h) = (intrinsics.width as u64, intrinsics.height as u64);
+        if image.len() as u64 != w * h * 3 {
+            return Err(NerfError::BadRequest(format!(
+                "image has {} values, {w}x{h} RGB needs {}",
+                image.len(),
+                w * h * 3
+            )));
+        }
+        let t = &self.config.train;
+        let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: 0.0 };
+        let mut rng = Rng::new(seed, 22);
+        let mut learnt = LearntCorrection::new(PoseCorrection::default());
+        let mut result = PoseFit { pose: *pose, correction: PoseCorrection::default(), mse: [f64::NAN; 2], steps: 0 };
+        let mut rays = RayBatch { pose_gradients: true, annealing: self.annealing(), ..Default::default() };
+        let sigma = [
+            fit.prior_rotation_rad,
+            fit.prior_rotation_rad,
+            fit.prior_rotation_rad,
+            fit.prior_translation_m,
+            fit.prior_translation_m,
+            fit.prior_translation_m,
+        ];
+        for i in 0..fit.iterations {
+            let camera = Camera::from_pose(&learnt.value.apply(pose), &origin);
+            rays.clear();
+            for _ in 0..fit.rays.max(MIN_RAYS_PER_SOLVE as usize) {
+                push_random_ray(&mut rays, &mut rng, &camera, intrinsics, image);
+            }
+            let Some(stats) = self.backend.frozen_ray_gradients(&rays, &self.grid, &self.config.march, &weights)?
+            else {
+                return Err(NerfError::BadRequest(format!(
+                    "the {} backend computes no pose gradients",
+                    self.backend.describe()
+                )));
+            };
+            let grads = self.backend.ray_gradients().unwrap_or(&[]);
+            if stats.skipped || grads.len() != rays.len() {
+                break;
+            }
+            if i == 0 {
+                result.mse[0] = stats.mse as f64;
+            }
+            result.mse[1] = stats.mse as f64;
+            let scale = 1.0 / (3 * rays.len()) as f64;
+            for (g, dir) in grads.iter().zip(&rays.dirs) {
+                learnt.add_ray(dir, g, scale, stats.mse as f64);
+            }
+            learnt.add_prior(&[0.0; 6], 1.0, &sigma);
+            if learnt.solve(fit.damping, [fit.max_step_rotation_rad, fit.max_step_translation_m]) == SolveOutcome::Moved
+            {
+                result.steps += 1;
+            }
+        }
+        result.correction = learnt.value;
+        result.pose = learnt.value.apply(pose);
+        Ok(result)
+    }
+
     /// The gradients of the absolute prior (towards zero) and of the relative prior between
-    /// keyframes consecutive in time.
+    /// keyframes consecutive in time (not across an odometry jump).
     fn add_pose_priors(&mut self) {
         let p = &self.config.poses;
-        let n = self.keyframes.len();
-        if n == 0 || p.prior_weight == 0.0 {
+        if self.keyframes.is_empty() || p.prior_weight == 0.0 {
             return;
         }
-        let w = p.prior_weight / n as f64;
+        let w = p.prior_weight;
         let (r, t) = (p.prior_rotation_rad, p.prior_translation_m);
         let absolute = [r, r, r, t, t, t];
         for kf in &mut self.keyframes {
             kf.learnt.add_prior(&[0.0; 6], w, &absolute);
         }
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by_key(|&i| (self.keyframes[i].stamp_ns.unwrap_or(0), self.keyframes[i].id));
         let (rr, rt) = (p.relative_rotation_rad, p.relative_translation_m);
-        for pair in order.windows(2) {
-            let (a, b) = (pair[0], pair[1]);
-            let dt = match (self.keyframes[a].stamp_ns, self.keyframes[b].stamp_ns) {
-                (Some(sa), Some(sb)) => (sb.saturating_sub(sa) as f64 * 1e-9).max(MIN_PRIOR_INTERVAL_S),
-                _ => UNSTAMPED_INTERVAL_S,
-            };
-            let root = dt.sqrt();
+        for link in self.time_links() {
+            let Link { a, b, seconds, jump } = link;
+            if jump {
+                continue;
+            }
+            let root = seconds.max(MIN_PRIOR_INTERVAL_S).sqrt();
             let sigma = [rr * root, rr * root, rr * root, rt * root, rt * root, rt * root];
             let (xa, xb) = (self.keyframes[a].learnt.values(), self.keyframes[b].learnt.values());
             self.keyframes[a].learnt.add_prior(&xb, w, &sigma);
             self.keyframes[b].learnt.add_prior(&xa, w, &sigma);
+        }
+    }
+
+    /// The keyframes consecutive in time (by stamp, then id), with the time between them and
+    /// whether the odometry jumped between them.
+    fn time_links(&self) -> Vec<Link> {
+        let mut order: Vec<usize> = (0..self.keyframes.len()).collect();
+        order.sort_by_key(|&i| (self.keyframes[i].stamp_ns.unwrap_or(0), self.keyframes[i].id));
+        order.windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
+    }
+
+    fn link(&self, a: usize, b: usize) -> Link {
+        let (ka, kb) = (&self.keyframes[a], &self.keyframes[b]);
+        let seconds = match (ka.stamp_ns, kb.stamp_ns) {
+            (Some(sa), Some(sb)) => sb.abs_diff(sa) as f64 * 1e-9,
+            _ => UNSTAMPED_INTERVAL_S,
+        };
+        let moved = (kb.pose.translation.vector - ka.pose.translation.vector).norm();
+        let jump = moved > self.config.poses.max_odometry_speed_mps * seconds.max(MIN_PRIOR_INTERVAL_S);
+        Link { a, b, seconds, jump }
+    }
+
+    /// Logs an odometry jump between the keyframe just added (index `new`) and the one before
+    /// it in time.
+    pub(super) fn check_odometry_jump(&self, new: usize) {
+        let Some(stamp) = self.keyframes[new].stamp_ns else { return };
+        let before = (0..self.keyframes.len())
+            .filter(|&i| i != new && self.keyframes[i].stamp_ns.is_some_and(|s| s <= stamp))
+            .max_by_key(|&i| (self.keyframes[i].stamp_ns, self.keyframes[i].id));
+        if let Some(b) = before {
+            let link = self.link(b, new);
+            if link.jump {
+                let (ka, kb) = (&self.keyframes[b], &self.keyframes[new]);
+                log::warn!(
+                    "pose refinement: odometry jumped {:.2} m in {:.2} s between keyframes {} and {} (a reset or a fault?): their corrections are not tied",
+                    (kb.pose.translation.vector - ka.pose.translation.vector).norm(),
+                    link.seconds,
+                    ka.id,
+                    kb.id
+                );
+            }
         }
     }
 
@@ -138,7 +284,7 @@ impl Trainer {
             log::warn!("pose refinement: every correction diverged; all reset to zero");
             self.counters.poses.diverged_keyframes += before as u64;
             for kf in &mut self.keyframes {
-                kf.learnt = crate::poses::LearntCorrection::new(PoseCorrection::default());
+                kf.learnt = LearntCorrection::new(PoseCorrection::default());
             }
             return Ok(());
         }

@@ -13,7 +13,7 @@ use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
 
 use super::report::RestorationReport;
 use super::{RunObserver, RunSession};
-use uw_session::evaluation::{EvalRow, HeldFrame, Scores, score};
+use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, Scores, score};
 
 /// The final evaluation, on every held-out frame: renders, depths and side-by-side comparisons
 /// written into `dir` (`render/`, `depth/`, `compare/`) and into the recording.
@@ -23,7 +23,7 @@ pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool)
     let RunObserver { held, recorder, .. } = observer;
     let bar = crate::progress::bar(progress, held.frames().len() as u64, "evaluate");
     let step = trainer.step_count();
-    let row = held.evaluate(trainer, clock, None, |f, r, rgb| {
+    let row = held.evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
         let name = format!("frame_{:04}.png", f.index);
         let rendered = image::RgbImage::from_raw(r.width, r.height, rgb.to_vec()).context("render size")?;
         crate::frames::write_png(&dir.join("render").join(&name), &rendered)?;
@@ -40,6 +40,34 @@ pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool)
     })?;
     recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
     bar.finish_and_clear();
+    Ok(())
+}
+
+/// The held-out rows at other poses than the system's, each its own row: fitted to each frame
+/// with the field frozen (with `fit`), and on a synthetic dive at the true poses, brought into
+/// the model's frame by the rigid alignment of the keyframes' true positions to their
+/// corrected ones.
+pub(super) fn evaluate_other_poses(
+    session: &mut RunSession,
+    bag_path: &Path,
+    fit: Option<&uw_nerf::poses::PoseFitConfig>,
+) -> anyhow::Result<()> {
+    let (trainer, observer, clock) = session.flushed_parts()?;
+    if let Some(fit) = fit {
+        observer.held.evaluate(trainer, clock, None, EvalPoses::TestTime(fit), |_, _, _| Ok(()))?;
+    }
+    let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return Ok(()) };
+    let (mut exact, mut corrected) = (Vec::new(), Vec::new());
+    for kf in trainer.keyframes() {
+        if let Some(t) = kf.stamp_ns.and_then(|s| truth.get(&s)) {
+            exact.push(t.translation.vector);
+            corrected.push(kf.corrected_pose().translation.vector);
+        }
+    }
+    let Some(to_model) = uw_session::trajectory::rigid_alignment(&exact, &corrected) else { return Ok(()) };
+    let held: std::collections::HashMap<u64, Isometry3<f64>> =
+        observer.held.frames().iter().filter_map(|f| Some((f.stamp_ns, to_model * truth.get(&f.stamp_ns)?))).collect();
+    observer.held.evaluate(trainer, clock, None, EvalPoses::Given(&held), |_, _, _| Ok(()))?;
     Ok(())
 }
 

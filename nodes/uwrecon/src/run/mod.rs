@@ -30,7 +30,7 @@ use uw_session::{Budget, Event, Observer, ObserverError, Session, SessionConfig,
 use uw_water::keyframes::KeyframeWaterSettings;
 
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
-use holdout::{evaluate_all, restoration, true_water};
+use holdout::{evaluate_all, evaluate_other_poses, restoration, true_water};
 pub use report::*;
 
 /// Every stage's parameters: one YAML with the nodes' sections (`enhance_node:`,
@@ -126,6 +126,9 @@ pub struct RunOptions {
     pub progress: bool,
     /// Set (e.g. by Ctrl-C) to stop early: the model and report are saved, the run fails.
     pub interrupt: Arc<AtomicBool>,
+    /// Also score the held-out frames at poses fitted to each with the field frozen (a row of
+    /// its own; none by default).
+    pub test_time_poses: Option<uw_nerf::poses::PoseFitConfig>,
     /// Which backend trains the NeRF.
     pub backend: uw_nerf::BackendChoice,
 }
@@ -152,6 +155,7 @@ impl Default for RunOptions {
             rerun_connect: None,
             progress: false,
             interrupt: Arc::new(AtomicBool::new(false)),
+            test_time_poses: None,
             backend: uw_nerf::BackendChoice::Auto,
         }
     }
@@ -205,6 +209,16 @@ impl RunObserver {
             .collect();
         let r = trainer.occupancy().cell_size() / 2.0;
         self.recorder.occupancy(&self.world, trainer.step_count(), seconds, &centres, r);
+    }
+
+    /// The keyframes' camera centres in time order, as odometry gave them and as refined.
+    fn record_keyframe_paths(&mut self, trainer: &Trainer, seconds: f64) {
+        let mut kfs: Vec<&uw_nerf::trainer::Keyframe> = trainer.keyframes().iter().collect();
+        kfs.sort_by_key(|k| (k.stamp_ns, k.id));
+        let centre = |p: nalgebra::Isometry3<f64>| p.translation.vector.map(|v| v as f32).into();
+        let odometry: Vec<[f32; 3]> = kfs.iter().map(|k| centre(k.pose)).collect();
+        let refined: Vec<[f32; 3]> = kfs.iter().map(|k| centre(k.corrected_pose())).collect();
+        self.recorder.keyframe_paths(&self.world, trainer.step_count(), seconds, &odometry, &refined);
     }
 }
 
@@ -382,6 +396,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         }
         real.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
         evaluate_all(&mut session, &holdout_dir, opts.progress)?;
+        evaluate_other_poses(&mut session, bag_path, opts.test_time_poses.as_ref())?;
         if let Some(truth) = &truth_dir {
             report.restoration = restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt)?;
         }
@@ -389,6 +404,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     report.nerf.eval.extend(session.observer().held.rows().iter().cloned());
     let (trainer, observer, clock) = session.flushed_parts()?;
     observer.record_occupancy(trainer, clock.seconds);
+    observer.record_keyframe_paths(trainer, clock.seconds);
     eval_s += t_e.elapsed().as_secs_f64();
     report.timings_s.evaluate = eval_s;
 

@@ -262,11 +262,18 @@ pub fn render_markdown(r: &RunReport) -> String {
         "## NeRF\n\n{} steps ({} while the bag streamed in) in {:.1} s of training, {:.0} samples/s, {} skipped; {} of {} occupancy cells occupied.\n\n",
         n.steps, n.live_steps, n.train_seconds, n.samples_per_second, n.skipped_steps, n.occupied_cells, n.cells
     );
-    s += "Held-out frames (docs/evaluation.md; the trivial baselines first):\n\n| method | train s | step | frames | cSNR dB | PSNR dB | SSIM |\n|---|---|---|---|---|---|---|\n";
+    s += "Held-out frames (docs/evaluation.md; the trivial baselines first; exposure-fitted: each frame's exposure fitted on its left half, the right half scored):\n\n| method | train s | step | frames | cSNR dB | PSNR dB | SSIM | cSNR exposure-fitted dB |\n|---|---|---|---|---|---|---|---|\n";
     for row in &n.eval {
         s += &format!(
-            "| {} | {:.1} | {} | {} | {:.2} | {:.2} | {:.4} |\n",
-            row.method, row.train_seconds, row.step, row.frames, row.csnr_db, row.psnr_db, row.ssim
+            "| {} | {:.1} | {} | {} | {:.2} | {:.2} | {:.4} | {:.2} |\n",
+            row.method,
+            row.train_seconds,
+            row.step,
+            row.frames,
+            row.csnr_db,
+            row.psnr_db,
+            row.ssim,
+            row.csnr_exposure_fitted_db
         );
     }
     let fmt3 = |v: &[f64; 3]| format!("{:.3} / {:.3} / {:.3}", v[0], v[1], v[2]);
