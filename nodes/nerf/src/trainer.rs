@@ -507,6 +507,15 @@ impl Trainer {
         self.medium_held
     }
 
+    /// The camera of a requested view (a render, a pose fit) in the model frame; errs on bad
+    /// intrinsics or pose, or before the first keyframe.
+    pub(crate) fn requested_camera(&self, pose: &Isometry3<f64>, intrinsics: &Intrinsics) -> Result<Camera, NerfError> {
+        let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
+        intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
+        validate_pose(pose).map_err(|e| NerfError::BadRequest(e.to_string()))?;
+        Ok(Camera::from_pose(pose, &origin))
+    }
+
     /// [`Trainer::render`] through the water or of the water-free scene.
     pub fn render_view(
         &mut self,
@@ -514,10 +523,7 @@ impl Trainer {
         intrinsics: &Intrinsics,
         view: MediumView,
     ) -> Result<Rendered, NerfError> {
-        let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
-        intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
-        validate_pose(pose).map_err(|e| NerfError::BadRequest(e.to_string()))?;
-        let camera = Camera::from_pose(pose, &origin);
+        let camera = self.requested_camera(pose, intrinsics)?;
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let mut rays = RayBatch::default();
         for v in 0..h {

@@ -8,7 +8,7 @@ use uw_common::Rng;
 
 use super::{Trainer, push_random_ray};
 use crate::backend::{LossWeights, RayBatch};
-use crate::camera::{Camera, Intrinsics, validate_pose};
+use crate::camera::{Camera, Intrinsics};
 use crate::error::NerfError;
 use crate::poses::{
     Annealing, CorrectionSizes, LearntCorrection, MIN_RAYS_PER_SOLVE, PoseCorrection, PoseFit, PoseFitConfig,
@@ -142,9 +142,9 @@ impl Trainer {
         fit: &PoseFitConfig,
         seed: u64,
     ) -> Result<PoseFit, NerfError> {
-        let origin = self.origin.ok_or(NerfError::NoKeyframes)?;
-        intrinsics.validate().map_err(|e| NerfError::BadRequest(e.to_string()))?;
-        validate_pose(pose).map_err(|e| NerfError::BadRequest(e.to_string()))?;
+        // validates the request; the model's origin exists once it passes
+        self.requested_camera(pose, intrinsics)?;
+        let origin = self.origin.unwrap_or_default();
         let (w, h) = (intrinsics.width as u64, intrinsics.height as u64);
         if image.len() as u64 != w * h * 3 {
             return Err(NerfError::BadRequest(format!(
