@@ -3,7 +3,9 @@
 enhance_node:
   ros__parameters:
     # Every node also takes rerun_url (stream to a rerun viewer, e.g.
-    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off; and
+    # diagnostics_period_s (status on /diagnostics every so many seconds, default 1; 0: off)
+    # and use_sim_time (stamp with the time on /clock, default false).
     # Carry state across frames (video); false = every frame on its own.
     temporal: true
     # Weight of the new frame in the temporal smoothing, (0, 1].

@@ -2,7 +2,9 @@
 keyframe_node:
   ros__parameters:
     # Every node also takes rerun_url (stream to a rerun viewer, e.g.
-    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off; and
+    # diagnostics_period_s (status on /diagnostics every so many seconds, default 1; 0: off)
+    # and use_sim_time (stamp with the time on /clock, default false).
     # Largest odometry gap (seconds) an image stamp may be interpolated across.
     max_odom_gap: 0.2
     # Odometry poses kept (50 Hz odometry: 60 s), 2-1000000.

@@ -5,7 +5,9 @@
 nerf_node:
   ros__parameters:
     # Every node also takes rerun_url (stream to a rerun viewer, e.g.
-    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off.
+    # rerun+http://127.0.0.1:9876/proxy) and rerun_save (record to FILE.rrd); both empty: off; and
+    # diagnostics_period_s (status on /diagnostics every so many seconds, default 1; 0: off)
+    # and use_sim_time (stamp with the time on /clock, default false).
     # --- the node ---
     # NeRF backend: auto (a hardware GPU through wgpu when there is one, else the CPU; a
     # software adapter such as lavapipe is never picked), cpu, or gpu (the best adapter,

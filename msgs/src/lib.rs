@@ -73,6 +73,7 @@ pub const KNOWN_TYPES: &[&str] = &[
     TrainingStatus::ROS_NAME,
     Header::ROS_NAME,
     Clock::ROS_NAME,
+    DiagnosticArray::ROS_NAME,
 ];
 
 /// Runs `visitor` with the type named `type_name` (a ROS name, `pkg/msg/Type`); `None` when the
@@ -95,7 +96,8 @@ pub fn visit_known_type<V: MessageTypeVisitor>(type_name: &str, visitor: V) -> O
         Keyframe,
         TrainingStatus,
         Header,
-        Clock
+        Clock,
+        DiagnosticArray
     );
     None
 }

@@ -392,6 +392,55 @@ pub struct Clock {
 }
 ros_message!(Clock, "rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n", [Time]);
 
+/// diagnostic_msgs/KeyValue: one named value of a diagnostic status.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+ros_message!(KeyValue, "diagnostic_msgs/msg/KeyValue", "string key\nstring value\n", []);
+
+/// diagnostic_msgs/DiagnosticStatus: the health of one component (`level` is one of the
+/// `LEVEL_*` constants).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+ros_message!(
+    DiagnosticStatus,
+    "diagnostic_msgs/msg/DiagnosticStatus",
+    "byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\nbyte level\nstring name\nstring message\nstring hardware_id\ndiagnostic_msgs/KeyValue[] values\n",
+    [KeyValue]
+);
+
+impl DiagnosticStatus {
+    /// Working as expected.
+    pub const LEVEL_OK: u8 = 0;
+    /// Working, with something to look at.
+    pub const LEVEL_WARN: u8 = 1;
+    /// Not doing its job.
+    pub const LEVEL_ERROR: u8 = 2;
+    /// No recent report (set by aggregators, not by the component itself).
+    pub const LEVEL_STALE: u8 = 3;
+}
+
+/// diagnostic_msgs/DiagnosticArray: what `/diagnostics` carries.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+ros_message!(
+    DiagnosticArray,
+    "diagnostic_msgs/msg/DiagnosticArray",
+    "std_msgs/Header header\ndiagnostic_msgs/DiagnosticStatus[] status\n",
+    [Header, DiagnosticStatus]
+);
+
 /// uw_msgs/Keyframe: an enhanced image with its camera pose in the odom frame.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Keyframe {

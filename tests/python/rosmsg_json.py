@@ -5,7 +5,8 @@ import math
 
 
 def to_plain(value):
-    """Messages become dicts in field order; bytes, numpy arrays and lists become lists."""
+    """Messages become dicts in field order (constants, upper-case, left out: rosbags lists
+    them as fields); bytes, numpy arrays and lists become lists."""
     if isinstance(value, (bytes, bytearray, memoryview)):
         return list(bytes(value))
     if hasattr(value, "tolist"):  # numpy arrays and scalars
@@ -13,7 +14,8 @@ def to_plain(value):
     if isinstance(value, (list, tuple)):
         return [to_plain(v) for v in value]
     if dataclasses.is_dataclass(value):
-        return {f.name: to_plain(getattr(value, f.name)) for f in dataclasses.fields(value) if f.name != "__msgtype__"}
+        return {f.name: to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if f.name != "__msgtype__" and not f.name.isupper()}
     slots = getattr(type(value), "__slots__", None)
     if slots:
         return {name: to_plain(getattr(value, name)) for name in slots}

@@ -44,22 +44,16 @@ pub fn run_python(script: &str, args: &[&std::ffi::OsStr]) -> Output {
 
 /// Decodes a bag message of any type uw_msgs knows into JSON (field names as in the .msg).
 pub fn message_to_json(m: &uw_bag::BagMessage<'_>) -> Result<serde_json::Value, String> {
-    fn j<M: RosMessage>(m: &uw_bag::BagMessage<'_>) -> Result<serde_json::Value, String> {
-        let v: M = m.decode().map_err(|e| e.to_string())?;
-        serde_json::to_value(&v).map_err(|e| e.to_string())
+    struct ToJson<'a, 'b>(&'a uw_bag::BagMessage<'b>);
+    impl MessageTypeVisitor for ToJson<'_, '_> {
+        type Output = Result<serde_json::Value, String>;
+        fn visit<M: RosMessage + Clone + std::fmt::Debug + Send + Sync + 'static>(self) -> Self::Output {
+            let v: M = self.0.decode().map_err(|e| e.to_string())?;
+            serde_json::to_value(&v).map_err(|e| e.to_string())
+        }
     }
-    match m.channel.type_name.as_str() {
-        t if t == Image::ROS_NAME => j::<Image>(m),
-        t if t == CompressedImage::ROS_NAME => j::<CompressedImage>(m),
-        t if t == CameraInfo::ROS_NAME => j::<CameraInfo>(m),
-        t if t == Odometry::ROS_NAME => j::<Odometry>(m),
-        t if t == TFMessage::ROS_NAME => j::<TFMessage>(m),
-        t if t == PoseStamped::ROS_NAME => j::<PoseStamped>(m),
-        t if t == Keyframe::ROS_NAME => j::<Keyframe>(m),
-        t if t == TrainingStatus::ROS_NAME => j::<TrainingStatus>(m),
-        t if t == uw_msgs::Path::ROS_NAME => j::<uw_msgs::Path>(m),
-        t => Err(format!("no struct for {t}")),
-    }
+    let t = m.channel.type_name.as_str();
+    visit_known_type(t, ToJson(m)).unwrap_or_else(|| Err(format!("no struct for {t}")))
 }
 
 /// First difference between two JSON values (numbers: relative 1e-6), or `None`.

@@ -97,6 +97,8 @@ fn python_decodes_every_type_we_write() {
     w.add_topic::<PoseStamped>("/nerf/render_request", TopicQos::Reliable).unwrap();
     w.add_topic::<Keyframe>("/keyframes", TopicQos::Reliable).unwrap();
     w.add_topic::<TrainingStatus>("/nerf/status", TopicQos::Reliable).unwrap();
+    w.add_topic::<DiagnosticArray>("/diagnostics", TopicQos::Reliable).unwrap();
+    w.add_topic::<Clock>("/clock", TopicQos::Reliable).unwrap();
     w.write("/tf_static", 10, &tf).unwrap();
     w.write("/camera/image_raw", 20, &image).unwrap();
     w.write("/camera/image_raw/compressed", 25, &compressed).unwrap();
@@ -105,11 +107,26 @@ fn python_decodes_every_type_we_write() {
     w.write("/nerf/render_request", 50, &PoseStamped { header: header(6, "odom"), pose }).unwrap();
     w.write("/keyframes", 60, &keyframe).unwrap();
     w.write("/nerf/status", 70, &status).unwrap();
+    let diagnostics = DiagnosticArray {
+        header: header(7, ""),
+        status: vec![DiagnosticStatus {
+            level: DiagnosticStatus::LEVEL_WARN,
+            name: "nerf_node".into(),
+            message: "2 keyframes rejected".into(),
+            hardware_id: "cpu".into(),
+            values: vec![
+                KeyValue { key: "rate_in_hz".into(), value: "4.5".into() },
+                KeyValue { key: "rejected".into(), value: "2".into() },
+            ],
+        }],
+    };
+    w.write("/diagnostics", 80, &diagnostics).unwrap();
+    w.write("/clock", 90, &Clock { clock: Time { sec: 8, nanosec: 5 } }).unwrap();
     w.finish().unwrap();
     let expected = dir.path().join("expected.json");
     dump_expected(&bag, &expected);
     let out = run_python("check_our_bag.py", &[bag.as_os_str(), expected.as_os_str()]);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("ok: 8 messages"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("ok: 10 messages"));
 }
 
 #[test]
@@ -172,6 +189,10 @@ fn definitions_equal_rosbags_generated_ros2_definitions() {
         (Odometry::ROS_NAME, Odometry::definition()),
         (TFMessage::ROS_NAME, TFMessage::definition()),
         (Path::ROS_NAME, Path::definition()),
+        (Clock::ROS_NAME, Clock::definition()),
+        (KeyValue::ROS_NAME, KeyValue::definition()),
+        (DiagnosticStatus::ROS_NAME, DiagnosticStatus::definition()),
+        (DiagnosticArray::ROS_NAME, DiagnosticArray::definition()),
     ];
     let names: Vec<&OsStr> = ours.iter().map(|(n, _)| OsStr::new(*n)).collect();
     let out = run_python("msgdefs.py", &names);

@@ -38,6 +38,11 @@ pub fn set(into: &mut Mapping, name: &str, value: &str) -> Result<(), String> {
     } else {
         crate::yaml::parse(value).unwrap_or_else(|_| Value::String(value.to_string()))
     };
+    set_value(into, name, value)
+}
+
+/// Sets parameter `name` (dotted for nested groups) to `value`, creating the groups on the way.
+pub fn set_value(into: &mut Mapping, name: &str, value: Value) -> Result<(), String> {
     let mut parts: Vec<&str> = name.split('.').collect();
     let last = parts.pop().unwrap_or_default();
     let mut map = into;

@@ -191,6 +191,22 @@ impl Selector {
         self.count
     }
 
+    /// The configuration in use.
+    pub fn config(&self) -> &SelectorConfig {
+        &self.config
+    }
+
+    /// Switches to another validated configuration while selecting: the keyframes chosen, the
+    /// last one and the open window stay; the sharpness history keeps its newest `history` values.
+    pub fn reconfigure(&mut self, config: SelectorConfig) -> Result<(), SelectorConfigError> {
+        config.validate()?;
+        while self.history.len() > config.history {
+            self.history.pop_front();
+        }
+        self.config = config;
+        Ok(())
+    }
+
     fn quantile(&mut self, q: f64) -> f64 {
         self.sorted.clear();
         self.sorted.extend(self.history.iter().copied());
@@ -276,6 +292,11 @@ impl<T> CandidateGate<T> {
         self.selector.count()
     }
 
+    /// Switches the selector to another configuration ([`Selector::reconfigure`]).
+    pub fn reconfigure(&mut self, config: SelectorConfig) -> Result<(), SelectorConfigError> {
+        self.selector.reconfigure(config)
+    }
+
     /// Offers a frame with its payload, made only when the frame becomes a candidate; returns
     /// the verdict and, when a window closes, the keyframe chosen with its payload. Payloads of
     /// the candidates not chosen are dropped.
@@ -350,6 +371,35 @@ mod tests {
             chosen.iter().map(|k| k.keyframe_index).collect::<Vec<_>>(),
             (0..chosen.len() as u32).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn reconfiguring_keeps_the_keyframes_chosen_and_applies_the_new_spacing() {
+        let cfg = SelectorConfig { window: 1, max_rate_hz: 1000.0, min_translation: 0.25, ..Default::default() };
+        let mut s = Selector::new(cfg.clone()).unwrap();
+        let mut chosen = Vec::new();
+        for i in 0..20 {
+            chosen.extend(s.offer(frame(i, i as f64 * 0.1, 100.0)).1);
+        }
+        let before = s.count();
+        assert!(before >= 5, "{before}");
+        let wider = SelectorConfig { min_translation: 1.0, history: 5, ..cfg.clone() };
+        s.reconfigure(wider).unwrap();
+        assert_eq!((s.count(), s.history.len(), s.config().min_translation), (before, 5, 1.0));
+        for i in 20..40 {
+            chosen.extend(s.offer(frame(i, i as f64 * 0.1, 100.0)).1);
+        }
+        let after: Vec<&Selected> = chosen.iter().filter(|k| k.frame.index >= 20).collect();
+        assert!(!after.is_empty());
+        // the first one after the change is 1 m from the last one before it
+        let last_before = chosen.iter().rfind(|k| k.frame.index < 20).unwrap();
+        for w in std::iter::once(last_before).chain(after.iter().copied()).collect::<Vec<_>>().windows(2) {
+            let d = (w[1].frame.camera_pose.translation.vector - w[0].frame.camera_pose.translation.vector).norm();
+            assert!(d >= 1.0 - 1e-9, "{d}");
+        }
+        let bad = SelectorConfig { w1: 2.0, ..cfg };
+        assert!(s.reconfigure(bad).is_err());
+        assert_eq!(s.config().min_translation, 1.0, "a refused configuration changes nothing");
     }
 
     #[test]

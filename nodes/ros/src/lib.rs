@@ -1,22 +1,27 @@
 //! The ROS 2 runtime every uwrecon node shares: context and node creation (with
 //! `ROS_DOMAIN_ID`, namespace and node-name remapping), `--ros-args` and params files, topic
 //! remapping, the QoS profiles of docs/conventions.md, Ctrl-C / SIGTERM shutdown, `/rosout` logging,
-//! periodic diagnostics. The node binaries live with their stages (`nodes/enhance/node`,
-//! `nodes/keyframe/node`, `nodes/nerf/node`, `nodes/bag/node`): thin wiring of the libraries to
-//! this runtime.
+//! `/diagnostics`, the parameter services, and simulated time from `/clock`. The node binaries
+//! live with their stages (`nodes/enhance/node`, `nodes/keyframe/node`, `nodes/nerf/node`,
+//! `nodes/bag/node`): thin wiring of the libraries to this runtime.
 
 pub mod args;
+pub mod clock;
+pub mod diagnostics;
+pub mod param_server;
 pub mod params;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
 use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions};
 use uw_msgs::RosMessage;
 
 pub use args::RosArgs;
+pub use clock::{ClockHandle, ClockJump, NodeClock};
+pub use diagnostics::{Diagnostics, DiagnosticsPublisher, Health};
+pub use param_server::{ParamServer, ParamSpec, Range};
 /// The DDS publisher and subscription types the runtime hands out.
 pub use ros2_client::{Publisher, Subscription};
 
@@ -49,6 +54,12 @@ impl Qos {
                 .history(History::KeepLast { depth: 1 }),
         }
     }
+}
+
+/// The system clock as a ROS time.
+pub fn wall_time() -> uw_msgs::Time {
+    let since_epoch = std::time::SystemTime::now().duration_since(std::time::SystemTime::UNIX_EPOCH);
+    uw_msgs::Time::from_nanos(since_epoch.map(|d| d.as_nanos() as u64).unwrap_or(0))
 }
 
 /// The domain id from `ROS_DOMAIN_ID` (0 when unset); ros2-client's `Context::new` ignores it.
@@ -215,22 +226,6 @@ impl Shutdown {
     }
 }
 
-/// Counters a node reports periodically.
-#[derive(Debug, Default, Clone)]
-pub struct Diagnostics {
-    /// Messages received.
-    pub frames_in: u64,
-    /// Messages published.
-    pub frames_out: u64,
-    /// Messages that could not be decoded or processed.
-    pub rejected: u64,
-    /// Messages dropped by a full queue.
-    pub dropped: u64,
-    /// Sum of processing latencies (receive to publish) in seconds.
-    pub latency_sum: f64,
-    last_report: Option<Instant>,
-}
-
 /// Ends a node: finishes its rerun recording and logs what it counted.
 pub fn finish_node(node: &str, recorder: uw_record::Recorder, diag: &Diagnostics, problems: &Problems) {
     if let Err(e) = recorder.finish() {
@@ -244,27 +239,6 @@ pub fn finish_node(node: &str, recorder: uw_record::Recorder, diag: &Diagnostics
         diag.dropped,
         problems.summary()
     );
-}
-
-impl Diagnostics {
-    /// Logs the counters every `period`.
-    pub fn maybe_report(&mut self, node: &str, period: Duration) {
-        let now = Instant::now();
-        let due = self.last_report.is_none_or(|t| now.duration_since(t) >= period);
-        if due {
-            if self.last_report.is_some() {
-                let mean = if self.frames_out > 0 { self.latency_sum / self.frames_out as f64 * 1e3 } else { 0.0 };
-                log::info!(
-                    "{node}: in {} out {} rejected {} dropped {} mean latency {mean:.1} ms",
-                    self.frames_in,
-                    self.frames_out,
-                    self.rejected,
-                    self.dropped
-                );
-            }
-            self.last_report = Some(now);
-        }
-    }
 }
 
 /// Logs a problem the first time it happens and counts every time.
@@ -313,7 +287,8 @@ pub fn drain<M: serde::de::DeserializeOwned + 'static>(
 }
 
 /// What a node binary starts with: its arguments, its name (after `__node` remapping), its
-/// typed parameters from the params files and `-p` overrides, and its rerun recording.
+/// typed parameters from the params files and `-p` overrides, and the runtime parameters every
+/// node takes ([`RUNTIME_PARAMS`]).
 pub struct NodeStart<P> {
     /// The parsed command line.
     pub args: RosArgs,
@@ -324,15 +299,32 @@ pub struct NodeStart<P> {
     /// The optional rerun sink (runtime parameters `rerun_url`, `rerun_save`); disabled when
     /// neither is set, and then every call on it is a no-op.
     pub recorder: uw_record::Recorder,
+    /// How often to publish on `/diagnostics` (runtime parameter `diagnostics_period_s`; zero: never).
+    pub diagnostics_period: std::time::Duration,
+    /// Follow `/clock` instead of the system clock (runtime parameter `use_sim_time`).
+    pub use_sim_time: bool,
+    /// The runtime parameters' values, for the parameter services (read-only there).
+    pub runtime_params: Vec<(String, ros2_client::ParameterValue)>,
 }
 
-/// Parameters every node takes besides its own: `rerun_url` (stream to a rerun viewer, e.g.
-/// `rerun+http://127.0.0.1:9876/proxy`) and `rerun_save` (record to this .rrd file, written as
-/// `FILE.part` and renamed at shutdown). Both empty by default.
-pub const RUNTIME_PARAMS: [&str; 2] = ["rerun_url", "rerun_save"];
+/// Parameters every node takes besides its own (docs/nodes.md): `rerun_url` (stream to a rerun
+/// viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`) and `rerun_save` (record to this .rrd file,
+/// written as `FILE.part` and renamed at shutdown), both empty by default; `diagnostics_period_s`
+/// (how often the node publishes its status on `/diagnostics`, default 1; 0: never);
+/// `use_sim_time` (stamp with the time on `/clock`, as a bag player publishes it; default false).
+pub const RUNTIME_PARAMS: [&str; 4] = ["rerun_url", "rerun_save", "diagnostics_period_s", "use_sim_time"];
+
+/// The runtime parameters, taken out of a node's merged parameters.
+struct RuntimeParams {
+    recorder: uw_record::Recorder,
+    diagnostics_period: std::time::Duration,
+    use_sim_time: bool,
+    listed: Vec<(String, ros2_client::ParameterValue)>,
+}
 
 /// Removes the [`RUNTIME_PARAMS`] from `merged` and opens the recorder they ask for.
-fn take_recorder(merged: &mut uw_common::params::Mapping, node: &str) -> anyhow::Result<uw_record::Recorder> {
+fn take_runtime_params(merged: &mut uw_common::params::Mapping, node: &str) -> anyhow::Result<RuntimeParams> {
+    use ros2_client::ParameterValue as V;
     let mut take = |key: &str| -> anyhow::Result<Option<String>> {
         match merged.remove(key) {
             None => Ok(None),
@@ -342,13 +334,33 @@ fn take_recorder(merged: &mut uw_common::params::Mapping, node: &str) -> anyhow:
         }
     };
     let url = take("rerun_url")?;
-    let save = take("rerun_save")?.map(std::path::PathBuf::from);
-    if let Some(dir) = save.as_deref().and_then(std::path::Path::parent).filter(|d| !d.as_os_str().is_empty()) {
+    let save = take("rerun_save")?;
+    let period = match merged.remove("diagnostics_period_s") {
+        None => 1.0,
+        Some(v) => match v.as_f64() {
+            Some(p) if p.is_finite() && (0.0..=3600.0).contains(&p) => p,
+            _ => anyhow::bail!("parameters of {node}: diagnostics_period_s: expected seconds in 0..=3600, got {v}"),
+        },
+    };
+    let use_sim_time = match merged.remove("use_sim_time") {
+        None => false,
+        Some(serde_json::Value::Bool(b)) => b,
+        Some(other) => anyhow::bail!("parameters of {node}: use_sim_time: expected true or false, got {other}"),
+    };
+    let save_path = save.as_deref().map(std::path::Path::new);
+    if let Some(dir) = save_path.and_then(std::path::Path::parent).filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("parameters of {node}: rerun_save: creating {}: {e}", dir.display()))?;
     }
-    uw_record::Recorder::create(save.as_deref(), url.as_deref())
-        .map_err(|e| anyhow::anyhow!("parameters of {node}: rerun_url / rerun_save: {e:#}"))
+    let recorder = uw_record::Recorder::create(save_path, url.as_deref())
+        .map_err(|e| anyhow::anyhow!("parameters of {node}: rerun_url / rerun_save: {e:#}"))?;
+    let listed = vec![
+        ("rerun_url".to_string(), V::String(url.unwrap_or_default())),
+        ("rerun_save".to_string(), V::String(save.unwrap_or_default())),
+        ("diagnostics_period_s".to_string(), V::Double(period)),
+        ("use_sim_time".to_string(), V::Boolean(use_sim_time)),
+    ];
+    Ok(RuntimeParams { recorder, diagnostics_period: std::time::Duration::from_secs_f64(period), use_sim_time, listed })
 }
 
 /// Parses `--ros-args`, sets up logging and loads the typed parameters of a node. With `--help`
@@ -365,9 +377,17 @@ pub fn start_node<P: serde::de::DeserializeOwned>(
     }
     let name = args.node_name.clone().unwrap_or_else(|| default_name.to_string());
     let mut merged = params::collect(&args, &name, args.namespace.as_deref().unwrap_or("/"))?;
-    let recorder = take_recorder(&mut merged, &name)?;
+    let runtime = take_runtime_params(&mut merged, &name)?;
     let params = params::typed(&merged, &name)?;
-    Ok(Some(NodeStart { args, name, params, recorder }))
+    Ok(Some(NodeStart {
+        args,
+        name,
+        params,
+        recorder: runtime.recorder,
+        diagnostics_period: runtime.diagnostics_period,
+        use_sim_time: runtime.use_sim_time,
+        runtime_params: runtime.listed,
+    }))
 }
 
 /// Logging for node binaries: `RUST_LOG` or `--log-level`, default info, to stderr; once a

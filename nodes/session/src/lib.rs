@@ -316,6 +316,29 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         &self.config
     }
 
+    /// Switches to another configuration while running (a node's parameters set live): the
+    /// model, its keyframes and the clock stay; selection keeps the keyframes it chose; a water
+    /// fit is kept while its settings stay the same; a shorter render period takes effect now.
+    pub fn reconfigure(&mut self, config: SessionConfig) -> Result<(), SessionError> {
+        config.validate()?;
+        self.gate = match (self.gate.take(), &config.selection) {
+            (Some(mut gate), Some(selection)) => {
+                gate.reconfigure(selection.clone())?;
+                Some(gate)
+            }
+            (_, selection) => selection.clone().map(CandidateGate::new).transpose()?,
+        };
+        let water = |c: &SessionConfig| c.restored.as_ref().and_then(|r| r.fitted_water);
+        if water(&config) != water(&self.config) {
+            self.water = water(&config).map(KeyframeWater::new).transpose()?;
+        }
+        if let Some(every) = config.render_every {
+            self.next_render = self.next_render.min(Instant::now() + every);
+        }
+        self.config = config;
+        Ok(())
+    }
+
     /// Whether the backend failed and training stopped.
     pub fn halted(&self) -> bool {
         self.halted

@@ -192,6 +192,34 @@ fn a_live_session_renders_restores_reports_and_checkpoints_on_schedule() {
 }
 
 #[test]
+fn a_running_session_takes_a_new_configuration_and_refuses_a_bad_one() {
+    let log = Log::default();
+    let mut session = Session::new(trainer(), SessionConfig::default(), log.clone()).unwrap();
+    let all = views(2, 32, 24, 1.0);
+    for (i, v) in all.iter().enumerate() {
+        session.add_keyframe(posed(i, v, 1.0), 0.0).unwrap();
+    }
+    assert!(session.tick(Instant::now()).unwrap().trained);
+    let renders = |log: &Log| log.seen().iter().filter(|s| matches!(s, Seen::Render { periodic: true, .. })).count();
+    assert_eq!(renders(&log), 0, "no periodic renders configured");
+    let steps = session.trainer().step_count();
+
+    // renders switched on at a quarter of the resolution: the next tick renders
+    let live = SessionConfig { render_every: Some(Duration::from_millis(1)), render_scale: 0.25, ..Default::default() };
+    session.reconfigure(live.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(2));
+    assert!(session.tick(Instant::now()).unwrap().trained);
+    assert!(log.seen().contains(&Seen::Render { tag: "frame 1".into(), periodic: true, width: 8 }), "{:?}", log.seen());
+    assert!(session.trainer().step_count() > steps, "the model trains on");
+    assert_eq!(session.trainer().keyframes().len(), 2);
+
+    // a bad one is refused and changes nothing
+    let e = session.reconfigure(SessionConfig { render_scale: 2.0, ..live.clone() }).unwrap_err();
+    assert!(e.to_string().contains("render scale"), "{e}");
+    assert_eq!(session.config(), &live);
+}
+
+#[test]
 fn bad_configurations_and_failing_observers_stop_the_session_with_a_reason() {
     for (config, words) in [
         (SessionConfig { render_scale: 0.0, ..Default::default() }, "render scale"),

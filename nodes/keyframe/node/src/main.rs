@@ -19,7 +19,25 @@ use uw_keyframe::sharpness::sharpness;
 use uw_msgs::geometry::isometry_to_pose;
 use uw_msgs::image_conv::image_to_rgb8;
 use uw_msgs::{CameraInfo, Header, Image, Keyframe, Odometry, Path, PoseStamped, TFMessage};
-use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
+use uw_ros::{
+    Diagnostics, DiagnosticsPublisher, Health, NodeClock, ParamServer, ParamSpec, Problems, Qos, Range, RosNode,
+    Shutdown, drain,
+};
+
+/// The documented defaults (`--help`, and the parameters' descriptions).
+const PARAMS_DOC: &str = include_str!("../../../../launch_scripts/params/keyframe.yaml");
+
+/// Selection and the image queue change while the node runs; the odometry buffer, frames and
+/// mount are read at start. (`selection.w1` and `w2` have no range of their own: their sum is
+/// at most 1.)
+const LIVE: ParamSpec = ParamSpec {
+    live: &["selection.", "image_queue"],
+    ranges: &[
+        ("image_queue", Range::Integer(1, 1000)),
+        ("selection.history", Range::Integer(5, 1000)),
+        ("selection.window", Range::Integer(1, 100)),
+    ],
+};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -82,16 +100,16 @@ impl KeyframeOutput {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params, mut recorder }) = uw_ros::start_node::<KeyframeParams>(
-        "keyframe_node",
-        include_str!("../../../../launch_scripts/params/keyframe.yaml"),
-    )?
-    else {
+    let Some(start) = uw_ros::start_node::<KeyframeParams>("keyframe_node", PARAMS_DOC)? else {
         return Ok(());
     };
+    let (name, mut params, mut recorder) = (start.name, start.params, start.recorder);
     let mount_param = params.validate().with_context(|| format!("parameters of {name}"))?;
     let shutdown = Shutdown::install()?;
-    let mut node = RosNode::new(&args, "keyframe_node")?;
+    let mut node = RosNode::new(&start.args, "keyframe_node")?;
+    let mut clock = NodeClock::new(&mut node, start.use_sim_time)?;
+    let check = |p: &KeyframeParams| p.validate().map(drop).map_err(|e| e.to_string());
+    let mut param_server = ParamServer::new(&mut node, params.clone(), PARAMS_DOC, LIVE, start.runtime_params, check)?;
     let images = node.subscribe::<Image>("camera/enhanced", Qos::SensorData)?;
     let infos = node.subscribe::<CameraInfo>("camera/camera_info", Qos::SensorData)?;
     let odoms = node.subscribe::<Odometry>("odom", Qos::SensorData)?;
@@ -111,12 +129,23 @@ fn main() -> anyhow::Result<()> {
     let mut selector = CandidateGate::<Held>::new(params.selection.clone())?;
     let mut diag = Diagnostics::default();
     let mut problems = Problems::default();
+    let mut status = DiagnosticsPublisher::new(&mut node, start.diagnostics_period, "cpu")?;
     let mut gray = Vec::new();
     let mut next_index = 0usize;
     let mut cap_logged = false;
 
     while !shutdown.requested() {
         let mut busy = false;
+        if let Some(new) = param_server.poll() {
+            // checked by the server
+            selector.reconfigure(new.selection.clone())?;
+            params = new;
+        }
+        if clock.poll(&name).is_some() {
+            // a bag started over: the odometry and the images waiting belong to the old run
+            poses = PoseBuffer::new(params.odom_buffer, params.max_odom_gap_ns());
+            queue.clear();
+        }
         busy |= drain(&statics, |m| match m {
             Ok(t) if tf.add(&t) > 0 => problems.note(&name, "bad static transform", "non-finite or non-unit"),
             Ok(_) => {}
@@ -145,7 +174,8 @@ fn main() -> anyhow::Result<()> {
         busy |= drain(&images, |m| match m {
             Ok(img) => {
                 diag.frames_in += 1;
-                if queue.len() == params.image_queue {
+                // (`while`: the queue may have been made shorter while the node runs)
+                while queue.len() >= params.image_queue {
                     queue.pop_front();
                     problems.note(
                         &name,
@@ -210,8 +240,7 @@ fn main() -> anyhow::Result<()> {
             if let Some((sel, h)) = chosen {
                 let (sent, met) = output.publish(sel, h, &mut recorder);
                 if sent {
-                    diag.frames_out += 1;
-                    diag.latency_sum += start.elapsed().as_secs_f64();
+                    diag.published(start.elapsed());
                 }
                 for (kind, detail) in met {
                     problems.note(&name, kind, detail);
@@ -219,6 +248,22 @@ fn main() -> anyhow::Result<()> {
             }
         }
         diag.maybe_report(&name, Duration::from_secs(10));
+        let now = Instant::now();
+        if status.due(now) {
+            let mut health = Health::default();
+            health.value("image_queue", queue.len()).value("keyframes", selector.count());
+            if queue.len() * 2 > params.image_queue {
+                let missing = match (&info, poses.is_empty()) {
+                    (None, _) => "camera_info",
+                    (_, true) => "odometry",
+                    _ => "odometry up to the images' stamps or the camera mount",
+                };
+                health.warn(format!("{} images waiting for {missing}", queue.len()));
+            }
+            if let Err(e) = status.publish(&mut diag, &problems, health, clock.now(), now) {
+                log::warn!("{name}: /diagnostics publish failed: {e}");
+            }
+        }
         if !busy {
             std::thread::sleep(Duration::from_millis(2));
         }

@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use nalgebra::Isometry3;
@@ -37,10 +37,44 @@ use uw_msgs::{
 };
 use uw_nerf::{Intrinsics, Rendered, Trainer};
 use uw_record::RenderView;
-use uw_ros::{Diagnostics, Problems, Qos, RosNode, Shutdown, drain};
+use uw_ros::{
+    ClockHandle, Diagnostics, DiagnosticsPublisher, Health, NodeClock, ParamServer, ParamSpec, Problems, Qos, Range,
+    RosNode, Shutdown, drain,
+};
 use uw_session::params::NerfNodeParams;
 use uw_session::{Event, Observer, ObserverError, PosedImage, Session};
 use uw_water::restore::Restored;
+
+/// The documented defaults (`--help`, and the parameters' descriptions).
+const PARAMS_DOC: &str = include_str!("../../../../launch_scripts/params/nerf.yaml");
+
+/// What changes while the node runs: renders, restored frames, the water refits, status and
+/// checkpoint rates, requests. The model, the backend, files, frames and queues are read at start.
+const LIVE: ParamSpec = ParamSpec {
+    live: &[
+        "render_rate_hz",
+        "render_scale",
+        "render_water",
+        "publish_restored",
+        "restore_water",
+        "restore_exposure",
+        "restore_denoise",
+        "water_refit_interval_s",
+        "water_fit_max_keyframes",
+        "water_fit_min_depth_agreement",
+        "request_scale",
+        "max_pending_requests",
+        "status_rate_hz",
+        "checkpoint_interval_s",
+    ],
+    ranges: &[
+        ("render_rate_hz", Range::Double(0.0, 100.0)),
+        ("restore_denoise", Range::Double(0.0, 20.0)),
+        ("water_fit_max_keyframes", Range::Integer(4, uw_water::fit::MAX_VIEWS as i64)),
+        ("water_fit_min_depth_agreement", Range::Double(0.0, 1.0)),
+        ("max_pending_requests", Range::Integer(1, 64)),
+    ],
+};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -74,11 +108,6 @@ enum Output {
         path: NavPath,
     },
     Problem(&'static str, String),
-}
-
-fn now() -> Time {
-    let ns = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
-    Time::from_nanos(ns)
 }
 
 /// The trainer from the checkpoint (when `resume` and it exists) or a new one. An unreadable
@@ -169,6 +198,8 @@ struct Outbox {
     far_m: f32,
     /// With pose refinement: when the next `/tf` and `nerf/path` are due, and how often.
     poses: Option<PoseSchedule>,
+    /// The node's clock, for the status stamps.
+    clock: ClockHandle,
 }
 
 /// When pose refinement's outputs are published, in which frames.
@@ -230,7 +261,7 @@ impl Observer<Header> for Outbox {
             Event::Status(s) => {
                 self.recorder.training(s.step, s.seconds, s.loss, s.samples_per_ray);
                 self.out.send(Output::Status(TrainingStatus {
-                    header: Header { stamp: now(), frame_id: String::new() },
+                    header: Header { stamp: self.clock.now(), frame_id: String::new() },
                     iterations: s.step,
                     loss: s.loss,
                     psnr: s.psnr_db,
@@ -272,6 +303,8 @@ impl Observer<Header> for Outbox {
 struct Worker {
     session: Session<Header, Outbox>,
     keyframes: Receiver<Incoming>,
+    /// Session configurations set through the parameter services.
+    configs: Receiver<uw_session::SessionConfig>,
     requests: Arc<Mutex<VecDeque<RenderJob>>>,
     stop: Arc<AtomicBool>,
 }
@@ -279,6 +312,11 @@ struct Worker {
 impl Worker {
     fn run(mut self) -> Result<(), uw_session::SessionError> {
         while !self.stop.load(Ordering::SeqCst) {
+            while let Ok(config) = self.configs.try_recv() {
+                if let Err(e) = self.session.reconfigure(config) {
+                    self.session.report("parameters not applied", e.to_string())?;
+                }
+            }
             while let Ok(kf) = self.keyframes.try_recv() {
                 if let Err(e) = self.session.add_keyframe(kf, 0.0) {
                     self.session.report("keyframe rejected by the trainer", e.to_string())?;
@@ -334,7 +372,14 @@ impl Publishers {
     }
 
     /// Publishes what the worker handed back; failures are noted, never fatal.
-    fn publish(&self, out: Output, name: &str, diag: &mut Diagnostics, problems: &mut Problems) {
+    fn publish(
+        &self,
+        out: Output,
+        name: &str,
+        diag: &mut Diagnostics,
+        problems: &mut Problems,
+        training: &mut Training,
+    ) {
         match out {
             Output::Render { header, rendered } => {
                 let Some(rgb) = image::RgbImage::from_raw(rendered.width, rendered.height, rendered.to_rgb8()) else {
@@ -356,6 +401,7 @@ impl Publishers {
                 }
             }
             Output::Status(s) => {
+                training.latest = Some((s.iterations, s.keyframes, Instant::now()));
                 if let Err(e) = self.status.publish(s) {
                     problems.note(name, "status publish failed", format!("{e:?}"));
                 }
@@ -375,23 +421,51 @@ impl Publishers {
     }
 }
 
+/// What `/diagnostics` says of training: the newest status, and the one of the last report.
+#[derive(Default)]
+struct Training {
+    /// Steps, keyframes, and when the status came.
+    latest: Option<(u64, u32, Instant)>,
+    reported: Option<(u64, u32, Instant)>,
+}
+
+impl Training {
+    /// Training's values for the node's status; starts the next period.
+    fn health(&mut self, health: &mut Health, render_queue: usize) {
+        health.value("render_queue", render_queue);
+        if let Some((steps, keyframes, at)) = self.latest {
+            health.value("training_steps", steps).value("keyframes", keyframes);
+            if let Some((before, _, then)) = self.reported {
+                let secs = at.duration_since(then).as_secs_f64();
+                if secs > 0.0 {
+                    health.value("training_steps_per_s", format!("{:.1}", steps.saturating_sub(before) as f64 / secs));
+                }
+            }
+        }
+        self.reported = self.latest;
+    }
+}
+
 fn main() -> anyhow::Result<()> {
-    let Some(uw_ros::NodeStart { args, name, params, recorder }) =
-        uw_ros::start_node::<NerfNodeParams>("nerf_node", include_str!("../../../../launch_scripts/params/nerf.yaml"))?
-    else {
+    let Some(start) = uw_ros::start_node::<NerfNodeParams>("nerf_node", PARAMS_DOC)? else {
         return Ok(());
     };
+    let (name, params, recorder) = (start.name, start.params, start.recorder);
     params.validate().map_err(|e| anyhow::anyhow!("parameters of {name}: {e}"))?;
     let shutdown = Shutdown::install()?;
     let trainer = open_trainer(&params, &name)?;
-    log::info!("{name}: backend {}", trainer.backend_description());
-    let mut node = RosNode::new(&args, "nerf_node")?;
+    let backend = trainer.backend_description();
+    log::info!("{name}: backend {backend}");
+    let mut node = RosNode::new(&start.args, "nerf_node")?;
+    let mut clock = NodeClock::new(&mut node, start.use_sim_time)?;
+    let check = |p: &NerfNodeParams| p.validate();
+    let mut param_server = ParamServer::new(&mut node, params.clone(), PARAMS_DOC, LIVE, start.runtime_params, check)?;
     let keyframes = node.subscribe::<Keyframe>("keyframes", Qos::Reliable)?;
     let requests_sub = node.subscribe::<PoseStamped>("nerf/render_request", Qos::Reliable)?;
     let refining = trainer.config().poses.enabled && params.node.pose_rate_hz > 0.0;
     let publishers = Publishers::new(&mut node, refining)?;
 
-    let settings = params.node.clone();
+    let mut settings = params.node.clone();
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
     let (out_tx, out_rx) = std::sync::mpsc::channel();
     let requests = Arc::new(Mutex::new(VecDeque::new()));
@@ -403,11 +477,13 @@ fn main() -> anyhow::Result<()> {
         map_frame: settings.map_frame.clone(),
         world_frame: settings.world_frame.clone(),
     });
-    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m, poses };
+    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m, poses, clock: clock.handle() };
     let mut session = Session::new(trainer, settings.session_config(), outbox)?;
     // after a resume, renders work before the next keyframe: from the newest one in the model
     session.adopt_newest_keyframe(Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() });
-    let worker = Worker { session, keyframes: kf_rx, requests: requests.clone(), stop: stop.clone() };
+    let (config_tx, config_rx) = std::sync::mpsc::channel();
+    let worker =
+        Worker { session, keyframes: kf_rx, configs: config_rx, requests: requests.clone(), stop: stop.clone() };
     let handle = std::thread::Builder::new().name("nerf-trainer".into()).spawn(move || worker.run())?;
     log::info!(
         "{name}: {} + {} → {}, {}, {}",
@@ -420,8 +496,17 @@ fn main() -> anyhow::Result<()> {
 
     let mut diag = Diagnostics::default();
     let mut problems = Problems::default();
+    let mut status = DiagnosticsPublisher::new(&mut node, start.diagnostics_period, &backend)?;
+    let mut training = Training::default();
     let mut worker_alive = true;
     while !shutdown.requested() && worker_alive {
+        if let Some(new) = param_server.poll() {
+            settings = new.node;
+            // checked by the server; the worker reports it should the session refuse it
+            let _ = config_tx.send(settings.session_config());
+        }
+        // nothing here depends on the ROS time but the stamps (poll logs a jump back)
+        let _ = clock.poll(&name);
         let mut busy = drain(&keyframes, |m| {
             diag.frames_in += 1;
             let checked = m.map_err(|e| format!("undecodable: {e}")).and_then(|kf| incoming(kf, &settings.world_frame));
@@ -466,12 +551,20 @@ fn main() -> anyhow::Result<()> {
         });
         while let Ok(out) = out_rx.try_recv() {
             busy = true;
-            publishers.publish(out, &name, &mut diag, &mut problems);
+            publishers.publish(out, &name, &mut diag, &mut problems, &mut training);
         }
         if handle.is_finished() {
             worker_alive = false;
         }
         diag.maybe_report(&name, Duration::from_secs(10));
+        let now = Instant::now();
+        if status.due(now) {
+            let mut health = Health::default();
+            training.health(&mut health, requests.lock().map(|q| q.len()).unwrap_or(0));
+            if let Err(e) = status.publish(&mut diag, &problems, health, clock.now(), now) {
+                problems.note(&name, "/diagnostics publish failed", e);
+            }
+        }
         if !busy {
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -495,9 +588,15 @@ fn main() -> anyhow::Result<()> {
         diag.dropped,
         problems.summary()
     );
-    match worker_result {
-        Ok(result) => result.with_context(|| format!("{name}: the training thread stopped"))?,
-        Err(_) => anyhow::bail!("{name}: the training thread panicked"),
+    let worker_result = match worker_result {
+        Ok(result) => result.with_context(|| format!("{name}: the training thread stopped")),
+        Err(_) => Err(anyhow::anyhow!("{name}: the training thread panicked")),
+    };
+    if let Err(e) = &worker_result {
+        // the last word on /diagnostics before the node exits
+        let mut health = Health::default();
+        health.error(format!("{e:#}"));
+        let _ = status.publish(&mut diag, &problems, health, clock.now(), Instant::now());
     }
-    Ok(())
+    worker_result
 }
