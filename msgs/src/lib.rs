@@ -74,6 +74,7 @@ pub const KNOWN_TYPES: &[&str] = &[
     Header::ROS_NAME,
     Clock::ROS_NAME,
     DiagnosticArray::ROS_NAME,
+    PointCloud2::ROS_NAME,
 ];
 
 /// Runs `visitor` with the type named `type_name` (a ROS name, `pkg/msg/Type`); `None` when the
@@ -97,7 +98,8 @@ pub fn visit_known_type<V: MessageTypeVisitor>(type_name: &str, visitor: V) -> O
         TrainingStatus,
         Header,
         Clock,
-        DiagnosticArray
+        DiagnosticArray,
+        PointCloud2
     );
     None
 }

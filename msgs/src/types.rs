@@ -392,6 +392,87 @@ pub struct Clock {
 }
 ros_message!(Clock, "rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n", [Time]);
 
+/// sensor_msgs/PointField: one field of a point cloud's points (`datatype` one of the constants).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PointField {
+    pub name: String,
+    pub offset: u32,
+    pub datatype: u8,
+    pub count: u32,
+}
+ros_message!(
+    PointField,
+    "sensor_msgs/msg/PointField",
+    "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\nuint8 INT32=5\nuint8 UINT32=6\nuint8 FLOAT32=7\nuint8 FLOAT64=8\nstring name\nuint32 offset\nuint8 datatype\nuint32 count\n",
+    []
+);
+
+impl PointField {
+    /// `datatype` of a 32-bit float.
+    pub const FLOAT32: u8 = 7;
+}
+
+/// sensor_msgs/PointCloud2.
+#[derive(Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PointCloud2 {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub fields: Vec<PointField>,
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: Vec<u8>,
+    pub is_dense: bool,
+}
+ros_message!(
+    PointCloud2,
+    "sensor_msgs/msg/PointCloud2",
+    "std_msgs/Header header\nuint32 height\nuint32 width\nsensor_msgs/PointField[] fields\nbool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n",
+    [Header, PointField],
+    size = |m| m.data.len() + 256
+);
+
+impl std::fmt::Debug for PointCloud2 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PointCloud2")
+            .field("header", &self.header)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("fields", &self.fields)
+            .field("point_step", &self.point_step)
+            .field("data", &format_args!("[{} bytes]", self.data.len()))
+            .finish()
+    }
+}
+
+impl PointCloud2 {
+    /// An unordered cloud of coloured points as RViz and Foxglove read it: `x`, `y`, `z` and
+    /// `rgb` (0x00RRGGBB in a float32's bytes, PCL's convention), 16 bytes a point, little endian.
+    pub fn xyz_rgb(header: Header, points: &[([f32; 3], [u8; 3])]) -> Self {
+        let field =
+            |name: &str, offset| PointField { name: name.into(), offset, datatype: PointField::FLOAT32, count: 1 };
+        let mut data = Vec::with_capacity(points.len() * 16);
+        for (p, [r, g, b]) in points {
+            for v in p {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            data.extend_from_slice(&u32::from_be_bytes([0, *r, *g, *b]).to_le_bytes());
+        }
+        PointCloud2 {
+            header,
+            height: 1,
+            width: points.len() as u32,
+            fields: vec![field("x", 0), field("y", 4), field("z", 8), field("rgb", 12)],
+            is_bigendian: false,
+            point_step: 16,
+            row_step: points.len() as u32 * 16,
+            data,
+            is_dense: true,
+        }
+    }
+}
+
 /// diagnostic_msgs/KeyValue: one named value of a diagnostic status.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct KeyValue {

@@ -3,7 +3,8 @@
 Publishes sensor_msgs/Image frames (rgb8, a known pattern, header stamp sec = 1, 2, ...) on
 /camera/image_raw, and prints one JSON line per message it receives on /camera/enhanced and
 /nerf/render, with every field (the pixel data as its CRC-32), until it has `--want` of each
-or `--timeout` seconds pass. Only run it inside the tests' private network namespace.
+or `--timeout` seconds pass. Also prints each /nerf/camera_info (size, K, stamp) and
+/nerf/points (fields, size, whether every point decodes to finite coordinates). Only run it inside the tests' private network namespace.
 """
 
 import argparse
@@ -11,9 +12,10 @@ import json
 import sys
 import time
 
+import numpy as np
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from peer_frames import frame_pixels, image_fields
 
@@ -49,6 +51,22 @@ def main() -> int:
 
         return cb
 
+    def on_info(msg):
+        print(json.dumps({"topic": "/nerf/camera_info", "sec": msg.header.stamp.sec, "width": msg.width,
+                          "height": msg.height, "k": list(msg.k), "frame_id": msg.header.frame_id}), flush=True)
+
+    def on_points(msg):
+        fields = [[f.name, f.offset, f.datatype, f.count] for f in msg.fields]
+        dtype = np.dtype({"names": [f.name for f in msg.fields], "formats": ["<f4"] * len(msg.fields),
+                          "offsets": [f.offset for f in msg.fields], "itemsize": msg.point_step})
+        points = np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+        finite = bool(all(np.isfinite(points[c]).all() for c in ("x", "y", "z")))
+        print(json.dumps({"topic": "/nerf/points", "n": int(msg.width * msg.height), "fields": fields,
+                          "point_step": msg.point_step, "frame_id": msg.header.frame_id, "finite": finite}),
+              flush=True)
+
+    node.create_subscription(CameraInfo, "/nerf/camera_info", on_info, qos_profile_sensor_data)
+    node.create_subscription(PointCloud2, "/nerf/points", on_points, qos_profile_sensor_data)
     pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
     for topic in got:
         node.create_subscription(Image, topic, on(topic), qos_profile_sensor_data)

@@ -99,6 +99,7 @@ fn python_decodes_every_type_we_write() {
     w.add_topic::<TrainingStatus>("/nerf/status", TopicQos::Reliable).unwrap();
     w.add_topic::<DiagnosticArray>("/diagnostics", TopicQos::Reliable).unwrap();
     w.add_topic::<Clock>("/clock", TopicQos::Reliable).unwrap();
+    w.add_topic::<PointCloud2>("/nerf/points", TopicQos::SensorData).unwrap();
     w.write("/tf_static", 10, &tf).unwrap();
     w.write("/camera/image_raw", 20, &image).unwrap();
     w.write("/camera/image_raw/compressed", 25, &compressed).unwrap();
@@ -122,11 +123,13 @@ fn python_decodes_every_type_we_write() {
     };
     w.write("/diagnostics", 80, &diagnostics).unwrap();
     w.write("/clock", 90, &Clock { clock: Time { sec: 8, nanosec: 5 } }).unwrap();
+    let cloud = PointCloud2::xyz_rgb(header(9, "odom"), &[([1.0, -2.5, 3.25], [255, 128, 0]), ([0.0; 3], [1, 2, 3])]);
+    w.write("/nerf/points", 100, &cloud).unwrap();
     w.finish().unwrap();
     let expected = dir.path().join("expected.json");
     dump_expected(&bag, &expected);
     let out = run_python("check_our_bag.py", &[bag.as_os_str(), expected.as_os_str()]);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("ok: 10 messages"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("ok: 11 messages"));
 }
 
 #[test]
@@ -193,6 +196,8 @@ fn definitions_equal_rosbags_generated_ros2_definitions() {
         (KeyValue::ROS_NAME, KeyValue::definition()),
         (DiagnosticStatus::ROS_NAME, DiagnosticStatus::definition()),
         (DiagnosticArray::ROS_NAME, DiagnosticArray::definition()),
+        (PointField::ROS_NAME, PointField::definition()),
+        (PointCloud2::ROS_NAME, PointCloud2::definition()),
     ];
     let names: Vec<&OsStr> = ours.iter().map(|(n, _)| OsStr::new(*n)).collect();
     let out = run_python("msgdefs.py", &names);

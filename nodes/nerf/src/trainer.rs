@@ -72,9 +72,30 @@ pub struct Rendered {
     pub depth: Vec<f32>,
     /// Samples evaluated.
     pub samples: usize,
+    /// The camera it was rendered with (its size is `width` × `height`).
+    pub camera: Intrinsics,
+    /// The camera-to-world pose it was rendered from, in the model's frame.
+    pub pose: Isometry3<f64>,
 }
 
 impl Rendered {
+    /// The surface it shows, as coloured points in the model's frame: each pixel whose ray ends
+    /// on a surface, at its depth; pixels whose depth is within 5 % of the visibility range
+    /// `far_m` (they see water) or not a number give none.
+    pub fn surface_points(&self, far_m: f32) -> Vec<([f32; 3], [u8; 3])> {
+        let (c, w) = (&self.camera, self.width.max(1) as usize);
+        let mut out = Vec::new();
+        for (i, (&z, rgb)) in self.depth.iter().zip(&self.rgb).enumerate() {
+            if !(z.is_finite() && z > 0.0 && z < 0.95 * far_m) {
+                continue;
+            }
+            let (u, v, z) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5, z as f64);
+            let p = self.pose * nalgebra::Point3::new((u - c.cx) / c.fx * z, (v - c.cy) / c.fy * z, z);
+            out.push(([p.x as f32, p.y as f32, p.z as f32], rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
+        }
+        out
+    }
+
     /// The depth as REP-118 has it, for a render whose visibility range is `far_m`: +∞ where
     /// no surface is within it, NaN where the depth is not a number, metres elsewhere.
     pub fn depth_rep118(&self, far_m: f32) -> Vec<f32> {
@@ -545,7 +566,15 @@ impl Trainer {
                 *d *= dir[0] * fwd[0] + dir[1] * fwd[1] + dir[2] * fwd[2];
             }
         }
-        Ok(Rendered { width: intrinsics.width, height: intrinsics.height, rgb, depth, samples })
+        Ok(Rendered {
+            width: intrinsics.width,
+            height: intrinsics.height,
+            rgb,
+            depth,
+            samples,
+            camera: *intrinsics,
+            pose: *pose,
+        })
     }
 
     /// A quick preview: [`Trainer::render`] at `scale` times the resolution.

@@ -283,10 +283,33 @@ fn depth_for_ros_is_infinite_where_nothing_was_hit_and_nan_where_invalid() {
         rgb: vec![[0.0; 3]; 4],
         depth: vec![1.25, 6.0, f32::NAN, 7.5],
         samples: 0,
+        camera: uw_nerf::Intrinsics { width: 4, height: 1, fx: 2.0, fy: 2.0, cx: 2.0, cy: 0.5 },
+        pose: nalgebra::Isometry3::identity(),
     };
     let d = r.depth_rep118(6.0);
     assert_eq!((d[0], d[1], d[3]), (1.25, f32::INFINITY, f32::INFINITY));
     assert!(d[2].is_nan());
+}
+
+/// A render's surface points: each pixel that hit a surface, back-projected along its ray to
+/// its depth and moved by the render's pose; water (depth near far) and NaN give none.
+#[test]
+fn a_render_gives_its_surface_as_points_in_the_model_frame() {
+    let pose = nalgebra::Isometry3::translation(1.0, 2.0, 3.0);
+    let r = uw_nerf::Rendered {
+        width: 2,
+        height: 2,
+        rgb: vec![[1.0, 0.5, 0.0], [0.0; 3], [0.0; 3], [0.2, 0.2, 0.2]],
+        depth: vec![2.0, 6.0, f32::NAN, 1.0],
+        samples: 0,
+        camera: uw_nerf::Intrinsics { width: 2, height: 2, fx: 1.0, fy: 1.0, cx: 1.0, cy: 1.0 },
+        pose,
+    };
+    let points = r.surface_points(6.0);
+    assert_eq!(points.len(), 2, "{points:?}");
+    // pixel (0, 0): centre (0.5, 0.5), 0.5 px left of and above the principal point
+    assert_eq!(points[0], ([1.0 - 1.0, 2.0 - 1.0, 3.0 + 2.0], [255, 128, 0]));
+    assert_eq!(points[1], ([1.0 + 0.5, 2.0 + 0.5, 3.0 + 1.0], [51, 51, 51]));
 }
 
 /// The CPU backend's ray gradients (pose refinement's input) against finite differences of the

@@ -43,6 +43,8 @@ struct Seen {
     keyframes: Vec<Keyframe>,
     renders: Vec<Image>,
     depths: Vec<Image>,
+    camera_infos: Vec<CameraInfo>,
+    points: Vec<PointCloud2>,
     restored: Vec<Image>,
     status: Vec<TrainingStatus>,
     rosout: Vec<RosLog>,
@@ -54,6 +56,8 @@ struct Probe {
     keyframes: ros2_client::Subscription<Keyframe>,
     render: ros2_client::Subscription<Image>,
     depth: ros2_client::Subscription<Image>,
+    camera_info: ros2_client::Subscription<CameraInfo>,
+    points: ros2_client::Subscription<PointCloud2>,
     restored: ros2_client::Subscription<Image>,
     status: ros2_client::Subscription<TrainingStatus>,
     rosout: ros2_client::Subscription<RosLog>,
@@ -71,6 +75,8 @@ impl Probe {
             keyframes: node.subscribe("keyframes", Qos::Reliable).unwrap(),
             render: node.subscribe("nerf/render", Qos::SensorData).unwrap(),
             depth: node.subscribe("nerf/depth", Qos::SensorData).unwrap(),
+            camera_info: node.subscribe("nerf/camera_info", Qos::SensorData).unwrap(),
+            points: node.subscribe("nerf/points", Qos::SensorData).unwrap(),
             restored: node.subscribe("nerf/restored", Qos::SensorData).unwrap(),
             status: node.subscribe("nerf/status", Qos::Reliable).unwrap(),
             rosout: node.subscribe("/rosout", Qos::Reliable).unwrap(),
@@ -94,6 +100,12 @@ impl Probe {
         }
         while let Ok(Some((m, _))) = self.depth.take() {
             self.seen.depths.push(m);
+        }
+        while let Ok(Some((m, _))) = self.camera_info.take() {
+            self.seen.camera_infos.push(m);
+        }
+        while let Ok(Some((m, _))) = self.points.take() {
+            self.seen.points.push(m);
         }
         while let Ok(Some((m, _))) = self.restored.take() {
             self.seen.restored.push(m);
@@ -226,6 +238,8 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
                 && !s.renders.is_empty()
                 && !s.depths.is_empty()
                 && !s.restored.is_empty()
+                && s.points.iter().any(|p| p.width > 0)
+                && !s.camera_infos.is_empty()
                 && s.status.iter().any(|st| st.iterations > 0 && st.keyframes > 0)
         },
     );
@@ -241,6 +255,31 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     // REP-118: metres where a surface was hit, +inf where none was within the visibility range
     assert!(metres.iter().all(|d| *d > 0.0), "depth {metres:?}");
     assert!(metres.iter().any(|d| d.is_finite()), "no surface in view: {metres:?}");
+    // each render's camera on nerf/camera_info, with its header: the keyframe's at render_scale
+    let info =
+        probe.seen.camera_infos.iter().find(|c| c.header == render.header).expect("no camera_info of the render");
+    let k = &kf.camera_info.k;
+    assert_eq!((info.width, info.height), (40, 30));
+    for (got, want) in info.k.iter().zip([k[0] / 4.0, 0.0, k[2] / 4.0, 0.0, k[4] / 4.0, k[5] / 4.0, 0.0, 0.0, 1.0]) {
+        assert!((got - want).abs() < 1e-9, "{:?} against the keyframe's {k:?}", info.k);
+    }
+    // the surface of a periodic render on nerf/points: x, y, z, rgb float32, in the model's frame
+    let cloud = probe.seen.points.iter().find(|p| p.width > 0).unwrap();
+    assert_eq!(cloud.header.frame_id, "odom");
+    let fields: Vec<(&str, u32, u8, u32)> =
+        cloud.fields.iter().map(|f| (f.name.as_str(), f.offset, f.datatype, f.count)).collect();
+    assert_eq!(fields, [("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("rgb", 12, 7, 1)]);
+    assert_eq!((cloud.height, cloud.point_step, cloud.row_step), (1, 16, 16 * cloud.width));
+    assert_eq!(cloud.data.len(), 16 * cloud.width as usize);
+    assert!(cloud.width as usize <= 40 * 30, "more points than pixels");
+    let f32_at = |p: &[u8], o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
+    // within the visibility range (20 m along the axis) of a render from near the first keyframe
+    let camera = pose_to_isometry(&kf.camera_pose).unwrap().translation.vector;
+    for p in cloud.data.chunks_exact(16) {
+        let xyz = nalgebra::Vector3::new(f32_at(p, 0) as f64, f32_at(p, 4) as f64, f32_at(p, 8) as f64);
+        assert!(xyz.iter().all(|v| v.is_finite()) && (xyz - camera).norm() < 40.0, "{xyz:?}");
+        assert_eq!(p[15], 0, "rgb is 0x00RRGGBB");
+    }
     // the latest keyframe with the water taken out: full size, the keyframe image's header
     let restored = &probe.seen.restored[0];
     assert_eq!((restored.width, restored.height, restored.encoding.as_str()), (160, 120, "rgb8"));
@@ -661,6 +700,24 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
         matched += renders.contains(&key) as usize;
     }
     assert!(matched > 0, "no render rclpy received equals one our probe received:\n{stdout}\nours: {renders:?}");
+    // and each render's camera, with the render's stamp; the surface of the periodic ones
+    let infos: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/nerf/camera_info").collect();
+    let info = infos
+        .iter()
+        .find(|i| peer_renders.iter().any(|r| r["sec"] == i["sec"]))
+        .unwrap_or_else(|| panic!("no camera_info with a render's stamp:\n{stdout}"));
+    assert_eq!((info["width"].as_u64(), info["height"].as_u64()), (Some(64), Some(48)), "{info}");
+    assert_eq!(info["k"], serde_json::json!([60.0, 0.0, 32.0, 0.0, 60.0, 24.0, 0.0, 0.0, 1.0]), "{info}");
+    let clouds: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/nerf/points").collect();
+    assert!(!clouds.is_empty(), "no nerf/points:\n{stdout}");
+    for c in &clouds {
+        let fields = serde_json::json!([["x", 0, 7, 1], ["y", 4, 7, 1], ["z", 8, 7, 1], ["rgb", 12, 7, 1]]);
+        assert_eq!(
+            (&c["fields"], c["point_step"].as_u64(), &c["finite"]),
+            (&fields, Some(16), &serde_json::json!(true))
+        );
+        assert_eq!(c["frame_id"], "odom");
+    }
     for p in [&mut enhance, &mut nerf] {
         assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
     }

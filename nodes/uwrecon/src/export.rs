@@ -7,7 +7,6 @@
 use std::path::Path;
 
 use anyhow::Context;
-use nalgebra::Point3;
 use uw_nerf::Trainer;
 
 /// What an export wrote.
@@ -26,17 +25,7 @@ fn points_of(trainer: &mut Trainer, k: usize, scale: f64, out: &mut Vec<([f32; 3
         (kf.corrected_pose(), kf.intrinsics.scaled(scale))
     };
     let r = trainer.render(&pose, &intr)?;
-    // a ray ending this close to `far` saw water, not a surface
-    let far = 0.95 * trainer.config().march.far_m as f32;
-    for (i, (&z, rgb)) in r.depth.iter().zip(&r.rgb).enumerate() {
-        if !(z.is_finite() && z > 0.0 && z < far) {
-            continue;
-        }
-        let (u, v) = ((i % r.width as usize) as f64 + 0.5, (i / r.width as usize) as f64 + 0.5);
-        let z = z as f64;
-        let p = pose * Point3::new((u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z);
-        out.push(([p.x as f32, p.y as f32, p.z as f32], rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
-    }
+    out.extend(r.surface_points(trainer.config().march.far_m as f32));
     Ok(())
 }
 

@@ -417,7 +417,9 @@ mod tests {
 
     fn render(width: u32, height: u32, rgb: impl Fn(usize) -> [f32; 3]) -> Rendered {
         let n = (width * height) as usize;
-        Rendered { width, height, rgb: (0..n).map(rgb).collect(), depth: vec![1.0; n], samples: 0 }
+        let camera = Intrinsics::from_matrix(width, height, &[50.0, 0.0, 16.0, 0.0, 50.0, 12.0, 0.0, 0.0, 1.0]);
+        let (rgb, depth) = ((0..n).map(rgb).collect(), vec![1.0; n]);
+        Rendered { width, height, rgb, depth, samples: 0, camera, pose: Isometry3::identity() }
     }
 
     /// A frame `gain` times brighter than the model's render (block by block) gives `gain`,

@@ -8,7 +8,9 @@
 //! `publish_restored`: through a water fitted to the keyframes, refitted in pieces between
 //! training steps, or the NeRF's own, `restore_water`) and `nerf/depth` (sensor_msgs/Image 32FC1,
 //! metres along the optical axis, +inf where nothing was hit within `far_m` (REP-118), NaN where
-//! invalid), sensor-data QoS: the
+//! invalid), `nerf/camera_info` (each render's camera) and, with each periodic render,
+//! `nerf/points` (sensor_msgs/PointCloud2: the surface it shows, in the model's frame),
+//! sensor-data QoS: the
 //! latest keyframe's view at `render_rate_hz`, with the keyframe image's header (stamp, camera
 //! frame), and the view of every request, with the request's header. Periodic renders take at
 //! most a fifth of the training thread's time (a render that took d seconds delays the next by
@@ -33,7 +35,8 @@ use uw_msgs::geometry::pose_to_isometry;
 use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
 use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
 use uw_msgs::{
-    Header, Image, Keyframe, Path as NavPath, PoseStamped, TFMessage, Time, TrainingStatus, TransformStamped,
+    CameraInfo, Header, Image, Keyframe, Path as NavPath, PointCloud2, PoseStamped, TFMessage, Time, TrainingStatus,
+    TransformStamped,
 };
 use uw_nerf::{Intrinsics, Rendered, Trainer};
 use uw_record::RenderView;
@@ -41,7 +44,7 @@ use uw_ros::{
     ClockHandle, Diagnostics, DiagnosticsPublisher, Health, NodeClock, ParamServer, ParamSpec, Problems, Qos, Range,
     RosNode, Shutdown, drain,
 };
-use uw_session::params::NerfNodeParams;
+use uw_session::params::{NerfNodeParams, NodeSettings};
 use uw_session::{Event, Observer, ObserverError, PosedImage, Session};
 use uw_water::restore::Restored;
 
@@ -96,6 +99,8 @@ enum Output {
     Render {
         header: Header,
         rendered: Rendered,
+        /// A periodic render (its surface also goes to `nerf/points`).
+        periodic: bool,
     },
     Restored {
         header: Header,
@@ -194,8 +199,6 @@ struct Outbox {
     out: Sender<Output>,
     recorder: uw_record::Recorder,
     started: Instant,
-    /// The model's visibility range: depth beyond it is no surface (+∞ on `nerf/depth`).
-    far_m: f32,
     /// With pose refinement: when the next `/tf` and `nerf/path` are due, and how often.
     poses: Option<PoseSchedule>,
     /// The node's clock, for the status stamps.
@@ -239,7 +242,7 @@ impl Observer<Header> for Outbox {
     fn observe(&mut self, event: &Event<'_, Header>) -> Result<(), ObserverError> {
         // a closed channel means the main thread is going: nothing left to publish to
         let _ = match event {
-            Event::Render { tag, rendered, step, .. } => {
+            Event::Render { tag, rendered, step, periodic } => {
                 let secs = self.started.elapsed().as_secs_f64();
                 if self.recorder.enabled() {
                     let rgb = rendered.to_rgb8();
@@ -251,9 +254,11 @@ impl Observer<Header> for Outbox {
                     };
                     self.recorder.render("nerf/render", *step, secs, &view, None);
                 }
-                let mut rendered = (*rendered).clone();
-                rendered.depth = rendered.depth_rep118(self.far_m);
-                self.out.send(Output::Render { header: (*tag).clone(), rendered })
+                self.out.send(Output::Render {
+                    header: (*tag).clone(),
+                    rendered: (*rendered).clone(),
+                    periodic: *periodic,
+                })
             }
             Event::Restored { tag, restored } => {
                 self.out.send(Output::Restored { header: (*tag).clone(), restored: (*restored).clone() })
@@ -334,8 +339,9 @@ impl Worker {
     }
 }
 
-fn depth_image(r: &Rendered, header: Header) -> Image {
-    let data = r.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+/// `nerf/depth`: REP-118 metres (+∞ where no surface is within `far_m`, NaN where invalid).
+fn depth_image(r: &Rendered, far_m: f32, header: Header) -> Image {
+    let data = r.depth_rep118(far_m).iter().flat_map(|d| d.to_le_bytes()).collect();
     Image {
         header,
         height: r.height,
@@ -351,6 +357,12 @@ fn depth_image(r: &Rendered, header: Header) -> Image {
 struct Publishers {
     render: uw_ros::Publisher<Image>,
     depth: uw_ros::Publisher<Image>,
+    camera_info: uw_ros::Publisher<CameraInfo>,
+    points: uw_ros::Publisher<PointCloud2>,
+    /// The frame of the model's coordinates: `map_frame` with pose refinement, else `world_frame`.
+    model_frame: String,
+    /// The model's visibility range: depth beyond it is no surface (+∞ on `nerf/depth`).
+    far_m: f32,
     restored: uw_ros::Publisher<Image>,
     status: uw_ros::Publisher<TrainingStatus>,
     /// With pose refinement: `/tf` (`map → odom`) and `nerf/path`.
@@ -358,10 +370,14 @@ struct Publishers {
 }
 
 impl Publishers {
-    fn new(node: &mut RosNode, refining: bool) -> anyhow::Result<Self> {
+    fn new(node: &mut RosNode, refining: bool, settings: &NodeSettings, far_m: f32) -> anyhow::Result<Self> {
         Ok(Publishers {
             render: node.publisher("nerf/render", Qos::SensorData)?,
             depth: node.publisher("nerf/depth", Qos::SensorData)?,
+            camera_info: node.publisher("nerf/camera_info", Qos::SensorData)?,
+            points: node.publisher("nerf/points", Qos::SensorData)?,
+            model_frame: if refining { settings.map_frame.clone() } else { settings.world_frame.clone() },
+            far_m,
             restored: node.publisher("nerf/restored", Qos::SensorData)?,
             status: node.publisher("nerf/status", Qos::Reliable)?,
             poses: match refining {
@@ -381,15 +397,29 @@ impl Publishers {
         training: &mut Training,
     ) {
         match out {
-            Output::Render { header, rendered } => {
+            Output::Render { header, rendered, periodic } => {
                 let Some(rgb) = image::RgbImage::from_raw(rendered.width, rendered.height, rendered.to_rgb8()) else {
                     return;
                 };
-                let sent = self.render.publish(rgb8_to_image(&rgb, header.clone()));
-                let sent_depth = self.depth.publish(depth_image(&rendered, header));
-                match (sent, sent_depth) {
-                    (Ok(()), Ok(())) => diag.frames_out += 1,
-                    (Err(e), _) | (_, Err(e)) => problems.note(name, "render publish failed", format!("{e:?}")),
+                let c = &rendered.camera;
+                let info = CameraInfo::pinhole(header.clone(), c.width, c.height, c.fx, c.fy, c.cx, c.cy);
+                let sent = [
+                    self.render.publish(rgb8_to_image(&rgb, header.clone())).map_err(|e| format!("{e:?}")),
+                    self.depth
+                        .publish(depth_image(&rendered, self.far_m, header.clone()))
+                        .map_err(|e| format!("{e:?}")),
+                    self.camera_info.publish(info).map_err(|e| format!("{e:?}")),
+                ];
+                match sent.into_iter().find_map(Result::err) {
+                    None => diag.frames_out += 1,
+                    Some(e) => problems.note(name, "render publish failed", e),
+                }
+                if periodic {
+                    let points = rendered.surface_points(self.far_m);
+                    let cloud_header = Header { stamp: header.stamp, frame_id: self.model_frame.clone() };
+                    if let Err(e) = self.points.publish(PointCloud2::xyz_rgb(cloud_header, &points)) {
+                        problems.note(name, "nerf/points publish failed", format!("{e:?}"));
+                    }
                 }
             }
             Output::Restored { header, restored } => {
@@ -463,21 +493,21 @@ fn main() -> anyhow::Result<()> {
     let keyframes = node.subscribe::<Keyframe>("keyframes", Qos::Reliable)?;
     let requests_sub = node.subscribe::<PoseStamped>("nerf/render_request", Qos::Reliable)?;
     let refining = trainer.config().poses.enabled && params.node.pose_rate_hz > 0.0;
-    let publishers = Publishers::new(&mut node, refining)?;
+    let far_m = trainer.config().march.far_m as f32;
+    let publishers = Publishers::new(&mut node, refining, &params.node, far_m)?;
 
     let mut settings = params.node.clone();
     let (kf_tx, kf_rx): (SyncSender<Incoming>, _) = std::sync::mpsc::sync_channel(settings.keyframe_queue);
     let (out_tx, out_rx) = std::sync::mpsc::channel();
     let requests = Arc::new(Mutex::new(VecDeque::new()));
     let stop = Arc::new(AtomicBool::new(false));
-    let far_m = trainer.config().march.far_m as f32;
     let poses = refining.then(|| PoseSchedule {
         every: Duration::from_secs_f64(1.0 / settings.pose_rate_hz),
         next: Instant::now(),
         map_frame: settings.map_frame.clone(),
         world_frame: settings.world_frame.clone(),
     });
-    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), far_m, poses, clock: clock.handle() };
+    let outbox = Outbox { out: out_tx, recorder, started: Instant::now(), poses, clock: clock.handle() };
     let mut session = Session::new(trainer, settings.session_config(), outbox)?;
     // after a resume, renders work before the next keyframe: from the newest one in the model
     session.adopt_newest_keyframe(Header { stamp: Time::default(), frame_id: "camera_optical_frame".into() });
