@@ -33,5 +33,6 @@ keyframe_node:
       window: 3
       # Most keyframes per second, > 0.
       max_rate_hz: 5.0
-      # Most keyframes in all; when reached, selection stops (logged once).
-      max_keyframes: 1000
+      # Most keyframes in all, then selection stops (logged once); 0: no limit, selection goes
+      # on for the whole dive (nerf_node keeps its own budget, train.max_keyframes).
+      max_keyframes: 0

@@ -2,8 +2,8 @@
 //!
 //! Every frame offered goes through these gates, in order, and the first that fails is the
 //! reason it is rejected:
-//! 1. **cap**: `max_keyframes` reached → no more keyframes (the policy is to stop; the caller
-//!    reports it once);
+//! 1. **cap**: `max_keyframes` set and reached → no more keyframes (the policy is to stop; the
+//!    caller reports it once);
 //! 2. **blur**: sharpness below the `blur_percentile` of the last `history` frames' sharpness
 //!    (once at least 5 frames are known) → rejected as blurred;
 //! 3. **motion**: less than `min_translation` metres and less than `min_rotation` radians from
@@ -45,7 +45,9 @@ pub struct SelectorConfig {
     pub window: usize,
     /// Most keyframes per second, > 0. Default 5.
     pub max_rate_hz: f64,
-    /// Most keyframes in all (then selection stops), ≥ 1. Default 1000.
+    /// Most keyframes in all (then selection stops); 0 = no limit. Default 0: selection goes on
+    /// for the whole dive, and the NeRF keeps its own budget (`train.max_keyframes`, evicting
+    /// the most redundant keyframe).
     pub max_keyframes: usize,
 }
 
@@ -60,7 +62,7 @@ impl Default for SelectorConfig {
             history: 30,
             window: 3,
             max_rate_hz: 5.0,
-            max_keyframes: 1000,
+            max_keyframes: 0,
         }
     }
 }
@@ -107,9 +109,6 @@ impl SelectorConfig {
         }
         if !pos(self.max_rate_hz) {
             return bad("max_rate_hz", &self.max_rate_hz, "> 0");
-        }
-        if self.max_keyframes == 0 {
-            return bad("max_keyframes", &self.max_keyframes, ">= 1");
         }
         Ok(())
     }
@@ -222,7 +221,8 @@ impl Selector {
             self.history.pop_front();
         }
         self.history.push_back(sharpness);
-        if self.count as usize + usize::from(!self.window.is_empty()) >= self.config.max_keyframes {
+        let cap = self.config.max_keyframes;
+        if cap > 0 && self.count as usize + usize::from(!self.window.is_empty()) >= cap {
             return (Verdict::CapReached, None);
         }
         if self.history.len() >= 5 && sharpness < self.quantile(self.config.blur_percentile) {
@@ -416,6 +416,10 @@ mod tests {
             }
         }
         assert_eq!(n, 2);
+        // no cap by default: 2000 keyframes and on
+        let mut s = Selector::new(SelectorConfig { window: 1, max_rate_hz: 1000.0, ..Default::default() }).unwrap();
+        let n = (0..2000).filter(|&i| s.offer(frame(i, i as f64, 10.0)).1.is_some()).count();
+        assert_eq!((n, s.count()), (2000, 2000));
         let mut s = Selector::new(SelectorConfig { window: 1, max_rate_hz: 1.0, ..Default::default() }).unwrap();
         assert!(s.offer(frame(0, 0.0, 10.0)).1.is_some());
         assert_eq!(s.offer(frame(1, 5.0, 10.0)).0, Verdict::RateLimited);

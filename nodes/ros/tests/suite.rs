@@ -499,7 +499,11 @@ fn ros2_launch_yaml_names_our_binaries_and_loadable_params() {
         for f in &args.params_files {
             assert!(Path::new(f).is_file(), "{f} missing");
         }
-        let merged = uw_ros::params::collect(&args, &exe, "/").unwrap();
+        let mut merged = uw_ros::params::collect(&args, &exe, "/").unwrap();
+        // what start_node takes out before the node's own parameters
+        for k in uw_ros::RUNTIME_PARAMS {
+            merged.remove(k);
+        }
         match exe.as_str() {
             "enhance_node" => drop(uw_ros::params::typed::<uw_enhance::EnhanceConfig>(&merged, &exe).unwrap()),
             "keyframe_node" => {
