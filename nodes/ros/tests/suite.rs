@@ -727,6 +727,71 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
     }
 }
 
+/// enhance_node (stateless: `temporal:=false`), keyframe_node and a small nerf_node without
+/// checkpoints on `domain`, each with `extra` after its own parameters, nerf_node also with
+/// `nerf_extra`.
+fn chain_nodes(domain: u16, dir: &Path, extra: &[&str], nerf_extra: &[&str]) -> [Process; 3] {
+    let enhance: Vec<&str> = ["-p", "temporal:=false"].iter().chain(extra).copied().collect();
+    let nerf: Vec<&str> = extra.iter().chain(nerf_extra).copied().collect();
+    [
+        Process::start(&uw_netns::node_exe("enhance_node"), &[], &enhance, domain, dir),
+        Process::start(&uw_netns::node_exe("keyframe_node"), &[], extra, domain, dir),
+        small_nerf_node(domain, dir, "", 30.0, &nerf),
+    ]
+}
+
+/// Runs the real ROS 2 peer `tests/python/SCRIPT ARGS` (rclpy on Fast DDS) on `domain` until it
+/// exits, while `probe` (when given) sends synthetic keyframes, one every 300 ms, the first
+/// `keyframes` of them, and `nodes` keep running. Panics with the peer's output and the nodes'
+/// logs when the peer fails. Returns the JSON lines it printed, and its output with the logs.
+fn run_rclpy_peer(
+    script: &str,
+    args: &[&str],
+    domain: u16,
+    probe: Option<&Probe>,
+    keyframes: u32,
+    nodes: &mut [Process],
+) -> (Vec<serde_json::Value>, String) {
+    let (python, script) = python_script(script);
+    let mut peer = std::process::Command::new(&python)
+        .arg(&script)
+        .args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
+    let (t, mut sent) = (Instant::now(), 0);
+    let status = loop {
+        if let Some(s) = peer.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(240), "the rclpy peer {} did not finish", script.display());
+        if let Some(probe) = probe.filter(|_| sent < keyframes) {
+            probe.keyframe_out.publish(synthetic_keyframe(sent, 0.1 * sent as f64)).unwrap();
+            sent += 1;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        for p in nodes.iter_mut() {
+            p.assert_running();
+        }
+    };
+    let out = peer.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let procs: Vec<&mut Process> = nodes.iter_mut().collect();
+    let context = format!("{stdout}\n{}\n{}", String::from_utf8_lossy(&out.stderr), logs(&procs));
+    assert!(status.success(), "rclpy peer {} failed ({status}):\n{context}", script.display());
+    (stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect(), context)
+}
+
+/// Stops every node with SIGTERM; each must exit cleanly.
+fn stop_cleanly(nodes: &mut [Process]) {
+    for p in nodes.iter_mut() {
+        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    }
+}
+
 /// A real rclpy peer watches `/diagnostics`: enhance_node, keyframe_node and nerf_node each
 /// report once a second under their own name, with rates, latencies and memory; a frame enhance_node
 /// rejects turns its status WARN for that period only; keyframe_node warns that images wait for
@@ -736,52 +801,12 @@ fn real_ros2_peer_reads_every_nodes_diagnostics() {
     if !uw_netns::run_inside("real_ros2_peer_reads_every_nodes_diagnostics") {
         return;
     }
-    let (python, script) = python_script("rclpy_diagnostics.py");
     let domain = DOMAIN + 12;
     let dir = join_domain(domain);
-    let stateless = ["-p", "temporal:=false"];
-    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &stateless, domain, dir.path());
-    let mut keyframe = Process::start(&uw_netns::node_exe("keyframe_node"), &[], &[], domain, dir.path());
-    let mut nerf = small_nerf_node(domain, dir.path(), "", 30.0, &["-p", "status_rate_hz:=4.0"]);
+    let mut nodes = chain_nodes(domain, dir.path(), &[], &["-p", "status_rate_hz:=4.0"]);
     let probe = Probe::new();
-    let mut peer = std::process::Command::new(&python)
-        .arg(&script)
-        .args(["--timeout", "90"])
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
-    let t = Instant::now();
-    let mut i = 0;
-    let status = loop {
-        if let Some(s) = peer.try_wait().unwrap() {
-            break s;
-        }
-        assert!(t.elapsed() < Duration::from_secs(120), "the rclpy peer did not finish");
-        if i < 4 {
-            probe.keyframe_out.publish(synthetic_keyframe(i, 0.2 * i as f64)).unwrap();
-            i += 1;
-        }
-        std::thread::sleep(Duration::from_millis(300));
-        for p in [&mut enhance, &mut keyframe, &mut nerf] {
-            p.assert_running();
-        }
-    };
-    let out = peer.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let procs = logs(&[&mut enhance, &mut keyframe, &mut nerf]);
-    assert!(
-        status.success(),
-        "rclpy peer failed ({status}):\n{stdout}\n{}\n{procs}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = stdout
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .filter(|l: &serde_json::Value| l["name"].is_string())
-        .collect();
+    let (lines, _) = run_rclpy_peer("rclpy_diagnostics.py", &["--timeout", "90"], domain, Some(&probe), 4, &mut nodes);
+    let lines: Vec<serde_json::Value> = lines.into_iter().filter(|l| l["name"].is_string()).collect();
     for name in ["enhance_node", "keyframe_node", "nerf_node"] {
         let of: Vec<&serde_json::Value> = lines.iter().filter(|l| l["name"] == name).collect();
         assert!(of.len() >= 2, "{name}: {of:?}");
@@ -811,9 +836,7 @@ fn real_ros2_peer_reads_every_nodes_diagnostics() {
     let nerf_line = lines.iter().rev().find(|l| l["name"] == "nerf_node").unwrap();
     assert!(nerf_line["hardware_id"].as_str().unwrap().starts_with("cpu"), "{nerf_line}");
     assert!(nerf_line["values"]["keyframes"].as_str().is_some_and(|k| k.parse::<u32>().unwrap() >= 1), "{nerf_line}");
-    for p in [&mut enhance, &mut keyframe, &mut nerf] {
-        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
-    }
+    stop_cleanly(&mut nodes);
 }
 
 /// A real rclpy parameter client (`AsyncParameterClient`, what `ros2 param` uses) lists,
@@ -826,45 +849,13 @@ fn real_ros2_parameter_client_lists_describes_and_sets_parameters_live() {
     if !uw_netns::run_inside("real_ros2_parameter_client_lists_describes_and_sets_parameters_live") {
         return;
     }
-    let (python, script) = python_script("rclpy_params.py");
     let domain = DOMAIN + 13;
     let dir = join_domain(domain);
-    let stateless = ["-p", "temporal:=false"];
-    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &stateless, domain, dir.path());
-    let mut keyframe = Process::start(&uw_netns::node_exe("keyframe_node"), &[], &[], domain, dir.path());
-    let mut nerf = small_nerf_node(domain, dir.path(), "", 30.0, &[]);
+    let mut nodes = chain_nodes(domain, dir.path(), &[], &[]);
     let probe = Probe::new();
-    let mut peer = std::process::Command::new(&python)
-        .arg(&script)
-        .args(["--timeout", "150"])
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
-    let (t, mut i) = (Instant::now(), 0);
-    let status = loop {
-        if let Some(s) = peer.try_wait().unwrap() {
-            break s;
-        }
-        assert!(t.elapsed() < Duration::from_secs(200), "the rclpy peer did not finish");
-        // keyframes to train and render on, a few seconds long (discovery takes its time)
-        if i < 12 {
-            probe.keyframe_out.publish(synthetic_keyframe(i, 0.1 * i as f64)).unwrap();
-            i += 1;
-        }
-        std::thread::sleep(Duration::from_millis(300));
-        for p in [&mut enhance, &mut keyframe, &mut nerf] {
-            p.assert_running();
-        }
-    };
-    let out = peer.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let procs = logs(&[&mut enhance, &mut keyframe, &mut nerf]);
-    let context = format!("{stdout}\n{}\n{procs}", String::from_utf8_lossy(&out.stderr));
-    assert!(status.success(), "rclpy peer failed ({status}):\n{context}");
-    let lines: Vec<serde_json::Value> = stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    // keyframes to train and render on, a few seconds long (discovery takes its time)
+    let (lines, context) =
+        run_rclpy_peer("rclpy_params.py", &["--timeout", "150"], domain, Some(&probe), 12, &mut nodes);
     let find = |key: &str, value: &str| {
         lines.iter().find(|l| l[key] == value).unwrap_or_else(|| panic!("no {key} = {value}:\n{context}"))
     };
@@ -932,9 +923,7 @@ fn real_ros2_parameter_client_lists_describes_and_sets_parameters_live() {
     {
         assert!(events.iter().any(|e| e[0] == node && e[1] == name && e[2] == value), "{node} {name}: {events:?}");
     }
-    for p in [&mut enhance, &mut keyframe, &mut nerf] {
-        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
-    }
+    stop_cleanly(&mut nodes);
 }
 
 /// With `use_sim_time`, every node stamps with the time a real rclpy peer publishes on
@@ -944,26 +933,11 @@ fn nodes_follow_a_ros2_clock_with_use_sim_time_and_survive_it_jumping_back() {
     if !uw_netns::run_inside("nodes_follow_a_ros2_clock_with_use_sim_time_and_survive_it_jumping_back") {
         return;
     }
-    let (python, script) = python_script("rclpy_clock.py");
     let domain = DOMAIN + 14;
     let dir = join_domain(domain);
-    let sim = ["-p", "use_sim_time:=true"];
-    let mut enhance = Process::start(&uw_netns::node_exe("enhance_node"), &[], &sim, domain, dir.path());
-    let mut keyframe = Process::start(&uw_netns::node_exe("keyframe_node"), &[], &sim, domain, dir.path());
-    let mut nerf = small_nerf_node(domain, dir.path(), "", 30.0, &sim);
-    let out = std::process::Command::new(&python)
-        .arg(&script)
-        .args(["--jump-after", "6", "--duration", "12"])
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        .output()
-        .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "rclpy peer failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    let lines: Vec<serde_json::Value> = stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-    for p in [&mut enhance, &mut keyframe, &mut nerf] {
-        p.assert_running();
-    }
+    let mut nodes = chain_nodes(domain, dir.path(), &["-p", "use_sim_time:=true"], &[]);
+    let args = ["--jump-after", "6", "--duration", "12"];
+    let (lines, _) = run_rclpy_peer("rclpy_clock.py", &args, domain, None, 0, &mut nodes);
     for name in ["enhance_node", "keyframe_node", "nerf_node"] {
         let of: Vec<&serde_json::Value> = lines.iter().filter(|l| l["name"] == name).collect();
         let stamp = |l: &&serde_json::Value| l["stamp"].as_f64().unwrap();
@@ -974,8 +948,8 @@ fn nodes_follow_a_ros2_clock_with_use_sim_time_and_survive_it_jumping_back() {
         assert!(!before.is_empty() && before.iter().all(|s| (1000.0..1020.0).contains(s)), "{name}: {before:?}");
         assert!(!after.is_empty() && after.iter().all(|s| (10.0..30.0).contains(s)), "{name}: {after:?}");
     }
-    for p in [&mut enhance, &mut keyframe, &mut nerf] {
-        assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
+    stop_cleanly(&mut nodes);
+    for p in &nodes {
         assert!(p.log().contains("/clock jumped back from"), "{}", p.log());
     }
 }
