@@ -39,11 +39,6 @@ impl ClockHandle {
             Some(ns) => Time::from_nanos(ns.load(Ordering::SeqCst)),
         }
     }
-
-    /// Whether this is simulated time.
-    pub fn simulated(&self) -> bool {
-        self.sim_ns.is_some()
-    }
 }
 
 /// The node's clock, with its `/clock` subscription when simulated.

@@ -139,11 +139,6 @@ impl<P: Serialize + DeserializeOwned + Clone> ParamServer<P> {
         })
     }
 
-    /// The parameters now.
-    pub fn current(&self) -> &P {
-        &self.current
-    }
-
     /// Answers every waiting request; returns the parameters when a set changed them (the node
     /// applies them), `None` otherwise.
     pub fn poll(&mut self) -> Option<P> {
