@@ -25,10 +25,17 @@ keyframe_node:
       # Score weights: w1 sharpness, w2 displacement, 1 - w1 - w2 rotation.
       w1: 0.5
       w2: 0.3
-      # Frames below this quantile of the recent sharpness are blurred, [0, 1).
-      blur_percentile: 0.25
-      # Recent frames the blur quantile and the reference sharpness come from, 5-1000.
-      history: 30
+      # A frame less sharp than this fraction of its neighbours' median sharpness is blurred,
+      # (0, 1].
+      blur_ratio: 0.65
+      # Recent frames (the neighbours) the blur test and the reference sharpness come from,
+      # 5-1000.
+      history: 10
+      # Coverage bound: once the camera has gone this far along its path (metres, > 0) or this
+      # long (seconds, > 0) without a keyframe, the sharpest blurred frame since the last one
+      # (far enough from it) is taken.
+      max_gap_m: 0.5
+      max_gap_s: 2.0
       # Candidates compared before the best becomes a keyframe, 1-100.
       window: 3
       # Most keyframes per second, > 0.

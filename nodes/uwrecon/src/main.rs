@@ -745,10 +745,11 @@ fn main() -> anyhow::Result<()> {
             };
             let s = uwrecon::keyframes::select_keyframes(&reader, &out, &opts, !quiet)?;
             println!(
-                "{} keyframes of {} frames to {} (verdicts {:?}, {} without pose, {} undecodable)",
+                "{} keyframes of {} frames to {} ({} taken blurred to bound a gap; verdicts {:?}, {} without pose, {} undecodable)",
                 s.keyframes.len(),
                 s.frames,
                 out.display(),
+                s.blurred_keyframes,
                 s.verdicts,
                 s.no_pose,
                 s.undecodable

@@ -310,6 +310,29 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
         sum_t += dt;
         centres.push(gt.fixed_view::<3, 1>(0, 3).into_owned());
     }
+    // selection.json: every frame's verdict; the blur test against the truth's motion blur
+    let selection: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(out.join("selection.json")).unwrap()).unwrap();
+    assert_eq!(selection.len(), truth.len());
+    let (mut blurred, mut blurred_rejected, mut sharp, mut sharp_rejected) = (0, 0, 0, 0);
+    for f in &selection {
+        let rejected = f["verdict"] == "Blurred";
+        if truth[f["frame_index"].as_u64().unwrap() as usize]["blur_px"].as_u64().unwrap() > 0 {
+            (blurred, blurred_rejected) = (blurred + 1, blurred_rejected + usize::from(rejected));
+        } else {
+            (sharp, sharp_rejected) = (sharp + 1, sharp_rejected + usize::from(rejected));
+        }
+    }
+    let keyframes_marked = selection.iter().filter(|f| f["keyframe"] == true).count();
+    assert_eq!(keyframes_marked, frames.len());
+    eprintln!(
+        "blur test: {blurred_rejected} of {blurred} blurred frames rejected, {sharp_rejected} of {sharp} sharp ones"
+    );
+    assert!(
+        blurred >= 5 && blurred_rejected * 10 >= blurred * 9,
+        "{blurred_rejected} of {blurred} blurred frames rejected"
+    );
+    assert!(sharp_rejected * 10 <= sharp, "{sharp_rejected} of {sharp} sharp frames rejected as blurred");
     let mean_t = sum_t / frames.len() as f64;
     let gaps: Vec<f64> = centres.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
     let worst_gap = gaps.iter().cloned().fold(0.0, f64::max);
@@ -325,7 +348,8 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
     // odometry noise is 5 mm per axis in the synthetic dive: errors follow it
     assert!(mean_t < 0.01 && worst_t < 0.02, "translation error mean {mean_t}, max {worst_t}");
     assert!(worst_r < 0.2, "rotation error {worst_r}°");
-    assert!(worst_gap <= 2.0 * 0.25 + 1e-9, "gap {worst_gap} m between keyframes");
+    // the coverage bound (max_gap_m 0.5) plus one frame's step (3 cm)
+    assert!(worst_gap <= 0.5 + 0.05, "gap {worst_gap} m between keyframes");
     assert!(
         (centres[0] - first).norm() <= 0.5 && (centres[centres.len() - 1] - last).norm() <= 0.5,
         "dive ends not covered"

@@ -34,6 +34,7 @@ const LIVE: ParamSpec = ParamSpec {
     live: &["selection.", "image_queue"],
     ranges: &[
         ("image_queue", Range::Integer(1, 1000)),
+        ("selection.blur_ratio", Range::Double(0.0, 1.0)),
         ("selection.history", Range::Integer(5, 1000)),
         ("selection.window", Range::Integer(1, 100)),
     ],
@@ -133,6 +134,8 @@ fn main() -> anyhow::Result<()> {
     let mut gray = Vec::new();
     let mut next_index = 0usize;
     let mut cap_logged = false;
+    // keyframes taken although blurred, to bound a gap in coverage
+    let mut blurred_keyframes = 0u32;
 
     while !shutdown.requested() {
         let mut busy = false;
@@ -238,6 +241,7 @@ fn main() -> anyhow::Result<()> {
                 cap_logged = true;
             }
             if let Some((sel, h)) = chosen {
+                blurred_keyframes += u32::from(sel.blurred);
                 let (sent, met) = output.publish(sel, h, &mut recorder);
                 if sent {
                     diag.published(start.elapsed());
@@ -251,7 +255,10 @@ fn main() -> anyhow::Result<()> {
         let now = Instant::now();
         if status.due(now) {
             let mut health = Health::default();
-            health.value("image_queue", queue.len()).value("keyframes", selector.count());
+            health
+                .value("image_queue", queue.len())
+                .value("keyframes", selector.count())
+                .value("blurred_keyframes", blurred_keyframes);
             if queue.len() * 2 > params.image_queue {
                 let missing = match (&info, poses.is_empty()) {
                     (None, _) => "camera_info",
