@@ -354,9 +354,15 @@ struct RunArgs {
     /// test-time pose optimisation), in a row of its own.
     #[arg(long)]
     test_time_poses: bool,
-    /// With --water-feedback: the model learns on from each fitted water instead of holding it.
+    /// With --water-feedback or --start-water: the model learns on from each water set
+    /// instead of holding it.
     #[arg(long)]
     water_feedback_learn: bool,
+    /// Start the NeRF from this water, held (unless --water-feedback-learn): a JSON file with
+    /// `attenuation` and `backscatter` (per metre) and `color` (the veiling light, 0–1), three
+    /// values each (R, G, B); e.g. the water fitted on an earlier dive in the same water.
+    #[arg(long)]
+    start_water: Option<PathBuf>,
     /// Train on every frame with a pose (not held out) instead of the selected keyframes.
     #[arg(long)]
     all_frames: bool,
@@ -516,6 +522,7 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         live_share: a.live_share,
         water_feedback: a.water_feedback,
         hold_fed_water: !a.water_feedback_learn,
+        start_water: a.start_water.as_deref().map(uwrecon::run::load_water).transpose()?,
         holdout: a.holdout,
         max_holdout: a.max_holdout,
         eval_frames: a.eval_frames,

@@ -750,11 +750,71 @@ fn run_refuses_bad_dives_clearly() {
     fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad.yaml"))], "min_translaton");
     std::fs::write(d("bad2.yaml"), "enhancer:\n  gamma: 1.0\n").unwrap();
     fails(&["run", s(&src), "--out", s(&d("out")), "--config", s(&d("bad2.yaml"))], "unknown section");
+    // a start water that cannot be read, or is out of range, is refused before any work
+    let water = |name: &str, text: &str| {
+        std::fs::write(d(name), text).unwrap();
+        fails(&["run", s(&src), "--out", s(&d("out")), "--start-water", s(&d(name))], name);
+    };
+    water("bad_json.json", "{\"attenuation\": [0.4, 0.1]}");
+    water(
+        "negative.json",
+        r#"{"attenuation": [0.4, 0.1, 0.1], "backscatter": [-0.4, 0.2, 0.1], "color": [0.1, 0.3, 0.4]}"#,
+    );
+    water(
+        "nan.json",
+        r#"{"attenuation": [0.4, 0.1, 1e999], "backscatter": [0.4, 0.2, 0.1], "color": [0.1, 0.3, 0.4]}"#,
+    );
+    water(
+        "bright.json",
+        r#"{"attenuation": [0.4, 0.1, 0.1], "backscatter": [0.4, 0.2, 0.1], "color": [0.1, 1.5, 0.4]}"#,
+    );
+    fails(&["run", s(&src), "--out", s(&d("out")), "--start-water", s(&d("absent.json"))], "absent.json");
     // an unknown backend is a usage error naming the choices (the GPU backend itself is tested
     // with `train` and `render` in train_then_render_a_dense_dataset)
     let bad = uwrecon(&["run", s(&src), "--out", s(&d("out")), "--backend", "cuda"]);
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(bad.status.code() == Some(2) && err.contains("auto, cpu or gpu"), "{err}");
+}
+
+/// `--start-water`: the model starts from the given water and holds its coefficients, or
+/// learns on from it with `--water-feedback-learn`.
+#[test]
+fn run_starts_from_a_given_water() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap");
+    let cfg = dir.path().join("run.yaml");
+    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let given = [[0.3, 0.12, 0.08], [0.35, 0.2, 0.1]];
+    let water = dir.path().join("water.json");
+    let text = format!(r#"{{"attenuation": {:?}, "backscatter": {:?}, "color": [0.1, 0.3, 0.4]}}"#, given[0], given[1]);
+    std::fs::write(&water, text).unwrap();
+    let run = |name: &str, extra: &[&str]| -> serde_json::Value {
+        let out = dir.path().join(name);
+        let mut args =
+            vec!["run", s(&bag), "--out", s(&out), "--steps", "30", "--config", s(&cfg), "--flythrough", "0"];
+        args.extend(["--holdout", "0", "--no-recording", "--quiet", "--start-water", s(&water)]);
+        args.extend(extra);
+        ok(&args);
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap()
+    };
+    let coefficients = |r: &serde_json::Value, key: &str| -> Vec<[f64; 3]> {
+        ["attenuation", "backscatter"]
+            .iter()
+            .map(|k| std::array::from_fn(|c| r["nerf"][key][k][c].as_f64().unwrap()))
+            .collect()
+    };
+    let held = run("held", &[]);
+    assert_eq!(coefficients(&held, "start_water"), given);
+    for (fitted, start) in coefficients(&held, "water").iter().zip(&given) {
+        for c in 0..3 {
+            assert!((fitted[c] - start[c]).abs() < 1e-5, "held water moved: {:?}", held["nerf"]["water"]);
+        }
+    }
+    let learnt = run("learnt", &["--water-feedback-learn"]);
+    let moved =
+        coefficients(&learnt, "water").iter().flatten().zip(given.iter().flatten()).any(|(a, b)| (a - b).abs() > 1e-4);
+    assert!(moved, "the water learnt nothing from its start: {:?}", learnt["nerf"]["water"]);
 }
 
 #[test]

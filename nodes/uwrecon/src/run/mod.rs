@@ -102,6 +102,8 @@ pub struct RunOptions {
     pub water_feedback: Vec<f64>,
     /// Hold the model's medium at each water fed back (else it learns on from it).
     pub hold_fed_water: bool,
+    /// The water the NeRF starts from (held as `hold_fed_water` says); `None`: its own.
+    pub start_water: Option<uw_nerf::WaterEstimate>,
     /// Hold out every K-th posed frame for evaluation (0 = none).
     pub holdout: usize,
     /// Most held-out frames kept (evenly thinned beyond), ≥ 1.
@@ -143,6 +145,7 @@ impl Default for RunOptions {
             live_share: 0.5,
             water_feedback: Vec::new(),
             hold_fed_water: true,
+            start_water: None,
             holdout: 8,
             max_holdout: 32,
             eval_frames: 3,
@@ -291,6 +294,27 @@ impl RunOptions {
     }
 }
 
+/// Reads a water (`--start-water`): finite, positive coefficients up to the model's bound and
+/// a veiling light in [0, 1].
+pub fn load_water(path: &Path) -> anyhow::Result<uw_nerf::WaterEstimate> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let water: uw_nerf::WaterEstimate = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a water (attenuation, backscatter, color)", path.display()))?;
+    let coefficient = |v: &f64| v.is_finite() && *v > 0.0 && *v <= uw_nerf::model::MAX_MEDIUM_COEFFICIENT;
+    anyhow::ensure!(
+        water.attenuation.iter().chain(&water.backscatter).all(coefficient),
+        "{}: attenuation and backscatter must be in (0, {}] per metre",
+        path.display(),
+        uw_nerf::model::MAX_MEDIUM_COEFFICIENT
+    );
+    anyhow::ensure!(
+        water.color.iter().all(|c| (0.0..=1.0).contains(c)),
+        "{}: the water color must be in [0, 1]",
+        path.display()
+    );
+    Ok(water)
+}
+
 /// Runs the chain on `bag` into `out` (see the module documentation).
 pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<RunReport> {
     let started = Instant::now();
@@ -337,6 +361,11 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     };
     let trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
     let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
+    if let Some(water) = &opts.start_water {
+        let (medium, color) = water.as_prior();
+        session.trainer_mut().set_water(&medium, color, opts.hold_fed_water)?;
+        report.nerf.start_water = Some(*water);
+    }
     report.nerf.backend = session.trainer().backend_description();
     log::info!("NeRF backend: {}", report.nerf.backend);
 

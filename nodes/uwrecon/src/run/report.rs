@@ -96,6 +96,8 @@ pub struct NerfReport {
     /// The true water of a synthetic dive (its `NAME.gt/dive.json`: attenuation β_d,
     /// backscatter β_b, veiling light B∞), beside the fitted one.
     pub true_water: Option<uw_nerf::WaterEstimate>,
+    /// The water the model started from (`--start-water`).
+    pub start_water: Option<uw_nerf::WaterEstimate>,
     /// The water fitted to the keyframes and fed back into the model (`--water-feedback`).
     pub water_feedback: Vec<uw_session::water_feedback::FedBack>,
     /// Pose refinement (`--refine-poses`).
