@@ -423,6 +423,10 @@ struct SynthArgs {
     /// [default: white for a leg, dead-reckoning for a lawnmower].
     #[arg(long, value_enum)]
     odometry: Option<OdometryKind>,
+    /// The water: the bundled dives' (blue-green coastal), or a preset after Jerlov's water
+    /// types (docs/cli.md lists their coefficients).
+    #[arg(long, value_enum, default_value = "bundled")]
+    water: WaterKind,
     /// Image size WIDTHxHEIGHT.
     #[arg(long, default_value = "320x240", value_parser = parse_size)]
     size: (u32, u32),
@@ -435,6 +439,16 @@ enum SurveyKind {
     Lawnmower,
 }
 
+/// `uwrecon synth --water`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+enum WaterKind {
+    Bundled,
+    Clear,
+    Oceanic,
+    Coastal,
+    Turbid,
+}
+
 /// `uwrecon synth --odometry`.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
 enum OdometryKind {
@@ -444,7 +458,7 @@ enum OdometryKind {
 
 /// The dive `uwrecon synth` makes of its flags.
 fn synth_config(a: &SynthArgs) -> SynthConfig {
-    use uwrecon::synth::{DeadReckoning, OdometryModel, Survey};
+    use uwrecon::synth::{DeadReckoning, OdometryModel, Survey, WaterPreset};
     let survey = match a.survey {
         SurveyKind::Leg => Survey::Leg,
         SurveyKind::Lawnmower => Survey::Lawnmower { leg_length: a.leg_length, spacing: a.leg_spacing },
@@ -466,6 +480,14 @@ fn synth_config(a: &SynthArgs) -> SynthConfig {
         odometry,
         width: a.size.0,
         height: a.size.1,
+        water: match a.water {
+            WaterKind::Bundled => WaterPreset::Bundled,
+            WaterKind::Clear => WaterPreset::Clear,
+            WaterKind::Oceanic => WaterPreset::Oceanic,
+            WaterKind::Coastal => WaterPreset::Coastal,
+            WaterKind::Turbid => WaterPreset::Turbid,
+        }
+        .water(),
         ..Default::default()
     }
 }

@@ -118,6 +118,36 @@ fn check_truth_explains_frames(gt: &Path, frames: &Path) {
     assert!(checked >= 8, "only {checked} sharp frames");
 }
 
+/// Every water preset makes a dive its ground truth explains, in that water.
+#[test]
+fn synth_water_presets() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut means = Vec::new();
+    for preset in ["clear", "oceanic", "coastal", "turbid"] {
+        let bag = dir.path().join(format!("{preset}.mcap"));
+        ok(&["synth", "--out", s(&bag), "--duration", "1.5", "--size", "64x48", "--water", preset]);
+        let gt = dir.path().join(format!("{preset}.gt"));
+        let dive: serde_json::Value = serde_json::from_slice(&std::fs::read(gt.join("dive.json")).unwrap()).unwrap();
+        let w = &dive["config"]["water"];
+        let red_attenuation = w["beta_d"][0].as_f64().unwrap();
+        assert!(red_attenuation >= 0.3, "{preset}: red attenuated less than by pure water: {w}");
+        let frames = dir.path().join(format!("{preset}_frames"));
+        ok(&["frames", s(&bag), "--out", s(&frames)]);
+        check_truth_explains_frames(&gt, &frames);
+        let img = image::open(frames.join("frame_0005.png")).unwrap().to_rgb8();
+        let mean: [f64; 3] =
+            std::array::from_fn(|c| img.pixels().map(|p| p[c] as f64).sum::<f64>() / img.pixels().len() as f64);
+        means.push((preset, mean));
+    }
+    // the water's colour shows: blue over red in clear water, green over blue in coastal water
+    let of = |name: &str| means.iter().find(|m| m.0 == name).unwrap().1;
+    assert!(of("clear")[2] > of("clear")[0], "{means:?}");
+    assert!(of("coastal")[1] > of("coastal")[2], "{means:?}");
+    let bad = uwrecon(&["synth", "--out", s(&dir.path().join("x.mcap")), "--water", "muddy"]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(bad.status.code() == Some(2) && err.contains("possible values: bundled, clear"), "{err}");
+}
+
 #[test]
 fn synth_is_deterministic() {
     let dir = tempfile::tempdir().unwrap();
