@@ -677,7 +677,11 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     assert_eq!(r["restored_from"], "enhanced");
     let rows: Vec<&serde_json::Value> = r["scores"].as_array().unwrap().iter().collect();
     let methods: Vec<&str> = rows.iter().map(|r| r["method"].as_str().unwrap()).collect();
-    assert_eq!(methods, ["raw", "oracle affine (raw)", "enhanced", "restored", "water-free render"], "{r}");
+    assert_eq!(
+        methods,
+        ["raw", "oracle affine (raw)", "enhanced", "restored", "water-free render", "water-free render (NeRF medium)"],
+        "{r}"
+    );
     for row in &rows {
         assert_eq!(row["frames"], 5);
         for k in ["csnr_db", "psnr_db", "ssim"] {

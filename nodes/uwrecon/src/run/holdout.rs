@@ -114,6 +114,7 @@ pub(super) fn restoration(
     }
     kinds.push(("restored", vec![]));
     kinds.push(("water-free render", vec![]));
+    kinds.push(("water-free render (NeRF medium)", vec![]));
     // the water, fitted to the keyframes and the held-out frames (the frames the NeRF trained on)
     let mut fit_frames = Vec::new();
     let mut gray = Vec::new();
@@ -138,6 +139,12 @@ pub(super) fn restoration(
     let frames_water = crate::restore::fit_frames_water(trainer, &fit_frames, intr);
     drop(fit_frames);
     let far = trainer.config().march.far_m as f32;
+    // a view's water: the fit with the view's gain in it, else the NeRF's own
+    let water_of =
+        |slot: Option<usize>, view: FitView| match (&frames_water.fit, frames_water.gain(slot, view, intr, far)) {
+            (Some(fit), Some(gain)) => RestoreWater::Fitted { fit, gain },
+            _ => RestoreWater::Model,
+        };
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
     let mut corrected = Vec::new();
     for (slot, (f, truth)) in pairs.iter().enumerate() {
@@ -147,20 +154,24 @@ pub(super) fn restoration(
         let t = truth.as_raw();
         let name = format!("frame_{:04}.png", f.index);
         let pose = trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
-        let water_free = trainer.render_view(&pose, intr, uw_nerf::MediumView::WaterFree)?;
-        let depth = DepthImage::of(&water_free);
+        // the render through the NeRF's water, and its depth (the same in either view)
+        let rendered = trainer.render_view(&pose, intr, uw_nerf::MediumView::WithWater)?;
+        let depth = DepthImage::of(&rendered);
+        let rendered = rendered.to_rgb8();
         let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose };
-        let water = match (&frames_water.fit, frames_water.gain(Some(held_slot + slot), view, intr, far)) {
-            (Some(fit), Some(gain)) => RestoreWater::Fitted { fit, gain },
-            _ => RestoreWater::Model,
-        };
-        let restored =
-            trainer.restore_through(f.image.as_raw(), &pose, intr, &depth, water, &RestoreOptions::default())?;
+        let water = water_of(Some(held_slot + slot), view);
+        let options = RestoreOptions::default();
+        let restored = trainer.restore_through(f.image.as_raw(), &pose, intr, &depth, water, &options)?;
+        // the water-free render: the render with the fitted water taken out (its own gain in
+        // that water), the NeRF's water where there is no fit
+        let render_view = FitView { rgb: &rendered, depth: &depth, pose };
+        let water_free =
+            trainer.restore_through(&rendered, &pose, intr, &depth, water_of(None, render_view), &options)?.rgb;
+        let nerf_medium = trainer.render_view(&pose, intr, uw_nerf::MediumView::WaterFree)?.to_rgb8();
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;
         uw_metrics::apply_channel_affine(raw_of(f), &oracle_affine, &mut corrected);
-        let water_free = water_free.to_rgb8();
         let mut next = kinds.iter_mut();
         let mut push = |img: &[u8]| -> anyhow::Result<()> {
             next.next().context("score kinds")?.1.push(score(img, t, w, h)?);
@@ -173,6 +184,7 @@ pub(super) fn restoration(
         }
         push(&restored.rgb)?;
         push(&water_free)?;
+        push(&nerf_medium)?;
         let entity = format!("nerf/holdout/frame_{:04}", f.index);
         for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
             let img = image::RgbImage::from_raw(intr.width, intr.height, rgb).context("image size")?;

@@ -123,7 +123,9 @@ pub struct PoseReport {
 /// `NAME.gt/clean/`) at the held-out frames: the frames as they came, the best global
 /// per-channel affine correction of the raw frames to the truth (an oracle: it is fitted on
 /// the truth itself), the enhanced frames, the frames restored with the NeRF's depth and fitted
-/// medium, and the water-free renders at their poses.
+/// medium, and the water-free renders at their poses: the render through the NeRF's water with
+/// the fitted water taken out (as a frame is restored; the NeRF's own water where no fit is
+/// trusted), and beside it the object field's own color (the NeRF's medium left out).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RestorationReport {
     /// Held-out frames with a truth image, scored.
@@ -131,7 +133,8 @@ pub struct RestorationReport {
     /// Which frames were restored: those the NeRF trained on (`enhanced` or `raw`).
     pub restored_from: String,
     /// Scores against the truth (`method`: `raw`, `oracle affine (raw)`, `enhanced`,
-    /// `restored`, `water-free render`; `csnr_exposure_fitted_db` as in the held-out table).
+    /// `restored`, `water-free render`, `water-free render (NeRF medium)`;
+    /// `csnr_exposure_fitted_db` as in the held-out table).
     pub scores: Vec<EvalRow>,
     /// The oracle's per-channel `[gain, offset]` (R, G, B; offset in gray levels).
     pub oracle_affine: [[f64; 2]; 3],
