@@ -344,6 +344,11 @@ impl Selector {
         if !self.window.is_empty() {
             return self.decide();
         }
+        self.take_fallback()
+    }
+
+    /// The sharpest blurred frame since the last keyframe becomes the keyframe.
+    fn take_fallback(&mut self) -> Option<Selected> {
         let fallback = self.fallback.take()?;
         Some(self.choose(fallback, true))
     }
@@ -366,11 +371,7 @@ impl Selector {
     /// Chooses among the candidates of an unfinished window (end of a stream), or else takes
     /// the sharpest blurred frame since the last keyframe, if one moved far enough from it.
     pub fn finish(&mut self) -> Option<Selected> {
-        if let Some(chosen) = self.decide() {
-            return Some(chosen);
-        }
-        let fallback = self.fallback.take()?;
-        Some(self.choose(fallback, true))
+        self.decide().or_else(|| self.take_fallback())
     }
 }
 

@@ -610,14 +610,26 @@ fn edited_bag(src: &Path, dst: &Path, mut edit: impl FnMut(&str, &str, usize, &[
 /// A model small enough for a debug build to train in seconds.
 const SMALL_NERF: &str = "nerf:\n  grid:\n    levels: 8\n    log2_table_size: 15\n  train:\n    samples_per_step: 8192\n    min_rays_per_step: 256\n";
 
+/// [`SMALL_NERF`] written to `dir/run.yaml`.
+fn small_nerf_config(dir: &Path) -> std::path::PathBuf {
+    let cfg = dir.join("run.yaml");
+    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    cfg
+}
+
+/// The bundled `bags/dive_raw_small.mcap`.
+fn small_bundled_dive() -> std::path::PathBuf {
+    std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
+        .join("../../bags/dive_raw_small.mcap")
+}
+
 #[test]
 fn run_writes_model_dataset_renders_report_and_recording() {
     let dir = tempfile::tempdir().unwrap();
     // the bundled small dive remade with its ground truth beside it (the truth is not committed)
     let bag = dir.path().join("dive.mcap");
     ok(&["synth", "--out", s(&bag), "--size", "160x120", "--duration", "4", "--seed", "2"]);
-    let cfg = dir.path().join("run.yaml");
-    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let cfg = small_nerf_config(dir.path());
     let out = dir.path().join("run");
     let stdout = ok(&[
         "run",
@@ -752,8 +764,7 @@ fn run_writes_model_dataset_renders_report_and_recording() {
 #[test]
 fn run_refuses_bad_dives_clearly() {
     let dir = tempfile::tempdir().unwrap();
-    let src = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
+    let src = small_bundled_dive();
     let d = |name: &str| dir.path().join(name);
     let run =
         |bag: &Path, needle: &str| fails(&["run", s(bag), "--out", s(&d("out")), "--steps", "5", "--quiet"], needle);
@@ -815,10 +826,8 @@ fn run_refuses_bad_dives_clearly() {
 #[test]
 fn run_starts_from_a_given_water() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
-    let cfg = dir.path().join("run.yaml");
-    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let bag = small_bundled_dive();
+    let cfg = small_nerf_config(dir.path());
     let given = [[0.3, 0.12, 0.08], [0.35, 0.2, 0.1]];
     let water = dir.path().join("water.json");
     let text = format!(r#"{{"attenuation": {:?}, "backscatter": {:?}, "color": [0.1, 0.3, 0.4]}}"#, given[0], given[1]);
@@ -854,10 +863,8 @@ fn run_starts_from_a_given_water() {
 #[test]
 fn interrupted_run_saves_a_usable_model_and_report() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo test"))
-        .join("../../bags/dive_raw_small.mcap");
-    let cfg = dir.path().join("run.yaml");
-    std::fs::write(&cfg, SMALL_NERF).unwrap();
+    let bag = small_bundled_dive();
+    let cfg = small_nerf_config(dir.path());
     let out = dir.path().join("run");
     let child = Command::new(env!("CARGO_BIN_EXE_uwrecon"))
         .args(["run", s(&bag), "--out", s(&out), "--time-budget", "600", "--config", s(&cfg), "--quiet"])

@@ -15,15 +15,29 @@ use super::report::RestorationReport;
 use super::{RunObserver, RunSession};
 use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, Scores, score};
 
+/// The final renders of the held-out frames by frame number, with their depth, kept for the
+/// restoration that follows (the model does not change in between).
+pub(super) type FinalRenders = std::collections::HashMap<usize, (Vec<u8>, DepthImage)>;
+
 /// The final evaluation, on every held-out frame: renders, depths and side-by-side comparisons
-/// written into `dir` (`render/`, `depth/`, `compare/`) and into the recording.
-pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool) -> anyhow::Result<()> {
+/// written into `dir` (`render/`, `depth/`, `compare/`) and into the recording; with `keep`,
+/// the renders are returned too.
+pub(super) fn evaluate_all(
+    session: &mut RunSession,
+    dir: &Path,
+    progress: bool,
+    keep: bool,
+) -> anyhow::Result<FinalRenders> {
     let far = session.trainer().config().march.far_m as f32;
     let (trainer, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
     let bar = crate::progress::bar(progress, held.frames().len() as u64, "evaluate");
     let step = trainer.step_count();
+    let mut kept = FinalRenders::new();
     let row = held.evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
+        if keep {
+            kept.insert(f.index, (rgb.to_vec(), DepthImage::of(r)));
+        }
         let name = format!("frame_{:04}.png", f.index);
         let rendered = image::RgbImage::from_raw(r.width, r.height, rgb.to_vec()).context("render size")?;
         crate::frames::write_png(&dir.join("render").join(&name), &rendered)?;
@@ -40,7 +54,7 @@ pub(super) fn evaluate_all(session: &mut RunSession, dir: &Path, progress: bool)
     })?;
     recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
     bar.finish_and_clear();
-    Ok(())
+    Ok(kept)
 }
 
 /// The held-out rows at other poses than the system's, each its own row: fitted to each frame
@@ -72,7 +86,8 @@ pub(super) fn evaluate_other_poses(
 }
 
 /// Scores the held-out frames as they came, the oracle affine correction, the restored frames
-/// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]); writes
+/// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]), the
+/// renders through the NeRF's water taken from `finals` where they are there; writes
 /// `restored/`, `water_free/` and `truth/` into `holdout_dir` and the recording
 /// (`nerf/holdout/frame_%04d/{restored,water_free,truth}` at the frame's bag time). None when
 /// no held-out frame has a readable truth image of the camera's size (or an interrupt came
@@ -84,6 +99,7 @@ pub(super) fn restoration(
     enhanced: bool,
     holdout_dir: &Path,
     interrupt: &AtomicBool,
+    mut finals: FinalRenders,
 ) -> anyhow::Result<Option<RestorationReport>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
     let (trainer, observer, clock) = session.flushed_parts()?;
@@ -155,9 +171,13 @@ pub(super) fn restoration(
         let name = format!("frame_{:04}.png", f.index);
         let pose = trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
         // the render through the NeRF's water, and its depth (the same in either view)
-        let rendered = trainer.render_view(&pose, intr, uw_nerf::MediumView::WithWater)?;
-        let depth = DepthImage::of(&rendered);
-        let rendered = rendered.to_rgb8();
+        let (rendered, depth) = match finals.remove(&f.index) {
+            Some((rgb, depth)) if depth.width == intr.width && depth.height == intr.height => (rgb, depth),
+            _ => {
+                let r = trainer.render_view(&pose, intr, uw_nerf::MediumView::WithWater)?;
+                (r.to_rgb8(), DepthImage::of(&r))
+            }
+        };
         let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose };
         let water = water_of(Some(held_slot + slot), view);
         let options = RestoreOptions::default();

@@ -424,10 +424,11 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
             real.add(&f.image, f.index, f.stamp_ns, &f.pose, 0.0, 0.0)?;
         }
         real.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
-        evaluate_all(&mut session, &holdout_dir, opts.progress)?;
+        let finals = evaluate_all(&mut session, &holdout_dir, opts.progress, truth_dir.is_some())?;
         evaluate_other_poses(&mut session, bag_path, opts.test_time_poses.as_ref())?;
         if let Some(truth) = &truth_dir {
-            report.restoration = restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt)?;
+            report.restoration =
+                restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt, finals)?;
         }
     }
     report.nerf.eval.extend(session.observer().held.rows().iter().cloned());
