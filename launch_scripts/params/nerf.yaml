@@ -29,8 +29,10 @@ nerf_node:
     # Resolution of those renders, fraction of the keyframe's, (0, 1].
     render_scale: 0.5
     # Renders (periodic and requested) through the water (true) or of the water-free scene
-    # (false: the object field's color without attenuation and backscatter, divided by its
-    # opacity along the ray; black where nothing is hit).
+    # (false): the render through the water with the water fitted to the keyframes taken out,
+    # as a restored frame is (restore_max_gain), once a fit is in use (publish_restored with
+    # restore_water: fit); before that, the object field's color without attenuation and
+    # backscatter, divided by its opacity along the ray. Black where nothing is hit.
     render_water: true
     # With each periodic render, also publish the latest keyframe with the water taken out on
     # nerf/restored (rgb8, full resolution): J = (I/g - B_inf*(1 - exp(-b_b*r)))*exp(b_d*r), with
@@ -58,8 +60,9 @@ nerf_node:
     # at this share or more of the projections of its surface points into other keyframes,
     # 0-1: a young model's depth disagrees, and a fit on it can restore worse than the NeRF's
     # own water (on the bundled dive: 28-39 % in the first 80 s, 46-58 % later, 59-65 % for
-    # models trained 3-5 min). Occlusions lower it on rugged ground. A fit whose veiling light
-    # ends at its bound (the ranges do not pin the water down) is not used either.
+    # models trained 3-5 min). Occlusions lower it on rugged ground. A channel whose veiling
+    # light ends at its bound (the ranges do not pin its saturation down) is restored only
+    # within the ranges the fit saw (up to 1.5 times the farthest, with falling confidence).
     water_fit_min_depth_agreement: 0.42
     # With restore_water: model, divide each restored keyframe by its exposure relative to the
     # model first (one gain, fitted to a render through the water at its pose, within
@@ -69,6 +72,10 @@ nerf_node:
     # Total-variation denoising of the restored frames, weight this many times each channel's
     # estimated noise (exp(b_a*r) amplifies the sensor noise, most in red), 0-20; 0 = off.
     restore_denoise: 2.0
+    # Largest gain exp(b_d*r) a channel is restored with, 1-1000: beyond it (far pixels, red
+    # first) a pixel is blended towards the observed keyframe, fully at twice the gain, rather
+    # than amplify noise and the water's error into invented colour.
+    restore_max_gain: 8.0
     # Resolution of renders asked for on nerf/render_request, fraction of the latest
     # keyframe's, (0, 1].
     request_scale: 1.0

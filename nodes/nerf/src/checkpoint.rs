@@ -21,7 +21,7 @@ use crate::error::NerfError;
 use crate::gpu::BackendChoice;
 use crate::occupancy::OccupancyGrid;
 use crate::poses::{LearntCorrection, PoseCorrection, PoseCounters};
-use crate::trainer::{Keyframe, Trainer, TrainerCounters};
+use crate::trainer::{FrameSource, Keyframe, Trainer, TrainerCounters};
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"UWNERFCK";
@@ -50,6 +50,9 @@ struct Header {
     backend: String,
     #[serde(default)]
     pose_counters: PoseCounters,
+    /// Added within version 4: absent in older files (unknown).
+    #[serde(default)]
+    frame_source: FrameSource,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -129,6 +132,7 @@ impl Trainer {
                 .collect(),
             backend: self.backend.describe(),
             pose_counters: self.counters.poses,
+            frame_source: self.frame_source,
         };
         let json = serde_json::to_vec(&header).map_err(|e| NerfError::Io(path.into(), std::io::Error::other(e)))?;
         uw_common::write_atomic_with(path, |w| {
@@ -287,6 +291,7 @@ impl Trainer {
             occupancy_updates: h.occupancy_updates,
             poses: h.pose_counters,
         };
+        trainer.frame_source = h.frame_source;
         trainer.rng = uw_common::Rng::new(h.config.train.seed ^ h.step, 21);
         Ok(trainer)
     }

@@ -36,4 +36,4 @@ pub use camera::Intrinsics;
 pub use config::NerfConfig;
 pub use error::NerfError;
 pub use gpu::BackendChoice;
-pub use trainer::{KeyframeImage, Rendered, Trainer, WaterEstimate};
+pub use trainer::{FrameSource, KeyframeImage, Rendered, Trainer, WaterEstimate};

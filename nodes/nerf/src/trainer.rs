@@ -161,6 +161,20 @@ pub struct TrainerCounters {
     pub poses: PoseCounters,
 }
 
+/// What the keyframes' pixels are, when the driver said: restoring frames needs a model of
+/// the camera's raw frames (on enhanced ones the NeRF learns the water the enhancement left).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameSource {
+    /// Not said (a dataset, nerf_node, a checkpoint from before the field).
+    #[default]
+    Unknown,
+    /// The camera's frames as recorded.
+    Raw,
+    /// Enhanced frames.
+    Enhanced,
+}
+
 /// The trainer.
 pub struct Trainer {
     pub(crate) config: NerfConfig,
@@ -180,6 +194,8 @@ pub struct Trainer {
     batch_keyframes: Vec<u32>,
     /// Pose refinement was asked for on a backend that cannot compute pose gradients (logged once).
     pose_gradients_missing: bool,
+    /// What the keyframes' pixels are.
+    pub(crate) frame_source: FrameSource,
     /// Occupancy update buffers: cells, their random points, their densities.
     targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
     last: StepStats,
@@ -196,6 +212,16 @@ impl std::fmt::Debug for Trainer {
 }
 
 impl Trainer {
+    /// What the keyframes' pixels are (kept in checkpoints).
+    pub fn frame_source(&self) -> FrameSource {
+        self.frame_source
+    }
+
+    /// Says what the keyframes' pixels are.
+    pub fn set_frame_source(&mut self, source: FrameSource) {
+        self.frame_source = source;
+    }
+
     /// A trainer on the CPU backend.
     pub fn new(config: NerfConfig) -> Result<Self, NerfError> {
         Self::on(config, BackendChoice::Cpu)
@@ -228,6 +254,7 @@ impl Trainer {
             batch: RayBatch::default(),
             batch_keyframes: Vec::new(),
             pose_gradients_missing: false,
+            frame_source: FrameSource::Unknown,
             targets: (Vec::new(), Vec::new(), Vec::new()),
             last: StepStats::default(),
         })

@@ -206,8 +206,11 @@ fn checkpoints_restore_everything_and_reject_damage() {
     let path = dir.path().join("model.uwnerf");
     let all = views(3, 24, 18, 1.0);
     let mut t = trained_on(&all, 20);
+    assert_eq!(t.frame_source(), uw_nerf::FrameSource::Unknown);
+    t.set_frame_source(uw_nerf::FrameSource::Enhanced);
     t.save(&path).unwrap();
     let mut back = Trainer::load(&path).unwrap();
+    assert_eq!(back.frame_source(), uw_nerf::FrameSource::Enhanced, "what the keyframes are is kept");
     assert_eq!(back.step_count(), t.step_count());
     assert_eq!(back.keyframes().len(), 3);
     assert_eq!(back.keyframes()[2].rgb, t.keyframes()[2].rgb);

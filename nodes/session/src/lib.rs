@@ -510,10 +510,39 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         periodic: bool,
     ) -> Result<Rendered, SessionError> {
         let intrinsics = self.latest.as_ref().map(|l| l.intrinsics).ok_or(NerfError::NoKeyframes)?;
-        let rendered = self.trainer.render_scaled(pose, &intrinsics, scale, self.config.render_view)?;
+        let rendered = self.render_view(pose, &intrinsics, scale)?;
         let step = self.trainer.step_count();
         self.emit(Event::Render { tag, rendered: &rendered, step, periodic })?;
         Ok(rendered)
+    }
+
+    /// A render in the configured view. Water-free renders go through the water fitted to the
+    /// keyframes once a fit is in use (the render through the NeRF's water with that water
+    /// taken out, as a restored frame is), else show the object field's own color.
+    fn render_view(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        scale: f64,
+    ) -> Result<Rendered, SessionError> {
+        let fit = self.water.as_ref().and_then(KeyframeWater::fit);
+        let Some(fit) = fit.filter(|_| self.config.render_view == MediumView::WaterFree) else {
+            return Ok(self.trainer.render_scaled(pose, intrinsics, scale, self.config.render_view)?);
+        };
+        let mut rendered = self.trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
+        let options = self.config.restored.as_ref().map(|r| r.options).unwrap_or_default();
+        match self.trainer.water_free(&rendered, fit, &options) {
+            Ok(free) => {
+                for (px, rgb) in rendered.rgb.iter_mut().zip(free.rgb.chunks_exact(3)) {
+                    *px = [0, 1, 2].map(|c| f32::from(rgb[c]) / 255.0);
+                }
+                Ok(rendered)
+            }
+            Err(e) => {
+                log::debug!("water-free render through the fitted water refused ({e}); the object field's color");
+                Ok(self.trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?)
+            }
+        }
     }
 
     /// Answers a render request; what fails in the NeRF is a [`Event::Problem`] (only an
@@ -691,6 +720,13 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         }
         let t = Instant::now();
         self.trainer.save(&path)?;
+        // the water in use beside it, for water-free renders of the saved model
+        if let Some(fit) = self.water.as_ref().and_then(KeyframeWater::fit) {
+            let water = uw_water::saved::beside(&path);
+            if let Err(e) = uw_water::saved::SavedWater::save(fit, &water) {
+                self.problem("saving the fitted water failed", e.to_string())?;
+            }
+        }
         let seconds = t.elapsed().as_secs_f64();
         self.dirty = false;
         self.last_checkpoint = Instant::now();

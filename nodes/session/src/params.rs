@@ -65,6 +65,10 @@ pub struct NodeSettings {
     /// Total-variation denoising of the restored frames, weight this many times each channel's
     /// estimated noise (`exp(β_a·r)` amplifies the sensor noise), 0–20; 0 = off. Default 2.
     pub restore_denoise: f32,
+    /// Largest gain `exp(β_d·r)` a channel of a restored frame or water-free render is
+    /// restored with, 1–1000; beyond it a pixel is blended towards the observed frame, fully
+    /// at twice the gain. Default 8.
+    pub restore_max_gain: f32,
     /// Resolution of renders requested on `nerf/render_request`, fraction of the latest
     /// keyframe's, (0, 1]. Default 1.
     pub request_scale: f64,
@@ -101,9 +105,10 @@ impl Default for NodeSettings {
             restore_water: uw_water::restore::WaterSource::Fit,
             water_refit_interval_s: 30.0,
             water_fit_max_keyframes: 64,
-            water_fit_min_depth_agreement: 0.42,
+            water_fit_min_depth_agreement: uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT,
             restore_exposure: true,
             restore_denoise: 2.0,
+            restore_max_gain: uw_water::restore::DEFAULT_MAX_GAIN,
             request_scale: 1.0,
             max_pending_requests: 4,
             status_rate_hz: 1.0,
@@ -117,7 +122,7 @@ impl Default for NodeSettings {
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 21] = [
+    pub const KEYS: [&'static str; 22] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -132,6 +137,7 @@ impl NodeSettings {
         "water_fit_min_depth_agreement",
         "restore_exposure",
         "restore_denoise",
+        "restore_max_gain",
         "request_scale",
         "max_pending_requests",
         "status_rate_hz",
@@ -147,6 +153,7 @@ impl NodeSettings {
             depth_scale: self.render_scale,
             exposure: self.restore_exposure,
             denoise: self.restore_denoise,
+            max_gain: self.restore_max_gain,
         }
     }
 
@@ -194,7 +201,7 @@ impl NodeSettings {
             return Err(format!("render_scale {} outside (0, 1]", self.render_scale));
         }
         // render_scale is in range here: only the denoise strength can fail
-        self.restore_options().validate().map_err(|e| format!("restore_denoise: {e}"))?;
+        self.restore_options().validate().map_err(|e| format!("restore_denoise/restore_max_gain: {e}"))?;
         let most = uw_water::keyframes::MAX_REFIT_INTERVAL_S;
         if !(self.water_refit_interval_s > 0.0 && self.water_refit_interval_s <= most) {
             return Err(format!("water_refit_interval_s {} outside (0, {most}]", self.water_refit_interval_s));

@@ -343,3 +343,60 @@ fn the_water_fitted_to_the_keyframes_is_fed_back_and_held_or_refused_with_the_re
     assert!(log.len() == 1 && log[0].water.is_none(), "{log:?}");
     assert!(log[0].refused.as_deref().is_some_and(|r| r.contains("depth agrees")), "{log:?}");
 }
+
+/// Once a water is fitted to the keyframes, water-free renders take it out of the render
+/// through the water (no longer the object field's color), and a checkpoint keeps it beside.
+#[test]
+fn water_free_renders_go_through_the_fitted_water_which_the_checkpoint_keeps() {
+    use uw_water::fit::WaterFitOptions;
+    use uw_water::keyframes::KeyframeWaterSettings;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.uwnerf");
+    // as uw_water's own refit test: a model this young has depth within about 20 %
+    let fit = WaterFitOptions { depth_tolerance: 0.3, pair_range_tolerance: 0.1, ..Default::default() };
+    let settings = KeyframeWaterSettings { max_keyframes: 8, min_depth_agreement: 0.0, fit, ..Default::default() };
+    let config = SessionConfig {
+        checkpoint: Some(path.clone()),
+        render_view: MediumView::WaterFree,
+        restored: Some(RestoredOutput { options: RestoreOptions::default(), fitted_water: Some(settings) }),
+        ..Default::default()
+    };
+    let mut trainer = trainer();
+    let all = views(12, 64, 48, 4.0);
+    for v in &all {
+        trainer.add_keyframe(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).unwrap();
+    }
+    let mut session = Session::<String, _>::new(trainer, config, Log::default()).unwrap();
+    session.train_until(|c| c.steps >= 40, None, |_, _| {}).unwrap();
+    let intrinsics = all[5].intrinsics;
+    session.latest = Some(Latest {
+        tag: "frame 5".into(),
+        id: None,
+        pose: all[5].pose,
+        stamp_ns: None,
+        intrinsics,
+        rgb: all[5].rgb.clone(),
+    });
+    // no fit yet: the object field's color
+    let own = session.trainer.render_scaled(&all[5].pose, &intrinsics, 0.5, MediumView::WaterFree).unwrap();
+    let before = session.render(&all[5].pose, 0.5, &"before".to_string(), false).unwrap();
+    assert_eq!(before.rgb, own.rgb);
+    // the refit started now and finished as if an hour had passed (its share of the time)
+    let now = Instant::now();
+    let water = session.water.as_mut().unwrap();
+    let mut outcome = water.advance(&mut session.trainer, now).unwrap();
+    for _ in 0..20 {
+        if matches!(outcome, WaterWork::Fitted | WaterWork::Failed(_)) {
+            break;
+        }
+        outcome = water.advance(&mut session.trainer, now + Duration::from_secs(3600)).unwrap();
+    }
+    assert_eq!(outcome, WaterWork::Fitted, "the refit succeeds on these keyframes");
+    let after = session.render(&all[5].pose, 0.5, &"after".to_string(), false).unwrap();
+    assert_eq!((after.width, after.height), (own.width, own.height));
+    assert_eq!(after.depth, own.depth, "the same surface");
+    assert_ne!(after.rgb, own.rgb, "through the fitted water, not the object field's color");
+    assert!(session.save_checkpoint().unwrap());
+    let kept = uw_water::saved::SavedWater::load(&uw_water::saved::beside(&path)).unwrap().expect("water.json");
+    assert_eq!(kept.medium, session.water.as_ref().unwrap().fit().unwrap().medium);
+}

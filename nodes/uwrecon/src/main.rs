@@ -130,11 +130,17 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
         /// `on`: the scene through the water, as the camera sees it; `off`: the water-free
-        /// scene (the color of the NeRF's object field without attenuation and backscatter,
-        /// divided by its opacity along the ray; black where no surface is within the
-        /// visibility range).
+        /// scene: the render through the water with the water the session fitted taken out
+        /// (MODEL/water.json, or --water; as `uwrecon restore` restores a frame, each pixel's
+        /// confidence in OUT/confidence/), or without such a file the color of the NeRF's
+        /// object field (no attenuation and backscatter, divided by its opacity along the
+        /// ray). Black where no surface is within the visibility range.
         #[arg(long, value_enum, default_value_t = Medium::On)]
         medium: Medium,
+        /// With `--medium off`: the water file to take out (`uwrecon restore` writes
+        /// OUT/water.json); default MODEL/water.json when it exists.
+        #[arg(long)]
+        water: Option<PathBuf>,
         /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
         /// GPU adapter, software ones such as lavapipe included; an error without one).
         #[arg(long, default_value = "auto", value_parser = parse_backend)]
@@ -145,8 +151,11 @@ enum Command {
     /// at the frame's pose, β_d, β_b, B∞ the water (by default fitted to the bag's frames, see
     /// --water), g the frame's exposure gain, then denoised (total variation: e^(β_d·r)
     /// amplifies the sensor noise); writes OUT/frame_%04d.png in bag order (the numbering of
-    /// `uwrecon frames`). Frames without a pose are skipped; pixels with
-    /// no surface within the visibility range are black. The raw frames are restored: use a
+    /// `uwrecon frames`) and each pixel's confidence as OUT/confidence/frame_%04d.png (255
+    /// restored, 0 the observed frame kept: the gain e^(β_d·r) is bounded by --max-gain).
+    /// Frames without a pose are skipped, frames of one colour or with a channel all zero
+    /// refused; pixels with no surface within the visibility range are black, and a frame
+    /// with no surface at all passes through unchanged. The raw frames are restored: use a
     /// model trained on them (`uwrecon run --no-enhance`); one trained on enhanced frames has
     /// fitted the water the enhancement left, not the water of the raw frames. With a synthetic
     /// dive's truth beside the bag (NAME.gt/clean/), the raw and restored frames are scored
@@ -240,6 +249,12 @@ struct RestoreArgs {
     /// direction-dependent water color.
     #[arg(long, default_value = "fit", value_parser = parse_water)]
     water: uwrecon::restore::WaterSource,
+    /// A water fit is used only when the NeRF's depth agrees between the frames (within 3 %) at
+    /// this share or more of its surface points' projections into other frames, in [0, 1]: a
+    /// model still learning the scene has a depth that disagrees, and a fit on it restores
+    /// worse than no fit. Below it, the NeRF's own water, and the reason is printed.
+    #[arg(long, default_value_t = uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT)]
+    min_depth_agreement: f32,
     /// With `--water model`: do not divide each frame by its exposure relative to the model
     /// (one gain, fitted by least squares to a render through the water at the frame's pose,
     /// within [1/2, 2]).
@@ -249,6 +264,11 @@ struct RestoreArgs {
     /// channel's estimated noise, in [0, 20]; 0 turns it off.
     #[arg(long, default_value_t = 2.0)]
     denoise: f32,
+    /// Largest gain e^(β_d·r) a channel is restored with, in [1, 1000]: beyond it a pixel is
+    /// blended towards the observed frame, fully at twice the gain (the least confident
+    /// channel decides), and its confidence says by how much.
+    #[arg(long, default_value_t = uw_water::restore::DEFAULT_MAX_GAIN)]
+    max_gain: f32,
     /// NeRF backend: auto (a hardware GPU when there is one, else the CPU), cpu or gpu (any
     /// GPU adapter, software ones such as lavapipe included; an error without one).
     #[arg(long, default_value = "auto", value_parser = parse_backend)]
@@ -460,25 +480,53 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
 
 /// `uwrecon restore`: the bag's frames with the water taken out, and what it used.
 fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
-    let RestoreArgs { bag, model, out, topic, depth_scale, water, no_exposure, denoise, backend, quiet } = a;
-    let options = uw_water::restore::RestoreOptions { depth_scale, exposure: !no_exposure, denoise };
-    options.validate().map_err(|e| anyhow::anyhow!("--depth-scale/--denoise: {e}"))?;
+    let RestoreArgs {
+        bag,
+        model,
+        out,
+        topic,
+        depth_scale,
+        water,
+        min_depth_agreement,
+        no_exposure,
+        denoise,
+        max_gain,
+        backend,
+        quiet,
+    } = a;
+    let options = uw_water::restore::RestoreOptions { depth_scale, exposure: !no_exposure, denoise, max_gain };
+    options.validate().map_err(|e| anyhow::anyhow!("--depth-scale/--denoise/--max-gain: {e}"))?;
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&min_depth_agreement),
+        "--min-depth-agreement {min_depth_agreement} outside [0, 1]"
+    );
+    let request = uwrecon::restore::RestoreRequest { topic, water, min_depth_agreement, options, progress: !quiet };
     let reader = uw_bag::BagReader::open(&bag)?;
     let mut trainer = uw_nerf::Trainer::load_on(&uwrecon::nerf::checkpoint_path(&model), backend)?;
     log::info!("NeRF backend: {}", trainer.backend_description());
+    anyhow::ensure!(
+        trainer.frame_source() != uw_nerf::FrameSource::Enhanced,
+        "{}: the model was trained on enhanced frames, so its water is the one the enhancement left, not the \
+         raw frames' water; restoration needs a model of the raw frames (`uwrecon run --no-enhance`)",
+        model.display()
+    );
     if !trainer.config().medium && water == uwrecon::restore::WaterSource::Model {
         log::warn!("the model has no medium (trained with medium: false): frames come out unchanged");
     }
-    let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, topic.as_deref(), water, &options, !quiet)?;
+    let s = uwrecon::restore::restore_bag(&reader, &mut trainer, &out, &request)?;
     println!(
-        "restored {} of {} frames to {} ({} without a pose, {} skipped); pixels without a surface {:.1}%, clamped {:.1}%",
+        "restored {} of {} frames to {} ({} without a pose, {} skipped, {} refused, {} passed through without a surface); \
+         pixels without a surface {:.1}%, clamped {:.1}%; confidence (R, G, B) {:.3?}",
         s.restored,
         s.frames,
         out.display(),
         s.no_pose,
         s.skipped,
+        s.refused,
+        s.passed_through,
         100.0 * s.no_surface_fraction,
-        100.0 * s.clamped_fraction
+        100.0 * s.clamped_fraction,
+        s.mean_confidence
     );
     if let Some(w) = &s.water {
         match w.source {
@@ -495,12 +543,20 @@ fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
             ),
             uwrecon::restore::WaterSource::Model => println!(
                 "the NeRF's water{}: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
-                w.fit_failed.as_ref().map(|e| format!(" (the fit failed: {e})")).unwrap_or_default(),
+                w.fit_failed.as_ref().map(|e| format!(" (no fit used: {e})")).unwrap_or_default(),
                 w.attenuation,
                 w.backscatter,
                 w.color
             ),
         }
+    }
+    for (name, c) in ["red", "green", "blue"].iter().zip(s.water.iter().flat_map(|w| w.fit_channels.iter().flatten())) {
+        let bound =
+            if c.veil_at_bound { " (veiling light at its bound: trusted within the ranges seen only)" } else { "" };
+        println!(
+            "  {name:<5} attenuation {:.3} /m, backscatter {:.3} /m, veiling light {:.3}, rms {:.4}{bound}",
+            c.attenuation, c.backscatter, c.veiling_light, c.rms
+        );
     }
     if s.gain_fallbacks > 0 {
         println!("{} frames outside the fit had no gain to fit (divided by 1)", s.gain_fallbacks);
@@ -678,13 +734,19 @@ fn main() -> anyhow::Result<()> {
             );
         }
         Command::Train(a) => train_command(a)?,
-        Command::Render { model, transforms, out, depth, scale, medium, backend } => {
-            let view = match medium {
-                Medium::On => uw_nerf::MediumView::WithWater,
-                Medium::Off => uw_nerf::MediumView::WaterFree,
+        Command::Render { model, transforms, out, depth, scale, medium, water, backend } => {
+            let medium = match medium {
+                Medium::On => uwrecon::nerf::RenderMedium::On,
+                Medium::Off => uwrecon::nerf::RenderMedium::Off { water },
             };
-            let n = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, view, backend)?;
-            println!("rendered {n} frames to {}", out.display());
+            let s = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, &medium, backend)?;
+            println!("rendered {} frames to {}", s.frames, out.display());
+            if let Some(water) = &s.water {
+                println!("water-free through {water}");
+            }
+            if s.fallbacks > 0 {
+                println!("{} frames had nothing to restore: the object field's color", s.fallbacks);
+            }
         }
         Command::Truth { dive, transforms, out, every, pose_samples } => {
             let n = uwrecon::synth::write_truth_views(&dive, &transforms, &out, every, pose_samples as usize)?;

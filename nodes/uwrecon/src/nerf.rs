@@ -7,11 +7,13 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::Serialize;
 use uw_nerf::dataset::{DatasetFrame, Transforms, load_dataset};
-use uw_nerf::{KeyframeImage, NerfConfig, Trainer};
+use uw_nerf::{KeyframeImage, MediumView, NerfConfig, Trainer};
 pub use uw_session::Budget;
 use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, HeldOut, baselines};
 use uw_session::params::NerfNodeParams;
 use uw_session::{Session, SessionConfig};
+use uw_water::fit::WaterFit;
+use uw_water::restore::{Restore, RestoreOptions};
 
 /// Options of `uwrecon train`.
 #[derive(Debug, Clone)]
@@ -206,19 +208,44 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
     Ok(summary)
 }
 
-/// Renders every frame of a `transforms.json` with the model in `model` to `out/<basename>.png`
-/// (and, with `depth`, `out/depth/<basename>.png`: 16-bit depth along the optical axis in
-/// millimetres, 0 where nothing was hit), through the water or water-free (`view`). Returns the
-/// number of frames.
+/// What `uwrecon render` shows.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RenderMedium {
+    /// The scene through the water, as the camera sees it.
+    On,
+    /// The water-free scene: the render through the NeRF's water with the water in `water`
+    /// (default `MODEL/water.json`, written by `uwrecon run` and nerf_node) taken out, as a
+    /// frame is restored; the object field's own color when there is no such file.
+    Off {
+        /// The water file (`None`: the model's own, when it has one).
+        water: Option<PathBuf>,
+    },
+}
+
+/// What a render run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderSummary {
+    /// Frames rendered.
+    pub frames: usize,
+    /// Which water water-free renders went through (None when rendering through the water).
+    pub water: Option<String>,
+    /// Water-free frames that fell back to the object field's color (a render with nothing to
+    /// restore, e.g. of one colour).
+    pub fallbacks: usize,
+}
+
+/// Renders every frame of `transforms` with the model in `model` to `OUT/<name>.png` (and the
+/// depth to `OUT/depth/` with `depth`; each water-free pixel's confidence to
+/// `OUT/confidence/` when a fitted water is taken out).
 pub fn render(
     model: &Path,
     transforms: &Path,
     out: &Path,
     depth: bool,
     scale: f64,
-    view: uw_nerf::MediumView,
+    medium: &RenderMedium,
     backend: uw_nerf::BackendChoice,
-) -> anyhow::Result<usize> {
+) -> anyhow::Result<RenderSummary> {
     let mut trainer = Trainer::load_on(&checkpoint_path(model), backend)?;
     log::info!("NeRF backend: {}", trainer.backend_description());
     let t = Transforms::read(transforms)?;
@@ -226,17 +253,71 @@ pub fn render(
     if depth {
         std::fs::create_dir_all(out.join("depth"))?;
     }
+    let (fit, water) = match medium {
+        RenderMedium::On => (None, None),
+        RenderMedium::Off { water } => water_free_fit(model, water.as_deref())?,
+    };
+    if fit.is_some() {
+        std::fs::create_dir_all(out.join("confidence"))?;
+    }
+    let view = if *medium == RenderMedium::On { MediumView::WithWater } else { MediumView::WaterFree };
+    let options = RestoreOptions::default();
     let far = trainer.config().march.far_m as f32;
+    let mut fallbacks = 0;
     for i in 0..t.frames.len() {
         let (intr, pose) = t.frame_camera(i).map_err(|e| anyhow::anyhow!("{}: {e}", transforms.display()))?;
-        let r = trainer.render_scaled(&pose, &intr, scale, view)?;
         let name = png_name(&t.frames[i].file_path);
+        let (r, rgb) = match &fit {
+            Some(fit) => {
+                let r = trainer.render_scaled(&pose, &intr, scale, MediumView::WithWater)?;
+                match trainer.water_free(&r, fit, &options) {
+                    Ok(free) => {
+                        let confidence = image::GrayImage::from_raw(free.width, free.height, free.confidence)
+                            .context("confidence size")?;
+                        crate::frames::write_png(&out.join("confidence").join(&name), &confidence)?;
+                        (r, free.rgb)
+                    }
+                    Err(e) => {
+                        log::warn!("{name}: {e}; the object field's color instead");
+                        fallbacks += 1;
+                        let r = trainer.render_scaled(&pose, &intr, scale, MediumView::WaterFree)?;
+                        let rgb = r.to_rgb8();
+                        (r, rgb)
+                    }
+                }
+            }
+            None => {
+                let r = trainer.render_scaled(&pose, &intr, scale, view)?;
+                let rgb = r.to_rgb8();
+                (r, rgb)
+            }
+        };
         if depth {
             write_depth_png(&out.join("depth").join(&name), &r, far)?;
         }
-        write_rgb_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
+        write_rgb_png(&out.join(&name), r.width, r.height, rgb)?;
     }
-    Ok(t.frames.len())
+    Ok(RenderSummary { frames: t.frames.len(), water, fallbacks })
+}
+
+/// The water a water-free render takes out, and a line saying which: `file` (or the model's
+/// own `water.json`) when it is there (its values checked; whoever saved it judged the fit
+/// trustworthy), else none (the object field's color).
+fn water_free_fit(model: &Path, file: Option<&Path>) -> anyhow::Result<(Option<WaterFit>, Option<String>)> {
+    let path = file.map_or_else(|| uw_water::saved::path_in(model), Path::to_path_buf);
+    let fit = match uw_water::saved::SavedWater::load(&path)? {
+        Some(fit) => fit,
+        None if file.is_some() => anyhow::bail!("{}: no such water file", path.display()),
+        None => return Ok((None, Some("the NeRF's own medium (the model has no water.json)".into()))),
+    };
+    let line = format!(
+        "the water of {}: attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+        path.display(),
+        fit.medium.attenuation,
+        fit.medium.backscatter,
+        fit.water
+    );
+    Ok((Some(fit), Some(line)))
 }
 
 /// Writes the depth of a render as a 16-bit PNG in millimetres (0 where nothing was hit within

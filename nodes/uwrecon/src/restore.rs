@@ -1,7 +1,8 @@
 //! `uwrecon restore`: every frame of a bag with the water taken out, by the NeRF's depth at the
 //! frame's pose and a water fitted to the bag's frames ([`uw_water::fit`]) or the NeRF's own
 //! ([`uw_nerf::Trainer::restore`]), as `DIR/frame_%04d.png` in bag order (the numbering of
-//! `uwrecon frames`).
+//! `uwrecon frames`), with each pixel's confidence in `DIR/confidence/frame_%04d.png` and the
+//! fitted water in `DIR/water.json` (for `uwrecon render --medium off --water`).
 
 use std::path::Path;
 
@@ -28,6 +29,15 @@ pub struct RestoreSummary {
     pub no_pose: usize,
     /// Frames that did not decode or did not fit the camera info (not written).
     pub skipped: usize,
+    /// Frames refused as they had nothing to restore (one colour, a channel all zero; not
+    /// written).
+    pub refused: usize,
+    /// Frames with no surface within the visibility range, written unchanged.
+    pub passed_through: usize,
+    /// Mean confidence of each channel's restoration (R, G, B) over the frames' pixels with a
+    /// surface, in [0, 1]: below 1 where the gain was bounded
+    /// ([`uw_water::restore::RestoreOptions::max_gain`]) or a channel's water was extrapolated.
+    pub mean_confidence: [f32; 3],
     /// Share of the written pixels whose ray met no surface within the visibility range (black).
     pub no_surface_fraction: f64,
     /// Share of the written pixels with a channel clamped to [0, 1].
@@ -69,7 +79,11 @@ pub struct WaterReport {
     /// How consistent the NeRF's depth was across the fit's frames
     /// ([`uw_water::fit::WaterFit::depth_agreement`]; 0 for the model).
     pub fit_depth_agreement: f32,
-    /// Why the fit was not used, when it failed.
+    /// The fit per channel and how sure it is (None for the model's water).
+    pub fit_channels: Option<[uw_water::fit::ChannelFit; 3]>,
+    /// The ranges the fit's curves were measured over ([`WaterFit::ranges_seen`]), metres.
+    pub fit_ranges_seen_m: [f32; 2],
+    /// Why the fit was not used, when it failed or was not trusted ([`WaterFit::trust`]).
     pub fit_failed: Option<String>,
 }
 
@@ -139,24 +153,53 @@ fn model_report(trainer: &Trainer) -> WaterReport {
         fit_observations: 0,
         fit_rms: [0.0; 3],
         fit_depth_agreement: 0.0,
+        fit_channels: None,
+        fit_ranges_seen_m: [0.0; 2],
         fit_failed: None,
     }
 }
 
+/// Share of the depth pixels with a surface within `far` below which the frames count as open
+/// water (nothing for the water fit to see).
+pub const OPEN_WATER_SURFACE_SHARE: f64 = 0.01;
+
 /// Fits the water to the sharp ones among `frames` ([`FIT_MIN_RELATIVE_SHARPNESS`]), starting
-/// also from the NeRF's own water.
-pub(crate) fn fit_frames_water(trainer: &Trainer, frames: &[FitFrame], intrinsics: &Intrinsics) -> FramesWater {
+/// also from the NeRF's own water; a fit that [`WaterFit::trust`] refuses at
+/// `min_depth_agreement` is reported and not used.
+pub(crate) fn fit_frames_water(
+    trainer: &Trainer,
+    frames: &[FitFrame],
+    intrinsics: &Intrinsics,
+    min_depth_agreement: f32,
+) -> FramesWater {
     let mut report = model_report(trainer);
+    let far = trainer.config().march.far_m as f32;
+    let (surface, depth_pixels) = frames.iter().fold((0usize, 0usize), |(s, n), f| {
+        (s + f.depth.z.iter().filter(|z| z.is_finite() && **z > 0.0 && **z < far).count(), n + f.depth.z.len())
+    });
+    if (surface as f64) < OPEN_WATER_SURFACE_SHARE * depth_pixels as f64 {
+        let why = format!(
+            "no surface within the visibility range ({far} m) in {:.1}% of the {} sampled frames' pixels (open \
+             water): no water to fit; frames without a surface in view pass through unchanged",
+            100.0 * surface as f64 / depth_pixels.max(1) as f64,
+            frames.len()
+        );
+        log::warn!("{why}");
+        report.fit_failed = Some(why);
+        return FramesWater { fit: None, gains: vec![None; frames.len()], report };
+    }
     let mut sharpness: Vec<f64> = frames.iter().map(|k| k.sharpness).filter(|s| s.is_finite()).collect();
     sharpness.sort_by(f64::total_cmp);
     let floor = sharpness.get(sharpness.len() / 2).map_or(0.0, |m| FIT_MIN_RELATIVE_SHARPNESS * m);
     let taking: Vec<usize> = (0..frames.len()).filter(|&k| frames[k].sharpness >= floor).collect();
     let views: Vec<FitView> = taking.iter().map(|&k| frames[k].view()).collect();
     let (medium, color) = trainer.water().as_prior();
-    let far = trainer.config().march.far_m as f32;
     let mut gains = vec![None; frames.len()];
     let started = std::time::Instant::now();
-    match fit_water(&views, intrinsics, far, Some((&medium, &color)), &WaterFitOptions::default()) {
+    let fitted = fit_water(&views, intrinsics, far, Some((&medium, &color)), &WaterFitOptions::default())
+        .map_err(|e| e.to_string())
+        .and_then(|fit| fit.trust(min_depth_agreement).map(|()| fit));
+    match fitted {
         Ok(fit) => {
             log::info!(
                 "water fitted to {} frames ({} points, {} observations) in {:.1} s",
@@ -178,34 +221,77 @@ pub(crate) fn fit_frames_water(trainer: &Trainer, frames: &[FitFrame], intrinsic
                 fit_observations: fit.observations,
                 fit_rms: fit.rms,
                 fit_depth_agreement: fit.depth_agreement,
+                fit_channels: Some(fit.channels()),
+                fit_ranges_seen_m: fit.ranges_seen,
                 fit_failed: None,
             };
+            for (name, c) in ["red", "green", "blue"].iter().zip(fit.channels()) {
+                if c.veil_at_bound {
+                    log::warn!(
+                        "the {name} veiling light ended at its bound: its water is trusted within the ranges seen \
+                         ({:.1}-{:.1} m) only",
+                        fit.ranges_seen[0],
+                        fit.ranges_seen[1]
+                    );
+                }
+            }
             FramesWater { fit: Some(fit), gains, report }
         }
         Err(e) => {
-            log::warn!("water fit failed ({e}); restoring through the NeRF's own water");
-            report.fit_failed = Some(e.to_string());
+            log::warn!("water fit not used ({e}); restoring through the NeRF's own water");
+            report.fit_failed = Some(e);
             FramesWater { fit: None, gains, report }
         }
     }
 }
 
-/// Restores every frame of `bag` (image `topic`, default the only one) with the model in
-/// `trainer` into `out`, through the water `water` says, as `options` say.
+/// What `uwrecon restore` is asked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RestoreRequest {
+    /// Image topic (`None`: the bag's only one).
+    pub topic: Option<String>,
+    /// Where the water comes from.
+    pub water: WaterSource,
+    /// Fewest [`WaterFit::depth_agreement`] a fit needs to be used, [0, 1]. Default
+    /// [`uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT`].
+    pub min_depth_agreement: f32,
+    /// How each frame is restored.
+    pub options: RestoreOptions,
+    /// Show progress.
+    pub progress: bool,
+}
+
+impl Default for RestoreRequest {
+    fn default() -> Self {
+        RestoreRequest {
+            topic: None,
+            water: WaterSource::Fit,
+            min_depth_agreement: uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT,
+            options: RestoreOptions::default(),
+            progress: false,
+        }
+    }
+}
+
+/// Restores every frame of `bag` with the model in `trainer` into `out`, as `request` says.
 pub fn restore_bag(
     bag: &BagReader,
     trainer: &mut Trainer,
     out: &Path,
-    topic: Option<&str>,
-    water: WaterSource,
-    options: &RestoreOptions,
-    progress: bool,
+    request: &RestoreRequest,
 ) -> anyhow::Result<RestoreSummary> {
+    let RestoreRequest { topic, water, min_depth_agreement, options, progress } = request;
+    let (topic, water, progress, options) = (topic.as_deref(), *water, *progress, options);
     options.validate().map_err(|e| anyhow::anyhow!("restore options: {e}"))?;
+    anyhow::ensure!(
+        (0.0..=1.0).contains(min_depth_agreement),
+        "min depth agreement {min_depth_agreement} outside [0, 1]"
+    );
     let topic = crate::frames::choose_image_topic(bag, topic)?;
     let nav = Navigation::load(bag, &KeyframeParams::default())?;
     let intrinsics = nav.intrinsics()?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let confidence_dir = out.join("confidence");
+    std::fs::create_dir_all(&confidence_dir).with_context(|| format!("creating {}", confidence_dir.display()))?;
     let far = trainer.config().march.far_m as f32;
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
     let depth_pixels = ((w as f64 * options.depth_scale).round().max(1.0) as usize)
@@ -231,7 +317,7 @@ pub fn restore_bag(
             posed += 1;
             Ok(())
         })?;
-        Some(fit_frames_water(trainer, &sample.items, &intrinsics))
+        Some(fit_frames_water(trainer, &sample.items, &intrinsics, *min_depth_agreement))
     } else {
         None
     };
@@ -239,8 +325,12 @@ pub fn restore_bag(
     let mut ingest = Ingest::new(&nav, None)?;
     let mut summary = RestoreSummary { water: Some(report), ..Default::default() };
     let fit = frames_water.as_ref().and_then(|f| f.fit.as_ref());
+    if let Some(fit) = fit {
+        uw_water::saved::SavedWater::save(fit, &out.join(uw_water::saved::FILE_NAME))?;
+    }
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
     let (mut gains, mut sigma_sum) = ((f32::INFINITY, f32::NEG_INFINITY), [0.0f32; 3]);
+    let (mut confidence_sum, mut confidence_pixels) = ([0.0f64; 3], 0usize);
     let truth_dir = crate::synth::clean_truth_dir(bag.path());
     let (mut raw_scores, mut restored_scores) = (Vec::new(), Vec::new());
     crate::dive::ingest_topic(bag, &topic, &mut ingest, IngestLoop::new("restore", progress), |index, result| {
@@ -287,12 +377,23 @@ pub fn restore_bag(
         };
         let r = match restored {
             Ok(r) => r,
+            Err(e @ uw_water::WaterError::BadRequest(_)) => {
+                log::warn!("frame {index}: {e}");
+                summary.refused += 1;
+                return Ok(());
+            }
             Err(e) => {
                 log::warn!("frame {index}: {e}");
                 summary.skipped += 1;
                 return Ok(());
             }
         };
+        summary.passed_through += r.passed_through as usize;
+        let surface = (r.width * r.height) as usize - r.no_surface;
+        for (sum, k) in confidence_sum.iter_mut().zip(r.channel_confidence) {
+            *sum += f64::from(k) * surface as f64;
+        }
+        confidence_pixels += surface;
         pixels += (r.width * r.height) as usize;
         no_surface += r.no_surface;
         clamped += r.clamped;
@@ -307,7 +408,10 @@ pub fn restore_bag(
             raw_scores.push(uw_session::evaluation::score(f.image.as_raw(), truth.as_raw(), w, h)?);
             restored_scores.push(uw_session::evaluation::score(&r.rgb, truth.as_raw(), w, h)?);
         }
-        crate::nerf::write_rgb_png(&out.join(format!("frame_{index:04}.png")), r.width, r.height, r.rgb)?;
+        let name = format!("frame_{index:04}.png");
+        let confidence = image::GrayImage::from_raw(r.width, r.height, r.confidence).context("confidence size")?;
+        crate::frames::write_png(&confidence_dir.join(&name), &confidence)?;
+        crate::nerf::write_rgb_png(&out.join(name), r.width, r.height, r.rgb)?;
         summary.restored += 1;
         Ok(())
     })?;
@@ -316,6 +420,7 @@ pub fn restore_bag(
     if summary.restored > 0 {
         summary.exposure_gain_range = gains;
         summary.mean_noise_sigma = sigma_sum.map(|s| s / summary.restored as f32);
+        summary.mean_confidence = confidence_sum.map(|s| (s / confidence_pixels.max(1) as f64) as f32);
     }
     if !raw_scores.is_empty() {
         let step = trainer.step_count();

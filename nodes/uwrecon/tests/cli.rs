@@ -494,8 +494,14 @@ fn train_then_render_a_dense_dataset() {
     // restored frames: every frame of the bag in bag order, the frame's size, the water fitted to
     // the bag's frames printed
     let restored = dir.path().join("restored");
-    let out =
-        ok(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"]);
+    // a model this young: its depth disagrees between frames, and the fit is refused, saying why
+    let restore_args =
+        ["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"];
+    let refused = ok(&restore_args);
+    assert!(refused.contains("no fit used: the depth agrees between views at"), "{refused}");
+    assert!(!restored.join("water.json").exists(), "a refused fit is not kept");
+    // that check waived, the fit is used
+    let out = ok(&[&restore_args[..], &["--min-depth-agreement", "0"]].concat());
     assert!(out.contains("water fitted to") && out.contains("veiling light"), "{out}");
     // scored against the dive's water-free truth, every frame
     assert!(out.contains(&format!("against the water-free truth ({frames} frames)")), "{out}");
@@ -507,10 +513,37 @@ fn train_then_render_a_dense_dataset() {
         line.rsplit("SSIM ").next().unwrap().trim().parse().unwrap()
     };
     assert!((0.0..=1.0).contains(&ssim_of("raw")) && (0.0..=1.0).contains(&ssim_of("restored")), "{out}");
-    let written = std::fs::read_dir(&restored).unwrap().count();
-    assert_eq!(written, frames, "{out}");
+    let pngs = |dir: &std::path::Path| {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"))
+            .count()
+    };
+    assert_eq!(pngs(&restored), frames, "{out}");
     let r = image::open(restored.join("frame_0000.png")).unwrap();
     assert_eq!((r.width(), r.height()), (160, 120));
+    // each pixel's confidence beside it, and the water per channel and how sure it is
+    assert_eq!(pngs(&restored.join("confidence")), frames, "{out}");
+    let c = image::open(restored.join("confidence/frame_0000.png")).unwrap();
+    assert_eq!((c.width(), c.height(), c.color()), (160, 120, image::ColorType::L8));
+    assert!(out.contains("confidence (R, G, B)") && out.contains("  red   attenuation"), "{out}");
+    // the fitted water is kept, and a water-free render goes through it, saying so
+    let water = restored.join("water.json");
+    assert!(water.exists(), "{out}");
+    let dry_fit = dir.path().join("dry_fit");
+    let args =
+        ["render", "--model", s(&model), "--transforms", s(&transforms), "--out", s(&dry_fit), "--medium", "off"];
+    let said = ok(&[&args[..], &["--water", s(&water)]].concat());
+    assert!(said.contains("water-free through the water of"), "{said}");
+    let through_fit = image::open(dry_fit.join("frame_0003.png")).unwrap();
+    assert_eq!((through_fit.width(), through_fit.height()), (dry.width(), dry.height()));
+    assert_ne!(through_fit.as_bytes(), dry.as_bytes(), "through the fit, not the NeRF's medium");
+    assert!(dry_fit.join("confidence/frame_0003.png").exists());
+    fails(&[&args[..], &["--water", s(&dir.path().join("none.json"))]].concat(), "no such water file");
+    std::fs::write(dir.path().join("bad.json"), b"{\"version\": 1}").unwrap();
+    fails(&[&args[..], &["--water", s(&dir.path().join("bad.json"))]].concat(), "missing field");
+    fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--max-gain", "0.5"], "max gain");
+    fails(&[&restore_args[..], &["--min-depth-agreement", "1.5"]].concat(), "--min-depth-agreement");
     fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0"], "depth-scale");
     fails(&["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--denoise", "25"], "denoise");
     // the gains and the denoising are printed; the NeRF's own water without the exposure fit and
@@ -707,12 +740,21 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     for k in ["no_surface_fraction", "clamped_fraction"] {
         assert!((0.0..=1.0).contains(&r[k].as_f64().unwrap()), "{r}");
     }
+    let confidence = r["mean_confidence"].as_array().unwrap();
+    assert!(confidence.len() == 3 && confidence.iter().all(|k| (0.0..=1.0).contains(&k.as_f64().unwrap())), "{r}");
     // restored through the water fitted to the frames, or the NeRF's own one when the fit failed,
     // which says why
     let w = &r["water"];
     match w["source"].as_str().unwrap() {
-        "fit" => assert!(w["fit_failed"].is_null() && w["fit_points"].as_u64().unwrap() >= 50, "{w}"),
-        "model" => assert!(w["fit_failed"].as_str().is_some_and(|e| !e.is_empty()), "{w}"),
+        "fit" => {
+            assert!(w["fit_failed"].is_null() && w["fit_points"].as_u64().unwrap() >= 50, "{w}");
+            assert_eq!(w["fit_channels"].as_array().map(Vec::len), Some(3), "{w}");
+            assert!(out.join("model/water.json").exists(), "the fit is kept with the model");
+        }
+        "model" => {
+            assert!(w["fit_failed"].as_str().is_some_and(|e| !e.is_empty()), "{w}");
+            assert!(!out.join("model/water.json").exists(), "no fit, no water file");
+        }
         other => panic!("water source {other}: {w}"),
     }
     for stage in ["decode", "enhance", "keyframes", "train_live", "train", "evaluate", "total"] {
@@ -731,7 +773,7 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     for f in t["frames"].as_array().unwrap() {
         assert!(out.join("keyframes").join(f["file_path"].as_str().unwrap()).exists());
     }
-    for sub in ["images", "render", "depth", "compare", "restored", "water_free", "truth"] {
+    for sub in ["images", "render", "depth", "compare", "restored", "confidence", "water_free", "truth"] {
         let n = std::fs::read_dir(out.join("renders/holdout").join(sub)).unwrap().count();
         assert_eq!(n, 5, "renders/holdout/{sub}");
     }
@@ -747,6 +789,9 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     let transforms = out.join("renders/holdout/transforms.json");
     ok(&["render", "--model", s(&out.join("model")), "--transforms", s(&transforms), "--out", s(&renders)]);
     assert!(renders.join("frame_0016.png").exists());
+    // the model learnt enhanced frames: restoring the raw ones through it is refused, saying why
+    let restored = dir.path().join("restored");
+    fails(&["restore", s(&bag), "--model", s(&out.join("model")), "--out", s(&restored)], "trained on enhanced frames");
     let ply = dir.path().join("cloud.ply");
     let text = ok(&["export", "--model", s(&out.join("model")), "--ply", s(&ply), "--quiet"]);
     let bytes = std::fs::read(&ply).unwrap();

@@ -42,6 +42,11 @@ pub const MAX_VIEWS: usize = 1000;
 /// Largest veiling light `B∞` the fit gives.
 pub const MAX_VEILING_LIGHT: f64 = 1.5;
 
+/// Default fewest [`WaterFit::depth_agreement`] a fit needs to be used: the depth of a model
+/// still learning the scene disagrees between views, and a fit on it restores worse than no fit
+/// (docs/medium.md).
+pub const DEFAULT_MIN_DEPTH_AGREEMENT: f32 = 0.42;
+
 /// The z-depth of a render (along the optical axis, metres) at any resolution, read at the
 /// pixels of a frame of another size by bilinear interpolation (the nearest tap beside pixels
 /// without a surface, so that a surface is never blended with the visibility limit).
@@ -206,6 +211,26 @@ pub struct WaterFit {
     /// [`WaterFitOptions::depth_tolerance`]: near 1 for a consistent depth (occlusions aside),
     /// low for the depth of a model still learning the scene.
     pub depth_agreement: f32,
+    /// The 5th and 95th percentile of the observations' ranges, metres: where the fitted
+    /// curves are measured rather than extrapolated.
+    pub ranges_seen: [f32; 2],
+}
+
+/// One channel of a fit, as reported: the fitted water and how sure the fit is of it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ChannelFit {
+    /// Attenuation `β_d`, per metre.
+    pub attenuation: f32,
+    /// Backscatter `β_b`, per metre.
+    pub backscatter: f32,
+    /// Veiling light `B∞`.
+    pub veiling_light: f32,
+    /// Root mean square residual, in [0, 1] units.
+    pub rms: f32,
+    /// The veiling light ended at its bound ([`MAX_VEILING_LIGHT`]): the ranges seen did not
+    /// pin the backscatter's saturation down, and its curve holds only within
+    /// [`WaterFit::ranges_seen`].
+    pub veil_at_bound: bool,
 }
 
 impl WaterFit {
@@ -213,7 +238,44 @@ impl WaterFit {
     /// frames' ranges did not pin the water down (the backscatter curve went linear in range,
     /// `β_b → 0` with `B∞` as large as allowed), and the fit is not to be trusted.
     pub fn unbounded_channel(&self) -> Option<usize> {
-        self.water.iter().position(|&b| f64::from(b) >= MAX_VEILING_LIGHT * (1.0 - 1e-4))
+        (0..3).find(|&c| self.veil_at_bound(c))
+    }
+
+    /// Whether channel `c`'s veiling light ended at its bound ([`MAX_VEILING_LIGHT`]).
+    pub fn veil_at_bound(&self, c: usize) -> bool {
+        self.water.get(c).is_some_and(|&b| f64::from(b) >= MAX_VEILING_LIGHT * (1.0 - 1e-4))
+    }
+
+    /// The fit per channel (R, G, B).
+    pub fn channels(&self) -> [ChannelFit; 3] {
+        std::array::from_fn(|c| ChannelFit {
+            attenuation: self.medium.attenuation[c],
+            backscatter: self.medium.backscatter[c],
+            veiling_light: self.water[c],
+            rms: self.rms[c],
+            veil_at_bound: self.veil_at_bound(c),
+        })
+    }
+
+    /// Whether the fit can be used: `Ok` when its depth agreed between views at least at
+    /// `min_depth_agreement` of the points' projections and its water is finite, else why not.
+    /// A veiling light at its bound does not refuse the fit (its curve still explains the
+    /// ranges seen, docs/medium.md); restoration trusts that channel only within
+    /// [`WaterFit::ranges_seen`].
+    pub fn trust(&self, min_depth_agreement: f32) -> Result<(), String> {
+        let finite = self.medium.attenuation.iter().chain(&self.medium.backscatter).chain(&self.water);
+        if !finite.clone().all(|v| v.is_finite()) {
+            return Err("the fitted water is not finite".into());
+        }
+        if self.depth_agreement < min_depth_agreement {
+            return Err(format!(
+                "the depth agrees between views at {:.0}% of the points' projections, under the {:.0}% a fit needs \
+                 (the model is still learning the scene, or its depth is wrong)",
+                100.0 * self.depth_agreement,
+                100.0 * min_depth_agreement
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -587,6 +649,17 @@ pub fn fit_water(
         pairs,
         rms,
         depth_agreement: agreeing as f32 / projections.max(1) as f32,
+        ranges_seen: percentiles(&range, [0.05, 0.95]).map(|r| r as f32),
+    })
+}
+
+/// The `q`-quantiles (nearest rank) of `values`; 0 when there are none.
+fn percentiles(values: &[f64], q: [f64; 2]) -> [f64; 2] {
+    let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    sorted.sort_by(f64::total_cmp);
+    q.map(|q| {
+        let k = ((sorted.len().saturating_sub(1)) as f64 * q).round() as usize;
+        sorted.get(k).copied().unwrap_or(0.0)
     })
 }
 

@@ -45,7 +45,7 @@ impl Default for KeyframeWaterSettings {
             max_keyframes: 64,
             depth_scale: 0.5,
             work_share: 0.2,
-            min_depth_agreement: 0.42,
+            min_depth_agreement: crate::fit::DEFAULT_MIN_DEPTH_AGREEMENT,
             fit: WaterFitOptions { seed_every: 1, ..WaterFitOptions::default() },
         }
     }
@@ -83,8 +83,8 @@ pub enum WaterWork {
     /// The refit finished: the new fit is in use.
     Fitted,
     /// The refit failed (e.g. too few surface points seen by several keyframes, as early in
-    /// training) or its fit was not trusted (too little depth agreement, a veiling light at
-    /// its bound); the earlier fit, if any, stays in use.
+    /// training) or its fit was not trusted ([`WaterFit::trust`]: too little depth agreement);
+    /// the earlier fit, if any, stays in use.
     Failed(String),
 }
 
@@ -234,7 +234,7 @@ impl KeyframeWater {
         let far = trainer.config().march.far_m as f32;
         let fitted = fit_water(&views, &round.intrinsics, far, Some((&medium, &color)), &self.settings.fit)
             .map_err(|e| e.to_string())
-            .and_then(|fit| self.trusted(fit));
+            .and_then(|fit| fit.trust(self.settings.min_depth_agreement).map(|()| fit));
         match fitted {
             Ok(fit) => {
                 self.refits += 1;
@@ -246,25 +246,6 @@ impl KeyframeWater {
                 WaterWork::Failed(e)
             }
         }
-    }
-
-    /// `fit` when it can be trusted, else why not.
-    fn trusted(&self, fit: WaterFit) -> Result<WaterFit, String> {
-        if fit.depth_agreement < self.settings.min_depth_agreement {
-            return Err(format!(
-                "the depth agrees between keyframes at {:.0}% of the points' projections, under the {:.0}% a fit needs \
-                 (the model is still learning the scene)",
-                100.0 * fit.depth_agreement,
-                100.0 * self.settings.min_depth_agreement
-            ));
-        }
-        if let Some(c) = fit.unbounded_channel() {
-            return Err(format!(
-                "the veiling light of channel {c} ended at its bound {}: the keyframes' ranges do not pin the water down",
-                crate::fit::MAX_VEILING_LIGHT
-            ));
-        }
-        Ok(fit)
     }
 
     /// The exposure gain of a frame of the size `intrinsics` gives, seen as `view`: its gain in

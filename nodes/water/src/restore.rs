@@ -19,7 +19,7 @@ use nalgebra::Isometry3;
 use uw_enhance::denoise::{TvDenoiser, noise_sigma};
 
 use crate::WaterError;
-use crate::fit::{DepthImage, WaterFit};
+use crate::fit::{DepthImage, FitView, WaterFit, WaterFitOptions};
 use uw_nerf::Intrinsics;
 use uw_nerf::MediumView;
 use uw_nerf::camera::Camera;
@@ -50,13 +50,26 @@ pub struct RestoreOptions {
     /// to `exp(β_a·r)`, which amplified the sensor noise there (most in red, most where the
     /// water is deepest). 0 turns it off; at most 20. Default 2.
     pub denoise: f32,
+    /// Largest gain `exp(β_d·r)` a channel is restored with, in [1, 1000]. Beyond it the
+    /// restoration amplifies the noise and the water's error more than it recovers: a pixel's
+    /// confidence falls from 1 at this gain to 0 at twice it (the least of its channels), and the
+    /// pixel is blended towards the observed frame by as much. Default 8.
+    pub max_gain: f32,
 }
 
 impl Default for RestoreOptions {
     fn default() -> Self {
-        RestoreOptions { depth_scale: 0.5, exposure: true, denoise: 2.0 }
+        RestoreOptions { depth_scale: 0.5, exposure: true, denoise: 2.0, max_gain: DEFAULT_MAX_GAIN }
     }
 }
+
+/// Default [`RestoreOptions::max_gain`].
+pub const DEFAULT_MAX_GAIN: f32 = 8.0;
+
+/// How far beyond the farthest range a fit has seen ([`WaterFit::ranges_seen`]) a channel whose
+/// veiling light ended at its bound keeps any confidence: from 1 at that range to 0 at this
+/// many times it.
+pub const EXTRAPOLATION_LIMIT: f32 = 1.5;
 
 impl RestoreOptions {
     /// Checks the ranges; the error names the option.
@@ -66,6 +79,9 @@ impl RestoreOptions {
         }
         if !(0.0..=20.0).contains(&self.denoise) {
             return Err(format!("denoise strength {} outside [0, 20]", self.denoise));
+        }
+        if !(1.0..=1000.0).contains(&self.max_gain) {
+            return Err(format!("max gain {} outside [1, 1000]", self.max_gain));
         }
         Ok(())
     }
@@ -138,8 +154,48 @@ pub struct Restored {
     /// Estimated noise of each restored channel before denoising ([`noise_sigma`]), in [0, 1]
     /// units.
     pub noise_sigma: [f32; 3],
+    /// How much of the restoration each pixel took, row-major, 0–255: 255 fully restored, 0
+    /// the observed frame (or black where no surface is in range), in between a blend
+    /// ([`RestoreOptions::max_gain`], [`EXTRAPOLATION_LIMIT`]).
+    pub confidence: Vec<u8>,
+    /// Mean confidence of each channel over the pixels with a surface, in [0, 1] (0 when there
+    /// are none); the pixels' confidence is the least of their channels'.
+    pub channel_confidence: [f32; 3],
+    /// No pixel saw a surface within the visibility range (open water): the frame was passed
+    /// through unchanged, with confidence 0.
+    pub passed_through: bool,
 }
 
+/// Refuses a frame that cannot be restored: of one colour (nothing seen), or with a channel
+/// all zero (the water's inversion would give that channel nothing but clamped noise).
+pub fn check_frame(rgb: &[u8]) -> Result<(), String> {
+    let Some(first) = rgb.get(..3) else { return Err("the frame is empty".into()) };
+    if rgb.chunks_exact(3).all(|px| px == first) {
+        return Err(format!("the frame is one colour ({first:?}): nothing to restore"));
+    }
+    for (c, name) in ["red", "green", "blue"].iter().enumerate() {
+        if rgb.chunks_exact(3).all(|px| px[c] == 0) {
+            return Err(format!("the frame's {name} channel is all zero: nothing to restore in it"));
+        }
+    }
+    Ok(())
+}
+
+/// A channel's confidence in its restoration at gain `gain`: 1 up to `max_gain`, falling
+/// linearly in log gain to 0 at twice it.
+fn gain_confidence(gain: f32, max_gain: f32) -> f32 {
+    if gain <= max_gain { 1.0 } else { (1.0 - (gain / max_gain).ln() / std::f32::consts::LN_2).clamp(0.0, 1.0) }
+}
+
+/// A channel's confidence at `range` where its curve is trusted up to `trusted_to` metres:
+/// 1 there, falling linearly to 0 at [`EXTRAPOLATION_LIMIT`] times it.
+fn range_confidence(range: f32, trusted_to: f32) -> f32 {
+    if range <= trusted_to {
+        1.0
+    } else {
+        (1.0 - (range - trusted_to) / ((EXTRAPOLATION_LIMIT - 1.0) * trusted_to).max(1e-6)).clamp(0.0, 1.0)
+    }
+}
 /// The water-free color of an observed color `i` (in [0, 1]) at distance `range` through
 /// `medium` with the water color `water`, clamped to [0, 1]; the flag says whether it was.
 pub fn restore_pixel(i: &[f32; 3], water: &[f32; 3], medium: &Medium<f32>, range: f32) -> ([f32; 3], bool) {
@@ -248,6 +304,15 @@ pub trait Restore {
         water: RestoreWater,
         options: &RestoreOptions,
     ) -> Result<Restored, WaterError>;
+    /// The water-free view of `rendered`, a render through the NeRF's water at its pose: `fit`'s
+    /// water taken out of it at the render's own depth, as a frame is restored, with the render's
+    /// exposure in the fit from the fitted points in view (1 when too few are).
+    fn water_free(
+        &mut self,
+        rendered: &Rendered,
+        fit: &WaterFit,
+        options: &RestoreOptions,
+    ) -> Result<Restored, WaterError>;
 }
 
 impl Restore for Trainer {
@@ -289,6 +354,21 @@ impl Restore for Trainer {
         Ok(DepthImage { width: r.width, height: r.height, z: r.depth })
     }
 
+    fn water_free(
+        &mut self,
+        rendered: &Rendered,
+        fit: &WaterFit,
+        options: &RestoreOptions,
+    ) -> Result<Restored, WaterError> {
+        let rgb = rendered.to_rgb8();
+        let depth = DepthImage::of(rendered);
+        let far = self.config().march.far_m as f32;
+        let view = FitView { rgb: &rgb, depth: &depth, pose: rendered.pose };
+        let gain = fit.gain_of(&view, &rendered.camera, far, &WaterFitOptions::default()).unwrap_or(1.0);
+        let water = RestoreWater::Fitted { fit, gain };
+        self.restore_through(&rgb, &rendered.pose, &rendered.camera, &depth, water, options)
+    }
+
     fn restore_through(
         &mut self,
         rgb: &[u8],
@@ -305,6 +385,7 @@ impl Restore for Trainer {
             return Err(WaterError::BadRequest(format!("frame of {} bytes is not {w}x{h} rgb8", rgb.len())));
         }
         depth.validate().map_err(|e| WaterError::BadRequest(format!("depth: {e}")))?;
+        check_frame(rgb).map_err(WaterError::BadRequest)?;
         let nerf_water = self.fitted_water();
         let (gain, medium) = match water {
             RestoreWater::Model if options.exposure => {
@@ -330,6 +411,12 @@ impl Restore for Trainer {
             RestoreWater::Model => nerf_water.color(dir),
             RestoreWater::Fitted { fit, .. } => fit.water,
         };
+        // how far each channel's water curve is trusted: a fitted veiling light at its bound
+        // only within the ranges the fit saw
+        let trusted_to: [f32; 3] = std::array::from_fn(|c| match water {
+            RestoreWater::Fitted { fit, .. } if fit.veil_at_bound(c) && fit.ranges_seen[1] > 0.0 => fit.ranges_seen[1],
+            _ => f32::INFINITY,
+        });
         let origin = self.origin().ok_or(WaterError::Nerf(uw_nerf::NerfError::NoKeyframes))?;
         let camera = Camera::from_pose(pose, &origin);
         let far = self.config().march.far_m as f32;
@@ -338,6 +425,9 @@ impl Restore for Trainer {
         let mut planes = [vec![0.0f32; w * h], vec![0.0f32; w * h], vec![0.0f32; w * h]];
         // distance to the surface per pixel (0 where there is none), for the denoising weights
         let mut ranges = vec![0.0f32; w * h];
+        // each pixel's confidence (0 where there is no surface), and the channels' sums
+        let mut confidence = vec![0.0f32; w * h];
+        let mut channel_sums = [0.0f64; 3];
         let (mut no_surface, mut clamped) = (0usize, 0usize);
         for v in 0..h {
             for u in 0..w {
@@ -355,7 +445,30 @@ impl Restore for Trainer {
                 }
                 ranges[v * w + u] = range;
                 clamped += was_clamped as usize;
+                let mut least = 1.0f32;
+                for c in 0..3 {
+                    let gain = (medium.attenuation[c] * range).min(80.0).exp();
+                    let trust = gain_confidence(gain, options.max_gain).min(range_confidence(range, trusted_to[c]));
+                    channel_sums[c] += f64::from(trust);
+                    least = least.min(trust);
+                }
+                confidence[v * w + u] = least;
             }
+        }
+        let surface = w * h - no_surface;
+        if surface == 0 {
+            return Ok(Restored {
+                width: intrinsics.width,
+                height: intrinsics.height,
+                rgb: rgb.to_vec(),
+                no_surface,
+                clamped: 0,
+                exposure_gain: gain,
+                noise_sigma: [0.0; 3],
+                confidence: vec![0; w * h],
+                channel_confidence: [0.0; 3],
+                passed_through: true,
+            });
         }
         let sigma = [0, 1, 2].map(|c| noise_sigma(&planes[c], w, h));
         if options.denoise > 0.0 {
@@ -375,10 +488,16 @@ impl Restore for Trainer {
             clamped,
             exposure_gain: gain,
             noise_sigma: sigma,
+            confidence: confidence.iter().map(|&k| (k * 255.0 + 0.5) as u8).collect(),
+            channel_confidence: channel_sums.map(|s| (s / surface as f64) as f32),
+            passed_through: false,
         };
         for (i, px) in out.rgb.chunks_exact_mut(3).enumerate() {
+            // no surface: black; else the restoration blended towards the observed frame
+            let k = if ranges[i] > 0.0 { confidence[i] } else { 1.0 };
             for c in 0..3 {
-                px[c] = (planes[c][i].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                let value = k * planes[c][i].clamp(0.0, 1.0) + (1.0 - k) * f32::from(rgb[i * 3 + c]) / 255.0;
+                px[c] = (value * 255.0 + 0.5) as u8;
             }
         }
         Ok(out)
@@ -466,6 +585,105 @@ mod tests {
     }
 
     #[test]
+    fn confidence_falls_with_the_gain_and_beyond_the_ranges_seen() {
+        assert_eq!(gain_confidence(1.0, 8.0), 1.0);
+        assert_eq!(gain_confidence(8.0, 8.0), 1.0);
+        assert!((gain_confidence(8.0 * 2f32.sqrt(), 8.0) - 0.5).abs() < 1e-5);
+        assert_eq!(gain_confidence(16.0, 8.0), 0.0);
+        assert_eq!(gain_confidence(f32::INFINITY, 8.0), 0.0);
+        assert_eq!(range_confidence(3.0, 4.0), 1.0);
+        assert!((range_confidence(5.0, 4.0) - 0.5).abs() < 1e-5);
+        assert_eq!(range_confidence(6.0, 4.0), 0.0);
+        assert_eq!(range_confidence(100.0, f32::INFINITY), 1.0);
+    }
+
+    #[test]
+    fn frames_with_nothing_to_restore_are_refused() {
+        assert!(check_frame(&[10, 20, 30, 11, 20, 30]).is_ok());
+        let one = check_frame(&[10, 20, 30, 10, 20, 30]).unwrap_err();
+        assert!(one.contains("one colour"), "{one}");
+        let red = check_frame(&[0, 20, 30, 0, 21, 30]).unwrap_err();
+        assert!(red.contains("red channel is all zero"), "{red}");
+        let blue = check_frame(&[1, 20, 0, 0, 21, 0]).unwrap_err();
+        assert!(blue.contains("blue"), "{blue}");
+        assert!(check_frame(&[]).is_err());
+    }
+
+    fn trainer() -> (Trainer, uw_nerf::synthetic::View) {
+        let mut t = Trainer::new(uw_nerf::NerfConfig::default()).expect("default config");
+        let views = uw_nerf::synthetic::views(6, 48, 36, 3.0);
+        for v in &views {
+            t.add_keyframe(uw_nerf::KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose).expect("valid view");
+        }
+        for _ in 0..30 {
+            t.step().expect("step");
+        }
+        (t, views[2].clone())
+    }
+
+    fn fit_with(attenuation: f32, veiling_light: f32, ranges_seen: [f32; 2]) -> WaterFit {
+        WaterFit {
+            medium: Medium { attenuation: [attenuation; 3], backscatter: [0.2; 3] },
+            water: [veiling_light; 3],
+            gains: vec![],
+            views_with_pairs: 0,
+            points: vec![],
+            observations: 0,
+            pairs: 0,
+            rms: [0.0; 3],
+            depth_agreement: 1.0,
+            ranges_seen,
+        }
+    }
+
+    /// Where the gain is bounded the pixel is the observed frame and says so; a frame with no
+    /// surface in range passes through; a frame of one colour is refused.
+    #[test]
+    fn restoration_degrades_towards_the_observed_frame_and_marks_it() {
+        let (mut t, view) = trainer();
+        let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
+        let depth = DepthImage { width: w as u32, height: h as u32, z: vec![2.0; w * h] };
+        let options = RestoreOptions { denoise: 0.0, ..Default::default() };
+        let through = |t: &mut Trainer, fit: &WaterFit, rgb: &[u8], depth: &DepthImage| {
+            let water = RestoreWater::Fitted { fit, gain: 1.0 };
+            t.restore_through(rgb, &view.pose, &view.intrinsics, depth, water, &options)
+        };
+        // a gain of e^0.2 = 1.2 at 2 m or more: restored everywhere
+        let mild = through(&mut t, &fit_with(0.1, 0.2, [0.5, 5.0]), &view.rgb, &depth).unwrap();
+        assert!(mild.confidence.iter().all(|&k| k == 255) && mild.channel_confidence == [1.0; 3]);
+        assert!(!mild.passed_through && mild.no_surface == 0);
+        assert_ne!(mild.rgb, view.rgb);
+        // e^(2·2) = 55 > twice the bound: nothing restored, the observed frame kept
+        let wild = through(&mut t, &fit_with(2.0, 0.2, [0.5, 5.0]), &view.rgb, &depth).unwrap();
+        assert!(wild.confidence.iter().all(|&k| k == 0) && wild.channel_confidence == [0.0; 3]);
+        assert_eq!(wild.rgb, view.rgb);
+        // a veiling light at its bound is trusted only near the ranges seen (2 m is 2× of 1 m)
+        let bounded = through(&mut t, &fit_with(0.1, 1.5, [0.5, 1.0]), &view.rgb, &depth).unwrap();
+        assert!(bounded.confidence.iter().all(|&k| k == 0), "{:?}", &bounded.confidence[..4]);
+        // open water: passed through, confidence 0
+        let open = DepthImage { z: vec![f32::INFINITY; w * h], ..depth.clone() };
+        let passed = through(&mut t, &fit_with(0.1, 0.2, [0.5, 5.0]), &view.rgb, &open).unwrap();
+        assert!(passed.passed_through && passed.no_surface == w * h && passed.rgb == view.rgb);
+        assert!(passed.confidence.iter().all(|&k| k == 0));
+        // nothing to restore: refused with the reason
+        let grey = vec![90u8; w * h * 3];
+        let e = through(&mut t, &fit_with(0.1, 0.2, [0.5, 5.0]), &grey, &depth).unwrap_err().to_string();
+        assert!(e.contains("one colour"), "{e}");
+    }
+
+    /// A render through the NeRF's water comes out water-free through a fit, at its own size.
+    #[test]
+    fn water_free_renders_go_through_the_fit() {
+        let (mut t, view) = trainer();
+        let rendered = t.render_scaled(&view.pose, &view.intrinsics, 0.5, MediumView::WithWater).unwrap();
+        let fit = fit_with(0.1, 0.2, [0.5, 50.0]);
+        let free = t.water_free(&rendered, &fit, &RestoreOptions::default()).unwrap();
+        assert_eq!((free.width, free.height), (rendered.width, rendered.height));
+        assert_eq!(free.confidence.len(), (free.width * free.height) as usize);
+        assert_ne!(free.rgb, rendered.to_rgb8(), "the fitted water is taken out");
+    }
+
+    #[test]
     fn restore_options_check_their_ranges() {
         assert!(RestoreOptions::default().validate().is_ok());
         for bad in [
@@ -475,6 +693,8 @@ mod tests {
             RestoreOptions { denoise: -1.0, ..Default::default() },
             RestoreOptions { denoise: 21.0, ..Default::default() },
             RestoreOptions { denoise: f32::NAN, ..Default::default() },
+            RestoreOptions { max_gain: 0.5, ..Default::default() },
+            RestoreOptions { max_gain: f32::NAN, ..Default::default() },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
         }

@@ -62,6 +62,7 @@ const LIVE: ParamSpec = ParamSpec {
         "restore_water",
         "restore_exposure",
         "restore_denoise",
+        "restore_max_gain",
         "water_refit_interval_s",
         "water_fit_max_keyframes",
         "water_fit_min_depth_agreement",
@@ -73,6 +74,7 @@ const LIVE: ParamSpec = ParamSpec {
     ranges: &[
         ("render_rate_hz", Range::Double(0.0, 100.0)),
         ("restore_denoise", Range::Double(0.0, 20.0)),
+        ("restore_max_gain", Range::Double(1.0, 1000.0)),
         ("water_fit_max_keyframes", Range::Integer(4, uw_water::fit::MAX_VIEWS as i64)),
         ("water_fit_min_depth_agreement", Range::Double(0.0, 1.0)),
         ("max_pending_requests", Range::Integer(1, 64)),

@@ -89,7 +89,8 @@ pub(super) fn evaluate_other_poses(
 /// and the water-free renders against the truth in `truth_dir` ([`RestorationReport`]), the
 /// renders through the NeRF's water taken from `finals` where they are there; writes
 /// `restored/`, `water_free/` and `truth/` into `holdout_dir` and the recording
-/// (`nerf/holdout/frame_%04d/{restored,water_free,truth}` at the frame's bag time). None when
+/// (`nerf/holdout/frame_%04d/{restored,water_free,truth}` at the frame's bag time), with the
+/// water fitted there when it was trusted. None when
 /// no held-out frame has a readable truth image of the camera's size (or an interrupt came
 /// first).
 pub(super) fn restoration(
@@ -100,7 +101,7 @@ pub(super) fn restoration(
     holdout_dir: &Path,
     interrupt: &AtomicBool,
     mut finals: FinalRenders,
-) -> anyhow::Result<Option<RestorationReport>> {
+) -> anyhow::Result<Option<(RestorationReport, Option<uw_water::WaterFit>)>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
     let (trainer, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
@@ -112,7 +113,7 @@ pub(super) fn restoration(
     if pairs.is_empty() {
         return Ok(None);
     }
-    for sub in ["restored", "water_free", "truth"] {
+    for sub in ["restored", "confidence", "water_free", "truth"] {
         std::fs::create_dir_all(holdout_dir.join(sub))
             .with_context(|| format!("creating {}", holdout_dir.display()))?;
     }
@@ -152,7 +153,8 @@ pub(super) fn restoration(
         fit_frames.push(crate::restore::FitFrame { index: k, sharpness, rgb, depth, pose });
     }
     let held_slot = fit_frames.len() - pairs.len();
-    let frames_water = crate::restore::fit_frames_water(trainer, &fit_frames, intr);
+    let frames_water =
+        crate::restore::fit_frames_water(trainer, &fit_frames, intr, uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT);
     drop(fit_frames);
     let far = trainer.config().march.far_m as f32;
     // a view's water: the fit with the view's gain in it, else the NeRF's own
@@ -162,6 +164,7 @@ pub(super) fn restoration(
             _ => RestoreWater::Model,
         };
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
+    let (mut confidence_sum, mut surface) = ([0.0f64; 3], 0usize);
     let mut corrected = Vec::new();
     for (slot, (f, truth)) in pairs.iter().enumerate() {
         if interrupt.load(Ordering::Relaxed) {
@@ -181,16 +184,33 @@ pub(super) fn restoration(
         let view = FitView { rgb: f.image.as_raw(), depth: &depth, pose };
         let water = water_of(Some(held_slot + slot), view);
         let options = RestoreOptions::default();
-        let restored = trainer.restore_through(f.image.as_raw(), &pose, intr, &depth, water, &options)?;
+        let restored = match trainer.restore_through(f.image.as_raw(), &pose, intr, &depth, water, &options) {
+            Ok(r) => r,
+            Err(e @ uw_water::WaterError::BadRequest(_)) => {
+                log::warn!("held-out frame {}: {e}; left out of the restoration scores", f.index);
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         // the water-free render: the render with the fitted water taken out (its own gain in
-        // that water), the NeRF's water where there is no fit
+        // that water), the NeRF's water where there is no fit; a render with nothing to restore
+        // (one colour) is the object field's color
         let render_view = FitView { rgb: &rendered, depth: &depth, pose };
-        let water_free =
-            trainer.restore_through(&rendered, &pose, intr, &depth, water_of(None, render_view), &options)?.rgb;
         let nerf_medium = trainer.render_view(&pose, intr, uw_nerf::MediumView::WaterFree)?.to_rgb8();
+        let water_free =
+            match trainer.restore_through(&rendered, &pose, intr, &depth, water_of(None, render_view), &options) {
+                Ok(r) => r.rgb,
+                Err(uw_water::WaterError::BadRequest(_)) => nerf_medium.clone(),
+                Err(e) => return Err(e.into()),
+            };
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;
+        let seen = w * h - restored.no_surface;
+        for (sum, k) in confidence_sum.iter_mut().zip(restored.channel_confidence) {
+            *sum += f64::from(k) * seen as f64;
+        }
+        surface += seen;
         uw_metrics::apply_channel_affine(raw_of(f), &oracle_affine, &mut corrected);
         let mut next = kinds.iter_mut();
         let mut push = |img: &[u8]| -> anyhow::Result<()> {
@@ -205,6 +225,12 @@ pub(super) fn restoration(
         push(&restored.rgb)?;
         push(&water_free)?;
         push(&nerf_medium)?;
+        let confidence = image::GrayImage::from_raw(intr.width, intr.height, restored.confidence.clone())
+            .context("confidence size")?;
+        crate::frames::write_png(&holdout_dir.join("confidence").join(&name), &confidence)?;
+        let confidence = image::GrayImage::from_raw(intr.width, intr.height, restored.confidence.clone())
+            .context("confidence size")?;
+        crate::frames::write_png(&holdout_dir.join("confidence").join(&name), &confidence)?;
         let entity = format!("nerf/holdout/frame_{:04}", f.index);
         for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
             let img = image::RgbImage::from_raw(intr.width, intr.height, rgb).context("image size")?;
@@ -218,15 +244,17 @@ pub(super) fn restoration(
         return Ok(None); // interrupted before the first frame
     }
     let (seconds, step) = (clock.seconds, trainer.step_count());
-    Ok(Some(RestorationReport {
+    let report = RestorationReport {
         frames: kinds[0].1.len(),
         restored_from: if enhanced { "enhanced" } else { "raw" }.into(),
         scores: kinds.iter().map(|(name, s)| EvalRow::mean(name, seconds, step, s)).collect(),
         oracle_affine,
         no_surface_fraction: no_surface as f64 / pixels.max(1) as f64,
         clamped_fraction: clamped as f64 / pixels.max(1) as f64,
+        mean_confidence: confidence_sum.map(|s| (s / surface.max(1) as f64) as f32),
         water: frames_water.report,
-    }))
+    };
+    Ok(Some((report, frames_water.fit)))
 }
 
 /// The water parameters of a synthetic dive's `dive.json`, when there is one.

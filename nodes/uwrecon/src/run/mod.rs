@@ -359,7 +359,8 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
             opts.hold_fed_water,
         )?,
     };
-    let trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
+    let mut trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
+    trainer.set_frame_source(if opts.enhance { uw_nerf::FrameSource::Enhanced } else { uw_nerf::FrameSource::Raw });
     let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
     if let Some(water) = &opts.start_water {
         let (medium, color) = water.as_prior();
@@ -427,8 +428,12 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         let finals = evaluate_all(&mut session, &holdout_dir, opts.progress, truth_dir.is_some())?;
         evaluate_other_poses(&mut session, bag_path, opts.test_time_poses.as_ref())?;
         if let Some(truth) = &truth_dir {
-            report.restoration =
+            let restored =
                 restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt, finals)?;
+            if let Some((_, Some(fit))) = &restored {
+                uw_water::saved::SavedWater::save(fit, &uw_water::saved::beside(&checkpoint))?;
+            }
+            report.restoration = restored.map(|r| r.0);
         }
     }
     report.nerf.eval.extend(session.observer().held.rows().iter().cloned());

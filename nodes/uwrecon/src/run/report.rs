@@ -142,6 +142,10 @@ pub struct RestorationReport {
     pub no_surface_fraction: f64,
     /// Share of the restored pixels with a channel clamped to [0, 1].
     pub clamped_fraction: f64,
+    /// Mean confidence of each channel's restoration (R, G, B) over the restored pixels with a
+    /// surface, in [0, 1] ([`uw_water::Restored::channel_confidence`]; `renders/holdout/confidence/`
+    /// has each pixel's).
+    pub mean_confidence: [f32; 3],
     /// The water the frames were restored through: fitted to the keyframes and the held-out
     /// frames ([`crate::restore::fit_frames_water`]), or the NeRF's own when the fit failed.
     pub water: crate::restore::WaterReport,
@@ -293,11 +297,12 @@ pub fn render_markdown(r: &RunReport) -> String {
     }
     if let Some(x) = &r.restoration {
         s += &format!(
-            "\n## Restoration against the ground truth\n\n{} held-out frames, the {} frames restored ({:.1} % of their pixels without a surface within `far_m`, black; {:.1} % clamped). The oracle affine is the best global per-channel gain and offset of the raw frames to the truth itself (R, G, B: {}), which bounds any global color correction.\n\n| frames | cSNR dB | PSNR dB | SSIM |\n|---|---|---|---|\n",
+            "\n## Restoration against the ground truth\n\n{} held-out frames, the {} frames restored ({:.1} % of their pixels without a surface within `far_m`, black; {:.1} % clamped; mean confidence R, G, B {:.3?}). The oracle affine is the best global per-channel gain and offset of the raw frames to the truth itself (R, G, B: {}), which bounds any global color correction.\n\n| frames | cSNR dB | PSNR dB | SSIM |\n|---|---|---|---|\n",
             x.frames,
             x.restored_from,
             100.0 * x.no_surface_fraction,
             100.0 * x.clamped_fraction,
+            x.mean_confidence,
             x.oracle_affine.iter().map(|[g, o]| format!("{g:.3}·x{o:+.1}")).collect::<Vec<_>>().join(", ")
         );
         for row in &x.scores {
@@ -325,20 +330,40 @@ pub fn render_markdown(r: &RunReport) -> String {
         t.total
     );
     s += &format!("Peak memory (RSS): {:.0} MiB.\n\n", r.peak_rss_mib);
-    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, `uwrecon export --model model`)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/holdout/restored/`, `water_free/`, `truth/` (synthetic dives): the held-out frames restored, the water-free renders at their poses, and the truth they are scored against\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
+    s += "## Files\n\n- `model/checkpoint.uwnerf`: the NeRF (`uwrecon render --model model`, `uwrecon export --model model`)\n- `keyframes/`: nerfstudio dataset of the keyframes\n- `renders/holdout/`: held-out frames (`images/`, `transforms.json`), their renders (`render/`, `depth/` in mm) and side by side (`compare/`)\n- `renders/holdout/restored/`, `confidence/`, `water_free/`, `truth/` (synthetic dives): the held-out frames restored and each pixel's confidence (255 restored, 0 the observed frame kept), the water-free renders at their poses, and the truth they are scored against\n- `model/water.json`: the water fitted there, which `uwrecon render --medium off` takes out of its renders\n- `renders/flythrough/`: renders along the trajectory\n- `recording.rrd`: `rerun recording.rrd`\n";
     s
 }
 
 /// One line on the water frames were restored through.
 fn restoration_water_line(w: &crate::restore::WaterReport) -> String {
     match &w.fit_failed {
-        None if w.source == crate::restore::WaterSource::Fit => format!(
-            "restored through the water fitted to {} frames ({} surface points): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
-            w.fit_frames, w.fit_points, w.attenuation, w.backscatter, w.color
-        ),
+        None if w.source == crate::restore::WaterSource::Fit => {
+            let bound: Vec<&str> = ["red", "green", "blue"]
+                .into_iter()
+                .zip(w.fit_channels.iter().flatten())
+                .filter_map(|(name, c)| c.veil_at_bound.then_some(name))
+                .collect();
+            let bound = if bound.is_empty() {
+                String::new()
+            } else {
+                format!("; veiling light at its bound in {}: trusted within the ranges seen only", bound.join(", "))
+            };
+            format!(
+                "restored through the water fitted to {} frames ({} surface points, depth agreement {:.0} %, rms {:.4?}, ranges seen {:.1}-{:.1} m): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}{bound}",
+                w.fit_frames,
+                w.fit_points,
+                100.0 * w.fit_depth_agreement,
+                w.fit_rms,
+                w.fit_ranges_seen_m[0],
+                w.fit_ranges_seen_m[1],
+                w.attenuation,
+                w.backscatter,
+                w.color
+            )
+        }
         failed => format!(
             "restored through the NeRF's own water{}",
-            failed.as_ref().map(|e| format!(" (the water fit failed: {e})")).unwrap_or_default()
+            failed.as_ref().map(|e| format!(" (no fit used: {e})")).unwrap_or_default()
         ),
     }
 }

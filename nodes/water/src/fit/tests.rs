@@ -87,6 +87,24 @@ fn fit_recovers_the_water_and_the_gains_of_a_survey() {
     let mut at_bound = fit.clone();
     at_bound.water[1] = MAX_VEILING_LIGHT as f32;
     assert_eq!(at_bound.unbounded_channel(), Some(1));
+    let channels = at_bound.channels();
+    assert_eq!(channels.map(|c| c.veil_at_bound), [false, true, false]);
+    assert_eq!(channels[2].attenuation, fit.medium.attenuation[2]);
+    // the trust check: depth agreement refuses, a veiling light at its bound does not
+    assert!(fit.trust(0.9).is_ok() && at_bound.trust(0.9).is_ok());
+    let young = WaterFit { depth_agreement: 0.3, ..fit.clone() };
+    let reason = young.trust(0.42).unwrap_err();
+    assert!(reason.contains("depth agrees"), "{reason}");
+    let mut wild = fit.clone();
+    wild.medium.attenuation[0] = f32::NAN;
+    assert!(wild.trust(0.0).is_err());
+    // the ranges seen: within the survey's, the near one below the far one
+    let [near, far] = fit.ranges_seen;
+    let (lo, hi) = views
+        .iter()
+        .flat_map(|(_, d, _)| d.z.iter().copied())
+        .fold((f32::INFINITY, 0.0f32), |(lo, hi), z| (lo.min(z), hi.max(z)));
+    assert!(near >= 0.9 * lo && near < far && far <= 1.5 * hi, "ranges seen {near}..{far}, depths {lo}..{hi}");
     assert!(
         fit.points.len() > 500 && fit.pairs > 1000 && fit.views_with_pairs == 30,
         "{} points, {} pairs, {} views with pairs",
