@@ -143,46 +143,17 @@ pub struct WaterParams {
 
 impl Default for WaterParams {
     fn default() -> Self {
-        WaterPreset::Bundled.water()
+        WaterPreset::Bundled.into()
     }
 }
 
-/// Waters of `uwrecon synth --water`, after Jerlov's optical water types. The coefficients are
-/// broadband values for an RGB camera chosen within the ranges those types span (red is always
-/// attenuated by at least pure water's absorption, about 0.3 per metre at 600 nm; clear ocean
-/// water passes blue best and coastal water green, as its dissolved matter absorbs blue), with a
-/// backscatter coefficient at or above the attenuation and a veiling light in the water's
-/// colour; they are approximate, not measurements.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum WaterPreset {
-    /// The water of the bundled dives: blue-green coastal water (the default).
-    Bundled,
-    /// Clear oceanic water (Jerlov I): red strongly attenuated, blue passed, a faint veil.
-    Clear,
-    /// Oceanic water (Jerlov II–III): red strongly attenuated with a faint red veiling light.
-    Oceanic,
-    /// Coastal water (Jerlov 1C–3C): green passed best, a brighter green veil.
-    Coastal,
-    /// Turbid coastal water (Jerlov 5C–7C): everything attenuated fast, blue most after red.
-    Turbid,
-}
+pub use uw_water::presets::WaterPreset;
 
-impl WaterPreset {
-    /// Every preset, in order.
-    pub const ALL: [WaterPreset; 5] =
-        [WaterPreset::Bundled, WaterPreset::Clear, WaterPreset::Oceanic, WaterPreset::Coastal, WaterPreset::Turbid];
-
-    /// The water of this preset (visibility range 20 m).
-    pub fn water(self) -> WaterParams {
-        let (beta_d, beta_b, veiling_light) = match self {
-            WaterPreset::Bundled => ([0.45, 0.11, 0.09], [0.40, 0.18, 0.15], [0.07, 0.30, 0.38]),
-            WaterPreset::Clear => ([0.38, 0.06, 0.03], [0.38, 0.07, 0.04], [0.01, 0.10, 0.30]),
-            WaterPreset::Oceanic => ([0.42, 0.09, 0.07], [0.42, 0.12, 0.10], [0.04, 0.18, 0.32]),
-            WaterPreset::Coastal => ([0.50, 0.17, 0.22], [0.55, 0.30, 0.32], [0.06, 0.28, 0.24]),
-            WaterPreset::Turbid => ([0.75, 0.38, 0.62], [0.85, 0.55, 0.65], [0.12, 0.32, 0.18]),
-        };
-        WaterParams { beta_d, beta_b, veiling_light, max_range: 20.0 }
+impl From<WaterPreset> for WaterParams {
+    /// The water of a preset ([`uw_water::presets`]), visibility range 20 m.
+    fn from(preset: WaterPreset) -> Self {
+        let w = preset.water();
+        WaterParams { beta_d: w.attenuation, beta_b: w.backscatter, veiling_light: w.veiling_light, max_range: 20.0 }
     }
 }
 

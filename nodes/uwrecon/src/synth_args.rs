@@ -102,7 +102,7 @@ pub(crate) fn synth_config(a: &SynthArgs) -> SynthConfig {
             WaterKind::Coastal => WaterPreset::Coastal,
             WaterKind::Turbid => WaterPreset::Turbid,
         }
-        .water(),
+        .into(),
         ..Default::default()
     }
 }

@@ -4,6 +4,7 @@
 //!   fitted to many views of the same surface points with their depth;
 //! - [`keyframes`]: that fit kept on a trainer's keyframes and refitted in small pieces while
 //!   the model trains (nerf_node's live restored frames);
+//! - [`presets`]: the waters of synthetic dives, after Jerlov's water types;
 //! - [`saved`]: a fit kept beside a model for later water-free renders;
 //! - [`restore`]: a frame with the water inverted at its pose, through a fitted water or the
 //!   NeRF's own ([`Restore`], implemented for [`uw_nerf::Trainer`]).
@@ -15,6 +16,7 @@
 
 pub mod fit;
 pub mod keyframes;
+pub mod presets;
 pub mod restore;
 pub mod saved;
 

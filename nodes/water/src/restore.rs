@@ -184,7 +184,13 @@ pub fn check_frame(rgb: &[u8]) -> Result<(), String> {
 /// A channel's confidence in its restoration at gain `gain`: 1 up to `max_gain`, falling
 /// linearly in log gain to 0 at twice it.
 fn gain_confidence(gain: f32, max_gain: f32) -> f32 {
-    if gain <= max_gain { 1.0 } else { (1.0 - (gain / max_gain).ln() / std::f32::consts::LN_2).clamp(0.0, 1.0) }
+    if gain <= max_gain {
+        1.0
+    } else if gain.is_finite() {
+        (1.0 - (gain / max_gain).ln() / std::f32::consts::LN_2).clamp(0.0, 1.0)
+    } else {
+        0.0 // infinite or NaN: nothing to trust
+    }
 }
 
 /// A channel's confidence at `range` where its curve is trusted up to `trusted_to` metres:
@@ -196,6 +202,7 @@ fn range_confidence(range: f32, trusted_to: f32) -> f32 {
         (1.0 - (range - trusted_to) / ((EXTRAPOLATION_LIMIT - 1.0) * trusted_to).max(1e-6)).clamp(0.0, 1.0)
     }
 }
+
 /// The water-free color of an observed color `i` (in [0, 1]) at distance `range` through
 /// `medium` with the water color `water`, clamped to [0, 1]; the flag says whether it was.
 pub fn restore_pixel(i: &[f32; 3], water: &[f32; 3], medium: &Medium<f32>, range: f32) -> ([f32; 3], bool) {
@@ -591,6 +598,7 @@ mod tests {
         assert!((gain_confidence(8.0 * 2f32.sqrt(), 8.0) - 0.5).abs() < 1e-5);
         assert_eq!(gain_confidence(16.0, 8.0), 0.0);
         assert_eq!(gain_confidence(f32::INFINITY, 8.0), 0.0);
+        assert_eq!(gain_confidence(f32::NAN, 8.0), 0.0);
         assert_eq!(range_confidence(3.0, 4.0), 1.0);
         assert!((range_confidence(5.0, 4.0) - 0.5).abs() < 1e-5);
         assert_eq!(range_confidence(6.0, 4.0), 0.0);

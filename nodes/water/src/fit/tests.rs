@@ -145,6 +145,31 @@ fn fit_recovers_the_water_and_the_gains_of_a_survey() {
     assert!((f64::from(g) - 1.1 / mean).abs() < 0.02, "{g} vs {}", 1.1 / mean);
 }
 
+/// In every preset's water the fit explains the frames, and its backscatter curve over the
+/// ranges it saw stays within 0.05 of the truth (the goal is 0.02; the bundled water, where the
+/// fit was tuned, meets it). Over one altitude's ranges (2.2–4.4 m here) the data barely tell
+/// the backscatter from the colors in the clearer waters: the worst channels miss by 0.03–0.05
+/// and the attenuation comes out low (docs/medium.md, "The fit in every preset's water").
+#[test]
+fn fit_explains_every_preset_water() {
+    for preset in crate::presets::WaterPreset::ALL {
+        let truth = preset.water();
+        let (medium, water) = (truth.medium(), truth.veiling_light.map(|v| v as f32));
+        let (views, _) = survey(&medium, &water);
+        let fit = fit_water(&fit_views(&views), &intrinsics(), 20.0, None, &options()).unwrap();
+        let [near, far] = fit.ranges_seen;
+        let bound = if preset == crate::presets::WaterPreset::Bundled { 0.02 } else { 0.05 };
+        for c in 0..3 {
+            for k in 0..=10 {
+                let r = near + (far - near) * k as f32 / 10.0;
+                let (b, t) = (veil(&fit.medium, &fit.water, c, r), veil(&medium, &water, c, r));
+                assert!((b - t).abs() < bound, "{preset:?} channel {c} at {r} m: backscatter {b} vs {t}");
+            }
+            assert!(fit.rms[c] < 0.01, "{preset:?}: rms {:?}", fit.rms);
+        }
+    }
+}
+
 /// The prior `β_b = β_d` gives way where the ranges tell them apart: backscatter three times
 /// the attenuation comes out as such.
 #[test]
