@@ -225,11 +225,8 @@ pub(super) fn restoration(
         push(&restored.rgb)?;
         push(&water_free)?;
         push(&nerf_medium)?;
-        let confidence = image::GrayImage::from_raw(intr.width, intr.height, restored.confidence.clone())
-            .context("confidence size")?;
-        crate::frames::write_png(&holdout_dir.join("confidence").join(&name), &confidence)?;
-        let confidence = image::GrayImage::from_raw(intr.width, intr.height, restored.confidence.clone())
-            .context("confidence size")?;
+        let confidence =
+            image::GrayImage::from_raw(intr.width, intr.height, restored.confidence).context("confidence size")?;
         crate::frames::write_png(&holdout_dir.join("confidence").join(&name), &confidence)?;
         let entity = format!("nerf/holdout/frame_{:04}", f.index);
         for (sub, rgb) in [("restored", restored.rgb), ("water_free", water_free)] {
