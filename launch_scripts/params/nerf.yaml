@@ -39,7 +39,9 @@ nerf_node:
     # the NeRF's distance r (rendered at render_scale), the water (restore_water) and the
     # keyframe's exposure gain g, then denoised (restore_denoise). The water is the raw water
     # only when keyframe_node is fed raw frames (the usual chain feeds it camera/enhanced; see
-    # README, "Restore from a model trained on the raw frames").
+    # README, "Restore from a model trained on the raw frames"). Beside it nerf/restored_confidence
+    # (mono8, the same header): 255 where a pixel is fully restored, 0 where it is the observed
+    # keyframe, a blend in between (restore_max_gain).
     publish_restored: false
     # Where that water comes from: fit = fitted to the keyframes with the NeRF's depth (each
     # surface point one color from every keyframe that sees it, the gains from pairs of
@@ -206,7 +208,10 @@ nerf_node:
       max_step_rotation_rad: 0.005
       # Weight of the priors against the rays' log-likelihood, >= 0.
       prior_weight: 1.0
-      # Sigma of the prior holding each keyframe to odometry.
+      # Take the sigma of the prior holding each keyframe to odometry from the odometry's
+      # covariance (the keyframe's camera_pose_covariance), per axis, where it has one.
+      prior_from_covariance: true
+      # Sigma of that prior for keyframes (or axes) without a covariance.
       prior_translation_m: 0.3
       prior_rotation_rad: 0.05
       # Sigma per sqrt(second) of the change of the correction between keyframes.

@@ -13,3 +13,8 @@ float64 sharpness
 float64 score
 # Running index of this keyframe (0 for the first).
 uint32 index
+# Covariance of camera_pose in the world frame, row-major 6x6 as in
+# geometry_msgs/PoseWithCovariance (x, y, z, then rotation about x, y, z): the odometry's
+# variances at the image stamp, moved to the camera by the mount's lever arm (diagonal only).
+# All zeros: the odometry gave none.
+float64[36] camera_pose_covariance

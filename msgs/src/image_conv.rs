@@ -203,6 +203,12 @@ pub fn rgb8_to_image(img: &RgbImage, header: Header) -> Image {
     }
 }
 
+/// Wraps a mono8 buffer (`width`·`height` bytes, row-major) as a `sensor_msgs/Image`
+/// (step = width, no padding).
+pub fn mono8_to_image(width: u32, height: u32, data: Vec<u8>, header: Header) -> Image {
+    Image { header, height, width, encoding: "mono8".into(), is_bigendian: 0, step: width, data }
+}
+
 /// Converts a `DynamicImage` to a raw image message in the given encoding (any of
 /// [`PixelLayout`]); 16-bit mono is written little-endian.
 pub fn dynamic_to_image(img: &DynamicImage, encoding: &str, header: Header) -> Result<Image> {

@@ -523,7 +523,7 @@ ros_message!(
 );
 
 /// uw_msgs/Keyframe: an enhanced image with its camera pose in the odom frame.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Keyframe {
     pub header: Header,
     pub image: Image,
@@ -532,6 +532,23 @@ pub struct Keyframe {
     pub sharpness: f64,
     pub score: f64,
     pub index: u32,
+    #[serde(with = "fixed36")]
+    pub camera_pose_covariance: [f64; 36],
+}
+
+impl Default for Keyframe {
+    fn default() -> Self {
+        Keyframe {
+            header: Header::default(),
+            image: Image::default(),
+            camera_info: CameraInfo::default(),
+            camera_pose: Pose::default(),
+            sharpness: 0.0,
+            score: 0.0,
+            index: 0,
+            camera_pose_covariance: [0.0; 36],
+        }
+    }
 }
 ros_message!(
     Keyframe,

@@ -132,6 +132,7 @@ fn every_type_round_trips_and_rejects_truncation() {
         sharpness: 12.5,
         score: 0.7,
         index: 3,
+        camera_pose_covariance: std::array::from_fn(|i| if i % 7 == 0 { 0.01 * (i / 7 + 1) as f64 } else { 0.0 }),
     });
     round_trip(&TrainingStatus {
         header: Header::default(),

@@ -79,6 +79,7 @@ fn python_decodes_every_type_we_write() {
         sharpness: 123.5,
         score: 0.75,
         index: 7,
+        camera_pose_covariance: std::array::from_fn(|i| if i % 7 == 0 { 0.0025 * (i / 7 + 1) as f64 } else { 0.0 }),
     };
     let status = TrainingStatus {
         header: header(5, "odom"),

@@ -5,11 +5,15 @@
 //! Stamps outside the buffer, or between two poses further apart than `max_gap`, are refused,
 //! never extrapolated. Odometry with NaN/Inf, a quaternion far from unit length, a stamp going
 //! backwards or a duplicate stamp is rejected with a reason the caller counts.
+//!
+//! Each pose keeps the variances of its odometry's covariance (the diagonal; interpolated like
+//! the pose). A covariance of zeros is no covariance; one with NaN or a negative variance is
+//! dropped and counted ([`PoseBuffer::bad_covariances`]), the pose itself kept.
 
 use std::collections::{HashMap, VecDeque};
 
 use nalgebra::{Isometry3, Translation3};
-use uw_msgs::geometry::{PoseError, pose_to_isometry, transform_to_isometry};
+use uw_msgs::geometry::{PoseError, PoseVariance, pose_to_isometry, transform_to_isometry};
 use uw_msgs::{Odometry, TFMessage};
 
 /// Why a pose could not be stored or produced.
@@ -63,8 +67,11 @@ pub enum PoseLookupError {
 #[derive(Debug, Clone)]
 pub struct PoseBuffer {
     poses: VecDeque<(u64, Isometry3<f64>)>,
+    /// The variances of each pose in `poses` (same order), where its odometry gave them.
+    variances: VecDeque<Option<PoseVariance>>,
     capacity: usize,
     max_gap_ns: u64,
+    bad_covariances: u64,
 }
 
 impl PoseBuffer {
@@ -72,7 +79,20 @@ impl PoseBuffer {
     /// most `max_gap_ns`.
     pub fn new(capacity: usize, max_gap_ns: u64) -> Self {
         // grows as poses arrive: a large bound (a whole dive offline) costs nothing up front
-        PoseBuffer { poses: VecDeque::with_capacity(capacity.clamp(2, 4096)), capacity: capacity.max(2), max_gap_ns }
+        let reserve = capacity.clamp(2, 4096);
+        PoseBuffer {
+            poses: VecDeque::with_capacity(reserve),
+            variances: VecDeque::with_capacity(reserve),
+            capacity: capacity.max(2),
+            max_gap_ns,
+            bad_covariances: 0,
+        }
+    }
+
+    /// Odometry messages whose covariance was unusable (NaN, infinite or a negative variance):
+    /// their poses were kept without variances.
+    pub fn bad_covariances(&self) -> u64 {
+        self.bad_covariances
     }
 
     /// Poses held.
@@ -98,7 +118,18 @@ impl PoseBuffer {
     /// Adds an odometry message (its header stamp and pose); the oldest pose goes when full.
     pub fn push_odometry(&mut self, odom: &Odometry) -> Result<(), PoseLookupError> {
         let pose = pose_to_isometry(&odom.pose.pose)?;
-        self.push(odom.header.stamp.as_nanos(), pose)
+        let variance = self.variance_of(odom);
+        self.push_with(odom.header.stamp.as_nanos(), pose, variance)
+    }
+
+    fn variance_of(&mut self, odom: &Odometry) -> Option<PoseVariance> {
+        match PoseVariance::from_covariance(&odom.pose.covariance) {
+            Ok(v) => v,
+            Err(_) => {
+                self.bad_covariances += 1;
+                None
+            }
+        }
     }
 
     /// [`PoseBuffer::push_odometry`] for a live stream whose clock may restart (a bag played in
@@ -111,12 +142,24 @@ impl PoseBuffer {
         let jumped = self.poses.back().is_some_and(|&(last, _)| stamp.saturating_add(jump_back_ns) < last);
         if jumped {
             self.poses.clear();
+            self.variances.clear();
         }
-        self.push(stamp, pose).map(|()| jumped)
+        let variance = self.variance_of(odom);
+        self.push_with(stamp, pose, variance).map(|()| jumped)
     }
 
-    /// Adds a pose at `stamp` (ns).
+    /// Adds a pose at `stamp` (ns), without variances.
     pub fn push(&mut self, stamp: u64, pose: Isometry3<f64>) -> Result<(), PoseLookupError> {
+        self.push_with(stamp, pose, None)
+    }
+
+    /// Adds a pose at `stamp` (ns) with the variances of its axes, where known.
+    pub fn push_with(
+        &mut self,
+        stamp: u64,
+        pose: Isometry3<f64>,
+        variance: Option<PoseVariance>,
+    ) -> Result<(), PoseLookupError> {
         if let Some(&(last, _)) = self.poses.back()
             && stamp <= last
         {
@@ -124,13 +167,33 @@ impl PoseBuffer {
         }
         if self.poses.len() == self.capacity {
             self.poses.pop_front();
+            self.variances.pop_front();
         }
         self.poses.push_back((stamp, pose));
+        self.variances.push_back(variance);
         Ok(())
     }
 
-    /// The pose at `stamp`, interpolated between its neighbours.
-    pub fn at(&self, stamp: u64) -> Result<Isometry3<f64>, PoseLookupError> {
+    /// The variances at `stamp`, interpolated between its neighbours' (`None` where either
+    /// neighbour has none, or where [`PoseBuffer::at`] has no pose).
+    pub fn variance_at(&self, stamp: u64) -> Option<PoseVariance> {
+        let (i, s) = self.neighbours(stamp).ok()?;
+        match s {
+            None => self.variances[i],
+            Some(s) => Some(self.variances[i - 1]?.lerp(&self.variances[i]?, s)),
+        }
+    }
+
+    /// The variances of the pose of a camera mounted at `mount` (base_link → camera) at `stamp`:
+    /// the odometry's, moved by the mount's lever arm ([`PoseVariance::at_lever`]).
+    pub fn camera_variance_at(&self, stamp: u64, mount: &Isometry3<f64>) -> Option<PoseVariance> {
+        let base = self.at(stamp).ok()?;
+        Some(self.variance_at(stamp)?.at_lever(&(base.rotation * mount.translation.vector)))
+    }
+
+    /// Where `stamp` falls: the index of the pose at or after it, and the fraction of the way
+    /// from the one before (`None`: exactly at that pose).
+    fn neighbours(&self, stamp: u64) -> Result<(usize, Option<f64>), PoseLookupError> {
         let (&(first, _), &(last, _)) = match (self.poses.front(), self.poses.back()) {
             (Some(f), Some(l)) => (f, l),
             _ => return Err(PoseLookupError::Empty),
@@ -139,16 +202,24 @@ impl PoseBuffer {
             return Err(PoseLookupError::OutOfRange { stamp, first, last });
         }
         let i = self.poses.partition_point(|(t, _)| *t < stamp);
-        let (t1, p1) = self.poses[i];
+        let t1 = self.poses[i].0;
         if t1 == stamp {
-            return Ok(p1);
+            return Ok((i, None));
         }
-        let (t0, p0) = self.poses[i - 1];
+        let t0 = self.poses[i - 1].0;
         let gap = t1 - t0;
         if gap > self.max_gap_ns {
             return Err(PoseLookupError::Gap { stamp, gap, max_gap: self.max_gap_ns });
         }
-        let s = (stamp - t0) as f64 / gap as f64;
+        Ok((i, Some((stamp - t0) as f64 / gap as f64)))
+    }
+
+    /// The pose at `stamp`, interpolated between its neighbours.
+    pub fn at(&self, stamp: u64) -> Result<Isometry3<f64>, PoseLookupError> {
+        let (i, s) = self.neighbours(stamp)?;
+        let p1 = self.poses[i].1;
+        let Some(s) = s else { return Ok(p1) };
+        let p0 = self.poses[i - 1].1;
         let translation = p0.translation.vector.lerp(&p1.translation.vector, s);
         let rotation = p0.rotation.slerp(&p1.rotation, s);
         Ok(Isometry3::from_parts(Translation3::from(translation), rotation))
@@ -251,6 +322,52 @@ mod tests {
         assert_eq!(b.at(second).unwrap().translation.vector.x, 7.0);
         assert!(!b.push_odometry_live(&odom(second + 50_000_000, 8.0), second).unwrap());
         assert_eq!(b.len(), 2);
+    }
+
+    #[test]
+    fn odometry_variances_are_interpolated_and_bad_covariances_counted() {
+        let odom = |ns: u64, position_var: f64| {
+            let mut o = Odometry::default();
+            o.header.stamp = uw_msgs::Time::from_nanos(ns);
+            o.pose.pose.position.x = ns as f64 * 1e-9;
+            for axis in 0..3 {
+                o.pose.covariance[axis * 7] = position_var;
+                o.pose.covariance[(axis + 3) * 7] = 1e-4;
+            }
+            o
+        };
+        let mut b = PoseBuffer::new(10, u64::MAX);
+        b.push_odometry(&odom(0, 0.01)).unwrap();
+        b.push_odometry(&odom(1_000, 0.03)).unwrap();
+        let mid = b.variance_at(250).unwrap();
+        assert!((mid.diagonal[0] - 0.015).abs() < 1e-12 && (mid.diagonal[5] - 1e-4).abs() < 1e-15, "{mid:?}");
+        assert_eq!(b.variance_at(1_000).unwrap().diagonal[1], 0.03);
+        assert_eq!(b.variance_at(1_001), None, "no pose there, no variance");
+        // zeros: no covariance; NaN: dropped and counted, the pose kept
+        b.push_odometry(&odom(2_000, 0.0)).unwrap();
+        let mut bad = odom(3_000, 0.01);
+        bad.pose.covariance[4] = f64::NAN;
+        b.push_odometry(&bad).unwrap();
+        assert_eq!((b.len(), b.bad_covariances()), (4, 1));
+        let half = b.variance_at(1_500).unwrap();
+        assert_eq!(half.diagonal[..3], [0.0; 3], "position unknown at one end: unknown");
+        let mut zeros = odom(4_000, 0.0);
+        zeros.pose.covariance = [0.0; 36];
+        b.push_odometry(&zeros).unwrap();
+        assert_eq!(b.variance_at(4_000), None, "all zeros: no covariance");
+        assert_eq!(b.variance_at(3_000), None);
+        assert!((b.at(3_000).unwrap().translation.x - 3e-6).abs() < 1e-15);
+        // capacity drops the oldest pose with its variances
+        let mut small = PoseBuffer::new(2, u64::MAX);
+        for k in 0..3 {
+            small.push_odometry(&odom(k * 10, 0.01 * (k + 1) as f64)).unwrap();
+        }
+        assert_eq!(small.variance_at(10).unwrap().diagonal[0], 0.02);
+        assert_eq!(small.variance_at(20).unwrap().diagonal[0], 0.03);
+        // a camera 0.5 m ahead of base_link: the yaw's uncertainty (1e-4 rad²) moves it sideways
+        let mount = Isometry3::translation(0.5, 0.0, 0.0);
+        let camera = small.camera_variance_at(20, &mount).unwrap();
+        assert!((camera.diagonal[1] - (0.03 + 1e-4 * 0.25)).abs() < 1e-15, "{camera:?}");
     }
 
     #[test]

@@ -67,6 +67,9 @@ struct KeyframeHeader {
     stamp_ns: Option<u64>,
     #[serde(default)]
     correction: PoseCorrection,
+    /// Added within version 4: absent in older files (no covariance).
+    #[serde(default)]
+    pose_variance: Option<uw_msgs::geometry::PoseVariance>,
 }
 
 struct CrcWriter<'a> {
@@ -127,6 +130,7 @@ impl Trainer {
                         exposure_slot: k.exposure_slot,
                         stamp_ns: k.stamp_ns,
                         correction: k.correction(),
+                        pose_variance: k.pose_variance,
                     }
                 })
                 .collect(),
@@ -264,6 +268,11 @@ impl Trainer {
             if !k.correction.is_finite() {
                 return Err(bad(format!("keyframe {}: pose correction is not finite", k.id)));
             }
+            if let Some(v) = &k.pose_variance
+                && !v.diagonal.iter().all(|x| x.is_finite() && *x >= 0.0)
+            {
+                return Err(bad(format!("keyframe {}: pose variances {:?} are not finite and ≥ 0", k.id, v.diagonal)));
+            }
             let rgb = take(3 * k.intrinsics.width as usize * k.intrinsics.height as usize).to_vec();
             let learnt = LearntCorrection::new(k.correction);
             let camera = Camera::from_pose(&learnt.value.apply(&pose), &origin.unwrap_or_default());
@@ -274,6 +283,7 @@ impl Trainer {
                 rgb,
                 exposure_slot: k.exposure_slot,
                 stamp_ns: k.stamp_ns,
+                pose_variance: k.pose_variance,
                 learnt,
                 camera,
             });

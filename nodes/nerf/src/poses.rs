@@ -27,6 +27,12 @@
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
+/// Smallest σ of the absolute prior's translation taken from a covariance, metres: an odometry
+/// that claims to be exact (its first message, say) does not freeze its keyframe.
+pub const MIN_PRIOR_TRANSLATION_M: f64 = 1e-3;
+/// Smallest σ of the absolute prior's rotation taken from a covariance, radians.
+pub const MIN_PRIOR_ROTATION_RAD: f64 = 1e-4;
+
 /// Pose refinement settings (`NerfConfig::poses`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -60,6 +66,11 @@ pub struct PoseRefineConfig {
     /// Weight of the priors against the photometric term (both log-likelihoods; see the
     /// module docs), ≥ 0. Default 1.
     pub prior_weight: f64,
+    /// Take the absolute prior's σ per axis from the keyframe's odometry covariance where it
+    /// has one (`Trainer::set_pose_variance`), held within [`MIN_PRIOR_TRANSLATION_M`] ..
+    /// `max_translation_m` and [`MIN_PRIOR_ROTATION_RAD`] .. `max_rotation_rad`; axes without
+    /// a variance take `prior_translation_m` / `prior_rotation_rad`. Default true.
+    pub prior_from_covariance: bool,
     /// σ of the absolute prior's translation, metres, for a keyframe whose odometry gives no
     /// covariance. Default 0.3 (dead reckoning drifts by decimetres).
     pub prior_translation_m: f64,
@@ -95,6 +106,7 @@ impl Default for PoseRefineConfig {
             max_step_translation_m: 0.02,
             max_step_rotation_rad: 0.005,
             prior_weight: 1.0,
+            prior_from_covariance: true,
             prior_translation_m: 0.3,
             prior_rotation_rad: 0.05,
             relative_translation_m: 0.02,
@@ -137,6 +149,26 @@ impl PoseRefineConfig {
             }
         }
         Ok(())
+    }
+
+    /// The absolute prior's σ for a keyframe whose odometry gave `variance`, in the
+    /// correction's order (rotation about x, y, z, then translation x, y, z).
+    pub fn absolute_sigma(&self, variance: Option<&uw_msgs::geometry::PoseVariance>) -> [f64; 6] {
+        let (r, t) = (self.prior_rotation_rad, self.prior_translation_m);
+        let mut sigma = [r, r, r, t, t, t];
+        if let (true, Some(v)) = (self.prior_from_covariance, variance) {
+            let s = v.sigmas();
+            for axis in 0..3 {
+                if let Some(st) = s[axis] {
+                    sigma[3 + axis] =
+                        st.clamp(MIN_PRIOR_TRANSLATION_M, self.max_translation_m.max(MIN_PRIOR_TRANSLATION_M));
+                }
+                if let Some(sr) = s[3 + axis] {
+                    sigma[axis] = sr.clamp(MIN_PRIOR_ROTATION_RAD, self.max_rotation_rad.max(MIN_PRIOR_ROTATION_RAD));
+                }
+            }
+        }
+        sigma
     }
 }
 
@@ -415,6 +447,10 @@ pub struct CorrectionSizes {
     /// ([`PoseRefineConfig::max_odometry_speed_mps`]): not tied by the relative prior.
     #[serde(default)]
     pub odometry_jumps: usize,
+    /// Keyframes whose odometry gave a covariance (their absolute prior's σ, with
+    /// [`PoseRefineConfig::prior_from_covariance`]).
+    #[serde(default)]
+    pub with_covariance: usize,
 }
 
 impl CorrectionSizes {
@@ -543,6 +579,23 @@ mod tests {
         assert_eq!(c.solve(0.0, [1.0, 1.0]), SolveOutcome::Moved);
         assert!((c.value.translation[0] - 0.01).abs() < 1e-4, "{:?}", c.value);
         assert!(c.value.translation[1].abs() < 1e-9, "{:?}", c.value);
+    }
+
+    #[test]
+    fn the_absolute_prior_takes_its_sigma_from_the_odometry_covariance() {
+        use uw_msgs::geometry::PoseVariance;
+        let config = PoseRefineConfig::default();
+        let defaults = [0.05, 0.05, 0.05, 0.3, 0.3, 0.3];
+        assert_eq!(config.absolute_sigma(None), defaults);
+        // x 2 cm, y unknown, z below the floor, rotation about z beyond the divergence bound
+        let v = PoseVariance { diagonal: [4e-4, 0.0, 1e-10, 1e-6, 0.0, 4.0] };
+        let s = config.absolute_sigma(Some(&v));
+        let want = [1e-3, 0.05, config.max_rotation_rad, 0.02, 0.3, MIN_PRIOR_TRANSLATION_M];
+        for (got, want) in s.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{s:?} against {want}");
+        }
+        let off = PoseRefineConfig { prior_from_covariance: false, ..Default::default() };
+        assert_eq!(off.absolute_sigma(Some(&v)), defaults);
     }
 
     #[test]

@@ -40,6 +40,9 @@ pub struct Keyframe {
     pub exposure_slot: u32,
     /// Image stamp, ns since the epoch, when known: pose corrections are interpolated in time.
     pub stamp_ns: Option<u64>,
+    /// The variances of its odometry pose, when the odometry gave a covariance: the absolute
+    /// pose prior's σ ([`crate::poses::PoseRefineConfig::prior_from_covariance`]).
+    pub pose_variance: Option<uw_msgs::geometry::PoseVariance>,
     /// The pose correction it learns ([`crate::poses`]); the camera it trains is
     /// `correction().apply(&pose)`.
     pub(crate) learnt: LearntCorrection,
@@ -355,7 +358,17 @@ impl Trainer {
         // the lowest slot no keyframe holds (there is one more slot than keyframes kept)
         let exposure_slot =
             self.slots_held(self.config.train.max_keyframes + 1).iter().position(|t| !t).unwrap_or(0) as u32;
-        self.keyframes.push(Keyframe { id, intrinsics, pose, rgb, exposure_slot, stamp_ns, learnt, camera });
+        self.keyframes.push(Keyframe {
+            id,
+            intrinsics,
+            pose,
+            rgb,
+            exposure_slot,
+            stamp_ns,
+            pose_variance: None,
+            learnt,
+            camera,
+        });
         if self.config.poses.enabled {
             self.check_odometry_jump(self.keyframes.len() - 1);
         }
@@ -371,6 +384,25 @@ impl Trainer {
         }
         self.sync_exposure_slots(&[exposure_slot as usize])?;
         Ok(id)
+    }
+
+    /// Sets the variances of keyframe `id`'s odometry pose (`None`: the odometry gave none),
+    /// which the absolute pose prior takes its σ from. An unknown id (evicted, say) is ignored;
+    /// a variance that is negative or not finite is refused.
+    pub fn set_pose_variance(
+        &mut self,
+        id: u64,
+        variance: Option<uw_msgs::geometry::PoseVariance>,
+    ) -> Result<(), NerfError> {
+        if let Some(v) = &variance
+            && !v.diagonal.iter().all(|x| x.is_finite() && *x >= 0.0)
+        {
+            return Err(NerfError::BadKeyframe(format!("pose variances {:?} must be finite and ≥ 0", v.diagonal)));
+        }
+        if let Some(k) = self.keyframes.iter_mut().find(|k| k.id == id) {
+            k.pose_variance = variance;
+        }
+        Ok(())
     }
 
     /// The learnt exposure of each keyframe (in [`Trainer::keyframes`] order): per-channel

@@ -521,6 +521,55 @@ fn an_odometry_jump_is_detected_and_unties_the_corrections_across_it() {
     assert_eq!(t.counters().poses, Default::default());
 }
 
+/// The odometry's covariance weights the prior: on a glide whose odometry bulges sideways,
+/// keyframes whose covariance says their odometry is exact to 1 mm keep their corrections
+/// within a few millimetres, while those whose covariance allows 30 cm move further; a
+/// variance that is not finite is refused.
+#[test]
+fn the_odometry_covariance_weights_each_keyframes_pose_prior() {
+    use nalgebra::{Isometry3, Translation3};
+    use uw_msgs::geometry::PoseVariance;
+    let n = 8;
+    let all = views(n, 64, 48, 2.0);
+    let drift = |i: usize| 0.2 * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
+    let mut config = small_config();
+    config.poses = uw_nerf::poses::PoseRefineConfig {
+        enabled: true,
+        warmup_steps: 20,
+        gradient_interval: 1,
+        solve_interval: 5,
+        ..Default::default()
+    };
+    let mut t = Trainer::new(config).unwrap();
+    let tight = |i: usize| i.is_multiple_of(2);
+    for (i, v) in all.iter().enumerate() {
+        let odometry = Isometry3::from_parts(Translation3::new(0.0, drift(i), 0.0), Default::default()) * v.pose;
+        let id = t
+            .add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(1_000_000_000 * (i as u64 + 1)))
+            .unwrap();
+        let (position, rotation) = if tight(i) { (1e-6, 1e-8) } else { (0.09, 2.5e-3) };
+        let variance = PoseVariance { diagonal: [position, position, position, rotation, rotation, rotation] };
+        t.set_pose_variance(id, Some(variance)).unwrap();
+    }
+    let bad = PoseVariance { diagonal: [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0] };
+    assert!(t.set_pose_variance(t.keyframes()[0].id, Some(bad)).is_err());
+    assert!(t.keyframes()[0].pose_variance.is_some_and(|v| v.diagonal[0] == 1e-6), "the refused variance was kept");
+    for _ in 0..150 {
+        t.step().unwrap();
+    }
+    let moved = |pick: bool| {
+        t.keyframes()
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| tight(*i) == pick)
+            .map(|(_, k)| nalgebra::Vector3::from(k.correction().translation).norm())
+            .fold(0.0, f64::max)
+    };
+    let (held, free) = (moved(true), moved(false));
+    assert_eq!(t.correction_sizes().with_covariance, n);
+    assert!(held < 0.004 && free > 2.0 * held, "largest correction: exact odometry {held:.4} m, loose {free:.4} m");
+}
+
 /// A checkpoint keeps each keyframe's stamp and pose correction; one of format version 3 (no
 /// stamps, no corrections) still loads, with zero corrections.
 #[test]
@@ -544,6 +593,8 @@ fn checkpoints_keep_pose_corrections_and_version_3_still_loads() {
         t.step().unwrap();
     }
     assert!(t.correction_sizes().max_translation_m > 0.0, "the corrections learnt nothing");
+    let variance = uw_msgs::geometry::PoseVariance { diagonal: [1e-4, 2e-4, 3e-4, 1e-6, 2e-6, 3e-6] };
+    t.set_pose_variance(t.keyframes()[1].id, Some(variance)).unwrap();
     t.save(&path).unwrap();
     let back = Trainer::load(&path).unwrap();
     // equal to the last bit JSON keeps (the header is JSON)
@@ -556,6 +607,7 @@ fn checkpoints_keep_pose_corrections_and_version_3_still_loads() {
     };
     for (a, b) in t.keyframes().iter().zip(back.keyframes()) {
         assert_eq!(a.stamp_ns, b.stamp_ns);
+        assert_eq!(a.pose_variance, b.pose_variance);
         assert!(close(&a.correction(), &b.correction()), "{:?} vs {:?}", a.correction(), b.correction());
     }
     assert!(close(&back.correction_at(11), &t.correction_at(11)));
@@ -568,6 +620,7 @@ fn checkpoints_keep_pose_corrections_and_version_3_still_loads() {
     header["config"].as_object_mut().unwrap().remove("poses");
     for k in header["keyframes"].as_array_mut().unwrap() {
         k.as_object_mut().unwrap().remove("stamp_ns");
+        k.as_object_mut().unwrap().remove("pose_variance");
         k.as_object_mut().unwrap().remove("correction");
     }
     let json = serde_json::to_vec(&header).unwrap();

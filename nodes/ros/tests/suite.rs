@@ -46,6 +46,7 @@ struct Seen {
     camera_infos: Vec<CameraInfo>,
     points: Vec<PointCloud2>,
     restored: Vec<Image>,
+    restored_confidence: Vec<Image>,
     status: Vec<TrainingStatus>,
     rosout: Vec<RosLog>,
 }
@@ -59,6 +60,7 @@ struct Probe {
     camera_info: ros2_client::Subscription<CameraInfo>,
     points: ros2_client::Subscription<PointCloud2>,
     restored: ros2_client::Subscription<Image>,
+    restored_confidence: ros2_client::Subscription<Image>,
     status: ros2_client::Subscription<TrainingStatus>,
     rosout: ros2_client::Subscription<RosLog>,
     request: ros2_client::Publisher<PoseStamped>,
@@ -78,6 +80,7 @@ impl Probe {
             camera_info: node.subscribe("nerf/camera_info", Qos::SensorData).unwrap(),
             points: node.subscribe("nerf/points", Qos::SensorData).unwrap(),
             restored: node.subscribe("nerf/restored", Qos::SensorData).unwrap(),
+            restored_confidence: node.subscribe("nerf/restored_confidence", Qos::SensorData).unwrap(),
             status: node.subscribe("nerf/status", Qos::Reliable).unwrap(),
             rosout: node.subscribe("/rosout", Qos::Reliable).unwrap(),
             request: node.publisher("nerf/render_request", Qos::Reliable).unwrap(),
@@ -109,6 +112,9 @@ impl Probe {
         }
         while let Ok(Some((m, _))) = self.restored.take() {
             self.seen.restored.push(m);
+        }
+        while let Ok(Some((m, _))) = self.restored_confidence.take() {
+            self.seen.restored_confidence.push(m);
         }
         while let Ok(Some((m, _))) = self.status.take() {
             self.seen.status.push(m);
@@ -238,6 +244,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
                 && !s.renders.is_empty()
                 && !s.depths.is_empty()
                 && !s.restored.is_empty()
+                && s.restored_confidence.iter().any(|c| s.restored.iter().any(|r| r.header == c.header))
                 && s.points.iter().any(|p| p.width > 0)
                 && !s.camera_infos.is_empty()
                 && s.status.iter().any(|st| st.iterations > 0 && st.keyframes > 0)
@@ -245,6 +252,9 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     );
     let kf = probe.seen.keyframes[0].clone();
     assert_eq!(kf.header.frame_id, "odom");
+    // the odometry's covariance at the image stamp, moved to the camera: variances on the diagonal
+    let variances: Vec<f64> = (0..6).map(|axis| kf.camera_pose_covariance[axis * 7]).collect();
+    assert!(variances.iter().all(|v| v.is_finite() && *v > 0.0), "{:?}", kf.camera_pose_covariance);
     assert_eq!((kf.image.width, kf.image.height, kf.camera_info.width), (160, 120, 160));
     let render = &probe.seen.renders[0];
     assert_eq!((render.width, render.height, render.encoding.as_str(), render.step), (40, 30, "rgb8", 120));
@@ -289,6 +299,17 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
         "{:?}",
         restored.header
     );
+    // beside each restored frame its confidence, mono8 with the same header: restored pixels
+    // where the surface is in view, none above full confidence
+    let confidence = probe
+        .seen
+        .restored_confidence
+        .iter()
+        .find(|c| probe.seen.restored.iter().any(|r| r.header == c.header))
+        .unwrap();
+    assert_eq!((confidence.width, confidence.height, confidence.encoding.as_str()), (160, 120, "mono8"));
+    assert_eq!((confidence.step, confidence.data.len()), (160, 160 * 120));
+    assert!(confidence.data.iter().any(|&c| c > 0), "no pixel restored");
     let status = probe.seen.status.last().unwrap().clone();
     assert!(status.backend.starts_with("cpu"), "{status:?}");
     assert!(status.loss.is_finite() && status.samples_per_second >= 0.0, "{status:?}");
@@ -353,6 +374,8 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let mut pose = pose_to_isometry(&moved.camera_pose).unwrap();
     pose.translation.vector.x += 0.3;
     moved.camera_pose = uw_msgs::geometry::isometry_to_pose(&pose);
+    // an unusable covariance: the keyframe is trained on without it
+    moved.camera_pose_covariance[7] = f64::NAN;
     let t = Instant::now();
     loop {
         probe.junk_out.publish(NotAKeyframe { junk: 7 }).unwrap();
@@ -376,8 +399,12 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     let summary = log.lines().find(|l| l.contains("shutting down after")).unwrap_or_else(|| panic!("{log}"));
     eprintln!("{summary}");
     assert!(summary.contains("keyframe rejected: ") && summary.contains("render request rejected: "), "{summary}");
+    assert!(summary.contains("keyframe pose covariance unusable"), "{summary}");
     let reloaded = uw_nerf::Trainer::load(&ckpt).unwrap();
     assert!(reloaded.keyframes().len() as u32 > saved_keyframes, "the final checkpoint lacks the new keyframe");
+    // keyframe_node's keyframes keep their odometry variances; the one with NaN has none
+    let kept = reloaded.keyframes().iter().filter(|k| k.pose_variance.is_some()).count();
+    assert!(kept > 0 && kept < reloaded.keyframes().len(), "{kept} of {} with variances", reloaded.keyframes().len());
     assert!(reloaded.step_count() > resumed_at);
     for p in [&mut enhance, &mut keyframe] {
         assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
@@ -554,6 +581,7 @@ fn synthetic_keyframe(i: u32, x: f64) -> Keyframe {
         sharpness: 1.0,
         score: 1.0,
         index: i,
+        camera_pose_covariance: [0.0; 36],
     }
 }
 

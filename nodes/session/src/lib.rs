@@ -22,6 +22,7 @@ use image::RgbImage;
 use nalgebra::Isometry3;
 use uw_keyframe::select::{CandidateGate, Frame, SelectorConfig, SelectorConfigError, Verdict};
 use uw_msgs::Intrinsics;
+use uw_msgs::geometry::PoseVariance;
 use uw_nerf::backend::StepStats;
 use uw_nerf::{KeyframeImage, MediumView, NerfError, Rendered, Trainer};
 use uw_water::fit::{DepthImage, FitView};
@@ -135,6 +136,8 @@ pub struct PosedImage<T> {
     pub stamp_ns: u64,
     /// Camera-to-world pose.
     pub pose: Isometry3<f64>,
+    /// The variances of that pose, where the odometry gave a covariance (the pose prior's σ).
+    pub pose_variance: Option<PoseVariance>,
     /// The camera.
     pub intrinsics: Intrinsics,
     /// Laplacian-variance sharpness (what selection compares; unused without selection).
@@ -411,6 +414,9 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             frame.pose,
             Some(frame.stamp_ns),
         )?;
+        if let Err(e) = self.trainer.set_pose_variance(id, frame.pose_variance) {
+            log::warn!("keyframe {id}: {e}; its pose prior takes the default σ");
+        }
         self.emit(Event::Keyframe { id, frame: &frame, score })?;
         let rgb = if self.config.restored.is_some() { frame.image.into_raw() } else { Vec::new() };
         self.latest = Some(Latest {

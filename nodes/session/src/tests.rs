@@ -78,6 +78,7 @@ fn posed(i: usize, v: &View, sharpness: f64) -> PosedImage<String> {
         index: i,
         stamp_ns: i as u64 * 200_000_000,
         pose: v.pose,
+        pose_variance: None,
         intrinsics: v.intrinsics,
         sharpness,
         image: RgbImage::from_raw(v.intrinsics.width, v.intrinsics.height, v.rgb.clone()).unwrap(),

@@ -246,6 +246,8 @@ pub struct PosedFrame {
     pub image: image::RgbImage,
     /// Camera-to-world pose (odom, optical axes).
     pub camera_pose: Isometry3<f64>,
+    /// The variances of `camera_pose`, where the odometry gave a covariance.
+    pub pose_variance: Option<uw_msgs::geometry::PoseVariance>,
     /// Variance of the Laplacian of `image`.
     pub sharpness: f64,
 }
@@ -391,6 +393,15 @@ impl<'a> Ingest<'a> {
         self.times.enhance_s += (t2 - t1).as_secs_f64();
         let sharpness = uw_keyframe::sharpness::sharpness(image.as_raw(), w, h, &mut self.gray);
         self.times.sharpness_s += t2.elapsed().as_secs_f64();
-        Ok(Ingested::Posed(PosedFrame { index, stamp_ns, raw, image, camera_pose: base * mount, sharpness }))
+        let pose_variance = self.nav.poses.camera_variance_at(stamp_ns, &mount);
+        Ok(Ingested::Posed(PosedFrame {
+            index,
+            stamp_ns,
+            raw,
+            image,
+            camera_pose: base * mount,
+            pose_variance,
+            sharpness,
+        }))
     }
 }

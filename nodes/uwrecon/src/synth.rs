@@ -559,11 +559,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
             let ang_body = dq.scaled_axis() / dt;
             let sample = odometry.next(t - lead);
             let noisy = sample.pose;
-            let mut cov = [0.0; 36];
-            for i in 0..3 {
-                cov[i * 7] = sample.position_sigma * sample.position_sigma;
-                cov[(i + 3) * 7] = sample.yaw_sigma * sample.yaw_sigma;
-            }
+            let cov = sample.covariance();
             let stamp = ns(t0 + t);
             let odom = Odometry {
                 header: Header { stamp: Time::from_nanos(stamp), frame_id: "odom".into() },

@@ -1001,6 +1001,8 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     assert_eq!(poses["refined"], true);
     let keyframes = poses["corrections"]["keyframes"].as_u64().unwrap();
     assert!(keyframes >= 3, "{poses}");
+    // dead reckoning reports a covariance: every keyframe's prior takes its σ from it
+    assert_eq!(poses["corrections"]["with_covariance"].as_u64(), Some(keyframes), "{poses}");
     assert!(poses["corrections"]["max_translation_m"].as_f64().unwrap() > 0.0, "the corrections learnt: {poses}");
     let odometry = poses["odometry_error"]["unaligned_m"].as_f64().unwrap();
     assert!(odometry > 0.02, "dead reckoning drifted: {poses}");

@@ -47,6 +47,8 @@ struct Held {
     image: Image,
     info: CameraInfo,
     pose: Isometry3<f64>,
+    /// The variances of `pose` (zeros on the message where the odometry gave none).
+    variance: Option<uw_msgs::geometry::PoseVariance>,
 }
 
 /// Where chosen keyframes go: the keyframes topic, the path of their poses, the recording.
@@ -83,6 +85,7 @@ impl KeyframeOutput {
             sharpness: sel.frame.sharpness,
             score: sel.score,
             index: sel.keyframe_index,
+            camera_pose_covariance: h.variance.map_or([0.0; 36], |v| v.to_covariance()),
         };
         let sent = match self.keyframes.publish(kf) {
             Ok(()) => true,
@@ -163,6 +166,9 @@ fn main() -> anyhow::Result<()> {
             Ok(o) => {
                 base_frame.clone_from(&o.child_frame_id);
                 // a jump back of more than a second is a restarted clock (a looped bag): start over
+                if let Err(e) = uw_msgs::geometry::PoseVariance::from_covariance(&o.pose.covariance) {
+                    problems.note(&name, "odometry covariance unusable (the pose is kept without it)", e);
+                }
                 match poses.push_odometry_live(&o, 1_000_000_000) {
                     Ok(true) => log::warn!(
                         "{name}: odometry jumped back in time to {} ns: pose buffer cleared",
@@ -234,7 +240,13 @@ fn main() -> anyhow::Result<()> {
             let s = sharpness(rgb.as_raw(), rgb.width() as usize, rgb.height() as usize, &mut gray);
             let pose = base * mount;
             let frame = Frame { index, stamp_ns: stamp, camera_pose: pose, sharpness: s };
-            let held = || Held { image: uw_msgs::image_conv::rgb8_to_image(&rgb, img.header.clone()), info: ci, pose };
+            let variance = poses.camera_variance_at(stamp, &mount);
+            let held = || Held {
+                image: uw_msgs::image_conv::rgb8_to_image(&rgb, img.header.clone()),
+                info: ci,
+                pose,
+                variance,
+            };
             let (verdict, chosen) = selector.offer(frame, held);
             if verdict == Verdict::CapReached && !cap_logged {
                 log::warn!("{name}: max_keyframes ({}) reached: no more keyframes", params.selection.max_keyframes);

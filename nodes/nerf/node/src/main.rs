@@ -6,7 +6,8 @@
 //! Publishes `nerf/render` (sensor_msgs/Image rgb8; through the water or water-free,
 //! `render_water`), `nerf/restored` (the latest keyframe with the water taken out, when
 //! `publish_restored`: through a water fitted to the keyframes, refitted in pieces between
-//! training steps, or the NeRF's own, `restore_water`) and `nerf/depth` (sensor_msgs/Image 32FC1,
+//! training steps, or the NeRF's own, `restore_water`; beside it `nerf/restored_confidence`, mono8,
+//! how much of each pixel is the restoration) and `nerf/depth` (sensor_msgs/Image 32FC1,
 //! metres along the optical axis, +inf where nothing was hit within `far_m` (REP-118), NaN where
 //! invalid), `nerf/camera_info` (each render's camera) and, with each periodic render,
 //! `nerf/points` (sensor_msgs/PointCloud2: the surface it shows, in the model's frame),
@@ -33,7 +34,7 @@ use anyhow::Context;
 use nalgebra::Isometry3;
 use uw_msgs::geometry::pose_to_isometry;
 use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
-use uw_msgs::image_conv::{image_to_rgb8, rgb8_to_image};
+use uw_msgs::image_conv::{image_to_rgb8, mono8_to_image, rgb8_to_image};
 use uw_msgs::{
     CameraInfo, Header, Image, Keyframe, Path as NavPath, PointCloud2, PoseStamped, TFMessage, Time, TrainingStatus,
     TransformStamped,
@@ -156,8 +157,9 @@ fn open_trainer(params: &NerfNodeParams, name: &str) -> anyhow::Result<Trainer> 
     Ok(Trainer::on(params.nerf.clone(), node.backend)?)
 }
 
-/// Decodes and checks a keyframe message.
-fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
+/// Decodes and checks a keyframe message. An unusable pose covariance is noted and the keyframe
+/// kept without it (its pose prior takes the default σ).
+fn incoming(kf: Keyframe, world_frame: &str, name: &str, problems: &mut Problems) -> Result<Incoming, String> {
     in_world(&kf.header, world_frame)?;
     let image = image_to_rgb8(&kf.image).map_err(|e| e.to_string())?;
     let ci = &kf.camera_info;
@@ -173,11 +175,17 @@ fn incoming(kf: Keyframe, world_frame: &str) -> Result<Incoming, String> {
     let intrinsics = Intrinsics::from_camera_info(ci).map_err(|e| e.to_string())?;
     let pose = pose_to_isometry(&kf.camera_pose).map_err(|e| format!("camera_pose: {e}"))?;
     uw_nerf::camera::validate_pose(&pose).map_err(|e| e.to_string())?;
+    let pose_variance =
+        uw_msgs::geometry::PoseVariance::from_covariance(&kf.camera_pose_covariance).unwrap_or_else(|e| {
+            problems.note(name, "keyframe pose covariance unusable (the default prior is used)", e);
+            None
+        });
     let tag = Header { stamp: kf.image.header.stamp, frame_id: kf.image.header.frame_id };
     Ok(PosedImage {
         index: kf.index as usize,
         stamp_ns: tag.stamp.as_nanos(),
         pose,
+        pose_variance,
         intrinsics,
         sharpness: kf.sharpness,
         image,
@@ -366,6 +374,9 @@ struct Publishers {
     /// The model's visibility range: depth beyond it is no surface (+∞ on `nerf/depth`).
     far_m: f32,
     restored: uw_ros::Publisher<Image>,
+    /// How much of each restored pixel is the restoration (mono8, 255 fully restored, 0 the
+    /// observed keyframe), with the restored frame's header.
+    restored_confidence: uw_ros::Publisher<Image>,
     status: uw_ros::Publisher<TrainingStatus>,
     /// With pose refinement: `/tf` (`map → odom`) and `nerf/path`.
     poses: Option<(uw_ros::Publisher<TFMessage>, uw_ros::Publisher<NavPath>)>,
@@ -381,6 +392,7 @@ impl Publishers {
             model_frame: if refining { settings.map_frame.clone() } else { settings.world_frame.clone() },
             far_m,
             restored: node.publisher("nerf/restored", Qos::SensorData)?,
+            restored_confidence: node.publisher("nerf/restored_confidence", Qos::SensorData)?,
             status: node.publisher("nerf/status", Qos::Reliable)?,
             poses: match refining {
                 true => Some((node.publisher("/tf", Qos::Reliable)?, node.publisher("nerf/path", Qos::Reliable)?)),
@@ -425,11 +437,18 @@ impl Publishers {
                 }
             }
             Output::Restored { header, restored } => {
-                let Some(rgb) = image::RgbImage::from_raw(restored.width, restored.height, restored.rgb) else {
+                let (width, height) = (restored.width, restored.height);
+                let Some(rgb) = image::RgbImage::from_raw(width, height, restored.rgb) else {
                     return;
                 };
-                if let Err(e) = self.restored.publish(rgb8_to_image(&rgb, header)) {
+                if let Err(e) = self.restored.publish(rgb8_to_image(&rgb, header.clone())) {
                     problems.note(name, "restored publish failed", format!("{e:?}"));
+                }
+                if restored.confidence.len() == width as usize * height as usize {
+                    let confidence = mono8_to_image(width, height, restored.confidence, header);
+                    if let Err(e) = self.restored_confidence.publish(confidence) {
+                        problems.note(name, "restored confidence publish failed", format!("{e:?}"));
+                    }
                 }
             }
             Output::Status(s) => {
@@ -541,7 +560,9 @@ fn main() -> anyhow::Result<()> {
         let _ = clock.poll(&name);
         let mut busy = drain(&keyframes, |m| {
             diag.frames_in += 1;
-            let checked = m.map_err(|e| format!("undecodable: {e}")).and_then(|kf| incoming(kf, &settings.world_frame));
+            let checked = m
+                .map_err(|e| format!("undecodable: {e}"))
+                .and_then(|kf| incoming(kf, &settings.world_frame, &name, &mut problems));
             match checked {
                 Ok(kf) => match kf_tx.try_send(kf) {
                     Ok(()) => {}

@@ -83,7 +83,8 @@ impl Trainer {
     pub fn correction_sizes(&self) -> CorrectionSizes {
         let corrections: Vec<PoseCorrection> = self.keyframes.iter().map(|k| k.learnt.value).collect();
         let jumps = self.time_links().iter().filter(|l| l.jump).count();
-        CorrectionSizes { odometry_jumps: jumps, ..CorrectionSizes::of(&corrections) }
+        let with_covariance = self.keyframes.iter().filter(|k| k.pose_variance.is_some()).count();
+        CorrectionSizes { odometry_jumps: jumps, with_covariance, ..CorrectionSizes::of(&corrections) }
     }
 
     /// Gives each keyframe the pose gradients of its rays in the step just done (`mse`: the
@@ -211,9 +212,8 @@ impl Trainer {
             return;
         }
         let w = p.prior_weight;
-        let (r, t) = (p.prior_rotation_rad, p.prior_translation_m);
-        let absolute = [r, r, r, t, t, t];
         for kf in &mut self.keyframes {
+            let absolute = p.absolute_sigma(kf.pose_variance.as_ref());
             kf.learnt.add_prior(&[0.0; 6], w, &absolute);
         }
         let (rr, rt) = (p.relative_rotation_rad, p.relative_translation_m);

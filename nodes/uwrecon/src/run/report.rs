@@ -437,8 +437,14 @@ fn pose_lines(p: &PoseReport) -> String {
     if p.refined {
         let c = &p.corrections;
         s += &format!(
-            "\npose corrections ({} keyframes): translation mean {:.3} m, max {:.3} m; rotation mean {:.2}°, max {:.2}°\n",
-            c.keyframes, c.mean_translation_m, c.max_translation_m, c.mean_rotation_deg, c.max_rotation_deg
+            "\npose corrections ({} keyframes, {} with an odometry covariance): translation mean {:.3} m, max {:.3} m; \
+             rotation mean {:.2}°, max {:.2}°\n",
+            c.keyframes,
+            c.with_covariance,
+            c.mean_translation_m,
+            c.max_translation_m,
+            c.mean_rotation_deg,
+            c.max_rotation_deg
         );
     }
     let line = |name: &str, e: &Option<uw_session::trajectory::TrajectoryError>| match e {

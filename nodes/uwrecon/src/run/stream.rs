@@ -172,6 +172,7 @@ impl<'o> Stream<'o> {
             index,
             stamp_ns: f.stamp_ns,
             pose: f.camera_pose,
+            pose_variance: f.pose_variance,
             intrinsics: intr,
             sharpness: f.sharpness,
             image: f.image,

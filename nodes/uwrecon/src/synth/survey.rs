@@ -194,16 +194,45 @@ pub enum OdometryModel {
     DeadReckoning(DeadReckoning),
 }
 
-/// One odometry sample: the reported pose of base_link in odom and the standard deviations of
-/// its position (m) and yaw (rad) that the message's covariance reports.
+/// The roll and pitch standard deviation `/odom`'s covariance reports, degrees: what an
+/// attitude sensor (AHRS) claims.
+pub const ATTITUDE_SIGMA_DEG: f64 = 0.2;
+/// The depth standard deviation dead reckoning reports, m: a pressure sensor's.
+pub const PRESSURE_DEPTH_SIGMA_M: f64 = 0.01;
+
+/// One odometry sample: the reported pose of base_link in odom and the standard deviations
+/// that the message's covariance reports.
 #[derive(Debug, Clone, Copy)]
 pub struct OdometrySample {
     /// The reported pose.
     pub pose: Isometry3<f64>,
-    /// Position standard deviation, m.
+    /// Horizontal (x, y) position standard deviation, m.
     pub position_sigma: f64,
+    /// Depth (z) standard deviation, m.
+    pub depth_sigma: f64,
+    /// Roll and pitch standard deviation, rad.
+    pub tilt_sigma: f64,
     /// Yaw standard deviation, rad.
     pub yaw_sigma: f64,
+}
+
+impl OdometrySample {
+    /// The covariance `/odom` reports, in `PoseWithCovariance` layout (diagonal).
+    pub fn covariance(&self) -> [f64; 36] {
+        let sigmas = [
+            self.position_sigma,
+            self.position_sigma,
+            self.depth_sigma,
+            self.tilt_sigma,
+            self.tilt_sigma,
+            self.yaw_sigma,
+        ];
+        let mut c = [0.0; 36];
+        for (axis, s) in sigmas.iter().enumerate() {
+            c[axis * 7] = s * s;
+        }
+        c
+    }
 }
 
 /// Produces the odometry of a dive sample by sample, at a fixed rate.
@@ -250,7 +279,14 @@ impl OdometrySource {
                     Translation3::from(truth.translation.vector + shift),
                     UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_noise * rng.normal()) * truth.rotation,
                 );
-                OdometrySample { pose, position_sigma: pos_noise, yaw_sigma: yaw_noise }
+                let tilt_sigma = ATTITUDE_SIGMA_DEG.to_radians();
+                OdometrySample {
+                    pose,
+                    position_sigma: pos_noise,
+                    depth_sigma: pos_noise,
+                    tilt_sigma,
+                    yaw_sigma: yaw_noise,
+                }
             }
             OdometryModel::DeadReckoning(dr) => self.dead_reckon(&dr, t, &truth),
         };
@@ -286,7 +322,8 @@ impl OdometrySource {
         let compass = (dr.compass_bias_deg.powi(2) + dr.hard_iron_deg.powi(2)).sqrt().to_radians();
         let yaw_sigma = (compass.powi(2) + dr.heading_walk_deg.to_radians().powi(2) * t.max(0.0)).sqrt();
         let position_sigma = 0.01 + (dr.dvl_scale_error.abs() + yaw_sigma) * self.travelled;
-        OdometrySample { pose, position_sigma, yaw_sigma }
+        let (depth_sigma, tilt_sigma) = (PRESSURE_DEPTH_SIGMA_M, ATTITUDE_SIGMA_DEG.to_radians());
+        OdometrySample { pose, position_sigma, depth_sigma, tilt_sigma, yaw_sigma }
     }
 
     fn heading(&self, dr: &DeadReckoning, yaw: f64) -> f64 {
@@ -321,6 +358,35 @@ mod tests {
         let forward = on_second.rotation * Vector3::x();
         assert!(forward.x < -0.9, "the return leg heads along −x: {forward}");
         assert!((on_second.translation.y - spacing).abs() < 0.15, "{}", on_second.translation.y);
+    }
+
+    #[test]
+    fn dead_reckoning_reports_a_covariance_that_covers_its_drift() {
+        let survey = Survey::lawnmower();
+        let rate = 20.0;
+        let model = OdometryModel::DeadReckoning(DeadReckoning::default());
+        let mut source = OdometrySource::new(model, (0.005, 0.002), survey, Rng::new(1, 2), rate, 0.0);
+        let tilt = ATTITUDE_SIGMA_DEG.to_radians().powi(2);
+        let mut last_sigma = 0.0;
+        for i in 0..(survey.default_duration() * rate) as usize {
+            let t = i as f64 / rate;
+            let sample = source.next(t);
+            let c = sample.covariance();
+            let truth = survey.base_pose(t).translation.vector;
+            let horizontal = (sample.pose.translation.vector - truth).xy().norm();
+            assert!(
+                horizontal <= 2.0 * sample.position_sigma,
+                "{horizontal} m off at t = {t}, σ {}",
+                sample.position_sigma
+            );
+            assert!(sample.position_sigma >= last_sigma, "the reported σ shrank at t = {t}");
+            last_sigma = sample.position_sigma;
+            assert_eq!((c[0], c[7]), (sample.position_sigma.powi(2), sample.position_sigma.powi(2)));
+            assert_eq!((c[14], c[21], c[28]), (PRESSURE_DEPTH_SIGMA_M.powi(2), tilt, tilt));
+            assert_eq!(c[35], sample.yaw_sigma.powi(2));
+            assert_eq!(c.iter().filter(|v| **v != 0.0).count(), 6, "diagonal only");
+        }
+        assert!(last_sigma > 0.1, "σ grows to decimetres over the survey: {last_sigma}");
     }
 
     fn odometry(model: OdometryModel, survey: Survey, duration: f64) -> Vec<(Isometry3<f64>, Isometry3<f64>)> {
