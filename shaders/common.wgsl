@@ -91,6 +91,10 @@ const CTRL_BC1: u32 = 7u;
 const CTRL_BC2: u32 = 8u;
 const CTRL_LOSS: u32 = 9u;
 const CTRL_MSE: u32 = 10u;
+// training rays left out of the step: their samples did not all fit the buffer
+const CTRL_DROPPED: u32 = 11u;
+// the flag on a training ray's sample count in `ray_samples` when it was left out
+const RAY_DROPPED: u32 = 0x80000000u;
 
 // Index of a thread in a dispatch of 64-wide workgroups laid out in x and y.
 fn thread_index(gid: vec3<u32>, groups: vec3<u32>) -> u32 {

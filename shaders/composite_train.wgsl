@@ -45,7 +45,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         return;
     }
     let base = ray_samples[2u * r];
-    let count = ray_samples[2u * r + 1u];
+    let count = ray_samples[2u * r + 1u] & ~RAY_DROPPED;
+    if ((ray_samples[2u * r + 1u] & RAY_DROPPED) != 0u) {
+        // left out of the step (its samples did not all fit): no gradient, no loss
+        for (var j = 0u; j < count; j++) {
+            let i = base + j;
+            dacts[dacts_sigma() + i] = 0.0;
+            dacts[dacts_rgb() + i * 3u] = 0.0;
+            dacts[dacts_rgb() + i * 3u + 1u] = 0.0;
+            dacts[dacts_rgb() + i * 3u + 2u] = 0.0;
+        }
+        for (var j = 0u; j < RAY_GRAD_STRIDE; j++) {
+            ray_grads[r * RAY_GRAD_STRIDE + j] = 0.0;
+        }
+        return;
+    }
     let m = medium_of_params();
     let dir = ray_dir(r);
     let water = water_color(dir);

@@ -1,8 +1,10 @@
 // Ray marching of training rays through the occupancy grid with sample compaction (as
 // `march_ray` in `march.rs`): each ray is marched once to count its samples, takes a
 // contiguous range of the sample buffer with one atomic add, and is marched again to write
-// them. Rays past the buffer's capacity keep what fits; the total asked for is counted in
-// `control[CTRL_TOTAL]`.
+// them. A ray whose samples do not all fit the buffer writes those that do (so that every
+// sample the network sees is a real one) but is flagged `RAY_DROPPED` and left out of the
+// step: a cut ray would composite to a wrong colour. Dropped rays are counted in
+// `control[CTRL_DROPPED]`, the total asked for in `control[CTRL_TOTAL]` (the buffers grow).
 
 @group(0) @binding(1) var<storage, read> occupancy: array<u32>;
 @group(0) @binding(2) var<storage, read> rays: array<f32>;
@@ -28,7 +30,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let kept = min(count, room);
     ray_samples[2u * r] = min(base, cfg.capacity);
-    ray_samples[2u * r + 1u] = kept;
+    if (kept < count) {
+        ray_samples[2u * r + 1u] = kept | RAY_DROPPED;
+        atomicAdd(&control[CTRL_DROPPED], 1u);
+    } else {
+        ray_samples[2u * r + 1u] = kept;
+    }
     if (kept > 0u) {
         var writing = start;
         march_advance(&writing, o, d, kept, true, base, r);

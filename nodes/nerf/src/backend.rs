@@ -98,6 +98,9 @@ pub struct StepStats {
     /// steps that finished since its last report (0 when none did): `rays` and `samples` are
     /// their sums, `loss` and `mse` the newest's, `skipped` whether any was.
     pub steps: u32,
+    /// Rays left out of the step because their samples did not all fit a GPU backend's sample
+    /// buffer (which then grows); a cut ray would train on a wrong colour. Always 0 on the CPU.
+    pub dropped_rays: usize,
 }
 
 /// A backend failed (the GPU's device was lost or reported an error). The trainer's state on

@@ -40,6 +40,9 @@ struct Header {
     next_id: u64,
     origin: Option<[f64; 3]>,
     skipped_steps: u64,
+    /// Added within version 4: absent in older files (none counted).
+    #[serde(default)]
+    dropped_rays: u64,
     evicted_keyframes: u64,
     occupancy_updates: u64,
     adam_step: u64,
@@ -110,6 +113,7 @@ impl Trainer {
             next_id: self.next_id,
             origin: self.origin.map(|o| [o.x, o.y, o.z]),
             skipped_steps: self.counters.skipped_steps,
+            dropped_rays: self.counters.dropped_rays,
             evicted_keyframes: self.counters.evicted_keyframes,
             occupancy_updates: self.counters.occupancy_updates,
             adam_step: state.adam_step,
@@ -297,6 +301,7 @@ impl Trainer {
         trainer.next_id = h.next_id;
         trainer.counters = TrainerCounters {
             skipped_steps: h.skipped_steps,
+            dropped_rays: h.dropped_rays,
             evicted_keyframes: h.evicted_keyframes,
             occupancy_updates: h.occupancy_updates,
             poses: h.pose_counters,

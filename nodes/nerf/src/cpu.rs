@@ -137,7 +137,15 @@ impl CpuBackend {
                 self.ray_grads.extend_from_slice(&blk.ray_grads);
             }
         }
-        let stats = StepStats { loss: loss as f32, mse: mse as f32, rays: n_rays, samples, skipped: false, steps: 1 };
+        let stats = StepStats {
+            loss: loss as f32,
+            mse: mse as f32,
+            rays: n_rays,
+            samples,
+            skipped: false,
+            steps: 1,
+            dropped_rays: 0,
+        };
         Some((nb, stats))
     }
 

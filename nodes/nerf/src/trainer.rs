@@ -160,6 +160,9 @@ pub struct TrainerCounters {
     pub evicted_keyframes: u64,
     /// Occupancy updates done.
     pub occupancy_updates: u64,
+    /// Training rays a GPU backend left out of their steps because their samples did not all
+    /// fit its buffers ([`crate::backend::StepStats::dropped_rays`]).
+    pub dropped_rays: u64,
     /// Pose refinement.
     pub poses: PoseCounters,
 }
@@ -462,6 +465,7 @@ impl Trainer {
             let spr = stats.samples as f64 / stats.rays as f64;
             self.samples_per_ray = 0.8 * self.samples_per_ray + 0.2 * spr.max(1.0);
         }
+        self.counters.dropped_rays += stats.dropped_rays as u64;
         if stats.skipped {
             self.counters.skipped_steps += 1;
             log::warn!("step {}: loss {} not finite, step skipped", self.step, stats.loss);

@@ -99,6 +99,7 @@ const CTRL_NONFINITE: usize = 5;
 const CTRL_ADAM_STEP: usize = 6;
 const CTRL_LOSS: usize = 9;
 const CTRL_MSE: usize = 10;
+const CTRL_DROPPED: usize = 11;
 /// Sample splits of the weight-gradient sums.
 const K_SPLITS: u32 = 64;
 /// Widest encoding the kernels hold per thread (levels × features).
@@ -174,6 +175,17 @@ impl GpuBackend {
     /// A backend for `model` on `ctx` with parameters initialized from `seed` (as the CPU
     /// backend's). Errs when the adapter cannot hold the model or run the kernels.
     pub fn new(ctx: GpuContext, model: Model, seed: u64) -> Result<Self, GpuError> {
+        Self::with_initial_capacity(ctx, model, seed, INITIAL_CAPACITY)
+    }
+
+    /// [`GpuBackend::new`] with sample buffers holding `initial` samples at first (within the
+    /// adapter's bound).
+    pub(crate) fn with_initial_capacity(
+        ctx: GpuContext,
+        model: Model,
+        seed: u64,
+        initial: u64,
+    ) -> Result<Self, GpuError> {
         let unsupported = |reason: String| GpuError::Unsupported { adapter: ctx.info.name.clone(), reason };
         let enc = model.grid.output_dim();
         if enc > MAX_ENC || model.grid.features() > 8 {
@@ -196,7 +208,7 @@ impl GpuBackend {
         if max_capacity < 4096 {
             return Err(unsupported(format!("storage buffers of {max_binding} bytes hold too few samples")));
         }
-        let capacity = INITIAL_CAPACITY.min(max_capacity);
+        let capacity = initial.clamp(TILE as u64, max_capacity);
         let device = &ctx.device;
         let hash = model.grid.param_count() as u64;
         let mlp = (model.water_offset() - model.density_offset()) as u64;
@@ -443,6 +455,7 @@ impl GpuBackend {
         self.ctx.queue.write_buffer(&self.bufs.config, 0, bytemuck::bytes_of(cfg));
         // counters, dispatch arguments and the flag of this pass (the Adam step stays)
         self.ctx.queue.write_buffer(&self.bufs.control, 0, bytemuck::cast_slice(&[0u32; 6]));
+        self.ctx.queue.write_buffer(&self.bufs.control, 4 * CTRL_DROPPED as u64, bytemuck::bytes_of(&0u32));
     }
 
     /// Uploads the grid (when changed), the first `n` rays and the configuration of a step.
@@ -552,10 +565,18 @@ impl GpuBackend {
             let w = take_mapped(&done.buffer, 4 * CONTROL_WORDS as u64)?;
             self.spare_staging.push(done.buffer);
             let total = w[CTRL_TOTAL] as u64;
+            let dropped = w[CTRL_DROPPED] as usize;
             if total > self.capacity {
                 let want = (total + total / 4).min(self.max_capacity);
+                if dropped > 0 {
+                    log::info!(
+                        "a GPU training step asked for {total} samples, its buffers hold {}: {dropped} rays whose \
+                         samples did not fit were left out of it{}",
+                        self.capacity,
+                        if want > self.capacity { "; the buffers grow" } else { " (the adapter holds no more)" }
+                    );
+                }
                 if want > self.capacity {
-                    log::debug!("GPU sample buffers grow from {} to {want} samples", self.capacity);
                     self.resize(want, self.ray_capacity);
                 }
             }
@@ -566,6 +587,7 @@ impl GpuBackend {
                 samples: out.samples + w[CTRL_USED] as usize,
                 skipped: out.skipped || w[CTRL_NONFINITE] != 0,
                 steps: out.steps + 1,
+                dropped_rays: out.dropped_rays + dropped,
             };
         }
         self.ctx.check()?;

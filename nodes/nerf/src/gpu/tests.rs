@@ -47,7 +47,10 @@ struct Fixture {
 }
 
 fn fixture(n_rays: usize) -> Fixture {
-    let cfg = config();
+    fixture_with(config(), n_rays)
+}
+
+fn fixture_with(cfg: NerfConfig, n_rays: usize) -> Fixture {
     let model = cfg.model().unwrap();
     let mut params = model.init::<f32>(3);
     let mut rng = Rng::new(8, 0);
@@ -154,6 +157,15 @@ fn the_shader_constants_match_the_rust_ones() {
     assert_eq!(value("MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
     assert_eq!(value("SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
     assert_eq!(value("MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
+    let word = |name: &str| {
+        let (_, c) = module.constants.iter().find(|(_, c)| c.name.as_deref() == Some(name)).unwrap();
+        match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => v,
+            ref e => panic!("{name}: {e:?}"),
+        }
+    };
+    assert_eq!(word("RAY_DROPPED"), RAY_DROPPED);
+    assert_eq!(word("CTRL_DROPPED") as usize, CTRL_DROPPED);
 }
 
 #[test]
@@ -198,8 +210,13 @@ fn renders_match_the_cpu() {
 /// One step from zero moments: Adam's first moment is then 0.1 × the gradient, so the states
 /// compare the gradients of every part, and the parameters after the update.
 fn one_step_matches(ctx: GpuContext) {
-    let f = fixture(1024);
-    let (mut cpu, mut gpu) = backends(&f, ctx);
+    one_step_matches_on(ctx, &fixture(1024));
+}
+
+/// One training step of `f`'s rays on both backends: the loss, every part of the gradient and
+/// the updates agree (the medium's and the exposures' gradients are zero where they are off).
+fn one_step_matches_on(ctx: GpuContext, f: &Fixture) {
+    let (mut cpu, mut gpu) = backends(f, ctx);
     let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
     let a = cpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
     gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
@@ -221,6 +238,12 @@ fn one_step_matches(ctx: GpuContext) {
         ("exposure", m.exposure_offset()..m.param_count()),
     ];
     for (name, range) in parts {
+        let off = (name == "medium" && !m.medium) || (name == "exposure" && m.exposure_slots == 0);
+        if off {
+            assert!(sg.adam_m[range.clone()].iter().all(|g| *g == 0.0), "{name} is off but has a gradient");
+            assert!(sc.adam_m[range].iter().all(|g| *g == 0.0), "{name} is off but has a gradient on the CPU");
+            continue;
+        }
         let d = relative_difference(&sg.adam_m[range.clone()], &sc.adam_m[range.clone()]);
         assert!(d < 1e-3, "{name}: gradients differ by {d:.2e} (relative)");
         assert!(sc.adam_m[range].iter().any(|g| *g != 0.0), "{name}: no gradient");
@@ -233,10 +256,100 @@ fn one_step_matches(ctx: GpuContext) {
     assert!(off * 1000 < moved(&sc), "{off} of {} updated parameters differ", moved(&sc));
 }
 
+/// The flag on a training ray's sample count in `ray_samples` when it was left out of its step
+/// (`RAY_DROPPED` in `common.wgsl`).
+const RAY_DROPPED: u32 = 0x8000_0000;
+
+/// A step whose rays ask for more samples than the buffers hold trains on the rays whose
+/// samples all fit and leaves the cut ones out, counted: a cut ray would composite to a wrong
+/// colour. Its gradient is the CPU's over the rays kept (scaled by the step's mean over all of
+/// them), the buffers grow, and the next step leaves nothing out.
+#[test]
+fn a_step_beyond_the_sample_buffer_leaves_the_cut_rays_out_and_the_buffers_grow() {
+    let Some(ctx) = context(true) else { return };
+    let f = fixture(1024);
+    let n = f.rays.len();
+    let mut gpu = GpuBackend::with_initial_capacity(ctx, f.model.clone(), 0, 4096).unwrap();
+    gpu.load_state(f.state.clone()).unwrap();
+    gpu.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    let s = gpu.flush().unwrap();
+    let words: Vec<u32> =
+        gpu.read_buffer(&gpu.bufs.ray_samples, 0, 2 * n).unwrap().into_iter().map(f32::to_bits).collect();
+    let kept: Vec<usize> = (0..n).filter(|&r| words[2 * r + 1] & RAY_DROPPED == 0).collect();
+    assert_eq!(s.dropped_rays, n - kept.len(), "{s:?}");
+    assert!(s.dropped_rays > 0 && kept.len() > 20, "{} of {n} rays kept", kept.len());
+    assert!(!s.skipped);
+    assert!(gpu.sample_capacity() > 4096, "the buffers did not grow");
+
+    // the CPU's step over the rays kept
+    let mut subset = RayBatch::default();
+    for &r in &kept {
+        subset.origins.push(f.rays.origins[r]);
+        subset.dirs.push(f.rays.dirs[r]);
+        subset.targets.push(f.rays.targets[r]);
+        subset.jitter.push(f.rays.jitter[r]);
+        subset.slots.push(f.rays.slots[r]);
+    }
+    let mut cpu = CpuBackend::new(f.model.clone(), 0);
+    cpu.load_state(f.state.clone()).unwrap();
+    cpu.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
+    let a = cpu.train_step(&subset, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    let scale = n as f32 / kept.len() as f32;
+    assert!((s.loss * scale - a.loss).abs() < 1e-4 * a.loss, "loss gpu {} × {scale} against cpu {}", s.loss, a.loss);
+    let (sc, sg) = (cpu.state().unwrap(), gpu.state().unwrap());
+    let m = &f.model;
+    for (name, range) in [
+        ("hash table", 0..m.density_offset()),
+        ("density MLP", m.density_offset()..m.color_offset()),
+        ("color MLP", m.color_offset()..m.water_offset()),
+        ("medium", m.medium_offset()..m.exposure_offset()),
+    ] {
+        let scaled: Vec<f32> = sg.adam_m[range.clone()].iter().map(|g| g * scale).collect();
+        let d = relative_difference(&scaled, &sc.adam_m[range]);
+        assert!(d < 1e-3, "{name}: gradients differ from the CPU's over the kept rays by {d:.2e} (relative)");
+    }
+    // the next step fits
+    gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    let next = gpu.flush().unwrap();
+    assert_eq!((next.dropped_rays, next.skipped), (0, false), "{next:?}");
+}
+
 #[test]
 fn a_training_step_matches_the_cpu() {
     let Some(ctx) = context(true) else { return };
     one_step_matches(ctx);
+}
+
+/// The default model (16 levels of 2^19 entries) with the water medium and the keyframe
+/// exposures each off and on: a training step's gradients and a render through the water agree
+/// with the CPU's.
+#[test]
+fn the_default_model_matches_the_cpu_with_the_medium_and_exposures_off_and_on() {
+    for (medium, exposure) in [(true, true), (false, true), (true, false), (false, false)] {
+        let Some(ctx) = context(true) else { return };
+        let mut cfg = NerfConfig { medium, ..Default::default() };
+        cfg.train.exposure = exposure;
+        cfg.train.max_keyframes = 7;
+        cfg.march.far_m = 6.0;
+        cfg.march.max_samples_per_ray = 160;
+        let f = fixture_with(cfg, 512);
+        assert_eq!((f.model.grid.levels(), f.model.grid.table_size()), (16, 1 << 19));
+        let (mut cpu, mut gpu) = backends(&f, ctx);
+        let n = f.rays.len();
+        let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
+        let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
+        cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_c, &mut d_c).unwrap();
+        gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_g, &mut d_g).unwrap();
+        for r in 0..n {
+            for k in 0..3 {
+                let (a, b) = (rgb_c[r][k], rgb_g[r][k]);
+                assert!((a - b).abs() < 2e-4, "medium {medium}, exposure {exposure}, ray {r}: {a} vs {b}");
+            }
+        }
+        one_step_matches_on(context(true).expect("a second GPU context"), &f);
+    }
 }
 
 #[test]

@@ -635,6 +635,7 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.train_seconds = clock.seconds;
     report.nerf.samples_per_second = clock.samples_per_second();
     report.nerf.skipped_steps = c.skipped_steps;
+    report.nerf.dropped_rays = c.dropped_rays;
     report.nerf.occupied_cells = trainer.occupancy().occupied_count();
     report.nerf.cells = trainer.occupancy().cell_count();
     report.nerf.water = trainer.water();

@@ -85,6 +85,9 @@ pub struct NerfReport {
     pub samples_per_second: f64,
     /// Steps skipped for a non-finite loss.
     pub skipped_steps: u64,
+    /// Training rays the GPU backend left out of their steps (their samples did not fit its
+    /// buffers, which then grew); 0 on the CPU.
+    pub dropped_rays: u64,
     /// Occupied occupancy cells at the end, of all cells.
     pub occupied_cells: usize,
     /// All occupancy cells.
