@@ -387,6 +387,25 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
     }
 }
 
+/// Pose refinement that takes gradients every step and a solve every fifth after
+/// `warmup_steps`, so that many solves fit in a short test.
+fn quick_refinement(warmup_steps: u64) -> uw_nerf::poses::PoseRefineConfig {
+    uw_nerf::poses::PoseRefineConfig {
+        enabled: true,
+        warmup_steps,
+        gradient_interval: 1,
+        solve_interval: 5,
+        ..Default::default()
+    }
+}
+
+/// The odometry of view `i` of `n` along a glide whose odometry bulges sideways, by `amplitude`
+/// metres at the middle.
+fn bulging_odometry(pose: &nalgebra::Isometry3<f64>, i: usize, n: usize, amplitude: f64) -> nalgebra::Isometry3<f64> {
+    let drift = amplitude * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
+    nalgebra::Isometry3::translation(0.0, drift, 0.0) * pose
+}
+
 /// Pose refinement on a glide whose odometry bulges sideways (30 cm at the middle; after the
 /// mean offset, which the field takes up, 11 cm RMS): the corrected
 /// keyframes are closer to the truth (up to a common offset) than odometry put them, the
@@ -394,26 +413,16 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
 /// interpolated from them.
 #[test]
 fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
-    use nalgebra::{Isometry3, Translation3};
     let n = 10;
     let all = views(n, 96, 72, 2.7);
-    let drift = |i: usize| 0.3 * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
     let mut config = small_config();
-    // gradients every step and a solve every fifth from step 20, so that 76 solves fit in a
-    // short test, while the encoding is annealed coarse to fine over the first 250 steps
-    config.poses = uw_nerf::poses::PoseRefineConfig {
-        enabled: true,
-        warmup_steps: 20,
-        gradient_interval: 1,
-        solve_interval: 5,
-        anneal_steps: 250,
-        anneal_start_levels: 2,
-        ..Default::default()
-    };
+    // 76 solves from step 20, while the encoding is annealed coarse to fine over the first 250
+    config.poses =
+        uw_nerf::poses::PoseRefineConfig { anneal_steps: 250, anneal_start_levels: 2, ..quick_refinement(20) };
     let mut t = Trainer::new(config).unwrap();
     let stamp = |i: usize| 1_000_000_000 * (i as u64 + 1);
     for (i, v) in all.iter().enumerate() {
-        let odometry = Isometry3::from_parts(Translation3::new(0.0, drift(i), 0.0), Default::default()) * v.pose;
+        let odometry = bulging_odometry(&v.pose, i, n, 0.3);
         t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(stamp(i))).unwrap();
     }
     for _ in 0..400 {
@@ -496,13 +505,7 @@ fn an_odometry_jump_is_detected_and_unties_the_corrections_across_it() {
     use nalgebra::{Isometry3, Translation3};
     let all = views(8, 64, 48, 2.0);
     let mut config = small_config();
-    config.poses = uw_nerf::poses::PoseRefineConfig {
-        enabled: true,
-        warmup_steps: 50,
-        gradient_interval: 1,
-        solve_interval: 5,
-        ..Default::default()
-    };
+    config.poses = quick_refinement(50);
     let mut t = Trainer::new(config).unwrap();
     let reset = Isometry3::from_parts(Translation3::new(4.0, 0.0, 0.0), Default::default());
     for (i, v) in all.iter().enumerate() {
@@ -527,23 +530,15 @@ fn an_odometry_jump_is_detected_and_unties_the_corrections_across_it() {
 /// variance that is not finite is refused.
 #[test]
 fn the_odometry_covariance_weights_each_keyframes_pose_prior() {
-    use nalgebra::{Isometry3, Translation3};
     use uw_msgs::geometry::PoseVariance;
     let n = 8;
     let all = views(n, 64, 48, 2.0);
-    let drift = |i: usize| 0.2 * (std::f64::consts::PI * i as f64 / (n - 1) as f64).sin();
     let mut config = small_config();
-    config.poses = uw_nerf::poses::PoseRefineConfig {
-        enabled: true,
-        warmup_steps: 20,
-        gradient_interval: 1,
-        solve_interval: 5,
-        ..Default::default()
-    };
+    config.poses = quick_refinement(20);
     let mut t = Trainer::new(config).unwrap();
     let tight = |i: usize| i.is_multiple_of(2);
     for (i, v) in all.iter().enumerate() {
-        let odometry = Isometry3::from_parts(Translation3::new(0.0, drift(i), 0.0), Default::default()) * v.pose;
+        let odometry = bulging_odometry(&v.pose, i, n, 0.2);
         let id = t
             .add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(1_000_000_000 * (i as u64 + 1)))
             .unwrap();

@@ -165,10 +165,10 @@ fn main() -> anyhow::Result<()> {
         busy |= drain(&odoms, |m: Result<Odometry, String>| match m {
             Ok(o) => {
                 base_frame.clone_from(&o.child_frame_id);
-                // a jump back of more than a second is a restarted clock (a looped bag): start over
                 if let Err(e) = uw_msgs::geometry::PoseVariance::from_covariance(&o.pose.covariance) {
                     problems.note(&name, "odometry covariance unusable (the pose is kept without it)", e);
                 }
+                // a jump back of more than a second is a restarted clock (a looped bag): start over
                 match poses.push_odometry_live(&o, 1_000_000_000) {
                     Ok(true) => log::warn!(
                         "{name}: odometry jumped back in time to {} ns: pose buffer cleared",
