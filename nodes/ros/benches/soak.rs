@@ -23,10 +23,7 @@ fn wall_ns() -> u64 {
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+    uw_common::stats::nearest_rank(sorted, p).unwrap_or(f64::NAN)
 }
 
 fn rss_mib(p: &Process) -> f64 {

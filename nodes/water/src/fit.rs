@@ -657,10 +657,7 @@ pub fn fit_water(
 fn percentiles(values: &[f64], q: [f64; 2]) -> [f64; 2] {
     let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
-    q.map(|q| {
-        let k = ((sorted.len().saturating_sub(1)) as f64 * q).round() as usize;
-        sorted.get(k).copied().unwrap_or(0.0)
-    })
+    q.map(|q| uw_common::stats::nearest_rank(&sorted, q).unwrap_or(0.0))
 }
 
 impl WaterFit {
