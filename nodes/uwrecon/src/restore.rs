@@ -330,7 +330,7 @@ pub fn restore_bag(
     }
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
     let (mut gains, mut sigma_sum) = ((f32::INFINITY, f32::NEG_INFINITY), [0.0f32; 3]);
-    let (mut confidence_sum, mut confidence_pixels) = ([0.0f64; 3], 0usize);
+    let mut confidence = uw_water::ConfidenceMean::default();
     let truth_dir = crate::synth::clean_truth_dir(bag.path());
     let (mut raw_scores, mut restored_scores) = (Vec::new(), Vec::new());
     crate::dive::ingest_topic(bag, &topic, &mut ingest, IngestLoop::new("restore", progress), |index, result| {
@@ -389,11 +389,7 @@ pub fn restore_bag(
             }
         };
         summary.passed_through += r.passed_through as usize;
-        let surface = (r.width * r.height) as usize - r.no_surface;
-        for (sum, k) in confidence_sum.iter_mut().zip(r.channel_confidence) {
-            *sum += f64::from(k) * surface as f64;
-        }
-        confidence_pixels += surface;
+        confidence.add(&r);
         pixels += (r.width * r.height) as usize;
         no_surface += r.no_surface;
         clamped += r.clamped;
@@ -420,7 +416,7 @@ pub fn restore_bag(
     if summary.restored > 0 {
         summary.exposure_gain_range = gains;
         summary.mean_noise_sigma = sigma_sum.map(|s| s / summary.restored as f32);
-        summary.mean_confidence = confidence_sum.map(|s| (s / confidence_pixels.max(1) as f64) as f32);
+        summary.mean_confidence = confidence.mean();
     }
     if !raw_scores.is_empty() {
         let step = trainer.step_count();

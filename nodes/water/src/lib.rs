@@ -22,7 +22,7 @@ pub mod saved;
 
 pub use fit::{DepthImage, FitView, WaterFit, WaterFitOptions, fit_water};
 pub use keyframes::{KeyframeWater, KeyframeWaterSettings, WaterWork};
-pub use restore::{Restore, RestoreOptions, RestoreWater, Restored, WaterSource};
+pub use restore::{ConfidenceMean, Restore, RestoreOptions, RestoreWater, Restored, WaterSource};
 
 /// What can go wrong in a water fit or a restoration.
 #[derive(Debug, thiserror::Error)]

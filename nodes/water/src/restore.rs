@@ -166,6 +166,30 @@ pub struct Restored {
     pub passed_through: bool,
 }
 
+/// The mean confidence of each channel over the surface pixels of many restored frames: each
+/// frame's [`Restored::channel_confidence`] weighted by its pixels with a surface.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ConfidenceMean {
+    sum: [f64; 3],
+    pixels: usize,
+}
+
+impl ConfidenceMean {
+    /// Adds a restored frame.
+    pub fn add(&mut self, restored: &Restored) {
+        let surface = (restored.width as usize * restored.height as usize).saturating_sub(restored.no_surface);
+        for (sum, k) in self.sum.iter_mut().zip(restored.channel_confidence) {
+            *sum += f64::from(k) * surface as f64;
+        }
+        self.pixels += surface;
+    }
+
+    /// The mean per channel, in [0, 1] (0 without a surface pixel).
+    pub fn mean(&self) -> [f32; 3] {
+        self.sum.map(|s| (s / self.pixels.max(1) as f64) as f32)
+    }
+}
+
 /// Refuses a frame that cannot be restored: of one colour (nothing seen), or with a channel
 /// all zero (the water's inversion would give that channel nothing but clamped noise).
 pub fn check_frame(rgb: &[u8]) -> Result<(), String> {

@@ -164,7 +164,7 @@ pub(super) fn restoration(
             _ => RestoreWater::Model,
         };
     let (mut pixels, mut no_surface, mut clamped) = (0usize, 0usize, 0usize);
-    let (mut confidence_sum, mut surface) = ([0.0f64; 3], 0usize);
+    let mut confidence = uw_water::ConfidenceMean::default();
     let mut corrected = Vec::new();
     for (slot, (f, truth)) in pairs.iter().enumerate() {
         if interrupt.load(Ordering::Relaxed) {
@@ -206,11 +206,7 @@ pub(super) fn restoration(
         pixels += w * h;
         no_surface += restored.no_surface;
         clamped += restored.clamped;
-        let seen = w * h - restored.no_surface;
-        for (sum, k) in confidence_sum.iter_mut().zip(restored.channel_confidence) {
-            *sum += f64::from(k) * seen as f64;
-        }
-        surface += seen;
+        confidence.add(&restored);
         uw_metrics::apply_channel_affine(raw_of(f), &oracle_affine, &mut corrected);
         let mut next = kinds.iter_mut();
         let mut push = |img: &[u8]| -> anyhow::Result<()> {
@@ -248,7 +244,7 @@ pub(super) fn restoration(
         oracle_affine,
         no_surface_fraction: no_surface as f64 / pixels.max(1) as f64,
         clamped_fraction: clamped as f64 / pixels.max(1) as f64,
-        mean_confidence: confidence_sum.map(|s| (s / surface.max(1) as f64) as f32),
+        mean_confidence: confidence.mean(),
         water: frames_water.report,
     };
     Ok(Some((report, frames_water.fit)))
