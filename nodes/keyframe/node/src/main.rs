@@ -165,11 +165,17 @@ fn main() -> anyhow::Result<()> {
         busy |= drain(&odoms, |m: Result<Odometry, String>| match m {
             Ok(o) => {
                 base_frame.clone_from(&o.child_frame_id);
-                if let Err(e) = uw_msgs::geometry::PoseVariance::from_covariance(&o.pose.covariance) {
-                    problems.note(&name, "odometry covariance unusable (the pose is kept without it)", e);
-                }
+                let bad_before = poses.bad_covariances();
                 // a jump back of more than a second is a restarted clock (a looped bag): start over
-                match poses.push_odometry_live(&o, 1_000_000_000) {
+                let pushed = poses.push_odometry_live(&o, 1_000_000_000);
+                if poses.bad_covariances() > bad_before {
+                    problems.note(
+                        &name,
+                        "odometry covariance unusable (the pose is kept without it)",
+                        "NaN, an infinity or a negative variance",
+                    );
+                }
+                match pushed {
                     Ok(true) => log::warn!(
                         "{name}: odometry jumped back in time to {} ns: pose buffer cleared",
                         o.header.stamp.as_nanos()
