@@ -316,6 +316,12 @@ impl Trainer {
         self.add_keyframe_at(image, intrinsics, pose, None)
     }
 
+    /// The next keyframe's id will be at least `next_id` (ids stay increasing): trainers that
+    /// share keyframes (spatial tiles) give a keyframe the same id in each.
+    pub fn reserve_ids(&mut self, next_id: u64) {
+        self.next_id = self.next_id.max(next_id);
+    }
+
     /// [`Trainer::add_keyframe`] with the image's stamp (ns since the epoch): its pose starts
     /// from the correction interpolated from the keyframes around it in time
     /// ([`Trainer::correction_at`]).

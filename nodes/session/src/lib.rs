@@ -11,6 +11,7 @@
 pub mod evaluation;
 pub mod observer;
 pub mod params;
+pub mod submaps;
 pub mod trajectory;
 pub mod water_feedback;
 

@@ -69,6 +69,9 @@ pub struct SynthConfig {
     pub survey: Survey,
     /// What `/odom` reports. Default: white noise (`odom_noise`) around the exact pose.
     pub odometry: OdometryModel,
+    /// How far below the horizontal the camera looks, degrees, 0–90. Default 50 (forward and
+    /// down); 90 looks straight down.
+    pub camera_pitch_deg: f64,
 }
 
 impl Default for SynthConfig {
@@ -90,6 +93,7 @@ impl Default for SynthConfig {
             start_time: 1_700_000_000.0,
             survey: Survey::Leg,
             odometry: OdometryModel::White,
+            camera_pitch_deg: 50.0,
         }
     }
 }
@@ -120,6 +124,11 @@ impl SynthConfig {
         );
         let (p, y) = self.odom_noise;
         anyhow::ensure!((0.0..=1.0).contains(&p) && (0.0..=1.0).contains(&y), "odometry noise ({p}, {y}) out of range");
+        anyhow::ensure!(
+            (0.0..=90.0).contains(&self.camera_pitch_deg),
+            "camera pitch {}° out of range [0, 90]",
+            self.camera_pitch_deg
+        );
         self.survey.validate()?;
         if let OdometryModel::DeadReckoning(dr) = &self.odometry {
             dr.validate()?;
@@ -170,9 +179,10 @@ pub fn base_pose(t: f64) -> Isometry3<f64> {
 }
 
 /// The camera mount: base_link → camera_optical_frame, 0.4 m forward and 0.2 m below the origin
-/// of base_link, looking forward and 50° down (optical axes: x right, y down, z forward).
-pub fn camera_mount() -> Isometry3<f64> {
-    let p = 50f64.to_radians();
+/// of base_link, looking forward and `pitch_deg` down (optical axes: x right, y down, z forward;
+/// the image's top edge is forward when it looks straight down).
+pub fn camera_mount(pitch_deg: f64) -> Isometry3<f64> {
+    let p = pitch_deg.to_radians();
     let z = Vector3::new(p.cos(), 0.0, -p.sin());
     let x = Vector3::new(0.0, -1.0, 0.0);
     let y = z.cross(&x);
@@ -288,7 +298,7 @@ pub fn expected_observation(
     stream: u64,
 ) -> image::RgbImage {
     let (w, h) = (config.width as usize, config.height as usize);
-    let mount = camera_mount();
+    let mount = camera_mount(config.camera_pitch_deg);
     let base = cam * mount.inverse();
     let (pos_noise, yaw_noise) = config.odom_noise;
     let mut rng = Rng::new(config.seed, 5000 + stream);
@@ -517,7 +527,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     }
 
     let t0 = config.start_time;
-    let mount = camera_mount();
+    let mount = camera_mount(config.camera_pitch_deg);
     let tf = TFMessage {
         transforms: vec![uw_msgs::TransformStamped {
             header: Header { stamp: Time::from_nanos(ns(t0)), frame_id: "base_link".into() },

@@ -42,6 +42,9 @@ pub(crate) struct SynthArgs {
     /// types (docs/cli.md lists their coefficients).
     #[arg(long, value_enum, default_value = "bundled")]
     pub(crate) water: WaterKind,
+    /// How far below the horizontal the camera looks, degrees (0–90; 90: straight down).
+    #[arg(long, default_value_t = 50.0)]
+    pub(crate) camera_pitch: f64,
     /// Image size WIDTHxHEIGHT.
     #[arg(long, default_value = "320x240", value_parser = parse_size)]
     pub(crate) size: (u32, u32),
@@ -93,6 +96,7 @@ pub(crate) fn synth_config(a: &SynthArgs) -> SynthConfig {
         jpeg_quality: a.jpeg_quality,
         survey,
         odometry,
+        camera_pitch_deg: a.camera_pitch,
         width: a.size.0,
         height: a.size.1,
         water: match a.water {

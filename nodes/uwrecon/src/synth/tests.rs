@@ -3,7 +3,7 @@ use super::*;
 
 #[test]
 fn mount_looks_forward_and_down() {
-    let m = camera_mount();
+    let m = camera_mount(SynthConfig::default().camera_pitch_deg);
     let z_axis = m.rotation * Vector3::z();
     assert!(z_axis.x > 0.5 && z_axis.z < -0.7, "{z_axis}");
     let y_axis = m.rotation * Vector3::y();
@@ -16,7 +16,7 @@ fn mount_looks_forward_and_down() {
 fn water_tints_and_dims() {
     let config = SynthConfig { width: 32, height: 24, ..Default::default() };
     let scene = Scene::new(&config);
-    let f = render_frame(&scene, &config, &(base_pose(1.0) * camera_mount()), 0);
+    let f = render_frame(&scene, &config, &(base_pose(1.0) * camera_mount(SynthConfig::default().camera_pitch_deg)), 0);
     let mean = |img: &image::RgbImage, c: usize| img.pixels().map(|p| p[c] as f64).sum::<f64>() / (32.0 * 24.0);
     // Water removes red and adds blue-green.
     assert!(mean(&f.observed, 0) < 0.6 * mean(&f.clean, 0));
@@ -25,11 +25,20 @@ fn water_tints_and_dims() {
 }
 
 #[test]
+fn a_camera_pitched_90_degrees_looks_straight_down_with_forward_at_the_top() {
+    let m = camera_mount(90.0);
+    assert!((m.rotation * Vector3::z() - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+    assert!((m.rotation * Vector3::y() - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12, "image down is backwards");
+    assert!(SynthConfig { camera_pitch_deg: 91.0, ..Default::default() }.validate().is_err());
+    assert!(SynthConfig { camera_pitch_deg: f64::NAN, ..Default::default() }.validate().is_err());
+}
+
+#[test]
 fn expected_observation_averages_over_the_odometry_noise() {
     let still =
         SynthConfig { width: 48, height: 32, flicker: 0.0, blur_fraction: 0.0, noise: 0.0, ..Default::default() };
     let scene = Scene::new(&still);
-    let cam = base_pose(2.0) * camera_mount();
+    let cam = base_pose(2.0) * camera_mount(SynthConfig::default().camera_pitch_deg);
     // at the pose itself it is the frame without flicker, blur and noise
     let exact = expected_observation(&scene, &still, &cam, 0, 0);
     assert_eq!(exact, render_frame(&scene, &still, &cam, 0).observed);
@@ -59,7 +68,7 @@ fn expected_observation_averages_over_the_odometry_noise() {
 fn deterministic() {
     let config = SynthConfig { width: 24, height: 16, ..Default::default() };
     let scene = Scene::new(&config);
-    let cam = base_pose(2.0) * camera_mount();
+    let cam = base_pose(2.0) * camera_mount(SynthConfig::default().camera_pitch_deg);
     assert_eq!(render_frame(&scene, &config, &cam, 3).observed, render_frame(&scene, &config, &cam, 3).observed);
     let other = SynthConfig { seed: 2, ..config.clone() };
     assert_ne!(
