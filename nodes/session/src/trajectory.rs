@@ -1,5 +1,6 @@
 //! Trajectory error: how far a trajectory's camera poses are from the true ones, before and
-//! after the best rigid alignment (ATE, Sturm et al. 2012, without scale: odometry is metric).
+//! after the best rigid alignment (ATE, Sturm et al. 2012, without scale: odometry is metric),
+//! and how far their orientations are after the best common rotation.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -13,7 +14,9 @@ pub struct TrajectoryError {
     pub ate_m: f64,
     /// Largest position error after the alignment, metres.
     pub max_m: f64,
-    /// RMS rotation error after the alignment, degrees.
+    /// RMS rotation error after the best common rotation of the orientations, degrees
+    /// ([`orientation_alignment`]; not the positions' alignment, which is ill-determined about
+    /// the axis of a nearly straight trajectory).
     pub rotation_deg: f64,
     /// RMS position error as given (no alignment), metres.
     pub unaligned_m: f64,
@@ -43,12 +46,38 @@ pub fn rigid_alignment(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometr
     Some(Isometry3::from_parts(Translation3::from(cb - rotation * ca), rotation))
 }
 
+/// The rotation `R` minimising `Σ |R·E_i − T_i|²` (Frobenius) over the orientations `E_i` of
+/// `estimate` and `T_i` of `truth`: the rotation of the polar decomposition of `Σ T_i·E_iᵀ`.
+/// None when the orientations give no unique rotation (fewer than one, or degenerate sums).
+pub fn orientation_alignment(
+    estimate: &[UnitQuaternion<f64>],
+    truth: &[UnitQuaternion<f64>],
+) -> Option<UnitQuaternion<f64>> {
+    if estimate.len() != truth.len() || estimate.is_empty() {
+        return None;
+    }
+    let mut m = Matrix3::zeros();
+    for (e, t) in estimate.iter().zip(truth) {
+        m += t.to_rotation_matrix().matrix() * e.to_rotation_matrix().matrix().transpose();
+    }
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let mut d = Matrix3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = u * d * v_t;
+    r.iter().all(|x| x.is_finite()).then(|| UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)))
+}
+
 /// The error of `estimate` against `truth` (pairs in the same order), or None when there are
 /// fewer than 3 poses or they cannot be aligned.
 pub fn trajectory_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Option<TrajectoryError> {
     let a: Vec<Vector3<f64>> = estimate.iter().map(|p| p.translation.vector).collect();
     let b: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
     let align = rigid_alignment(&a, &b)?;
+    let (ea, ta): (Vec<_>, Vec<_>) = estimate.iter().zip(truth).map(|(e, t)| (e.rotation, t.rotation)).unzip();
+    let turn = orientation_alignment(&ea, &ta)?;
     let n = a.len() as f64;
     let (mut sq, mut max, mut rot, mut raw) = (0.0, 0.0f64, 0.0, 0.0);
     for ((e, t), (pa, pb)) in estimate.iter().zip(truth).zip(a.iter().zip(&b)) {
@@ -56,7 +85,7 @@ pub fn trajectory_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -
         sq += d.norm_squared();
         max = max.max(d.norm());
         raw += (pa - pb).norm_squared();
-        let r = (align.rotation * e.rotation).angle_to(&t.rotation);
+        let r = (turn * e.rotation).angle_to(&t.rotation);
         rot += r * r;
     }
     Some(TrajectoryError {
@@ -99,6 +128,53 @@ mod tests {
         let e = trajectory_error(&moved, &truth).unwrap();
         assert!(e.ate_m < 1e-9 && e.rotation_deg < 1e-6, "{e:?}");
         assert!(e.unaligned_m > 0.3, "{e:?}");
+    }
+
+    #[test]
+    fn exact_orientations_on_a_noisy_straight_line_have_no_rotation_error() {
+        // a straight leg: the positions' alignment is free to turn about it, the orientations'
+        // alignment is not
+        let truth: Vec<_> = (0..19)
+            .map(|i| {
+                let t = i as f64 * 0.6;
+                Isometry3::from_parts(
+                    Translation3::new(0.25 * t, 0.002 * t.sin(), 2.0),
+                    UnitQuaternion::from_euler_angles(0.02 * t.cos(), 0.0, 0.18 * (0.25 * t).sin()),
+                )
+            })
+            .collect();
+        let mut rng = uw_common::Rng::new(3, 0);
+        let noisy: Vec<_> = truth
+            .iter()
+            .map(|p| {
+                let shift = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.005;
+                Isometry3::from_parts(Translation3::from(p.translation.vector + shift), p.rotation)
+            })
+            .collect();
+        let e = trajectory_error(&noisy, &truth).unwrap();
+        assert!(e.rotation_deg < 1e-6, "{e:?}");
+        let positions_turn = rigid_alignment(
+            &noisy.iter().map(|p| p.translation.vector).collect::<Vec<_>>(),
+            &truth.iter().map(|p| p.translation.vector).collect::<Vec<_>>(),
+        )
+        .unwrap()
+        .rotation
+        .angle()
+        .to_degrees();
+        assert!(positions_turn > 0.1, "the positions' alignment turns by {positions_turn}°");
+        // a common turn of every orientation is no error; one that differs between poses is
+        let turned: Vec<_> =
+            truth.iter().map(|p| UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3) * p.rotation).collect();
+        let truths: Vec<_> = truth.iter().map(|p| p.rotation).collect();
+        let r = orientation_alignment(&turned, &truths).unwrap();
+        assert!(turned.iter().zip(&truths).all(|(e, t)| (r * e).angle_to(t) < 1e-9));
+        let mut wobbly = noisy.clone();
+        for (i, p) in wobbly.iter_mut().enumerate() {
+            p.rotation =
+                UnitQuaternion::from_euler_angles(0.0, 0.0, if i % 2 == 0 { 0.01 } else { -0.01 }) * p.rotation;
+        }
+        let e = trajectory_error(&wobbly, &truth).unwrap();
+        assert!((e.rotation_deg - 0.01f64.to_degrees()).abs() < 0.05, "{e:?}");
     }
 
     #[test]
