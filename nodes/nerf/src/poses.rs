@@ -19,10 +19,14 @@
 //! - an absolute prior `½·w·(|τ|²/σ_t² + |ω|²/σ_r²)` holding it to odometry (σ from the
 //!   odometry's covariance where the keyframe has one);
 //! - a relative prior `½·w·|x_k − x_j|²/(σ²·Δt)` between keyframes consecutive in time:
-//!   odometry is good over short spans, so corrections change slowly along the trajectory
-//!   (each keyframe's step holds its neighbours where they are).
+//!   odometry is good over short spans, so corrections change slowly along the trajectory.
+//!
+//! The keyframes take their steps together: the relative prior couples each to its neighbours
+//! in time, and the whole chain's system is solved at once ([`chain`]).
 //!
 //! The corrections learn after the field has trained alone for a warm-up.
+
+pub(crate) mod chain;
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
@@ -383,14 +387,17 @@ impl LearntCorrection {
         self.value.as_array()
     }
 
-    /// One damped Gauss-Newton step on what the rays told and the priors, each part of the
-    /// step bounded by `max_step` (radians, metres). The priors are cleared either way; the
-    /// rays are kept while fewer than [`MIN_RAYS_PER_SOLVE`] have come.
-    pub(crate) fn solve(&mut self, damping: f64, max_step: [f64; 2]) -> SolveOutcome {
+    /// This keyframe's part of a Gauss-Newton system: the priors added since the last solve
+    /// (cleared) and, once [`MIN_RAYS_PER_SOLVE`] rays have come, the rays' damped
+    /// Gauss-Newton matrix and gradient (the rays are then used up; with fewer they are kept).
+    /// The outcome says which: `Moved` with the rays, `Waiting` without, `Rejected` when the
+    /// rays' sums were not finite (they are dropped and only the priors remain).
+    pub(crate) fn take_block(&mut self, damping: f64) -> (Matrix6<f64>, Vector6<f64>, SolveOutcome) {
         let (prior_grad, prior_curvature) =
             (std::mem::take(&mut self.prior_grad), std::mem::take(&mut self.prior_curvature));
+        let priors = Matrix6::from_diagonal(&prior_curvature);
         if self.rays < MIN_RAYS_PER_SOLVE {
-            return SolveOutcome::Waiting;
+            return (priors, prior_grad, SolveOutcome::Waiting);
         }
         let gathered = std::mem::replace(self, LearntCorrection::new(self.value));
         let s2 = (gathered.squared_error / gathered.rays as f64).max(1e-8);
@@ -398,16 +405,18 @@ impl LearntCorrection {
         // Σ q / s², and E[q qᵀ] = s²·JᵀJ gives the Gauss-Newton matrix Σ q qᵀ / s⁴
         let mut h = gathered.outer / (s2 * s2);
         for i in 0..6 {
-            h[(i, i)] = h[(i, i)] * (1.0 + damping) + prior_curvature[i];
+            h[(i, i)] *= 1.0 + damping;
         }
-        let g = gathered.grad / s2 + prior_grad;
+        let g = gathered.grad / s2;
         if !(g.iter().all(|v| v.is_finite()) && h.iter().all(|v| v.is_finite())) {
-            return SolveOutcome::Rejected;
+            return (priors, prior_grad, SolveOutcome::Rejected);
         }
-        let Some(chol) = h.cholesky() else {
-            return SolveOutcome::Rejected;
-        };
-        let step = -chol.solve(&g);
+        (h + priors, g + prior_grad, SolveOutcome::Moved)
+    }
+
+    /// Moves the correction by `step` (rotation, translation), each part bounded by
+    /// `max_step` (radians, metres).
+    pub(crate) fn take_step(&mut self, step: &Vector6<f64>, max_step: [f64; 2]) {
         let (turn, shift) = (step.fixed_rows::<3>(0).into_owned(), step.fixed_rows::<3>(3).into_owned());
         let bounded = |v: Vector3<f64>, max: f64| if v.norm() > max { v * (max / v.norm()) } else { v };
         let (turn, shift) = (bounded(turn, max_step[0]), bounded(shift, max_step[1]));
@@ -417,6 +426,19 @@ impl LearntCorrection {
             x[3 + i] += shift[i];
         }
         self.value = PoseCorrection::from_array(x);
+    }
+
+    /// One damped Gauss-Newton step of this correction alone on what the rays told and the
+    /// priors ([`LearntCorrection::take_block`]), bounded by `max_step` (radians, metres).
+    pub(crate) fn solve(&mut self, damping: f64, max_step: [f64; 2]) -> SolveOutcome {
+        let (h, g, outcome) = self.take_block(damping);
+        if outcome != SolveOutcome::Moved {
+            return outcome;
+        }
+        let Some(chol) = h.cholesky() else {
+            return SolveOutcome::Rejected;
+        };
+        self.take_step(&-chol.solve(&g), max_step);
         SolveOutcome::Moved
     }
 }

@@ -1,15 +1,16 @@
 //! The trainer's pose refinement ([`crate::poses`]): the keyframes' corrections gather the
-//! training steps' ray gradients and take Gauss-Newton steps on them and the priors; any stamp
+//! training steps' ray gradients and take joint Gauss-Newton steps on them and the priors; any stamp
 //! gets the correction interpolated between the keyframes around it; and a held-out frame's
 //! pose can be fitted to the frozen field (test-time pose optimisation).
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector6};
 use uw_common::Rng;
 
 use super::{Trainer, push_random_ray};
 use crate::backend::{LossWeights, RayBatch};
 use crate::camera::{Camera, Intrinsics};
 use crate::error::NerfError;
+use crate::poses::chain;
 use crate::poses::{
     Annealing, CorrectionSizes, LearntCorrection, MIN_RAYS_PER_SOLVE, PoseCorrection, PoseFit, PoseFitConfig,
     SolveOutcome, interpolate,
@@ -20,6 +21,10 @@ use crate::poses::{
 const MIN_PRIOR_INTERVAL_S: f64 = 0.05;
 /// The interval the relative prior assumes between keyframes without stamps, seconds.
 const UNSTAMPED_INTERVAL_S: f64 = 1.0;
+/// Curvature added to every keyframe's block of the joint solve, so that one with neither rays
+/// nor a prior (prior weight 0) holds still instead of making the system singular; negligible
+/// beside any prior (σ of 1 m gives 1).
+const CHAIN_REGULARISATION: f64 = 1e-9;
 
 /// Two keyframes consecutive in time ([`Trainer::time_links`]).
 struct Link {
@@ -110,15 +115,34 @@ impl Trainer {
         }
     }
 
-    /// Each keyframe's correction takes its Gauss-Newton step on the gradients gathered and the
-    /// priors; a keyframe whose correction left its bounds is dropped.
+    /// The corrections take one joint damped Gauss-Newton step on the gradients gathered and
+    /// the priors ([`crate::poses::chain`]); a keyframe whose correction left its bounds is
+    /// dropped.
     pub(super) fn solve_poses(&mut self) -> Result<(), NerfError> {
-        self.add_pose_priors();
+        let coupling = self.add_pose_priors();
         let p = &self.config.poses;
-        let max_step = [p.max_step_rotation_rad, p.max_step_translation_m];
-        let mut rejected = false;
-        for kf in &mut self.keyframes {
-            rejected |= kf.learnt.solve(p.damping, max_step) == SolveOutcome::Rejected;
+        let (damping, max_step) = (p.damping, [p.max_step_rotation_rad, p.max_step_translation_m]);
+        let order = self.time_order();
+        let (mut diag, mut grad, mut outcomes) = (Vec::new(), Vec::new(), Vec::new());
+        for &i in &order {
+            let (mut h, g, outcome) = self.keyframes[i].learnt.take_block(damping);
+            // a keyframe that nothing holds (no rays yet, no prior) stays where it is
+            for d in 0..6 {
+                h[(d, d)] += CHAIN_REGULARISATION;
+            }
+            diag.push(h);
+            grad.push(g);
+            outcomes.push(outcome);
+        }
+        let rejected = outcomes.contains(&SolveOutcome::Rejected);
+        match chain::solve_chain(&diag, &coupling, &grad) {
+            Some(steps) if outcomes.contains(&SolveOutcome::Moved) => {
+                for (&i, step) in order.iter().zip(&steps) {
+                    self.keyframes[i].learnt.take_step(&-step, max_step);
+                }
+            }
+            Some(_) => {}
+            None => self.counters.poses.skipped_updates += 1,
         }
         if rejected {
             self.counters.poses.skipped_updates += 1;
@@ -204,12 +228,16 @@ impl Trainer {
         Ok(result)
     }
 
-    /// The gradients of the absolute prior (towards zero) and of the relative prior between
-    /// keyframes consecutive in time (not across an odometry jump).
-    fn add_pose_priors(&mut self) {
+    /// The gradients and curvatures of the absolute prior (towards zero) and of the relative
+    /// prior between keyframes consecutive in time (not across an odometry jump); returns the
+    /// relative prior's curvature between each keyframe and the next in [`Trainer::time_order`]
+    /// (zero where they are not tied), the coupling of the joint solve.
+    fn add_pose_priors(&mut self) -> Vec<Vector6<f64>> {
+        let links = self.time_links();
+        let mut coupling = vec![Vector6::zeros(); links.len()];
         let p = &self.config.poses;
         if self.keyframes.is_empty() || p.prior_weight == 0.0 {
-            return;
+            return coupling;
         }
         let w = p.prior_weight;
         for kf in &mut self.keyframes {
@@ -217,7 +245,7 @@ impl Trainer {
             kf.learnt.add_prior(&[0.0; 6], w, &absolute);
         }
         let (rr, rt) = (p.relative_rotation_rad, p.relative_translation_m);
-        for link in self.time_links() {
+        for (link, c) in links.into_iter().zip(&mut coupling) {
             let Link { a, b, seconds, jump } = link;
             if jump {
                 continue;
@@ -227,15 +255,22 @@ impl Trainer {
             let (xa, xb) = (self.keyframes[a].learnt.values(), self.keyframes[b].learnt.values());
             self.keyframes[a].learnt.add_prior(&xb, w, &sigma);
             self.keyframes[b].learnt.add_prior(&xa, w, &sigma);
+            *c = Vector6::from_fn(|i, _| w / (sigma[i] * sigma[i]));
         }
+        coupling
     }
 
-    /// The keyframes consecutive in time (by stamp, then id), with the time between them and
-    /// whether the odometry jumped between them.
-    fn time_links(&self) -> Vec<Link> {
+    /// The keyframes' indices in time order (by stamp, then id).
+    fn time_order(&self) -> Vec<usize> {
         let mut order: Vec<usize> = (0..self.keyframes.len()).collect();
         order.sort_by_key(|&i| (self.keyframes[i].stamp_ns.unwrap_or(0), self.keyframes[i].id));
-        order.windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
+        order
+    }
+
+    /// The keyframes consecutive in time ([`Trainer::time_order`]), with the time between them
+    /// and whether the odometry jumped between them.
+    fn time_links(&self) -> Vec<Link> {
+        self.time_order().windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
     }
 
     fn link(&self, a: usize, b: usize) -> Link {
