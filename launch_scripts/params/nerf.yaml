@@ -95,6 +95,16 @@ nerf_node:
     map_frame: map
     # With poses.enabled: /tf and nerf/path messages per second, [0, 100] (0 = none).
     pose_rate_hz: 1.0
+    # Cut the survey into tiles once it leaves its first one: each tile a model of its own,
+    # those out of view frozen into the tile folder beside the checkpoint (checkpoint_path
+    # without its extension, plus .tiles). Needs a checkpoint_path.
+    submaps: true
+    # Side of a tile, metres, [1, 10000].
+    tile_size_m: 20.0
+    # A tile also takes keyframes looking this far outside it, metres, [0, tile_size_m / 2).
+    tile_overlap_m: 5.0
+    # Most tiles in memory, [1, 64]; beyond, the least recently used is frozen to disk.
+    max_active_tiles: 4
     # --- the model and its training ---
     # Model the water (per-channel attenuation and backscatter, SeaThru-NeRF style): the object
     # field then holds the water-free scene. false: plain compositing with a learned water

@@ -16,7 +16,8 @@ use uw_msgs::Intrinsics;
 use uw_nerf::poses::PoseFitConfig;
 use uw_nerf::{NerfError, Rendered, Trainer};
 
-use crate::{Event, Observer, ObserverError, TrainClock};
+use crate::submaps::SubmapError;
+use crate::{Event, Model, Observer, ObserverError, TrainClock};
 
 /// How long to train: seconds of training (only time in steps counts) or steps.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,9 +70,21 @@ pub enum EvaluationError {
     /// A render and its frame differ in size.
     #[error("render and held-out frame differ in size: {0}")]
     Size(#[from] SizeMismatch),
+    /// The tile a frame looks at could not be had.
+    #[error(transparent)]
+    Submap(SubmapError),
     /// What the caller does with each render (writing it, say) failed.
     #[error("{0}")]
     Output(ObserverError),
+}
+
+impl From<SubmapError> for EvaluationError {
+    fn from(e: SubmapError) -> Self {
+        match e {
+            SubmapError::Nerf(e) => EvaluationError::Nerf(e),
+            e => EvaluationError::Submap(e),
+        }
+    }
 }
 
 /// Scores of one image against its real frame.
@@ -315,12 +328,13 @@ impl HeldOut {
         !self.frames.is_empty() && self.pending.first().is_some_and(|p| p.reached(clock))
     }
 
-    /// Scores renders at `poses` of `subset` of the frames (`None`: all) and keeps the row;
-    /// `each` gets every frame with its render and the render's RGB8 pixels (to write or record
-    /// them). An evaluation stopped early scores the frames done.
+    /// Scores renders at `poses` of `subset` of the frames (`None`: all), each from the tile
+    /// its odometry pose looks at, and keeps the row; `each` gets every frame with its render
+    /// and the render's RGB8 pixels (to write or record them). An evaluation stopped early
+    /// scores the frames done.
     pub fn evaluate(
         &mut self,
-        trainer: &mut Trainer,
+        model: &mut Model,
         clock: TrainClock,
         subset: Option<usize>,
         poses: EvalPoses<'_>,
@@ -337,13 +351,18 @@ impl HeldOut {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
                 break;
             }
+            let view = model.view_trainer(&f.pose)?;
+            let trainer = view.trainer;
+            for p in view.problems {
+                log::warn!("held-out frame {}: {} ({})", f.index, p.kind, p.detail);
+            }
             let Some(pose) = poses.pose_of(trainer, f)? else { continue };
             let r = trainer.render(&pose, &f.intrinsics)?;
             let rgb = r.to_rgb8();
             scores.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
             each(f, &r, &rgb).map_err(EvaluationError::Output)?;
         }
-        let row = EvalRow::mean(poses.method(), clock.seconds, trainer.step_count(), &scores);
+        let row = EvalRow::mean(poses.method(), clock.seconds, model.trainer().step_count(), &scores);
         log::info!(
             "{:.0} s, step {}, {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
             row.train_seconds,
@@ -368,14 +387,14 @@ impl<T> Observer<T> for HeldOut {
         self.due(clock)
     }
 
-    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, model: &mut Model, clock: TrainClock) -> Result<(), ObserverError> {
         if !self.due(clock) {
             return Ok(());
         }
         while self.pending.first().is_some_and(|p| p.reached(clock)) {
             self.pending.remove(0);
         }
-        self.evaluate(trainer, clock, self.subset, EvalPoses::System, |_, _, _| Ok(()))?;
+        self.evaluate(model, clock, self.subset, EvalPoses::System, |_, _, _| Ok(()))?;
         Ok(())
     }
 }

@@ -8,30 +8,34 @@
 //! goes to the [`Observer`] attached (the recorder, a report, a node's publishers) as
 //! [`Event`]s. No ROS and no command line: frontends are thin wiring over this.
 
+pub mod config;
 pub mod evaluation;
+pub mod model;
 pub mod observer;
 pub mod params;
 pub mod submaps;
 pub mod trajectory;
 pub mod water_feedback;
 
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use image::RgbImage;
 use nalgebra::Isometry3;
-use uw_keyframe::select::{CandidateGate, Frame, SelectorConfig, SelectorConfigError, Verdict};
+use uw_keyframe::select::{CandidateGate, Frame, SelectorConfigError, Verdict};
 use uw_msgs::Intrinsics;
 use uw_msgs::geometry::PoseVariance;
 use uw_nerf::backend::StepStats;
-use uw_nerf::{KeyframeImage, MediumView, NerfError, Rendered, Trainer};
+use uw_nerf::{MediumView, NerfError, Rendered, Trainer};
 use uw_water::fit::{DepthImage, FitView};
-use uw_water::keyframes::{KeyframeWater, KeyframeWaterSettings, WaterWork};
-use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
+use uw_water::keyframes::{KeyframeWater, WaterWork};
+use uw_water::restore::{Restore, RestoreWater};
 
+pub use config::{RestoredOutput, SessionConfig, SubmapSettings};
 pub use evaluation::Budget;
+pub use model::Model;
 pub use observer::{Event, Observer, ObserverError};
+use submaps::{SubmapError, TileProblem};
 
 /// Periodic renders take at most this share of the session's time: a render that took `d`
 /// delays the next by at least `d·(1/share − 1)`.
@@ -52,79 +56,20 @@ pub enum SessionError {
     /// The session's own configuration is out of range.
     #[error("invalid session configuration: {0}")]
     Config(String),
+    /// The tiles could not be used (their folder, a look point off the map).
+    #[error(transparent)]
+    Submap(SubmapError),
     /// An observer failed.
     #[error("{0}")]
     Observer(ObserverError),
 }
 
-/// The latest keyframe's restored view (with each periodic render).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RestoredOutput {
-    /// How frames are restored (`depth_scale` is the periodic render's scale).
-    pub options: RestoreOptions,
-    /// Through a water fitted to the keyframes and refitted as the model trains (`None`: the
-    /// NeRF's own water).
-    pub fitted_water: Option<KeyframeWaterSettings>,
-}
-
-/// What a session does around training. The default does nothing but train: no checkpoints,
-/// no periodic renders or status, every frame offered becomes a keyframe.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SessionConfig {
-    /// Checkpoint file (`None`: no checkpoints).
-    pub checkpoint: Option<PathBuf>,
-    /// Time between checkpoints while training (`None`: only when asked and at the end).
-    pub checkpoint_every: Option<Duration>,
-    /// Time between periodic renders of the latest keyframe's view (`None`: none).
-    pub render_every: Option<Duration>,
-    /// Resolution of periodic renders, fraction of the keyframe's, (0, 1]. Default 0.5.
-    pub render_scale: f64,
-    /// Renders through the water or water-free. Default through the water.
-    pub render_view: MediumView,
-    /// The latest keyframe restored with each periodic render (`None`: not).
-    pub restored: Option<RestoredOutput>,
-    /// Time between status events (`None`: none).
-    pub status_every: Option<Duration>,
-    /// Keyframe selection among the frames offered (`None`: every frame offered is a keyframe).
-    pub selection: Option<SelectorConfig>,
-}
-
-impl Default for SessionConfig {
-    fn default() -> Self {
-        SessionConfig {
-            checkpoint: None,
-            checkpoint_every: None,
-            render_every: None,
-            render_scale: 0.5,
-            render_view: MediumView::WithWater,
-            restored: None,
-            status_every: None,
-            selection: None,
+impl From<SubmapError> for SessionError {
+    fn from(e: SubmapError) -> Self {
+        match e {
+            SubmapError::Nerf(e) => SessionError::Nerf(e),
+            e => SessionError::Submap(e),
         }
-    }
-}
-
-impl SessionConfig {
-    /// Checks every range; the error names the field.
-    pub fn validate(&self) -> Result<(), SessionError> {
-        if !(self.render_scale > 0.0 && self.render_scale <= 1.0) {
-            return Err(SessionError::Config(format!("render scale {} outside (0, 1]", self.render_scale)));
-        }
-        for (name, every) in [("checkpoint", self.checkpoint_every), ("status", self.status_every)] {
-            if every.is_some_and(|d| d.is_zero()) {
-                return Err(SessionError::Config(format!("{name} interval must be > 0 (None: never)")));
-            }
-        }
-        if let Some(r) = &self.restored {
-            r.options.validate().map_err(|e| SessionError::Config(format!("restored frames: {e}")))?;
-            if let Some(w) = &r.fitted_water {
-                w.validate().map_err(|e| SessionError::Config(format!("restored frames' water: {e}")))?;
-            }
-        }
-        if let Some(s) = &self.selection {
-            s.validate()?;
-        }
-        Ok(())
     }
 }
 
@@ -232,7 +177,7 @@ struct Latest<T> {
 
 /// One session: the trainer, its schedules and the observer attached.
 pub struct Session<T, O> {
-    trainer: Trainer,
+    model: Model,
     config: SessionConfig,
     gate: Option<CandidateGate<PosedImage<T>>>,
     observer: O,
@@ -248,6 +193,8 @@ pub struct Session<T, O> {
     dirty: bool,
     /// The backend failed: training stopped, the last checkpoint stays.
     halted: bool,
+    /// Cutting the model into tiles failed once: it stays one trainer.
+    submaps_refused: bool,
 }
 
 impl<T: Clone, O: Observer<T>> Session<T, O> {
@@ -261,7 +208,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         };
         let now = Instant::now();
         Ok(Session {
-            trainer,
+            model: Model::new(trainer),
             config,
             gate,
             observer,
@@ -275,17 +222,23 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             last_checkpoint: now,
             dirty: false,
             halted: false,
+            submaps_refused: false,
         })
     }
 
-    /// The trainer.
+    /// The trainer being trained (with tiles, the current tile's).
     pub fn trainer(&self) -> &Trainer {
-        &self.trainer
+        self.model.trainer()
     }
 
-    /// The trainer, to render or evaluate with between steps.
+    /// The trainer being trained, to render or evaluate with between steps.
     pub fn trainer_mut(&mut self) -> &mut Trainer {
-        &mut self.trainer
+        self.model.trainer_mut()
+    }
+
+    /// The model: the trainer, or the tiles.
+    pub fn model(&self) -> &Model {
+        &self.model
     }
 
     /// The observer attached.
@@ -298,16 +251,17 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         &mut self.observer
     }
 
-    /// The trainer and the observer, the session over (without [`Session::finish`]'s work).
+    /// The trainer being trained and the observer, the session over (without
+    /// [`Session::finish`]'s work).
     pub fn into_parts(self) -> (Trainer, O) {
-        (self.trainer, self.observer)
+        (self.model.into_trainer(), self.observer)
     }
 
-    /// The trainer and the observer, a GPU backend's steps flushed first (counted as
+    /// The model and the observer, a GPU backend's steps flushed first (counted as
     /// training), with the clock: to evaluate and record in one go.
-    pub fn flushed_parts(&mut self) -> Result<(&mut Trainer, &mut O, TrainClock), SessionError> {
+    pub fn flushed_parts(&mut self) -> Result<(&mut Model, &mut O, TrainClock), SessionError> {
         self.flush()?;
-        Ok((&mut self.trainer, &mut self.observer, self.clock))
+        Ok((&mut self.model, &mut self.observer, self.clock))
     }
 
     /// Training time and work so far.
@@ -350,13 +304,13 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
 
     /// Whether the trainer holds a keyframe.
     pub fn has_keyframes(&self) -> bool {
-        !self.trainer.keyframes().is_empty()
+        !self.model.trainer().keyframes().is_empty()
     }
 
     /// After a resume: the newest keyframe in the model becomes the latest, with `tag`, so that
     /// periodic renders start before the next keyframe arrives.
     pub fn adopt_newest_keyframe(&mut self, tag: T) {
-        if let Some(k) = self.trainer.keyframes().iter().max_by_key(|k| k.id) {
+        if let Some(k) = self.model.trainer().keyframes().iter().max_by_key(|k| k.id) {
             self.latest = Some(Latest {
                 id: Some(k.id),
                 intrinsics: k.intrinsics,
@@ -374,6 +328,17 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
 
     fn problem(&mut self, kind: &'static str, detail: String) -> Result<(), SessionError> {
         self.emit(Event::Problem { kind, detail })
+    }
+
+    fn tile_problems(&mut self, problems: Vec<TileProblem>) -> Result<(), SessionError> {
+        for p in problems {
+            let detail = match p.tile {
+                Some(tile) => format!("{tile}: {}", p.detail),
+                None => p.detail,
+            };
+            self.problem(p.kind, detail)?;
+        }
+        Ok(())
     }
 
     /// Tells the observer of a problem met outside the session (a keyframe the frontend could
@@ -409,15 +374,30 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
 
     /// Adds a keyframe to the trainer (a frame already selected); returns its id.
     pub fn add_keyframe(&mut self, frame: PosedImage<T>, score: f64) -> Result<u64, SessionError> {
-        let id = self.trainer.add_keyframe_at(
-            KeyframeImage::Rgb8(frame.image.as_raw()),
+        if let Some(sub) = self.config.submaps.clone()
+            && !self.submaps_refused
+            && self.model.leaves_first_tile(&sub.tiling, &frame.pose)
+        {
+            self.flush()?;
+            match self.model.start_tiles(sub.tiling, sub.backend, &sub.dir) {
+                Ok(problems) => self.tile_problems(problems)?,
+                Err(e) => {
+                    self.submaps_refused = true;
+                    self.problem("submaps refused: the model stays one trainer", e.to_string())?;
+                }
+            }
+        }
+        if self.model.tiles().is_some() {
+            self.flush()?;
+        }
+        let (id, problems) = self.model.add_keyframe(
+            frame.image.as_raw(),
             frame.intrinsics,
             frame.pose,
             Some(frame.stamp_ns),
+            frame.pose_variance,
         )?;
-        if let Err(e) = self.trainer.set_pose_variance(id, frame.pose_variance) {
-            log::warn!("keyframe {id}: {e}; its pose prior takes the default σ");
-        }
+        self.tile_problems(problems)?;
         self.emit(Event::Keyframe { id, frame: &frame, score })?;
         let rgb = if self.config.restored.is_some() { frame.image.into_raw() } else { Vec::new() };
         self.latest = Some(Latest {
@@ -435,7 +415,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     /// stays); the error is returned either way.
     pub fn step(&mut self) -> Result<StepStats, SessionError> {
         let t0 = Instant::now();
-        let stats = match self.trainer.step() {
+        let stats = match self.model.trainer_mut().step() {
             Ok(stats) => stats,
             Err(e) => {
                 if matches!(e, NerfError::Backend(_)) {
@@ -449,7 +429,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         self.clock.samples += stats.samples as u64;
         self.status_samples += stats.samples as u64;
         self.dirty = true;
-        let (step, clock) = (self.trainer.step_count(), self.clock);
+        let (step, clock) = (self.model.trainer().step_count(), self.clock);
         self.emit(Event::Step { step, clock, stats })?;
         Ok(stats)
     }
@@ -475,7 +455,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             }
             self.step()?;
             trained.steps += 1;
-            progress(&self.trainer, self.clock);
+            progress(self.model.trainer(), self.clock);
             if self.checkpoint_due(Instant::now()) {
                 let t = Instant::now();
                 self.save_checkpoint()?;
@@ -493,14 +473,14 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         }
         self.flush()?;
         let t = Instant::now();
-        self.observer.inspect(&mut self.trainer, self.clock).map_err(SessionError::Observer)?;
+        self.observer.inspect(&mut self.model, self.clock).map_err(SessionError::Observer)?;
         Ok(t.elapsed().as_secs_f64())
     }
 
     /// Waits for a GPU backend's steps in flight (counted as training).
     pub fn flush(&mut self) -> Result<(), SessionError> {
         let t0 = Instant::now();
-        let samples = self.trainer.flush()?.samples as u64;
+        let samples = self.model.trainer_mut().flush()?.samples as u64;
         self.clock.samples += samples;
         self.status_samples += samples;
         self.clock.seconds += t0.elapsed().as_secs_f64();
@@ -518,27 +498,31 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     ) -> Result<Rendered, SessionError> {
         let intrinsics = self.latest.as_ref().map(|l| l.intrinsics).ok_or(NerfError::NoKeyframes)?;
         let rendered = self.render_view(pose, &intrinsics, scale)?;
-        let step = self.trainer.step_count();
+        let step = self.model.trainer().step_count();
         self.emit(Event::Render { tag, rendered: &rendered, step, periodic })?;
         Ok(rendered)
     }
 
-    /// A render in the configured view. Water-free renders go through the water fitted to the
-    /// keyframes once a fit is in use (the render through the NeRF's water with that water
-    /// taken out, as a restored frame is), else show the object field's own color.
+    /// A render in the configured view, from the tile the view looks at. Water-free renders go
+    /// through the water fitted to the keyframes once a fit is in use (the render through the
+    /// NeRF's water with that water taken out, as a restored frame is), else show the object
+    /// field's own color.
     fn render_view(
         &mut self,
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         scale: f64,
     ) -> Result<Rendered, SessionError> {
+        let problems = self.model.view_trainer(pose)?.problems;
+        self.tile_problems(problems)?;
+        let trainer = self.model.view_trainer(pose)?.trainer;
         let fit = self.water.as_ref().and_then(KeyframeWater::fit);
         let Some(fit) = fit.filter(|_| self.config.render_view == MediumView::WaterFree) else {
-            return Ok(self.trainer.render_scaled(pose, intrinsics, scale, self.config.render_view)?);
+            return Ok(trainer.render_scaled(pose, intrinsics, scale, self.config.render_view)?);
         };
-        let mut rendered = self.trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
+        let mut rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
         let options = self.config.restored.as_ref().map(|r| r.options).unwrap_or_default();
-        match self.trainer.water_free(&rendered, fit, &options) {
+        match trainer.water_free(&rendered, fit, &options) {
             Ok(free) => {
                 for (px, rgb) in rendered.rgb.iter_mut().zip(free.rgb.chunks_exact(3)) {
                     *px = [0, 1, 2].map(|c| f32::from(rgb[c]) / 255.0);
@@ -547,7 +531,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             }
             Err(e) => {
                 log::debug!("water-free render through the fitted water refused ({e}); the object field's color");
-                Ok(self.trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?)
+                Ok(trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?)
             }
         }
     }
@@ -611,7 +595,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         if now < self.next_render {
             return Ok(());
         }
-        let (pose, tag) = (self.trainer.corrected_pose(&latest.pose, latest.stamp_ns), latest.tag.clone());
+        let (pose, tag) = (self.model.trainer().corrected_pose(&latest.pose, latest.stamp_ns), latest.tag.clone());
         let scale = self.config.render_scale;
         match self.render(&pose, scale, &tag, true) {
             // the restored keyframe takes its depth from this render (same pose and scale)
@@ -629,7 +613,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     /// One piece of the water refit's work, when due.
     fn advance_water(&mut self, now: Instant) -> Result<(), SessionError> {
         let Some(water) = &mut self.water else { return Ok(()) };
-        match water.advance(&mut self.trainer, now) {
+        match water.advance(self.model.trainer_mut(), now) {
             Ok(WaterWork::Fitted) => {
                 if let Some(fit) = water.fit() {
                     log::info!(
@@ -663,16 +647,17 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         let Some(latest) = &mut self.latest else { return Ok(()) };
         if latest.rgb.is_empty() {
             // resumed from a checkpoint: the newest keyframe's pixels are in the model
-            match latest.id.and_then(|id| self.trainer.keyframes().iter().find(|k| k.id == id)) {
+            match latest.id.and_then(|id| self.model.trainer().keyframes().iter().find(|k| k.id == id)) {
                 Some(kf) => latest.rgb = kf.rgb.clone(),
                 None => return Ok(()),
             }
         }
+        let trainer = self.model.trainer_mut();
         let (intrinsics, pose, id) =
-            (latest.intrinsics, self.trainer.corrected_pose(&latest.pose, latest.stamp_ns), latest.id);
+            (latest.intrinsics, trainer.corrected_pose(&latest.pose, latest.stamp_ns), latest.id);
         let through = match self.water.as_ref().and_then(|w| w.fit().map(|fit| (w, fit))) {
             Some((water, fit)) => {
-                let far = self.trainer.config().march.far_m as f32;
+                let far = trainer.config().march.far_m as f32;
                 let view = FitView { rgb: &latest.rgb, depth, pose };
                 // too few fitted points in view: the fit's mean gain
                 let gain = water.gain(id, &view, &intrinsics, far).unwrap_or(1.0);
@@ -680,7 +665,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             }
             None => RestoreWater::Model,
         };
-        let restored = self.trainer.restore_through(&latest.rgb, &pose, &intrinsics, depth, through, &options);
+        let restored = trainer.restore_through(&latest.rgb, &pose, &intrinsics, depth, through, &options);
         let tag = latest.tag.clone();
         match restored {
             Ok(restored) => self.emit(Event::Restored { tag: &tag, restored: &restored }),
@@ -698,16 +683,17 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     }
 
     fn send_status(&mut self, samples_per_second: f64) -> Result<(), SessionError> {
-        let last = self.trainer.last_step();
+        let trainer = self.model.trainer();
+        let last = trainer.last_step();
         let status = SessionStatus {
-            step: self.trainer.step_count(),
+            step: trainer.step_count(),
             seconds: self.started.elapsed().as_secs_f64(),
             loss: last.loss,
             psnr_db: if last.mse > 0.0 { -10.0 * last.mse.log10() } else { 0.0 },
             samples_per_ray: if last.rays > 0 { last.samples as f64 / last.rays as f64 } else { 0.0 },
-            keyframes: self.trainer.keyframes().len(),
+            keyframes: trainer.keyframes().len(),
             samples_per_second,
-            backend: self.trainer.backend_description(),
+            backend: trainer.backend_description(),
         };
         self.emit(Event::Status(&status))
     }
@@ -718,15 +704,19 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         due && self.dirty && self.config.checkpoint.is_some()
     }
 
-    /// Writes the checkpoint now (atomically); returns false when there is nothing to write to
-    /// (no checkpoint file configured) or nothing to save (no keyframe yet).
+    /// Writes the checkpoint now (atomically): with tiles, every tile changed since it was
+    /// last written into the tile folder (a tile that fails is a [`Event::Problem`]), and the
+    /// current tile to the checkpoint file. Returns false when there is no checkpoint file
+    /// configured or nothing to save (no keyframe yet).
     pub fn save_checkpoint(&mut self) -> Result<bool, SessionError> {
-        let Some(path) = self.config.checkpoint.clone() else { return Ok(false) };
         if !self.has_keyframes() {
             return Ok(false);
         }
         let t = Instant::now();
-        self.trainer.save(&path)?;
+        let problems = self.model.save_tiles();
+        self.tile_problems(problems)?;
+        let Some(path) = self.config.checkpoint.clone() else { return Ok(false) };
+        self.model.trainer().save(&path)?;
         // the water in use beside it, for water-free renders of the saved model
         if let Some(fit) = self.water.as_ref().and_then(KeyframeWater::fit) {
             let water = uw_water::saved::beside(&path);
@@ -737,7 +727,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         let seconds = t.elapsed().as_secs_f64();
         self.dirty = false;
         self.last_checkpoint = Instant::now();
-        let step = self.trainer.step_count();
+        let step = self.model.trainer().step_count();
         log::info!("checkpoint at step {step} saved to {} in {seconds:.2} s", path.display());
         self.emit(Event::Checkpoint { path: &path, step, seconds })?;
         Ok(true)
@@ -748,7 +738,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
     /// [`Event::Problem`]. Returns the trainer and the observer.
     pub fn finish(mut self) -> Result<(Trainer, O), SessionError> {
         let missing = self.config.checkpoint.as_ref().is_some_and(|p| !p.exists());
-        if self.dirty || missing {
+        if self.dirty || missing || self.model.tiles().is_some() {
             match self.save_checkpoint() {
                 Err(SessionError::Nerf(e)) => self.problem("checkpoint failed", e.to_string())?,
                 other => drop(other?),
@@ -758,7 +748,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             self.send_status(0.0)?;
         }
         self.observer.finish().map_err(SessionError::Observer)?;
-        Ok((self.trainer, self.observer))
+        Ok((self.model.into_trainer(), self.observer))
     }
 }
 

@@ -2,11 +2,11 @@
 
 use std::path::Path;
 
+use uw_nerf::Rendered;
 use uw_nerf::backend::StepStats;
-use uw_nerf::{Rendered, Trainer};
 use uw_water::restore::Restored;
 
-use crate::{PosedImage, SessionStatus, TrainClock};
+use crate::{Model, PosedImage, SessionStatus, TrainClock};
 
 /// Why an observer failed (an output file that could not be written, say); the session stops
 /// with it.
@@ -86,7 +86,7 @@ pub trait Observer<T> {
     /// The model between steps, with a GPU backend's steps flushed, when
     /// [`Observer::wants_model`] said so: renders and scores go here. The time it takes is not
     /// training time.
-    fn inspect(&mut self, _trainer: &mut Trainer, _clock: TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, _model: &mut Model, _clock: TrainClock) -> Result<(), ObserverError> {
         Ok(())
     }
 
@@ -112,12 +112,12 @@ impl<T, A: Observer<T>, B: Observer<T>> Observer<T> for (A, B) {
         self.0.wants_model(clock) || self.1.wants_model(clock)
     }
 
-    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, model: &mut Model, clock: TrainClock) -> Result<(), ObserverError> {
         if self.0.wants_model(clock) {
-            self.0.inspect(trainer, clock)?;
+            self.0.inspect(model, clock)?;
         }
         if self.1.wants_model(clock) {
-            self.1.inspect(trainer, clock)?;
+            self.1.inspect(model, clock)?;
         }
         Ok(())
     }

@@ -12,7 +12,8 @@ use std::time::Duration;
 use uw_nerf::{MediumView, NerfConfig};
 use uw_water::restore::WaterSource;
 
-use crate::{RestoredOutput, SessionConfig};
+use crate::submaps::SubmapConfig;
+use crate::{RestoredOutput, SessionConfig, SubmapSettings};
 
 /// What nerf_node does around training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,6 +90,18 @@ pub struct NodeSettings {
     /// With pose refinement on: `/tf` and `nerf/path` messages per second, ≥ 0 (0 = none).
     /// Default 1.
     pub pose_rate_hz: f64,
+    /// Cut the survey into tiles once it leaves its first one ([`crate::submaps`]): each tile a
+    /// model of its own, those out of view frozen into the tile folder beside the checkpoint
+    /// (`checkpoint_path` without its extension, plus `.tiles`). Needs a `checkpoint_path`.
+    /// Default true.
+    pub submaps: bool,
+    /// Side of a tile, metres, 1–10000. Default 20.
+    pub tile_size_m: f64,
+    /// A tile also takes keyframes looking this far outside it, metres, [0, tile_size_m / 2).
+    /// Default 5.
+    pub tile_overlap_m: f64,
+    /// Most tiles in memory, 1–64. Default 4.
+    pub max_active_tiles: usize,
 }
 
 impl Default for NodeSettings {
@@ -116,13 +129,17 @@ impl Default for NodeSettings {
             world_frame: "odom".into(),
             map_frame: "map".into(),
             pose_rate_hz: 1.0,
+            submaps: true,
+            tile_size_m: SubmapConfig::default().tile_m,
+            tile_overlap_m: SubmapConfig::default().overlap_m,
+            max_active_tiles: SubmapConfig::default().max_active_tiles,
         }
     }
 }
 
 impl NodeSettings {
     /// Names of the settings (keys of the params section that are not the model's).
-    pub const KEYS: [&'static str; 22] = [
+    pub const KEYS: [&'static str; 26] = [
         "backend",
         "checkpoint_path",
         "checkpoint_interval_s",
@@ -145,6 +162,10 @@ impl NodeSettings {
         "world_frame",
         "map_frame",
         "pose_rate_hz",
+        "submaps",
+        "tile_size_m",
+        "tile_overlap_m",
+        "max_active_tiles",
     ];
 
     /// How restored frames are made (depth at `render_scale`).
@@ -168,6 +189,22 @@ impl NodeSettings {
         }
     }
 
+    /// The tiling of `tile_size_m`, `tile_overlap_m` and `max_active_tiles`.
+    pub fn tiling(&self) -> SubmapConfig {
+        SubmapConfig {
+            tile_m: self.tile_size_m,
+            overlap_m: self.tile_overlap_m,
+            max_active_tiles: self.max_active_tiles,
+            ..Default::default()
+        }
+    }
+
+    /// The tile folder beside the checkpoint (`None` without submaps or a checkpoint).
+    pub fn tiles_dir(&self) -> Option<PathBuf> {
+        (self.submaps && !self.checkpoint_path.is_empty())
+            .then(|| PathBuf::from(&self.checkpoint_path).with_extension("tiles"))
+    }
+
     /// The session nerf_node runs with these settings: no selection (keyframe_node selects).
     pub fn session_config(&self) -> SessionConfig {
         let period = |hz: f64| (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
@@ -184,6 +221,7 @@ impl NodeSettings {
             }),
             status_every: period(self.status_rate_hz),
             selection: None,
+            submaps: self.tiles_dir().map(|dir| SubmapSettings { tiling: self.tiling(), dir, backend: self.backend }),
         }
     }
 
@@ -237,6 +275,7 @@ impl NodeSettings {
         if !(1..=10000).contains(&self.keyframe_queue) {
             return Err(format!("keyframe_queue {} outside 1..=10000", self.keyframe_queue));
         }
+        self.tiling().validate().map_err(|e| format!("tile_size_m/tile_overlap_m/max_active_tiles: {e}"))?;
         Ok(())
     }
 }
@@ -348,9 +387,15 @@ mod tests {
         assert_eq!(c.render_every, Some(Duration::from_secs(2)));
         assert_eq!(c.render_view, MediumView::WaterFree);
         assert_eq!(c.restored.and_then(|r| r.fitted_water), Some(s.keyframe_water()));
+        let tiles = c.submaps.expect("submaps by default");
+        assert_eq!(tiles.dir, PathBuf::from("nerf_node/checkpoint.tiles"));
+        assert_eq!(tiles.tiling, SubmapConfig::default());
+        s.tile_overlap_m = 10.0;
+        assert!(s.validate().unwrap_err().contains("tile_overlap_m"));
+        s.tile_overlap_m = 5.0;
         s.checkpoint_path.clear();
         s.render_rate_hz = 0.0;
         let c = s.session_config();
-        assert_eq!((c.checkpoint, c.render_every), (None, None));
+        assert_eq!((c.checkpoint, c.render_every, c.submaps), (None, None, None));
     }
 }

@@ -28,7 +28,7 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use uw_msgs::Intrinsics;
 use uw_msgs::geometry::PoseVariance;
-use uw_nerf::{BackendChoice, KeyframeImage, NerfConfig, NerfError, Trainer};
+use uw_nerf::{BackendChoice, KeyframeImage, NerfError, Trainer};
 
 use archive::{ArchivedKeyframe, KeyframeArchive};
 
@@ -38,6 +38,12 @@ pub const MAX_TILE_INDEX: i64 = 1 << 20;
 
 /// Largest `max_active_tiles`.
 pub const MAX_ACTIVE_TILES: usize = 64;
+
+/// The tiling a tile folder was cut with, in the folder (JSON of [`SubmapConfig`]).
+pub const TILING_FILE: &str = "tiling.json";
+
+/// Largest tiling file read back, bytes.
+const MAX_TILING_BYTES: u64 = 4096;
 
 /// How the scene is cut into tiles.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -56,11 +62,16 @@ pub struct SubmapConfig {
     /// Most tiles in memory, 1–64; beyond, the least recently used is frozen to disk.
     /// Default 4.
     pub max_active_tiles: usize,
+    /// World x, y of the corner of tile (0, 0). Default none: the first keyframe's look point
+    /// is the centre of tile (0, 0), so that a dive starts as far from a border as it can (an
+    /// odometry frame starts where the vehicle does: a grid fixed at 0 would start it on the
+    /// corner of four tiles). A tile folder keeps the origin it was cut with.
+    pub origin: Option<[f64; 2]>,
 }
 
 impl Default for SubmapConfig {
     fn default() -> Self {
-        SubmapConfig { tile_m: 20.0, overlap_m: 5.0, look_distance_m: 3.0, max_active_tiles: 4 }
+        SubmapConfig { tile_m: 20.0, overlap_m: 5.0, look_distance_m: 3.0, max_active_tiles: 4, origin: None }
     }
 }
 
@@ -70,6 +81,9 @@ pub enum SubmapError {
     /// A parameter out of its range.
     #[error("invalid submap configuration: {0}")]
     Config(String),
+    /// The tile folder was cut with another tiling (its tiles would be misread).
+    #[error("tile folder {0} was cut with another tiling: {1}")]
+    OtherTiling(PathBuf, String),
     /// A pose whose look point is not finite or lies beyond the map.
     #[error("look point {0:?} is outside the map (±{MAX_TILE_INDEX} tiles)")]
     OutsideMap([f64; 2]),
@@ -125,12 +139,32 @@ impl SubmapConfig {
         if !(1..=MAX_ACTIVE_TILES).contains(&self.max_active_tiles) {
             return bad(format!("max_active_tiles {} outside 1..={MAX_ACTIVE_TILES}", self.max_active_tiles));
         }
+        if self.origin.is_some_and(|o| !o.iter().all(|v| v.is_finite() && v.abs() <= 1e9)) {
+            return bad(format!("origin {:?} not finite or beyond 1e9 m", self.origin));
+        }
         Ok(())
     }
 
     /// Where a camera (camera-to-world, optical axes) looks: `look_distance_m` along its z axis.
     pub fn look_point(&self, pose: &Isometry3<f64>) -> Vector3<f64> {
         pose.translation.vector + pose.rotation * Vector3::z() * self.look_distance_m
+    }
+
+    /// The tiling with its origin set: the one given, else the first of `keyframes` (the
+    /// lowest id) looking at the centre of tile (0, 0); none without keyframes.
+    pub fn anchored(&self, keyframes: &[uw_nerf::trainer::Keyframe]) -> SubmapConfig {
+        let first = keyframes.iter().min_by_key(|k| k.id).map(|k| self.look_point(&k.pose));
+        match (self.origin, first) {
+            (None, Some(p)) if p.x.is_finite() && p.y.is_finite() => {
+                let half = self.tile_m / 2.0;
+                SubmapConfig { origin: Some([p.x - half, p.y - half]), ..self.clone() }
+            }
+            _ => self.clone(),
+        }
+    }
+
+    fn corner(&self) -> [f64; 2] {
+        self.origin.unwrap_or([0.0, 0.0])
     }
 
     fn index(&self, v: f64) -> Option<i32> {
@@ -140,7 +174,8 @@ impl SubmapConfig {
 
     /// The tile whose core holds `point`.
     pub fn core_tile(&self, point: &Vector3<f64>) -> Result<TileId, SubmapError> {
-        match (self.index(point.x), self.index(point.y)) {
+        let [cx, cy] = self.corner();
+        match (self.index(point.x - cx), self.index(point.y - cy)) {
             (Some(x), Some(y)) => Ok(TileId { x, y }),
             _ => Err(SubmapError::OutsideMap([point.x, point.y])),
         }
@@ -150,6 +185,7 @@ impl SubmapConfig {
     /// three neighbours (the overlap is under half a tile).
     pub fn tiles_holding(&self, point: &Vector3<f64>) -> Result<Vec<TileId>, SubmapError> {
         let core = self.core_tile(point)?;
+        let [cx, cy] = self.corner();
         let near = |v: f64, i: i32| {
             let low = v - f64::from(i) * self.tile_m;
             if low < self.overlap_m {
@@ -160,7 +196,7 @@ impl SubmapConfig {
                 None
             }
         };
-        let (nx, ny) = (near(point.x, core.x), near(point.y, core.y));
+        let (nx, ny) = (near(point.x - cx, core.x), near(point.y - cy, core.y));
         let mut tiles = vec![core];
         if let Some(x) = nx {
             tiles.push(TileId { x, y: core.y });
@@ -176,7 +212,8 @@ impl SubmapConfig {
 
     /// The centre of a tile's core (world x, y).
     pub fn centre(&self, tile: TileId) -> [f64; 2] {
-        [(f64::from(tile.x) + 0.5) * self.tile_m, (f64::from(tile.y) + 0.5) * self.tile_m]
+        let [cx, cy] = self.corner();
+        [cx + (f64::from(tile.x) + 0.5) * self.tile_m, cy + (f64::from(tile.y) + 0.5) * self.tile_m]
     }
 }
 
@@ -199,78 +236,218 @@ enum Slot {
     Frozen,
 }
 
-/// The tiles of a survey: those in memory, those frozen in the tile folder, and the keyframe
+/// The tiles of a survey: the current one (the one training goes to, always in memory, its
+/// trainer held by the caller and handed to the methods that need it, see
+/// [`crate::model::Model`]), the others in memory or frozen in the tile folder, and the keyframe
 /// archive beside them.
 pub struct TileSet {
     config: SubmapConfig,
-    nerf: NerfConfig,
     backend: BackendChoice,
     dir: PathBuf,
     archive: KeyframeArchive,
-    tiles: BTreeMap<TileId, Slot>,
+    current: TileId,
+    current_dirty: bool,
+    /// Every tile known but the current one.
+    others: BTreeMap<TileId, Slot>,
     clock: u64,
     next_id: u64,
-    current: Option<TileId>,
 }
 
 impl std::fmt::Debug for TileSet {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TileSet")
             .field("dir", &self.dir)
-            .field("tiles", &self.tiles.len())
+            .field("tiles", &(self.others.len() + 1))
             .field("active", &self.active_count())
             .field("current", &self.current)
             .finish()
     }
 }
 
+/// The tile whose core holds most of `keyframes`' look points (ties: the lowest id).
+pub fn home_tile(config: &SubmapConfig, keyframes: &[uw_nerf::trainer::Keyframe]) -> Result<TileId, SubmapError> {
+    let mut counts = BTreeMap::<TileId, usize>::new();
+    let mut refused = None;
+    for k in keyframes {
+        match config.core_tile(&config.look_point(&k.pose)) {
+            Ok(tile) => *counts.entry(tile).or_default() += 1,
+            Err(e) => refused = Some(e),
+        }
+    }
+    let best = counts.iter().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)));
+    match (best, refused) {
+        (Some((tile, _)), _) => Ok(*tile),
+        (None, Some(e)) => Err(e),
+        (None, None) => Err(SubmapError::Nerf(NerfError::NoKeyframes)),
+    }
+}
+
+/// The tiling and the tiles of a tile folder written by a session, in id order: to read the
+/// tiles back (an export, say) without a session.
+pub fn stored_tiles(dir: &Path) -> Result<(SubmapConfig, Vec<(TileId, PathBuf)>), SubmapError> {
+    let path = dir.join(TILING_FILE);
+    let config = read_tiling(&path)?.ok_or_else(|| {
+        SubmapError::Io(path.clone(), std::io::Error::new(std::io::ErrorKind::NotFound, "no tiling: not a tile folder"))
+    })?;
+    let mut tiles = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| SubmapError::Io(dir.into(), e))? {
+        let entry = entry.map_err(|e| SubmapError::Io(dir.into(), e))?;
+        if let Some(tile) = entry.file_name().to_str().and_then(TileId::from_file_name) {
+            tiles.push((tile, entry.path()));
+        }
+    }
+    tiles.sort();
+    Ok((config, tiles))
+}
+
+/// The tiling stored at `path` (`None`: no file there).
+fn read_tiling(path: &Path) -> Result<Option<SubmapConfig>, SubmapError> {
+    use std::io::Read;
+    let mut text = Vec::new();
+    match std::fs::File::open(path) {
+        Ok(f) => f.take(MAX_TILING_BYTES).read_to_end(&mut text).map_err(|e| SubmapError::Io(path.into(), e))?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(SubmapError::Io(path.into(), e)),
+    };
+    let config: SubmapConfig =
+        serde_json::from_slice(&text).map_err(|e| SubmapError::Config(format!("{}: {e}", path.display())))?;
+    config.validate().map_err(|e| SubmapError::Config(format!("{}: {e}", path.display())))?;
+    Ok(Some(config))
+}
+
+/// Writes `config` (its origin set) as the tiling of folder `dir` and returns it, or checks it
+/// against the one there and returns that (with `config`'s memory budget).
+fn claim_folder(config: &SubmapConfig, dir: &Path) -> Result<SubmapConfig, SubmapError> {
+    let path = dir.join(TILING_FILE);
+    match read_tiling(&path)? {
+        Some(stored) => {
+            let geometry = |c: &SubmapConfig| (c.tile_m, c.overlap_m, c.look_distance_m);
+            if geometry(&stored) != geometry(config) || config.origin.is_some_and(|o| Some(o) != stored.origin) {
+                let describe = |c: &SubmapConfig| {
+                    format!(
+                        "{} m tiles, {} m overlap, look point at {} m, origin {:?}",
+                        c.tile_m, c.overlap_m, c.look_distance_m, c.origin
+                    )
+                };
+                return Err(SubmapError::OtherTiling(
+                    dir.into(),
+                    format!("{} there, {} asked", describe(&stored), describe(config)),
+                ));
+            }
+            Ok(SubmapConfig { max_active_tiles: config.max_active_tiles, ..stored })
+        }
+        None => {
+            let text = serde_json::to_vec_pretty(config).map_err(|e| SubmapError::Config(e.to_string()))?;
+            uw_common::write_atomic(&path, &text).map_err(|e| SubmapError::Io(path, e))?;
+            Ok(config.clone())
+        }
+    }
+}
+
+fn not_written(tile: TileId, e: NerfError) -> TileProblem {
+    TileProblem { tile: Some(tile), kind: "tile not written: it stays in memory", detail: e.to_string() }
+}
+
 impl TileSet {
-    /// The tiles in folder `dir` (made when missing): tiles frozen there by an earlier session
-    /// are found again, new ones are trainers of `nerf` on `backend`.
-    pub fn open(
+    /// Tiles over folder `dir` (made when missing) that begin with `trainer`, a model holding
+    /// keyframes already: it becomes the tile whose core holds most of their look points (the
+    /// current one), its keyframes are archived, and those that also lie in a neighbour's
+    /// overlap train that neighbour too. Tiles frozen in `dir` by an earlier session are found
+    /// again (the trainer replaces its own tile's file when there is one). New tiles are trainers
+    /// of the current tile's configuration on `backend`, starting from its water when they are
+    /// made. Returns what went wrong with any tile on the way.
+    pub fn adopt(
         config: SubmapConfig,
-        nerf: NerfConfig,
+        trainer: &Trainer,
         backend: BackendChoice,
         dir: &Path,
-    ) -> Result<Self, SubmapError> {
+    ) -> Result<(Self, Vec<TileProblem>), SubmapError> {
         config.validate()?;
-        nerf.validate()?;
         std::fs::create_dir_all(dir).map_err(|e| SubmapError::Io(dir.into(), e))?;
+        let config = claim_folder(&config.anchored(trainer.keyframes()), dir)?;
+        let home = home_tile(&config, trainer.keyframes())?;
         let archive = KeyframeArchive::open(&dir.join("keyframes")).map_err(|e| SubmapError::Io(dir.into(), e))?;
-        let mut tiles = BTreeMap::new();
+        let mut others = BTreeMap::new();
         for entry in std::fs::read_dir(dir).map_err(|e| SubmapError::Io(dir.into(), e))? {
             let entry = entry.map_err(|e| SubmapError::Io(dir.into(), e))?;
-            if let Some(tile) = entry.file_name().to_str().and_then(TileId::from_file_name) {
-                tiles.insert(tile, Slot::Frozen);
+            if let Some(tile) = entry.file_name().to_str().and_then(TileId::from_file_name)
+                && tile != home
+            {
+                others.insert(tile, Slot::Frozen);
             }
         }
-        let next_id = archive.next_id();
-        Ok(TileSet { config, nerf, backend, dir: dir.into(), archive, tiles, clock: 0, next_id, current: None })
+        let newest = trainer.keyframes().iter().map(|k| k.id + 1).max().unwrap_or(0);
+        let next_id = archive.next_id().max(newest);
+        let mut set = TileSet {
+            config,
+            backend,
+            dir: dir.into(),
+            archive,
+            current: home,
+            current_dirty: true,
+            others,
+            clock: 0,
+            next_id,
+        };
+        let mut problems = Vec::new();
+        for k in trainer.keyframes() {
+            let keyframe = ArchivedKeyframe {
+                id: k.id,
+                intrinsics: k.intrinsics,
+                pose: k.pose,
+                stamp_ns: k.stamp_ns,
+                pose_variance: k.pose_variance,
+            };
+            let rgb = k.rgb.clone();
+            if !set.archive.contains(keyframe.id) {
+                problems.extend(set.archive_keyframe(&keyframe, &rgb));
+            }
+            let holding = set.config.tiles_holding(&set.config.look_point(&keyframe.pose)).unwrap_or_default();
+            for tile in holding.into_iter().filter(|t| *t != home) {
+                match set.share(trainer, tile, &keyframe, &rgb) {
+                    Ok(p) => problems.extend(p),
+                    Err(e) => problems.push(TileProblem {
+                        tile: Some(tile),
+                        kind: "tile could not be made",
+                        detail: e.to_string(),
+                    }),
+                }
+            }
+        }
+        problems.extend(set.enforce_budget(None));
+        Ok((set, problems))
     }
 
-    /// The tiling.
+    /// The tiling (its origin set).
     pub fn config(&self) -> &SubmapConfig {
         &self.config
     }
 
-    /// Every tile known, in memory or frozen.
-    pub fn tiles(&self) -> impl Iterator<Item = TileId> + '_ {
-        self.tiles.keys().copied()
+    /// The tile folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Every tile known, in memory or frozen, in id order.
+    pub fn tiles(&self) -> Vec<TileId> {
+        let mut all: Vec<TileId> = self.others.keys().copied().chain([self.current]).collect();
+        all.sort_unstable();
+        all
     }
 
     /// Whether `tile` is in memory.
     pub fn is_active(&self, tile: TileId) -> bool {
-        matches!(self.tiles.get(&tile), Some(Slot::Active { .. }))
+        tile == self.current || matches!(self.others.get(&tile), Some(Slot::Active { .. }))
     }
 
     /// Tiles in memory.
     pub fn active_count(&self) -> usize {
-        self.tiles.values().filter(|s| matches!(s, Slot::Active { .. })).count()
+        1 + self.others.values().filter(|s| matches!(s, Slot::Active { .. })).count()
     }
 
     /// The tile training concentrates on: the one whose core holds the newest keyframe's look
-    /// point (`None` before the first keyframe).
-    pub fn current(&self) -> Option<TileId> {
+    /// point.
+    pub fn current(&self) -> TileId {
         self.current
     }
 
@@ -280,11 +457,13 @@ impl TileSet {
     }
 
     /// Adds a keyframe (camera-to-world `pose`, its stamp and variances) to every tile that
-    /// holds its look point, archiving it first; returns its id and what went wrong with any
-    /// tile on the way. A pose whose look point lies outside the map is refused and nothing
-    /// changes.
+    /// holds its look point, archiving it; the tile whose core holds it becomes the current
+    /// one. Returns its id and what went wrong with any tile on the way. A pose whose look
+    /// point lies outside the map, or a keyframe the tile refuses, is an error, and the tiles
+    /// stay as they were.
     pub fn add_keyframe(
         &mut self,
+        current: &mut Box<Trainer>,
         rgb: &[u8],
         intrinsics: Intrinsics,
         pose: Isometry3<f64>,
@@ -292,83 +471,105 @@ impl TileSet {
         pose_variance: Option<PoseVariance>,
     ) -> Result<(u64, Vec<TileProblem>), SubmapError> {
         let holding = self.config.tiles_holding(&self.config.look_point(&pose))?;
-        let id = self.next_id;
-        let mut problems = Vec::new();
-        let keyframe = ArchivedKeyframe { id, intrinsics, pose, stamp_ns, pose_variance };
-        // the first tile refuses a bad keyframe before anything is archived or changed
-        for (i, &tile) in holding.iter().enumerate() {
-            problems.extend(self.activate(tile)?);
-            let trainer = self.trainer_in_memory(tile).expect("activated");
-            trainer.reserve_ids(id);
-            match trainer.add_keyframe_at(KeyframeImage::Rgb8(rgb), intrinsics, pose, stamp_ns) {
-                Ok(_) => {}
-                Err(e) if i == 0 => {
-                    // a tile made for this keyframe alone goes again
-                    let empty = trainer.keyframes().is_empty();
-                    if empty && !self.tile_path(tile).exists() {
-                        self.tiles.remove(&tile);
-                    }
-                    return Err(e.into());
-                }
-                Err(e) => problems.push(TileProblem {
-                    tile: Some(tile),
-                    kind: "keyframe refused by a neighbouring tile",
-                    detail: e.to_string(),
-                }),
-            }
-            if let Err(e) = trainer.set_pose_variance(id, pose_variance) {
-                log::warn!("keyframe {id} in {tile}: {e}; its pose prior takes the default σ");
-            }
-            self.mark_dirty(tile);
-            if i == 0 {
-                self.next_id = id + 1;
-                if let Err(e) = self.archive.store(&keyframe, rgb) {
-                    problems.push(TileProblem {
-                        tile: None,
-                        kind: "keyframe not archived",
-                        detail: format!("keyframe {id}: {e} (a tile that must retrain will miss it)"),
-                    });
+        let (core, id, previous) = (holding[0], self.next_id, self.current);
+        let mut problems = self.make_current(current, core)?;
+        current.reserve_ids(id);
+        if let Err(e) = current.add_keyframe_at(KeyframeImage::Rgb8(rgb), intrinsics, pose, stamp_ns) {
+            // back to the tile trained before; a tile made for this keyframe alone goes again
+            if core != previous {
+                let made_for_it = current.keyframes().is_empty() && !self.tile_path(core).exists();
+                problems.extend(self.make_current(current, previous)?);
+                if made_for_it {
+                    self.others.remove(&core);
                 }
             }
+            for p in problems {
+                log::warn!("{}: {} ({})", p.tile.map_or("tiles".into(), |t| t.to_string()), p.kind, p.detail);
+            }
+            return Err(e.into());
         }
-        self.current = holding.first().copied();
+        if let Err(e) = current.set_pose_variance(id, pose_variance) {
+            log::warn!("keyframe {id} in {core}: {e}; its pose prior takes the default σ");
+        }
+        self.current_dirty = true;
+        self.next_id = id + 1;
+        let keyframe = ArchivedKeyframe { id, intrinsics, pose, stamp_ns, pose_variance };
+        problems.extend(self.archive_keyframe(&keyframe, rgb));
+        for &tile in &holding[1..] {
+            problems.extend(self.share(current, tile, &keyframe, rgb)?);
+        }
         problems.extend(self.enforce_budget(None));
         Ok((id, problems))
     }
 
-    /// The current tile's trainer, to train (`None` before the first keyframe).
-    pub fn training_trainer(&mut self) -> Option<&mut Trainer> {
-        let tile = self.current?;
-        self.touch(tile);
-        self.trainer_in_memory(tile)
+    fn archive_keyframe(&mut self, keyframe: &ArchivedKeyframe, rgb: &[u8]) -> Option<TileProblem> {
+        let e = self.archive.store(keyframe, rgb).err()?;
+        Some(TileProblem {
+            tile: None,
+            kind: "keyframe not archived",
+            detail: format!("keyframe {}: {e} (a tile that must retrain will miss it)", keyframe.id),
+        })
+    }
+
+    /// Adds an archived keyframe (its id kept) to a tile other than the current one.
+    fn share(
+        &mut self,
+        current: &Trainer,
+        tile: TileId,
+        k: &ArchivedKeyframe,
+        rgb: &[u8],
+    ) -> Result<Vec<TileProblem>, SubmapError> {
+        let mut problems = self.activate(current, tile)?;
+        let Some(trainer) = self.trainer_in_memory(tile) else { return Ok(problems) };
+        trainer.reserve_ids(k.id);
+        match trainer.add_keyframe_at(KeyframeImage::Rgb8(rgb), k.intrinsics, k.pose, k.stamp_ns) {
+            Ok(_) => {
+                if let Err(e) = trainer.set_pose_variance(k.id, k.pose_variance) {
+                    log::warn!("keyframe {} in {tile}: {e}; its pose prior takes the default σ", k.id);
+                }
+                self.mark_dirty(tile);
+            }
+            Err(e) => problems.push(TileProblem {
+                tile: Some(tile),
+                kind: "keyframe refused by a neighbouring tile",
+                detail: e.to_string(),
+            }),
+        }
+        Ok(problems)
     }
 
     /// The tile a view at `pose` renders from: the one whose core holds its look point when it
-    /// exists, else the existing tile nearest to it (`None` when there is none); loaded when
-    /// frozen (what went wrong on the way is returned beside it).
-    pub fn tile_for_view(&mut self, pose: &Isometry3<f64>) -> Result<Option<(TileId, Vec<TileProblem>)>, SubmapError> {
+    /// exists, else the tile nearest to it; loaded when frozen (what went wrong on the way is
+    /// returned beside it).
+    pub fn tile_for_view(
+        &mut self,
+        current: &Trainer,
+        pose: &Isometry3<f64>,
+    ) -> Result<(TileId, Vec<TileProblem>), SubmapError> {
         let point = self.config.look_point(pose);
         let core = self.config.core_tile(&point)?;
-        let tile = if self.tiles.contains_key(&core) {
+        let tile = if core == self.current || self.others.contains_key(&core) {
             core
         } else {
             let distance = |t: &TileId| {
                 let c = self.config.centre(*t);
                 (c[0] - point.x).hypot(c[1] - point.y)
             };
-            match self.tiles.keys().min_by(|a, b| distance(a).total_cmp(&distance(b))) {
-                Some(t) => *t,
-                None => return Ok(None),
+            let nearest = self.others.keys().min_by(|a, b| distance(a).total_cmp(&distance(b)));
+            match nearest {
+                Some(t) if distance(t) < distance(&self.current) => *t,
+                _ => self.current,
             }
         };
-        let mut problems = self.activate(tile)?;
+        let mut problems = self.activate(current, tile)?;
         problems.extend(self.enforce_budget(Some(tile)));
-        Ok(Some((tile, problems)))
+        Ok((tile, problems))
     }
 
-    /// The trainer of `tile` when it is in memory.
+    /// The trainer of `tile` when it is in memory and not the current one (whose trainer the
+    /// caller holds).
     pub fn trainer_in_memory(&mut self, tile: TileId) -> Option<&mut Trainer> {
-        match self.tiles.get_mut(&tile) {
+        match self.others.get_mut(&tile) {
             Some(Slot::Active { trainer, .. }) => Some(trainer),
             _ => None,
         }
@@ -376,32 +577,71 @@ impl TileSet {
 
     /// Writes every tile in memory that changed since it was last written; returns what
     /// failed (those tiles stay in memory, unwritten).
-    pub fn save_all(&mut self) -> Vec<TileProblem> {
-        let dirty: Vec<TileId> =
-            self.tiles.iter().filter(|(_, s)| matches!(s, Slot::Active { dirty: true, .. })).map(|(t, _)| *t).collect();
-        dirty.into_iter().filter_map(|tile| self.write(tile).err()).collect()
+    pub fn save_all(&mut self, current: &Trainer) -> Vec<TileProblem> {
+        let mut dirty: Vec<TileId> = self
+            .others
+            .iter()
+            .filter(|(_, s)| matches!(s, Slot::Active { dirty: true, .. }))
+            .map(|(t, _)| *t)
+            .collect();
+        if self.current_dirty {
+            dirty.push(self.current);
+        }
+        dirty.into_iter().filter_map(|tile| self.write(current, tile).err()).collect()
     }
 
     fn touch(&mut self, tile: TileId) {
         self.clock += 1;
-        if let Some(Slot::Active { used, .. }) = self.tiles.get_mut(&tile) {
+        if let Some(Slot::Active { used, .. }) = self.others.get_mut(&tile) {
             *used = self.clock;
         }
     }
 
     /// Marks a tile as changed (trained, or given a keyframe) since it was last written.
     pub fn mark_dirty(&mut self, tile: TileId) {
-        if let Some(Slot::Active { dirty, .. }) = self.tiles.get_mut(&tile) {
+        if tile == self.current {
+            self.current_dirty = true;
+        } else if let Some(Slot::Active { dirty, .. }) = self.others.get_mut(&tile) {
             *dirty = true;
         }
     }
 
-    /// Brings `tile` into memory: loaded when frozen, retrained from the archive when its file
-    /// is missing or unreadable, new when it never existed.
-    fn activate(&mut self, tile: TileId) -> Result<Vec<TileProblem>, SubmapError> {
+    /// Makes `tile` the current one (brought into memory as [`TileSet::activate`] does); the
+    /// tile trained until now stays in memory among the others.
+    fn make_current(&mut self, current: &mut Box<Trainer>, tile: TileId) -> Result<Vec<TileProblem>, SubmapError> {
+        if tile == self.current {
+            return Ok(Vec::new());
+        }
+        let problems = self.activate(current, tile)?;
+        let Some(Slot::Active { trainer, dirty, .. }) = self.others.remove(&tile) else {
+            return Err(SubmapError::Io(self.tile_path(tile), std::io::Error::other("tile not in memory")));
+        };
+        self.clock += 1;
+        let previous = std::mem::replace(current, trainer);
+        let was_dirty = std::mem::replace(&mut self.current_dirty, dirty);
+        self.others.insert(self.current, Slot::Active { trainer: previous, used: self.clock, dirty: was_dirty });
+        log::info!("training moves from {} to {tile}", self.current);
+        self.current = tile;
+        Ok(problems)
+    }
+
+    /// A trainer for a tile that has none: the current tile's configuration, frame source and
+    /// water (held when it is held there).
+    fn new_trainer(&self, current: &Trainer) -> Result<Trainer, SubmapError> {
+        let mut trainer = Trainer::on(current.config().clone(), self.backend)?;
+        trainer.set_frame_source(current.frame_source());
+        let (medium, color) = (current.fitted_water().medium, current.water().color);
+        trainer.set_water(&medium, color.map(|c| c as f32), current.medium_held())?;
+        Ok(trainer)
+    }
+
+    /// Brings `tile` into memory among the others: loaded when frozen, retrained from the
+    /// archive when its file is missing or unreadable, new when it never existed.
+    fn activate(&mut self, current: &Trainer, tile: TileId) -> Result<Vec<TileProblem>, SubmapError> {
         let mut problems = Vec::new();
         // (the trainer, whether it differs from its checkpoint)
-        let (trainer, dirty) = match self.tiles.get(&tile) {
+        let (trainer, dirty) = match self.others.get(&tile) {
+            _ if tile == self.current => return Ok(problems),
             Some(Slot::Active { .. }) => {
                 self.touch(tile);
                 return Ok(problems);
@@ -412,7 +652,7 @@ impl TileSet {
                     (trainer, false)
                 }
                 Err(e) => {
-                    let (trainer, detail) = self.retrain(tile)?;
+                    let (trainer, detail) = self.retrain(current, tile)?;
                     problems.push(TileProblem {
                         tile: Some(tile),
                         kind: "tile checkpoint unreadable: the tile retrains from its keyframes",
@@ -421,17 +661,17 @@ impl TileSet {
                     (trainer, true)
                 }
             },
-            None => (Trainer::on(self.nerf.clone(), self.backend)?, true),
+            None => (self.new_trainer(current)?, true),
         };
         self.clock += 1;
-        self.tiles.insert(tile, Slot::Active { trainer: Box::new(trainer), used: self.clock, dirty });
+        self.others.insert(tile, Slot::Active { trainer: Box::new(trainer), used: self.clock, dirty });
         Ok(problems)
     }
 
     /// A new trainer for `tile` holding the archived keyframes whose look point it holds.
-    fn retrain(&mut self, tile: TileId) -> Result<(Trainer, String), SubmapError> {
-        let mut trainer = Trainer::on(self.nerf.clone(), self.backend)?;
-        let (mut restored, mut unreadable) = (0usize, 0usize);
+    fn retrain(&mut self, current: &Trainer, tile: TileId) -> Result<(Trainer, String), SubmapError> {
+        let mut trainer = self.new_trainer(current)?;
+        let (mut restored, mut unreadable, mut default_sigma) = (0usize, 0usize, 0usize);
         let config = self.config.clone();
         let belongs = |k: &ArchivedKeyframe| {
             config.tiles_holding(&config.look_point(&k.pose)).is_ok_and(|tiles| tiles.contains(&tile))
@@ -441,7 +681,9 @@ impl TileSet {
                 Ok((k, rgb)) => {
                     trainer.reserve_ids(k.id);
                     if trainer.add_keyframe_at(KeyframeImage::Rgb8(&rgb), k.intrinsics, k.pose, k.stamp_ns).is_ok() {
-                        let _ = trainer.set_pose_variance(k.id, k.pose_variance);
+                        if trainer.set_pose_variance(k.id, k.pose_variance).is_err() {
+                            default_sigma += 1;
+                        }
                         restored += 1;
                     } else {
                         unreadable += 1;
@@ -450,18 +692,28 @@ impl TileSet {
                 Err(_) => unreadable += 1,
             }
         }
-        Ok((trainer, format!("{restored} archived keyframes restored, {unreadable} unreadable")))
+        let mut detail = format!("{restored} archived keyframes restored, {unreadable} unreadable");
+        if default_sigma > 0 {
+            detail += &format!(", {default_sigma} with the default pose σ (their variances refused)");
+        }
+        Ok((trainer, detail))
     }
 
     /// Writes `tile` (in memory) to its checkpoint.
-    fn write(&mut self, tile: TileId) -> Result<(), TileProblem> {
+    fn write(&mut self, current: &Trainer, tile: TileId) -> Result<(), TileProblem> {
+        if tile != self.current {
+            return self.write_other(tile);
+        }
+        current.save(&self.tile_path(tile)).map_err(|e| not_written(tile, e))?;
+        self.current_dirty = false;
+        Ok(())
+    }
+
+    /// Writes `tile`, not the current one, to its checkpoint.
+    fn write_other(&mut self, tile: TileId) -> Result<(), TileProblem> {
         let path = self.tile_path(tile);
-        let Some(Slot::Active { trainer, dirty, .. }) = self.tiles.get_mut(&tile) else { return Ok(()) };
-        trainer.save(&path).map_err(|e| TileProblem {
-            tile: Some(tile),
-            kind: "tile not written: it stays in memory",
-            detail: e.to_string(),
-        })?;
+        let Some(Slot::Active { trainer, dirty, .. }) = self.others.get_mut(&tile) else { return Ok(()) };
+        trainer.save(&path).map_err(|e| not_written(tile, e))?;
         *dirty = false;
         Ok(())
     }
@@ -472,10 +724,10 @@ impl TileSet {
     fn enforce_budget(&mut self, keep: Option<TileId>) -> Vec<TileProblem> {
         let mut problems = Vec::new();
         let mut candidates: Vec<(u64, TileId)> = self
-            .tiles
+            .others
             .iter()
             .filter_map(|(t, s)| match s {
-                Slot::Active { used, .. } if Some(*t) != self.current && Some(*t) != keep => Some((*used, *t)),
+                Slot::Active { used, .. } if Some(*t) != keep => Some((*used, *t)),
                 _ => None,
             })
             .collect();
@@ -485,13 +737,13 @@ impl TileSet {
             if excess == 0 {
                 break;
             }
-            let dirty = matches!(self.tiles.get(&tile), Some(Slot::Active { dirty: true, .. }));
-            if dirty && let Err(p) = self.write(tile) {
+            let dirty = matches!(self.others.get(&tile), Some(Slot::Active { dirty: true, .. }));
+            if dirty && let Err(p) = self.write_other(tile) {
                 problems.push(p);
                 continue;
             }
             log::info!("{tile} frozen to {}", self.tile_path(tile).display());
-            self.tiles.insert(tile, Slot::Frozen);
+            self.others.insert(tile, Slot::Frozen);
             excess -= 1;
         }
         problems
@@ -499,4 +751,4 @@ impl TileSet {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -2,10 +2,15 @@
 //! schedules, its checkpoints, and what it does with bad input.
 
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use uw_keyframe::select::SelectorConfig;
+use uw_water::keyframes::KeyframeWaterSettings;
+use uw_water::restore::RestoreOptions;
 
 use uw_nerf::config::{HashGridConfig, TrainConfig};
 use uw_nerf::synthetic::{View, views};
-use uw_nerf::{BackendChoice, NerfConfig};
+use uw_nerf::{BackendChoice, KeyframeImage, NerfConfig};
 
 use super::*;
 
@@ -314,7 +319,6 @@ fn training_hands_the_held_out_evaluation_the_model_on_its_schedule_and_stops_wh
 fn the_water_fitted_to_the_keyframes_is_fed_back_and_held_or_refused_with_the_reason() {
     use crate::water_feedback::WaterFeedback;
     use uw_water::fit::WaterFitOptions;
-    use uw_water::keyframes::KeyframeWaterSettings;
     // as uw_water's own refit test: a model this young has depth within about 20 %
     let fit = WaterFitOptions { depth_tolerance: 0.3, pair_range_tolerance: 0.1, ..Default::default() };
     let settings = KeyframeWaterSettings { max_keyframes: 8, min_depth_agreement: 0.0, fit, ..Default::default() };
@@ -350,7 +354,6 @@ fn the_water_fitted_to_the_keyframes_is_fed_back_and_held_or_refused_with_the_re
 #[test]
 fn water_free_renders_go_through_the_fitted_water_which_the_checkpoint_keeps() {
     use uw_water::fit::WaterFitOptions;
-    use uw_water::keyframes::KeyframeWaterSettings;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("checkpoint.uwnerf");
     // as uw_water's own refit test: a model this young has depth within about 20 %
@@ -379,18 +382,18 @@ fn water_free_renders_go_through_the_fitted_water_which_the_checkpoint_keeps() {
         rgb: all[5].rgb.clone(),
     });
     // no fit yet: the object field's color
-    let own = session.trainer.render_scaled(&all[5].pose, &intrinsics, 0.5, MediumView::WaterFree).unwrap();
+    let own = session.trainer_mut().render_scaled(&all[5].pose, &intrinsics, 0.5, MediumView::WaterFree).unwrap();
     let before = session.render(&all[5].pose, 0.5, &"before".to_string(), false).unwrap();
     assert_eq!(before.rgb, own.rgb);
     // the refit started now and finished as if an hour had passed (its share of the time)
     let now = Instant::now();
     let water = session.water.as_mut().unwrap();
-    let mut outcome = water.advance(&mut session.trainer, now).unwrap();
+    let mut outcome = water.advance(session.model.trainer_mut(), now).unwrap();
     for _ in 0..20 {
         if matches!(outcome, WaterWork::Fitted | WaterWork::Failed(_)) {
             break;
         }
-        outcome = water.advance(&mut session.trainer, now + Duration::from_secs(3600)).unwrap();
+        outcome = water.advance(session.model.trainer_mut(), now + Duration::from_secs(3600)).unwrap();
     }
     assert_eq!(outcome, WaterWork::Fitted, "the refit succeeds on these keyframes");
     let after = session.render(&all[5].pose, 0.5, &"after".to_string(), false).unwrap();
@@ -400,4 +403,80 @@ fn water_free_renders_go_through_the_fitted_water_which_the_checkpoint_keeps() {
     assert!(session.save_checkpoint().unwrap());
     let kept = uw_water::saved::SavedWater::load(&uw_water::saved::beside(&path)).unwrap().expect("water.json");
     assert_eq!(kept.medium, session.water.as_ref().unwrap().fit().unwrap().medium);
+}
+
+#[test]
+fn a_survey_leaving_its_first_tile_is_cut_into_tiles_and_views_render_from_theirs() {
+    use crate::submaps::TileId;
+    use crate::submaps::tests::{tiling, views_at};
+    let dir = tempfile::tempdir().unwrap();
+    let tiles_dir = dir.path().join("tiles");
+    let config = SessionConfig {
+        checkpoint: Some(dir.path().join("model.uwnerf")),
+        submaps: Some(SubmapSettings { tiling: tiling(1), dir: tiles_dir.clone(), backend: BackendChoice::Cpu }),
+        ..Default::default()
+    };
+    let log = Log::default();
+    let mut session = Session::new(trainer(), config, log.clone()).unwrap();
+    // a short dive within one tile: one trainer, as without submaps
+    let home = views_at(3, 5.0, 5.0);
+    for (i, v) in home.iter().enumerate() {
+        session.add_keyframe(posed(i, v, 1.0), 0.0).unwrap();
+    }
+    for _ in 0..4 {
+        session.step().unwrap();
+    }
+    assert!(session.model().tiles().is_none() && !tiles_dir.exists());
+    let before = session.trainer_mut().render(&home[1].pose, &home[1].intrinsics).unwrap();
+
+    // the vehicle moves on: the model becomes the first tile, frozen beyond the budget of one
+    let away = views_at(2, 35.0, 5.0);
+    for (i, v) in away.iter().enumerate() {
+        session.add_keyframe(posed(10 + i, v, 1.0), 0.0).unwrap();
+    }
+    let (first, second) = (TileId { x: 0, y: 0 }, TileId { x: 3, y: 0 });
+    let tiles = session.model().tiles().expect("cut into tiles");
+    assert_eq!((tiles.tiles(), tiles.current()), (vec![first, second], second));
+    assert!(!tiles.is_active(first) && tiles_dir.join(first.file_name()).is_file());
+    assert!(tiles_dir.join("keyframes").join("kf_0.json").is_file());
+    assert_eq!(session.trainer().keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [3, 4]);
+    session.step().unwrap();
+
+    // a view of the first tile renders from it, as it was trained
+    session.render_request(&home[1].pose, 1.0, &"look back".to_string()).unwrap();
+    let (model, _, _) = session.flushed_parts().unwrap();
+    let view = model.view_trainer(&home[1].pose).unwrap();
+    assert_eq!(view.tile, Some(first));
+    assert_eq!(view.trainer.render(&home[1].pose, &home[1].intrinsics).unwrap().rgb, before.rgb);
+    assert!(log.seen().iter().any(|s| matches!(s, Seen::Render { tag, .. } if tag == "look back")));
+    assert!(!log.seen().iter().any(|s| matches!(s, Seen::Problem(_))), "{:?}", log.seen());
+
+    // the checkpoint writes every tile that changed, and the current one to the checkpoint file
+    assert!(session.save_checkpoint().unwrap());
+    let saved = Trainer::load(&dir.path().join("model.uwnerf")).unwrap();
+    assert_eq!(saved.keyframes().len(), 2);
+    assert_eq!(Trainer::load(&tiles_dir.join(second.file_name())).unwrap().keyframes().len(), 2);
+    assert_eq!(Trainer::load(&tiles_dir.join(first.file_name())).unwrap().keyframes().len(), 3);
+}
+
+#[test]
+fn a_tile_folder_that_cannot_be_made_leaves_one_trainer_and_says_so() {
+    use crate::submaps::tests::{tiling, views_at};
+    let dir = tempfile::tempdir().unwrap();
+    let blocked = dir.path().join("tiles");
+    std::fs::write(&blocked, b"a file where the folder must go").unwrap();
+    let settings = SubmapSettings { tiling: tiling(2), dir: blocked, backend: BackendChoice::Cpu };
+    let config = SessionConfig { submaps: Some(settings), ..Default::default() };
+    let log = Log::default();
+    let mut session = Session::new(trainer(), config, log.clone()).unwrap();
+    let all: Vec<View> =
+        views_at(2, 5.0, 5.0).into_iter().chain(views_at(2, 35.0, 5.0)).chain(views_at(1, 65.0, 5.0)).collect();
+    for (i, v) in all.iter().enumerate() {
+        session.add_keyframe(posed(i, v, 1.0), 0.0).unwrap();
+    }
+    assert!(session.model().tiles().is_none());
+    assert_eq!(session.trainer().keyframes().len(), 5);
+    let refused = log.seen().iter().filter(|s| matches!(s, Seen::Problem(k) if k.contains("submaps refused"))).count();
+    assert_eq!(refused, 1, "said once: {:?}", log.seen());
+    session.step().unwrap();
 }

@@ -5,10 +5,10 @@
 
 use std::time::Instant;
 
-use uw_nerf::{Trainer, WaterEstimate};
+use uw_nerf::WaterEstimate;
 use uw_water::keyframes::{KeyframeWater, KeyframeWaterSettings, WaterWork};
 
-use crate::{Budget, Event, Observer, ObserverError, TrainClock};
+use crate::{Budget, Event, Model, Observer, ObserverError, TrainClock};
 
 /// One refit fed back (or refused).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -60,7 +60,8 @@ impl<T> Observer<T> for WaterFeedback {
         self.pending.first().is_some_and(|p| p.reached(clock))
     }
 
-    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, model: &mut Model, clock: TrainClock) -> Result<(), ObserverError> {
+        let trainer = model.trainer_mut();
         while self.pending.first().is_some_and(|p| p.reached(clock)) {
             self.pending.remove(0);
         }

@@ -29,7 +29,19 @@ fn points_of(trainer: &mut Trainer, k: usize, scale: f64, out: &mut Vec<([f32; 3
     Ok(())
 }
 
+/// The tile folder of a model folder or checkpoint, when the model was cut into tiles:
+/// `tiles/` in the model folder (`uwrecon run`), or the checkpoint's name with `.tiles`
+/// (nerf_node).
+pub fn tiles_of(model: &Path) -> Option<std::path::PathBuf> {
+    let checkpoint = crate::nerf::checkpoint_path(model);
+    let beside = checkpoint.with_extension("tiles");
+    let run = checkpoint.parent().map(|d| d.join("tiles"));
+    [Some(beside), run].into_iter().flatten().find(|d| d.join(uw_session::submaps::TILING_FILE).is_file())
+}
+
 /// Renders every keyframe of the model at `scale` and writes the points to `ply` (atomically).
+/// A model cut into tiles ([`tiles_of`]) is exported a tile at a time, each tile giving the
+/// points within its core: one surface where tiles overlap, and the memory of one tile.
 pub fn export_ply(
     model: &Path,
     ply: &Path,
@@ -38,15 +50,39 @@ pub fn export_ply(
     progress: bool,
 ) -> anyhow::Result<ExportSummary> {
     anyhow::ensure!(scale > 0.0 && scale <= 1.0, "--scale must be in (0, 1], got {scale}");
-    let mut trainer = Trainer::load_on(&crate::nerf::checkpoint_path(model), backend)?;
-    let views = trainer.keyframes().len();
-    let bar = crate::progress::bar(progress, views as u64, "export");
     let mut points = Vec::new();
-    for k in 0..views {
-        points_of(&mut trainer, k, scale, &mut points)?;
-        bar.inc(1);
+    let mut views = 0;
+    match tiles_of(model) {
+        None => {
+            let mut trainer = Trainer::load_on(&crate::nerf::checkpoint_path(model), backend)?;
+            views = trainer.keyframes().len();
+            let bar = crate::progress::bar(progress, views as u64, "export");
+            for k in 0..views {
+                points_of(&mut trainer, k, scale, &mut points)?;
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+        }
+        Some(dir) => {
+            let (tiling, tiles) = uw_session::submaps::stored_tiles(&dir)?;
+            let bar = crate::progress::bar(progress, tiles.len() as u64, "export tiles");
+            let mut tile_points = Vec::new();
+            for (tile, path) in tiles {
+                let mut trainer = Trainer::load_on(&path, backend).with_context(|| format!("{tile}"))?;
+                for k in 0..trainer.keyframes().len() {
+                    points_of(&mut trainer, k, scale, &mut tile_points)?;
+                }
+                views += trainer.keyframes().len();
+                let inside = |p: &[f32; 3]| {
+                    let point = nalgebra::Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                    tiling.core_tile(&point).is_ok_and(|t| t == tile)
+                };
+                points.extend(tile_points.drain(..).filter(|(p, _)| inside(p)));
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+        }
     }
-    bar.finish_and_clear();
     if let Some(dir) = ply.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

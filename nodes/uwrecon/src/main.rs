@@ -407,6 +407,13 @@ struct RunArgs {
     /// Seed of initialization and ray sampling (overrides the config's).
     #[arg(long)]
     seed: Option<u64>,
+    /// One model however long the dive, instead of tiles (OUT/model/tiles) once the survey
+    /// leaves its first one.
+    #[arg(long)]
+    no_submaps: bool,
+    /// Side of a tile, metres.
+    #[arg(long, default_value_t = 20.0)]
+    tile_size: f64,
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
@@ -471,6 +478,10 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         interrupt,
         test_time_poses: a.test_time_poses.then(Default::default),
         backend: a.backend,
+        submaps: (!a.no_submaps).then(|| {
+            let overlap_m = uw_session::submaps::SubmapConfig::default().overlap_m.min(a.tile_size / 4.0);
+            uw_session::submaps::SubmapConfig { tile_m: a.tile_size, overlap_m, ..Default::default() }
+        }),
         ..Default::default()
     };
     let report = uwrecon::run::run(&a.bag, &a.out, &opts)?;

@@ -180,11 +180,11 @@ pub fn train(dataset: &Path, model: &Path, opts: &TrainOptions) -> anyhow::Resul
         },
     )?;
     bar.finish_and_clear();
-    let (trainer, held_out, clock) = session.flushed_parts()?;
+    let (trained, held_out, clock) = session.flushed_parts()?;
     if !held_out.frames().is_empty() {
         let holdout_dir = model.join("holdout");
         std::fs::create_dir_all(&holdout_dir)?;
-        held_out.evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
+        held_out.evaluate(trained, clock, None, EvalPoses::System, |f, r, rgb| {
             let name = png_name(&held[f.index].file_path);
             Ok(write_rgb_png(&holdout_dir.join(name), r.width, r.height, rgb.to_vec())?)
         })?;

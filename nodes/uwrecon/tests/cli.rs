@@ -948,6 +948,8 @@ fn interrupted_run_saves_a_usable_model_and_report() {
         "0.25",
     ]);
     assert!(!out.join("model/checkpoint.uwnerf.part").exists());
+    // a short dive stays on its first tile: one model, as without submaps
+    assert!(report["nerf"]["tiles"].is_null() && !out.join("model/tiles").exists(), "{}", report["nerf"]);
 }
 
 /// A drifting lawnmower survey through `run --refine-poses`: the report gives the corrections
@@ -1024,4 +1026,84 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     // nerfstudio's reader (ours) takes the file back
     let back = uw_nerf::dataset::Transforms::read(&transforms).unwrap();
     assert_eq!(back.frame_camera(0).unwrap().0.width, 80);
+}
+
+/// A survey longer than a tile: `run` cuts it into tiles (`OUT/model/tiles`), scores the
+/// held-out frames from the tiles they look at, says so in the report, and `export --ply`
+/// writes one cloud across the tiles, each tile giving the points of its core.
+#[test]
+fn a_survey_beyond_its_first_tile_is_cut_into_tiles_and_exported_across_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("survey.mcap");
+    ok(&["synth", "--out", s(&bag), "--survey", "lawnmower", "--leg-length", "4", "--size", "80x60", "--fps", "3"]);
+    let cfg = small_nerf_config(dir.path());
+    let out = dir.path().join("run");
+    let run = |out: &Path| {
+        ok(&[
+            "run",
+            s(&bag),
+            "--out",
+            s(out),
+            "--steps",
+            "20",
+            "--config",
+            s(&cfg),
+            "--tile-size",
+            "2",
+            "--max-holdout",
+            "4",
+            "--eval-frames",
+            "1",
+            "--flythrough",
+            "0",
+            "--no-recording",
+            "--quiet",
+        ])
+    };
+    let stdout = run(&out);
+    assert!(stdout.contains("tiles: "), "{stdout}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let tiles = &report["nerf"]["tiles"];
+    let made = tiles["tiles"].as_u64().unwrap_or_else(|| panic!("no tiles: {}", report["nerf"]));
+    assert!(made >= 4, "{tiles}");
+    assert!(tiles["in_memory"].as_u64().unwrap() <= 4, "the default budget: {tiles}");
+    let folder = out.join("model/tiles");
+    let names: Vec<String> =
+        std::fs::read_dir(&folder).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let files = names.iter().filter(|n| n.starts_with("tile_") && n.ends_with(".uwnerf")).count();
+    assert_eq!(files as u64, made, "every tile written at the end: {names:?}");
+    let archived = std::fs::read_dir(folder.join("keyframes"))
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".json"));
+    let archived = archived.count();
+    assert_eq!(archived as u64, report["keyframes"]["selected"].as_u64().unwrap(), "every keyframe archived");
+    let rows = report["nerf"]["eval"].as_array().unwrap();
+    let last = rows.iter().rev().find(|r| r["method"] == "nerf").unwrap();
+    assert_eq!(last["frames"], 4, "every held-out frame scored: {rows:?}");
+
+    // the export: every tile's keyframes rendered, one cloud spanning several tiles
+    let ply = dir.path().join("cloud.ply");
+    let text = ok(&["export", "--model", s(&out.join("model")), "--ply", s(&ply), "--quiet"]);
+    let views: usize = text.split(" points from ").nth(1).and_then(|t| t.split(' ').next()?.parse().ok()).unwrap();
+    assert!(views >= archived, "keyframes near a border are in two tiles: {text}");
+    let bytes = std::fs::read(&ply).unwrap();
+    let body = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let points: Vec<[f32; 2]> = bytes[body..]
+        .chunks_exact(15)
+        .map(|p| [0, 4].map(|o| f32::from_le_bytes(p[o..o + 4].try_into().unwrap())))
+        .collect();
+    assert!(!points.is_empty(), "{text}");
+    let span = |k: usize| {
+        let (lo, hi) = points.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
+        hi - lo
+    };
+    assert!(span(0).max(span(1)) > 2.0, "the cloud spans more than one 2 m tile");
+
+    // the same output folder again: the earlier tiles go, the run starts afresh
+    let stray = folder.join("tile_99_99.uwnerf");
+    std::fs::write(&stray, b"an earlier run's tile").unwrap();
+    run(&out);
+    assert!(!stray.exists(), "the earlier run's tiles are gone");
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(again["nerf"]["tiles"]["tiles"], made, "the same survey, the same tiles");
 }

@@ -295,10 +295,10 @@ impl Observer<Header> for Outbox {
         self.poses.as_ref().is_some_and(|p| Instant::now() >= p.next)
     }
 
-    fn inspect(&mut self, trainer: &mut Trainer, _clock: uw_session::TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, model: &mut uw_session::Model, _clock: uw_session::TrainClock) -> Result<(), ObserverError> {
         if let Some(p) = &mut self.poses {
             p.next = Instant::now() + p.every;
-            if let Some((tf, path)) = p.messages(trainer) {
+            if let Some((tf, path)) = p.messages(model.trainer()) {
                 let _ = self.out.send(Output::Poses { tf, path });
             }
         }

@@ -42,17 +42,25 @@ impl std::fmt::Display for BackendChoice {
     }
 }
 
+/// Set once `Auto` found no usable hardware GPU: later `Auto` backends (a survey's tiles, say)
+/// go to the CPU without probing the adapters again.
+static NO_HARDWARE_GPU: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// The backend `choice` names for `model`, initialized from `seed`. Under `Auto` a GPU that
-/// cannot be used is logged and the CPU backend is returned; under `Gpu` it is an error.
+/// cannot be used is logged and the CPU backend is returned (and so on for the rest of the
+/// process); under `Gpu` it is an error.
 pub fn make_backend(model: Model, seed: u64, choice: BackendChoice) -> Result<Box<dyn NerfBackend>, NerfError> {
+    use std::sync::atomic::Ordering;
     let gpu = |filter| GpuContext::new(filter).and_then(|ctx| GpuBackend::new(ctx, model.clone(), seed));
     match choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(model, seed))),
         BackendChoice::Gpu => Ok(Box::new(gpu(AdapterFilter::Any).map_err(BackendError::from)?)),
+        BackendChoice::Auto if NO_HARDWARE_GPU.load(Ordering::Relaxed) => Ok(Box::new(CpuBackend::new(model, seed))),
         BackendChoice::Auto => match gpu(AdapterFilter::Hardware) {
             Ok(b) => Ok(Box::new(b)),
             Err(e) => {
                 log::info!("backend auto: {e}; training on the CPU");
+                NO_HARDWARE_GPU.store(true, Ordering::Relaxed);
                 Ok(Box::new(CpuBackend::new(model, seed)))
             }
         },

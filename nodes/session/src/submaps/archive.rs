@@ -79,6 +79,11 @@ impl KeyframeArchive {
         self.next_id
     }
 
+    /// Whether keyframe `id` is archived (its description is there).
+    pub fn contains(&self, id: u64) -> bool {
+        self.paths(id).1.is_file()
+    }
+
     fn paths(&self, id: u64) -> (PathBuf, PathBuf) {
         (self.dir.join(format!("kf_{id}.png")), self.dir.join(format!("kf_{id}.json")))
     }

@@ -5,8 +5,10 @@ use uw_nerf::config::{HashGridConfig, TrainConfig};
 use uw_nerf::synthetic::{View, views};
 
 use super::*;
+use crate::model::Model;
 
-fn small_config() -> NerfConfig {
+fn small_config() -> uw_nerf::NerfConfig {
+    use uw_nerf::NerfConfig;
     NerfConfig {
         grid: HashGridConfig { levels: 4, log2_table_size: 12, max_resolution: 128.0, ..Default::default() },
         train: TrainConfig { samples_per_step: 2048, min_rays_per_step: 64, ..Default::default() },
@@ -14,13 +16,14 @@ fn small_config() -> NerfConfig {
     }
 }
 
-/// Tiles of 10 m with 2 m of overlap; the look point is the camera centre.
-fn tiling(max_active_tiles: usize) -> SubmapConfig {
-    SubmapConfig { tile_m: 10.0, overlap_m: 2.0, look_distance_m: 0.0, max_active_tiles }
+/// Tiles of 10 m with 2 m of overlap from the world's origin; the look point is the camera
+/// centre.
+pub(crate) fn tiling(max_active_tiles: usize) -> SubmapConfig {
+    SubmapConfig { tile_m: 10.0, overlap_m: 2.0, look_distance_m: 0.0, max_active_tiles, origin: Some([0.0, 0.0]) }
 }
 
 /// The analytic scene's views, moved so that their cameras sit at `x`, `y`.
-fn views_at(n: usize, x: f64, y: f64) -> Vec<View> {
+pub(crate) fn views_at(n: usize, x: f64, y: f64) -> Vec<View> {
     let mut all = views(n, 24, 18, 1.0);
     let first = all[0].pose.translation.vector;
     for v in &mut all {
@@ -29,16 +32,35 @@ fn views_at(n: usize, x: f64, y: f64) -> Vec<View> {
     all
 }
 
-fn add(tiles: &mut TileSet, v: &View) -> (u64, Vec<TileProblem>) {
-    tiles.add_keyframe(&v.rgb, v.intrinsics, v.pose, Some(1), None).unwrap()
+/// A model holding `first`, cut into tiles kept in `dir`.
+fn open(tiling: SubmapConfig, dir: &Path, first: &View) -> Model {
+    let mut trainer = Trainer::new(small_config()).unwrap();
+    trainer.add_keyframe_at(KeyframeImage::Rgb8(&first.rgb), first.intrinsics, first.pose, Some(1)).unwrap();
+    resume(tiling, dir, trainer)
 }
 
-fn train(tiles: &mut TileSet, steps: usize) {
+/// A model over `trainer`, cut into tiles kept in `dir`.
+fn resume(tiling: SubmapConfig, dir: &Path, trainer: Trainer) -> Model {
+    let mut model = Model::new(trainer);
+    let problems = model.start_tiles(tiling, BackendChoice::Cpu, dir).unwrap();
+    assert!(problems.is_empty(), "{problems:?}");
+    model
+}
+
+fn add(model: &mut Model, v: &View) -> (u64, Vec<TileProblem>) {
+    model.add_keyframe(&v.rgb, v.intrinsics, v.pose, Some(1), None).unwrap()
+}
+
+fn train(model: &mut Model, steps: usize) {
     for _ in 0..steps {
-        tiles.training_trainer().unwrap().step().unwrap();
-        let current = tiles.current().unwrap();
-        tiles.mark_dirty(current);
+        model.trainer_mut().step().unwrap();
     }
+}
+
+/// The tile a view at `pose` renders from, and the problems on the way.
+fn view(model: &mut Model, pose: &Isometry3<f64>) -> (TileId, Vec<TileProblem>) {
+    let view = model.view_trainer(pose).unwrap();
+    (view.tile.unwrap(), view.problems)
 }
 
 #[test]
@@ -56,6 +78,19 @@ fn tiles_hold_their_core_and_the_overlap_around_it() {
     for (x, y) in [(f64::NAN, 0.0), (0.0, f64::INFINITY), (1e12, 0.0)] {
         assert!(matches!(c.core_tile(&Vector3::new(x, y, 0.0)), Err(SubmapError::OutsideMap(_))));
     }
+    // without an origin, the first keyframe looks at the centre of tile (0, 0), and a dive
+    // starting at the odometry frame's origin has half a tile and the overlap either way
+    let v = &views_at(1, 0.3, -0.2)[0];
+    let mut trainer = Trainer::new(small_config()).unwrap();
+    trainer.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose, None).unwrap();
+    let free = SubmapConfig { origin: None, ..c.clone() };
+    let anchored = free.anchored(trainer.keyframes());
+    let centre = anchored.centre(t(0, 0));
+    assert!((centre[0] - 0.3).abs() < 1e-9 && (centre[1] + 0.2).abs() < 1e-9, "{centre:?}");
+    let model = Model::new(trainer);
+    let moved = |dx: f64| Translation3::new(dx, 0.0, 0.0) * v.pose;
+    assert!(!model.leaves_first_tile(&free, &moved(-6.5)) && !model.leaves_first_tile(&free, &moved(6.5)));
+    assert!(model.leaves_first_tile(&free, &moved(-7.5)) && model.leaves_first_tile(&free, &moved(7.5)));
     // the look point is along the optical axis
     let down = Isometry3::from_parts(
         Translation3::new(5.0, 5.0, 0.0),
@@ -71,6 +106,7 @@ fn tiles_hold_their_core_and_the_overlap_around_it() {
         SubmapConfig { overlap_m: -1.0, ..c.clone() },
         SubmapConfig { look_distance_m: f64::NAN, ..c.clone() },
         SubmapConfig { max_active_tiles: 0, ..c.clone() },
+        SubmapConfig { origin: Some([f64::NAN, 0.0]), ..c.clone() },
     ] {
         assert!(matches!(bad.validate(), Err(SubmapError::Config(_))), "{bad:?}");
     }
@@ -79,20 +115,20 @@ fn tiles_hold_their_core_and_the_overlap_around_it() {
 #[test]
 fn a_tile_left_behind_is_frozen_and_comes_back_as_it_was() {
     let dir = tempfile::tempdir().unwrap();
-    let mut tiles = TileSet::open(tiling(1), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
     let first = views_at(3, 5.0, 5.0);
-    for v in &first {
+    let mut tiles = open(tiling(1), dir.path(), &first[0]);
+    for v in &first[1..] {
         assert!(add(&mut tiles, v).1.is_empty());
     }
     let home = TileId { x: 0, y: 0 };
-    assert_eq!(tiles.current(), Some(home));
+    assert_eq!(tiles.tiles().unwrap().current(), home);
     train(&mut tiles, 5);
     let (steps, ids) = {
-        let t = tiles.trainer_in_memory(home).unwrap();
+        let t = tiles.tile_trainer(home).unwrap();
         (t.step_count(), t.keyframes().iter().map(|k| k.id).collect::<Vec<_>>())
     };
     assert_eq!(ids, vec![0, 1, 2]);
-    let before = tiles.training_trainer().unwrap().render(&first[1].pose, &first[1].intrinsics).unwrap();
+    let before = tiles.trainer_mut().render(&first[1].pose, &first[1].intrinsics).unwrap();
 
     // the vehicle moves on: the first tile goes to disk, the new one alone is in memory
     let far = views_at(2, 35.0, 5.0);
@@ -100,94 +136,102 @@ fn a_tile_left_behind_is_frozen_and_comes_back_as_it_was() {
         assert!(add(&mut tiles, v).1.is_empty());
     }
     let away = TileId { x: 3, y: 0 };
-    assert_eq!(tiles.current(), Some(away));
-    assert_eq!(tiles.active_count(), 1);
-    assert!(!tiles.is_active(home) && tiles.tile_path(home).exists());
-    assert_eq!(tiles.trainer_in_memory(away).unwrap().keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [3, 4]);
+    assert_eq!(tiles.tiles().unwrap().current(), away);
+    assert_eq!(tiles.tiles().unwrap().active_count(), 1);
+    assert!(!tiles.tiles().unwrap().is_active(home) && tiles.tiles().unwrap().tile_path(home).exists());
+    assert_eq!(tiles.tile_trainer(away).unwrap().keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [3, 4]);
 
     // a view of the first tile brings it back with its training
-    let (tile, problems) = tiles.tile_for_view(&first[1].pose).unwrap().unwrap();
+    let (tile, problems) = view(&mut tiles, &first[1].pose);
     assert_eq!((tile, problems.len()), (home, 0));
-    let back = tiles.trainer_in_memory(home).unwrap();
+    let back = tiles.tile_trainer(home).unwrap();
     assert_eq!(back.step_count(), steps);
     let after = back.render(&first[1].pose, &first[1].intrinsics).unwrap();
     assert_eq!(before.rgb, after.rgb);
     // the current tile stays in memory beside it until the budget is enforced again
-    assert!(tiles.is_active(away));
+    assert!(tiles.tiles().unwrap().is_active(away));
 
     // a new session finds both tiles on disk and goes on numbering keyframes after them
-    drop(tiles.save_all());
+    assert!(tiles.save_tiles().is_empty());
     drop(tiles);
-    let mut again = TileSet::open(tiling(1), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
-    assert_eq!(again.tiles().collect::<Vec<_>>(), [home, away]);
+    let resumed = Trainer::load(&dir.path().join(home.file_name())).unwrap();
+    // a folder cut with another tiling is refused, and the model stays one trainer
+    let mut other = Model::new(Trainer::load(&dir.path().join(home.file_name())).unwrap());
+    let err = other.start_tiles(SubmapConfig { tile_m: 12.0, ..tiling(1) }, BackendChoice::Cpu, dir.path());
+    assert!(matches!(err, Err(SubmapError::OtherTiling(..))), "{err:?}");
+    assert!(other.tiles().is_none());
+    let (stored, files) = stored_tiles(dir.path()).unwrap();
+    assert_eq!((stored.tile_m, files.iter().map(|f| f.0).collect::<Vec<_>>()), (10.0, vec![home, away]));
+    let mut again = resume(tiling(1), dir.path(), resumed);
+    assert_eq!((again.tiles().unwrap().tiles(), again.tiles().unwrap().current()), (vec![home, away], home));
     assert_eq!(add(&mut again, &first[0]).0, 5);
 }
 
 #[test]
 fn a_corrupt_tile_retrains_from_its_keyframes_and_the_others_are_untouched() {
     let dir = tempfile::tempdir().unwrap();
-    let mut tiles = TileSet::open(tiling(1), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
     let home = TileId { x: 0, y: 0 };
     let first = views_at(3, 5.0, 5.0);
-    first.iter().for_each(|v| drop(add(&mut tiles, v)));
+    let mut tiles = open(tiling(1), dir.path(), &first[0]);
+    first[1..].iter().for_each(|v| drop(add(&mut tiles, v)));
     train(&mut tiles, 3);
     views_at(2, 35.0, 5.0).iter().for_each(|v| drop(add(&mut tiles, v)));
     views_at(2, 65.0, 5.0).iter().for_each(|v| drop(add(&mut tiles, v)));
     let middle = TileId { x: 3, y: 0 };
-    let middle_bytes = std::fs::read(tiles.tile_path(middle)).unwrap();
+    let middle_bytes = std::fs::read(tiles.tiles().unwrap().tile_path(middle)).unwrap();
 
     // the first tile's checkpoint is damaged on disk
-    let path = tiles.tile_path(home);
+    let path = tiles.tiles().unwrap().tile_path(home);
     let mut bytes = std::fs::read(&path).unwrap();
     let n = bytes.len();
     bytes[n / 2] ^= 0xff;
     std::fs::write(&path, &bytes).unwrap();
-    let (tile, problems) = tiles.tile_for_view(&first[0].pose).unwrap().unwrap();
+    let (tile, problems) = view(&mut tiles, &first[0].pose);
     assert_eq!(tile, home);
     assert_eq!(problems.len(), 1, "{problems:?}");
     assert!(problems[0].kind.contains("retrains"), "{problems:?}");
     assert!(problems[0].detail.contains("3 archived keyframes restored, 0 unreadable"), "{problems:?}");
-    let retrained = tiles.trainer_in_memory(home).unwrap();
+    let retrained = tiles.tile_trainer(home).unwrap();
     assert_eq!(retrained.keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [0, 1, 2]);
     assert_eq!(retrained.keyframes()[1].rgb, first[1].rgb);
     assert_eq!(retrained.step_count(), 0);
-    assert_eq!(std::fs::read(tiles.tile_path(middle)).unwrap(), middle_bytes);
+    assert_eq!(std::fs::read(tiles.tiles().unwrap().tile_path(middle)).unwrap(), middle_bytes);
 
     // a missing checkpoint retrains the same way
-    let middle_path = tiles.tile_path(middle);
+    let middle_path = tiles.tiles().unwrap().tile_path(middle);
     std::fs::remove_file(&middle_path).unwrap();
-    let (_, problems) = tiles.tile_for_view(&views_at(2, 35.0, 5.0)[0].pose).unwrap().unwrap();
+    let (_, problems) = view(&mut tiles, &views_at(2, 35.0, 5.0)[0].pose);
     assert!(problems.iter().any(|p| p.detail.contains("2 archived keyframes restored")), "{problems:?}");
 }
 
 #[test]
 fn a_tile_that_cannot_be_written_stays_in_memory_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
-    let mut tiles = TileSet::open(tiling(1), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
     let home = TileId { x: 0, y: 0 };
-    views_at(2, 5.0, 5.0).iter().for_each(|v| drop(add(&mut tiles, v)));
+    let first = views_at(2, 5.0, 5.0);
+    let mut tiles = open(tiling(1), dir.path(), &first[0]);
+    drop(add(&mut tiles, &first[1]));
     // a folder where the checkpoint must go: the rename over it fails as a full disk would
-    std::fs::create_dir(tiles.tile_path(home)).unwrap();
+    std::fs::create_dir(tiles.tiles().unwrap().tile_path(home)).unwrap();
     let (_, problems) = add(&mut tiles, &views_at(2, 35.0, 5.0)[0]);
     assert_eq!(problems.len(), 1, "{problems:?}");
     assert_eq!(problems[0].tile, Some(home));
     assert!(problems[0].kind.contains("stays in memory"));
-    assert!(tiles.is_active(home) && tiles.trainer_in_memory(home).unwrap().keyframes().len() == 2);
+    assert!(tiles.tiles().unwrap().is_active(home) && tiles.tile_trainer(home).unwrap().keyframes().len() == 2);
     // once it can be written, the next keyframe freezes it
-    std::fs::remove_dir(tiles.tile_path(home)).unwrap();
+    std::fs::remove_dir(tiles.tiles().unwrap().tile_path(home)).unwrap();
     assert!(add(&mut tiles, &views_at(2, 36.0, 5.0)[0]).1.is_empty());
-    assert!(!tiles.is_active(home) && tiles.tile_path(home).is_file());
+    assert!(!tiles.tiles().unwrap().is_active(home) && tiles.tiles().unwrap().tile_path(home).is_file());
 }
 
 #[test]
 fn keyframes_near_a_border_train_both_tiles_under_one_id() {
     let dir = tempfile::tempdir().unwrap();
-    let mut tiles = TileSet::open(tiling(4), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
     let v = &views_at(2, 9.0, 5.0)[0];
-    let (id, problems) = add(&mut tiles, v);
-    assert!(problems.is_empty());
+    let mut tiles = open(tiling(4), dir.path(), v);
+    let id = 0;
     for tile in [TileId { x: 0, y: 0 }, TileId { x: 1, y: 0 }] {
-        let ids: Vec<u64> = tiles.trainer_in_memory(tile).unwrap().keyframes().iter().map(|k| k.id).collect();
+        let ids: Vec<u64> = tiles.tile_trainer(tile).unwrap().keyframes().iter().map(|k| k.id).collect();
         assert_eq!(ids, [id], "{tile}");
     }
 }
@@ -195,9 +239,8 @@ fn keyframes_near_a_border_train_both_tiles_under_one_id() {
 #[test]
 fn an_odometry_jump_off_the_map_changes_no_tile() {
     let dir = tempfile::tempdir().unwrap();
-    let mut tiles = TileSet::open(tiling(2), small_config(), BackendChoice::Cpu, dir.path()).unwrap();
     let v = &views_at(2, 5.0, 5.0);
-    add(&mut tiles, &v[0]);
+    let mut tiles = open(tiling(2), dir.path(), &v[0]);
     let mut jumped = v[1].clone();
     jumped.pose = Translation3::new(1e12, 0.0, 0.0) * jumped.pose;
     let err = tiles.add_keyframe(&jumped.rgb, jumped.intrinsics, jumped.pose, None, None).unwrap_err();
@@ -205,8 +248,12 @@ fn an_odometry_jump_off_the_map_changes_no_tile() {
     // a bad image is refused by the tile before anything is archived
     let err = tiles.add_keyframe(&v[1].rgb[1..], v[1].intrinsics, v[1].pose, None, None).unwrap_err();
     assert!(err.to_string().contains("values"), "{err}");
-    assert_eq!(tiles.tiles().count(), 1);
-    assert_eq!(tiles.trainer_in_memory(TileId { x: 0, y: 0 }).unwrap().keyframes().len(), 1);
+    assert_eq!(tiles.tiles().unwrap().tiles().len(), 1);
+    assert_eq!(tiles.tile_trainer(TileId { x: 0, y: 0 }).unwrap().keyframes().len(), 1);
+    // a bad image in another tile: training stays on this one, and no tile is made for it
+    let far = &views_at(2, 35.0, 5.0)[0];
+    assert!(tiles.add_keyframe(&far.rgb[1..], far.intrinsics, far.pose, None, None).is_err());
+    assert_eq!((tiles.tiles().unwrap().current(), tiles.tiles().unwrap().tiles().len()), (TileId { x: 0, y: 0 }, 1));
     // the next good keyframe takes the next id
     assert_eq!(add(&mut tiles, &v[1]).0, 1);
 }

@@ -29,12 +29,12 @@ pub(super) fn evaluate_all(
     keep: bool,
 ) -> anyhow::Result<FinalRenders> {
     let far = session.trainer().config().march.far_m as f32;
-    let (trainer, observer, clock) = session.flushed_parts()?;
+    let (model, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
     let bar = crate::progress::bar(progress, held.frames().len() as u64, "evaluate");
-    let step = trainer.step_count();
+    let step = model.trainer().step_count();
     let mut kept = FinalRenders::new();
-    let row = held.evaluate(trainer, clock, None, EvalPoses::System, |f, r, rgb| {
+    let row = held.evaluate(model, clock, None, EvalPoses::System, |f, r, rgb| {
         if keep {
             kept.insert(f.index, (rgb.to_vec(), DepthImage::of(r)));
         }
@@ -66,13 +66,14 @@ pub(super) fn evaluate_other_poses(
     bag_path: &Path,
     fit: Option<&uw_nerf::poses::PoseFitConfig>,
 ) -> anyhow::Result<()> {
-    let (trainer, observer, clock) = session.flushed_parts()?;
+    let (model, observer, clock) = session.flushed_parts()?;
     if let Some(fit) = fit {
-        observer.held.evaluate(trainer, clock, None, EvalPoses::TestTime(fit), |_, _, _| Ok(()))?;
+        observer.held.evaluate(model, clock, None, EvalPoses::TestTime(fit), |_, _, _| Ok(()))?;
     }
     let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return Ok(()) };
     let (mut exact, mut corrected) = (Vec::new(), Vec::new());
-    for kf in trainer.keyframes() {
+    // (with tiles, the current tile's keyframes)
+    for kf in model.trainer().keyframes() {
         if let Some(t) = kf.stamp_ns.and_then(|s| truth.get(&s)) {
             exact.push(t.translation.vector);
             corrected.push(kf.corrected_pose().translation.vector);
@@ -81,7 +82,7 @@ pub(super) fn evaluate_other_poses(
     let Some(to_model) = uw_session::trajectory::rigid_alignment(&exact, &corrected) else { return Ok(()) };
     let held: std::collections::HashMap<u64, Isometry3<f64>> =
         observer.held.frames().iter().filter_map(|f| Some((f.stamp_ns, to_model * truth.get(&f.stamp_ns)?))).collect();
-    observer.held.evaluate(trainer, clock, None, EvalPoses::Given(&held), |_, _, _| Ok(()))?;
+    observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |_, _, _| Ok(()))?;
     Ok(())
 }
 
@@ -103,7 +104,7 @@ pub(super) fn restoration(
     mut finals: FinalRenders,
 ) -> anyhow::Result<Option<(RestorationReport, Option<uw_water::WaterFit>)>> {
     let (w, h) = (intr.width as usize, intr.height as usize);
-    let (trainer, observer, clock) = session.flushed_parts()?;
+    let (model, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
     let pairs: Vec<(&HeldFrame, image::RgbImage)> = held
         .frames()
@@ -132,31 +133,40 @@ pub(super) fn restoration(
     kinds.push(("restored", vec![]));
     kinds.push(("water-free render", vec![]));
     kinds.push(("water-free render (NeRF medium)", vec![]));
-    // the water, fitted to the keyframes and the held-out frames (the frames the NeRF trained on)
+    // the water, fitted to the keyframes (with tiles, the current tile's) and the held-out frames,
+    // each frame's depth from the tile it looks at
     let mut fit_frames = Vec::new();
     let mut gray = Vec::new();
     let same_camera: Vec<&uw_nerf::trainer::Keyframe> =
-        trainer.keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
+        model.trainer().keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
     // within the fit's frame limit, the keyframes evenly thinned
     let room = crate::restore::FIT_MAX_FRAMES.saturating_sub(pairs.len()).max(1);
-    let keyframes: Vec<(Vec<u8>, Isometry3<f64>)> = same_camera
+    let keyframes: Vec<(Vec<u8>, Isometry3<f64>, Isometry3<f64>)> = same_camera
         .iter()
         .step_by(same_camera.len().div_ceil(room).max(1))
-        .map(|k| (k.rgb.clone(), k.corrected_pose()))
+        .map(|k| (k.rgb.clone(), k.pose, k.corrected_pose()))
         .collect();
-    // held-out frames at the poses the system has: odometry, corrected
-    let posed = |f: &HeldFrame| trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
-    let held_rgb: Vec<_> = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), posed(f))).collect();
-    for (k, (rgb, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
+    // held-out frames at the poses the system has: odometry, corrected by the tile each looks at
+    let mut held_rgb = Vec::new();
+    for (f, _) in &pairs {
+        let trainer = model.view_trainer(&f.pose)?.trainer;
+        held_rgb.push((f.image.as_raw().clone(), f.pose, trainer.corrected_pose(&f.pose, Some(f.stamp_ns))));
+    }
+    for (k, (rgb, odometry, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
+        let trainer = model.view_trainer(&odometry)?.trainer;
         let depth = trainer.surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
         let sharpness = uw_keyframe::sharpness::sharpness(&rgb, w, h, &mut gray);
         fit_frames.push(crate::restore::FitFrame { index: k, sharpness, rgb, depth, pose });
     }
     let held_slot = fit_frames.len() - pairs.len();
-    let frames_water =
-        crate::restore::fit_frames_water(trainer, &fit_frames, intr, uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT);
+    let frames_water = crate::restore::fit_frames_water(
+        model.trainer(),
+        &fit_frames,
+        intr,
+        uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT,
+    );
     drop(fit_frames);
-    let far = trainer.config().march.far_m as f32;
+    let far = model.trainer().config().march.far_m as f32;
     // a view's water: the fit with the view's gain in it, else the NeRF's own
     let water_of =
         |slot: Option<usize>, view: FitView| match (&frames_water.fit, frames_water.gain(slot, view, intr, far)) {
@@ -172,6 +182,7 @@ pub(super) fn restoration(
         }
         let t = truth.as_raw();
         let name = format!("frame_{:04}.png", f.index);
+        let trainer = model.view_trainer(&f.pose)?.trainer;
         let pose = trainer.corrected_pose(&f.pose, Some(f.stamp_ns));
         // the render through the NeRF's water, and its depth (the same in either view)
         let (rendered, depth) = match finals.remove(&f.index) {
@@ -236,7 +247,7 @@ pub(super) fn restoration(
     if kinds[0].1.is_empty() {
         return Ok(None); // interrupted before the first frame
     }
-    let (seconds, step) = (clock.seconds, trainer.step_count());
+    let (seconds, step) = (clock.seconds, model.trainer().step_count());
     let report = RestorationReport {
         frames: kinds[0].1.len(),
         restored_from: if enhanced { "enhanced" } else { "raw" }.into(),

@@ -26,7 +26,7 @@ use uw_nerf::{Intrinsics, NerfConfig, Trainer};
 use uw_record::{Recorder, RenderView};
 use uw_session::evaluation::{HeldFrame, HeldOut, baselines};
 use uw_session::water_feedback::WaterFeedback;
-use uw_session::{Budget, Event, Observer, ObserverError, Session, SessionConfig, TrainClock};
+use uw_session::{Budget, Event, Model, Observer, ObserverError, Session, SessionConfig, TrainClock};
 use uw_water::keyframes::KeyframeWaterSettings;
 
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
@@ -133,6 +133,9 @@ pub struct RunOptions {
     pub test_time_poses: Option<uw_nerf::poses::PoseFitConfig>,
     /// Which backend trains the NeRF.
     pub backend: uw_nerf::BackendChoice,
+    /// Tiles once the survey leaves its first one, kept in `OUT/model/tiles` (`None`: one
+    /// model however long the dive). Default the default tiling.
+    pub submaps: Option<uw_session::submaps::SubmapConfig>,
 }
 
 impl Default for RunOptions {
@@ -160,6 +163,7 @@ impl Default for RunOptions {
             interrupt: Arc::new(AtomicBool::new(false)),
             test_time_poses: None,
             backend: uw_nerf::BackendChoice::Auto,
+            submaps: Some(Default::default()),
         }
     }
 }
@@ -245,18 +249,18 @@ impl Observer<()> for RunObserver {
         self.held.due(clock) || Observer::<()>::wants_model(&self.feedback, clock)
     }
 
-    fn inspect(&mut self, trainer: &mut Trainer, clock: TrainClock) -> Result<(), ObserverError> {
+    fn inspect(&mut self, model: &mut Model, clock: TrainClock) -> Result<(), ObserverError> {
         if Observer::<()>::wants_model(&self.feedback, clock) {
-            Observer::<()>::inspect(&mut self.feedback, trainer, clock)?;
+            Observer::<()>::inspect(&mut self.feedback, model, clock)?;
         }
         if !self.held.due(clock) {
             return Ok(());
         }
-        Observer::<()>::inspect(&mut self.held, trainer, clock)?;
+        Observer::<()>::inspect(&mut self.held, model, clock)?;
         if let Some(row) = self.held.rows().last() {
             self.recorder.evaluation(row.step, row.train_seconds, row.psnr_db, row.csnr_db, row.ssim);
         }
-        self.record_occupancy(trainer, clock.seconds);
+        self.record_occupancy(model.trainer(), clock.seconds);
         Ok(())
     }
 }
@@ -280,15 +284,23 @@ impl RunOptions {
             self.flythrough_scale > 0.0 && self.flythrough_scale <= 1.0,
             "--flythrough-scale must be in (0, 1]"
         );
+        if let Some(tiling) = &self.submaps {
+            tiling.validate()?;
+        }
         Ok(())
     }
 
-    /// The session of a run writing its checkpoint to `checkpoint`.
-    fn session_config(&self, checkpoint: &Path) -> SessionConfig {
+    /// The session of a run writing its checkpoint to `checkpoint`, its tiles into `tiles`.
+    fn session_config(&self, checkpoint: &Path, tiles: &Path) -> SessionConfig {
         SessionConfig {
             checkpoint: Some(checkpoint.to_path_buf()),
             checkpoint_every: (self.checkpoint_every > 0.0).then(|| Duration::from_secs_f64(self.checkpoint_every)),
             selection: (!self.all_frames).then(|| self.config.keyframe.selection.clone()),
+            submaps: self.submaps.clone().map(|tiling| uw_session::SubmapSettings {
+                tiling,
+                dir: tiles.to_path_buf(),
+                backend: self.backend,
+            }),
             ..SessionConfig::default()
         }
     }
@@ -322,7 +334,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     check_writable(out)?;
     let bag = BagReader::open(bag_path)?;
     // the folders of an earlier run: their files would mix with this run's
-    for sub in ["keyframes", "renders"] {
+    for sub in ["keyframes", "renders", "model/tiles"] {
         let d = out.join(sub);
         if d.is_dir() {
             std::fs::remove_dir_all(&d).with_context(|| format!("removing the earlier {}", d.display()))?;
@@ -361,7 +373,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     };
     let mut trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
     trainer.set_frame_source(if opts.enhance { uw_nerf::FrameSource::Enhanced } else { uw_nerf::FrameSource::Raw });
-    let mut session = Session::new(trainer, opts.session_config(&checkpoint), observer)?;
+    let mut session = Session::new(trainer, opts.session_config(&checkpoint, &model_dir.join("tiles")), observer)?;
     if let Some(water) = &opts.start_water {
         let (medium, color) = water.as_prior();
         session.trainer_mut().set_water(&medium, color, opts.hold_fed_water)?;
@@ -437,9 +449,9 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         }
     }
     report.nerf.eval.extend(session.observer().held.rows().iter().cloned());
-    let (trainer, observer, clock) = session.flushed_parts()?;
-    observer.record_occupancy(trainer, clock.seconds);
-    observer.record_keyframe_paths(trainer, clock.seconds);
+    let (model, observer, clock) = session.flushed_parts()?;
+    observer.record_occupancy(model.trainer(), clock.seconds);
+    observer.record_keyframe_paths(model.trainer(), clock.seconds);
     eval_s += t_e.elapsed().as_secs_f64();
     report.timings_s.evaluate = eval_s;
 
@@ -642,6 +654,13 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.water_feedback = session.observer().feedback.log().to_vec();
     report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
     report.nerf.poses = pose_report(trainer, bag_path);
+    report.nerf.tiles = session.model().tiles().map(|t| report::TilesReport {
+        tiles: t.tiles().len(),
+        in_memory: t.active_count(),
+        current: [t.current().x, t.current().y],
+        tile_m: t.config().tile_m,
+        folder: t.dir().display().to_string(),
+    });
 }
 
 /// The keyframes' corrections and, on a synthetic dive, their trajectory errors before and

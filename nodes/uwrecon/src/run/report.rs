@@ -105,6 +105,35 @@ pub struct NerfReport {
     pub water_feedback: Vec<uw_session::water_feedback::FedBack>,
     /// Pose refinement (`--refine-poses`).
     pub poses: PoseReport,
+    /// The tiles, when the survey left its first one (the other figures here are the current
+    /// tile's).
+    pub tiles: Option<TilesReport>,
+}
+
+/// The survey's tiles at the end of a run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TilesReport {
+    /// Tiles made.
+    pub tiles: usize,
+    /// Of them, in memory at the end.
+    pub in_memory: usize,
+    /// The tile trained last, `(x, y)`.
+    pub current: [i32; 2],
+    /// Side of a tile, metres.
+    pub tile_m: f64,
+    /// The tile folder.
+    pub folder: String,
+}
+
+/// The tiles line of the summary (empty without tiles).
+fn tiles_line(t: &Option<TilesReport>) -> String {
+    match t {
+        Some(t) => format!(
+            "tiles: {} of {} m ({} in memory at the end), the last trained ({}, {}), in {}\n",
+            t.tiles, t.tile_m, t.in_memory, t.current[0], t.current[1], t.folder
+        ),
+        None => String::new(),
+    }
 }
 
 /// What pose refinement did to the keyframes' poses.
@@ -295,6 +324,9 @@ pub fn render_markdown(r: &RunReport) -> String {
         s += &format!("| {name} | {} | {} | {} |\n", fmt3(&w.attenuation), fmt3(&w.backscatter), fmt3(&w.color));
     }
     let poses = pose_lines(&n.poses);
+    if n.tiles.is_some() {
+        s += &format!("\n{}", tiles_line(&n.tiles));
+    }
     if !poses.is_empty() {
         s += &format!("\n## Poses\n{poses}");
     }
@@ -412,6 +444,7 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
             t.attenuation, t.backscatter, t.color
         );
     }
+    s += &tiles_line(&r.nerf.tiles);
     s += &pose_lines(&r.nerf.poses);
     if let Some(x) = &r.restoration {
         s += &format!(
