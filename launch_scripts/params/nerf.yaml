@@ -103,8 +103,9 @@ nerf_node:
     tile_size_m: 20.0
     # A tile also takes keyframes looking this far outside it, metres, [0, tile_size_m / 2).
     tile_overlap_m: 5.0
-    # Most tiles in memory, [1, 64]; beyond, the least recently used is frozen to disk.
-    max_active_tiles: 4
+    # Most tiles in memory, [1, 64]; beyond, the least recently used is frozen to disk (a tile
+    # of the default model takes about half a GiB).
+    max_active_tiles: 2
     # --- the model and its training ---
     # Model the water (per-channel attenuation and backscatter, SeaThru-NeRF style): the object
     # field then holds the water-free scene. false: plain compositing with a learned water

@@ -58,21 +58,71 @@ struct Header {
     frame_source: FrameSource,
 }
 
+/// A keyframe's camera, odometry pose, stamp and variances as a checkpoint describes it (JSON),
+/// and the survey tiles' keyframe archive too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyframeRecord {
+    /// Its id.
+    pub id: u64,
+    /// The camera.
+    pub intrinsics: Intrinsics,
+    /// Camera-to-world translation.
+    pub translation: [f64; 3],
+    /// Camera-to-world rotation, quaternion x, y, z, w.
+    pub rotation: [f64; 4],
+    /// Image stamp, ns (added within version 4: absent in older files).
+    #[serde(default)]
+    pub stamp_ns: Option<u64>,
+    /// The odometry pose's variances (added within version 4: absent in older files).
+    #[serde(default)]
+    pub pose_variance: Option<uw_msgs::geometry::PoseVariance>,
+}
+
+impl KeyframeRecord {
+    /// The record of a keyframe with camera-to-world `pose`.
+    pub fn new(
+        id: u64,
+        intrinsics: Intrinsics,
+        pose: &Isometry3<f64>,
+        stamp_ns: Option<u64>,
+        pose_variance: Option<uw_msgs::geometry::PoseVariance>,
+    ) -> Self {
+        let (t, q) = (pose.translation.vector, pose.rotation.quaternion());
+        KeyframeRecord {
+            id,
+            intrinsics,
+            translation: [t.x, t.y, t.z],
+            rotation: [q.i, q.j, q.k, q.w],
+            stamp_ns,
+            pose_variance,
+        }
+    }
+
+    /// The pose, checked with the variances: a finite pose with a unit rotation, finite
+    /// variances ≥ 0 (the error says what is wrong).
+    pub fn checked_pose(&self) -> Result<Isometry3<f64>, String> {
+        let [x, y, z, w] = self.rotation;
+        let pose = Isometry3::from_parts(
+            Translation3::new(self.translation[0], self.translation[1], self.translation[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        );
+        validate_pose(&pose).map_err(|e| e.to_string())?;
+        if let Some(v) = &self.pose_variance
+            && !v.diagonal.iter().all(|x| x.is_finite() && *x >= 0.0)
+        {
+            return Err(format!("pose variances {:?} are not finite and ≥ 0", v.diagonal));
+        }
+        Ok(pose)
+    }
+}
+
 #[derive(Serialize, Deserialize)]
 struct KeyframeHeader {
-    id: u64,
-    intrinsics: Intrinsics,
-    translation: [f64; 3],
-    /// x, y, z, w.
-    rotation: [f64; 4],
+    #[serde(flatten)]
+    record: KeyframeRecord,
     exposure_slot: u32,
     #[serde(default)]
-    stamp_ns: Option<u64>,
-    #[serde(default)]
     correction: PoseCorrection,
-    /// Added within version 4: absent in older files (no covariance).
-    #[serde(default)]
-    pose_variance: Option<uw_msgs::geometry::PoseVariance>,
 }
 
 struct CrcWriter<'a> {
@@ -123,19 +173,10 @@ impl Trainer {
             keyframes: self
                 .keyframes
                 .iter()
-                .map(|k| {
-                    let q = k.pose.rotation.quaternion();
-                    let t = k.pose.translation.vector;
-                    KeyframeHeader {
-                        id: k.id,
-                        intrinsics: k.intrinsics,
-                        translation: [t.x, t.y, t.z],
-                        rotation: [q.i, q.j, q.k, q.w],
-                        exposure_slot: k.exposure_slot,
-                        stamp_ns: k.stamp_ns,
-                        correction: k.correction(),
-                        pose_variance: k.pose_variance,
-                    }
+                .map(|k| KeyframeHeader {
+                    record: KeyframeRecord::new(k.id, k.intrinsics, &k.pose, k.stamp_ns, k.pose_variance),
+                    exposure_slot: k.exposure_slot,
+                    correction: k.correction(),
                 })
                 .collect(),
             backend: self.backend.describe(),
@@ -214,7 +255,7 @@ impl Trainer {
         let h: Header = serde_json::from_slice(hjson).map_err(|e| bad(format!("header: {e}")))?;
         // every section's size, checked against what is there before anything is allocated
         let mut need: u128 = 3 * 4 * h.params as u128 + 12 * h.occupancy_blocks as u128 + 4 * h.occupancy_cells as u128;
-        for k in &h.keyframes {
+        for k in h.keyframes.iter().map(|k| &k.record) {
             k.intrinsics.validate().map_err(|e| bad(format!("keyframe {}: {e}", k.id)))?;
             need += 3 * k.intrinsics.width as u128 * k.intrinsics.height as u128;
         }
@@ -253,39 +294,27 @@ impl Trainer {
         }
         let mut keyframes = Vec::with_capacity(h.keyframes.len());
         let mut slot_taken = vec![false; h.config.train.max_keyframes + 1];
-        for k in &h.keyframes {
-            match slot_taken.get_mut(k.exposure_slot as usize) {
+        for header in &h.keyframes {
+            let (k, slot) = (&header.record, header.exposure_slot);
+            match slot_taken.get_mut(slot as usize) {
                 Some(t) if !*t => *t = true,
                 _ => {
-                    return Err(bad(format!(
-                        "keyframe {}: exposure slot {} taken or out of range",
-                        k.id, k.exposure_slot
-                    )));
+                    return Err(bad(format!("keyframe {}: exposure slot {slot} taken or out of range", k.id)));
                 }
             }
-            let [x, y, z, w] = k.rotation;
-            let pose = Isometry3::from_parts(
-                Translation3::new(k.translation[0], k.translation[1], k.translation[2]),
-                UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-            );
-            validate_pose(&pose).map_err(|e| bad(format!("keyframe {}: {e}", k.id)))?;
-            if !k.correction.is_finite() {
+            let pose = k.checked_pose().map_err(|e| bad(format!("keyframe {}: {e}", k.id)))?;
+            if !header.correction.is_finite() {
                 return Err(bad(format!("keyframe {}: pose correction is not finite", k.id)));
             }
-            if let Some(v) = &k.pose_variance
-                && !v.diagonal.iter().all(|x| x.is_finite() && *x >= 0.0)
-            {
-                return Err(bad(format!("keyframe {}: pose variances {:?} are not finite and ≥ 0", k.id, v.diagonal)));
-            }
             let rgb = take(3 * k.intrinsics.width as usize * k.intrinsics.height as usize).to_vec();
-            let learnt = LearntCorrection::new(k.correction);
+            let learnt = LearntCorrection::new(header.correction);
             let camera = Camera::from_pose(&learnt.value.apply(&pose), &origin.unwrap_or_default());
             keyframes.push(Keyframe {
                 id: k.id,
                 intrinsics: k.intrinsics,
                 pose,
                 rgb,
-                exposure_slot: k.exposure_slot,
+                exposure_slot: slot,
                 stamp_ns: k.stamp_ns,
                 pose_variance: k.pose_variance,
                 learnt,

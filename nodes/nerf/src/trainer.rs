@@ -322,6 +322,11 @@ impl Trainer {
         self.next_id = self.next_id.max(next_id);
     }
 
+    /// The id the next keyframe gets (one more than the last one given, or reserved).
+    pub fn next_id(&self) -> u64 {
+        self.next_id
+    }
+
     /// [`Trainer::add_keyframe`] with the image's stamp (ns since the epoch): its pose starts
     /// from the correction interpolated from the keyframes around it in time
     /// ([`Trainer::correction_at`]).

@@ -351,7 +351,14 @@ impl HeldOut {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
                 break;
             }
-            let view = model.view_trainer(&f.pose)?;
+            let view = match model.view_trainer(&f.pose) {
+                Ok(view) => view,
+                Err(SubmapError::OutsideMap(at)) => {
+                    log::warn!("held-out frame {}: its pose looks at {at:?}, off the map; not scored", f.index);
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
             let trainer = view.trainer;
             for p in view.problems {
                 log::warn!("held-out frame {}: {} ({})", f.index, p.kind, p.detail);
@@ -362,7 +369,7 @@ impl HeldOut {
             scores.push(score(&rgb, f.image.as_raw(), r.width as usize, r.height as usize)?);
             each(f, &r, &rgb).map_err(EvaluationError::Output)?;
         }
-        let row = EvalRow::mean(poses.method(), clock.seconds, model.trainer().step_count(), &scores);
+        let row = EvalRow::mean(poses.method(), clock.seconds, model.steps(clock.steps), &scores);
         log::info!(
             "{:.0} s, step {}, {}: held-out cSNR {:.2} dB, PSNR {:.2} dB ({} frames)",
             row.train_seconds,

@@ -41,6 +41,10 @@ use submaps::{SubmapError, TileProblem};
 /// delays the next by at least `d·(1/share − 1)`.
 pub const PERIODIC_RENDER_SHARE: f64 = 0.2;
 
+/// With tiles, [`Session::train_until`] trains each tile in turn for this many steps: once the
+/// stream is over no tile is in view, and every tile gets its share of the training left.
+pub const TILE_TURN_STEPS: u64 = 100;
+
 /// What can stop a session.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
@@ -390,13 +394,13 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         if self.model.tiles().is_some() {
             self.flush()?;
         }
-        let (id, problems) = self.model.add_keyframe(
-            frame.image.as_raw(),
-            frame.intrinsics,
-            frame.pose,
-            Some(frame.stamp_ns),
-            frame.pose_variance,
-        )?;
+        let (id, problems) = self.model.add_keyframe(submaps::NewKeyframe {
+            rgb: frame.image.as_raw(),
+            intrinsics: frame.intrinsics,
+            pose: frame.pose,
+            stamp_ns: Some(frame.stamp_ns),
+            pose_variance: frame.pose_variance,
+        })?;
         self.tile_problems(problems)?;
         self.emit(Event::Keyframe { id, frame: &frame, score })?;
         let rgb = if self.config.restored.is_some() { frame.image.into_raw() } else { Vec::new() };
@@ -436,7 +440,8 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
 
     /// Trains until `done(clock)` says so, the stop flag is set, or there is no keyframe to
     /// train on, handing the observer the model between steps when it wants it and writing
-    /// checkpoints when due. The observer is asked before the first step too.
+    /// checkpoints when due. The observer is asked before the first step too. With tiles, the
+    /// tiles take turns of [`TILE_TURN_STEPS`] steps, from the current one.
     pub fn train_until(
         &mut self,
         mut done: impl FnMut(TrainClock) -> bool,
@@ -455,6 +460,11 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             }
             self.step()?;
             trained.steps += 1;
+            if trained.steps % TILE_TURN_STEPS == 0 && self.model.tiles().is_some_and(|t| t.tiles().len() > 1) {
+                self.flush()?;
+                let problems = self.model.train_next_tile()?;
+                self.tile_problems(problems)?;
+            }
             progress(self.model.trainer(), self.clock);
             if self.checkpoint_due(Instant::now()) {
                 let t = Instant::now();
@@ -543,7 +553,9 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             return self.problem("render request before the first keyframe", "nothing to render yet".into());
         }
         match self.render(pose, scale, tag, false) {
+            // a pose off the map (with tiles) is a bad request too
             Err(SessionError::Nerf(e)) => self.problem("render failed", e.to_string()),
+            Err(SessionError::Submap(e)) => self.problem("render failed", e.to_string()),
             other => other.map(drop),
         }
     }
@@ -602,6 +614,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
             Ok(rendered) if self.config.restored.is_some() => self.restore_latest(&DepthImage::of(&rendered))?,
             Ok(_) => {}
             Err(SessionError::Nerf(e)) => self.problem("render failed", e.to_string())?,
+            Err(SessionError::Submap(e)) => self.problem("render failed", e.to_string())?,
             Err(e) => return Err(e),
         }
         let took = now.elapsed();

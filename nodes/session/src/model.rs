@@ -5,11 +5,9 @@
 use std::path::Path;
 
 use nalgebra::Isometry3;
-use uw_msgs::Intrinsics;
-use uw_msgs::geometry::PoseVariance;
 use uw_nerf::{BackendChoice, KeyframeImage, Trainer};
 
-use crate::submaps::{SubmapConfig, SubmapError, TileId, TileProblem, TileSet, home_tile};
+use crate::submaps::{NewKeyframe, SubmapConfig, SubmapError, TileId, TileProblem, TileSet, home_tile};
 
 /// The trainer a view renders from ([`Model::view_trainer`]).
 pub struct ViewTrainer<'a> {
@@ -59,6 +57,12 @@ impl Model {
         self.tiles.as_ref()
     }
 
+    /// Training steps of the model: the trainer's, or with tiles `session_steps` (the steps
+    /// of every tile this session, which a tile's own count is a part of).
+    pub fn steps(&self, session_steps: u64) -> u64 {
+        if self.tiles.is_some() { session_steps } else { self.trainer.step_count() }
+    }
+
     /// The trainer being trained, the model over.
     pub fn into_trainer(self) -> Trainer {
         *self.trainer
@@ -101,19 +105,13 @@ impl Model {
     /// Adds a keyframe (camera-to-world odometry `pose`, its stamp and variances): to the
     /// trainer, or to the tiles that hold it ([`TileSet::add_keyframe`]). Returns its id and
     /// what went wrong with any tile on the way.
-    pub fn add_keyframe(
-        &mut self,
-        rgb: &[u8],
-        intrinsics: Intrinsics,
-        pose: Isometry3<f64>,
-        stamp_ns: Option<u64>,
-        pose_variance: Option<PoseVariance>,
-    ) -> Result<(u64, Vec<TileProblem>), SubmapError> {
+    pub fn add_keyframe(&mut self, keyframe: NewKeyframe<'_>) -> Result<(u64, Vec<TileProblem>), SubmapError> {
         if let Some(tiles) = &mut self.tiles {
-            return tiles.add_keyframe(&mut self.trainer, rgb, intrinsics, pose, stamp_ns, pose_variance);
+            return tiles.add_keyframe(&mut self.trainer, keyframe);
         }
-        let id = self.trainer.add_keyframe_at(KeyframeImage::Rgb8(rgb), intrinsics, pose, stamp_ns)?;
-        if let Err(e) = self.trainer.set_pose_variance(id, pose_variance) {
+        let k = keyframe;
+        let id = self.trainer.add_keyframe_at(KeyframeImage::Rgb8(k.rgb), k.intrinsics, k.pose, k.stamp_ns)?;
+        if let Err(e) = self.trainer.set_pose_variance(id, k.pose_variance) {
             log::warn!("keyframe {id}: {e}; its pose prior takes the default σ");
         }
         Ok((id, Vec::new()))
@@ -132,6 +130,19 @@ impl Model {
             None => &mut self.trainer,
         };
         Ok(ViewTrainer { trainer, tile: Some(tile), problems })
+    }
+
+    /// With tiles, makes the tile after the current one (in id order, round) the one trained,
+    /// loaded when frozen; returns what went wrong on the way. Nothing changes with one trainer
+    /// or one tile.
+    pub fn train_next_tile(&mut self) -> Result<Vec<TileProblem>, SubmapError> {
+        let Some(tiles) = &mut self.tiles else { return Ok(Vec::new()) };
+        let all = tiles.tiles();
+        let next = all.iter().copied().find(|t| *t > tiles.current()).or(all.first().copied());
+        match next {
+            Some(tile) if tile != tiles.current() => tiles.switch_to(&mut self.trainer, tile),
+            _ => Ok(Vec::new()),
+        }
     }
 
     /// The trainer of `tile` when it is in memory (the current tile's included).

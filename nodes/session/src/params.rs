@@ -100,7 +100,7 @@ pub struct NodeSettings {
     /// A tile also takes keyframes looking this far outside it, metres, [0, tile_size_m / 2).
     /// Default 5.
     pub tile_overlap_m: f64,
-    /// Most tiles in memory, 1–64. Default 4.
+    /// Most tiles in memory, 1–64. Default 2 (about half a GiB each with the default model).
     pub max_active_tiles: usize,
 }
 

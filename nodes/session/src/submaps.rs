@@ -20,59 +20,34 @@
 //! - **Ids** are unique across tiles: a keyframe in two tiles has the same id in both.
 
 pub mod archive;
+pub mod tiling;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Vector3};
-use serde::{Deserialize, Serialize};
+use nalgebra::Isometry3;
 use uw_msgs::Intrinsics;
 use uw_msgs::geometry::PoseVariance;
 use uw_nerf::{BackendChoice, KeyframeImage, NerfError, Trainer};
 
 use archive::{ArchivedKeyframe, KeyframeArchive};
+use tiling::claim_folder;
+pub use tiling::{MAX_ACTIVE_TILES, MAX_TILE_INDEX, SubmapConfig, TILING_FILE, TileId, home_tile, stored_tiles};
 
-/// The farthest tile from the origin, in tiles along x or y: a look point beyond is refused
-/// (an odometry fault, not a survey).
-pub const MAX_TILE_INDEX: i64 = 1 << 20;
-
-/// Largest `max_active_tiles`.
-pub const MAX_ACTIVE_TILES: usize = 64;
-
-/// The tiling a tile folder was cut with, in the folder (JSON of [`SubmapConfig`]).
-pub const TILING_FILE: &str = "tiling.json";
-
-/// Largest tiling file read back, bytes.
-const MAX_TILING_BYTES: u64 = 4096;
-
-/// How the scene is cut into tiles.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SubmapConfig {
-    /// Side of a tile's core, metres, 1–10000. Default 20: a lawnmower leg of a few tens of
-    /// metres spans one or two tiles, and one hash grid of the default size holds 20 m of
-    /// seabed at the detail it holds a 25 s dive.
-    pub tile_m: f64,
-    /// A tile also takes the keyframes whose look point lies within this distance outside its
-    /// core, metres, in [0, tile_m / 2). Default 5: about two camera footprints at 2 m altitude.
-    pub overlap_m: f64,
-    /// The look point's distance along the optical axis, metres, 0–100. Default 3: a camera
-    /// 2 m above the seabed looking 50° down sees it about 2.6 m away.
-    pub look_distance_m: f64,
-    /// Most tiles in memory, 1–64; beyond, the least recently used is frozen to disk.
-    /// Default 4.
-    pub max_active_tiles: usize,
-    /// World x, y of the corner of tile (0, 0). Default none: the first keyframe's look point
-    /// is the centre of tile (0, 0), so that a dive starts as far from a border as it can (an
-    /// odometry frame starts where the vehicle does: a grid fixed at 0 would start it on the
-    /// corner of four tiles). A tile folder keeps the origin it was cut with.
-    pub origin: Option<[f64; 2]>,
-}
-
-impl Default for SubmapConfig {
-    fn default() -> Self {
-        SubmapConfig { tile_m: 20.0, overlap_m: 5.0, look_distance_m: 3.0, max_active_tiles: 4, origin: None }
-    }
+/// A keyframe to add: its pixels (RGB8 of the camera's size), camera, camera-to-world odometry
+/// pose, image stamp and the pose's variances.
+#[derive(Debug, Clone, Copy)]
+pub struct NewKeyframe<'a> {
+    /// The pixels.
+    pub rgb: &'a [u8],
+    /// The camera.
+    pub intrinsics: Intrinsics,
+    /// Camera-to-world odometry pose (optical axes).
+    pub pose: Isometry3<f64>,
+    /// Image stamp, ns.
+    pub stamp_ns: Option<u64>,
+    /// The odometry pose's variances (`None`: the odometry gave none).
+    pub pose_variance: Option<PoseVariance>,
 }
 
 /// What submaps refuse.
@@ -95,128 +70,6 @@ pub enum SubmapError {
     Io(PathBuf, std::io::Error),
 }
 
-/// A tile: its core is `[x·tile_m, (x+1)·tile_m) × [y·tile_m, (y+1)·tile_m)` of the world's x–y.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-pub struct TileId {
-    /// Column (world x).
-    pub x: i32,
-    /// Row (world y).
-    pub y: i32,
-}
-
-impl TileId {
-    /// Its checkpoint's file name in the tile folder.
-    pub fn file_name(&self) -> String {
-        format!("tile_{}_{}.uwnerf", self.x, self.y)
-    }
-
-    /// The tile a checkpoint file name names (`tile_X_Y.uwnerf`).
-    pub fn from_file_name(name: &str) -> Option<TileId> {
-        let (x, y) = name.strip_prefix("tile_")?.strip_suffix(".uwnerf")?.split_once('_')?;
-        Some(TileId { x: x.parse().ok()?, y: y.parse().ok()? })
-    }
-}
-
-impl std::fmt::Display for TileId {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "tile ({}, {})", self.x, self.y)
-    }
-}
-
-impl SubmapConfig {
-    /// Checks every range; the error names the field.
-    pub fn validate(&self) -> Result<(), SubmapError> {
-        let bad = |m: String| Err(SubmapError::Config(m));
-        if !(self.tile_m >= 1.0 && self.tile_m <= 10_000.0) {
-            return bad(format!("tile_m {} outside [1, 10000]", self.tile_m));
-        }
-        if !(self.overlap_m >= 0.0 && self.overlap_m < self.tile_m / 2.0) {
-            return bad(format!("overlap_m {} outside [0, tile_m / 2 = {})", self.overlap_m, self.tile_m / 2.0));
-        }
-        if !(self.look_distance_m >= 0.0 && self.look_distance_m <= 100.0) {
-            return bad(format!("look_distance_m {} outside [0, 100]", self.look_distance_m));
-        }
-        if !(1..=MAX_ACTIVE_TILES).contains(&self.max_active_tiles) {
-            return bad(format!("max_active_tiles {} outside 1..={MAX_ACTIVE_TILES}", self.max_active_tiles));
-        }
-        if self.origin.is_some_and(|o| !o.iter().all(|v| v.is_finite() && v.abs() <= 1e9)) {
-            return bad(format!("origin {:?} not finite or beyond 1e9 m", self.origin));
-        }
-        Ok(())
-    }
-
-    /// Where a camera (camera-to-world, optical axes) looks: `look_distance_m` along its z axis.
-    pub fn look_point(&self, pose: &Isometry3<f64>) -> Vector3<f64> {
-        pose.translation.vector + pose.rotation * Vector3::z() * self.look_distance_m
-    }
-
-    /// The tiling with its origin set: the one given, else the first of `keyframes` (the
-    /// lowest id) looking at the centre of tile (0, 0); none without keyframes.
-    pub fn anchored(&self, keyframes: &[uw_nerf::trainer::Keyframe]) -> SubmapConfig {
-        let first = keyframes.iter().min_by_key(|k| k.id).map(|k| self.look_point(&k.pose));
-        match (self.origin, first) {
-            (None, Some(p)) if p.x.is_finite() && p.y.is_finite() => {
-                let half = self.tile_m / 2.0;
-                SubmapConfig { origin: Some([p.x - half, p.y - half]), ..self.clone() }
-            }
-            _ => self.clone(),
-        }
-    }
-
-    fn corner(&self) -> [f64; 2] {
-        self.origin.unwrap_or([0.0, 0.0])
-    }
-
-    fn index(&self, v: f64) -> Option<i32> {
-        let i = (v / self.tile_m).floor();
-        (i.is_finite() && i.abs() <= MAX_TILE_INDEX as f64).then_some(i as i32)
-    }
-
-    /// The tile whose core holds `point`.
-    pub fn core_tile(&self, point: &Vector3<f64>) -> Result<TileId, SubmapError> {
-        let [cx, cy] = self.corner();
-        match (self.index(point.x - cx), self.index(point.y - cy)) {
-            (Some(x), Some(y)) => Ok(TileId { x, y }),
-            _ => Err(SubmapError::OutsideMap([point.x, point.y])),
-        }
-    }
-
-    /// The tiles whose core grown by `overlap_m` holds `point`: the core tile first, then up to
-    /// three neighbours (the overlap is under half a tile).
-    pub fn tiles_holding(&self, point: &Vector3<f64>) -> Result<Vec<TileId>, SubmapError> {
-        let core = self.core_tile(point)?;
-        let [cx, cy] = self.corner();
-        let near = |v: f64, i: i32| {
-            let low = v - f64::from(i) * self.tile_m;
-            if low < self.overlap_m {
-                Some(i - 1)
-            } else if self.tile_m - low <= self.overlap_m {
-                Some(i + 1)
-            } else {
-                None
-            }
-        };
-        let (nx, ny) = (near(point.x - cx, core.x), near(point.y - cy, core.y));
-        let mut tiles = vec![core];
-        if let Some(x) = nx {
-            tiles.push(TileId { x, y: core.y });
-        }
-        if let Some(y) = ny {
-            tiles.push(TileId { x: core.x, y });
-        }
-        if let (Some(x), Some(y)) = (nx, ny) {
-            tiles.push(TileId { x, y });
-        }
-        Ok(tiles)
-    }
-
-    /// The centre of a tile's core (world x, y).
-    pub fn centre(&self, tile: TileId) -> [f64; 2] {
-        let [cx, cy] = self.corner();
-        [cx + (f64::from(tile.x) + 0.5) * self.tile_m, cy + (f64::from(tile.y) + 0.5) * self.tile_m]
-    }
-}
-
 /// Something that went wrong with one tile; the others and the session go on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TileProblem {
@@ -232,8 +85,11 @@ enum Slot {
     /// In memory; `used` is the tile clock at its last use, `dirty` whether it changed since
     /// it was last written.
     Active { trainer: Box<Trainer>, used: u64, dirty: bool },
-    /// On disk only.
+    /// On disk only; the archived keyframes it holds from its trainer's next id on join it
+    /// when it is loaded.
     Frozen,
+    /// Known from keyframes in its overlap, never trained: made from the archive when needed.
+    Pending,
 }
 
 /// The tiles of a survey: the current one (the one training goes to, always in memory, its
@@ -261,86 +117,6 @@ impl std::fmt::Debug for TileSet {
             .field("active", &self.active_count())
             .field("current", &self.current)
             .finish()
-    }
-}
-
-/// The tile whose core holds most of `keyframes`' look points (ties: the lowest id).
-pub fn home_tile(config: &SubmapConfig, keyframes: &[uw_nerf::trainer::Keyframe]) -> Result<TileId, SubmapError> {
-    let mut counts = BTreeMap::<TileId, usize>::new();
-    let mut refused = None;
-    for k in keyframes {
-        match config.core_tile(&config.look_point(&k.pose)) {
-            Ok(tile) => *counts.entry(tile).or_default() += 1,
-            Err(e) => refused = Some(e),
-        }
-    }
-    let best = counts.iter().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)));
-    match (best, refused) {
-        (Some((tile, _)), _) => Ok(*tile),
-        (None, Some(e)) => Err(e),
-        (None, None) => Err(SubmapError::Nerf(NerfError::NoKeyframes)),
-    }
-}
-
-/// The tiling and the tiles of a tile folder written by a session, in id order: to read the
-/// tiles back (an export, say) without a session.
-pub fn stored_tiles(dir: &Path) -> Result<(SubmapConfig, Vec<(TileId, PathBuf)>), SubmapError> {
-    let path = dir.join(TILING_FILE);
-    let config = read_tiling(&path)?.ok_or_else(|| {
-        SubmapError::Io(path.clone(), std::io::Error::new(std::io::ErrorKind::NotFound, "no tiling: not a tile folder"))
-    })?;
-    let mut tiles = Vec::new();
-    for entry in std::fs::read_dir(dir).map_err(|e| SubmapError::Io(dir.into(), e))? {
-        let entry = entry.map_err(|e| SubmapError::Io(dir.into(), e))?;
-        if let Some(tile) = entry.file_name().to_str().and_then(TileId::from_file_name) {
-            tiles.push((tile, entry.path()));
-        }
-    }
-    tiles.sort();
-    Ok((config, tiles))
-}
-
-/// The tiling stored at `path` (`None`: no file there).
-fn read_tiling(path: &Path) -> Result<Option<SubmapConfig>, SubmapError> {
-    use std::io::Read;
-    let mut text = Vec::new();
-    match std::fs::File::open(path) {
-        Ok(f) => f.take(MAX_TILING_BYTES).read_to_end(&mut text).map_err(|e| SubmapError::Io(path.into(), e))?,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(SubmapError::Io(path.into(), e)),
-    };
-    let config: SubmapConfig =
-        serde_json::from_slice(&text).map_err(|e| SubmapError::Config(format!("{}: {e}", path.display())))?;
-    config.validate().map_err(|e| SubmapError::Config(format!("{}: {e}", path.display())))?;
-    Ok(Some(config))
-}
-
-/// Writes `config` (its origin set) as the tiling of folder `dir` and returns it, or checks it
-/// against the one there and returns that (with `config`'s memory budget).
-fn claim_folder(config: &SubmapConfig, dir: &Path) -> Result<SubmapConfig, SubmapError> {
-    let path = dir.join(TILING_FILE);
-    match read_tiling(&path)? {
-        Some(stored) => {
-            let geometry = |c: &SubmapConfig| (c.tile_m, c.overlap_m, c.look_distance_m);
-            if geometry(&stored) != geometry(config) || config.origin.is_some_and(|o| Some(o) != stored.origin) {
-                let describe = |c: &SubmapConfig| {
-                    format!(
-                        "{} m tiles, {} m overlap, look point at {} m, origin {:?}",
-                        c.tile_m, c.overlap_m, c.look_distance_m, c.origin
-                    )
-                };
-                return Err(SubmapError::OtherTiling(
-                    dir.into(),
-                    format!("{} there, {} asked", describe(&stored), describe(config)),
-                ));
-            }
-            Ok(SubmapConfig { max_active_tiles: config.max_active_tiles, ..stored })
-        }
-        None => {
-            let text = serde_json::to_vec_pretty(config).map_err(|e| SubmapError::Config(e.to_string()))?;
-            uw_common::write_atomic(&path, &text).map_err(|e| SubmapError::Io(path, e))?;
-            Ok(config.clone())
-        }
     }
 }
 
@@ -404,14 +180,7 @@ impl TileSet {
             }
             let holding = set.config.tiles_holding(&set.config.look_point(&keyframe.pose)).unwrap_or_default();
             for tile in holding.into_iter().filter(|t| *t != home) {
-                match set.share(trainer, tile, &keyframe, &rgb) {
-                    Ok(p) => problems.extend(p),
-                    Err(e) => problems.push(TileProblem {
-                        tile: Some(tile),
-                        kind: "tile could not be made",
-                        detail: e.to_string(),
-                    }),
-                }
+                problems.extend(set.share(tile, &keyframe, &rgb));
             }
         }
         problems.extend(set.enforce_budget(None));
@@ -464,12 +233,9 @@ impl TileSet {
     pub fn add_keyframe(
         &mut self,
         current: &mut Box<Trainer>,
-        rgb: &[u8],
-        intrinsics: Intrinsics,
-        pose: Isometry3<f64>,
-        stamp_ns: Option<u64>,
-        pose_variance: Option<PoseVariance>,
+        keyframe: NewKeyframe<'_>,
     ) -> Result<(u64, Vec<TileProblem>), SubmapError> {
+        let NewKeyframe { rgb, intrinsics, pose, stamp_ns, pose_variance } = keyframe;
         let holding = self.config.tiles_holding(&self.config.look_point(&pose))?;
         let (core, id, previous) = (holding[0], self.next_id, self.current);
         let mut problems = self.make_current(current, core)?;
@@ -496,7 +262,7 @@ impl TileSet {
         let keyframe = ArchivedKeyframe { id, intrinsics, pose, stamp_ns, pose_variance };
         problems.extend(self.archive_keyframe(&keyframe, rgb));
         for &tile in &holding[1..] {
-            problems.extend(self.share(current, tile, &keyframe, rgb)?);
+            problems.extend(self.share(tile, &keyframe, rgb));
         }
         problems.extend(self.enforce_budget(None));
         Ok((id, problems))
@@ -511,16 +277,29 @@ impl TileSet {
         })
     }
 
-    /// Adds an archived keyframe (its id kept) to a tile other than the current one.
-    fn share(
-        &mut self,
-        current: &Trainer,
-        tile: TileId,
-        k: &ArchivedKeyframe,
-        rgb: &[u8],
-    ) -> Result<Vec<TileProblem>, SubmapError> {
-        let mut problems = self.activate(current, tile)?;
-        let Some(trainer) = self.trainer_in_memory(tile) else { return Ok(problems) };
+    /// Adds an archived keyframe (its id kept) to a tile other than the current one: right away
+    /// when the tile is in memory; otherwise it joins the tile from the archive when the tile is
+    /// next loaded (a tile never seen becomes [`Slot::Pending`]), so that a keyframe near a
+    /// border costs no tile load or write.
+    fn share(&mut self, tile: TileId, k: &ArchivedKeyframe, rgb: &[u8]) -> Vec<TileProblem> {
+        let mut problems = Vec::new();
+        let in_memory = matches!(self.others.get(&tile), Some(Slot::Active { .. }));
+        if !in_memory && !self.archive.contains(k.id) {
+            problems.push(TileProblem {
+                tile: Some(tile),
+                kind: "keyframe not shared with a neighbouring tile",
+                detail: format!("keyframe {} is not archived, and the tile is not in memory", k.id),
+            });
+            return problems;
+        }
+        let trainer = match self.others.get_mut(&tile) {
+            Some(Slot::Active { trainer, .. }) => trainer,
+            Some(Slot::Frozen | Slot::Pending) => return problems,
+            None => {
+                self.others.insert(tile, Slot::Pending);
+                return problems;
+            }
+        };
         trainer.reserve_ids(k.id);
         match trainer.add_keyframe_at(KeyframeImage::Rgb8(rgb), k.intrinsics, k.pose, k.stamp_ns) {
             Ok(_) => {
@@ -535,7 +314,7 @@ impl TileSet {
                 detail: e.to_string(),
             }),
         }
-        Ok(problems)
+        problems
     }
 
     /// The tile a view at `pose` renders from: the one whose core holds its look point when it
@@ -575,8 +354,9 @@ impl TileSet {
         }
     }
 
-    /// Writes every tile in memory that changed since it was last written; returns what
-    /// failed (those tiles stay in memory, unwritten).
+    /// Writes every tile in memory that changed since it was last written, and makes and
+    /// writes the tiles known only from keyframes in their overlap (one at a time, frozen
+    /// again after); returns what failed (those tiles stay in memory, unwritten).
     pub fn save_all(&mut self, current: &Trainer) -> Vec<TileProblem> {
         let mut dirty: Vec<TileId> = self
             .others
@@ -587,7 +367,28 @@ impl TileSet {
         if self.current_dirty {
             dirty.push(self.current);
         }
-        dirty.into_iter().filter_map(|tile| self.write(current, tile).err()).collect()
+        let mut problems: Vec<TileProblem> =
+            dirty.into_iter().filter_map(|tile| self.write(current, tile).err()).collect();
+        let pending: Vec<TileId> =
+            self.others.iter().filter(|(_, s)| matches!(s, Slot::Pending)).map(|(t, _)| *t).collect();
+        for tile in pending {
+            match self.activate(current, tile) {
+                Ok(p) => problems.extend(p),
+                Err(e) => {
+                    problems.push(TileProblem {
+                        tile: Some(tile),
+                        kind: "tile could not be made",
+                        detail: e.to_string(),
+                    });
+                    continue;
+                }
+            }
+            match self.write_other(tile) {
+                Ok(()) => drop(self.others.insert(tile, Slot::Frozen)),
+                Err(p) => problems.push(p),
+            }
+        }
+        problems
     }
 
     fn touch(&mut self, tile: TileId) {
@@ -604,6 +405,18 @@ impl TileSet {
         } else if let Some(Slot::Active { dirty, .. }) = self.others.get_mut(&tile) {
             *dirty = true;
         }
+    }
+
+    /// Makes `tile` (a tile already known) the current one, `current` holding its trainer from
+    /// now on, loaded when frozen; the tile trained until now stays in memory among the others
+    /// until the memory budget freezes it.
+    pub fn switch_to(&mut self, current: &mut Box<Trainer>, tile: TileId) -> Result<Vec<TileProblem>, SubmapError> {
+        if tile != self.current && !self.others.contains_key(&tile) {
+            return Err(SubmapError::Config(format!("{tile} is not one of the survey's tiles")));
+        }
+        let mut problems = self.make_current(current, tile)?;
+        problems.extend(self.enforce_budget(None));
+        Ok(problems)
     }
 
     /// Makes `tile` the current one (brought into memory as [`TileSet::activate`] does); the
@@ -647,9 +460,12 @@ impl TileSet {
                 return Ok(problems);
             }
             Some(Slot::Frozen) => match Trainer::load_on(&self.tile_path(tile), self.backend) {
-                Ok(trainer) => {
-                    log::info!("{tile} loaded from {}", self.tile_path(tile).display());
-                    (trainer, false)
+                Ok(mut trainer) => {
+                    // the keyframes shared with it while it was frozen
+                    let from = trainer.next_id();
+                    let (caught_up, detail) = self.fill_from_archive(&mut trainer, tile, from);
+                    log::info!("{tile} loaded from {} ({detail})", self.tile_path(tile).display());
+                    (trainer, caught_up > 0)
                 }
                 Err(e) => {
                     let (trainer, detail) = self.retrain(current, tile)?;
@@ -661,7 +477,18 @@ impl TileSet {
                     (trainer, true)
                 }
             },
-            None => (self.new_trainer(current)?, true),
+            Some(Slot::Pending) => {
+                let mut trainer = self.new_trainer(current)?;
+                let (_, detail) = self.fill_from_archive(&mut trainer, tile, 0);
+                log::info!("{tile} made from the keyframes in its overlap ({detail})");
+                (trainer, true)
+            }
+            None => {
+                // an earlier session may have archived keyframes for it
+                let mut trainer = self.new_trainer(current)?;
+                self.fill_from_archive(&mut trainer, tile, 0);
+                (trainer, true)
+            }
         };
         self.clock += 1;
         self.others.insert(tile, Slot::Active { trainer: Box::new(trainer), used: self.clock, dirty });
@@ -671,12 +498,19 @@ impl TileSet {
     /// A new trainer for `tile` holding the archived keyframes whose look point it holds.
     fn retrain(&mut self, current: &Trainer, tile: TileId) -> Result<(Trainer, String), SubmapError> {
         let mut trainer = self.new_trainer(current)?;
+        let (_, detail) = self.fill_from_archive(&mut trainer, tile, 0);
+        Ok((trainer, detail))
+    }
+
+    /// Adds to `trainer` the archived keyframes from id `from_id` on whose look point `tile`
+    /// holds; returns how many joined and what happened, in words.
+    fn fill_from_archive(&self, trainer: &mut Trainer, tile: TileId, from_id: u64) -> (usize, String) {
         let (mut restored, mut unreadable, mut default_sigma) = (0usize, 0usize, 0usize);
         let config = self.config.clone();
         let belongs = |k: &ArchivedKeyframe| {
             config.tiles_holding(&config.look_point(&k.pose)).is_ok_and(|tiles| tiles.contains(&tile))
         };
-        for entry in self.archive.keyframes(belongs) {
+        for entry in self.archive.keyframes(from_id, belongs) {
             match entry {
                 Ok((k, rgb)) => {
                     trainer.reserve_ids(k.id);
@@ -696,7 +530,7 @@ impl TileSet {
         if default_sigma > 0 {
             detail += &format!(", {default_sigma} with the default pose σ (their variances refused)");
         }
-        Ok((trainer, detail))
+        (restored, detail)
     }
 
     /// Writes `tile` (in memory) to its checkpoint.

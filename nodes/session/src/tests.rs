@@ -450,6 +450,10 @@ fn a_survey_leaving_its_first_tile_is_cut_into_tiles_and_views_render_from_their
     assert_eq!(view.trainer.render(&home[1].pose, &home[1].intrinsics).unwrap().rgb, before.rgb);
     assert!(log.seen().iter().any(|s| matches!(s, Seen::Render { tag, .. } if tag == "look back")));
     assert!(!log.seen().iter().any(|s| matches!(s, Seen::Problem(_))), "{:?}", log.seen());
+    // a request off the map is refused, and the session goes on
+    let off = Isometry3::translation(1e12, 0.0, 0.0) * home[1].pose;
+    session.render_request(&off, 1.0, &"off the map".to_string()).unwrap();
+    assert!(log.seen().iter().any(|s| matches!(s, Seen::Problem("render failed"))), "{:?}", log.seen());
 
     // the checkpoint writes every tile that changed, and the current one to the checkpoint file
     assert!(session.save_checkpoint().unwrap());
@@ -457,6 +461,14 @@ fn a_survey_leaving_its_first_tile_is_cut_into_tiles_and_views_render_from_their
     assert_eq!(saved.keyframes().len(), 2);
     assert_eq!(Trainer::load(&tiles_dir.join(second.file_name())).unwrap().keyframes().len(), 2);
     assert_eq!(Trainer::load(&tiles_dir.join(first.file_name())).unwrap().keyframes().len(), 3);
+
+    // once the stream is over, the tiles take turns: the current one, then the next (round)
+    let start = session.clock().steps;
+    session.train_until(|c| c.steps >= start + 2 * TILE_TURN_STEPS, None, |_, _| {}).unwrap();
+    assert_eq!(session.model().tiles().unwrap().current(), second, "back to the second tile's turn");
+    assert_eq!(session.trainer().step_count(), 1 + TILE_TURN_STEPS);
+    let frozen = Trainer::load(&tiles_dir.join(first.file_name())).unwrap();
+    assert_eq!(frozen.step_count(), 4 + TILE_TURN_STEPS, "the first tile had its turn, and was frozen after it");
 }
 
 #[test]

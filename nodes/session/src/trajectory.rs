@@ -35,15 +35,21 @@ pub fn rigid_alignment(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometr
     for (p, q) in a.iter().zip(b) {
         h += (p - ca) * (q - cb).transpose();
     }
-    let svd = h.svd(true, true);
+    let rotation = nearest_rotation(&h.transpose())?;
+    Some(Isometry3::from_parts(Translation3::from(cb - rotation * ca), rotation))
+}
+
+/// The rotation nearest `m` (Frobenius): `U·D·Vᵀ` of its SVD `U·S·Vᵀ`, `D` flipping the last
+/// axis when `U·Vᵀ` is a reflection. None when the SVD fails or gives non-finite values.
+fn nearest_rotation(m: &Matrix3<f64>) -> Option<UnitQuaternion<f64>> {
+    let svd = m.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
     let mut d = Matrix3::identity();
-    if (v_t.transpose() * u.transpose()).determinant() < 0.0 {
+    if (u * v_t).determinant() < 0.0 {
         d[(2, 2)] = -1.0;
     }
-    let r = v_t.transpose() * d * u.transpose();
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-    Some(Isometry3::from_parts(Translation3::from(cb - rotation * ca), rotation))
+    let r = u * d * v_t;
+    r.iter().all(|x| x.is_finite()).then(|| UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)))
 }
 
 /// The rotation `R` minimising `Σ |R·E_i − T_i|²` (Frobenius) over the orientations `E_i` of
@@ -60,14 +66,7 @@ pub fn orientation_alignment(
     for (e, t) in estimate.iter().zip(truth) {
         m += t.to_rotation_matrix().matrix() * e.to_rotation_matrix().matrix().transpose();
     }
-    let svd = m.svd(true, true);
-    let (u, v_t) = (svd.u?, svd.v_t?);
-    let mut d = Matrix3::identity();
-    if (u * v_t).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    let r = u * d * v_t;
-    r.iter().all(|x| x.is_finite()).then(|| UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)))
+    nearest_rotation(&m)
 }
 
 /// The error of `estimate` against `truth` (pairs in the same order), or None when there are

@@ -1066,7 +1066,8 @@ fn a_survey_beyond_its_first_tile_is_cut_into_tiles_and_exported_across_them() {
     let tiles = &report["nerf"]["tiles"];
     let made = tiles["tiles"].as_u64().unwrap_or_else(|| panic!("no tiles: {}", report["nerf"]));
     assert!(made >= 4, "{tiles}");
-    assert!(tiles["in_memory"].as_u64().unwrap() <= 4, "the default budget: {tiles}");
+    assert!(tiles["in_memory"].as_u64().unwrap() <= 2, "the default budget: {tiles}");
+    assert_eq!(report["nerf"]["steps"], 20, "every tile's steps");
     let folder = out.join("model/tiles");
     let names: Vec<String> =
         std::fs::read_dir(&folder).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();

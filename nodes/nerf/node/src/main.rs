@@ -332,11 +332,7 @@ impl Worker {
                     self.session.report("parameters not applied", e.to_string())?;
                 }
             }
-            while let Ok(kf) = self.keyframes.try_recv() {
-                if let Err(e) = self.session.add_keyframe(kf, 0.0) {
-                    self.session.report("keyframe rejected by the trainer", e.to_string())?;
-                }
-            }
+            self.take_keyframes()?;
             let job = self.requests.lock().ok().and_then(|mut q| q.pop_front());
             if let Some(job) = job {
                 self.session.render_request(&job.pose, job.scale, &job.header)?;
@@ -345,7 +341,19 @@ impl Worker {
                 std::thread::sleep(Duration::from_millis(10));
             }
         }
+        // keyframes received before the stop go into the final checkpoint
+        self.take_keyframes()?;
         self.session.finish().map(drop)
+    }
+
+    /// Hands the keyframes waiting in the queue to the session.
+    fn take_keyframes(&mut self) -> Result<(), uw_session::SessionError> {
+        while let Ok(kf) = self.keyframes.try_recv() {
+            if let Err(e) = self.session.add_keyframe(kf, 0.0) {
+                self.session.report("keyframe rejected by the trainer", e.to_string())?;
+            }
+        }
+        Ok(())
     }
 }
 

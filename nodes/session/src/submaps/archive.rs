@@ -1,15 +1,15 @@
 //! The keyframe archive: every keyframe of a survey on disk, so that a tile whose checkpoint is
 //! lost can be retrained. One keyframe is two files in the archive folder: `kf_ID.png` (its
-//! pixels, lossless) and `kf_ID.json` (id, intrinsics, odometry pose, stamp, variances), each
+//! pixels, lossless) and `kf_ID.json` (a [`KeyframeRecord`], as checkpoints describe keyframes), each
 //! written atomically, the JSON last: a keyframe is archived once its JSON is there.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use serde::{Deserialize, Serialize};
+use nalgebra::Isometry3;
 use uw_msgs::Intrinsics;
 use uw_msgs::geometry::PoseVariance;
+use uw_nerf::checkpoint::KeyframeRecord;
 
 /// Largest archived image side read back, pixels (the decoder allocates no more).
 pub const MAX_SIDE: u32 = 8192;
@@ -30,17 +30,6 @@ pub struct ArchivedKeyframe {
     pub stamp_ns: Option<u64>,
     /// The odometry pose's variances.
     pub pose_variance: Option<PoseVariance>,
-}
-
-#[derive(Serialize, Deserialize)]
-struct Description {
-    id: u64,
-    intrinsics: Intrinsics,
-    translation: [f64; 3],
-    /// x, y, z, w.
-    rotation: [f64; 4],
-    stamp_ns: Option<u64>,
-    pose_variance: Option<PoseVariance>,
 }
 
 /// What reading an archived keyframe met.
@@ -99,25 +88,19 @@ impl KeyframeArchive {
             .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
             .map_err(|e| ArchiveError::Corrupt(png.clone(), e.to_string()))?;
         uw_common::write_atomic(&png, &bytes).map_err(|e| ArchiveError::Io(png, e))?;
-        let (t, q) = (keyframe.pose.translation.vector, keyframe.pose.rotation.quaternion());
-        let description = Description {
-            id: keyframe.id,
-            intrinsics: keyframe.intrinsics,
-            translation: [t.x, t.y, t.z],
-            rotation: [q.i, q.j, q.k, q.w],
-            stamp_ns: keyframe.stamp_ns,
-            pose_variance: keyframe.pose_variance,
-        };
+        let k = keyframe;
+        let description = KeyframeRecord::new(k.id, k.intrinsics, &k.pose, k.stamp_ns, k.pose_variance);
         let text = serde_json::to_vec(&description).map_err(|e| ArchiveError::Corrupt(json.clone(), e.to_string()))?;
         uw_common::write_atomic(&json, &text).map_err(|e| ArchiveError::Io(json, e))?;
         self.next_id = self.next_id.max(keyframe.id + 1);
         Ok(())
     }
 
-    /// The archived keyframes `wanted` picks (by their description), in id order, each with its
-    /// pixels or what was wrong with its files.
+    /// The archived keyframes from id `from_id` on that `wanted` picks (by their description),
+    /// in id order, each with its pixels or what was wrong with its files.
     pub fn keyframes<'a>(
         &'a self,
+        from_id: u64,
         mut wanted: impl FnMut(&ArchivedKeyframe) -> bool + 'a,
     ) -> impl Iterator<Item = Result<(ArchivedKeyframe, Vec<u8>), ArchiveError>> + 'a {
         let mut ids: Vec<u64> = std::fs::read_dir(&self.dir)
@@ -125,6 +108,7 @@ impl KeyframeArchive {
             .flatten()
             .flatten()
             .filter_map(|e| e.file_name().to_str().and_then(description_id))
+            .filter(|id| *id >= from_id)
             .collect();
         ids.sort_unstable();
         ids.into_iter().filter_map(move |id| match self.read_description(id) {
@@ -140,7 +124,7 @@ impl KeyframeArchive {
         std::fs::File::open(&path)
             .and_then(|f| f.take(MAX_JSON_BYTES).read_to_end(&mut text))
             .map_err(|e| ArchiveError::Io(path.clone(), e))?;
-        let d: Description =
+        let d: KeyframeRecord =
             serde_json::from_slice(&text).map_err(|e| ArchiveError::Corrupt(path.clone(), e.to_string()))?;
         let corrupt = |m: String| ArchiveError::Corrupt(path.clone(), m);
         if d.id != id {
@@ -150,14 +134,7 @@ impl KeyframeArchive {
         if d.intrinsics.width > MAX_SIDE || d.intrinsics.height > MAX_SIDE {
             return Err(corrupt(format!("image {}x{} beyond {MAX_SIDE}", d.intrinsics.width, d.intrinsics.height)));
         }
-        let [x, y, z, w] = d.rotation;
-        if !d.translation.iter().chain(&d.rotation).all(|v| v.is_finite()) || (x * x + y * y + z * z + w * w) < 1e-12 {
-            return Err(corrupt("pose not finite".into()));
-        }
-        let pose = Isometry3::from_parts(
-            Translation3::new(d.translation[0], d.translation[1], d.translation[2]),
-            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-        );
+        let pose = d.checked_pose().map_err(corrupt)?;
         Ok(ArchivedKeyframe {
             id,
             intrinsics: d.intrinsics,

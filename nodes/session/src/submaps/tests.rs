@@ -47,8 +47,13 @@ fn resume(tiling: SubmapConfig, dir: &Path, trainer: Trainer) -> Model {
     model
 }
 
+/// `v`'s camera with `rgb` at `pose`, stamped 1.
+fn keyframe<'a>(v: &View, rgb: &'a [u8], pose: Isometry3<f64>) -> NewKeyframe<'a> {
+    NewKeyframe { rgb, intrinsics: v.intrinsics, pose, stamp_ns: Some(1), pose_variance: None }
+}
+
 fn add(model: &mut Model, v: &View) -> (u64, Vec<TileProblem>) {
-    model.add_keyframe(&v.rgb, v.intrinsics, v.pose, Some(1), None).unwrap()
+    model.add_keyframe(keyframe(v, &v.rgb, v.pose)).unwrap()
 }
 
 fn train(model: &mut Model, steps: usize) {
@@ -230,6 +235,12 @@ fn keyframes_near_a_border_train_both_tiles_under_one_id() {
     let v = &views_at(2, 9.0, 5.0)[0];
     let mut tiles = open(tiling(4), dir.path(), v);
     let id = 0;
+    // the neighbour is known, not made: it is made from the archive when a view needs it
+    let neighbour = TileId { x: 1, y: 0 };
+    assert_eq!(tiles.tiles().unwrap().tiles(), [TileId { x: 0, y: 0 }, neighbour]);
+    assert!(!tiles.tiles().unwrap().is_active(neighbour));
+    let beyond = Translation3::new(3.0, 0.0, 0.0) * v.pose;
+    assert_eq!(view(&mut tiles, &beyond), (neighbour, vec![]));
     for tile in [TileId { x: 0, y: 0 }, TileId { x: 1, y: 0 }] {
         let ids: Vec<u64> = tiles.tile_trainer(tile).unwrap().keyframes().iter().map(|k| k.id).collect();
         assert_eq!(ids, [id], "{tile}");
@@ -243,17 +254,38 @@ fn an_odometry_jump_off_the_map_changes_no_tile() {
     let mut tiles = open(tiling(2), dir.path(), &v[0]);
     let mut jumped = v[1].clone();
     jumped.pose = Translation3::new(1e12, 0.0, 0.0) * jumped.pose;
-    let err = tiles.add_keyframe(&jumped.rgb, jumped.intrinsics, jumped.pose, None, None).unwrap_err();
+    let err = tiles.add_keyframe(keyframe(&jumped, &jumped.rgb, jumped.pose)).unwrap_err();
     assert!(matches!(err, SubmapError::OutsideMap(_)), "{err}");
     // a bad image is refused by the tile before anything is archived
-    let err = tiles.add_keyframe(&v[1].rgb[1..], v[1].intrinsics, v[1].pose, None, None).unwrap_err();
+    let err = tiles.add_keyframe(keyframe(&v[1], &v[1].rgb[1..], v[1].pose)).unwrap_err();
     assert!(err.to_string().contains("values"), "{err}");
     assert_eq!(tiles.tiles().unwrap().tiles().len(), 1);
     assert_eq!(tiles.tile_trainer(TileId { x: 0, y: 0 }).unwrap().keyframes().len(), 1);
     // a bad image in another tile: training stays on this one, and no tile is made for it
     let far = &views_at(2, 35.0, 5.0)[0];
-    assert!(tiles.add_keyframe(&far.rgb[1..], far.intrinsics, far.pose, None, None).is_err());
+    assert!(tiles.add_keyframe(keyframe(far, &far.rgb[1..], far.pose)).is_err());
     assert_eq!((tiles.tiles().unwrap().current(), tiles.tiles().unwrap().tiles().len()), (TileId { x: 0, y: 0 }, 1));
     // the next good keyframe takes the next id
     assert_eq!(add(&mut tiles, &v[1]).0, 1);
+}
+
+#[test]
+fn a_keyframe_shared_with_a_frozen_tile_joins_it_when_it_is_loaded() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = views_at(2, 5.0, 5.0);
+    let mut tiles = open(tiling(1), dir.path(), &first[0]);
+    let home = TileId { x: 0, y: 0 };
+    train(&mut tiles, 2);
+    add(&mut tiles, &views_at(1, 35.0, 5.0)[0]);
+    assert!(!tiles.tiles().unwrap().is_active(home));
+    // back next door, looking 0.5 m past the border: meant for the frozen tile too
+    let (id, problems) = add(&mut tiles, &views_at(1, 10.5, 5.0)[0]);
+    assert!(problems.is_empty(), "{problems:?}");
+    assert_eq!(tiles.tiles().unwrap().current(), TileId { x: 1, y: 0 });
+    assert!(!tiles.tiles().unwrap().is_active(home), "no tile loaded for it");
+    let (tile, problems) = view(&mut tiles, &first[0].pose);
+    assert_eq!((tile, problems.len()), (home, 0));
+    let back = tiles.tile_trainer(home).unwrap();
+    assert_eq!(back.keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [0, id]);
+    assert_eq!(back.step_count(), 2, "its training kept");
 }

@@ -32,7 +32,7 @@ pub(super) fn evaluate_all(
     let (model, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
     let bar = crate::progress::bar(progress, held.frames().len() as u64, "evaluate");
-    let step = model.trainer().step_count();
+    let step = model.steps(clock.steps);
     let mut kept = FinalRenders::new();
     let row = held.evaluate(model, clock, None, EvalPoses::System, |f, r, rgb| {
         if keep {
@@ -247,7 +247,7 @@ pub(super) fn restoration(
     if kinds[0].1.is_empty() {
         return Ok(None); // interrupted before the first frame
     }
-    let (seconds, step) = (clock.seconds, model.trainer().step_count());
+    let (seconds, step) = (clock.seconds, model.steps(clock.steps));
     let report = RestorationReport {
         frames: kinds[0].1.len(),
         restored_from: if enhanced { "enhanced" } else { "raw" }.into(),

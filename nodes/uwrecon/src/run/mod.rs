@@ -608,8 +608,11 @@ fn flythrough(
         }
         let t = first_stamp + ((last_stamp - first_stamp) as f64 * i as f64 / (n.max(2) - 1) as f64) as u64;
         let Ok(base) = nav.poses.at(t) else { continue };
-        let pose = session.trainer().corrected_pose(&(base * mount), Some(t));
-        let r = session.trainer_mut().render(&pose, &small)?;
+        let odometry = base * mount;
+        let (model, _, _) = session.flushed_parts()?;
+        let trainer = model.view_trainer(&odometry)?.trainer;
+        let pose = trainer.corrected_pose(&odometry, Some(t));
+        let r = trainer.render(&pose, &small)?;
         let rgb = r.to_rgb8();
         let observer = session.observer_mut();
         let view = RenderView { width: r.width, height: r.height, rgb: &rgb, depth: &r.depth };
@@ -643,7 +646,7 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     let c = trainer.counters();
     report.keyframes.in_model = trainer.keyframes().len();
     report.keyframes.evicted = c.evicted_keyframes;
-    report.nerf.steps = trainer.step_count();
+    report.nerf.steps = session.model().steps(clock.steps);
     report.nerf.train_seconds = clock.seconds;
     report.nerf.samples_per_second = clock.samples_per_second();
     report.nerf.skipped_steps = c.skipped_steps;
