@@ -28,6 +28,7 @@ pub mod occupancy;
 pub mod poses;
 pub mod real;
 pub mod sh;
+mod small_gemm;
 pub mod synthetic;
 pub mod trainer;
 
