@@ -513,37 +513,25 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         Ok(rendered)
     }
 
-    /// A render in the configured view, from the tile the view looks at. Water-free renders go
-    /// through the water fitted to the keyframes once a fit is in use (the render through the
-    /// NeRF's water with that water taken out, as a restored frame is), else show the object
-    /// field's own color.
+    /// A render in the configured view ([`render_in_view`], through the water fitted to the
+    /// keyframes once a fit is in use), from the tile the view looks at.
     fn render_view(
         &mut self,
         pose: &Isometry3<f64>,
         intrinsics: &Intrinsics,
         scale: f64,
     ) -> Result<Rendered, SessionError> {
-        let problems = self.model.view_trainer(pose)?.problems;
-        self.tile_problems(problems)?;
-        let trainer = self.model.view_trainer(pose)?.trainer;
+        let model::ViewTrainer { trainer, problems, .. } = self.model.view_trainer(pose)?;
         let fit = self.water.as_ref().and_then(KeyframeWater::fit);
-        let Some(fit) = fit.filter(|_| self.config.render_view == MediumView::WaterFree) else {
-            return Ok(trainer.render_scaled(pose, intrinsics, scale, self.config.render_view)?);
-        };
-        let mut rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
+        let fit = fit.filter(|_| self.config.render_view == MediumView::WaterFree);
         let options = self.config.restored.as_ref().map(|r| r.options).unwrap_or_default();
-        match trainer.water_free(&rendered, fit, &options) {
-            Ok(free) => {
-                for (px, rgb) in rendered.rgb.iter_mut().zip(free.rgb.chunks_exact(3)) {
-                    *px = [0, 1, 2].map(|c| f32::from(rgb[c]) / 255.0);
-                }
-                Ok(rendered)
-            }
-            Err(e) => {
-                log::debug!("water-free render through the fitted water refused ({e}); the object field's color");
-                Ok(trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?)
-            }
+        let view = render_in_view(trainer, fit, &options, self.config.render_view, pose, intrinsics, scale);
+        self.tile_problems(problems)?;
+        let view = view?;
+        if let Some(reason) = &view.fallback {
+            log::debug!("water-free render through the fitted water refused ({reason}); the object field's color");
         }
+        Ok(view.rendered)
     }
 
     /// Answers a render request; what fails in the NeRF is a [`Event::Problem`] (only an
@@ -762,6 +750,49 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         }
         self.observer.finish().map_err(SessionError::Observer)?;
         Ok((self.model.into_trainer(), self.observer))
+    }
+}
+
+/// A render in a view ([`render_in_view`]).
+#[derive(Debug)]
+pub struct ViewRender {
+    /// The render (water-free through a fit: the restored colors, the depth of the render).
+    pub rendered: Rendered,
+    /// Each pixel's confidence (255: fully restored) when the render went through a fit.
+    pub confidence: Option<Vec<u8>>,
+    /// Why a render through a fit fell back to the object field's color.
+    pub fallback: Option<String>,
+}
+
+/// A render of `trainer` in `view`: water-free renders go through `fit` when there is one (the
+/// render through the NeRF's water with that water taken out, as a restored frame is), else
+/// show the object field's own color. The session, nerf_node and `uwrecon render` render
+/// through this.
+pub fn render_in_view(
+    trainer: &mut Trainer,
+    fit: Option<&uw_water::fit::WaterFit>,
+    options: &uw_water::restore::RestoreOptions,
+    view: MediumView,
+    pose: &Isometry3<f64>,
+    intrinsics: &Intrinsics,
+    scale: f64,
+) -> Result<ViewRender, NerfError> {
+    let Some(fit) = fit else {
+        let rendered = trainer.render_scaled(pose, intrinsics, scale, view)?;
+        return Ok(ViewRender { rendered, confidence: None, fallback: None });
+    };
+    let mut rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
+    match trainer.water_free(&rendered, fit, options) {
+        Ok(free) => {
+            for (px, rgb) in rendered.rgb.iter_mut().zip(free.rgb.chunks_exact(3)) {
+                *px = [0, 1, 2].map(|c| f32::from(rgb[c]) / 255.0);
+            }
+            Ok(ViewRender { rendered, confidence: Some(free.confidence), fallback: None })
+        }
+        Err(e) => {
+            let rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?;
+            Ok(ViewRender { rendered, confidence: None, fallback: Some(e.to_string()) })
+        }
     }
 }
 

@@ -751,7 +751,7 @@ fn main() -> anyhow::Result<()> {
                 Medium::Off => uwrecon::nerf::RenderMedium::Off { water },
             };
             let s = uwrecon::nerf::render(&model, &transforms, &out, depth, scale, &medium, backend)?;
-            println!("rendered {} frames to {}", s.frames, out.display());
+            println!("rendered {} frames to {} ({})", s.frames, out.display(), s.speed());
             if let Some(water) = &s.water {
                 println!("water-free through {water}");
             }

@@ -13,7 +13,7 @@ use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, HeldOut, baselines};
 use uw_session::params::NerfNodeParams;
 use uw_session::{Session, SessionConfig};
 use uw_water::fit::WaterFit;
-use uw_water::restore::{Restore, RestoreOptions};
+use uw_water::restore::RestoreOptions;
 
 /// Options of `uwrecon train`.
 #[derive(Debug, Clone)]
@@ -232,6 +232,23 @@ pub struct RenderSummary {
     /// Water-free frames that fell back to the object field's color (a render with nothing to
     /// restore, e.g. of one colour).
     pub fallbacks: usize,
+    /// Seconds spent rendering (water-free renders through a fit: with the restoration; reading
+    /// and writing not counted).
+    pub render_seconds: f64,
+    /// Rays rendered (pixels, over every render a frame took).
+    pub rays: usize,
+    /// Network evaluations those rays took.
+    pub samples: usize,
+}
+
+impl RenderSummary {
+    /// One line of render speed: seconds per frame, rays per second, samples per ray.
+    pub fn speed(&self) -> String {
+        let per_frame = self.render_seconds / self.frames.max(1) as f64;
+        let rays_per_s = self.rays as f64 / self.render_seconds.max(1e-9);
+        let per_ray = self.samples as f64 / self.rays.max(1) as f64;
+        format!("{per_frame:.2} s per frame, {rays_per_s:.0} rays/s, {per_ray:.1} samples per ray")
+    }
 }
 
 /// Renders every frame of `transforms` with the model in `model` to `OUT/<name>.png` (and the
@@ -263,41 +280,29 @@ pub fn render(
     let view = if *medium == RenderMedium::On { MediumView::WithWater } else { MediumView::WaterFree };
     let options = RestoreOptions::default();
     let far = trainer.config().march.far_m as f32;
-    let mut fallbacks = 0;
+    let (mut fallbacks, mut render_seconds, mut rays, mut samples) = (0, 0.0, 0, 0);
     for i in 0..t.frames.len() {
         let (intr, pose) = t.frame_camera(i).map_err(|e| anyhow::anyhow!("{}: {e}", transforms.display()))?;
         let name = png_name(&t.frames[i].file_path);
-        let (r, rgb) = match &fit {
-            Some(fit) => {
-                let r = trainer.render_scaled(&pose, &intr, scale, MediumView::WithWater)?;
-                match trainer.water_free(&r, fit, &options) {
-                    Ok(free) => {
-                        let confidence = image::GrayImage::from_raw(free.width, free.height, free.confidence)
-                            .context("confidence size")?;
-                        crate::frames::write_png(&out.join("confidence").join(&name), &confidence)?;
-                        (r, free.rgb)
-                    }
-                    Err(e) => {
-                        log::warn!("{name}: {e}; the object field's color instead");
-                        fallbacks += 1;
-                        let r = trainer.render_scaled(&pose, &intr, scale, MediumView::WaterFree)?;
-                        let rgb = r.to_rgb8();
-                        (r, rgb)
-                    }
-                }
-            }
-            None => {
-                let r = trainer.render_scaled(&pose, &intr, scale, view)?;
-                let rgb = r.to_rgb8();
-                (r, rgb)
-            }
-        };
+        let started = std::time::Instant::now();
+        let v = uw_session::render_in_view(&mut trainer, fit.as_ref(), &options, view, &pose, &intr, scale)?;
+        render_seconds += started.elapsed().as_secs_f64();
+        let r = v.rendered;
+        (rays, samples) = (rays + r.rgb.len(), samples + r.samples);
+        if let Some(reason) = v.fallback {
+            log::warn!("{name}: {reason}; the object field's color instead");
+            fallbacks += 1;
+        }
+        if let Some(confidence) = v.confidence {
+            let confidence = image::GrayImage::from_raw(r.width, r.height, confidence).context("confidence size")?;
+            crate::frames::write_png(&out.join("confidence").join(&name), &confidence)?;
+        }
         if depth {
             write_depth_png(&out.join("depth").join(&name), &r, far)?;
         }
-        write_rgb_png(&out.join(&name), r.width, r.height, rgb)?;
+        write_rgb_png(&out.join(&name), r.width, r.height, r.to_rgb8())?;
     }
-    Ok(RenderSummary { frames: t.frames.len(), water, fallbacks })
+    Ok(RenderSummary { frames: t.frames.len(), water, fallbacks, render_seconds, rays, samples })
 }
 
 /// The water a water-free render takes out, and a line saying which: `file` (or the model's

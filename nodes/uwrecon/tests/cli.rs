@@ -442,7 +442,7 @@ fn train_then_render_a_dense_dataset() {
 
     // render the dataset's poses at half size, with depth
     let renders = dir.path().join("renders");
-    ok(&[
+    let printed = ok(&[
         "render",
         "--model",
         s(&model),
@@ -456,6 +456,10 @@ fn train_then_render_a_dense_dataset() {
     ]);
     let img = image::open(renders.join("frame_0003.png")).unwrap();
     assert_eq!((img.width(), img.height()), (80, 60));
+    // its speed: seconds per frame, rays/s and samples per ray, each a positive number
+    let speed: Vec<f64> =
+        printed.split(['(', ')', ',']).filter_map(|part| part.split_whitespace().next()?.parse().ok()).collect();
+    assert!(printed.contains("rays/s") && speed.len() >= 3 && speed.iter().all(|v| *v > 0.0), "{printed}");
     let depth = image::open(renders.join("depth/frame_0003.png")).unwrap();
     assert!(matches!(depth, image::DynamicImage::ImageLuma16(_)), "depth is 16-bit gray");
     let depth = depth.into_luma16();

@@ -146,14 +146,13 @@ pub(super) fn restoration(
         .step_by(same_camera.len().div_ceil(room).max(1))
         .map(|k| (k.rgb.clone(), k.pose, k.corrected_pose()))
         .collect();
-    // held-out frames at the poses the system has: odometry, corrected by the tile each looks at
-    let mut held_rgb = Vec::new();
-    for (f, _) in &pairs {
-        let trainer = model.view_trainer(&f.pose)?.trainer;
-        held_rgb.push((f.image.as_raw().clone(), f.pose, trainer.corrected_pose(&f.pose, Some(f.stamp_ns))));
-    }
-    for (k, (rgb, odometry, pose)) in keyframes.into_iter().chain(held_rgb).enumerate() {
+    // a keyframe's corrected pose, or a held-out frame's stamp: its pose is the one the system
+    // has, odometry corrected by the tile the frame looks at
+    let keyframes = keyframes.into_iter().map(|(rgb, odometry, pose)| (rgb, odometry, Ok::<_, u64>(pose)));
+    let held = pairs.iter().map(|(f, _)| (f.image.as_raw().clone(), f.pose, Err(f.stamp_ns)));
+    for (k, (rgb, odometry, pose)) in keyframes.chain(held).enumerate() {
         let trainer = model.view_trainer(&odometry)?.trainer;
+        let pose = pose.unwrap_or_else(|stamp| trainer.corrected_pose(&odometry, Some(stamp)));
         let depth = trainer.surface_depth(&pose, intr, RestoreOptions::default().depth_scale)?;
         let sharpness = uw_keyframe::sharpness::sharpness(&rgb, w, h, &mut gray);
         fit_frames.push(crate::restore::FitFrame { index: k, sharpness, rgb, depth, pose });
