@@ -252,3 +252,44 @@ fn depth_image_interpolates_and_keeps_water_apart() {
     assert_eq!(far.at(2, 0, 4, 1, 10.0), None);
     assert!(DepthImage { width: 2, height: 2, z: vec![1.0] }.validate().is_err());
 }
+
+/// A camera at `altitude` above the seabed, otherwise as [`pose`].
+fn pose_at(x: f64, altitude: f64) -> Isometry3<f64> {
+    let p = pose(x);
+    Isometry3::from_parts(Translation3::new(p.translation.x, p.translation.y, altitude), p.rotation)
+}
+
+/// A survey at two altitudes (2 m and 4 m, 15 views each, the higher pass looking at the same
+/// seabed) spreads the ranges over 2.4–7.7 m, and that pins the water down in every preset:
+/// the backscatter curve within the goal's 0.02 of the truth over the ranges seen, and the
+/// attenuation within 10 % (plus 0.005 per metre), where one altitude leaves it up to all of
+/// it low (`fit_explains_every_preset_water`).
+#[test]
+fn two_altitudes_pin_the_water_down_in_every_preset() {
+    let down = 50f64.to_radians().tan();
+    for preset in crate::presets::WaterPreset::ALL {
+        let truth = preset.water();
+        let (medium, water) = (truth.medium(), truth.veiling_light.map(|v| v as f32));
+        let views: Vec<SurveyView> = (0..30)
+            .map(|k| {
+                let (pass, i) = (k / 15, k % 15);
+                let altitude = if pass == 0 { 2.0 } else { 4.0 };
+                let p = pose_at(0.2 * i as f64 - (altitude - 2.0) / down, altitude);
+                let (rgb, depth) = view(&p, 1.0 + 0.08 * (k as f64 * 2.7).sin(), &medium, &water);
+                (rgb, depth, p)
+            })
+            .collect();
+        let fit = fit_water(&fit_views(&views), &intrinsics(), 20.0, None, &options()).unwrap();
+        let [near, far] = fit.ranges_seen;
+        assert!(near < 2.6 && far > 7.0, "{preset:?}: ranges seen {near}..{far}");
+        for c in 0..3 {
+            for k in 0..=10 {
+                let r = near + (far - near) * k as f32 / 10.0;
+                let (b, t) = (veil(&fit.medium, &fit.water, c, r), veil(&medium, &water, c, r));
+                assert!((b - t).abs() < 0.02, "{preset:?} channel {c} at {r} m: backscatter {b} vs {t}");
+            }
+            let (a, t) = (fit.medium.attenuation[c], medium.attenuation[c]);
+            assert!((a - t).abs() < 0.1 * t + 0.005, "{preset:?} channel {c}: attenuation {a} vs {t}");
+        }
+    }
+}
