@@ -765,6 +765,13 @@ fn run_writes_model_dataset_renders_report_and_recording() {
         assert!(report["timings_s"][stage].as_f64().unwrap() > 0.0, "{stage}");
     }
     assert!(report["peak_rss_mib"].as_f64().unwrap() > 10.0);
+    // progress: a point per minute of training and one at the end, which has every step
+    let progress = report["nerf"]["progress"].as_array().unwrap();
+    let last = progress.last().expect("a point at the end");
+    assert_eq!(last["steps"], 80);
+    assert!(last["rss_mib"].as_f64().unwrap() > 10.0 && last["wall_seconds"].as_f64().unwrap() > 0.0);
+    let trained: Vec<f64> = progress.iter().map(|p| p["train_seconds"].as_f64().unwrap()).collect();
+    assert!(trained.windows(2).all(|w| w[0] <= w[1]), "{trained:?}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| CLAHE alone |") && md.contains("| per-row mean |"), "{md}");
     assert!(md.contains("## Restoration against the ground truth") && md.contains("| water-free render |"), "{md}");

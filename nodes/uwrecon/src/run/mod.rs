@@ -191,7 +191,13 @@ pub(crate) struct RunObserver {
     intrinsics: Intrinsics,
     held: HeldOut,
     feedback: WaterFeedback,
+    /// When the run started, and a point of progress after each minute of training.
+    started: Instant,
+    progress: Vec<report::ProgressPoint>,
 }
+
+/// Seconds of training between two points of [`report::NerfReport::progress`].
+const PROGRESS_EVERY_S: f64 = 60.0;
 
 impl RunObserver {
     /// Records a streamed frame at its bag time.
@@ -203,6 +209,16 @@ impl RunObserver {
         pose: &Isometry3<f64>,
     ) {
         self.recorder.frame(&self.world, stamp_ns, raw, enhanced, pose, &self.intrinsics);
+    }
+
+    /// Where training stands at `clock`.
+    fn progress_point(&self, clock: TrainClock) -> report::ProgressPoint {
+        report::ProgressPoint {
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            train_seconds: clock.seconds,
+            steps: clock.steps,
+            rss_mib: uw_common::proc::status_mib(None, "VmRSS").unwrap_or(0.0),
+        }
     }
 
     /// The occupied cells of the occupancy grid, in the recording.
@@ -236,9 +252,14 @@ impl Observer<()> for RunObserver {
                 self.dataset.add(&f.image, f.index, f.stamp_ns, &f.pose, f.sharpness, *score)?;
                 self.recorder.keyframe(&self.world, f.index, f.stamp_ns, &f.pose, &f.intrinsics, &f.image);
             }
-            Event::Step { step, clock, stats } if stats.steps > 0 => {
-                let per_ray = stats.samples as f64 / stats.rays.max(1) as f64;
-                self.recorder.training(*step, clock.seconds, stats.loss, per_ray);
+            Event::Step { step, clock, stats } => {
+                if clock.seconds >= (self.progress.len() + 1) as f64 * PROGRESS_EVERY_S {
+                    self.progress.push(self.progress_point(*clock));
+                }
+                if stats.steps > 0 {
+                    let per_ray = stats.samples as f64 / stats.rays.max(1) as f64;
+                    self.recorder.training(*step, clock.seconds, stats.loss, per_ray);
+                }
             }
             _ => {}
         }
@@ -370,6 +391,8 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
             opts.water_feedback.iter().map(|f| opts.budget.at(*f)).collect(),
             opts.hold_fed_water,
         )?,
+        started,
+        progress: Vec::new(),
     };
     let mut trainer = Trainer::on(opts.config.nerf.clone(), opts.backend)?;
     trainer.set_frame_source(if opts.enhance { uw_nerf::FrameSource::Enhanced } else { uw_nerf::FrameSource::Raw });
@@ -655,6 +678,8 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.cells = trainer.occupancy().cell_count();
     report.nerf.water = trainer.water();
     report.nerf.water_feedback = session.observer().feedback.log().to_vec();
+    report.nerf.progress = session.observer().progress.clone();
+    report.nerf.progress.push(session.observer().progress_point(clock));
     report.nerf.true_water = true_water(&crate::synth::truth_dir_for(bag_path).join("dive.json"));
     report.nerf.poses = pose_report(trainer, bag_path);
     report.nerf.tiles = session.model().tiles().map(|t| report::TilesReport {

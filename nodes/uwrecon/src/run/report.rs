@@ -108,6 +108,22 @@ pub struct NerfReport {
     /// The tiles, when the survey left its first one (the other figures here are the current
     /// tile's).
     pub tiles: Option<TilesReport>,
+    /// Where training stood after each minute of training, and at the end: a long survey's
+    /// step rate and memory over time.
+    pub progress: Vec<ProgressPoint>,
+}
+
+/// Where training stood at one point of a run.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct ProgressPoint {
+    /// Seconds since the run started (the stream, tile loads and evaluations included).
+    pub wall_seconds: f64,
+    /// Seconds of training so far.
+    pub train_seconds: f64,
+    /// Training steps so far.
+    pub steps: u64,
+    /// Resident memory then, MiB.
+    pub rss_mib: f64,
 }
 
 /// The survey's tiles at the end of a run.
