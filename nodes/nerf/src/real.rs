@@ -126,23 +126,9 @@ macro_rules! impl_real {
     };
 }
 
-/// No fast path for f64 (the gradient checks): every product goes to `matrixmultiply`.
-#[allow(clippy::too_many_arguments)]
-fn no_small_path(
-    _: usize,
-    _: usize,
-    _: usize,
-    _: f64,
-    _: &Mat<'_, f64>,
-    _: &Mat<'_, f64>,
-    _: f64,
-    _: &mut MatMut<'_, f64>,
-) -> bool {
-    false
-}
-
 impl_real!(f32, sgemm, crate::small_gemm::sgemm);
-impl_real!(f64, dgemm, no_small_path);
+// no fast path for f64 (the gradient checks): every product goes to `matrixmultiply`
+impl_real!(f64, dgemm, |_, _, _, _, _, _, _, _| false);
 
 #[cfg(test)]
 mod tests {

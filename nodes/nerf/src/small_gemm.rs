@@ -58,10 +58,11 @@ pub(crate) fn sgemm(
         // SAFETY: the CPU has AVX2 and FMA (checked above); the caller checked that A and C
         // hold every element their strides reach, and `bt` holds k × n.
         unsafe {
+            let shape = Shape { m, k, n, alpha, beta };
             if n < 8 {
-                avx2::narrow(m, k, n, alpha, a, bt, beta, c);
+                avx2::narrow(shape, a, bt, c);
             } else {
-                avx2::wide(m, k, n, alpha, a, bt, beta, c);
+                avx2::wide(shape, a, bt, c);
             }
         }
         return true;
@@ -69,9 +70,20 @@ pub(crate) fn sgemm(
     false
 }
 
+/// The sizes and scalars of a product `C = alpha·A·B + beta·C` (A `m × k`, B `k × n`).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Shape {
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    beta: f32,
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{KC, Mat, MatMut};
+    use super::{KC, Mat, MatMut, Shape};
     use std::arch::x86_64::*;
 
     /// Rows of A per tile.
@@ -92,17 +104,8 @@ mod avx2 {
     /// tiles of 4 rows × 16 (or 8) columns of C with the accumulators in registers and A
     /// broadcast element by element; later passes add to what the first wrote.
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn wide(
-        m: usize,
-        k: usize,
-        n: usize,
-        alpha: f32,
-        a: &Mat<'_, f32>,
-        b: &[f32],
-        beta: f32,
-        c: &mut MatMut<'_, f32>,
-    ) {
+    pub(super) unsafe fn wide(shape: Shape, a: &Mat<'_, f32>, b: &[f32], c: &mut MatMut<'_, f32>) {
+        let Shape { m, k, n, alpha, beta } = shape;
         let valpha = _mm256_set1_ps(alpha);
         let cp = c.data.as_mut_ptr();
         let mut p0 = 0;
@@ -154,6 +157,17 @@ mod avx2 {
         }
     }
 
+    /// One row of A's element `x` times a row of 16 of B, added to the row's accumulators.
+    #[inline(always)]
+    unsafe fn row(x: f32, b0: __m256, b1: __m256, lo: &mut __m256, hi: &mut __m256) {
+        // SAFETY (callers): only register arithmetic, on a CPU with AVX2 and FMA.
+        unsafe {
+            let x = _mm256_set1_ps(x);
+            *lo = _mm256_fmadd_ps(x, b0, *lo);
+            *hi = _mm256_fmadd_ps(x, b1, *hi);
+        }
+    }
+
     /// The common tile: 4 rows × 16 columns, eight accumulators in registers.
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -180,18 +194,10 @@ mod avx2 {
             for p in 0..k {
                 let b0 = _mm256_loadu_ps(bp.add(p * n + j));
                 let b1 = _mm256_loadu_ps(bp.add(p * n + j + 8));
-                let x = _mm256_set1_ps(*a0.add(p * cs));
-                c00 = _mm256_fmadd_ps(x, b0, c00);
-                c01 = _mm256_fmadd_ps(x, b1, c01);
-                let x = _mm256_set1_ps(*a1.add(p * cs));
-                c10 = _mm256_fmadd_ps(x, b0, c10);
-                c11 = _mm256_fmadd_ps(x, b1, c11);
-                let x = _mm256_set1_ps(*a2.add(p * cs));
-                c20 = _mm256_fmadd_ps(x, b0, c20);
-                c21 = _mm256_fmadd_ps(x, b1, c21);
-                let x = _mm256_set1_ps(*a3.add(p * cs));
-                c30 = _mm256_fmadd_ps(x, b0, c30);
-                c31 = _mm256_fmadd_ps(x, b1, c31);
+                row(*a0.add(p * cs), b0, b1, &mut c00, &mut c01);
+                row(*a1.add(p * cs), b0, b1, &mut c10, &mut c11);
+                row(*a2.add(p * cs), b0, b1, &mut c20, &mut c21);
+                row(*a3.add(p * cs), b0, b1, &mut c30, &mut c31);
             }
             for (r, (lo, hi)) in [(c00, c01), (c10, c11), (c20, c21), (c30, c31)].into_iter().enumerate() {
                 let dst = cp.add((i + r) * ldc + j);
@@ -203,17 +209,8 @@ mod avx2 {
 
     /// n < 8 (the color output): one row at a time, its k values against each of B's columns.
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn narrow(
-        m: usize,
-        k: usize,
-        n: usize,
-        alpha: f32,
-        a: &Mat<'_, f32>,
-        b: &[f32],
-        beta: f32,
-        c: &mut MatMut<'_, f32>,
-    ) {
+    pub(super) unsafe fn narrow(shape: Shape, a: &Mat<'_, f32>, b: &[f32], c: &mut MatMut<'_, f32>) {
+        let Shape { m, k, n, alpha, beta } = shape;
         // B's columns, contiguous and padded to a multiple of 8 with zeros
         let kp = k.div_ceil(8) * 8;
         let mut cols = [0.0f32; 8 * 64];

@@ -15,6 +15,7 @@ pub mod observer;
 pub mod params;
 pub mod submaps;
 pub mod trajectory;
+pub mod view;
 pub mod water_feedback;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,6 +37,7 @@ pub use evaluation::Budget;
 pub use model::Model;
 pub use observer::{Event, Observer, ObserverError};
 use submaps::{SubmapError, TileProblem};
+pub use view::{ViewRender, render_in_view};
 
 /// Periodic renders take at most this share of the session's time: a render that took `d`
 /// delays the next by at least `d·(1/share − 1)`.
@@ -750,49 +752,6 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
         }
         self.observer.finish().map_err(SessionError::Observer)?;
         Ok((self.model.into_trainer(), self.observer))
-    }
-}
-
-/// A render in a view ([`render_in_view`]).
-#[derive(Debug)]
-pub struct ViewRender {
-    /// The render (water-free through a fit: the restored colors, the depth of the render).
-    pub rendered: Rendered,
-    /// Each pixel's confidence (255: fully restored) when the render went through a fit.
-    pub confidence: Option<Vec<u8>>,
-    /// Why a render through a fit fell back to the object field's color.
-    pub fallback: Option<String>,
-}
-
-/// A render of `trainer` in `view`: water-free renders go through `fit` when there is one (the
-/// render through the NeRF's water with that water taken out, as a restored frame is), else
-/// show the object field's own color. The session, nerf_node and `uwrecon render` render
-/// through this.
-pub fn render_in_view(
-    trainer: &mut Trainer,
-    fit: Option<&uw_water::fit::WaterFit>,
-    options: &uw_water::restore::RestoreOptions,
-    view: MediumView,
-    pose: &Isometry3<f64>,
-    intrinsics: &Intrinsics,
-    scale: f64,
-) -> Result<ViewRender, NerfError> {
-    let Some(fit) = fit else {
-        let rendered = trainer.render_scaled(pose, intrinsics, scale, view)?;
-        return Ok(ViewRender { rendered, confidence: None, fallback: None });
-    };
-    let mut rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WithWater)?;
-    match trainer.water_free(&rendered, fit, options) {
-        Ok(free) => {
-            for (px, rgb) in rendered.rgb.iter_mut().zip(free.rgb.chunks_exact(3)) {
-                *px = [0, 1, 2].map(|c| f32::from(rgb[c]) / 255.0);
-            }
-            Ok(ViewRender { rendered, confidence: Some(free.confidence), fallback: None })
-        }
-        Err(e) => {
-            let rendered = trainer.render_scaled(pose, intrinsics, scale, MediumView::WaterFree)?;
-            Ok(ViewRender { rendered, confidence: None, fallback: Some(e.to_string()) })
-        }
     }
 }
 

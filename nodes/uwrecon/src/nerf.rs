@@ -235,9 +235,10 @@ pub struct RenderSummary {
     /// Seconds spent rendering (water-free renders through a fit: with the restoration; reading
     /// and writing not counted).
     pub render_seconds: f64,
-    /// Rays rendered (pixels, over every render a frame took).
+    /// Rays rendered (each frame's pixels).
     pub rays: usize,
-    /// Network evaluations those rays took.
+    /// Network evaluations of those rays (of the render kept, where a water-free render fell
+    /// back to another).
     pub samples: usize,
 }
 
