@@ -44,10 +44,12 @@ pub(crate) fn sgemm(
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // B row-major (row stride n) in a local copy: reads of a strided B (a transposed
         // weight matrix in the backward pass) would not vectorize
-        let mut local = [0.0f32; MAX_B];
+        // (only then: a row-major B, every forward layer's, costs no 16 KiB clear per call)
+        let mut local: [f32; MAX_B];
         let bt: &[f32] = if b_rows {
             &b.data[..k * n]
         } else {
+            local = [0.0f32; MAX_B];
             for p in 0..k {
                 for j in 0..n {
                     local[p * n + j] = b.data[p * b.rs + j * b.cs];
