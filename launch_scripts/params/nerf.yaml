@@ -234,3 +234,30 @@ nerf_node:
       # A correction beyond these has diverged: its keyframe is dropped.
       max_translation_m: 1.0
       max_rotation_rad: 0.3
+      # Loop constraints: a keyframe is registered against an earlier one that sees the same
+      # seabed (through the field's depth), and the relative pose found ties the two.
+      loops:
+        enabled: true
+        # Least time between the two keyframes (s), farthest apart their cameras (m) and
+        # largest angle between their optical axes (rad).
+        min_gap_s: 10.0
+        max_distance_m: 2.0
+        max_angle_rad: 0.6
+        # Registrations per pose solve (each renders a depth image at depth_scale), and the
+        # steps after which a pair is registered again (0 = once).
+        registrations_per_solve: 4
+        refresh_steps: 0
+        depth_scale: 0.25
+        # Median radius smoothing that depth, as a fraction of its width (0 = none).
+        depth_smoothing: 0.2
+        # Sigma of a loop (metres, radians).
+        translation_m: 0.08
+        rotation_rad: 0.025
+        # Weight of the rays' term in the pose solve while loops are held, in [0, 1].
+        ray_weight: 0.0
+        # Largest step of one pose solve while loops are held (metres, radians).
+        max_step_translation_m: 0.1
+        max_step_rotation_rad: 0.02
+        # A registration moving the camera further than this is refused (m, rad).
+        max_shift_m: 0.5
+        max_turn_rad: 0.1

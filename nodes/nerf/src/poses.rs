@@ -27,6 +27,10 @@
 //! The corrections learn after the field has trained alone for a warm-up.
 
 pub(crate) mod chain;
+pub mod loops;
+pub(crate) mod register;
+
+pub use loops::LoopClosureConfig;
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
@@ -95,6 +99,8 @@ pub struct PoseRefineConfig {
     pub max_translation_m: f64,
     /// A correction beyond this rotation (radians) has diverged likewise. Default 0.3.
     pub max_rotation_rad: f64,
+    /// Loop constraints between keyframes far apart in time ([`loops`]).
+    pub loops: LoopClosureConfig,
 }
 
 impl Default for PoseRefineConfig {
@@ -118,6 +124,7 @@ impl Default for PoseRefineConfig {
             max_odometry_speed_mps: 3.0,
             max_translation_m: 1.0,
             max_rotation_rad: 0.3,
+            loops: LoopClosureConfig::default(),
         }
     }
 }
@@ -135,6 +142,7 @@ impl PoseRefineConfig {
             self.max_translation_m,
             self.max_rotation_rad,
         ];
+        self.loops.check()?;
         if !positive.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err("poses: step bounds, prior σ and bounds must be finite and > 0".into());
         }
@@ -389,10 +397,10 @@ impl LearntCorrection {
 
     /// This keyframe's part of a Gauss-Newton system: the priors added since the last solve
     /// (cleared) and, once [`MIN_RAYS_PER_SOLVE`] rays have come, the rays' damped
-    /// Gauss-Newton matrix and gradient (the rays are then used up; with fewer they are kept).
-    /// The outcome says which: `Moved` with the rays, `Waiting` without, `Rejected` when the
+    /// Gauss-Newton matrix and gradient times `ray_weight` (the rays are then used up; with
+    /// fewer they are kept). The outcome says which: `Moved` with the rays, `Waiting` without, `Rejected` when the
     /// rays' sums were not finite (they are dropped and only the priors remain).
-    pub(crate) fn take_block(&mut self, damping: f64) -> (Matrix6<f64>, Vector6<f64>, SolveOutcome) {
+    pub(crate) fn take_block(&mut self, damping: f64, ray_weight: f64) -> (Matrix6<f64>, Vector6<f64>, SolveOutcome) {
         let (prior_grad, prior_curvature) =
             (std::mem::take(&mut self.prior_grad), std::mem::take(&mut self.prior_curvature));
         let priors = Matrix6::from_diagonal(&prior_curvature);
@@ -403,11 +411,11 @@ impl LearntCorrection {
         let s2 = (gathered.squared_error / gathered.rays as f64).max(1e-8);
         // squared-error log-likelihood of the rays at residual variance s²: its gradient is
         // Σ q / s², and E[q qᵀ] = s²·JᵀJ gives the Gauss-Newton matrix Σ q qᵀ / s⁴
-        let mut h = gathered.outer / (s2 * s2);
+        let mut h = gathered.outer * (ray_weight / (s2 * s2));
         for i in 0..6 {
             h[(i, i)] *= 1.0 + damping;
         }
-        let g = gathered.grad / s2;
+        let g = gathered.grad * (ray_weight / s2);
         if !(g.iter().all(|v| v.is_finite()) && h.iter().all(|v| v.is_finite())) {
             return (priors, prior_grad, SolveOutcome::Rejected);
         }
@@ -431,7 +439,7 @@ impl LearntCorrection {
     /// One damped Gauss-Newton step of this correction alone on what the rays told and the
     /// priors ([`LearntCorrection::take_block`]), bounded by `max_step` (radians, metres).
     pub(crate) fn solve(&mut self, damping: f64, max_step: [f64; 2]) -> SolveOutcome {
-        let (h, g, outcome) = self.take_block(damping);
+        let (h, g, outcome) = self.take_block(damping, 1.0);
         if outcome != SolveOutcome::Moved {
             return outcome;
         }
@@ -450,6 +458,13 @@ pub struct PoseCounters {
     pub skipped_updates: u64,
     /// Keyframes dropped because their correction left its bounds.
     pub diverged_keyframes: u64,
+    /// Loop registrations accepted ([`loops`]).
+    #[serde(default)]
+    pub loop_registrations: u64,
+    /// Loop registrations refused (too little overlap, no convergence, or too far from where
+    /// the corrections had the camera).
+    #[serde(default)]
+    pub loop_refusals: u64,
 }
 
 /// Sizes of the corrections the keyframes hold.
@@ -473,6 +488,9 @@ pub struct CorrectionSizes {
     /// [`PoseRefineConfig::prior_from_covariance`]).
     #[serde(default)]
     pub with_covariance: usize,
+    /// Loop constraints held ([`loops`]).
+    #[serde(default)]
+    pub loops: usize,
 }
 
 impl CorrectionSizes {

@@ -14,6 +14,7 @@ use crate::occupancy::OccupancyGrid;
 use crate::poses::{LearntCorrection, PoseCorrection, PoseCounters};
 use uw_common::Rng;
 
+mod loops;
 mod refine;
 
 /// Pixels of a keyframe handed to [`Trainer::add_keyframe`], row-major RGB, no padding.
@@ -200,6 +201,10 @@ pub struct Trainer {
     batch_keyframes: Vec<u32>,
     /// Pose refinement was asked for on a backend that cannot compute pose gradients (logged once).
     pose_gradients_missing: bool,
+    /// Loop constraints registered ([`crate::poses::loops`]).
+    loop_edges: Vec<crate::poses::loops::LoopEdge>,
+    /// The step at which each pair of keyframes (earlier id, later id) was last registered.
+    loop_tried: std::collections::BTreeMap<(u64, u64), u64>,
     /// What the keyframes' pixels are.
     pub(crate) frame_source: FrameSource,
     /// Occupancy update buffers: cells, their random points, their densities.
@@ -260,6 +265,8 @@ impl Trainer {
             batch: RayBatch::default(),
             batch_keyframes: Vec::new(),
             pose_gradients_missing: false,
+            loop_edges: Vec::new(),
+            loop_tried: std::collections::BTreeMap::new(),
             frame_source: FrameSource::Unknown,
             targets: (Vec::new(), Vec::new(), Vec::new()),
             last: StepStats::default(),

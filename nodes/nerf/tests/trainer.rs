@@ -453,6 +453,76 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
     assert_eq!(t.correction_at(0), t.keyframes()[0].correction(), "held before the first keyframe");
 }
 
+/// A loop closure: the glide flown twice, the second pass 20 s after the first with its
+/// odometry 8 cm and 1° off. Each second-pass keyframe registers against its twin of the first
+/// pass through the field's depth, and the loops pull the passes together: the offset between
+/// twins shrinks to under half. The rays give no pose gradients here (on this scene they pull
+/// the twins together by themselves; on a survey they do not, docs/poses.md), so what moves
+/// the corrections is the loops alone: switched off, the twins stay as far apart.
+#[test]
+fn a_second_pass_that_drifted_is_pulled_onto_the_first_by_loops() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let n = 6;
+    let all = views(n, 96, 72, 2.0);
+    let drift = Isometry3::from_parts(
+        Translation3::new(0.06, -0.05, 0.0),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 1f64.to_radians())),
+    );
+    // the drift turns about the camera centre, as a compass error would
+    let second = |p: &Isometry3<f64>| {
+        Isometry3::from_parts(
+            Translation3::from(p.translation.vector + drift.translation.vector),
+            drift.rotation * p.rotation,
+        )
+    };
+    let trained = |loops: bool| {
+        let mut config = small_config();
+        config.poses = uw_nerf::poses::PoseRefineConfig { gradient_interval: 1000, ..quick_refinement(100) };
+        config.poses.loops.enabled = loops;
+        let mut t = Trainer::new(config).unwrap();
+        for (i, v) in all.iter().enumerate() {
+            t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, v.pose, Some(1_000_000_000 * (i as u64 + 1)))
+                .unwrap();
+        }
+        for (i, v) in all.iter().enumerate() {
+            let stamp = 1_000_000_000 * (i as u64 + 21);
+            t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, second(&v.pose), Some(stamp)).unwrap();
+        }
+        for _ in 0..300 {
+            t.step().unwrap();
+        }
+        t
+    };
+    // mean distance and angle between twins (keyframe i and n + i)
+    let offset = |t: &Trainer| {
+        let k = t.keyframes();
+        let (mut shift, mut turn) = (0.0, 0.0);
+        for i in 0..n {
+            let (a, b) = (k[i].corrected_pose(), k[n + i].corrected_pose());
+            shift += (a.translation.vector - b.translation.vector).norm() / n as f64;
+            turn += a.rotation.angle_to(&b.rotation) / n as f64;
+        }
+        (shift, turn)
+    };
+    let before = (drift.translation.vector.norm(), 1f64.to_radians());
+    let t = trained(true);
+    let after = offset(&t);
+    let (sizes, counters) = (t.correction_sizes(), t.counters().poses);
+    assert!(sizes.loops >= n / 2 && counters.loop_registrations > 0, "{sizes:?} {counters:?}");
+    assert!(
+        after.0 < 0.5 * before.0 && after.1 < 0.5 * before.1,
+        "twins {:.4} m, {:.3}° apart → {:.4} m, {:.3}° ({counters:?})",
+        before.0,
+        before.1.to_degrees(),
+        after.0,
+        after.1.to_degrees()
+    );
+    let off = trained(false);
+    assert_eq!((off.correction_sizes().loops, off.counters().poses.loop_registrations), (0, 0));
+    let apart = offset(&off);
+    assert!(apart.0 > 0.9 * before.0, "without loops the twins moved {:.4} → {:.4} m", before.0, apart.0);
+}
+
 /// Test-time pose optimisation: with the field frozen, a held-out view whose pose is off by
 /// 4 cm and 1° is fitted back closer to its true pose, its error falls, and the field is
 /// unchanged (a render at the true pose is the same before and after). Bad input gets errors.

@@ -970,7 +970,22 @@ fn interrupted_run_saves_a_usable_model_and_report() {
 fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("survey.mcap");
-    ok(&["synth", "--out", s(&bag), "--survey", "lawnmower", "--leg-length", "2", "--size", "80x60", "--fps", "3"]);
+    // a down-looking camera: the return leg sees the first leg's seabed from above, so loops tie it
+    ok(&[
+        "synth",
+        "--out",
+        s(&bag),
+        "--survey",
+        "lawnmower",
+        "--leg-length",
+        "2",
+        "--size",
+        "80x60",
+        "--fps",
+        "3",
+        "--camera-pitch",
+        "90",
+    ]);
     let dive: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("survey.gt/dive.json")).unwrap()).unwrap();
     assert_eq!(dive["config"]["odometry"]["kind"], "dead_reckoning", "the lawnmower's default odometry");
@@ -1020,6 +1035,11 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     let odometry = poses["odometry_error"]["unaligned_m"].as_f64().unwrap();
     assert!(odometry > 0.02, "dead reckoning drifted: {poses}");
     assert_eq!(poses["refined_error"]["poses"].as_u64(), Some(keyframes));
+    // the return leg sees the first leg's seabed: its keyframes are registered against it
+    assert!(stdout.contains("loop constraints:"), "{stdout}");
+    let tried = ["loop_registrations", "loop_refusals"].map(|k| poses["counters"][k].as_u64().unwrap());
+    assert!(tried[0] + tried[1] > 0, "no loop was tried: {poses}");
+    assert!(poses["corrections"]["loops"].as_u64().unwrap() <= tried[0], "{poses}");
 
     let transforms = dir.path().join("export/transforms.json");
     let stdout = ok(&["export", "--model", s(&out.join("model")), "--transforms", s(&transforms)]);

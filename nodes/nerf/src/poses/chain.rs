@@ -49,6 +49,84 @@ pub(crate) fn solve_chain(
     x.iter().all(|v| v.iter().all(|e| e.is_finite())).then_some(x)
 }
 
+/// A block of the system between two keyframes that are not neighbours in time (a loop
+/// constraint): `A[a][b] = block`, `A[b][a] = blockᵀ`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct OffChain {
+    pub a: usize,
+    pub b: usize,
+    pub block: Matrix6<f64>,
+}
+
+/// Iterations of the conjugate gradients at most, and the residual they stop at (relative).
+const MAX_CG_ITERATIONS: usize = 200;
+const CG_TOLERANCE: f64 = 1e-10;
+
+/// Solves the chain's system with blocks beyond the chain added (`loops`; their diagonal
+/// parts already in `diag`), by conjugate gradients preconditioned with the chain alone
+/// ([`solve_chain`]): the chain part is solved exactly in every iteration, so they converge in
+/// about as many iterations as there are loops. Without loops it is [`solve_chain`]. None as
+/// there, or when a loop names a block beyond the system.
+pub(crate) fn solve_with_loops(
+    diag: &[Matrix6<f64>],
+    coupling: &[Vector6<f64>],
+    loops: &[OffChain],
+    b: &[Vector6<f64>],
+) -> Option<Vec<Vector6<f64>>> {
+    if loops.is_empty() {
+        return solve_chain(diag, coupling, b);
+    }
+    let n = diag.len();
+    if loops.iter().any(|l| l.a >= n || l.b >= n || l.a == l.b) || b.len() != n {
+        return None;
+    }
+    let multiply = |x: &[Vector6<f64>]| -> Vec<Vector6<f64>> {
+        let mut y: Vec<Vector6<f64>> = diag.iter().zip(x).map(|(d, v)| d * v).collect();
+        for (j, c) in coupling.iter().enumerate() {
+            y[j] -= c.component_mul(&x[j + 1]);
+            y[j + 1] -= c.component_mul(&x[j]);
+        }
+        for l in loops {
+            y[l.a] += l.block * x[l.b];
+            y[l.b] += l.block.transpose() * x[l.a];
+        }
+        y
+    };
+    let dot = |u: &[Vector6<f64>], v: &[Vector6<f64>]| u.iter().zip(v).map(|(a, b)| a.dot(b)).sum::<f64>();
+    let norm_b = dot(b, b).sqrt();
+    let mut x = vec![Vector6::zeros(); n];
+    if norm_b == 0.0 {
+        return Some(x);
+    }
+    let mut r = b.to_vec();
+    let mut z = solve_chain(diag, coupling, &r)?;
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    for _ in 0..MAX_CG_ITERATIONS {
+        let ap = multiply(&p);
+        let pap = dot(&p, &ap);
+        if pap.is_nan() || pap <= 0.0 {
+            return None;
+        }
+        let alpha = rz / pap;
+        for i in 0..n {
+            x[i] += p[i] * alpha;
+            r[i] -= ap[i] * alpha;
+        }
+        if dot(&r, &r).sqrt() <= CG_TOLERANCE * norm_b {
+            break;
+        }
+        z = solve_chain(diag, coupling, &r)?;
+        let rz_next = dot(&r, &z);
+        let beta = rz_next / rz;
+        rz = rz_next;
+        for i in 0..n {
+            p[i] = z[i] + p[i] * beta;
+        }
+    }
+    x.iter().all(|v| v.iter().all(|e| e.is_finite())).then_some(x)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -106,5 +184,56 @@ mod tests {
         assert!(solve_chain(&singular, &untied, &b).is_none());
         assert!(solve_chain(&full_diag[..3], &coupling, &b[..3]).is_none(), "lengths disagree");
         assert_eq!(solve_chain(&[], &[], &[]).map(|x| x.len()), Some(0));
+    }
+
+    #[test]
+    fn loops_beyond_the_chain_are_solved_with_it() {
+        let mut rng = uw_common::Rng::new(7, 0);
+        let n = 9;
+        let mut diag: Vec<Matrix6<f64>> = (0..n)
+            .map(|_| {
+                let m = Matrix6::from_fn(|_, _| rng.normal());
+                m * m.transpose() + Matrix6::identity() * 0.5
+            })
+            .collect();
+        let coupling: Vec<Vector6<f64>> =
+            (0..n - 1).map(|_| Vector6::from_fn(|_, _| 1.0 + rng.normal().abs())).collect();
+        for (j, c) in coupling.iter().enumerate() {
+            diag[j] += Matrix6::from_diagonal(c);
+            diag[j + 1] += Matrix6::from_diagonal(c);
+        }
+        // two loop constraints ½·|J_a x_a + J_b x_b|² between far keyframes
+        let mut loops = Vec::new();
+        for (a, b) in [(0, 6), (2, 8)] {
+            let ja = Matrix6::from_fn(|_, _| rng.normal());
+            let jb = Matrix6::identity();
+            diag[a] += ja.transpose() * ja;
+            diag[b] += jb.transpose() * jb;
+            loops.push(OffChain { a, b, block: ja.transpose() * jb });
+        }
+        let rhs: Vec<Vector6<f64>> = (0..n).map(|_| Vector6::from_fn(|_, _| rng.normal())).collect();
+        let mut dense = DMatrix::zeros(6 * n, 6 * n);
+        for i in 0..n {
+            dense.view_mut((6 * i, 6 * i), (6, 6)).copy_from(&diag[i]);
+        }
+        for (j, c) in coupling.iter().enumerate() {
+            let off = Matrix6::from_diagonal(&-c);
+            dense.view_mut((6 * j, 6 * j + 6), (6, 6)).copy_from(&off);
+            dense.view_mut((6 * j + 6, 6 * j), (6, 6)).copy_from(&off);
+        }
+        for l in &loops {
+            dense.view_mut((6 * l.a, 6 * l.b), (6, 6)).copy_from(&l.block);
+            dense.view_mut((6 * l.b, 6 * l.a), (6, 6)).copy_from(&l.block.transpose());
+        }
+        let flat = nalgebra::DVector::from_iterator(6 * n, rhs.iter().flat_map(|v| v.iter().copied()));
+        let want = dense.cholesky().unwrap().solve(&flat);
+        let x = solve_with_loops(&diag, &coupling, &loops, &rhs).unwrap();
+        for i in 0..n {
+            for k in 0..6 {
+                assert!((x[i][k] - want[6 * i + k]).abs() < 1e-7, "block {i}, {k}: {} vs {}", x[i][k], want[6 * i + k]);
+            }
+        }
+        let beyond = [OffChain { a: 0, b: n, block: Matrix6::identity() }];
+        assert!(solve_with_loops(&diag, &coupling, &beyond, &rhs).is_none());
     }
 }

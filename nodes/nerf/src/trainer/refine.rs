@@ -89,15 +89,21 @@ impl Trainer {
         let corrections: Vec<PoseCorrection> = self.keyframes.iter().map(|k| k.learnt.value).collect();
         let jumps = self.time_links().iter().filter(|l| l.jump).count();
         let with_covariance = self.keyframes.iter().filter(|k| k.pose_variance.is_some()).count();
-        CorrectionSizes { odometry_jumps: jumps, with_covariance, ..CorrectionSizes::of(&corrections) }
+        CorrectionSizes {
+            odometry_jumps: jumps,
+            with_covariance,
+            loops: self.loop_edges.len(),
+            ..CorrectionSizes::of(&corrections)
+        }
     }
 
     /// Gives each keyframe the pose gradients of its rays in the step just done (`mse`: the
     /// step's mean squared error per channel).
     pub(super) fn gather_pose_gradients(&mut self, mse: f32) {
         let Some(grads) = self.backend.ray_gradients() else {
+            let what = if self.config.poses.loops.enabled { "move only by loop constraints" } else { "stay as given" };
             log::warn!(
-                "pose refinement: the {} backend computes no pose gradients; poses stay as given",
+                "pose refinement: the {} backend computes no pose gradients; poses {what}",
                 self.backend.describe()
             );
             self.pose_gradients_missing = true;
@@ -123,9 +129,16 @@ impl Trainer {
         let p = &self.config.poses;
         let (damping, max_step) = (p.damping, [p.max_step_rotation_rad, p.max_step_translation_m]);
         let order = self.time_order();
+        self.register_loops();
+        let loops = &self.config.poses.loops;
+        let (ray_weight, max_step) = if self.loop_edges.is_empty() {
+            (1.0, max_step)
+        } else {
+            (loops.ray_weight, [loops.max_step_rotation_rad, loops.max_step_translation_m])
+        };
         let (mut diag, mut grad, mut outcomes) = (Vec::new(), Vec::new(), Vec::new());
         for &i in &order {
-            let (mut h, g, outcome) = self.keyframes[i].learnt.take_block(damping);
+            let (mut h, g, outcome) = self.keyframes[i].learnt.take_block(damping, ray_weight);
             // a keyframe that nothing holds (no rays yet, no prior) stays where it is
             for d in 0..6 {
                 h[(d, d)] += CHAIN_REGULARISATION;
@@ -134,9 +147,10 @@ impl Trainer {
             grad.push(g);
             outcomes.push(outcome);
         }
+        let loops = self.add_loop_terms(&order, &mut diag, &mut grad);
         let rejected = outcomes.contains(&SolveOutcome::Rejected);
-        match chain::solve_chain(&diag, &coupling, &grad) {
-            Some(steps) if outcomes.contains(&SolveOutcome::Moved) => {
+        match chain::solve_with_loops(&diag, &coupling, &loops, &grad) {
+            Some(steps) if outcomes.contains(&SolveOutcome::Moved) || !loops.is_empty() => {
                 for (&i, step) in order.iter().zip(&steps) {
                     self.keyframes[i].learnt.take_step(&-step, max_step);
                 }

@@ -498,6 +498,11 @@ fn pose_lines(p: &PoseReport) -> String {
             c.mean_rotation_deg,
             c.max_rotation_deg
         );
+        let n = &p.counters;
+        s += &format!(
+            "loop constraints: {} held; registrations {} accepted, {} refused\n",
+            c.loops, n.loop_registrations, n.loop_refusals
+        );
     }
     let line = |name: &str, e: &Option<uw_session::trajectory::TrajectoryError>| match e {
         Some(e) => format!(

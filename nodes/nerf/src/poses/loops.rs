@@ -1,0 +1,241 @@
+//! Loop constraints between keyframes far apart in time that see the same seabed.
+//!
+//! The rays' pose gradients compare a keyframe with the field, and the field has learnt each
+//! keyframe where odometry put it, so a slow drift is invisible to them (docs/poses.md). A
+//! keyframe's image compared with another keyframe's image, lifted to 3-D by the field's
+//! depth, is not: [`super::register`] finds where the later camera must be for the two to
+//! agree. That relative pose, held in the earlier camera's frame, is a constraint between the
+//! two corrections, `½·eᵀ·Λ·e` with `Λ` from [`LoopClosureConfig`]'s σ, solved with the
+//! chain's priors in the same Gauss-Newton step ([`super::chain::solve_with_loops`]).
+
+use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+/// Loop constraints (`NerfConfig::poses.loops`); they act only with pose refinement on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopClosureConfig {
+    /// Register keyframes far apart in time against each other. Default true.
+    pub enabled: bool,
+    /// Least time between two keyframes a loop ties, seconds: closer ones are held by the
+    /// relative prior, over spans on which odometry is good. Default 10.
+    pub min_gap_s: f64,
+    /// Farthest apart two cameras a loop ties, metres (centres, corrected poses). Default 2.
+    pub max_distance_m: f64,
+    /// Largest angle between their optical axes, radians. Default 0.6 (about 35°).
+    pub max_angle_rad: f64,
+    /// Registrations at each pose solve (each renders the earlier keyframe's depth at
+    /// `depth_scale`), ≥ 0. Default 4.
+    pub registrations_per_solve: usize,
+    /// A pair is registered again this many steps after its last registration (0: once). A
+    /// registration goes through the field's depth at the earlier keyframe's corrected pose;
+    /// while the field still follows the poses the loops move, that depth lags them, and
+    /// registering again feeds the lag back into the loops (measured: docs/poses.md).
+    /// Default 0.
+    pub refresh_steps: u64,
+    /// Scale of the depth rendered for a registration, in (0, 1]. Default 0.25.
+    pub depth_scale: f64,
+    /// Radius of the median that smooths the rendered depth before a registration, as a
+    /// fraction of the depth image's width, in [0, 1] (0: none). Default 0.2.
+    pub depth_smoothing: f64,
+    /// σ of a loop's translation, metres: how far a registration through the field's depth
+    /// lands from the truth. Default 0.08.
+    pub translation_m: f64,
+    /// σ of a loop's rotation, radians. Default 0.025.
+    pub rotation_rad: f64,
+    /// Weight of the rays' Gauss-Newton term in the pose solve while loops are held, in
+    /// [0, 1]. The rays tie each keyframe to a field that has learnt it where odometry put it,
+    /// with an information thousands of times a loop's: at full weight they hold the drift in
+    /// place (docs/poses.md). Default 0: the loops and the odometry's priors place the
+    /// keyframes, and the field follows them.
+    pub ray_weight: f64,
+    /// Largest translation of one pose solve while loops are held, metres: the solve is then
+    /// the odometry's and the loops' pose graph, without the rays' noise, and a drift of
+    /// decimetres is taken out in a few solves rather than over the whole training.
+    /// Default 0.1.
+    pub max_step_translation_m: f64,
+    /// Largest rotation of one pose solve while loops are held, radians. Default 0.02.
+    pub max_step_rotation_rad: f64,
+    /// A registration that moves the later camera further than this from where its correction
+    /// has it (metres) is refused as a false match. Default 0.5.
+    pub max_shift_m: f64,
+    /// Likewise for its rotation, radians. Default 0.1.
+    pub max_turn_rad: f64,
+}
+
+impl Default for LoopClosureConfig {
+    fn default() -> Self {
+        LoopClosureConfig {
+            enabled: true,
+            min_gap_s: 10.0,
+            max_distance_m: 2.0,
+            max_angle_rad: 0.6,
+            registrations_per_solve: 4,
+            refresh_steps: 0,
+            depth_scale: 0.25,
+            depth_smoothing: 0.2,
+            translation_m: 0.08,
+            rotation_rad: 0.025,
+            ray_weight: 0.0,
+            max_step_translation_m: 0.1,
+            max_step_rotation_rad: 0.02,
+            max_shift_m: 0.5,
+            max_turn_rad: 0.1,
+        }
+    }
+}
+
+impl LoopClosureConfig {
+    pub(crate) fn check(&self) -> Result<(), String> {
+        let positive = [
+            self.min_gap_s,
+            self.max_distance_m,
+            self.max_angle_rad,
+            self.translation_m,
+            self.rotation_rad,
+            self.max_step_translation_m,
+            self.max_step_rotation_rad,
+            self.max_shift_m,
+            self.max_turn_rad,
+        ];
+        if !positive.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err("poses.loops: gaps, distances, angles, σ and bounds must be finite and > 0".into());
+        }
+        if !(0.0..=1.0).contains(&self.ray_weight) {
+            return Err(format!("poses.loops: ray_weight {} outside [0, 1]", self.ray_weight));
+        }
+        if !(0.0..=1.0).contains(&self.depth_smoothing) {
+            return Err(format!("poses.loops: depth_smoothing {} outside [0, 1]", self.depth_smoothing));
+        }
+        if !(self.depth_scale > 0.0 && self.depth_scale <= 1.0) {
+            return Err(format!("poses.loops: depth_scale {} outside (0, 1]", self.depth_scale));
+        }
+        if self.registrations_per_solve > 64 {
+            return Err(format!("poses.loops: registrations_per_solve {} above 64", self.registrations_per_solve));
+        }
+        Ok(())
+    }
+
+    /// The constraint's information: the inverse variances (rotation, translation).
+    pub(crate) fn information(&self) -> Vector6<f64> {
+        let (r, t) = (1.0 / (self.rotation_rad * self.rotation_rad), 1.0 / (self.translation_m * self.translation_m));
+        Vector6::new(r, r, r, t, t, t)
+    }
+}
+
+/// A keyframe as the loop search sees it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Place {
+    pub id: u64,
+    pub stamp_ns: u64,
+    /// Corrected camera-to-world pose.
+    pub pose: Isometry3<f64>,
+}
+
+/// The pairs (earlier id, later id) a loop may tie: for each keyframe, the nearest earlier one
+/// at least `min_gap_s` before it, within `max_distance_m` and `max_angle_rad`.
+pub(crate) fn candidate_pairs(places: &[Place], config: &LoopClosureConfig) -> Vec<(u64, u64)> {
+    let gap_ns = (config.min_gap_s * 1e9) as u64;
+    let axis = |p: &Place| p.pose.rotation * Vector3::z();
+    let mut pairs = Vec::new();
+    for later in places {
+        let nearest = places
+            .iter()
+            .filter(|e| e.stamp_ns.saturating_add(gap_ns) <= later.stamp_ns)
+            .filter(|e| axis(e).dot(&axis(later)).clamp(-1.0, 1.0).acos() <= config.max_angle_rad)
+            .map(|e| ((e.pose.translation.vector - later.pose.translation.vector).norm(), e.id))
+            .filter(|(d, _)| *d <= config.max_distance_m)
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some((_, earlier)) = nearest {
+            pairs.push((earlier, later.id));
+        }
+    }
+    pairs
+}
+
+/// A registered loop: where the later keyframe's camera is in the earlier one's frame.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LoopEdge {
+    pub earlier: u64,
+    pub later: u64,
+    /// The later camera in the earlier camera's frame, as registered.
+    pub relative: Isometry3<f64>,
+}
+
+/// A loop's residual and its Jacobians with respect to the two corrections.
+pub(crate) struct LoopTerm {
+    /// Rotation (world, axis × angle) and translation of the later camera away from where the
+    /// earlier one and the loop put it.
+    pub residual: Vector6<f64>,
+    pub d_earlier: Matrix6<f64>,
+    pub d_later: Matrix6<f64>,
+}
+
+impl LoopEdge {
+    /// The residual at the corrected poses `earlier` and `later`, linear in the two
+    /// corrections (a rotation about each camera centre and a translation, world frame).
+    pub(crate) fn linearise(&self, earlier: &Isometry3<f64>, later: &Isometry3<f64>) -> LoopTerm {
+        let predicted = earlier * self.relative;
+        let turn: UnitQuaternion<f64> = later.rotation * predicted.rotation.inverse();
+        let shift = later.translation.vector - predicted.translation.vector;
+        let residual =
+            Vector6::new(turn.scaled_axis().x, turn.scaled_axis().y, turn.scaled_axis().z, shift.x, shift.y, shift.z);
+        // turning the earlier camera by δω about its centre turns the prediction with it and
+        // moves it by δω × lever; its translation moves the prediction as much
+        let lever = predicted.translation.vector - earlier.translation.vector;
+        let mut d_earlier = Matrix6::zeros();
+        d_earlier.fixed_view_mut::<3, 3>(0, 0).copy_from(&-nalgebra::Matrix3::identity());
+        d_earlier.fixed_view_mut::<3, 3>(3, 0).copy_from(&lever.cross_matrix());
+        d_earlier.fixed_view_mut::<3, 3>(3, 3).copy_from(&-nalgebra::Matrix3::identity());
+        LoopTerm { residual, d_earlier, d_later: Matrix6::identity() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::poses::PoseCorrection;
+    use nalgebra::Translation3;
+
+    #[test]
+    fn a_loop_residual_is_linear_in_the_corrections() {
+        let earlier =
+            Isometry3::from_parts(Translation3::new(1.0, 2.0, -0.5), UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1));
+        let later =
+            Isometry3::from_parts(Translation3::new(2.2, 1.1, -0.4), UnitQuaternion::from_euler_angles(0.1, 0.2, -2.0));
+        let edge = LoopEdge { earlier: 0, later: 1, relative: earlier.inverse() * later };
+        let term = edge.linearise(&earlier, &later);
+        assert!(term.residual.norm() < 1e-12, "an exact loop has no residual");
+        let (de, dl) = (
+            PoseCorrection { rotation: [0.002, -0.001, 0.003], translation: [0.01, -0.02, 0.005] },
+            PoseCorrection { rotation: [-0.001, 0.002, 0.0], translation: [0.0, 0.01, -0.01] },
+        );
+        let moved = edge.linearise(&de.apply(&earlier), &dl.apply(&later));
+        let as_vec = |c: &PoseCorrection| Vector6::from_iterator(c.rotation.iter().chain(&c.translation).copied());
+        let predicted = term.d_earlier * as_vec(&de) + term.d_later * as_vec(&dl);
+        assert!((moved.residual - predicted).norm() < 1e-4, "{} vs {}", moved.residual, predicted);
+    }
+
+    #[test]
+    fn loops_pair_each_keyframe_with_the_nearest_one_long_enough_before() {
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let at = |id: u64, s: f64, x: f64, y: f64| Place {
+            id,
+            stamp_ns: (s * 1e9) as u64,
+            pose: Isometry3::from_parts(Translation3::new(x, y, 2.0), down),
+        };
+        // a leg out along x, and one back 1.2 m aside
+        let places = [
+            at(0, 0.0, 0.0, 0.0),
+            at(1, 5.0, 2.0, 0.0),
+            at(2, 10.0, 4.0, 0.0),
+            at(3, 20.0, 4.0, 1.2),
+            at(4, 25.0, 2.1, 1.2),
+            at(5, 30.0, 0.0, 1.2),
+        ];
+        let pairs = candidate_pairs(&places, &LoopClosureConfig::default());
+        assert_eq!(pairs, vec![(2, 3), (1, 4), (0, 5)]);
+        let strict = LoopClosureConfig { max_distance_m: 1.0, ..Default::default() };
+        assert!(candidate_pairs(&places, &strict).is_empty());
+    }
+}

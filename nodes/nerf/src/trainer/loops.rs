@@ -1,0 +1,143 @@
+//! The trainer's loop constraints ([`crate::poses::loops`]): which pairs of keyframes are
+//! registered and when, and their terms in the joint pose solve.
+
+use nalgebra::{Matrix6, Vector6};
+
+use super::Trainer;
+use crate::backend::MediumView;
+use crate::poses::chain::OffChain;
+use crate::poses::loops::{LoopEdge, Place, candidate_pairs};
+use crate::poses::register::{self, RegisterConfig, View, register};
+
+/// What a registration found, for the log.
+struct Found {
+    overlap: f64,
+    rms: [f64; 2],
+    shift_m: f64,
+    seconds: f64,
+}
+
+impl Trainer {
+    /// Registers up to `registrations_per_solve` of the pairs a loop may tie that are due (never
+    /// tried, or tried `refresh_steps` ago), and forgets the loops whose pair no longer
+    /// qualifies (a keyframe gone, or the corrections moved them apart).
+    pub(super) fn register_loops(&mut self) {
+        let config = self.config.poses.loops.clone();
+        if !config.enabled {
+            self.loop_edges.clear();
+            return;
+        }
+        let places: Vec<Place> = self
+            .keyframes
+            .iter()
+            .filter_map(|k| Some(Place { id: k.id, stamp_ns: k.stamp_ns?, pose: k.corrected_pose() }))
+            .collect();
+        let mut due = candidate_pairs(&places, &config);
+        let pairs: std::collections::BTreeSet<(u64, u64)> = due.iter().copied().collect();
+        self.loop_edges.retain(|e| pairs.contains(&(e.earlier, e.later)));
+        self.loop_tried.retain(|pair, _| pairs.contains(pair));
+        // pairs never tried first, then (with refresh_steps) those tried longest ago
+        let refresh = config.refresh_steps;
+        due.retain(|pair| self.loop_tried.get(pair).is_none_or(|&at| refresh > 0 && at + refresh <= self.step));
+        due.sort_by_key(|pair| self.loop_tried.get(pair).map_or(0, |step| step + 1));
+        for pair in due.into_iter().take(config.registrations_per_solve) {
+            self.loop_tried.insert(pair, self.step);
+            self.loop_edges.retain(|e| (e.earlier, e.later) != pair);
+            match self.register_pair(pair) {
+                Ok((edge, found)) => {
+                    log::debug!(
+                        "pose refinement: loop between keyframes {} and {}: overlap {:.0} %, residual {:.4} → {:.4}, moved {:.3} m, in {:.0} ms",
+                        pair.0,
+                        pair.1,
+                        100.0 * found.overlap,
+                        found.rms[0],
+                        found.rms[1],
+                        found.shift_m,
+                        found.seconds * 1e3
+                    );
+                    self.loop_edges.push(edge);
+                    self.counters.poses.loop_registrations += 1;
+                }
+                Err(reason) => {
+                    log::debug!("pose refinement: no loop between keyframes {} and {}: {reason}", pair.0, pair.1);
+                    self.counters.poses.loop_refusals += 1;
+                }
+            }
+        }
+    }
+
+    /// Registers the later keyframe of `pair` (ids) against the earlier one, lifted to 3-D by
+    /// the field's depth at its corrected pose.
+    fn register_pair(&mut self, (earlier, later): (u64, u64)) -> Result<(LoopEdge, Found), String> {
+        let started = std::time::Instant::now();
+        let index = |id: u64| self.keyframes.iter().position(|k| k.id == id).ok_or("keyframe gone");
+        let (a, b) = (index(earlier)?, index(later)?);
+        let config = self.config.poses.loops.clone();
+        let (pose_a, intrinsics_a) = (self.keyframes[a].corrected_pose(), self.keyframes[a].intrinsics);
+        let depth = self
+            .render_scaled(&pose_a, &intrinsics_a, config.depth_scale, MediumView::WithWater)
+            .map_err(|e| e.to_string())?;
+        let far = 0.95 * self.config.march.far_m as f32;
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let radius = (config.depth_smoothing * w as f64).round() as usize;
+        let smooth = register::smooth_depth(&depth.depth, w, h, radius, far);
+        let (ka, kb) = (&self.keyframes[a], &self.keyframes[b]);
+        let start = kb.corrected_pose();
+        let found = register(
+            &View { rgb: &ka.rgb, intrinsics: &ka.intrinsics, pose: pose_a },
+            &smooth,
+            &depth.camera,
+            far,
+            &View { rgb: &kb.rgb, intrinsics: &kb.intrinsics, pose: start },
+            &RegisterConfig { prior_sigma: self.relative_sigma(a, b), ..Default::default() },
+        )
+        .map_err(|e| e.to_string())?;
+        let shift = (found.pose.translation.vector - start.translation.vector).norm();
+        let turn = found.pose.rotation.angle_to(&start.rotation);
+        if shift > config.max_shift_m || turn > config.max_turn_rad {
+            return Err(format!("it moved the camera {shift:.2} m and {:.1}°: a false match?", turn.to_degrees()));
+        }
+        let edge = LoopEdge { earlier, later, relative: pose_a.inverse() * found.pose };
+        let seconds = started.elapsed().as_secs_f64();
+        Ok((edge, Found { overlap: found.overlap, rms: found.rms, shift_m: shift, seconds }))
+    }
+
+    /// σ of the odometry between keyframes `a` and `b` (indices), per axis: their absolute
+    /// priors' σ in quadrature (the attitude and depth sensors' few tenths of a degree and
+    /// centimetre, where the odometry's covariance says so).
+    fn relative_sigma(&self, a: usize, b: usize) -> [f64; 6] {
+        let p = &self.config.poses;
+        let (sa, sb) = (
+            p.absolute_sigma(self.keyframes[a].pose_variance.as_ref()),
+            p.absolute_sigma(self.keyframes[b].pose_variance.as_ref()),
+        );
+        std::array::from_fn(|i| sa[i].hypot(sb[i]))
+    }
+
+    /// Adds the loops' gradients and curvatures to the joint system over the keyframes in
+    /// `order` (indices into the keyframes): `diag` and `grad` per position in `order`; returns
+    /// the blocks between the positions the loops tie.
+    pub(super) fn add_loop_terms(
+        &self,
+        order: &[usize],
+        diag: &mut [Matrix6<f64>],
+        grad: &mut [Vector6<f64>],
+    ) -> Vec<OffChain> {
+        let p = &self.config.poses;
+        let information = Matrix6::from_diagonal(&(p.loops.information() * p.prior_weight));
+        let position = |id: u64| order.iter().position(|&i| self.keyframes[i].id == id);
+        let mut blocks = Vec::new();
+        for edge in &self.loop_edges {
+            let (Some(a), Some(b)) = (position(edge.earlier), position(edge.later)) else { continue };
+            let (ka, kb) = (&self.keyframes[order[a]], &self.keyframes[order[b]]);
+            let term = edge.linearise(&ka.corrected_pose(), &kb.corrected_pose());
+            let (ja, jb) = (term.d_earlier, term.d_later);
+            grad[a] += ja.transpose() * information * term.residual;
+            grad[b] += jb.transpose() * information * term.residual;
+            diag[a] += ja.transpose() * information * ja;
+            diag[b] += jb.transpose() * information * jb;
+            blocks.push(OffChain { a, b, block: ja.transpose() * information * jb });
+        }
+        blocks
+    }
+}
