@@ -45,8 +45,7 @@ pub struct LoopClosureConfig {
     pub rotation_rad: f64,
     /// Weight of the rays' Gauss-Newton term in the pose solve while loops are held, in
     /// [0, 1]. The rays tie each keyframe to a field that has learnt it where odometry put it,
-    /// with an information thousands of times a loop's: at full weight they hold the drift in
-    /// place (docs/poses.md). Default 0: the loops and the odometry's priors place the
+    /// and at full weight they outweigh the loops and hold the drift in place (docs/poses.md). Default 0: the loops and the odometry's priors place the
     /// keyframes, and the field follows them.
     pub ray_weight: f64,
     /// Largest translation of one pose solve while loops are held, metres: the solve is then

@@ -13,7 +13,7 @@
 //! update has the corrections' parametrisation: a rotation about the camera centre and a
 //! translation, both in the world frame.
 
-use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix6, Point3, Vector3, Vector6};
 
 use crate::camera::Intrinsics;
 
@@ -460,18 +460,16 @@ fn linearise(
     Some(System { hessian, gradient, cost: cost / seen.len() as f64, rms: (squares / n).sqrt(), overlap })
 }
 
-/// The pose moved by `step` (rotation about the camera centre, translation; world frame).
+/// The pose moved by `step` (rotation about the camera centre, translation; world frame): a
+/// pose correction's parametrisation.
 fn apply_step(pose: &Isometry3<f64>, step: &Vector6<f64>) -> Isometry3<f64> {
-    let turn = UnitQuaternion::from_scaled_axis(Vector3::new(step[0], step[1], step[2]));
-    Isometry3::from_parts(
-        Translation3::from(pose.translation.vector + Vector3::new(step[3], step[4], step[5])),
-        turn * pose.rotation,
-    )
+    super::PoseCorrection::from_array(std::array::from_fn(|i| step[i])).apply(pose)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
 
     /// A textured seabed at z = 0 seen by a camera looking straight down from `pose`: RGB8 with
     /// a gain on the texture, and the exact z-depth.
@@ -503,6 +501,21 @@ mod tests {
         (rgb, depth)
     }
 
+    /// The reference's image and its depth at `coarse`, and the moving camera's image with a
+    /// `gain` on the texture.
+    fn seabed_pair(
+        full: &Intrinsics,
+        coarse: &Intrinsics,
+        reference: &Isometry3<f64>,
+        moving: &Isometry3<f64>,
+        gain: f64,
+    ) -> (Vec<u8>, Vec<f32>, Vec<u8>) {
+        let (ref_rgb, _) = seabed_view(full, reference, 1.0);
+        let (_, depth) = seabed_view(coarse, reference, 1.0);
+        let (mov_rgb, _) = seabed_view(full, moving, gain);
+        (ref_rgb, depth, mov_rgb)
+    }
+
     fn looking_down(x: f64, y: f64, altitude: f64, yaw: f64) -> Isometry3<f64> {
         let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
         let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
@@ -521,9 +534,7 @@ mod tests {
         let reference = looking_down(0.0, 0.0, 2.0, 0.0);
         // the other leg: 0.8 m aside, turned round, and a little lower
         let truth = looking_down(0.3, 0.8, 1.9, 3.0);
-        let (ref_rgb, _) = seabed_view(&full, &reference, 1.0);
-        let (_, depth) = seabed_view(&coarse, &reference, 1.0);
-        let (mov_rgb, _) = seabed_view(&full, &truth, 0.85);
+        let (ref_rgb, depth, mov_rgb) = seabed_pair(&full, &coarse, &reference, &truth, 0.85);
         // odometry's guess: 12 cm and 1° off
         let guess = apply_step(&truth, &Vector6::new(0.0, 0.0, 0.017, 0.09, -0.08, 0.0));
         let r = register(
@@ -567,9 +578,7 @@ mod tests {
         let coarse = full.scaled(0.5);
         let reference = looking_down(0.0, 0.0, 2.0, 0.0);
         let far_away = looking_down(30.0, 0.0, 2.0, 0.0);
-        let (ref_rgb, _) = seabed_view(&full, &reference, 1.0);
-        let (_, depth) = seabed_view(&coarse, &reference, 1.0);
-        let (mov_rgb, _) = seabed_view(&full, &far_away, 1.0);
+        let (ref_rgb, depth, mov_rgb) = seabed_pair(&full, &coarse, &reference, &far_away, 1.0);
         let cfg = RegisterConfig::default();
         let reference_view = View { rgb: &ref_rgb, intrinsics: &full, pose: reference };
         let moving = View { rgb: &mov_rgb, intrinsics: &full, pose: far_away };
