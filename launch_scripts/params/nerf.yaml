@@ -243,10 +243,12 @@ nerf_node:
         min_gap_s: 10.0
         max_distance_m: 2.0
         max_angle_rad: 0.6
-        # Registrations per pose solve (each renders a depth image at depth_scale), and the
-        # steps after which a pair is registered again (0 = once).
+        # Registrations per pose solve (each renders a depth image at depth_scale), the
+        # steps after which a held pair is registered again (0 = once), and those after
+        # which a refused pair is tried again (0 = never).
         registrations_per_solve: 4
         refresh_steps: 0
+        retry_steps: 150
         depth_scale: 0.25
         # Median radius smoothing that depth, as a fraction of its width (0 = none).
         depth_smoothing: 0.2
@@ -255,6 +257,9 @@ nerf_node:
         rotation_rad: 0.025
         # Weight of the rays' term in the pose solve while loops are held, in [0, 1].
         ray_weight: 0.0
+        # Steps after the last loop registered at which the rays return at full weight (with
+        # the rays' step bounds) to align overlapping keyframes finely (0 = never).
+        polish_after_steps: 0
         # Largest step of one pose solve while loops are held (metres, radians).
         max_step_translation_m: 0.1
         max_step_rotation_rad: 0.02

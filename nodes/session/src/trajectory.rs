@@ -1,12 +1,14 @@
 //! Trajectory error: how far a trajectory's camera poses are from the true ones, before and
 //! after the best rigid alignment (ATE, Sturm et al. 2012, without scale: odometry is metric),
-//! and how far their orientations are after the best common rotation.
+//! how far their orientations are after the best common rotation, and how far the motion
+//! between nearby poses is from the true motion (RPE): what a map built along the trajectory
+//! sees as blur, where the ATE sees the drift.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Errors of one trajectory against the truth.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrajectoryError {
     /// Poses compared.
     pub poses: usize,
@@ -20,6 +22,49 @@ pub struct TrajectoryError {
     pub rotation_deg: f64,
     /// RMS position error as given (no alignment), metres.
     pub unaligned_m: f64,
+    /// Relative pose error at each of [`RELATIVE_LAGS`] that the trajectory is long enough for.
+    pub relative: Vec<RelativeError>,
+}
+
+/// The lags (in poses) at which [`TrajectoryError::relative`] is measured: consecutive
+/// keyframes, and keyframes far enough apart along a leg to see much the same seabed.
+pub const RELATIVE_LAGS: [usize; 2] = [1, 8];
+
+/// Relative pose error between the poses `lag` apart in time order: for each pair, the motion
+/// `E_i⁻¹·E_j` of the estimate against the true motion `T_i⁻¹·T_j`. Medians over the pairs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RelativeError {
+    /// Poses apart.
+    pub lag: usize,
+    /// Pairs compared.
+    pub pairs: usize,
+    /// Median translation error of the relative motion, metres.
+    pub median_m: f64,
+    /// Median rotation error of the relative motion, degrees.
+    pub median_deg: f64,
+}
+
+/// The relative pose error of `estimate` against `truth` (pairs in time order) at `lag`, or
+/// None when there are no two poses `lag` apart (or `lag` is 0).
+pub fn relative_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>], lag: usize) -> Option<RelativeError> {
+    let n = estimate.len().min(truth.len());
+    if lag == 0 || n <= lag {
+        return None;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let m = v.len() / 2;
+        if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
+    };
+    let (mut shifts, mut turns) = (Vec::with_capacity(n - lag), Vec::with_capacity(n - lag));
+    for i in 0..n - lag {
+        let moved = estimate[i].inverse() * estimate[i + lag];
+        let truly = truth[i].inverse() * truth[i + lag];
+        let d = truly.inverse() * moved;
+        shifts.push(d.translation.vector.norm());
+        turns.push(d.rotation.angle().to_degrees());
+    }
+    Some(RelativeError { lag, pairs: n - lag, median_m: median(shifts), median_deg: median(turns) })
 }
 
 /// The rigid transform `T` minimising `Σ |T·a_i − b_i|²` (Kabsch), or None for fewer than 3
@@ -69,8 +114,8 @@ pub fn orientation_alignment(
     nearest_rotation(&m)
 }
 
-/// The error of `estimate` against `truth` (pairs in the same order), or None when there are
-/// fewer than 3 poses or they cannot be aligned.
+/// The error of `estimate` against `truth` (pairs in the same order, in time order for the
+/// relative error), or None when there are fewer than 3 poses or they cannot be aligned.
 pub fn trajectory_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Option<TrajectoryError> {
     let a: Vec<Vector3<f64>> = estimate.iter().map(|p| p.translation.vector).collect();
     let b: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
@@ -93,6 +138,7 @@ pub fn trajectory_error(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -
         max_m: max,
         rotation_deg: (rot / n).sqrt().to_degrees(),
         unaligned_m: (raw / n).sqrt(),
+        relative: RELATIVE_LAGS.iter().filter_map(|&lag| relative_error(estimate, truth, lag)).collect(),
     })
 }
 
@@ -112,19 +158,26 @@ mod tests {
             .collect()
     }
 
+    /// Each pose of `truth` moved by `by(i)` in the world frame.
+    fn moved(truth: &[Isometry3<f64>], by: impl Fn(usize) -> Isometry3<f64>) -> Vec<Isometry3<f64>> {
+        truth.iter().enumerate().map(|(i, p)| by(i) * p).collect()
+    }
+
+    /// `truth` shifted sideways by ±`amplitude`, alternately.
+    fn zigzag(truth: &[Isometry3<f64>], amplitude: f64) -> Vec<Isometry3<f64>> {
+        moved(truth, |i| {
+            let y = if i % 2 == 0 { amplitude } else { -amplitude };
+            Isometry3::from_parts(Translation3::new(0.0, y, 0.0), UnitQuaternion::identity())
+        })
+    }
+
     #[test]
     fn a_rigidly_moved_trajectory_has_no_ate_but_its_offset() {
         let truth = path();
-        let moved: Vec<_> = truth
-            .iter()
-            .map(|p| {
-                Isometry3::from_parts(
-                    Translation3::new(0.5, -0.2, 0.1),
-                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3),
-                ) * p
-            })
-            .collect();
-        let e = trajectory_error(&moved, &truth).unwrap();
+        let rigid = moved(&truth, |_| {
+            Isometry3::from_parts(Translation3::new(0.5, -0.2, 0.1), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3))
+        });
+        let e = trajectory_error(&rigid, &truth).unwrap();
         assert!(e.ate_m < 1e-9 && e.rotation_deg < 1e-6, "{e:?}");
         assert!(e.unaligned_m > 0.3, "{e:?}");
     }
@@ -177,18 +230,33 @@ mod tests {
     }
 
     #[test]
+    fn a_slow_drift_has_a_large_ate_and_a_small_relative_error_and_a_jitter_the_reverse() {
+        let truth = path();
+        // a heading drift growing along the path: far off in the end, each step nearly right
+        let drifted = moved(&truth, |i| {
+            Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.004 * i as f64),
+            )
+        });
+        let jitter = zigzag(&truth, 0.01);
+        let (d, j) = (trajectory_error(&drifted, &truth).unwrap(), trajectory_error(&jitter, &truth).unwrap());
+        assert_eq!(d.relative.iter().map(|r| r.lag).collect::<Vec<_>>(), RELATIVE_LAGS);
+        let (d1, j1) = (d.relative[0], j.relative[0]);
+        assert_eq!(d1.pairs, truth.len() - 1);
+        // a step of the drift turns by 0.004 rad and moves by at most 0.004 × the distance
+        // from the origin; a step of the jitter moves 2 cm
+        assert!((d1.median_deg - 0.004f64.to_degrees()).abs() < 1e-6, "{d1:?}");
+        assert!((j1.median_m - 0.02).abs() < 1e-9 && j1.median_deg < 1e-9, "{j1:?}");
+        assert!(d.ate_m > 3.0 * j.ate_m, "drift {d:?} jitter {j:?}");
+        assert!(d1.median_m < j1.median_m, "drift {d1:?} jitter {j1:?}");
+        assert!(relative_error(&truth, &truth, 0).is_none() && relative_error(&truth[..3], &truth[..3], 8).is_none());
+    }
+
+    #[test]
     fn a_bent_trajectory_keeps_its_error_after_alignment() {
         let truth = path();
-        let bent: Vec<_> = truth
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                Isometry3::from_parts(
-                    Translation3::new(0.0, if i % 2 == 0 { 0.1 } else { -0.1 }, 0.0),
-                    UnitQuaternion::identity(),
-                ) * p
-            })
-            .collect();
+        let bent = zigzag(&truth, 0.1);
         let e = trajectory_error(&bent, &truth).unwrap();
         assert!((e.ate_m - 0.1).abs() < 0.02, "{e:?}");
         assert!(trajectory_error(&bent[..2], &truth[..2]).is_none());

@@ -1035,6 +1035,11 @@ fn a_drifting_survey_gets_refined_poses_reported_and_exported() {
     let odometry = poses["odometry_error"]["unaligned_m"].as_f64().unwrap();
     assert!(odometry > 0.02, "dead reckoning drifted: {poses}");
     assert_eq!(poses["refined_error"]["poses"].as_u64(), Some(keyframes));
+    // the relative error between consecutive keyframes, beside the ATE
+    let next = &poses["odometry_error"]["relative"][0];
+    assert_eq!((next["lag"].as_u64(), next["pairs"].as_u64()), (Some(1), Some(keyframes - 1)), "{poses}");
+    assert!(next["median_m"].as_f64().is_some_and(|m| m > 0.0 && m < odometry), "{poses}");
+    assert!(stdout.contains("relative error, 1 apart"), "{stdout}");
     // the return leg sees the first leg's seabed: its keyframes are registered against it
     assert!(stdout.contains("loop constraints:"), "{stdout}");
     let tried = ["loop_registrations", "loop_refusals"].map(|k| poses["counters"][k].as_u64().unwrap());

@@ -10,6 +10,7 @@
 
 use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Loop constraints (`NerfConfig::poses.loops`); they act only with pose refinement on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,6 +34,10 @@ pub struct LoopClosureConfig {
     /// registering again feeds the lag back into the loops (measured: docs/poses.md).
     /// Default 0.
     pub refresh_steps: u64,
+    /// A pair whose registration was refused is tried again this many steps later (0:
+    /// never): an early refusal often comes from a field whose depth is still poor, or from
+    /// corrections that had not yet brought the two views together. Default 150.
+    pub retry_steps: u64,
     /// Scale of the depth rendered for a registration, in (0, 1]. Default 0.25.
     pub depth_scale: f64,
     /// Radius of the median that smooths the rendered depth before a registration, as a
@@ -48,6 +53,12 @@ pub struct LoopClosureConfig {
     /// and at full weight they outweigh the loops and hold the drift in place (docs/poses.md). Default 0: the loops and the odometry's priors place the
     /// keyframes, and the field follows them.
     pub ray_weight: f64,
+    /// Steps after the last loop registered (accepted) at which the rays' term returns at full
+    /// weight, with the rays' step bounds (0: never). By then the loops have moved the
+    /// keyframes and the field has followed them; the rays then align overlapping keyframes
+    /// to each other at the field's resolution, which a registration through the field's
+    /// depth cannot. Default 0.
+    pub polish_after_steps: u64,
     /// Largest translation of one pose solve while loops are held, metres: the solve is then
     /// the odometry's and the loops' pose graph, without the rays' noise, and a drift of
     /// decimetres is taken out in a few solves rather than over the whole training.
@@ -71,11 +82,13 @@ impl Default for LoopClosureConfig {
             max_angle_rad: 0.6,
             registrations_per_solve: 4,
             refresh_steps: 0,
+            retry_steps: 150,
             depth_scale: 0.25,
             depth_smoothing: 0.2,
             translation_m: 0.08,
             rotation_rad: 0.025,
             ray_weight: 0.0,
+            polish_after_steps: 0,
             max_step_translation_m: 0.1,
             max_step_rotation_rad: 0.02,
             max_shift_m: 0.5,
@@ -152,6 +165,38 @@ pub(crate) fn candidate_pairs(places: &[Place], config: &LoopClosureConfig) -> V
     pairs
 }
 
+/// Which of the `candidates` are due for a registration at `step`, in the order to register
+/// them: pairs never tried first, then those tried longest ago among the ones due again (a
+/// pair in `held` after `refresh_steps`, a refused one after `retry_steps`; 0: never).
+/// `tried` maps a pair to the step of its last registration.
+pub(crate) fn due_pairs(
+    candidates: &[(u64, u64)],
+    tried: &BTreeMap<(u64, u64), u64>,
+    held: &BTreeSet<(u64, u64)>,
+    config: &LoopClosureConfig,
+    step: u64,
+) -> Vec<(u64, u64)> {
+    let mut due: Vec<(u64, u64)> = candidates
+        .iter()
+        .copied()
+        .filter(|pair| {
+            tried.get(pair).is_none_or(|&at| {
+                let after = if held.contains(pair) { config.refresh_steps } else { config.retry_steps };
+                after > 0 && at.saturating_add(after) <= step
+            })
+        })
+        .collect();
+    due.sort_by_key(|pair| tried.get(pair).map_or(0, |at| at + 1));
+    due
+}
+
+/// Whether the rays are back at full weight at `step`: `polish_after_steps` (not 0) after
+/// `last_registered`, the step at which the newest loop held was registered (None: no loop).
+pub(crate) fn polishing(last_registered: Option<u64>, step: u64, config: &LoopClosureConfig) -> bool {
+    let after = config.polish_after_steps;
+    after > 0 && last_registered.is_some_and(|at| step >= at.saturating_add(after))
+}
+
 /// A registered loop: where the later keyframe's camera is in the earlier one's frame.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct LoopEdge {
@@ -213,6 +258,31 @@ mod tests {
         let as_vec = |c: &PoseCorrection| Vector6::from_iterator(c.rotation.iter().chain(&c.translation).copied());
         let predicted = term.d_earlier * as_vec(&de) + term.d_later * as_vec(&dl);
         assert!((moved.residual - predicted).norm() < 1e-4, "{} vs {}", moved.residual, predicted);
+    }
+
+    #[test]
+    fn refused_pairs_are_retried_and_held_ones_refreshed_only_when_asked() {
+        let candidates = [(0, 10), (1, 11), (2, 12), (3, 13)];
+        // (0, 10) never tried; (1, 11) held since step 100; (2, 12) refused at step 100,
+        // (3, 13) refused at step 40
+        let tried = BTreeMap::from([((1, 11), 100), ((2, 12), 100), ((3, 13), 40)]);
+        let held = BTreeSet::from([(1, 11)]);
+        let config = LoopClosureConfig { retry_steps: 150, refresh_steps: 0, ..Default::default() };
+        assert_eq!(due_pairs(&candidates, &tried, &held, &config, 200), vec![(0, 10), (3, 13)]);
+        assert_eq!(due_pairs(&candidates, &tried, &held, &config, 250), vec![(0, 10), (3, 13), (2, 12)]);
+        let never = LoopClosureConfig { retry_steps: 0, ..config.clone() };
+        assert_eq!(due_pairs(&candidates, &tried, &held, &never, 10_000), vec![(0, 10)]);
+        let refresh = LoopClosureConfig { refresh_steps: 50, retry_steps: 0, ..config };
+        assert_eq!(due_pairs(&candidates, &tried, &held, &refresh, 150), vec![(0, 10), (1, 11)]);
+    }
+
+    #[test]
+    fn the_rays_return_only_after_the_newest_loop_has_settled_and_only_when_asked() {
+        let polish = LoopClosureConfig { polish_after_steps: 100, ..Default::default() };
+        assert!(!polishing(Some(500), 599, &polish) && polishing(Some(500), 600, &polish));
+        assert!(!polishing(None, 10_000, &polish), "no loop held: nothing to polish after");
+        assert!(!polishing(Some(u64::MAX), u64::MAX - 1, &polish));
+        assert!(!polishing(Some(0), 10_000, &LoopClosureConfig::default()), "off by default");
     }
 
     #[test]

@@ -6,7 +6,9 @@ use nalgebra::{Matrix6, Vector6};
 use super::Trainer;
 use crate::backend::MediumView;
 use crate::poses::chain::OffChain;
-use crate::poses::loops::{LoopEdge, Place, candidate_pairs};
+use std::collections::BTreeSet;
+
+use crate::poses::loops::{LoopEdge, Place, candidate_pairs, due_pairs, polishing};
 use crate::poses::register::{self, RegisterConfig, View, register};
 
 /// What a registration found, for the log.
@@ -18,9 +20,9 @@ struct Found {
 }
 
 impl Trainer {
-    /// Registers up to `registrations_per_solve` of the pairs a loop may tie that are due (never
-    /// tried, or tried `refresh_steps` ago), and forgets the loops whose pair no longer
-    /// qualifies (a keyframe gone, or the corrections moved them apart).
+    /// Registers up to `registrations_per_solve` of the pairs a loop may tie that are due
+    /// ([`due_pairs`]), and forgets the loops whose pair no longer qualifies (a keyframe gone,
+    /// or the corrections moved them apart).
     pub(super) fn register_loops(&mut self) {
         let config = self.config.poses.loops.clone();
         if !config.enabled {
@@ -32,14 +34,12 @@ impl Trainer {
             .iter()
             .filter_map(|k| Some(Place { id: k.id, stamp_ns: k.stamp_ns?, pose: k.corrected_pose() }))
             .collect();
-        let mut due = candidate_pairs(&places, &config);
-        let pairs: std::collections::BTreeSet<(u64, u64)> = due.iter().copied().collect();
+        let candidates = candidate_pairs(&places, &config);
+        let pairs: BTreeSet<(u64, u64)> = candidates.iter().copied().collect();
         self.loop_edges.retain(|e| pairs.contains(&(e.earlier, e.later)));
         self.loop_tried.retain(|pair, _| pairs.contains(pair));
-        // pairs never tried first, then (with refresh_steps) those tried longest ago
-        let refresh = config.refresh_steps;
-        due.retain(|pair| self.loop_tried.get(pair).is_none_or(|&at| refresh > 0 && at + refresh <= self.step));
-        due.sort_by_key(|pair| self.loop_tried.get(pair).map_or(0, |step| step + 1));
+        let held: BTreeSet<(u64, u64)> = self.loop_edges.iter().map(|e| (e.earlier, e.later)).collect();
+        let due = due_pairs(&candidates, &self.loop_tried, &held, &config, self.step);
         for pair in due.into_iter().take(config.registrations_per_solve) {
             self.loop_tried.insert(pair, self.step);
             self.loop_edges.retain(|e| (e.earlier, e.later) != pair);
@@ -64,6 +64,13 @@ impl Trainer {
                 }
             }
         }
+    }
+
+    /// Whether the loops are done moving the keyframes and the rays are back at full weight
+    /// (`polish_after_steps` after the last loop was registered).
+    pub(super) fn polishing(&self) -> bool {
+        let last = self.loop_edges.iter().filter_map(|e| self.loop_tried.get(&(e.earlier, e.later)).copied()).max();
+        polishing(last, self.step, &self.config.poses.loops)
     }
 
     /// Registers the later keyframe of `pair` (ids) against the earlier one, lifted to 3-D by

@@ -131,7 +131,7 @@ impl Trainer {
         let order = self.time_order();
         self.register_loops();
         let loops = &self.config.poses.loops;
-        let (ray_weight, max_step) = if self.loop_edges.is_empty() {
+        let (ray_weight, max_step) = if self.loop_edges.is_empty() || self.polishing() {
             (1.0, max_step)
         } else {
             (loops.ray_weight, [loops.max_step_rotation_rad, loops.max_step_translation_m])

@@ -702,7 +702,9 @@ fn pose_report(trainer: &Trainer, bag_path: &Path) -> report::PoseReport {
     };
     let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return r };
     let (mut odometry, mut refined, mut exact) = (Vec::new(), Vec::new(), Vec::new());
-    for kf in trainer.keyframes() {
+    let mut keyframes: Vec<_> = trainer.keyframes().iter().collect();
+    keyframes.sort_by_key(|k| (k.stamp_ns, k.id));
+    for kf in keyframes {
         let Some(t) = kf.stamp_ns.and_then(|s| truth.get(&s)) else { continue };
         odometry.push(kf.pose);
         refined.push(kf.corrected_pose());

@@ -505,10 +505,17 @@ fn pose_lines(p: &PoseReport) -> String {
         );
     }
     let line = |name: &str, e: &Option<uw_session::trajectory::TrajectoryError>| match e {
-        Some(e) => format!(
-            "keyframe trajectory {name}: ATE {:.3} m (max {:.3} m), rotation {:.2}°, before alignment {:.3} m\n",
-            e.ate_m, e.max_m, e.rotation_deg, e.unaligned_m
-        ),
+        Some(e) => {
+            let relative: String = e
+                .relative
+                .iter()
+                .map(|r| format!(", {} apart {:.1} cm {:.2}°", r.lag, 100.0 * r.median_m, r.median_deg))
+                .collect();
+            format!(
+                "keyframe trajectory {name}: ATE {:.3} m (max {:.3} m), rotation {:.2}°, before alignment {:.3} m; relative error{relative}\n",
+                e.ate_m, e.max_m, e.rotation_deg, e.unaligned_m
+            )
+        }
         None => String::new(),
     };
     s += &line("odometry", &p.odometry_error);
