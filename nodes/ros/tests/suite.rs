@@ -324,7 +324,18 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
         s.renders.iter().any(|r| r.header.stamp.sec == 4242)
     });
 
-    // 3. SIGKILL mid-training, after a checkpoint; a restart resumes from it
+    // 3. SIGKILL mid-training, after a checkpoint; a restart resumes from it. The replay ends
+    // first, its last keyframe through: a keyframe reaching the restarted node would replace
+    // the resumed model's newest one, whose views and restoration are checked below.
+    assert!(play.wait(Duration::from_secs(60)).success(), "{}", play.log());
+    let (mut keyframes_seen, quiet) = (usize::MAX, Instant::now());
+    while probe.seen.keyframes.len() != keyframes_seen {
+        assert!(quiet.elapsed() < Duration::from_secs(60), "keyframes kept coming:\n{}", keyframe.log());
+        keyframes_seen = probe.seen.keyframes.len();
+        std::thread::sleep(Duration::from_secs(2));
+        probe.poll();
+        nerf.assert_running();
+    }
     let ckpt = dir.path().join("model/nerf.uwnerf");
     let t = Instant::now();
     while !ckpt.exists() {
