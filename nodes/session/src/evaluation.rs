@@ -342,10 +342,14 @@ impl HeldOut {
     ) -> Result<&EvalRow, EvaluationError> {
         let t0 = Instant::now();
         let n = self.frames.len();
-        let pick: Vec<&HeldFrame> = match subset {
+        let mut pick: Vec<&HeldFrame> = match subset {
             Some(k) if k < n => (0..k.max(1)).map(|i| &self.frames[i * n / k.max(1)]).collect(),
             _ => self.frames.iter().collect(),
         };
+        // tile by tile: each frozen tile is loaded once, not once per frame that sees it
+        if let Some(tiles) = model.tiles() {
+            pick.sort_by_key(|f| tiles.core_tile_of_view(&f.pose));
+        }
         let mut scores = Vec::with_capacity(pick.len());
         for f in pick {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {

@@ -107,6 +107,17 @@ pub struct TileSet {
     others: BTreeMap<TileId, Slot>,
     clock: u64,
     next_id: u64,
+    traffic: TileTraffic,
+}
+
+/// How often tiles went to disk and came back.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TileTraffic {
+    /// Tiles read back from their checkpoints.
+    pub loads: u64,
+    /// Tiles written to disk and dropped from memory (beyond the memory budget, or made from
+    /// the archive only to be written at a checkpoint).
+    pub freezes: u64,
 }
 
 impl std::fmt::Debug for TileSet {
@@ -164,6 +175,7 @@ impl TileSet {
             others,
             clock: 0,
             next_id,
+            traffic: TileTraffic::default(),
         };
         let mut problems = Vec::new();
         for k in trainer.keyframes() {
@@ -185,6 +197,17 @@ impl TileSet {
         }
         problems.extend(set.enforce_budget(None));
         Ok((set, problems))
+    }
+
+    /// How often tiles went to disk and came back since the set was made.
+    pub fn traffic(&self) -> TileTraffic {
+        self.traffic
+    }
+
+    /// The tile whose core holds the look point of a view at `pose`, without loading anything
+    /// (the tile [`TileSet::tile_for_view`] takes when it is known); `None` off the map.
+    pub fn core_tile_of_view(&self, pose: &Isometry3<f64>) -> Option<TileId> {
+        self.config.core_tile(&self.config.look_point(pose)).ok()
     }
 
     /// The tiling (its origin set).
@@ -384,7 +407,10 @@ impl TileSet {
                 }
             }
             match self.write_other(tile) {
-                Ok(()) => drop(self.others.insert(tile, Slot::Frozen)),
+                Ok(()) => {
+                    self.others.insert(tile, Slot::Frozen);
+                    self.traffic.freezes += 1;
+                }
                 Err(p) => problems.push(p),
             }
         }
@@ -465,6 +491,7 @@ impl TileSet {
                     let from = trainer.next_id();
                     let (caught_up, detail) = self.fill_from_archive(&mut trainer, tile, from);
                     log::info!("{tile} loaded from {} ({detail})", self.tile_path(tile).display());
+                    self.traffic.loads += 1;
                     (trainer, caught_up > 0)
                 }
                 Err(e) => {
@@ -578,6 +605,7 @@ impl TileSet {
             }
             log::info!("{tile} frozen to {}", self.tile_path(tile).display());
             self.others.insert(tile, Slot::Frozen);
+            self.traffic.freezes += 1;
             excess -= 1;
         }
         problems

@@ -362,6 +362,10 @@ struct RunArgs {
     /// are scored at the end.
     #[arg(long, default_value_t = 3)]
     eval_frames: usize,
+    /// Bag seconds (from the first image, comma separated) at which the held-out frames seen so
+    /// far are scored, and scored again at the end: what the model forgot of the dive behind it.
+    #[arg(long, value_delimiter = ',')]
+    eval_at_bag: Vec<f64>,
     /// Share of the budget trained while the bag streams in, in [0, 1].
     #[arg(long, default_value_t = 0.5)]
     live_share: f64,
@@ -468,6 +472,7 @@ fn run_command(a: RunArgs) -> anyhow::Result<()> {
         holdout: a.holdout,
         max_holdout: a.max_holdout,
         eval_frames: a.eval_frames,
+        eval_at_bag: a.eval_at_bag,
         all_frames: a.all_frames,
         flythrough_frames: a.flythrough,
         flythrough_scale: a.flythrough_scale,

@@ -681,10 +681,20 @@ fn run_writes_model_dataset_renders_report_and_recording() {
         "3",
         "--eval-frames",
         "1",
+        "--eval-at-bag",
+        "50,2",
         "--quiet",
     ]);
     assert!(stdout.contains("report.md") && stdout.contains("recording.rrd"), "{stdout}");
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    // the frames held out in the first 2 s scored then and again at the end; 50 s is past the bag
+    let recall = report["nerf"]["recall"].as_array().unwrap();
+    assert_eq!(recall.len(), 1, "{recall:?}");
+    assert_eq!(recall[0]["frames"], serde_json::json!([0, 8, 16]), "{recall:?}");
+    let (then, at_end) = (&recall[0]["then"], &recall[0]["at_end"]);
+    assert!(then["step"].as_u64().unwrap() < 41 && at_end["step"] == 80, "{recall:?}");
+    assert!(then["csnr_db"].as_f64().is_some_and(f64::is_finite) && at_end["frames"] == 3, "{recall:?}");
+    assert!(stdout.contains("held-out frames of the first 2 s (3): cSNR"), "{stdout}");
     assert_eq!(report["frames"]["images"], 40);
     assert_eq!(report["frames"]["posed"], 40);
     assert_eq!(report["frames"]["held_out"], 5, "frames 0, 8, …, 32");
@@ -1103,6 +1113,9 @@ fn a_survey_beyond_its_first_tile_is_cut_into_tiles_and_exported_across_them() {
     let made = tiles["tiles"].as_u64().unwrap_or_else(|| panic!("no tiles: {}", report["nerf"]));
     assert!(made >= 4, "{tiles}");
     assert!(tiles["in_memory"].as_u64().unwrap() <= 2, "the default budget: {tiles}");
+    let (loads, freezes) = (tiles["loads"].as_u64().unwrap(), tiles["freezes"].as_u64().unwrap());
+    assert!(freezes + 2 >= made, "more tiles than the budget holds were frozen: {tiles}");
+    assert!(stdout.contains(&format!("{freezes} freezes, {loads} loads")), "{stdout}");
     assert_eq!(report["nerf"]["steps"], 20, "every tile's steps");
     let folder = out.join("model/tiles");
     let names: Vec<String> =

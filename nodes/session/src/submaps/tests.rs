@@ -289,3 +289,40 @@ fn a_keyframe_shared_with_a_frozen_tile_joins_it_when_it_is_loaded() {
     assert_eq!(back.keyframes().iter().map(|k| k.id).collect::<Vec<_>>(), [0, id]);
     assert_eq!(back.step_count(), 2, "its training kept");
 }
+
+#[test]
+fn an_evaluation_loads_each_frozen_tile_once_whatever_the_order_of_its_frames() {
+    use crate::TrainClock;
+    use crate::evaluation::{EvalPoses, HeldFrame, HeldOut};
+    let dir = tempfile::tempdir().unwrap();
+    let (home, next) = (views_at(2, 5.0, 5.0), views_at(2, 15.0, 5.0));
+    let mut tiles = open(tiling(1), dir.path(), &home[0]);
+    for v in [&home[1], &next[0], &next[1], &views_at(1, 35.0, 5.0)[0]] {
+        assert!(add(&mut tiles, v).1.is_empty());
+    }
+    let set = tiles.tiles().unwrap();
+    let (first, second) = (TileId { x: 0, y: 0 }, TileId { x: 1, y: 0 });
+    assert_eq!(set.current(), TileId { x: 3, y: 0 });
+    assert!(!set.is_active(first) && !set.is_active(second));
+    let before = set.traffic();
+    assert!(before.freezes >= 2, "{before:?}");
+    // held-out frames that alternate between the two frozen tiles
+    let frames = [&home[0], &next[0], &home[1], &next[1]];
+    let held: Vec<HeldFrame> = frames
+        .iter()
+        .enumerate()
+        .map(|(index, v)| HeldFrame {
+            index,
+            stamp_ns: 0,
+            pose: v.pose,
+            intrinsics: v.intrinsics,
+            image: image::RgbImage::from_raw(v.intrinsics.width, v.intrinsics.height, v.rgb.clone()).unwrap(),
+            raw: None,
+        })
+        .collect();
+    let mut evaluation = HeldOut::new(held, Vec::new(), None, None);
+    let row =
+        evaluation.evaluate(&mut tiles, TrainClock::default(), None, EvalPoses::System, |_, _, _| Ok(())).unwrap();
+    assert_eq!(row.frames, 4);
+    assert_eq!(tiles.tiles().unwrap().traffic().loads - before.loads, 2, "each tile loaded once");
+}

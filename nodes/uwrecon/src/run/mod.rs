@@ -9,6 +9,7 @@
 //! come; keyframes join the trainer as they are selected, the way nerf_node sees them live.
 
 mod holdout;
+mod recall;
 mod report;
 mod stream;
 
@@ -110,6 +111,9 @@ pub struct RunOptions {
     pub max_holdout: usize,
     /// Held-out frames scored at the intermediate evaluations (all at the end).
     pub eval_frames: usize,
+    /// Bag seconds (from the first image) at which the held-out frames seen so far are scored,
+    /// and scored again at the end: what the model forgot (none by default).
+    pub eval_at_bag: Vec<f64>,
     /// Train on every posed frame that is not held out instead of the selected keyframes.
     pub all_frames: bool,
     /// Frames of the fly-through along the trajectory (0 = none).
@@ -152,6 +156,7 @@ impl Default for RunOptions {
             holdout: 8,
             max_holdout: 32,
             eval_frames: 3,
+            eval_at_bag: Vec::new(),
             all_frames: false,
             flythrough_frames: 20,
             flythrough_scale: 0.5,
@@ -298,6 +303,10 @@ impl RunOptions {
             "--water-feedback fractions must be in [0, 1]"
         );
         anyhow::ensure!(
+            self.eval_at_bag.iter().all(|s| s.is_finite() && *s >= 0.0),
+            "--eval-at-bag seconds must be finite and >= 0"
+        );
+        anyhow::ensure!(
             self.max_holdout >= 1 && self.metrics_every >= 1,
             "--max-holdout and metrics stride must be >= 1"
         );
@@ -411,8 +420,10 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
     let total = crate::frames::message_count(&bag, &topic)?;
     let mut stream = stream::Stream::new(opts, truth_dir.clone(), total)?;
     let how = IngestLoop { keep_raw: true, stop: Some(&opts.interrupt), ..IngestLoop::new("ingest", opts.progress) };
+    let mut recall = recall::Recall::new(&opts.eval_at_bag);
     crate::dive::ingest_topic(&bag, &topic, &mut ingest, how, |index, result| {
-        stream.take(index, result, &mut session)
+        stream.take(index, result, &mut session)?;
+        recall.after_frame(&stream, &mut session)
     })?;
     report.interrupted = opts.interrupt.load(Ordering::Relaxed);
     session.finish_selection()?;
@@ -472,6 +483,10 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         }
     }
     report.nerf.eval.extend(session.observer().held.rows().iter().cloned());
+    if !report.interrupted {
+        report.nerf.recall = recall.finish(&mut session)?;
+    }
+    eval_s += recall.seconds;
     let (model, observer, clock) = session.flushed_parts()?;
     observer.record_occupancy(model.trainer(), clock.seconds);
     observer.record_keyframe_paths(model.trainer(), clock.seconds);
@@ -688,6 +703,8 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
         current: [t.current().x, t.current().y],
         tile_m: t.config().tile_m,
         folder: t.dir().display().to_string(),
+        loads: t.traffic().loads,
+        freezes: t.traffic().freezes,
     });
 }
 

@@ -111,6 +111,39 @@ pub struct NerfReport {
     /// Where training stood after each minute of training, and at the end: a long survey's
     /// step rate and memory over time.
     pub progress: Vec<ProgressPoint>,
+    /// The held-out frames of the dive's start, scored when the stream passed each
+    /// `--eval-at-bag` time and again at the end.
+    pub recall: Vec<RecallReport>,
+}
+
+/// The held-out frames seen up to one bag time, scored then and at the end of the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecallReport {
+    /// Bag seconds from the first image.
+    pub bag_seconds: f64,
+    /// The frames (their numbers in the stream).
+    pub frames: Vec<usize>,
+    /// Their scores when the stream passed `bag_seconds`.
+    pub then: EvalRow,
+    /// Their scores at the end.
+    pub at_end: EvalRow,
+}
+
+/// The recall lines of the summary (empty without `--eval-at-bag`).
+fn recall_lines(points: &[RecallReport]) -> String {
+    let mut s = String::new();
+    for p in points {
+        s += &format!(
+            "held-out frames of the first {} s ({}): cSNR {:.2} dB then (step {}), {:.2} dB at the end (step {})\n",
+            p.bag_seconds,
+            p.frames.len(),
+            p.then.csnr_db,
+            p.then.step,
+            p.at_end.csnr_db,
+            p.at_end.step
+        );
+    }
+    s
 }
 
 /// Where training stood at one point of a run.
@@ -139,14 +172,18 @@ pub struct TilesReport {
     pub tile_m: f64,
     /// The tile folder.
     pub folder: String,
+    /// Tiles read back from disk during the run (a view, a return or an evaluation).
+    pub loads: u64,
+    /// Tiles written to disk and dropped from memory during the run.
+    pub freezes: u64,
 }
 
 /// The tiles line of the summary (empty without tiles).
 fn tiles_line(t: &Option<TilesReport>) -> String {
     match t {
         Some(t) => format!(
-            "tiles: {} of {} m ({} in memory at the end), the last trained ({}, {}), in {}\n",
-            t.tiles, t.tile_m, t.in_memory, t.current[0], t.current[1], t.folder
+            "tiles: {} of {} m ({} in memory at the end, {} freezes, {} loads), the last trained ({}, {}), in {}\n",
+            t.tiles, t.tile_m, t.in_memory, t.freezes, t.loads, t.current[0], t.current[1], t.folder
         ),
         None => String::new(),
     }
@@ -343,6 +380,9 @@ pub fn render_markdown(r: &RunReport) -> String {
     if n.tiles.is_some() {
         s += &format!("\n{}", tiles_line(&n.tiles));
     }
+    if !n.recall.is_empty() {
+        s += &format!("\n{}", recall_lines(&n.recall));
+    }
     if !poses.is_empty() {
         s += &format!("\n## Poses\n{poses}");
     }
@@ -461,6 +501,7 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
         );
     }
     s += &tiles_line(&r.nerf.tiles);
+    s += &recall_lines(&r.nerf.recall);
     s += &pose_lines(&r.nerf.poses);
     if let Some(x) = &r.restoration {
         s += &format!(

@@ -117,6 +117,11 @@ impl<'o> Stream<'o> {
         })
     }
 
+    /// The frames held out so far.
+    pub(super) fn held(&self) -> &[HeldFrame] {
+        &self.holdout.items
+    }
+
     /// Takes one image message's result.
     pub(super) fn take(&mut self, index: usize, result: Ingested, session: &mut RunSession) -> anyhow::Result<()> {
         self.frames.images += 1;
