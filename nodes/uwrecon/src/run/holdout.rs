@@ -106,11 +106,16 @@ pub(super) fn restoration(
     let (w, h) = (intr.width as usize, intr.height as usize);
     let (model, observer, clock) = session.flushed_parts()?;
     let RunObserver { held, recorder, .. } = observer;
-    let pairs: Vec<(&HeldFrame, image::RgbImage)> = held
+    let mut pairs: Vec<(&HeldFrame, image::RgbImage)> = held
         .frames()
         .iter()
         .filter_map(|f| Some((f, crate::synth::clean_truth_frame(truth_dir, f.index, intr.width, intr.height)?)))
         .collect();
+    // tile by tile, as the evaluation (the keyframes below too): each frozen tile is loaded once
+    // per pass over the frames
+    if let Some(tiles) = model.tiles() {
+        pairs.sort_by_key(|(f, _)| tiles.core_tile_of_view(&f.pose));
+    }
     if pairs.is_empty() {
         return Ok(None);
     }
@@ -141,11 +146,14 @@ pub(super) fn restoration(
         model.trainer().keyframes().iter().filter(|k| k.intrinsics == *intr).collect();
     // within the fit's frame limit, the keyframes evenly thinned
     let room = crate::restore::FIT_MAX_FRAMES.saturating_sub(pairs.len()).max(1);
-    let keyframes: Vec<(Vec<u8>, Isometry3<f64>, Isometry3<f64>)> = same_camera
+    let mut keyframes: Vec<(Vec<u8>, Isometry3<f64>, Isometry3<f64>)> = same_camera
         .iter()
         .step_by(same_camera.len().div_ceil(room).max(1))
         .map(|k| (k.rgb.clone(), k.pose, k.corrected_pose()))
         .collect();
+    if let Some(tiles) = model.tiles() {
+        keyframes.sort_by_key(|(_, odometry, _)| tiles.core_tile_of_view(odometry));
+    }
     // a keyframe's corrected pose, or a held-out frame's stamp: its pose is the one the system
     // has, odometry corrected by the tile the frame looks at
     let keyframes = keyframes.into_iter().map(|(rgb, odometry, pose)| (rgb, odometry, Ok::<_, u64>(pose)));
