@@ -347,9 +347,7 @@ impl HeldOut {
             _ => self.frames.iter().collect(),
         };
         // tile by tile: each frozen tile is loaded once, not once per frame that sees it
-        if let Some(tiles) = model.tiles() {
-            pick.sort_by_key(|f| tiles.core_tile_of_view(&f.pose));
-        }
+        pick.sort_by_key(|f| model.core_tile_of_view(&f.pose));
         let mut scores = Vec::with_capacity(pick.len());
         for f in pick {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {

@@ -57,6 +57,13 @@ impl Model {
         self.tiles.as_ref()
     }
 
+    /// The tile whose core holds the look point of a view at `pose`, loading nothing
+    /// ([`TileSet::core_tile_of_view`]); `None` without tiles or off the map. Views sorted by it
+    /// load each frozen tile once.
+    pub fn core_tile_of_view(&self, pose: &Isometry3<f64>) -> Option<TileId> {
+        self.tiles.as_ref().and_then(|t| t.core_tile_of_view(pose))
+    }
+
     /// Training steps of the model: the trainer's, or with tiles `session_steps` (the steps
     /// of every tile this session, which a tile's own count is a part of).
     pub fn steps(&self, session_steps: u64) -> u64 {

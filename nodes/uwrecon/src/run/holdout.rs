@@ -113,9 +113,7 @@ pub(super) fn restoration(
         .collect();
     // tile by tile, as the evaluation (the keyframes below too): each frozen tile is loaded once
     // per pass over the frames
-    if let Some(tiles) = model.tiles() {
-        pairs.sort_by_key(|(f, _)| tiles.core_tile_of_view(&f.pose));
-    }
+    pairs.sort_by_key(|(f, _)| model.core_tile_of_view(&f.pose));
     if pairs.is_empty() {
         return Ok(None);
     }
@@ -151,9 +149,7 @@ pub(super) fn restoration(
         .step_by(same_camera.len().div_ceil(room).max(1))
         .map(|k| (k.rgb.clone(), k.pose, k.corrected_pose()))
         .collect();
-    if let Some(tiles) = model.tiles() {
-        keyframes.sort_by_key(|(_, odometry, _)| tiles.core_tile_of_view(odometry));
-    }
+    keyframes.sort_by_key(|(_, odometry, _)| model.core_tile_of_view(odometry));
     // a keyframe's corrected pose, or a held-out frame's stamp: its pose is the one the system
     // has, odometry corrected by the tile the frame looks at
     let keyframes = keyframes.into_iter().map(|(rgb, odometry, pose)| (rgb, odometry, Ok::<_, u64>(pose)));
