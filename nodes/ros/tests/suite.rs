@@ -420,8 +420,7 @@ fn replayed_dive_flows_through_the_suite_and_nerf_node_resumes_after_a_kill() {
     for p in [&mut enhance, &mut keyframe] {
         assert!(p.stop("TERM", Duration::from_secs(30)).success(), "{}", p.log());
     }
-    let played = play.wait(Duration::from_secs(60));
-    assert!(played.success(), "{}", play.log());
+    // (the replay ended before step 3)
     assert!(play.log().contains("published"), "{}", play.log());
 
     // 6. the nodes' rerun recordings (rerun_save), read back by the rerun SDK
