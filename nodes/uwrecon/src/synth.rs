@@ -2,9 +2,9 @@
 //!
 //! A textured seabed (a smooth height field with sand ripples and pebbles) carries rocks
 //! (spheres) and debris (boxes) that give parallax. An ROV flies a survey leg with sway, yaw and
-//! heave, or a lawnmower survey ([`Survey`]); a camera looks forward and down from a mount on
-//! `base_link`. Each frame is rendered by
-//! ray casting the water-free radiance `J` (albedo × sun and ambient light), then passed
+//! heave, or a lawnmower survey ([`Survey`]), once or there and back at a second altitude
+//! ([`Flight`]); a camera looks forward and down from a mount on `base_link`. Each frame is
+//! rendered by ray casting the water-free radiance `J` (albedo × sun and ambient light), then passed
 //! through the revised underwater image formation model (Akkaynak & Treibitz 2018):
 //!
 //! `I_c = J_c · exp(−β_D,c · r) + B∞_c · (1 − exp(−β_B,c · r))`, with `r` the range (distance
@@ -39,7 +39,8 @@ use uw_msgs::geometry::{isometry_to_pose, isometry_to_transform};
 pub struct SynthConfig {
     /// Seed of every random choice (scene layout, noise, flicker, blur). Default 1.
     pub seed: u64,
-    /// Length of the dive in seconds. Default 12.
+    /// Length of the dive in seconds, of each pass when it flies back (`return_altitude`).
+    /// Default 12.
     pub duration: f64,
     /// Camera frame rate in Hz. Default 10.
     pub fps: f64,
@@ -67,6 +68,10 @@ pub struct SynthConfig {
     pub start_time: f64,
     /// The trajectory. Default: one survey leg.
     pub survey: Survey,
+    /// Height of base_link above the seabed's mean level on a second pass, m: at the end of the
+    /// track the vehicle turns in place while it climbs or descends (at 0.2 m/s, at least 6 s),
+    /// then flies the track back ([`Flight`]). Default: none, one pass at 2 m.
+    pub return_altitude: Option<f64>,
     /// What `/odom` reports. Default: white noise (`odom_noise`) around the exact pose.
     pub odometry: OdometryModel,
     /// How far below the horizontal the camera looks, degrees, 0–90. Default 50 (forward and
@@ -92,6 +97,7 @@ impl Default for SynthConfig {
             odom_noise: (0.005, 0.002),
             start_time: 1_700_000_000.0,
             survey: Survey::Leg,
+            return_altitude: None,
             odometry: OdometryModel::White,
             camera_pitch_deg: 50.0,
         }
@@ -99,6 +105,11 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
+    /// What the vehicle flies.
+    pub fn flight(&self) -> Flight {
+        Flight { survey: self.survey, pass_duration: self.duration, return_altitude: self.return_altitude }
+    }
+
     /// Errs when a value is out of its range (image size 16–4096, duration up to an hour,
     /// rates, visibility up to 1000 m, odometry noise up to 1 m and 1 rad).
     pub fn validate(&self) -> anyhow::Result<()> {
@@ -109,9 +120,9 @@ impl SynthConfig {
             self.height
         );
         anyhow::ensure!(
-            self.duration > 0.0 && self.duration <= 3600.0,
+            self.duration > 0.0 && self.flight().duration() <= 3600.0,
             "duration {} s out of range (0, 3600]",
-            self.duration
+            self.flight().duration()
         );
         anyhow::ensure!(
             self.fps > 0.0 && self.fps <= 120.0 && self.odom_rate > 0.0 && self.odom_rate <= 1000.0,
@@ -129,7 +140,7 @@ impl SynthConfig {
             "camera pitch {}° out of range [0, 90]",
             self.camera_pitch_deg
         );
-        self.survey.validate()?;
+        self.flight().validate()?;
         if let OdometryModel::DeadReckoning(dr) = &self.odometry {
             dr.validate()?;
         }
@@ -171,7 +182,7 @@ impl From<WaterPreset> for WaterParams {
 pub fn base_pose(t: f64) -> Isometry3<f64> {
     let x = SURVEY_SPEED * t - 1.0;
     let y = 0.35 * (0.4 * t).sin();
-    let z = 2.0 + 0.12 * (0.3 * t).sin();
+    let z = SURVEY_ALTITUDE + 0.12 * (0.3 * t).sin();
     let yaw = 0.18 * (0.25 * t + 0.5).sin();
     let roll = 0.02 * (0.9 * t).sin();
     let pitch = 0.03 * (0.6 * t).cos();
@@ -539,12 +550,13 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
 
     // Odometry from 0.2 s before the first frame to 0.2 s after the last.
     let lead = 0.2;
-    let n_odom = ((config.duration + 2.0 * lead) * config.odom_rate).ceil() as usize;
-    let n_frames = (config.duration * config.fps).floor().max(1.0) as usize;
+    let flight = config.flight();
+    let n_odom = ((flight.duration() + 2.0 * lead) * config.odom_rate).ceil() as usize;
+    let n_frames = (flight.duration() * config.fps).floor().max(1.0) as usize;
     let mut odometry = OdometrySource::new(
         config.odometry,
         config.odom_noise,
-        config.survey,
+        flight,
         Rng::new(config.seed, 2),
         config.odom_rate,
         -lead,
@@ -560,9 +572,9 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
             if t > until {
                 break;
             }
-            let pose = config.survey.base_pose(t - lead);
+            let pose = flight.base_pose(t - lead);
             let dt = 1e-3;
-            let ahead = config.survey.base_pose(t - lead + dt);
+            let ahead = flight.base_pose(t - lead + dt);
             let vel_world = (ahead.translation.vector - pose.translation.vector) / dt;
             let vel_body = pose.rotation.inverse() * vel_world;
             let dq = pose.rotation.inverse() * ahead.rotation;
@@ -592,7 +604,7 @@ pub fn write_dive(config: &SynthConfig, bag: &Path) -> anyhow::Result<DiveSummar
     for k in 0..n_frames {
         let t = lead + k as f64 / config.fps;
         write_odom_until(&mut writer, t, &mut next_odom)?;
-        let base = config.survey.base_pose(t - lead);
+        let base = flight.base_pose(t - lead);
         let cam = base * mount;
         let frame = render_frame(&scene, config, &cam, k as u64);
         let stamp = ns(t0 + t);
@@ -644,7 +656,9 @@ mod scene;
 mod survey;
 
 pub use scene::Scene;
-pub use survey::{DeadReckoning, OdometryModel, OdometrySample, OdometrySource, SURVEY_SPEED, Survey};
+pub use survey::{
+    DeadReckoning, Flight, OdometryModel, OdometrySample, OdometrySource, SURVEY_ALTITUDE, SURVEY_SPEED, Survey,
+};
 
 #[cfg(test)]
 mod tests;

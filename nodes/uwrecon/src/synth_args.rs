@@ -33,6 +33,11 @@ pub(crate) struct SynthArgs {
     /// Lawnmower: distance between neighbouring legs, metres.
     #[arg(long, default_value_t = 1.2)]
     pub(crate) leg_spacing: f64,
+    /// Fly the track back at this height above the seabed, metres (the first pass flies at
+    /// 2): a turn in place with a climb at 0.2 m/s (at least 6 s), then the track in reverse.
+    /// --duration is then one pass.
+    #[arg(long)]
+    pub(crate) return_altitude: Option<f64>,
     /// What /odom reports: white noise around the exact pose, or dead reckoning that drifts
     /// (DVL scale error, compass bias and heading-dependent error, heading random walk)
     /// [default: white for a leg, dead-reckoning for a lawnmower].
@@ -95,6 +100,7 @@ pub(crate) fn synth_config(a: &SynthArgs) -> SynthConfig {
         compressed: a.compressed,
         jpeg_quality: a.jpeg_quality,
         survey,
+        return_altitude: a.return_altitude,
         odometry,
         camera_pitch_deg: a.camera_pitch,
         width: a.size.0,

@@ -87,7 +87,7 @@ struct Layout {
 
 impl Layout {
     fn of(config: &SynthConfig) -> Self {
-        let (x0, x1, y0, y1) = config.survey.extent(config.duration);
+        let (x0, x1, y0, y1) = config.flight().extent();
         // the leg's strip keeps the counts of the bundled dives exactly (x1 is its length)
         let strip = match config.survey {
             Survey::Leg => x1,

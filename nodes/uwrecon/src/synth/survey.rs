@@ -67,7 +67,7 @@ impl Survey {
             Survey::Leg => super::base_pose(t),
             Survey::Lawnmower { leg_length, spacing } => {
                 let (xy, yaw) = lawnmower_track(leg_length, spacing, SURVEY_SPEED * t);
-                let z = 2.0 + 0.08 * (0.3 * t).sin();
+                let z = SURVEY_ALTITUDE + 0.08 * (0.3 * t).sin();
                 let roll = 0.02 * (0.9 * t).sin();
                 let pitch = 0.03 * (0.6 * t).cos();
                 let sway = 0.1 * (0.4 * t).sin();
@@ -91,6 +91,84 @@ impl Survey {
                 (-4.0, leg_length + 4.0, -3.0, (legs - 1.0) * spacing + 3.0)
             }
         }
+    }
+}
+
+/// Height of base_link above the seabed's mean level along every survey's track, m (the track
+/// heaves a little about it).
+pub const SURVEY_ALTITUDE: f64 = 2.0;
+
+/// Shortest turn between two passes, s.
+const TURN_MIN_S: f64 = 6.0;
+/// Climb or descent rate during the turn between two passes, m/s.
+const CLIMB_SPEED: f64 = 0.2;
+
+/// What the vehicle flies: a survey's track once, or once and then back at a second altitude
+/// (a turn in place with a climb or descent, then the track retraced in reverse), as a survey
+/// repeated higher up to see the same seabed through more water.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Flight {
+    /// The track.
+    pub survey: Survey,
+    /// Length of one pass along the track, s.
+    pub pass_duration: f64,
+    /// Height of base_link above the seabed's mean level on the way back, m; `None`: one pass.
+    pub return_altitude: Option<f64>,
+}
+
+impl Flight {
+    /// The track flown once, for `pass_duration` seconds.
+    pub fn once(survey: Survey, pass_duration: f64) -> Self {
+        Flight { survey, pass_duration, return_altitude: None }
+    }
+
+    /// Length of the turn between the passes, s: the climb at 0.2 m/s, at least 6 s (0 for one
+    /// pass).
+    pub fn turn_duration(&self) -> f64 {
+        self.return_altitude.map_or(0.0, |a| TURN_MIN_S.max((a - SURVEY_ALTITUDE).abs() / CLIMB_SPEED))
+    }
+
+    /// Length of the whole flight, s.
+    pub fn duration(&self) -> f64 {
+        match self.return_altitude {
+            None => self.pass_duration,
+            Some(_) => 2.0 * self.pass_duration + self.turn_duration(),
+        }
+    }
+
+    /// Errs on a return altitude outside 0.5–50 m.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        if let Some(a) = self.return_altitude {
+            anyhow::ensure!((0.5..=50.0).contains(&a), "return altitude {a} m out of range [0.5, 50]");
+        }
+        self.survey.validate()
+    }
+
+    /// Exact pose of base_link in odom at time `t` (seconds from the start of the dive; outside
+    /// the flight the track is extended).
+    pub fn base_pose(&self, t: f64) -> Isometry3<f64> {
+        let Some(altitude) = self.return_altitude else { return self.survey.base_pose(t) };
+        let end = self.pass_duration;
+        if t <= end {
+            return self.survey.base_pose(t);
+        }
+        let turn = self.turn_duration();
+        let (done, on_track) = if t < end + turn {
+            (0.5 - 0.5 * (std::f64::consts::PI * (t - end) / turn).cos(), self.survey.base_pose(end))
+        } else {
+            (1.0, self.survey.base_pose(2.0 * end + turn - t))
+        };
+        let lift = Vector3::z() * (altitude - SURVEY_ALTITUDE) * done;
+        let about = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI * done);
+        Isometry3::from_parts(Translation3::from(on_track.translation.vector + lift), about * on_track.rotation)
+    }
+
+    /// The region of the seabed the flight sees: (x min, x max, y min, y max), metres; a
+    /// higher return pass widens the track's by 2.5 m along x and 1 m across per metre higher.
+    pub fn extent(&self) -> (f64, f64, f64, f64) {
+        let (x0, x1, y0, y1) = self.survey.extent(self.pass_duration);
+        let higher = self.return_altitude.map_or(0.0, |a| (a - SURVEY_ALTITUDE).max(0.0));
+        (x0 - 2.5 * higher, x1 + 2.5 * higher, y0 - higher, y1 + higher)
     }
 }
 
@@ -239,7 +317,7 @@ impl OdometrySample {
 pub struct OdometrySource {
     model: OdometryModel,
     white: (f64, f64),
-    survey: Survey,
+    flight: Flight,
     rng: Rng,
     rate: f64,
     /// Dead reckoning: integrated position, heading walk, distance travelled, samples so far.
@@ -252,12 +330,12 @@ pub struct OdometrySource {
 impl OdometrySource {
     /// A source of odometry at `rate` Hz whose first sample is at dive time `t0` (dead reckoning
     /// starts there at the exact pose). `white` is the (position, yaw) noise of the white model.
-    pub fn new(model: OdometryModel, white: (f64, f64), survey: Survey, rng: Rng, rate: f64, t0: f64) -> Self {
-        let start = survey.base_pose(t0).translation.vector;
+    pub fn new(model: OdometryModel, white: (f64, f64), flight: Flight, rng: Rng, rate: f64, t0: f64) -> Self {
+        let start = flight.base_pose(t0).translation.vector;
         OdometrySource {
             model,
             white,
-            survey,
+            flight,
             rng,
             rate,
             position: Vector2::new(start.x, start.y),
@@ -269,7 +347,7 @@ impl OdometrySource {
 
     /// The sample at dive time `t`; samples must be asked for in order, one per `1 / rate`.
     pub fn next(&mut self, t: f64) -> OdometrySample {
-        let truth = self.survey.base_pose(t);
+        let truth = self.flight.base_pose(t);
         let sample = match self.model {
             OdometryModel::White => {
                 let (pos_noise, yaw_noise) = self.white;
@@ -299,8 +377,8 @@ impl OdometrySource {
         let (roll, pitch, yaw) = truth.rotation.euler_angles();
         if self.samples > 0 {
             // the DVL's body velocity over the last interval, mid-point rule
-            let before = self.survey.base_pose(t - dt);
-            let mid = self.survey.base_pose(t - dt / 2.0);
+            let before = self.flight.base_pose(t - dt);
+            let mid = self.flight.base_pose(t - dt / 2.0);
             let world = truth.translation.vector - before.translation.vector;
             let body = mid.rotation.inverse() * (world / dt);
             let rng = &mut self.rng;
@@ -361,11 +439,51 @@ mod tests {
     }
 
     #[test]
+    fn a_return_pass_turns_climbs_and_retraces_the_track_backwards() {
+        for survey in [Survey::Leg, Survey::lawnmower()] {
+            let pass = survey.default_duration();
+            let flight = Flight { survey, pass_duration: pass, return_altitude: Some(4.0) };
+            assert_eq!(flight.turn_duration(), 10.0, "2 m at 0.2 m/s");
+            assert_eq!(flight.duration(), 2.0 * pass + 10.0);
+            // continuous: no faster than the track (speed, sway, heave) or the climb, no
+            // faster a turn than the lawnmower's or the half turn's
+            let dt = 0.01;
+            let mut prev = flight.base_pose(-0.5);
+            let mut t = -0.5 + dt;
+            while t < flight.duration() + 0.5 {
+                let pose = flight.base_pose(t);
+                let moved = (pose.translation.vector - prev.translation.vector).norm() / dt;
+                let turned = (prev.rotation.inverse() * pose.rotation).angle() / dt;
+                assert!(moved < 0.45, "{survey:?} at {t} s: {moved} m/s");
+                assert!(turned < 0.6, "{survey:?} at {t} s: {turned} rad/s");
+                prev = pose;
+                t += dt;
+            }
+            // the way back: the same track, 2 m higher, heading the other way
+            for u in [0.0, 0.3, 0.5, 0.9] {
+                let there = survey.base_pose(pass * u);
+                let back = flight.base_pose(2.0 * pass + 10.0 - pass * u);
+                let offset = back.translation.vector - there.translation.vector;
+                assert!((offset - Vector3::new(0.0, 0.0, 2.0)).norm() < 1e-9, "{survey:?}: {offset}");
+                let forward = |p: &Isometry3<f64>| p.rotation * Vector3::x();
+                assert!(forward(&there).dot(&forward(&back)) < -0.9, "{survey:?} flies back facing back");
+            }
+            assert!(flight.base_pose(pass / 2.0) == survey.base_pose(pass / 2.0), "the first pass is the track");
+            let (once, twice) = (survey.extent(pass), flight.extent());
+            assert!(twice.0 < once.0 && twice.1 > once.1 && twice.2 < once.2 && twice.3 > once.3);
+            assert!(Flight { return_altitude: Some(f64::NAN), ..flight }.validate().is_err());
+            assert!(Flight { return_altitude: Some(0.1), ..flight }.validate().is_err());
+            assert!(flight.validate().is_ok());
+        }
+    }
+
+    #[test]
     fn dead_reckoning_reports_a_covariance_that_covers_its_drift() {
         let survey = Survey::lawnmower();
         let rate = 20.0;
         let model = OdometryModel::DeadReckoning(DeadReckoning::default());
-        let mut source = OdometrySource::new(model, (0.005, 0.002), survey, Rng::new(1, 2), rate, 0.0);
+        let flight = Flight::once(survey, survey.default_duration());
+        let mut source = OdometrySource::new(model, (0.005, 0.002), flight, Rng::new(1, 2), rate, 0.0);
         let tilt = ATTITUDE_SIGMA_DEG.to_radians().powi(2);
         let mut last_sigma = 0.0;
         for i in 0..(survey.default_duration() * rate) as usize {
@@ -391,7 +509,8 @@ mod tests {
 
     fn odometry(model: OdometryModel, survey: Survey, duration: f64) -> Vec<(Isometry3<f64>, Isometry3<f64>)> {
         let rate = 50.0;
-        let mut source = OdometrySource::new(model, (0.005, 0.002), survey, Rng::new(1, 2), rate, 0.0);
+        let mut source =
+            OdometrySource::new(model, (0.005, 0.002), Flight::once(survey, duration), Rng::new(1, 2), rate, 0.0);
         (0..(duration * rate) as usize)
             .map(|i| {
                 let t = i as f64 / rate;
