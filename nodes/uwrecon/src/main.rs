@@ -558,11 +558,12 @@ fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
                 w.color
             ),
             uwrecon::restore::WaterSource::Model => println!(
-                "the NeRF's water{}: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}",
+                "the NeRF's water{}: attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}{}",
                 w.fit_failed.as_ref().map(|e| format!(" (no fit used: {e})")).unwrap_or_default(),
                 w.attenuation,
                 w.backscatter,
-                w.color
+                w.color,
+                w.refused_fit().map(|f| format!("\n{f}")).unwrap_or_default()
             ),
         }
     }

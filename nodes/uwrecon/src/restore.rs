@@ -68,7 +68,8 @@ pub struct WaterReport {
     pub backscatter: [f32; 3],
     /// Veiling light B∞ (the fit), or the mean water color (the model).
     pub color: [f32; 3],
-    /// Frames in the fit (0 for the model).
+    /// Frames in the fit. The `fit_*` fields describe the fit also when it was refused
+    /// (`fit_failed` says why, and `source` is then the model); they are 0 when none was made.
     pub fit_frames: usize,
     /// Surface points of the fit.
     pub fit_points: usize,
@@ -77,9 +78,9 @@ pub struct WaterReport {
     /// Root mean square residual of the fit per channel.
     pub fit_rms: [f32; 3],
     /// How consistent the NeRF's depth was across the fit's frames
-    /// ([`uw_water::fit::WaterFit::depth_agreement`]; 0 for the model).
+    /// ([`uw_water::fit::WaterFit::depth_agreement`]).
     pub fit_depth_agreement: f32,
-    /// The fit per channel and how sure it is (None for the model's water).
+    /// The fit per channel and how sure it is (None when no fit was made).
     pub fit_channels: Option<[uw_water::fit::ChannelFit; 3]>,
     /// The ranges the fit's curves were measured over ([`WaterFit::ranges_seen`]), metres.
     pub fit_ranges_seen_m: [f32; 2],
@@ -137,6 +138,34 @@ impl FramesWater {
         let fit = self.fit.as_ref()?;
         slot.and_then(|k| self.gains.get(k).copied().flatten())
             .or_else(|| fit.gain_of(&frame, intrinsics, far, &WaterFitOptions::default()))
+    }
+}
+
+impl WaterReport {
+    /// Fills in the `fit_*` fields from `fit`, made of `frames` frames (the water used stays).
+    fn describe_fit(&mut self, fit: &WaterFit, frames: usize) {
+        self.fit_frames = frames;
+        self.fit_points = fit.points.len();
+        self.fit_observations = fit.observations;
+        self.fit_rms = fit.rms;
+        self.fit_depth_agreement = fit.depth_agreement;
+        self.fit_channels = Some(fit.channels());
+        self.fit_ranges_seen_m = fit.ranges_seen;
+    }
+
+    /// A refused fit's size and how sure it was, for the messages: `None` when the fit was used
+    /// or none was made (its water per channel is in `fit_channels`).
+    pub fn refused_fit(&self) -> Option<String> {
+        (self.source == WaterSource::Model && self.fit_channels.is_some()).then(|| {
+            format!(
+                "the fit not used: {} frames, {} surface points, depth agreement {:.0} %, ranges seen {:.1}-{:.1} m",
+                self.fit_frames,
+                self.fit_points,
+                100.0 * self.fit_depth_agreement,
+                self.fit_ranges_seen_m[0],
+                self.fit_ranges_seen_m[1],
+            )
+        })
     }
 }
 
@@ -198,7 +227,10 @@ pub(crate) fn fit_frames_water(
     let started = std::time::Instant::now();
     let fitted = fit_water(&views, intrinsics, far, Some((&medium, &color)), &WaterFitOptions::default())
         .map_err(|e| e.to_string())
-        .and_then(|fit| fit.trust(min_depth_agreement).map(|()| fit));
+        .and_then(|fit| {
+            report.describe_fit(&fit, views.len());
+            fit.trust(min_depth_agreement).map(|()| fit)
+        });
     match fitted {
         Ok(fit) => {
             log::info!(
@@ -211,20 +243,10 @@ pub(crate) fn fit_frames_water(
             for (&k, g) in taking.iter().zip(&fit.gains) {
                 gains[k] = Some(*g);
             }
-            report = WaterReport {
-                source: WaterSource::Fit,
-                attenuation: fit.medium.attenuation,
-                backscatter: fit.medium.backscatter,
-                color: fit.water,
-                fit_frames: views.len(),
-                fit_points: fit.points.len(),
-                fit_observations: fit.observations,
-                fit_rms: fit.rms,
-                fit_depth_agreement: fit.depth_agreement,
-                fit_channels: Some(fit.channels()),
-                fit_ranges_seen_m: fit.ranges_seen,
-                fit_failed: None,
-            };
+            report.source = WaterSource::Fit;
+            report.attenuation = fit.medium.attenuation;
+            report.backscatter = fit.medium.backscatter;
+            report.color = fit.water;
             for (name, c) in ["red", "green", "blue"].iter().zip(fit.channels()) {
                 if c.veil_at_bound {
                     log::warn!(

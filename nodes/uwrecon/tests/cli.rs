@@ -503,6 +503,8 @@ fn train_then_render_a_dense_dataset() {
         ["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"];
     let refused = ok(&restore_args);
     assert!(refused.contains("no fit used: the depth agrees between views at"), "{refused}");
+    // with what the refused fit found, per channel
+    assert!(refused.contains("the fit not used: ") && refused.contains("  green attenuation"), "{refused}");
     assert!(!restored.join("water.json").exists(), "a refused fit is not kept");
     // that check waived, the fit is used
     let out = ok(&[&restore_args[..], &["--min-depth-agreement", "0"]].concat());
@@ -768,6 +770,11 @@ fn run_writes_model_dataset_renders_report_and_recording() {
         "model" => {
             assert!(w["fit_failed"].as_str().is_some_and(|e| !e.is_empty()), "{w}");
             assert!(!out.join("model/water.json").exists(), "no fit, no water file");
+            // a fit refused by its trust check is still described
+            if w["fit_failed"].as_str().is_some_and(|e| e.starts_with("the depth agrees")) {
+                assert_eq!(w["fit_channels"].as_array().map(Vec::len), Some(3), "{w}");
+                assert!(w["fit_points"].as_u64().unwrap() > 0, "{w}");
+            }
         }
         other => panic!("water source {other}: {w}"),
     }

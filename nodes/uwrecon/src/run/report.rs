@@ -453,8 +453,17 @@ fn restoration_water_line(w: &crate::restore::WaterReport) -> String {
             )
         }
         failed => format!(
-            "restored through the NeRF's own water{}",
-            failed.as_ref().map(|e| format!(" (no fit used: {e})")).unwrap_or_default()
+            "restored through the NeRF's own water{}{}",
+            failed.as_ref().map(|e| format!(" (no fit used: {e})")).unwrap_or_default(),
+            w.refused_fit()
+                .zip(w.fit_channels.as_ref())
+                .map(|(f, c)| format!(
+                    "; {f}: attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+                    c.map(|c| c.attenuation),
+                    c.map(|c| c.backscatter),
+                    c.map(|c| c.veiling_light)
+                ))
+                .unwrap_or_default()
         ),
     }
 }
