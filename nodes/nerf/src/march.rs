@@ -242,10 +242,12 @@ mod tests {
         let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
         g.cover_frustum(&Camera::from_pose(&pose, &Vector3::zeros()), &intr, 0.1, 6.0);
         let mut rng = uw_common::Rng::new(3, 0);
-        let (mut cells, mut pts) = (Vec::new(), Vec::new());
-        g.update_targets(&mut rng, &mut cells, &mut pts);
-        let sigma: Vec<f32> = pts.iter().map(|p| if (3.0..3.5).contains(&p[0]) { 500.0 } else { 0.0 }).collect();
-        g.apply_update(&cells, &sigma);
+        let slab = |pts: &[[f32; 3]], sigma: &mut Vec<f32>| {
+            sigma.clear();
+            sigma.extend(pts.iter().map(|p| if (3.0..3.5).contains(&p[0]) { 500.0 } else { 0.0 }));
+            Ok::<_, ()>(())
+        };
+        g.update(&mut rng, &mut crate::occupancy::UpdateBuffers::default(), slab).unwrap();
         g
     }
 

@@ -85,6 +85,26 @@ impl Hasher for BlockHasher {
 /// Marker of a cell never evaluated.
 const UNKNOWN: f32 = -1.0;
 
+/// Most points an occupancy update evaluates at once ([`OccupancyGrid::update`]): its
+/// buffers hold about 20 bytes per point (5 MiB), and a GPU backend one dispatch per batch.
+pub const UPDATE_BATCH: usize = 1 << 18;
+
+/// The buffers of an occupancy update, kept between updates: one batch of cells, their
+/// points and their densities.
+#[derive(Debug, Default)]
+pub struct UpdateBuffers {
+    cells: Vec<usize>,
+    points: Vec<[f32; 3]>,
+    sigma: Vec<f32>,
+}
+
+/// Where an update's batches stand: cells scanned, random cells drawn.
+#[derive(Debug, Default)]
+struct UpdateCursor {
+    scanned: usize,
+    drawn: usize,
+}
+
 /// The grid.
 #[derive(Debug, Clone)]
 pub struct OccupancyGrid {
@@ -225,6 +245,7 @@ impl OccupancyGrid {
                 let bi = self.keys.len();
                 self.blocks.insert(b, bi as u32);
                 self.keys.push(b);
+                self.reserve_block();
                 self.density.extend(std::iter::repeat_n(f32::NAN, BLOCK_CELLS));
                 self.occupied.extend(std::iter::repeat_n(false, BLOCK_CELLS));
                 bi
@@ -239,6 +260,18 @@ impl OccupancyGrid {
             self.revision = next_revision();
         }
         Some(new)
+    }
+
+    /// Room for one more block of cells: the cells' buffers double as they grow, but never
+    /// past `max_cells`, so that a full grid holds `max_cells` cells' worth of memory, not
+    /// twice that.
+    fn reserve_block(&mut self) {
+        let len = self.density.len();
+        if len + BLOCK_CELLS > self.density.capacity() {
+            let room = (2 * len).max(len + BLOCK_CELLS).min(self.config.max_cells.max(len + BLOCK_CELLS));
+            self.density.reserve_exact(room - len);
+            self.occupied.reserve_exact(room - self.occupied.len());
+        }
     }
 
     /// Adds every cell inside the view frustum of a camera at `pose` (world position and
@@ -287,43 +320,89 @@ impl OccupancyGrid {
         added
     }
 
-    /// The cells to evaluate in an update: every occupied or never evaluated cell and
-    /// `random_cells_per_update` others, each with a random point inside (pushed to `points`).
-    pub fn update_targets(&self, rng: &mut Rng, cells: &mut Vec<usize>, points: &mut Vec<[f32; 3]>) {
-        cells.clear();
-        points.clear();
-        let n = self.density.len();
-        let mut push = |i: usize, rng: &mut Rng| {
-            let (b, local) = (self.keys[i / BLOCK_CELLS], (i % BLOCK_CELLS) as i32);
-            let l = [local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK)];
-            let p = std::array::from_fn(|a| ((b[a] * BLOCK + l[a]) as f32 + rng.uniform_f32()) * self.cell);
-            cells.push(i);
-            points.push(p);
-        };
-        for i in 0..n {
-            if self.occupied[i] || self.density[i] == UNKNOWN {
-                push(i, rng);
+    /// Re-evaluates the grid: every occupied or never evaluated cell and
+    /// `random_cells_per_update` others, each at a random point inside, in batches of at most
+    /// [`UPDATE_BATCH`] points handed to `densities` (which fills σ per point); then refreshes
+    /// which cells are occupied. The batches bound the update's working set whatever the grid's
+    /// size. Returns the cells evaluated; on an error of `densities` the cells already
+    /// evaluated keep their estimates and the occupied cells stay as they were.
+    pub fn update<E>(
+        &mut self,
+        rng: &mut Rng,
+        buffers: &mut UpdateBuffers,
+        densities: impl FnMut(&[[f32; 3]], &mut Vec<f32>) -> Result<(), E>,
+    ) -> Result<usize, E> {
+        self.update_in_batches(rng, buffers, UPDATE_BATCH, densities)
+    }
+
+    fn update_in_batches<E>(
+        &mut self,
+        rng: &mut Rng,
+        buffers: &mut UpdateBuffers,
+        batch: usize,
+        mut densities: impl FnMut(&[[f32; 3]], &mut Vec<f32>) -> Result<(), E>,
+    ) -> Result<usize, E> {
+        let (mut cursor, mut evaluated) = (UpdateCursor::default(), 0);
+        loop {
+            self.next_targets(&mut cursor, rng, buffers, batch.max(1));
+            if buffers.cells.is_empty() {
+                break;
             }
+            densities(&buffers.points, &mut buffers.sigma)?;
+            self.fold_densities(&buffers.cells, &buffers.sigma);
+            evaluated += buffers.cells.len();
         }
-        if n > 0 {
-            for _ in 0..self.config.random_cells_per_update {
-                let i = rng.below(n as u64) as usize;
-                if !self.density[i].is_nan() && !self.occupied[i] {
-                    push(i, rng);
-                }
+        self.refresh_occupied();
+        Ok(evaluated)
+    }
+
+    /// The next at most `batch` cells of an update, with a random point inside each. The
+    /// earlier batches' estimates change neither which cells come next (occupancy is refreshed
+    /// only at the end, and a cell never evaluated stays one until its own batch) nor the order
+    /// of the draws, so the batches give what one batch of them all would.
+    fn next_targets(&self, cursor: &mut UpdateCursor, rng: &mut Rng, buffers: &mut UpdateBuffers, batch: usize) {
+        buffers.cells.clear();
+        buffers.points.clear();
+        let n = self.density.len();
+        while cursor.scanned < n && buffers.cells.len() < batch {
+            let i = cursor.scanned;
+            if self.occupied[i] || self.density[i] == UNKNOWN {
+                self.push_target(i, rng, buffers);
             }
+            cursor.scanned += 1;
+        }
+        if n == 0 {
+            return;
+        }
+        while cursor.drawn < self.config.random_cells_per_update && buffers.cells.len() < batch {
+            let i = rng.below(n as u64) as usize;
+            if !self.density[i].is_nan() && !self.occupied[i] {
+                self.push_target(i, rng, buffers);
+            }
+            cursor.drawn += 1;
         }
     }
 
-    /// Applies an update: `sigma[k]` is the density at the point of `cells[k]`; then refreshes
-    /// which cells are occupied.
-    pub fn apply_update(&mut self, cells: &[usize], sigma: &[f32]) {
+    /// Adds cell `i` and a random point inside it to an update's batch.
+    fn push_target(&self, i: usize, rng: &mut Rng, buffers: &mut UpdateBuffers) {
+        let (b, local) = (self.keys[i / BLOCK_CELLS], (i % BLOCK_CELLS) as i32);
+        let l = [local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK)];
+        buffers.cells.push(i);
+        buffers.points.push(std::array::from_fn(|a| ((b[a] * BLOCK + l[a]) as f32 + rng.uniform_f32()) * self.cell));
+    }
+
+    /// Folds in the densities of an update's batch: `sigma[k]` at the point of `cells[k]`.
+    fn fold_densities(&mut self, cells: &[usize], sigma: &[f32]) {
         let decay = self.config.decay as f32;
         for (&i, &s) in cells.iter().zip(sigma) {
             let s = if s.is_finite() { s.max(0.0) } else { 0.0 };
             let old = self.density[i];
             self.density[i] = if old == UNKNOWN || old.is_nan() { s } else { (old * decay).max(s) };
         }
+    }
+
+    /// Which cells are occupied, from their estimates.
+    fn refresh_occupied(&mut self) {
         let (mut sum, mut count) = (0.0f64, 0usize);
         for &d in &self.density {
             if d >= 0.0 {
@@ -376,7 +455,7 @@ impl OccupancyGrid {
         g.keys = keys;
         g.occupied = vec![false; density.len()];
         g.density = density;
-        g.apply_update(&[], &[]);
+        g.refresh_occupied();
         Some(g)
     }
 }
@@ -407,20 +486,30 @@ mod tests {
     }
 
     #[test]
+    fn a_full_grid_holds_no_more_memory_than_its_cells() {
+        let (cam, intr) = camera_at_origin_looking_down_x();
+        let max_cells = 37 * BLOCK_CELLS;
+        let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.05, max_cells, ..Default::default() }, 0.02);
+        g.cover_frustum(&cam, &intr, 0.1, 5.0);
+        assert!(g.cell_count() + BLOCK_CELLS > max_cells, "the grid filled up: {} cells", g.cell_count());
+        assert!(g.density.capacity() <= max_cells && g.occupied.capacity() <= max_cells, "{}", g.density.capacity());
+    }
+
+    #[test]
     fn updates_decay_and_threshold() {
         let (cam, intr) = camera_at_origin_looking_down_x();
         let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
         g.cover_frustum(&cam, &intr, 0.1, 5.0);
         let mut rng = Rng::new(1, 0);
-        let (mut cells, mut pts) = (Vec::new(), Vec::new());
-        g.update_targets(&mut rng, &mut cells, &mut pts);
-        assert!(!cells.is_empty());
-        for (c, p) in cells.iter().zip(&pts) {
-            assert!(matches!(g.cell_at(p), Cell::At(i) if i == *c));
-        }
-        // density only near x = 3 m
-        let sigma: Vec<f32> = pts.iter().map(|p| if (p[0] - 3.0).abs() < 0.5 { 50.0 } else { 0.0 }).collect();
-        g.apply_update(&cells, &sigma);
+        // density only near x = 3 m; every point lies in the cell it is asked for
+        let evaluated = g
+            .update(&mut rng, &mut UpdateBuffers::default(), |pts, sigma| {
+                sigma.clear();
+                sigma.extend(pts.iter().map(|p| if (p[0] - 3.0).abs() < 0.5 { 50.0 } else { 0.0 }));
+                Ok::<_, ()>(())
+            })
+            .unwrap();
+        assert!(evaluated > 0);
         let Cell::At(far) = g.cell_at(&[4.6, 0.1, 0.1]) else { panic!("cell missing") };
         assert!(!g.is_occupied(far));
         let n = g.occupied_count();
@@ -428,6 +517,56 @@ mod tests {
         let (keys, dens) = g.to_parts();
         let back = OccupancyGrid::from_parts(g.config.clone(), 0.02, keys, dens).unwrap();
         assert_eq!(back.occupied_count(), n);
+    }
+
+    /// An update in batches gives what one batch of every cell gives, and never hands more than
+    /// a batch of points at once.
+    #[test]
+    fn an_update_in_batches_equals_one_in_a_single_batch() {
+        let (cam, intr) = camera_at_origin_looking_down_x();
+        let config = OccupancyConfig { cell_m: 0.25, random_cells_per_update: 3000, ..Default::default() };
+        let mut fresh = OccupancyGrid::new(config, 0.02);
+        fresh.cover_frustum(&cam, &intr, 0.1, 5.0);
+        // a field whose density depends on the point, so that a point drawn out of turn shows
+        let field = |p: &[f32; 3]| if (p[0] - 3.0).abs() < 0.4 { 40.0 + p[1].abs() } else { 0.01 * p[2].abs() };
+        let run = |batch: usize, updates: usize| {
+            let (mut g, mut rng, mut buffers) = (fresh.clone(), Rng::new(5, 0), UpdateBuffers::default());
+            let mut largest = 0;
+            for _ in 0..updates {
+                g.update_in_batches(&mut rng, &mut buffers, batch, |pts, sigma| {
+                    largest = largest.max(pts.len());
+                    assert!(pts.iter().all(|p| matches!(fresh.cell_at(p), Cell::At(_))), "points in the grid's cells");
+                    sigma.clear();
+                    sigma.extend(pts.iter().map(field));
+                    Ok::<_, ()>(())
+                })
+                .unwrap();
+            }
+            (g.to_parts(), g.occupied_count(), largest)
+        };
+        let (whole, occupied, largest_whole) = run(usize::MAX, 3);
+        assert!(largest_whole > 1000, "{largest_whole} points in one batch");
+        let (batched, occupied_batched, largest) = run(97, 3);
+        assert!(largest <= 97, "{largest}");
+        assert_eq!(occupied, occupied_batched);
+        assert!(occupied > 0 && occupied < fresh.cell_count(), "{occupied} of {}", fresh.cell_count());
+        assert_eq!(whole.0, batched.0);
+        assert!(whole.1.iter().zip(&batched.1).all(|(a, b)| a.to_bits() == b.to_bits()), "the same estimates");
+        // an error midway leaves the occupied cells as they were
+        let mut g = fresh.clone();
+        let before = g.occupied_count();
+        let mut calls = 0;
+        let failed = g.update_in_batches(&mut Rng::new(5, 0), &mut UpdateBuffers::default(), 97, |pts, sigma| {
+            calls += 1;
+            if calls == 3 {
+                return Err("backend lost");
+            }
+            sigma.clear();
+            sigma.extend(pts.iter().map(|_| 0.0));
+            Ok(())
+        });
+        assert_eq!(failed, Err("backend lost"));
+        assert_eq!(g.occupied_count(), before);
     }
 
     #[test]

@@ -10,7 +10,7 @@ use crate::config::NerfConfig;
 use crate::cpu::RAYS_PER_BLOCK;
 use crate::error::NerfError;
 use crate::gpu::BackendChoice;
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{OccupancyGrid, UpdateBuffers};
 use crate::poses::{LearntCorrection, PoseCorrection, PoseCounters};
 use uw_common::Rng;
 
@@ -207,8 +207,8 @@ pub struct Trainer {
     loop_tried: std::collections::BTreeMap<(u64, u64), u64>,
     /// What the keyframes' pixels are.
     pub(crate) frame_source: FrameSource,
-    /// Occupancy update buffers: cells, their random points, their densities.
-    targets: (Vec<usize>, Vec<[f32; 3]>, Vec<f32>),
+    /// The occupancy update's buffers (one batch).
+    occupancy_buffers: UpdateBuffers,
     last: StepStats,
 }
 
@@ -268,7 +268,7 @@ impl Trainer {
             loop_edges: Vec::new(),
             loop_tried: std::collections::BTreeMap::new(),
             frame_source: FrameSource::Unknown,
-            targets: (Vec::new(), Vec::new(), Vec::new()),
+            occupancy_buffers: UpdateBuffers::default(),
             last: StepStats::default(),
         })
     }
@@ -459,10 +459,8 @@ impl Trainer {
 
     /// Re-evaluates the occupancy grid with the current model.
     pub fn update_occupancy(&mut self) -> Result<(), NerfError> {
-        let (cells, points, sigma) = &mut self.targets;
-        self.grid.update_targets(&mut self.rng, cells, points);
-        self.backend.densities(points, sigma)?;
-        self.grid.apply_update(cells, sigma);
+        let backend = &mut self.backend;
+        self.grid.update(&mut self.rng, &mut self.occupancy_buffers, |points, sigma| backend.densities(points, sigma))?;
         self.counters.occupancy_updates += 1;
         Ok(())
     }
