@@ -86,7 +86,7 @@ impl Hasher for BlockHasher {
 const UNKNOWN: f32 = -1.0;
 
 /// Most points an occupancy update evaluates at once ([`OccupancyGrid::update`]): its
-/// buffers hold about 20 bytes per point (5 MiB), and a GPU backend one dispatch per batch.
+/// buffers hold 24 bytes per point (6 MiB), and a GPU backend makes one dispatch per batch.
 pub const UPDATE_BATCH: usize = 1 << 18;
 
 /// The buffers of an occupancy update, kept between updates: one batch of cells, their

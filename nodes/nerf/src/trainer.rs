@@ -460,7 +460,8 @@ impl Trainer {
     /// Re-evaluates the occupancy grid with the current model.
     pub fn update_occupancy(&mut self) -> Result<(), NerfError> {
         let backend = &mut self.backend;
-        self.grid.update(&mut self.rng, &mut self.occupancy_buffers, |points, sigma| backend.densities(points, sigma))?;
+        self.grid
+            .update(&mut self.rng, &mut self.occupancy_buffers, |points, sigma| backend.densities(points, sigma))?;
         self.counters.occupancy_updates += 1;
         Ok(())
     }

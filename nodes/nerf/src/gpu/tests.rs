@@ -71,8 +71,10 @@ fn fixture_with(cfg: NerfConfig, n_rays: usize) -> Fixture {
     grid.cover_frustum(&cam, &v.intrinsics, cfg.march.near_m as f32, cfg.march.far_m as f32);
     let mut cpu = CpuBackend::new(model.clone(), 0);
     cpu.load_state(state.clone()).unwrap();
-    grid.update(&mut rng, &mut crate::occupancy::UpdateBuffers::default(), |points, sigma| cpu.densities(points, sigma))
-        .unwrap();
+    grid.update(&mut rng, &mut crate::occupancy::UpdateBuffers::default(), |points, sigma| {
+        cpu.densities(points, sigma)
+    })
+    .unwrap();
     assert!(grid.occupied_count() < grid.cell_count(), "the fixture's grid skips nothing");
     let mut rays = RayBatch::default();
     for _ in 0..n_rays {
