@@ -46,16 +46,25 @@ struct Config {
     round: u32,
     exposure_offset: u32,
     exposure_slots: u32,
-    scales: array<f32, 32>,
+    // pads `scales` to 16 bytes, as a uniform array must be
+    pad0: u32,
+    pad1: u32,
+    // the hash grid's scale per level, four to an element
+    scales: array<vec4<f32>, 8>,
 }
 
-@group(0) @binding(0) var<storage, read> cfg: Config;
+@group(0) @binding(0) var<uniform> cfg: Config;
 
 const WIDTH: u32 = 64u;
 const DENSITY_OUT: u32 = 16u;
 const SH_DIM: u32 = 16u;
 const COLOR_IN: u32 = 32u;
 const MAX_ENC: u32 = 64u;
+// samples per workgroup of the per-sample network kernels, one per thread (`TILE` in
+// `gpu/mod.rs`)
+const TILE: u32 = 64u;
+// vec4s of the MLP weights at the widest encoding: MAX_ENC·64 + 64·16 + 32·64 + 64·64 + 64·3 floats
+const MLP_VEC4: u32 = 2864u;
 const MAX_LOG_DENSITY: f32 = 15.0;
 // composite::MIN_SURFACE_OPACITY (a test compares them)
 const MIN_SURFACE_OPACITY: f32 = 0.05;
@@ -134,7 +143,7 @@ struct Corners {
 }
 
 fn corners(level: u32, pos: vec3<f32>) -> Corners {
-    let scale = cfg.scales[level];
+    let scale = cfg.scales[level >> 2u][level & 3u];
     let x = pos * scale + vec3<f32>(0.5);
     let fl = floor(x);
     let frac = x - fl;

@@ -1,5 +1,5 @@
 // One thread: the samples kept (the total asked for, capped at the capacity) and the indirect
-// dispatch size of the per-sample kernels (16 samples per workgroup: `TILE` of `network.wgsl`).
+// dispatch size of the per-sample kernels (`TILE` samples per workgroup).
 
 @group(0) @binding(1) var<storage, read_write> control: array<u32>;
 
@@ -7,7 +7,7 @@
 fn main() {
     let used = min(control[CTRL_TOTAL], cfg.capacity);
     control[CTRL_USED] = used;
-    control[CTRL_DISPATCH] = (used + 15u) / 16u;
+    control[CTRL_DISPATCH] = (used + TILE - 1u) / TILE;
     control[CTRL_DISPATCH + 1u] = 1u;
     control[CTRL_DISPATCH + 2u] = 1u;
 }

@@ -1,49 +1,60 @@
-// The network on every marched sample: σ and color (indirect dispatch, TILE samples per
-// workgroup).
+// The network on every marched sample: σ and color (indirect dispatch, one sample per thread,
+// TILE per workgroup), every activation stored for the backward pass.
 
 @group(0) @binding(1) var<storage, read> params: array<f32>;
 @group(0) @binding(2) var<storage, read> rays: array<f32>;
 @group(0) @binding(3) var<storage, read> samples: array<f32>;
 @group(0) @binding(4) var<storage, read> control: array<u32>;
 @group(0) @binding(5) var<storage, read_write> acts: array<f32>;
+@group(0) @binding(6) var<uniform> weights: array<vec4<f32>, MLP_VEC4>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
-    let n = control[CTRL_USED];
-    let s0 = wid.x * TILE;
-    let count = min(TILE, max(n, s0) - s0);
-    encode_tile(lid, count, s0, true);
-    workgroupBarrier();
-    density_tile(lid, count, s0, true);
-    // the color MLP's input [density outputs, SH(direction)] into half B (stride 32)
-    for (var t = lid; t < count * DENSITY_OUT; t += 64u) {
-        let s = t / DENSITY_OUT;
-        let k = t - s * DENSITY_OUT;
-        tiles[B + s * COLOR_IN + k] = tiles[A + t];
+    let i = wid.x * TILE + lid;
+    if (i >= control[CTRL_USED]) {
+        return;
     }
-    for (var s = lid; s < count; s += 64u) {
-        let r = bitcast<u32>(samples[(s0 + s) * SAMPLE_STRIDE + 5u]);
-        let shv = sh_encode(vec3<f32>(rays[r * RAY_STRIDE + 3u], rays[r * RAY_STRIDE + 4u], rays[r * RAY_STRIDE + 5u]));
-        for (var j = 0u; j < SH_DIM; j++) {
-            tiles[B + s * COLOR_IN + DENSITY_OUT + j] = shv[j];
+    encode_sample(i);
+    let d = density_mlp(i, true);
+    acts[acts_sigma() + i] = log_density_to_sigma(d[0] + cfg.log_density_offset);
+    // the color MLP's input: [density outputs, SH(direction)]
+    let r = bitcast<u32>(samples[i * SAMPLE_STRIDE + 5u]);
+    let shv = sh_encode(vec3<f32>(rays[r * RAY_STRIDE + 3u], rays[r * RAY_STRIDE + 4u], rays[r * RAY_STRIDE + 5u]));
+    var x: array<f32, 32>;
+    for (var k = 0u; k < DENSITY_OUT; k++) {
+        x[k] = d[k];
+        x[DENSITY_OUT + k] = shv[k];
+    }
+    for (var k = 0u; k < COLOR_IN; k++) {
+        acts[acts_col_in() + i * COLOR_IN + k] = x[k];
+    }
+    // 32 → 64 → 64 (ReLU) → 3 (sigmoid)
+    let c0 = cfg.color_offset - cfg.density_offset;
+    var h: array<f32, 64>;
+    for (var b = 0u; b < WIDTH; b++) {
+        var acc = 0.0;
+        for (var k = 0u; k < COLOR_IN; k++) {
+            acc += x[k] * wt(c0 + k * WIDTH + b);
         }
+        h[b] = max(acc, 0.0);
+        acts[acts_h2() + i * WIDTH + b] = h[b];
     }
-    workgroupBarrier();
-    for (var t = lid; t < count * COLOR_IN; t += 64u) {
-        acts[acts_col_in() + s0 * COLOR_IN + t] = tiles[B + t];
-    }
-    dense(lid, count, s0, B, A, cfg.color_offset, COLOR_IN, WIDTH, true, acts_h2());
-    workgroupBarrier();
-    dense(lid, count, s0, A, B, cfg.color_offset + COLOR_IN * WIDTH, WIDTH, WIDTH, true, acts_h3());
-    workgroupBarrier();
-    let w = cfg.color_offset + COLOR_IN * WIDTH + WIDTH * WIDTH;
-    for (var t = lid; t < count * 3u; t += 64u) {
-        let s = t / 3u;
-        let b = t - s * 3u;
+    let c1 = c0 + COLOR_IN * WIDTH;
+    var g: array<f32, 64>;
+    for (var b = 0u; b < WIDTH; b++) {
         var acc = 0.0;
         for (var k = 0u; k < WIDTH; k++) {
-            acc += tiles[B + s * WIDTH + k] * params[w + k * 3u + b];
+            acc += h[k] * wt(c1 + k * WIDTH + b);
         }
-        acts[acts_rgb() + (s0 + s) * 3u + b] = sigmoid(acc);
+        g[b] = max(acc, 0.0);
+        acts[acts_h3() + i * WIDTH + b] = g[b];
+    }
+    let c2 = c1 + WIDTH * WIDTH;
+    for (var b = 0u; b < 3u; b++) {
+        var acc = 0.0;
+        for (var k = 0u; k < WIDTH; k++) {
+            acc += g[k] * wt(c2 + k * 3u + b);
+        }
+        acts[acts_rgb() + i * 3u + b] = sigmoid(acc);
     }
 }

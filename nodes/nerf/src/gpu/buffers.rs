@@ -22,10 +22,11 @@ pub(super) struct Buffers {
     pub(super) partials: wgpu::Buffer,
     pub(super) adam_m: wgpu::Buffer,
     pub(super) adam_v: wgpu::Buffer,
-    pub(super) params_t: wgpu::Buffer,
     pub(super) ray_state: wgpu::Buffer,
     /// One word per exposure slot: whether a keyframe holds it.
     pub(super) exposure_in_use: wgpu::Buffer,
+    /// The MLP weights, copied from `params` before the network runs.
+    pub(super) weights: wgpu::Buffer,
     /// Render colors and densities come back through this.
     pub(super) readback: wgpu::Buffer,
 }
@@ -48,9 +49,9 @@ impl Buffers {
             Buf::Partials => &self.partials,
             Buf::AdamM => &self.adam_m,
             Buf::AdamV => &self.adam_v,
-            Buf::ParamsT => &self.params_t,
             Buf::RayState => &self.ray_state,
             Buf::ExposureInUse => &self.exposure_in_use,
+            Buf::Weights => &self.weights,
         }
     }
 }
@@ -60,6 +61,17 @@ pub(super) fn storage(device: &wgpu::Device, label: &str, bytes: u64, extra: wgp
         label: Some(label),
         size: bytes.max(16).next_multiple_of(16),
         usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC | extra,
+        mapped_at_creation: false,
+    })
+}
+
+/// A uniform buffer of `bytes` (the configuration: read at the same address by every thread,
+/// which adapters broadcast, where a storage read may be fetched thread by thread).
+pub(super) fn uniform(device: &wgpu::Device, label: &str, bytes: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(16),
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     })
 }

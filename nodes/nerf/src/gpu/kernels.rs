@@ -35,16 +35,17 @@ pub enum Buf {
     AdamM,
     /// Adam second moments.
     AdamV,
-    /// The MLP weights transposed (for the backward pass).
-    ParamsT,
     /// Rendered rays' marching and compositing state between rounds.
     RayState,
     ExposureInUse,
+    /// A uniform copy of the MLP weights (read at the same address by every thread).
+    Weights,
 }
 
 const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
 const OCCUPANCY: &str = include_str!("../../../../shaders/occupancy_lookup.wgsl");
 const MARCH: &str = include_str!("../../../../shaders/march_lib.wgsl");
+const WEIGHTS: &str = include_str!("../../../../shaders/weights.wgsl");
 const NETWORK: &str = include_str!("../../../../shaders/network.wgsl");
 const COMPOSITE: &str = include_str!("../../../../shaders/composite_lib.wgsl");
 const ATOMIC_CAS: &str = include_str!("../../../../shaders/atomic_cas.wgsl");
@@ -81,15 +82,14 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 14] = [
+pub const KERNELS: [KernelSpec; 13] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
-    kernel!("forward", [NETWORK], [Params, Rays, Samples, Control, Acts]),
-    kernel!("densities", [NETWORK], [Params, Samples, Acts]),
+    kernel!("forward", [WEIGHTS, NETWORK], [Params, Rays, Samples, Control, Acts, Weights]),
+    kernel!("densities", [WEIGHTS, NETWORK], [Params, Samples, Acts, Weights]),
     kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayState, RayGrads]),
     kernel!("composite_train", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, Dacts, RayGrads]),
-    kernel!("transpose", [], [Params, ParamsT]),
-    kernel!("backward", [], [ParamsT, Samples, Control, Acts, Dacts, GradHash], true),
+    kernel!("backward", [WEIGHTS], [Weights, Samples, Control, Acts, Dacts, GradHash], true),
     kernel!("weight_grad", [], [Control, Acts, Dacts, Partials]),
     kernel!("reduce", [], [Control, Partials, RayGrads, GradDense, Rays]),
     kernel!("adam_prepare", [], [Control]),
@@ -114,8 +114,6 @@ pub enum Kernel {
     CompositeRender,
     /// Compositing, loss and its backward per training ray.
     CompositeTrain,
-    /// MLP weights transposed.
-    Transpose,
     /// Network backward per sample, hash gradient scatter.
     Backward,
     /// MLP weight gradients.

@@ -21,7 +21,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 
 pub use crate::backend::GpuError;
-use buffers::{Buffers, map_buffer, map_for_read, storage, take_mapped};
+use buffers::{Buffers, map_buffer, map_for_read, storage, take_mapped, uniform};
 pub use choice::{BackendChoice, make_backend};
 pub use context::{AdapterFilter, GpuContext};
 pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
@@ -81,6 +81,8 @@ pub struct GpuConfig {
     round: u32,
     exposure_offset: u32,
     exposure_slots: u32,
+    /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
+    pad: [u32; 2],
     scales: [f32; 32],
 }
 
@@ -104,6 +106,9 @@ const CTRL_DROPPED: usize = 11;
 const K_SPLITS: u32 = 64;
 /// Widest encoding the kernels hold per thread (levels × features).
 const MAX_ENC: usize = 64;
+/// vec4s of the MLP weights' uniform buffer at the widest encoding (`MLP_VEC4` in `common.wgsl`).
+const MLP_VEC4: u64 =
+    ((MAX_ENC * WIDTH + WIDTH * DENSITY_OUT + (DENSITY_OUT + SH_DIM) * WIDTH + WIDTH * WIDTH + WIDTH * 3) / 4) as u64;
 /// Steps whose statistics may be in flight before a step waits for the oldest.
 const STATS_IN_FLIGHT: usize = 3;
 /// Samples the buffers hold at first (they grow when a step needs more).
@@ -112,8 +117,17 @@ const INITIAL_CAPACITY: u64 = 1 << 17;
 const INITIAL_RAYS: usize = 8192;
 /// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
 const MAX_GROUPS: u32 = 65535;
-/// Samples per workgroup of the network kernels (`TILE` in `network.wgsl` and `backward.wgsl`).
-const TILE: usize = 16;
+/// Workgroups of `weight_grad.wgsl` per sample split: a thread per block of 4 inputs × 4
+/// outputs of each MLP layer.
+fn weight_grad_groups(enc: u32) -> u32 {
+    let (w, d, c, o) = (WIDTH as u32, DENSITY_OUT as u32, (DENSITY_OUT + SH_DIM) as u32, 3u32);
+    let layers = [(enc, w), (w, d), (c, w), (w, w), (w, o)];
+    let blocks: u32 = layers.iter().map(|&(din, dout)| din.div_ceil(4) * dout.div_ceil(4)).sum();
+    blocks.div_ceil(64)
+}
+
+/// Samples per workgroup of the per-sample network kernels (`TILE` in `common.wgsl`).
+const TILE: usize = 64;
 
 fn floats_per_sample_acts(enc: usize) -> u64 {
     (enc + WIDTH + DENSITY_OUT + SH_DIM + 2 * WIDTH + 3 + 1) as u64
@@ -203,6 +217,13 @@ impl GpuBackend {
                 max_binding / 1_000_000
             )));
         }
+        if limits.max_uniform_buffer_binding_size < 16 * MLP_VEC4 {
+            return Err(unsupported(format!(
+                "the kernels read the MLP weights from a uniform buffer of {} bytes, the adapter binds at most {}",
+                16 * MLP_VEC4,
+                limits.max_uniform_buffer_binding_size
+            )));
+        }
         let per_sample = 4 * floats_per_sample_acts(enc).max(floats_per_sample_dacts());
         let max_capacity = (max_binding / per_sample).min(MAX_GROUPS as u64 * TILE as u64);
         if max_capacity < 4096 {
@@ -214,7 +235,7 @@ impl GpuBackend {
         let mlp = (model.water_offset() - model.density_offset()) as u64;
         let control = storage(device, "control", 4 * CONTROL_WORDS as u64, wgpu::BufferUsages::INDIRECT);
         let bufs = Buffers {
-            config: storage(device, "config", std::mem::size_of::<GpuConfig>() as u64, wgpu::BufferUsages::empty()),
+            config: uniform(device, "config", std::mem::size_of::<GpuConfig>() as u64),
             occupancy: storage(device, "occupancy", 4096, wgpu::BufferUsages::empty()),
             rays: storage(device, "rays", 0, wgpu::BufferUsages::empty()),
             ray_samples: storage(device, "ray_samples", 0, wgpu::BufferUsages::empty()),
@@ -229,8 +250,8 @@ impl GpuBackend {
             partials: storage(device, "partials", 4 * mlp * K_SPLITS as u64, wgpu::BufferUsages::empty()),
             adam_m: storage(device, "adam_m", 4 * p, wgpu::BufferUsages::empty()),
             adam_v: storage(device, "adam_v", 4 * p, wgpu::BufferUsages::empty()),
-            params_t: storage(device, "params_t", 4 * mlp, wgpu::BufferUsages::empty()),
             ray_state: storage(device, "ray_state", 0, wgpu::BufferUsages::empty()),
+            weights: uniform(device, "weights", 16 * MLP_VEC4),
             exposure_in_use: storage(
                 device,
                 "exposure_in_use",
@@ -286,6 +307,7 @@ impl GpuBackend {
             round: 0,
             exposure_offset: model.exposure_offset() as u32,
             exposure_slots: model.exposure_slots as u32,
+            pad: [0; 2],
             scales,
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
@@ -503,6 +525,13 @@ impl GpuBackend {
         self.dispatch_per_sample(pass, Kernel::Forward);
     }
 
+    /// Copies the MLP weights from the parameters into their uniform buffer: first in every
+    /// encoder that runs the network.
+    fn copy_weights(&self, enc: &mut wgpu::CommandEncoder) {
+        let from = 4 * self.model.density_offset() as u64;
+        enc.copy_buffer_to_buffer(&self.bufs.params, from, &self.bufs.weights, 0, 4 * self.base.mlp_params as u64);
+    }
+
     /// Waits for the GPU and reads `bytes` of the readback buffer.
     fn read_back(&self, bytes: u64) -> Result<Vec<u32>, BackendError> {
         self.read_mapped(&self.bufs.readback, bytes)
@@ -633,18 +662,14 @@ impl NerfBackend for GpuBackend {
         let staging =
             self.spare_staging.pop().unwrap_or_else(|| map_buffer(&self.ctx.device, "stats", 4 * CONTROL_WORDS as u64));
         let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
+        self.copy_weights(&mut enc);
         {
             let mut pass =
                 enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("step"), timestamp_writes: None });
             self.encode_forward(&mut pass, n);
             self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
-            self.dispatch(&mut pass, Kernel::Transpose, ((self.base.mlp_params as usize).div_ceil(64) as u32, 1));
             self.dispatch_per_sample(&mut pass, Kernel::Backward);
-            self.dispatch(
-                &mut pass,
-                Kernel::WeightGrad,
-                ((self.base.mlp_params as usize).div_ceil(64) as u32, K_SPLITS),
-            );
+            self.dispatch(&mut pass, Kernel::WeightGrad, (weight_grad_groups(self.base.enc_dim), K_SPLITS));
             self.dispatch(&mut pass, Kernel::Reduce, ((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
             self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
@@ -691,6 +716,7 @@ impl NerfBackend for GpuBackend {
                 self.write_config(&cfg);
                 let mut enc =
                     self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+                self.copy_weights(&mut enc);
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                         label: Some("render"),
@@ -733,6 +759,7 @@ impl NerfBackend for GpuBackend {
             let cfg = GpuConfig { n_points: chunk.len() as u32, ..self.base };
             self.write_config(&cfg);
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+            self.copy_weights(&mut enc);
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
                 self.dispatch(&mut pass, Kernel::Densities, (chunk.len().div_ceil(TILE) as u32, 1));

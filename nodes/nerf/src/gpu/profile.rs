@@ -17,15 +17,13 @@ impl GpuBackend {
         let n = rays.len().min(self.ray_capacity);
         self.prepare_step(rays, n, grid, march, loss, adam);
         self.wait()?;
-        let mlp = (self.base.mlp_params as usize).div_ceil(64) as u32;
         let steps: Vec<(Kernel, Option<(u32, u32)>)> = vec![
             (Kernel::March, Some(groups_2d(n))),
             (Kernel::DispatchArgs, Some((1, 1))),
             (Kernel::Forward, None),
             (Kernel::CompositeTrain, Some(groups_2d(n))),
-            (Kernel::Transpose, Some((mlp, 1))),
             (Kernel::Backward, None),
-            (Kernel::WeightGrad, Some((mlp, K_SPLITS))),
+            (Kernel::WeightGrad, Some((weight_grad_groups(self.base.enc_dim), K_SPLITS))),
             (Kernel::Reduce, Some(((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1))),
             (Kernel::AdamPrepare, Some((1, 1))),
             (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
@@ -36,6 +34,7 @@ impl GpuBackend {
             .map(|(k, g)| {
                 let t0 = std::time::Instant::now();
                 let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+                self.copy_weights(&mut enc);
                 {
                     let mut pass = enc.begin_compute_pass(&Default::default());
                     match g {

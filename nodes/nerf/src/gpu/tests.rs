@@ -166,6 +166,9 @@ fn the_shader_constants_match_the_rust_ones() {
     };
     assert_eq!(word("RAY_DROPPED"), RAY_DROPPED);
     assert_eq!(word("CTRL_DROPPED") as usize, CTRL_DROPPED);
+    assert_eq!(word("TILE") as usize, TILE);
+    assert_eq!(word("MAX_ENC") as usize, MAX_ENC);
+    assert_eq!(word("MLP_VEC4") as u64, MLP_VEC4);
 }
 
 #[test]
