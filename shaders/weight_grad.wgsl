@@ -1,23 +1,32 @@
-// Weight gradients of both MLPs, dW = Σ_samples xᵀ·dy, one thread per block of 4 inputs × 4
-// outputs of a layer and split of the samples (y of the dispatch): each sample's 4 inputs and
-// 4 output gradients are read once for 16 products. Written to
+// Weight gradients of both MLPs, dW = Σ_samples xᵀ·dy, one thread per block of 8 inputs × 8
+// outputs of a layer and split of the samples (y of the dispatch): each sample's 8 inputs and
+// 8 output gradients are read once (as vec4s where aligned) for 64 products. Written to
 // `partials[split · mlp_params + weight]` and summed over the splits by `reduce.wgsl`. The
 // weights are the five layers after `cfg.density_offset`, in parameter order.
 
 @group(0) @binding(1) var<storage, read> control: array<u32>;
-@group(0) @binding(2) var<storage, read> acts: array<f32>;
-@group(0) @binding(3) var<storage, read> dacts: array<f32>;
+@group(0) @binding(2) var<storage, read> acts: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> dacts: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 
-// The 4 values at `row + col .. row + col + 4` of a row `width` wide (zero past its end).
-fn four(buf_is_acts: bool, row: u32, col: u32, width: u32) -> vec4<f32> {
+// The 4 floats at `at .. at + 4` of `acts` (or of `dacts`) of which the first `count` are
+// wanted (zero after them): one vec4 read where they are aligned, as every layer's rows are
+// but for the color output's 3 and an encoding width that is not a multiple of 4.
+fn four(from_acts: bool, at: u32, count: u32) -> vec4<f32> {
+    if (count == 4u && (at & 3u) == 0u) {
+        if (from_acts) {
+            return acts[at >> 2u];
+        }
+        return dacts[at >> 2u];
+    }
     var v = vec4<f32>(0.0);
     for (var k = 0u; k < 4u; k++) {
-        if (col + k < width) {
-            if (buf_is_acts) {
-                v[k] = acts[row + col + k];
+        if (k < count) {
+            let j = at + k;
+            if (from_acts) {
+                v[k] = acts[j >> 2u][j & 3u];
             } else {
-                v[k] = dacts[row + col + k];
+                v[k] = dacts[j >> 2u][j & 3u];
             }
         }
     }
@@ -37,7 +46,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var layer = 5u;
     var w0 = 0u;
     for (var l = 0u; l < 5u; l++) {
-        let blocks = ((dins[l] + 3u) / 4u) * ((douts[l] + 3u) / 4u);
+        let blocks = ((dins[l] + 7u) / 8u) * ((douts[l] + 7u) / 8u);
         if (layer == 5u) {
             if (block < blocks) {
                 layer = l;
@@ -52,28 +61,37 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let din = dins[layer];
     let dout = douts[layer];
-    let per_row = (dout + 3u) / 4u;
-    let a = 4u * (block / per_row);
-    let b = 4u * (block % per_row);
+    let per_row = (dout + 7u) / 8u;
+    let a = 8u * (block / per_row);
+    let b = 8u * (block % per_row);
     let n = control[CTRL_USED];
     let chunk = (n + cfg.k_splits - 1u) / cfg.k_splits;
     let lo = min(split * chunk, n);
     let hi = min(lo + chunk, n);
-    // acc[j] = Σ x[a..a+4]·dy[b + j]
-    var acc = array<vec4<f32>, 4>(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+    // x[a..a+8] and dy[b..b+8] as two vec4 each (zero past a row's end)
+    let xs = array<u32, 2>(min(4u, din - a), min(4u, max(din, a + 4u) - a - 4u));
+    let ds = array<u32, 2>(min(4u, dout - b), min(4u, max(dout, b + 4u) - b - 4u));
+    // acc[2j + h] = Σ x[a + 4h .. a + 4h + 4]·dy[b + j]
+    var acc: array<vec4<f32>, 16>;
+    for (var j = 0u; j < 16u; j++) {
+        acc[j] = vec4<f32>(0.0);
+    }
     for (var i = lo; i < hi; i++) {
-        let x = four(true, x_regions[layer] + i * din, a, din);
-        let d = four(false, d_regions[layer] + i * dout, b, dout);
-        acc[0] += x * d.x;
-        acc[1] += x * d.y;
-        acc[2] += x * d.z;
-        acc[3] += x * d.w;
+        let xr = x_regions[layer] + i * din + a;
+        let dr = d_regions[layer] + i * dout + b;
+        let x = array<vec4<f32>, 2>(four(true, xr, xs[0]), four(true, xr + 4u, xs[1]));
+        let d = array<vec4<f32>, 2>(four(false, dr, ds[0]), four(false, dr + 4u, ds[1]));
+        for (var j = 0u; j < 8u; j++) {
+            let dj = d[j >> 2u][j & 3u];
+            acc[2u * j] += x[0] * dj;
+            acc[2u * j + 1u] += x[1] * dj;
+        }
     }
     let out = split * cfg.mlp_params + w0;
-    for (var j = 0u; j < 4u; j++) {
-        for (var k = 0u; k < 4u; k++) {
+    for (var j = 0u; j < 8u; j++) {
+        for (var k = 0u; k < 8u; k++) {
             if (a + k < din && b + j < dout) {
-                partials[out + (a + k) * dout + b + j] = acc[j][k];
+                partials[out + (a + k) * dout + b + j] = acc[2u * j + (k >> 2u)][k & 3u];
             }
         }
     }

@@ -117,12 +117,12 @@ const INITIAL_CAPACITY: u64 = 1 << 17;
 const INITIAL_RAYS: usize = 8192;
 /// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
 const MAX_GROUPS: u32 = 65535;
-/// Workgroups of `weight_grad.wgsl` per sample split: a thread per block of 4 inputs × 4
+/// Workgroups of `weight_grad.wgsl` per sample split: a thread per block of 8 inputs × 8
 /// outputs of each MLP layer.
 fn weight_grad_groups(enc: u32) -> u32 {
     let (w, d, c, o) = (WIDTH as u32, DENSITY_OUT as u32, (DENSITY_OUT + SH_DIM) as u32, 3u32);
     let layers = [(enc, w), (w, d), (c, w), (w, w), (w, o)];
-    let blocks: u32 = layers.iter().map(|&(din, dout)| din.div_ceil(4) * dout.div_ceil(4)).sum();
+    let blocks: u32 = layers.iter().map(|&(din, dout)| din.div_ceil(8) * dout.div_ceil(8)).sum();
     blocks.div_ceil(64)
 }
 

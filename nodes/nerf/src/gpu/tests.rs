@@ -325,6 +325,19 @@ fn a_training_step_matches_the_cpu() {
     one_step_matches(ctx);
 }
 
+/// An encoding whose width is no multiple of 4 (5 levels of 1 feature): the weight gradients'
+/// blocks of the first layer run past its rows, which must add nothing.
+#[test]
+fn a_training_step_matches_the_cpu_at_an_odd_encoding_width() {
+    let Some(ctx) = context(true) else { return };
+    let mut cfg = config();
+    cfg.grid.levels = 5;
+    cfg.grid.features_per_level = 1;
+    let f = fixture_with(cfg, 256);
+    assert_eq!(f.model.grid.output_dim(), 5);
+    one_step_matches_on(ctx, &f);
+}
+
 /// The default model (16 levels of 2^19 entries) with the water medium and the keyframe
 /// exposures each off and on: a training step's gradients and a render through the water agree
 /// with the CPU's.
