@@ -117,6 +117,12 @@ const INITIAL_CAPACITY: u64 = 1 << 17;
 const INITIAL_RAYS: usize = 8192;
 /// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
 const MAX_GROUPS: u32 = 65535;
+/// Workgroups of `reduce.wgsl`: a thread per MLP weight, then a workgroup per value summed over
+/// the rays (the water, medium and exposure gradients, the loss and the squared error).
+fn reduce_groups(cfg: &GpuConfig) -> u32 {
+    cfg.mlp_params.div_ceil(64) + (cfg.dense_params - cfg.mlp_params) + 2
+}
+
 /// Workgroups of `weight_grad.wgsl` per sample split: a thread per block of 8 inputs × 8
 /// outputs of each MLP layer.
 fn weight_grad_groups(enc: u32) -> u32 {
@@ -670,7 +676,7 @@ impl NerfBackend for GpuBackend {
             self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
             self.dispatch_per_sample(&mut pass, Kernel::Backward);
             self.dispatch(&mut pass, Kernel::WeightGrad, (weight_grad_groups(self.base.enc_dim), K_SPLITS));
-            self.dispatch(&mut pass, Kernel::Reduce, ((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1));
+            self.dispatch(&mut pass, Kernel::Reduce, (reduce_groups(&self.base), 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
             self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
             self.dispatch(&mut pass, Kernel::ExposureCenter, (1, 1));

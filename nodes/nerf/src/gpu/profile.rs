@@ -24,7 +24,7 @@ impl GpuBackend {
             (Kernel::CompositeTrain, Some(groups_2d(n))),
             (Kernel::Backward, None),
             (Kernel::WeightGrad, Some((weight_grad_groups(self.base.enc_dim), K_SPLITS))),
-            (Kernel::Reduce, Some(((self.base.dense_params as usize + 2).div_ceil(64) as u32, 1))),
+            (Kernel::Reduce, Some((reduce_groups(&self.base), 1))),
             (Kernel::AdamPrepare, Some((1, 1))),
             (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
             (Kernel::ExposureCenter, Some((1, 1))),
