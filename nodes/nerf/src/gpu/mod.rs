@@ -117,6 +117,12 @@ const INITIAL_CAPACITY: u64 = 1 << 17;
 const INITIAL_RAYS: usize = 8192;
 /// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
 const MAX_GROUPS: u32 = 65535;
+/// Threads of `adam.wgsl`: one per four hash-table entries, then one per parameter left.
+fn adam_threads(model: &Model) -> usize {
+    let hash4 = model.grid.param_count() / 4;
+    hash4 + model.param_count() - 4 * hash4
+}
+
 /// Workgroups of `reduce.wgsl`: a thread per MLP weight, then a workgroup per value summed over
 /// the rays (the water, medium and exposure gradients, the loss and the squared error).
 fn reduce_groups(cfg: &GpuConfig) -> u32 {
@@ -678,7 +684,7 @@ impl NerfBackend for GpuBackend {
             self.dispatch(&mut pass, Kernel::WeightGrad, (weight_grad_groups(self.base.enc_dim), K_SPLITS));
             self.dispatch(&mut pass, Kernel::Reduce, (reduce_groups(&self.base), 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
-            self.dispatch(&mut pass, Kernel::Adam, groups_2d(self.model.param_count()));
+            self.dispatch(&mut pass, Kernel::Adam, groups_2d(adam_threads(&self.model)));
             self.dispatch(&mut pass, Kernel::ExposureCenter, (1, 1));
         }
         enc.copy_buffer_to_buffer(&self.bufs.control, 0, &staging, 0, 4 * CONTROL_WORDS as u64);

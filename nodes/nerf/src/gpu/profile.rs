@@ -26,7 +26,7 @@ impl GpuBackend {
             (Kernel::WeightGrad, Some((weight_grad_groups(self.base.enc_dim), K_SPLITS))),
             (Kernel::Reduce, Some((reduce_groups(&self.base), 1))),
             (Kernel::AdamPrepare, Some((1, 1))),
-            (Kernel::Adam, Some(groups_2d(self.model.param_count()))),
+            (Kernel::Adam, Some(groups_2d(adam_threads(&self.model)))),
             (Kernel::ExposureCenter, Some((1, 1))),
         ];
         steps
