@@ -33,6 +33,14 @@ fn config() -> NerfConfig {
     c
 }
 
+/// [`config`] with `levels` levels of `features` features each.
+fn config_with_encoding(levels: usize, features: usize) -> NerfConfig {
+    let mut c = config();
+    c.grid.levels = levels;
+    c.grid.features_per_level = features;
+    c
+}
+
 /// Exposure slots the fixture's rays use (slot 6 is left unused, ray 7k has none).
 const FIXTURE_SLOTS: [bool; 8] = [true, true, true, true, true, false, true, false];
 
@@ -330,10 +338,7 @@ fn a_training_step_matches_the_cpu() {
 #[test]
 fn a_training_step_matches_the_cpu_at_an_odd_encoding_width() {
     let Some(ctx) = context(true) else { return };
-    let mut cfg = config();
-    cfg.grid.levels = 5;
-    cfg.grid.features_per_level = 1;
-    let f = fixture_with(cfg, 256);
+    let f = fixture_with(config_with_encoding(5, 1), 256);
     assert_eq!(f.model.grid.output_dim(), 5);
     one_step_matches_on(ctx, &f);
 }
@@ -478,9 +483,7 @@ fn a_lost_device_is_reported_and_the_last_checkpoint_stays() {
 #[test]
 fn a_model_the_kernels_cannot_hold_is_refused_with_a_reason() {
     let Some(ctx) = context(true) else { return };
-    let mut cfg = config();
-    cfg.grid.levels = 32;
-    cfg.grid.features_per_level = 4;
+    let cfg = config_with_encoding(32, 4);
     let e = GpuBackend::new(ctx, cfg.model().unwrap(), 0).unwrap_err();
     assert!(matches!(e, GpuError::Unsupported { .. }) && e.to_string().contains("at most 64 features"), "{e}");
     let e = make_backend(cfg.model().unwrap(), 0, BackendChoice::Gpu).map(|_| ()).unwrap_err();
