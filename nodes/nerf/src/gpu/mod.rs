@@ -14,6 +14,7 @@ mod buffers;
 mod choice;
 mod context;
 mod kernels;
+mod layout;
 mod profile;
 
 use std::collections::VecDeque;
@@ -25,128 +26,14 @@ use buffers::{Buffers, map_buffer, map_for_read, storage, take_mapped, uniform};
 pub use choice::{BackendChoice, make_backend};
 pub use context::{AdapterFilter, GpuContext};
 pub use kernels::{Buf, KERNELS, Kernel, KernelSpec};
+use layout::*;
 
 use crate::backend::{
     AdamStep, BackendError, BackendState, LossWeights, MediumView, NO_EXPOSURE, NerfBackend, RayBatch, StepStats,
 };
 use crate::march::MarchConfig;
-use crate::model::{DENSITY_OUT, Model, WIDTH};
+use crate::model::Model;
 use crate::occupancy::OccupancyGrid;
-use crate::sh::SH_DIM;
-
-/// The configuration every kernel reads (binding 0), field for field `Config` of
-/// `shaders/common.wgsl`.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GpuConfig {
-    n_rays: u32,
-    capacity: u32,
-    levels: u32,
-    features: u32,
-    table_mask: u32,
-    enc_dim: u32,
-    level_params: u32,
-    hash_params: u32,
-    density_offset: u32,
-    color_offset: u32,
-    water_offset: u32,
-    medium_offset: u32,
-    param_count: u32,
-    medium_on: u32,
-    with_water: u32,
-    n_points: u32,
-    log_density_offset: f32,
-    near: f32,
-    far: f32,
-    cone_angle: f32,
-    min_step: f32,
-    max_step: f32,
-    max_samples_per_ray: u32,
-    log_stop: f32,
-    min_transmittance: f32,
-    cell: f32,
-    occ_slot_mask: u32,
-    occ_cell_offset: u32,
-    huber_delta: f32,
-    transmittance_weight: f32,
-    norm: f32,
-    lr: f32,
-    beta1: f32,
-    beta2: f32,
-    epsilon: f32,
-    medium_lr_factor: f32,
-    k_splits: u32,
-    mlp_params: u32,
-    dense_params: u32,
-    round: u32,
-    exposure_offset: u32,
-    exposure_slots: u32,
-    /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
-    pad: [u32; 2],
-    scales: [f32; 32],
-}
-
-/// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.
-const RAY_STRIDE: usize = 11;
-const SAMPLE_STRIDE: usize = 6;
-const RAY_GRAD_STRIDE: usize = 59;
-const RAY_STATE_STRIDE: usize = 15;
-/// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
-const RENDER_ROUND: usize = 24;
-/// Control words (see `common.wgsl`).
-const CONTROL_WORDS: usize = 16;
-const CTRL_TOTAL: usize = 0;
-const CTRL_USED: usize = 1;
-const CTRL_NONFINITE: usize = 5;
-const CTRL_ADAM_STEP: usize = 6;
-const CTRL_LOSS: usize = 9;
-const CTRL_MSE: usize = 10;
-const CTRL_DROPPED: usize = 11;
-/// Sample splits of the weight-gradient sums.
-const K_SPLITS: u32 = 64;
-/// Widest encoding the kernels hold per thread (levels × features).
-const MAX_ENC: usize = 64;
-/// vec4s of the MLP weights' uniform buffer at the widest encoding (`MLP_VEC4` in `common.wgsl`).
-const MLP_VEC4: u64 =
-    ((MAX_ENC * WIDTH + WIDTH * DENSITY_OUT + (DENSITY_OUT + SH_DIM) * WIDTH + WIDTH * WIDTH + WIDTH * 3) / 4) as u64;
-/// Steps whose statistics may be in flight before a step waits for the oldest.
-const STATS_IN_FLIGHT: usize = 3;
-/// Samples the buffers hold at first (they grow when a step needs more).
-const INITIAL_CAPACITY: u64 = 1 << 17;
-/// Rays the buffers hold at first.
-const INITIAL_RAYS: usize = 8192;
-/// Most workgroups per dimension of a dispatch (WebGPU's guaranteed limit).
-const MAX_GROUPS: u32 = 65535;
-/// Threads of `adam.wgsl`: one per four hash-table entries, then one per parameter left.
-fn adam_threads(model: &Model) -> usize {
-    let hash4 = model.grid.param_count() / 4;
-    hash4 + model.param_count() - 4 * hash4
-}
-
-/// Workgroups of `reduce.wgsl`: a thread per MLP weight, then a workgroup per value summed over
-/// the rays (the water, medium and exposure gradients, the loss and the squared error).
-fn reduce_groups(cfg: &GpuConfig) -> u32 {
-    cfg.mlp_params.div_ceil(64) + (cfg.dense_params - cfg.mlp_params) + 2
-}
-
-/// Workgroups of `weight_grad.wgsl` per sample split: a thread per block of 8 inputs × 8
-/// outputs of each MLP layer.
-fn weight_grad_groups(enc: u32) -> u32 {
-    let (w, d, c, o) = (WIDTH as u32, DENSITY_OUT as u32, (DENSITY_OUT + SH_DIM) as u32, 3u32);
-    let layers = [(enc, w), (w, d), (c, w), (w, w), (w, o)];
-    let blocks: u32 = layers.iter().map(|&(din, dout)| din.div_ceil(8) * dout.div_ceil(8)).sum();
-    blocks.div_ceil(64)
-}
-
-/// Samples per workgroup of the per-sample network kernels (`TILE` in `common.wgsl`).
-const TILE: usize = 64;
-
-fn floats_per_sample_acts(enc: usize) -> u64 {
-    (enc + WIDTH + DENSITY_OUT + SH_DIM + 2 * WIDTH + 3 + 1) as u64
-}
-fn floats_per_sample_dacts() -> u64 {
-    (WIDTH + DENSITY_OUT + 2 * WIDTH + 3 + 1 + 3) as u64
-}
 
 /// A step whose control words are being read back.
 struct InFlight {
@@ -188,13 +75,6 @@ impl std::fmt::Debug for GpuBackend {
 
 fn gpu_err(e: impl std::fmt::Display) -> BackendError {
     BackendError(GpuError::Runtime(e.to_string()))
-}
-
-/// Workgroups for `threads` threads of 64, as (x, y) within the per-dimension limit.
-fn groups_2d(threads: usize) -> (u32, u32) {
-    let groups = threads.div_ceil(64).max(1) as u64;
-    let x = groups.min(MAX_GROUPS as u64);
-    (x as u32, groups.div_ceil(x) as u32)
 }
 
 impl GpuBackend {
