@@ -417,8 +417,8 @@ impl GpuBackend {
         self.dispatch_per_sample(pass, Kernel::Forward);
     }
 
-    /// Copies the MLP weights from the parameters into their uniform buffer: first in every
-    /// encoder that runs the network.
+    /// Copies the MLP weights from the parameters into their uniform buffer: in the first
+    /// encoder of every call that runs the network (the parameters change only between calls).
     fn copy_weights(&self, enc: &mut wgpu::CommandEncoder) {
         let from = 4 * self.model.density_offset() as u64;
         enc.copy_buffer_to_buffer(&self.bufs.params, from, &self.bufs.weights, 0, 4 * self.base.mlp_params as u64);
@@ -608,7 +608,9 @@ impl NerfBackend for GpuBackend {
                 self.write_config(&cfg);
                 let mut enc =
                     self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
-                self.copy_weights(&mut enc);
+                if lo == 0 && round == 0 {
+                    self.copy_weights(&mut enc);
+                }
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                         label: Some("render"),
@@ -641,7 +643,7 @@ impl NerfBackend for GpuBackend {
         self.ctx.check()?;
         out.clear();
         let sigma_offset = 4 * self.capacity * (floats_per_sample_acts(self.model.grid.output_dim()) - 1);
-        for chunk in points.chunks(self.capacity as usize) {
+        for (c, chunk) in points.chunks(self.capacity as usize).enumerate() {
             self.packed.clear();
             for p in chunk {
                 self.packed.extend_from_slice(p);
@@ -651,7 +653,9 @@ impl NerfBackend for GpuBackend {
             let cfg = GpuConfig { n_points: chunk.len() as u32, ..self.base };
             self.write_config(&cfg);
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-            self.copy_weights(&mut enc);
+            if c == 0 {
+                self.copy_weights(&mut enc);
+            }
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
                 self.dispatch(&mut pass, Kernel::Densities, (chunk.len().div_ceil(TILE) as u32, 1));
