@@ -1,7 +1,7 @@
 // Prelude of the kernels that evaluate the network (as `model.rs`), fused: one thread per
-// sample runs the whole network with its layer values in private arrays (registers once the
-// loops over a layer's width are unrolled), and every weight is read at an address that is
-// the same for all threads of a workgroup (a broadcast; never a gather). Density MLP
+// sample runs the whole network with its layer values in private arrays, and every weight is
+// read at an address that is the same for all threads (from the uniform copy of
+// `weights.wgsl`). Density MLP
 // enc → 64 → 16 (ReLU, no biases), color MLP [16 density outputs, SH(direction)] → 64 → 64 → 3
 // (sigmoid). Weights are row-major `din × dout` per layer in `params`. The encoding goes to
 // `acts` (the first layer reads it back, its width being the configuration's), and with
@@ -37,14 +37,13 @@ fn encode_sample(i: u32) {
 // hidden layer goes to `acts`.
 fn density_mlp(i: u32, store: bool) -> array<f32, 16> {
     let e = cfg.enc_dim;
-    let w0 = 0u;
     var h: array<f32, 64>;
     for (var b = 0u; b < WIDTH; b++) {
         h[b] = 0.0;
     }
     for (var k = 0u; k < e; k++) {
         let x = acts[acts_enc() + i * e + k];
-        let w = w0 + k * WIDTH;
+        let w = k * WIDTH;
         for (var b = 0u; b < WIDTH; b++) {
             h[b] += x * wt(w + b);
         }
@@ -57,7 +56,7 @@ fn density_mlp(i: u32, store: bool) -> array<f32, 16> {
             acts[acts_h1() + i * WIDTH + b] = h[b];
         }
     }
-    let w1 = w0 + e * WIDTH;
+    let w1 = e * WIDTH;
     var o: array<f32, 16>;
     for (var b = 0u; b < DENSITY_OUT; b++) {
         o[b] = 0.0;
