@@ -17,12 +17,10 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
     if (i >= control[CTRL_USED]) {
         return;
     }
-    // layer offsets, from the density MLP's first weight
-    let e = cfg.enc_dim;
-    let d1 = e * WIDTH;
-    let c0 = d1 + WIDTH * DENSITY_OUT;
-    let c1 = c0 + COLOR_IN * WIDTH;
-    let c2 = c1 + WIDTH * WIDTH;
+    let d1 = density_out_weights();
+    let c0 = color_in_weights();
+    let c1 = color_hidden_weights();
+    let c2 = color_out_weights();
     // through the sigmoid
     var dc: array<f32, 3>;
     for (var b = 0u; b < 3u; b++) {

@@ -29,7 +29,7 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
         acts[acts_col_in() + i * COLOR_IN + k] = x[k];
     }
     // 32 → 64 → 64 (ReLU) → 3 (sigmoid)
-    let c0 = cfg.color_offset - cfg.density_offset;
+    let c0 = color_in_weights();
     var h: array<f32, 64>;
     for (var b = 0u; b < WIDTH; b++) {
         var acc = 0.0;
@@ -39,7 +39,7 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
         h[b] = max(acc, 0.0);
         acts[acts_h2() + i * WIDTH + b] = h[b];
     }
-    let c1 = c0 + COLOR_IN * WIDTH;
+    let c1 = color_hidden_weights();
     var g: array<f32, 64>;
     for (var b = 0u; b < WIDTH; b++) {
         var acc = 0.0;
@@ -49,7 +49,7 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
         g[b] = max(acc, 0.0);
         acts[acts_h3() + i * WIDTH + b] = g[b];
     }
-    let c2 = c1 + WIDTH * WIDTH;
+    let c2 = color_out_weights();
     for (var b = 0u; b < 3u; b++) {
         var acc = 0.0;
         for (var k = 0u; k < WIDTH; k++) {

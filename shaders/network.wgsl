@@ -56,7 +56,7 @@ fn density_mlp(i: u32, store: bool) -> array<f32, 16> {
             acts[acts_h1() + i * WIDTH + b] = h[b];
         }
     }
-    let w1 = e * WIDTH;
+    let w1 = density_out_weights();
     var o: array<f32, 16>;
     for (var b = 0u; b < DENSITY_OUT; b++) {
         o[b] = 0.0;
