@@ -43,12 +43,12 @@ struct Config {
     k_splits: u32,
     mlp_params: u32,
     dense_params: u32,
-    round: u32,
     exposure_offset: u32,
     exposure_slots: u32,
     // pads `scales` to 16 bytes, as a uniform array must be
     pad0: u32,
     pad1: u32,
+    pad2: u32,
     // the hash grid's scale per level, four to an element
     scales: array<vec4<f32>, 8>,
 }
@@ -102,6 +102,10 @@ const CTRL_LOSS: u32 = 9u;
 const CTRL_MSE: u32 = 10u;
 // training rays left out of the step: their samples did not all fit the buffer
 const CTRL_DROPPED: u32 = 11u;
+// the round of a render's chunk (zeroed with the pass's counters)
+const CTRL_ROUND: u32 = 12u;
+// samples a render evaluated, summed over its rounds and chunks (zeroed per render)
+const CTRL_EVALUATED: u32 = 13u;
 // the flag on a training ray's sample count in `ray_samples` when it was left out
 const RAY_DROPPED: u32 = 0x80000000u;
 

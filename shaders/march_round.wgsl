@@ -1,6 +1,7 @@
 // One round of marching rendered rays (as the CPU backend's render rounds): every ray that is
 // neither done nor opaque (by `ray_state`, kept between rounds) takes up to RENDER_ROUND more
-// samples, compacted like `march.wgsl`. Round 0 starts the rays. The buffer always has room:
+// samples, compacted like `march.wgsl`. Round 0 (`control[CTRL_ROUND]`, advanced by
+// `round_end.wgsl`) starts the rays. The buffer always has room:
 // a pass renders at most capacity / RENDER_ROUND rays.
 
 @group(0) @binding(1) var<storage, read> occupancy: array<u32>;
@@ -18,7 +19,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let k = r * RAY_STATE_STRIDE;
     var st: MarchState;
-    if (cfg.round == 0u) {
+    if (atomicLoad(&control[CTRL_ROUND]) == 0u) {
         st = march_start(rays[r * RAY_STRIDE + 9u]);
         // compositing state: rgb, backscattered, depth, transmittance, surface crossing
         for (var j = 4u; j < 11u; j++) {

@@ -62,6 +62,8 @@ pub struct KernelSpec {
     body: &'static str,
     /// Buffers at bindings 1, 2, … (binding 0 is [`Buf::Config`]).
     pub bindings: &'static [Buf],
+    /// Whether it reads the configuration (a bind group holds only what its kernel uses).
+    pub reads_config: bool,
     /// Whether it scatters into the hash gradient (takes an atomics prelude).
     atomics: bool,
 }
@@ -71,18 +73,22 @@ macro_rules! kernel {
         kernel!($name, [$($pre),*], [$($b),*], false)
     };
     ($name:literal, [$($pre:expr),*], [$($b:ident),*], $atomics:expr) => {
+        kernel!($name, [$($pre),*], [$($b),*], $atomics, true)
+    };
+    ($name:literal, [$($pre:expr),*], [$($b:ident),*], $atomics:expr, $config:expr) => {
         KernelSpec {
             name: $name,
             preludes: &[$($pre),*],
             body: include_str!(concat!("../../../../shaders/", $name, ".wgsl")),
             bindings: &[$(Buf::$b),*],
             atomics: $atomics,
+            reads_config: $config,
         }
     };
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 13] = [
+pub const KERNELS: [KernelSpec; 14] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [WEIGHTS, NETWORK], [Params, Rays, Samples, Control, Acts, Weights]),
@@ -96,6 +102,7 @@ pub const KERNELS: [KernelSpec; 13] = [
     kernel!("adam", [], [Control, Params, GradHash, GradDense, AdamM, AdamV]),
     kernel!("march_round", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control, RayState]),
     kernel!("exposure_center", [], [Control, Params, ExposureInUse]),
+    kernel!("round_end", [], [Control], false, false),
 ];
 
 /// Index into [`KERNELS`].
@@ -126,7 +133,10 @@ pub enum Kernel {
     Adam,
     /// One round of marching rendered rays.
     MarchRound,
+    /// Re-centres the exposures in use.
     ExposureCenter,
+    /// Ends a render round: counts its samples, starts the next.
+    RoundEnd,
 }
 
 impl KernelSpec {

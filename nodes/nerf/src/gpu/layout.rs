@@ -48,11 +48,10 @@ pub struct GpuConfig {
     pub(super) k_splits: u32,
     pub(super) mlp_params: u32,
     pub(super) dense_params: u32,
-    pub(super) round: u32,
     pub(super) exposure_offset: u32,
     pub(super) exposure_slots: u32,
     /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
-    pub(super) pad: [u32; 2],
+    pub(super) pad: [u32; 3],
     pub(super) scales: [f32; 32],
 }
 
@@ -72,6 +71,8 @@ pub(super) const CTRL_ADAM_STEP: usize = 6;
 pub(super) const CTRL_LOSS: usize = 9;
 pub(super) const CTRL_MSE: usize = 10;
 pub(super) const CTRL_DROPPED: usize = 11;
+/// Samples a render evaluated, summed over its rounds and chunks.
+pub(super) const CTRL_EVALUATED: usize = 13;
 /// Sample splits of the weight-gradient sums.
 pub(super) const K_SPLITS: u32 = 64;
 /// Widest encoding the kernels hold per thread (levels × features).

@@ -7,7 +7,8 @@
 //! table's gradient scattered with atomics), sum the MLP weight gradients over sample splits,
 //! reduce, and run Adam. The only readback is a few control words per step (loss, samples, a
 //! non-finite flag), mapped asynchronously: a step's statistics arrive with a later call.
-//! Buffers are made once and grow only when a step asks for more samples or rays than they
+//! A render is one submission per chunk of rays, all its rounds in it, and one readback of the
+//! frame at the end. Buffers are made once and grow only when a step asks for more samples or rays than they
 //! hold (or the occupancy grid outgrows its copy); pipelines are made once.
 
 mod buffers;
@@ -196,10 +197,9 @@ impl GpuBackend {
             k_splits: K_SPLITS,
             mlp_params: mlp as u32,
             dense_params: (p - hash) as u32,
-            round: 0,
             exposure_offset: model.exposure_offset() as u32,
             exposure_slots: model.exposure_slots as u32,
-            pad: [0; 2],
+            pad: [0; 3],
             scales,
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
@@ -277,6 +277,7 @@ impl GpuBackend {
                 let entries: Vec<wgpu::BindGroupEntry> = std::iter::once(Buf::Config)
                     .chain(spec.bindings.iter().copied())
                     .enumerate()
+                    .filter(|&(i, _)| i > 0 || spec.reads_config)
                     .map(|(i, b)| wgpu::BindGroupEntry {
                         binding: i as u32,
                         resource: self.bufs.get(b).as_entire_binding(),
@@ -367,9 +368,10 @@ impl GpuBackend {
 
     fn write_config(&self, cfg: &GpuConfig) {
         self.ctx.queue.write_buffer(&self.bufs.config, 0, bytemuck::bytes_of(cfg));
-        // counters, dispatch arguments and the flag of this pass (the Adam step stays)
+        // counters, dispatch arguments, the flag and the render round of this pass (the Adam
+        // step and a render's sample count stay)
         self.ctx.queue.write_buffer(&self.bufs.control, 0, bytemuck::cast_slice(&[0u32; 6]));
-        self.ctx.queue.write_buffer(&self.bufs.control, 4 * CTRL_DROPPED as u64, bytemuck::bytes_of(&0u32));
+        self.ctx.queue.write_buffer(&self.bufs.control, 4 * CTRL_DROPPED as u64, bytemuck::cast_slice(&[0u32; 2]));
     }
 
     /// Uploads the grid (when changed), the first `n` rays and the configuration of a step.
@@ -594,48 +596,54 @@ impl NerfBackend for GpuBackend {
         let per_pass = (self.capacity as usize / RENDER_ROUND).min(self.ray_capacity).max(1);
         let max_rounds = march.max_samples_per_ray.div_ceil(RENDER_ROUND) + 1;
         let head = 4 * CONTROL_WORDS as u64;
-        let mut evaluated = 0;
+        let frame_bytes = head + 16 * n_rays as u64;
+        if frame_bytes > self.bufs.readback.size() {
+            self.bufs.readback = map_buffer(&self.ctx.device, "readback", frame_bytes.next_power_of_two());
+        }
+        // each chunk is one submission of all its rounds (a finished ray's later rounds march
+        // nothing), and the frame's colors come back once, at the end
+        self.ctx.queue.write_buffer(&self.bufs.control, 4 * CTRL_EVALUATED as u64, bytemuck::bytes_of(&0u32));
         for lo in (0..n_rays).step_by(per_pass) {
             let chunk = per_pass.min(n_rays - lo);
             self.upload_rays(rays, lo..lo + chunk);
-            let mut words = Vec::new();
-            for round in 0..=max_rounds {
-                let cfg = GpuConfig {
-                    with_water: (view == MediumView::WithWater) as u32,
-                    round: round as u32,
-                    ..self.march_config(march, grid, chunk)
-                };
-                self.write_config(&cfg);
-                let mut enc =
-                    self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
-                if lo == 0 && round == 0 {
-                    self.copy_weights(&mut enc);
-                }
-                {
-                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some("render"),
-                        timestamp_writes: None,
-                    });
+            let cfg = GpuConfig {
+                with_water: (view == MediumView::WithWater) as u32,
+                ..self.march_config(march, grid, chunk)
+            };
+            self.write_config(&cfg);
+            let mut enc =
+                self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
+            if lo == 0 {
+                self.copy_weights(&mut enc);
+            }
+            {
+                let mut pass = enc
+                    .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("render"), timestamp_writes: None });
+                for _ in 0..=max_rounds {
                     self.dispatch(&mut pass, Kernel::MarchRound, groups_2d(chunk));
                     self.dispatch(&mut pass, Kernel::DispatchArgs, (1, 1));
                     self.dispatch_per_sample(&mut pass, Kernel::Forward);
                     self.dispatch(&mut pass, Kernel::CompositeRender, groups_2d(chunk));
+                    self.dispatch(&mut pass, Kernel::RoundEnd, (1, 1));
                 }
+            }
+            let to = head + 16 * lo as u64;
+            enc.copy_buffer_to_buffer(&self.bufs.ray_grads, 0, &self.bufs.readback, to, 16 * chunk as u64);
+            if lo + chunk == n_rays {
                 enc.copy_buffer_to_buffer(&self.bufs.control, 0, &self.bufs.readback, 0, head);
-                enc.copy_buffer_to_buffer(&self.bufs.ray_grads, 0, &self.bufs.readback, head, 16 * chunk as u64);
-                self.ctx.queue.submit([enc.finish()]);
-                words = self.read_back(head + 16 * chunk as u64)?;
-                evaluated += words[CTRL_USED] as usize;
-                if words[CTRL_TOTAL] == 0 {
-                    break;
-                }
             }
-            let out: &[f32] = bytemuck::cast_slice(&words[CONTROL_WORDS..]);
-            for k in 0..chunk {
-                rgb[lo + k] = [out[4 * k], out[4 * k + 1], out[4 * k + 2]];
-                depth[lo + k] = out[4 * k + 3];
-            }
+            self.ctx.queue.submit([enc.finish()]);
         }
+        if n_rays == 0 {
+            return Ok(0);
+        }
+        let words = self.read_back(frame_bytes)?;
+        let out: &[f32] = bytemuck::cast_slice(&words[CONTROL_WORDS..]);
+        for k in 0..n_rays {
+            rgb[k] = [out[4 * k], out[4 * k + 1], out[4 * k + 2]];
+            depth[k] = out[4 * k + 3];
+        }
+        let evaluated = words[CTRL_EVALUATED] as usize;
         Ok(evaluated)
     }
 

@@ -174,6 +174,7 @@ fn the_shader_constants_match_the_rust_ones() {
     };
     assert_eq!(word("RAY_DROPPED"), RAY_DROPPED);
     assert_eq!(word("CTRL_DROPPED") as usize, CTRL_DROPPED);
+    assert_eq!(word("CTRL_EVALUATED") as usize, CTRL_EVALUATED);
     assert_eq!(word("TILE") as usize, TILE);
     assert_eq!(word("MAX_ENC") as usize, MAX_ENC);
     assert_eq!(word("MLP_VEC4") as u64, MLP_VEC4);
@@ -195,25 +196,36 @@ fn densities_match_the_cpu() {
     }
 }
 
+/// Renders with and without the water, in one chunk and in several (a frame's chunks are
+/// submitted back to back and read back once).
 #[test]
 fn renders_match_the_cpu() {
     let Some(ctx) = context(true) else { return };
+    let Some(small) = context(true) else { return };
     let f = fixture(700);
-    let (mut cpu, mut gpu) = backends(&f, ctx);
-    for view in [MediumView::WithWater, MediumView::WaterFree] {
-        let n = f.rays.len();
-        let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        let on_cpu = cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
-        let samples = gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_g, &mut d_g).unwrap();
-        assert!(samples > n, "{samples} samples for {n} rays");
-        // both march in rounds and stop each ray once it is opaque
-        assert!(samples.abs_diff(on_cpu) <= on_cpu / 200, "samples evaluated: cpu {on_cpu}, gpu {samples}");
-        for r in 0..n {
-            for k in 0..3 {
-                assert!((rgb_c[r][k] - rgb_g[r][k]).abs() < 2e-4, "{view:?} ray {r}: {:?} vs {:?}", rgb_c[r], rgb_g[r]);
+    let (mut cpu, one_chunk) = backends(&f, ctx);
+    // 3072 samples: passes of 128 rays, 6 for the 700 rays
+    let mut chunked = GpuBackend::with_initial_capacity(small, f.model.clone(), 0, 3072).unwrap();
+    chunked.load_state(f.state.clone()).unwrap();
+    chunked.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
+    for mut gpu in [one_chunk, chunked] {
+        for view in [MediumView::WithWater, MediumView::WaterFree] {
+            let n = f.rays.len();
+            let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
+            let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
+            let on_cpu = cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
+            let samples = gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_g, &mut d_g).unwrap();
+            let capacity = gpu.sample_capacity();
+            assert!(samples > n, "{samples} samples for {n} rays");
+            // both march in rounds and stop each ray once it is opaque
+            assert!(samples.abs_diff(on_cpu) <= on_cpu / 200, "samples evaluated: cpu {on_cpu}, gpu {samples}");
+            for r in 0..n {
+                for k in 0..3 {
+                    let (c, g) = (rgb_c[r], rgb_g[r]);
+                    assert!((c[k] - g[k]).abs() < 2e-4, "{view:?}, {capacity} samples, ray {r}: {c:?} vs {g:?}");
+                }
+                assert!((d_c[r] - d_g[r]).abs() < 2e-3, "{view:?} ray {r}: depth {} vs {}", d_c[r], d_g[r]);
             }
-            assert!((d_c[r] - d_g[r]).abs() < 2e-3, "{view:?} ray {r}: depth {} vs {}", d_c[r], d_g[r]);
         }
     }
 }
