@@ -32,6 +32,16 @@ struct Config {
     cell: f32,
     occ_slot_mask: u32,
     occ_cell_offset: u32,
+    // the occupancy buffer's block keys (4 words each, in block order; the header of 4 words
+    // before them), its cell count, and an update's window of cells, seed, probability of a
+    // random cell, decay and threshold density (`occupancy.rs`)
+    occ_keys_offset: u32,
+    occ_cells: u32,
+    occ_window: u32,
+    occ_seed: u32,
+    occ_random: f32,
+    occ_decay: f32,
+    occ_threshold: f32,
     huber_delta: f32,
     transmittance_weight: f32,
     norm: f32,
@@ -45,11 +55,8 @@ struct Config {
     dense_params: u32,
     exposure_offset: u32,
     exposure_slots: u32,
-    // pads `scales` to 16 bytes, as a uniform array must be
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
-    // the hash grid's scale per level, four to an element
+    // the hash grid's scale per level, four to an element (at a multiple of 16 bytes, as a
+    // uniform array must be: the fields above are 48 words)
     scales: array<vec4<f32>, 8>,
 }
 

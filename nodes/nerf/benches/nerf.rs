@@ -118,6 +118,26 @@ fn gpu_render_160x120(bencher: divan::Bencher) {
     bencher.counter(ItemsCount::new(160usize * 120)).bench_local(|| t.render(&v.pose, &v.intrinsics).expect("render"));
 }
 
+/// One occupancy update on the GPU, waited for until its estimates are in the host grid
+/// (items: the grid's cells).
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn gpu_occupancy_update(bencher: divan::Bencher) {
+    let Some((mut t, _)) = warm_gpu_trainer() else { return };
+    let cells = t.occupancy().cell_count();
+    bencher.counter(ItemsCount::new(cells)).bench_local(|| {
+        t.update_occupancy().expect("the GPU works");
+        t.flush().expect("the GPU works")
+    });
+}
+
+/// The same on the CPU backend.
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn occupancy_update(bencher: divan::Bencher) {
+    let (mut t, _) = warm_trainer();
+    let cells = t.occupancy().cell_count();
+    bencher.counter(ItemsCount::new(cells)).bench_local(|| t.update_occupancy().expect("the CPU works"));
+}
+
 #[divan::bench(sample_count = 20, sample_size = 1)]
 fn train_step(bencher: divan::Bencher) {
     let (mut t, samples) = warm_trainer();

@@ -3,7 +3,7 @@
 
 use crate::march::MarchConfig;
 use crate::model::Model;
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{OccupancyGrid, UpdateBuffers};
 
 /// Rays of one training step or render (model frame, unit directions).
 #[derive(Debug, Default, Clone)]
@@ -242,6 +242,32 @@ pub trait NerfBackend: Send {
     fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError>;
     /// σ at points (for the occupancy update); `out` gets one value per point.
     fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError>;
+    /// Re-evaluates the occupancy grid with the current model, the cells and points drawn from
+    /// `seed` ([`OccupancyGrid::update`]). By default on the host through
+    /// [`NerfBackend::densities`]; a GPU backend updates its own copy of the grid and hands the
+    /// estimates back later ([`NerfBackend::receive_occupancy`]).
+    fn update_occupancy(
+        &mut self,
+        grid: &mut OccupancyGrid,
+        seed: u32,
+        buffers: &mut UpdateBuffers,
+    ) -> Result<(), BackendError> {
+        grid.update(seed, buffers, |points, sigma| self.densities(points, sigma)).map(|_| ())
+    }
+    /// Folds the estimates of the backend's last occupancy update into `grid` once they are
+    /// back (waiting for them with `wait`); nothing where updates run on the host. The grid
+    /// must not change in between but through this (the caller receives before it adds cells).
+    fn receive_occupancy(&mut self, grid: &mut OccupancyGrid, wait: bool) -> Result<(), BackendError> {
+        let _ = (grid, wait);
+        Ok(())
+    }
+    /// The backend's own newest occupancy estimates when they are ahead of `grid`'s (in the
+    /// order of [`OccupancyGrid::estimates`], waiting for them), for a checkpoint; `None` when
+    /// the grid is up to date.
+    fn occupancy_estimates(&self, grid: &OccupancyGrid) -> Result<Option<Vec<f32>>, BackendError> {
+        let _ = grid;
+        Ok(None)
+    }
     /// The state for a checkpoint.
     fn state(&self) -> Result<BackendState, BackendError>;
     /// Restores a state; errs (changing nothing) when its sizes do not fit the model.

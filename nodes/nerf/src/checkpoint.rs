@@ -156,7 +156,10 @@ impl Trainer {
     /// one is complete.
     pub fn save(&self, path: &Path) -> Result<(), NerfError> {
         let state = self.backend.state()?;
-        let (keys, density) = self.grid.to_parts();
+        let (keys, mut density) = self.grid.to_parts();
+        if let Some(newer) = self.backend.occupancy_estimates(&self.grid)? {
+            density = newer;
+        }
         let header = Header {
             config: self.config.clone(),
             step: self.step,

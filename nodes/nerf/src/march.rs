@@ -241,13 +241,12 @@ mod tests {
         let intr = Intrinsics { width: 32, height: 24, fx: 25.6, fy: 25.6, cx: 16.0, cy: 12.0 };
         let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
         g.cover_frustum(&Camera::from_pose(&pose, &Vector3::zeros()), &intr, 0.1, 6.0);
-        let mut rng = uw_common::Rng::new(3, 0);
         let slab = |pts: &[[f32; 3]], sigma: &mut Vec<f32>| {
             sigma.clear();
             sigma.extend(pts.iter().map(|p| if (3.0..3.5).contains(&p[0]) { 500.0 } else { 0.0 }));
             Ok::<_, ()>(())
         };
-        g.update(&mut rng, &mut crate::occupancy::UpdateBuffers::default(), slab).unwrap();
+        g.update(3, &mut crate::occupancy::UpdateBuffers::default(), slab).unwrap();
         g
     }
 

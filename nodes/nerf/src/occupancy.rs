@@ -3,7 +3,8 @@
 //! Cells (`cell_m` wide) exist only where some keyframe's view frustum reached (up to `far`);
 //! they live in blocks of 8³ found through a hash map, so the world has no bounds. Each cell
 //! keeps a running density estimate (Instant-NGP: `max(decay·old, σ(random point in the
-//! cell))`) and is occupied while its optical thickness over one smallest marching step
+//! cell))`; the cells and points come from a hash of the cell's index and a seed per update,
+//! the same on every backend) and is occupied while its optical thickness over one smallest marching step
 //! (Instant-NGP's measure) is above `min(threshold, mean over cells)`. Cells never evaluated yet are occupied. Ray marching skips cells
 //! that are missing or unoccupied.
 
@@ -13,7 +14,6 @@ use std::hash::{BuildHasherDefault, Hasher};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics};
-use uw_common::Rng;
 
 /// Occupancy parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,8 +31,9 @@ pub struct OccupancyConfig {
     pub threshold: f64,
     /// Training steps between updates. Default 16.
     pub update_interval: u64,
-    /// Cells evaluated per update besides the occupied ones and those never evaluated.
-    /// Default 65536.
+    /// Cells evaluated per update besides the occupied ones and those never evaluated, on
+    /// average: each other cell is drawn with probability `random_cells_per_update / cells`
+    /// (at most 1). Default 65536.
     pub random_cells_per_update: usize,
     /// Most cells (memory bound: 5 bytes each). Default 8 000 000.
     pub max_cells: usize,
@@ -98,11 +99,22 @@ pub struct UpdateBuffers {
     sigma: Vec<f32>,
 }
 
-/// Where an update's batches stand: cells scanned, random cells drawn.
-#[derive(Debug, Default)]
-struct UpdateCursor {
-    scanned: usize,
-    drawn: usize,
+/// PCG's output permutation of a 32-bit state (`pcg` in `occupancy_select.wgsl`).
+fn pcg(v: u32) -> u32 {
+    let s = v.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+    let w = ((s >> ((s >> 28) + 4)) ^ s).wrapping_mul(277_803_737);
+    (w >> 22) ^ w
+}
+
+/// The `k`-th random word of `cell` in the update drawn with `seed`: the same on every backend,
+/// so a GPU update picks the cells and points a CPU one does.
+fn cell_draw(seed: u32, cell: u32, k: u32) -> u32 {
+    pcg(pcg(cell.wrapping_mul(4).wrapping_add(k)) ^ seed)
+}
+
+/// A random word as a uniform number in [0, 1) (24 bits, exact in f32).
+fn unit(w: u32) -> f32 {
+    (w >> 8) as f32 / (1u32 << 24) as f32
 }
 
 /// The grid.
@@ -117,6 +129,8 @@ pub struct OccupancyGrid {
     config: OccupancyConfig,
     /// Length over which `threshold` is an optical thickness (the smallest marching step).
     reference_step: f64,
+    /// Density above which an evaluated cell is occupied, as of the last refresh.
+    limit: f32,
     /// Changes with every change of the cells or their occupancy, unique across grids (a
     /// GPU copy is refreshed when it differs).
     revision: u64,
@@ -154,6 +168,7 @@ impl OccupancyGrid {
             keys: Vec::new(),
             density: Vec::new(),
             occupied: Vec::new(),
+            limit: 0.0,
             config,
             revision: next_revision(),
         }
@@ -320,31 +335,32 @@ impl OccupancyGrid {
         added
     }
 
-    /// Re-evaluates the grid: every occupied or never evaluated cell and
-    /// `random_cells_per_update` others, each at a random point inside, in batches of at most
+    /// Re-evaluates the grid: every occupied or never evaluated cell and each other cell with
+    /// probability [`Self::random_fraction`], each at a random point inside (both drawn from
+    /// `seed` and the cell's index, see [`cell_draw`]), in batches of at most
     /// [`UPDATE_BATCH`] points handed to `densities` (which fills σ per point); then refreshes
     /// which cells are occupied. The batches bound the update's working set whatever the grid's
     /// size. Returns the cells evaluated; on an error of `densities` the cells already
     /// evaluated keep their estimates and the occupied cells stay as they were.
     pub fn update<E>(
         &mut self,
-        rng: &mut Rng,
+        seed: u32,
         buffers: &mut UpdateBuffers,
         densities: impl FnMut(&[[f32; 3]], &mut Vec<f32>) -> Result<(), E>,
     ) -> Result<usize, E> {
-        self.update_in_batches(rng, buffers, UPDATE_BATCH, densities)
+        self.update_in_batches(seed, buffers, UPDATE_BATCH, densities)
     }
 
     fn update_in_batches<E>(
         &mut self,
-        rng: &mut Rng,
+        seed: u32,
         buffers: &mut UpdateBuffers,
         batch: usize,
         mut densities: impl FnMut(&[[f32; 3]], &mut Vec<f32>) -> Result<(), E>,
     ) -> Result<usize, E> {
-        let (mut cursor, mut evaluated) = (UpdateCursor::default(), 0);
+        let (mut cursor, mut evaluated) = (0, 0);
         loop {
-            self.next_targets(&mut cursor, rng, buffers, batch.max(1));
+            self.next_targets(&mut cursor, seed, buffers, batch.max(1));
             if buffers.cells.is_empty() {
                 break;
             }
@@ -356,39 +372,31 @@ impl OccupancyGrid {
         Ok(evaluated)
     }
 
-    /// The next at most `batch` cells of an update, with a random point inside each. The
-    /// earlier batches' estimates change neither which cells come next (occupancy is refreshed
-    /// only at the end, and a cell never evaluated stays one until its own batch) nor the order
-    /// of the draws, so the batches give what one batch of them all would.
-    fn next_targets(&self, cursor: &mut UpdateCursor, rng: &mut Rng, buffers: &mut UpdateBuffers, batch: usize) {
+    /// The next at most `batch` cells of an update from cell `cursor` on, with a random point
+    /// inside each. The earlier batches' estimates do not change which cells come next
+    /// (occupancy is refreshed only at the end), so the batches give what one batch would.
+    fn next_targets(&self, cursor: &mut usize, seed: u32, buffers: &mut UpdateBuffers, batch: usize) {
         buffers.cells.clear();
         buffers.points.clear();
-        let n = self.density.len();
-        while cursor.scanned < n && buffers.cells.len() < batch {
-            let i = cursor.scanned;
-            if self.occupied[i] || self.density[i] == UNKNOWN {
-                self.push_target(i, rng, buffers);
+        let random = self.random_fraction();
+        while *cursor < self.density.len() && buffers.cells.len() < batch {
+            let i = *cursor;
+            let drawn = || unit(cell_draw(seed, i as u32, 0)) < random;
+            if !self.density[i].is_nan() && (self.occupied[i] || drawn()) {
+                self.push_target(i, seed, buffers);
             }
-            cursor.scanned += 1;
-        }
-        if n == 0 {
-            return;
-        }
-        while cursor.drawn < self.config.random_cells_per_update && buffers.cells.len() < batch {
-            let i = rng.below(n as u64) as usize;
-            if !self.density[i].is_nan() && !self.occupied[i] {
-                self.push_target(i, rng, buffers);
-            }
-            cursor.drawn += 1;
+            *cursor += 1;
         }
     }
 
     /// Adds cell `i` and a random point inside it to an update's batch.
-    fn push_target(&self, i: usize, rng: &mut Rng, buffers: &mut UpdateBuffers) {
+    fn push_target(&self, i: usize, seed: u32, buffers: &mut UpdateBuffers) {
         let (b, local) = (self.keys[i / BLOCK_CELLS], (i % BLOCK_CELLS) as i32);
         let l = [local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK)];
         buffers.cells.push(i);
-        buffers.points.push(std::array::from_fn(|a| ((b[a] * BLOCK + l[a]) as f32 + rng.uniform_f32()) * self.cell));
+        buffers.points.push(std::array::from_fn(|a| {
+            ((b[a] * BLOCK + l[a]) as f32 + unit(cell_draw(seed, i as u32, 1 + a as u32))) * self.cell
+        }));
     }
 
     /// Folds in the densities of an update's batch: `sigma[k]` at the point of `cells[k]`.
@@ -411,11 +419,51 @@ impl OccupancyGrid {
             }
         }
         let mean = if count > 0 { sum / count as f64 } else { 0.0 };
-        let limit = (self.config.threshold / self.reference_step).min(mean) as f32;
+        let limit = (self.threshold_density() as f64).min(mean) as f32;
         for (o, &d) in self.occupied.iter_mut().zip(&self.density) {
             *o = d == UNKNOWN || (d >= 0.0 && d > limit);
         }
+        self.limit = limit;
         self.revision = next_revision();
+    }
+
+    /// Density above which an evaluated cell is occupied: `min(threshold_density, the mean
+    /// estimate)` as of the last update.
+    pub fn occupied_limit(&self) -> f32 {
+        self.limit
+    }
+
+    /// The configured threshold as a density: `threshold` over the smallest marching step.
+    pub fn threshold_density(&self) -> f32 {
+        (self.config.threshold / self.reference_step) as f32
+    }
+
+    /// Probability with which an update evaluates a cell that is not occupied:
+    /// `random_cells_per_update` over the cells, at most 1.
+    pub fn random_fraction(&self) -> f32 {
+        (self.config.random_cells_per_update as f64 / self.density.len().max(1) as f64).min(1.0) as f32
+    }
+
+    /// The estimate of every cell: NaN where no keyframe saw the cell, −1 where it was never
+    /// evaluated, else its density.
+    pub fn estimates(&self) -> &[f32] {
+        &self.density
+    }
+
+    /// Takes the estimates of an update run elsewhere (a GPU backend's), one per cell in the
+    /// order of [`Self::estimates`], and refreshes which cells are occupied. A cell no keyframe
+    /// saw stays so. Refused when the count differs from the grid's.
+    pub fn set_estimates(&mut self, estimates: &[f32]) -> Result<(), String> {
+        if estimates.len() != self.density.len() {
+            return Err(format!("{} estimates for {} cells", estimates.len(), self.density.len()));
+        }
+        for (d, &e) in self.density.iter_mut().zip(estimates) {
+            if !d.is_nan() {
+                *d = if e == UNKNOWN || (e.is_finite() && e >= 0.0) { e } else { 0.0 };
+            }
+        }
+        self.refresh_occupied();
+        Ok(())
     }
 
     /// Centres of the occupied, evaluated cells (metres, model frame), e.g. to show the region.
@@ -500,10 +548,9 @@ mod tests {
         let (cam, intr) = camera_at_origin_looking_down_x();
         let mut g = OccupancyGrid::new(OccupancyConfig { cell_m: 0.5, ..Default::default() }, 0.02);
         g.cover_frustum(&cam, &intr, 0.1, 5.0);
-        let mut rng = Rng::new(1, 0);
         // density only near x = 3 m; every point lies in the cell it is asked for
         let evaluated = g
-            .update(&mut rng, &mut UpdateBuffers::default(), |pts, sigma| {
+            .update(1, &mut UpdateBuffers::default(), |pts, sigma| {
                 sigma.clear();
                 sigma.extend(pts.iter().map(|p| if (p[0] - 3.0).abs() < 0.5 { 50.0 } else { 0.0 }));
                 Ok::<_, ()>(())
@@ -530,10 +577,10 @@ mod tests {
         // a field whose density depends on the point, so that a point drawn out of turn shows
         let field = |p: &[f32; 3]| if (p[0] - 3.0).abs() < 0.4 { 40.0 + p[1].abs() } else { 0.01 * p[2].abs() };
         let run = |batch: usize, updates: usize| {
-            let (mut g, mut rng, mut buffers) = (fresh.clone(), Rng::new(5, 0), UpdateBuffers::default());
+            let (mut g, mut buffers) = (fresh.clone(), UpdateBuffers::default());
             let mut largest = 0;
-            for _ in 0..updates {
-                g.update_in_batches(&mut rng, &mut buffers, batch, |pts, sigma| {
+            for u in 0..updates {
+                g.update_in_batches(5 + u as u32, &mut buffers, batch, |pts, sigma| {
                     largest = largest.max(pts.len());
                     assert!(pts.iter().all(|p| matches!(fresh.cell_at(p), Cell::At(_))), "points in the grid's cells");
                     sigma.clear();
@@ -556,7 +603,7 @@ mod tests {
         let mut g = fresh.clone();
         let before = g.occupied_count();
         let mut calls = 0;
-        let failed = g.update_in_batches(&mut Rng::new(5, 0), &mut UpdateBuffers::default(), 97, |pts, sigma| {
+        let failed = g.update_in_batches(5, &mut UpdateBuffers::default(), 97, |pts, sigma| {
             calls += 1;
             if calls == 3 {
                 return Err("backend lost");

@@ -289,7 +289,8 @@ impl Trainer {
     pub fn counters(&self) -> TrainerCounters {
         self.counters
     }
-    /// The occupancy grid.
+    /// The occupancy grid. A GPU backend updates its own copy, and the estimates reach this
+    /// one a few steps later (at once after [`Trainer::flush`]); checkpoints take the device's.
     pub fn occupancy(&self) -> &OccupancyGrid {
         &self.grid
     }
@@ -373,6 +374,8 @@ impl Trainer {
         let origin = *self.origin.get_or_insert(pose.translation.vector);
         let camera = Camera::from_pose(&learnt.value.apply(&pose), &origin);
         let m = &self.config.march;
+        // the backend's newest estimates first: the grid changes here
+        self.backend.receive_occupancy(&mut self.grid, true)?;
         self.grid.cover_frustum(&camera, &intrinsics, m.near_m as f32, m.far_m as f32);
         let id = self.next_id;
         self.next_id += 1;
@@ -459,9 +462,8 @@ impl Trainer {
 
     /// Re-evaluates the occupancy grid with the current model.
     pub fn update_occupancy(&mut self) -> Result<(), NerfError> {
-        let backend = &mut self.backend;
-        self.grid
-            .update(&mut self.rng, &mut self.occupancy_buffers, |points, sigma| backend.densities(points, sigma))?;
+        let seed = self.rng.next_u64() as u32;
+        self.backend.update_occupancy(&mut self.grid, seed, &mut self.occupancy_buffers)?;
         self.counters.occupancy_updates += 1;
         Ok(())
     }
@@ -471,6 +473,7 @@ impl Trainer {
     pub fn flush(&mut self) -> Result<StepStats, NerfError> {
         let stats = self.backend.flush()?;
         self.take_stats(stats);
+        self.backend.receive_occupancy(&mut self.grid, true)?;
         Ok(self.last)
     }
 
@@ -495,6 +498,7 @@ impl Trainer {
         if self.keyframes.is_empty() {
             return Err(NerfError::NoKeyframes);
         }
+        self.backend.receive_occupancy(&mut self.grid, false)?;
         if self.step.is_multiple_of(self.config.occupancy.update_interval) {
             self.update_occupancy()?;
         }

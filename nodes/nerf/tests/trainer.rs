@@ -353,7 +353,9 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
         }
         backend.train_step(&moved, &grid, &march, &weights, &still).unwrap().loss as f64
     };
-    let eps = 5e-4f32;
+    // small enough that central differences' O(ε²) error stays below the tolerance (at 1e-3
+    // it does not), large enough that the f32 loss's rounding (~1e-9) does not matter
+    let eps = 2.5e-4f32;
     let mut fd = [0.0f64; 6];
     for d in 0..6 {
         let mut s = [0.0; 6];

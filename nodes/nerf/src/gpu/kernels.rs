@@ -7,7 +7,7 @@
 pub enum Buf {
     /// The [`super::GpuConfig`] of the pass.
     Config,
-    /// The occupancy grid (block hash table, cell values).
+    /// The occupancy grid (block hash table, limit, block keys, cell estimates).
     Occupancy,
     /// Rays: origin, direction, target, jitter.
     Rays,
@@ -88,7 +88,7 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 14] = [
+pub const KERNELS: [KernelSpec; 17] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [WEIGHTS, NETWORK], [Params, Rays, Samples, Control, Acts, Weights]),
@@ -103,6 +103,9 @@ pub const KERNELS: [KernelSpec; 14] = [
     kernel!("march_round", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control, RayState]),
     kernel!("exposure_center", [], [Control, Params, ExposureInUse]),
     kernel!("round_end", [], [Control], false, false),
+    kernel!("occupancy_select", [OCCUPANCY], [Occupancy, Samples, Control]),
+    kernel!("occupancy_fold", [OCCUPANCY, WEIGHTS, NETWORK], [Params, Samples, Acts, Weights, Occupancy, Control]),
+    kernel!("occupancy_limit", [OCCUPANCY], [Occupancy]),
 ];
 
 /// Index into [`KERNELS`].
@@ -137,6 +140,12 @@ pub enum Kernel {
     ExposureCenter,
     /// Ends a render round: counts its samples, starts the next.
     RoundEnd,
+    /// Occupancy update: the cells evaluated and a point in each.
+    OccupancySelect,
+    /// Occupancy update: σ at the points, folded into the cells' estimates.
+    OccupancyFold,
+    /// Occupancy update: the density above which a cell is occupied.
+    OccupancyLimit,
 }
 
 impl KernelSpec {

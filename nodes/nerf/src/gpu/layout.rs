@@ -37,6 +37,13 @@ pub struct GpuConfig {
     pub(super) cell: f32,
     pub(super) occ_slot_mask: u32,
     pub(super) occ_cell_offset: u32,
+    pub(super) occ_keys_offset: u32,
+    pub(super) occ_cells: u32,
+    pub(super) occ_window: u32,
+    pub(super) occ_seed: u32,
+    pub(super) occ_random: f32,
+    pub(super) occ_decay: f32,
+    pub(super) occ_threshold: f32,
     pub(super) huber_delta: f32,
     pub(super) transmittance_weight: f32,
     pub(super) norm: f32,
@@ -50,8 +57,6 @@ pub struct GpuConfig {
     pub(super) dense_params: u32,
     pub(super) exposure_offset: u32,
     pub(super) exposure_slots: u32,
-    /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
-    pub(super) pad: [u32; 3],
     pub(super) scales: [f32; 32],
 }
 

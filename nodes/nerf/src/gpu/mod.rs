@@ -16,6 +16,7 @@ mod choice;
 mod context;
 mod kernels;
 mod layout;
+mod occupancy;
 mod profile;
 
 use std::collections::VecDeque;
@@ -34,7 +35,7 @@ use crate::backend::{
 };
 use crate::march::MarchConfig;
 use crate::model::Model;
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{OccupancyGrid, UpdateBuffers};
 
 /// A step whose control words are being read back.
 struct InFlight {
@@ -57,11 +58,14 @@ pub struct GpuBackend {
     max_capacity: u64,
     /// Rays the per-ray buffers hold.
     ray_capacity: usize,
-    /// Occupancy words the buffer holds, and the grid revision it has.
+    /// Occupancy words the buffer holds, and the host grid revision it matches.
     occupancy_words: u64,
     occupancy_revision: Option<u64>,
-    occ_slot_mask: u32,
-    occ_cell_offset: u32,
+    /// Whether a device update changed the estimates since the host grid last had them, and
+    /// the readback of that update's estimates (with a spare buffer for the next one).
+    device_estimates_newer: bool,
+    pending_estimates: Option<occupancy::PendingEstimates>,
+    spare_estimates: Option<wgpu::Buffer>,
     in_flight: VecDeque<InFlight>,
     spare_staging: Vec<wgpu::Buffer>,
     packed: Vec<f32>,
@@ -186,6 +190,13 @@ impl GpuBackend {
             cell: 1.0,
             occ_slot_mask: 0,
             occ_cell_offset: 0,
+            occ_keys_offset: 0,
+            occ_cells: 0,
+            occ_window: 0,
+            occ_seed: 0,
+            occ_random: 0.0,
+            occ_decay: 1.0,
+            occ_threshold: 0.0,
             huber_delta: 0.0,
             transmittance_weight: 0.0,
             norm: 0.0,
@@ -199,7 +210,6 @@ impl GpuBackend {
             dense_params: (p - hash) as u32,
             exposure_offset: model.exposure_offset() as u32,
             exposure_slots: model.exposure_slots as u32,
-            pad: [0; 3],
             scales,
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
@@ -215,8 +225,9 @@ impl GpuBackend {
             ray_capacity: 0,
             occupancy_words: 1024,
             occupancy_revision: None,
-            occ_slot_mask: 0,
-            occ_cell_offset: 0,
+            device_estimates_newer: false,
+            pending_estimates: None,
+            spare_estimates: None,
             in_flight: VecDeque::new(),
             spare_staging: Vec::new(),
             packed: Vec::new(),
@@ -292,46 +303,6 @@ impl GpuBackend {
             .collect();
     }
 
-    /// Uploads the occupancy grid when it changed since the last upload.
-    fn sync_occupancy(&mut self, grid: &OccupancyGrid) {
-        if self.occupancy_revision == Some(grid.revision()) {
-            return;
-        }
-        let keys = grid.block_keys();
-        let slots = (2 * keys.len()).next_power_of_two().max(16);
-        let mut words = std::mem::take(&mut self.occupancy_scratch);
-        words.clear();
-        words.resize(4 * slots, 0);
-        let mask = slots - 1;
-        for (b, k) in keys.iter().enumerate() {
-            let u = [k[0] as u32, k[1] as u32, k[2] as u32];
-            let mut s = ((u[0].wrapping_mul(73_856_093))
-                ^ (u[1].wrapping_mul(19_349_663))
-                ^ (u[2].wrapping_mul(83_492_791))) as usize
-                & mask;
-            while words[4 * s + 3] != 0 {
-                s = (s + 1) & mask;
-            }
-            words[4 * s..4 * s + 4].copy_from_slice(&[u[0], u[1], u[2], b as u32 + 1]);
-        }
-        for i in 0..grid.cell_count() {
-            let v = if grid.is_occupied(i) { grid.density(i) } else { -1.0 };
-            words.push(v.to_bits());
-        }
-        let need = words.len() as u64;
-        if need > self.occupancy_words {
-            self.occupancy_words = need.next_power_of_two();
-            self.bufs.occupancy =
-                storage(&self.ctx.device, "occupancy", 4 * self.occupancy_words, wgpu::BufferUsages::empty());
-            self.rebuild_bind_groups();
-        }
-        self.ctx.queue.write_buffer(&self.bufs.occupancy, 0, bytemuck::cast_slice(&words));
-        self.occupancy_scratch = words;
-        self.occ_slot_mask = mask as u32;
-        self.occ_cell_offset = (4 * slots) as u32;
-        self.occupancy_revision = Some(grid.revision());
-    }
-
     fn march_config(&self, march: &MarchConfig, grid: &OccupancyGrid, n_rays: usize) -> GpuConfig {
         let min_step = march.min_step_m as f32;
         GpuConfig {
@@ -344,9 +315,6 @@ impl GpuBackend {
             max_samples_per_ray: march.max_samples_per_ray as u32,
             log_stop: if march.stop_transmittance > 0.0 { -(march.stop_transmittance.ln()) as f32 } else { f32::MAX },
             min_transmittance: march.min_transmittance as f32,
-            cell: grid.cell_size(),
-            occ_slot_mask: self.occ_slot_mask,
-            occ_cell_offset: self.occ_cell_offset,
             ..self.base
         }
     }
@@ -675,6 +643,23 @@ impl NerfBackend for GpuBackend {
             out.extend(words[CONTROL_WORDS..].iter().map(|w| f32::from_bits(*w)));
         }
         Ok(())
+    }
+
+    fn update_occupancy(
+        &mut self,
+        grid: &mut OccupancyGrid,
+        seed: u32,
+        _buffers: &mut UpdateBuffers,
+    ) -> Result<(), BackendError> {
+        self.update_occupancy_on_device(grid, seed)
+    }
+
+    fn receive_occupancy(&mut self, grid: &mut OccupancyGrid, wait: bool) -> Result<(), BackendError> {
+        self.receive_estimates(grid, wait)
+    }
+
+    fn occupancy_estimates(&self, grid: &OccupancyGrid) -> Result<Option<Vec<f32>>, BackendError> {
+        self.device_estimates(grid)
     }
 
     fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError> {

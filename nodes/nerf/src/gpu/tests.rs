@@ -79,10 +79,8 @@ fn fixture_with(cfg: NerfConfig, n_rays: usize) -> Fixture {
     grid.cover_frustum(&cam, &v.intrinsics, cfg.march.near_m as f32, cfg.march.far_m as f32);
     let mut cpu = CpuBackend::new(model.clone(), 0);
     cpu.load_state(state.clone()).unwrap();
-    grid.update(&mut rng, &mut crate::occupancy::UpdateBuffers::default(), |points, sigma| {
-        cpu.densities(points, sigma)
-    })
-    .unwrap();
+    grid.update(8, &mut crate::occupancy::UpdateBuffers::default(), |points, sigma| cpu.densities(points, sigma))
+        .unwrap();
     assert!(grid.occupied_count() < grid.cell_count(), "the fixture's grid skips nothing");
     let mut rays = RayBatch::default();
     for _ in 0..n_rays {
@@ -228,6 +226,49 @@ fn renders_match_the_cpu() {
             }
         }
     }
+}
+
+/// Occupancy updates on the device pick the cells and points the host's do (the same draws)
+/// and fold the same densities in, over several windows of the sample buffer; the estimates
+/// come back to the host grid, and a checkpoint can read them before they do.
+#[test]
+fn occupancy_updates_on_the_gpu_match_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    let f = fixture(0);
+    let mut cpu = CpuBackend::new(f.model.clone(), 0);
+    cpu.load_state(f.state.clone()).unwrap();
+    // windows of 1024 cells
+    let mut gpu = GpuBackend::with_initial_capacity(ctx, f.model.clone(), 0, 1024).unwrap();
+    gpu.load_state(f.state.clone()).unwrap();
+    let n = f.grid.cell_count();
+    assert!(n > 3 * gpu.sample_capacity() as usize, "{n} cells, windows of {}", gpu.sample_capacity());
+    let (mut on_cpu, mut on_gpu) = (f.grid.clone(), f.grid.clone());
+    let mut buffers = crate::occupancy::UpdateBuffers::default();
+    for seed in [11, 12] {
+        cpu.update_occupancy(&mut on_cpu, seed, &mut buffers).unwrap();
+        gpu.update_occupancy(&mut on_gpu, seed, &mut buffers).unwrap();
+    }
+    let close = |a: f32, b: f32| (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-3 * a.abs().max(1.0);
+    // the host grid has the first update's estimates (the second received them before it
+    // ran), the device the second's
+    let early = gpu.occupancy_estimates(&on_gpu).unwrap().expect("the device is ahead of the host grid");
+    let behind = (0..n).filter(|&i| !close(on_gpu.estimates()[i], early[i])).count();
+    assert!(behind > 0, "the host grid is not behind the device");
+    gpu.receive_occupancy(&mut on_gpu, true).unwrap();
+    assert!(gpu.occupancy_estimates(&on_gpu).unwrap().is_none(), "the host grid has the device's estimates");
+    let (c, g) = (on_cpu.estimates(), on_gpu.estimates());
+    let differ = (0..n).filter(|&i| !close(c[i], g[i])).count();
+    assert_eq!(differ, 0, "estimates differ in {differ} of {n} cells");
+    assert!((0..n).all(|i| close(early[i], g[i])), "the estimates read early are the ones received");
+    // the random cells: some that were unoccupied got evaluated again
+    let before = f.grid.estimates();
+    let redrawn = (0..n).filter(|&i| !f.grid.is_occupied(i) && !before[i].is_nan() && before[i] != c[i]).count();
+    assert!(redrawn > 0, "no unoccupied cell was evaluated");
+    let (lc, lg) = (on_cpu.occupied_limit(), on_gpu.occupied_limit());
+    assert!((lc - lg).abs() <= 1e-4 * lc.abs().max(1e-6), "occupied above {lc} on the CPU, {lg} on the GPU");
+    let (oc, og) = (on_cpu.occupied_count(), on_gpu.occupied_count());
+    assert!(oc.abs_diff(og) <= n / 1000 + 1, "occupied cells: cpu {oc}, gpu {og}");
+    assert!(oc > 0 && oc < n, "{oc} of {n} cells occupied");
 }
 
 /// One step from zero moments: Adam's first moment is then 0.1 × the gradient, so the states
