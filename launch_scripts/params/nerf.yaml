@@ -165,6 +165,10 @@ nerf_node:
       # Fewest and most rays per step.
       min_rays_per_step: 512
       max_rays_per_step: 8192
+      # On a hardware GPU, these instead (at most half what the adapter's buffers hold; 0 keeps
+      # samples_per_step); a software adapter such as lavapipe keeps the two above.
+      gpu_samples_per_step: 262144
+      gpu_max_rays_per_step: 65536
       # Adam.
       learning_rate: 0.01
       # The water medium's 6 parameters learn at learning_rate times this, (0, 1000]: at 1 they

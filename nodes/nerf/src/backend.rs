@@ -1,6 +1,7 @@
 //! The backend trait: what a compute backend (CPU here, GPU later) does for the trainer, call
 //! for call, so two backends can be compared on the same inputs.
 
+use crate::config::TrainConfig;
 use crate::march::MarchConfig;
 use crate::model::Model;
 use crate::occupancy::{OccupancyGrid, UpdateBuffers};
@@ -240,6 +241,11 @@ pub trait NerfBackend: Send {
     /// the gains' geometric mean over these is held at 1 after every step) and resets the
     /// slots in `reset` (gain 1, fresh Adam moments) for keyframes that just got them.
     fn set_exposure_slots(&mut self, in_use: &[bool], reset: &[usize]) -> Result<(), BackendError>;
+    /// The samples a step aims at and the most rays it takes: `samples_per_step` and
+    /// `max_rays_per_step` unless the backend wants other batches (a hardware GPU).
+    fn step_batch(&self, train: &TrainConfig) -> (usize, usize) {
+        (train.samples_per_step, train.max_rays_per_step)
+    }
     /// σ at points (for the occupancy update); `out` gets one value per point.
     fn densities(&mut self, points: &[[f32; 3]], out: &mut Vec<f32>) -> Result<(), BackendError>;
     /// Re-evaluates the occupancy grid with the current model, the cells and points drawn from

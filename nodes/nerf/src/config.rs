@@ -22,6 +22,13 @@ pub struct TrainConfig {
     /// Most rays per step. Default 8192 (with the sample cap per ray, this bounds the
     /// per-step buffers: 176 bytes per sample).
     pub max_rays_per_step: usize,
+    /// Samples aimed at per step on a hardware GPU, in place of `samples_per_step`: a GPU
+    /// wants large batches (Instant-NGP trains 2^18 samples a step). Bounded by half the
+    /// samples the adapter's buffers hold; 0 keeps `samples_per_step`. A software adapter
+    /// (lavapipe) keeps `samples_per_step`. Default 262144.
+    pub gpu_samples_per_step: usize,
+    /// Most rays per step on a hardware GPU (with `gpu_samples_per_step`). Default 65536.
+    pub gpu_max_rays_per_step: usize,
     /// Adam learning rate. Default 1e-2.
     pub learning_rate: f64,
     /// The water medium's 6 parameters (ln of its coefficients) learn at `learning_rate`
@@ -70,6 +77,8 @@ impl Default for TrainConfig {
             samples_per_step: 65536,
             min_rays_per_step: 512,
             max_rays_per_step: 8192,
+            gpu_samples_per_step: 1 << 18,
+            gpu_max_rays_per_step: 1 << 16,
             learning_rate: 1e-2,
             medium_learning_rate_factor: 3.0,
             beta1: 0.9,
@@ -160,8 +169,13 @@ impl NerfConfig {
         if t.samples_per_step == 0 || t.min_rays_per_step == 0 || t.min_rays_per_step > t.max_rays_per_step {
             return Err("train: samples_per_step ≥ 1 and 1 ≤ min_rays_per_step ≤ max_rays_per_step".into());
         }
-        if t.max_rays_per_step > 1 << 20 || t.samples_per_step > 1 << 24 {
+        if t.max_rays_per_step.max(t.gpu_max_rays_per_step) > 1 << 20
+            || t.samples_per_step.max(t.gpu_samples_per_step) > 1 << 24
+        {
             return Err("train: at most 2^20 rays and 2^24 samples per step".into());
+        }
+        if t.gpu_max_rays_per_step < t.min_rays_per_step {
+            return Err("train: gpu_max_rays_per_step ≥ min_rays_per_step".into());
         }
         let pos = |v: f64| v.is_finite() && v > 0.0;
         if !(pos(t.learning_rate) && (0.0..1.0).contains(&t.beta1) && (0.0..1.0).contains(&t.beta2) && t.epsilon >= 0.0)

@@ -503,8 +503,10 @@ impl Trainer {
             self.update_occupancy()?;
         }
         let t = &self.config.train;
-        let want = (t.samples_per_step as f64 / self.samples_per_ray.max(1.0)) as usize;
-        let rays = (want.clamp(t.min_rays_per_step, t.max_rays_per_step)).div_ceil(RAYS_PER_BLOCK) * RAYS_PER_BLOCK;
+        let (samples, max_rays) = self.backend.step_batch(t);
+        let want = (samples as f64 / self.samples_per_ray.max(1.0)) as usize;
+        let rays = (want.clamp(t.min_rays_per_step, max_rays.max(t.min_rays_per_step))).div_ceil(RAYS_PER_BLOCK)
+            * RAYS_PER_BLOCK;
         self.batch.clear();
         self.batch_keyframes.clear();
         let refine = self.pose_gradient_step();

@@ -33,6 +33,7 @@ use layout::*;
 use crate::backend::{
     AdamStep, BackendError, BackendState, LossWeights, MediumView, NO_EXPOSURE, NerfBackend, RayBatch, StepStats,
 };
+use crate::config::TrainConfig;
 use crate::march::MarchConfig;
 use crate::model::Model;
 use crate::occupancy::{OccupancyGrid, UpdateBuffers};
@@ -486,6 +487,17 @@ impl GpuBackend {
     }
 }
 
+/// [`NerfBackend::step_batch`] on an adapter: a hardware one takes `gpu_samples_per_step`
+/// (and `gpu_max_rays_per_step`) up to half the `max_capacity` samples its buffers can hold,
+/// leaving room for a step that marches more than it aimed at; a software one, or
+/// `gpu_samples_per_step` 0, the CPU's batch.
+fn step_batch_on(hardware: bool, max_capacity: u64, t: &TrainConfig) -> (usize, usize) {
+    if !hardware || t.gpu_samples_per_step == 0 {
+        return (t.samples_per_step, t.max_rays_per_step);
+    }
+    (t.gpu_samples_per_step.min((max_capacity / 2) as usize).max(1), t.gpu_max_rays_per_step)
+}
+
 impl NerfBackend for GpuBackend {
     fn describe(&self) -> String {
         let atomics = if self.ctx.float_atomics { "float atomics" } else { "compare-and-swap atomics" };
@@ -643,6 +655,10 @@ impl NerfBackend for GpuBackend {
             out.extend(words[CONTROL_WORDS..].iter().map(|w| f32::from_bits(*w)));
         }
         Ok(())
+    }
+
+    fn step_batch(&self, train: &TrainConfig) -> (usize, usize) {
+        step_batch_on(self.ctx.is_hardware(), self.max_capacity, train)
     }
 
     fn update_occupancy(

@@ -228,6 +228,18 @@ fn renders_match_the_cpu() {
     }
 }
 
+/// A hardware adapter trains on the GPU batch, bounded by half what its buffers hold; a
+/// software one, or `gpu_samples_per_step` 0, on the CPU's.
+#[test]
+fn the_batch_scales_with_the_adapter() {
+    let t = TrainConfig::default();
+    assert_eq!(step_batch_on(true, 1 << 22, &t), (1 << 18, 1 << 16));
+    assert_eq!(step_batch_on(true, 1 << 18, &t), (1 << 17, 1 << 16), "an adapter with small buffers");
+    assert_eq!(step_batch_on(false, 1 << 22, &t), (t.samples_per_step, t.max_rays_per_step));
+    let off = TrainConfig { gpu_samples_per_step: 0, ..t.clone() };
+    assert_eq!(step_batch_on(true, 1 << 22, &off), (t.samples_per_step, t.max_rays_per_step));
+}
+
 /// Occupancy updates on the device pick the cells and points the host's do (the same draws)
 /// and fold the same densities in, over several windows of the sample buffer; the estimates
 /// come back to the host grid, and a checkpoint can read them before they do.
