@@ -42,6 +42,12 @@ struct Config {
     occ_random: f32,
     occ_decay: f32,
     occ_threshold: f32,
+    // whether a training step also takes each ray's pose gradient (`pose_gradients.wgsl`), and
+    // whether it leaves the model as it is (no hash gradient: test-time pose fitting)
+    pose_gradients: u32,
+    frozen: u32,
+    pad0: u32,
+    pad1: u32,
     huber_delta: f32,
     transmittance_weight: f32,
     norm: f32,
@@ -56,7 +62,7 @@ struct Config {
     exposure_offset: u32,
     exposure_slots: u32,
     // the hash grid's scale per level, four to an element (at a multiple of 16 bytes, as a
-    // uniform array must be: the fields above are 48 words)
+    // uniform array must be: the fields above are 52 words)
     scales: array<vec4<f32>, 8>,
 }
 
@@ -89,7 +95,13 @@ const NO_EXPOSURE: u32 = 0xffffffffu;
 const MAX_LOG_EXPOSURE: f32 = 3.0;
 // floats per ray of per-ray results: water weights' gradient (48), medium (6), loss, squared
 // error, the gradient of the ray's exposure (3); a render writes rgb and depth in the first four
-const RAY_GRAD_STRIDE: u32 = 59u;
+const RAY_GRAD_STRIDE: u32 = 68u;
+// in a training ray's row of `ray_grads`: the loss gradient of its water color through the
+// sigmoid (3 floats), and its pose gradient (origin, direction: 6)
+const RAY_WATER_DL: u32 = 59u;
+const RAY_POSE: u32 = 62u;
+// floats per sample of `dacts_pose`: dL/d position (3), dL/d the color input's SH terms (16)
+const POSE_FLOATS: u32 = 19u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
 // depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
 // (pending optical depth of the current cell, distance where the ray leaves it), and where the
@@ -145,6 +157,7 @@ fn dacts_h3() -> u32 { return dacts_h2() + cfg.capacity * WIDTH; }
 fn dacts_col_out() -> u32 { return dacts_h3() + cfg.capacity * WIDTH; }
 fn dacts_sigma() -> u32 { return dacts_col_out() + cfg.capacity * 3u; }
 fn dacts_rgb() -> u32 { return dacts_sigma() + cfg.capacity; }
+fn dacts_pose() -> u32 { return dacts_rgb() + cfg.capacity * 3u; }
 
 // The 8 corners of a position (metres) on a level of the hash grid and their trilinear
 // weights: tiny-cuda-nn's +0.5 staggering and spatial hash (primes 1, 2654435761, 805459861).

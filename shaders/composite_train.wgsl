@@ -159,6 +159,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var j = 0u; j < SH_DIM; j++) {
             ray_grads[g + j * 3u + k] = shv[j] * dl;
         }
+        ray_grads[g + RAY_WATER_DL + k] = dl;
     }
     // the medium's raw parameters (through exp, nothing beyond the cap)
     let o = cfg.medium_offset;

@@ -88,14 +88,14 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 17] = [
+pub const KERNELS: [KernelSpec; 18] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [WEIGHTS, NETWORK], [Params, Rays, Samples, Control, Acts, Weights]),
     kernel!("densities", [WEIGHTS, NETWORK], [Params, Samples, Acts, Weights]),
     kernel!("composite_render", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, RayState, RayGrads]),
     kernel!("composite_train", [COMPOSITE], [Params, Rays, RaySamples, Samples, Acts, Dacts, RayGrads]),
-    kernel!("backward", [WEIGHTS], [Weights, Samples, Control, Acts, Dacts, GradHash], true),
+    kernel!("backward", [WEIGHTS], [Weights, Samples, Control, Acts, Dacts, GradHash, Params], true),
     kernel!("weight_grad", [], [Control, Acts, Dacts, Partials]),
     kernel!("reduce", [], [Control, Partials, RayGrads, GradDense, Rays]),
     kernel!("adam_prepare", [], [Control]),
@@ -106,6 +106,7 @@ pub const KERNELS: [KernelSpec; 17] = [
     kernel!("occupancy_select", [OCCUPANCY], [Occupancy, Samples, Control]),
     kernel!("occupancy_fold", [OCCUPANCY, WEIGHTS, NETWORK], [Params, Samples, Acts, Weights, Occupancy, Control]),
     kernel!("occupancy_limit", [OCCUPANCY], [Occupancy]),
+    kernel!("pose_gradients", [], [Params, Rays, RaySamples, Samples, Dacts, RayGrads]),
 ];
 
 /// Index into [`KERNELS`].
@@ -146,6 +147,8 @@ pub enum Kernel {
     OccupancyFold,
     /// Occupancy update: the density above which a cell is occupied.
     OccupancyLimit,
+    /// Each training ray's loss gradient with respect to its origin and direction.
+    PoseGradients,
 }
 
 impl KernelSpec {

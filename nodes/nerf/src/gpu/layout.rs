@@ -44,6 +44,10 @@ pub struct GpuConfig {
     pub(super) occ_random: f32,
     pub(super) occ_decay: f32,
     pub(super) occ_threshold: f32,
+    pub(super) pose_gradients: u32,
+    pub(super) frozen: u32,
+    /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
+    pub(super) pad: [u32; 2],
     pub(super) huber_delta: f32,
     pub(super) transmittance_weight: f32,
     pub(super) norm: f32,
@@ -63,7 +67,9 @@ pub struct GpuConfig {
 /// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.
 pub(super) const RAY_STRIDE: usize = 11;
 pub(super) const SAMPLE_STRIDE: usize = 6;
-pub(super) const RAY_GRAD_STRIDE: usize = 59;
+pub(super) const RAY_GRAD_STRIDE: usize = 68;
+/// Where a training ray's pose gradient (origin, direction) starts in its row of results.
+pub(super) const RAY_POSE: usize = 62;
 pub(super) const RAY_STATE_STRIDE: usize = 15;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 pub(super) const RENDER_ROUND: usize = 24;
@@ -121,7 +127,8 @@ pub(super) fn floats_per_sample_acts(enc: usize) -> u64 {
     (enc + WIDTH + DENSITY_OUT + SH_DIM + 2 * WIDTH + 3 + 1) as u64
 }
 pub(super) fn floats_per_sample_dacts() -> u64 {
-    (WIDTH + DENSITY_OUT + 2 * WIDTH + 3 + 1 + 3) as u64
+    // the last 19: the pose gradients' per-sample terms (`POSE_FLOATS` in `common.wgsl`)
+    (WIDTH + DENSITY_OUT + 2 * WIDTH + 3 + 1 + 3 + 19) as u64
 }
 
 /// Workgroups for `threads` threads of 64, as (x, y) within the per-dimension limit.

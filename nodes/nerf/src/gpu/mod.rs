@@ -17,6 +17,7 @@ mod context;
 mod kernels;
 mod layout;
 mod occupancy;
+mod poses;
 mod profile;
 
 use std::collections::VecDeque;
@@ -68,6 +69,8 @@ pub struct GpuBackend {
     pending_estimates: Option<occupancy::PendingEstimates>,
     spare_estimates: Option<wgpu::Buffer>,
     in_flight: VecDeque<InFlight>,
+    /// The last step's pose gradient per ray, when it took them.
+    pose_grads: Vec<[f32; 6]>,
     spare_staging: Vec<wgpu::Buffer>,
     packed: Vec<f32>,
     occupancy_scratch: Vec<u32>,
@@ -198,6 +201,9 @@ impl GpuBackend {
             occ_random: 0.0,
             occ_decay: 1.0,
             occ_threshold: 0.0,
+            pose_gradients: 0,
+            frozen: 0,
+            pad: [0; 2],
             huber_delta: 0.0,
             transmittance_weight: 0.0,
             norm: 0.0,
@@ -230,6 +236,7 @@ impl GpuBackend {
             pending_estimates: None,
             spare_estimates: None,
             in_flight: VecDeque::new(),
+            pose_grads: Vec::new(),
             spare_staging: Vec::new(),
             packed: Vec::new(),
             occupancy_scratch: Vec::new(),
@@ -343,7 +350,9 @@ impl GpuBackend {
         self.ctx.queue.write_buffer(&self.bufs.control, 4 * CTRL_DROPPED as u64, bytemuck::cast_slice(&[0u32; 2]));
     }
 
-    /// Uploads the grid (when changed), the first `n` rays and the configuration of a step.
+    /// Uploads the grid (when changed), the first `n` rays and the configuration of a step
+    /// (`frozen`: one that leaves the model as it is).
+    #[allow(clippy::too_many_arguments)]
     fn prepare_step(
         &mut self,
         rays: &RayBatch,
@@ -352,6 +361,7 @@ impl GpuBackend {
         march: &MarchConfig,
         loss: &LossWeights,
         adam: &AdamStep,
+        frozen: bool,
     ) {
         self.sync_occupancy(grid);
         self.upload_rays(rays, 0..n);
@@ -364,6 +374,8 @@ impl GpuBackend {
             beta2: adam.beta2,
             epsilon: adam.epsilon,
             medium_lr_factor: adam.medium_lr_factor,
+            pose_gradients: rays.pose_gradients as u32,
+            frozen: frozen as u32,
             ..self.march_config(march, grid, n)
         };
         self.write_config(&cfg);
@@ -433,6 +445,26 @@ impl GpuBackend {
         Ok(words.into_iter().map(f32::from_bits).take(n).collect())
     }
 
+    /// Grows the sample buffers after a step that asked for `total` samples and left
+    /// `dropped` rays out for want of room (logged).
+    fn grow_for(&mut self, total: u64, dropped: usize) {
+        if total <= self.capacity {
+            return;
+        }
+        let want = (total + total / 4).min(self.max_capacity);
+        if dropped > 0 {
+            log::info!(
+                "a GPU training step asked for {total} samples, its buffers hold {}: {dropped} rays whose \
+                 samples did not fit were left out of it{}",
+                self.capacity,
+                if want > self.capacity { "; the buffers grow" } else { " (the adapter holds no more)" }
+            );
+        }
+        if want > self.capacity {
+            self.resize(want, self.ray_capacity);
+        }
+    }
+
     /// Collects the statistics of finished steps (waiting for all with `block`, else for the
     /// oldest only while more than [`STATS_IN_FLIGHT`] are in flight).
     fn drain(&mut self, block: bool) -> Result<StepStats, BackendError> {
@@ -456,22 +488,8 @@ impl GpuBackend {
             }
             let w = take_mapped(&done.buffer, 4 * CONTROL_WORDS as u64)?;
             self.spare_staging.push(done.buffer);
-            let total = w[CTRL_TOTAL] as u64;
             let dropped = w[CTRL_DROPPED] as usize;
-            if total > self.capacity {
-                let want = (total + total / 4).min(self.max_capacity);
-                if dropped > 0 {
-                    log::info!(
-                        "a GPU training step asked for {total} samples, its buffers hold {}: {dropped} rays whose \
-                         samples did not fit were left out of it{}",
-                        self.capacity,
-                        if want > self.capacity { "; the buffers grow" } else { " (the adapter holds no more)" }
-                    );
-                }
-                if want > self.capacity {
-                    self.resize(want, self.ray_capacity);
-                }
-            }
+            self.grow_for(w[CTRL_TOTAL] as u64, dropped);
             out = StepStats {
                 loss: f32::from_bits(w[CTRL_LOSS]),
                 mse: f32::from_bits(w[CTRL_MSE]),
@@ -532,7 +550,7 @@ impl NerfBackend for GpuBackend {
         if n > self.ray_capacity {
             self.resize(self.capacity, n.next_power_of_two());
         }
-        self.prepare_step(rays, n, grid, march, loss, adam);
+        self.prepare_step(rays, n, grid, march, loss, adam, false);
         let staging =
             self.spare_staging.pop().unwrap_or_else(|| map_buffer(&self.ctx.device, "stats", 4 * CONTROL_WORDS as u64));
         let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
@@ -543,6 +561,9 @@ impl NerfBackend for GpuBackend {
             self.encode_forward(&mut pass, n);
             self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
             self.dispatch_per_sample(&mut pass, Kernel::Backward);
+            if rays.pose_gradients {
+                self.dispatch(&mut pass, Kernel::PoseGradients, groups_2d(n));
+            }
             self.dispatch(&mut pass, Kernel::WeightGrad, (weight_grad_groups(self.base.enc_dim), K_SPLITS));
             self.dispatch(&mut pass, Kernel::Reduce, (reduce_groups(&self.base), 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));
@@ -553,7 +574,26 @@ impl NerfBackend for GpuBackend {
         self.ctx.queue.submit([enc.finish()]);
         let status = map_for_read(&staging, 4 * CONTROL_WORDS as u64);
         self.in_flight.push_back(InFlight { buffer: staging, status, rays: n });
-        self.drain(false)
+        let stats = self.drain(false)?;
+        self.pose_grads.clear();
+        if rays.pose_gradients {
+            self.read_pose_gradients(n)?;
+        }
+        Ok(stats)
+    }
+
+    fn ray_gradients(&self) -> Option<&[[f32; 6]]> {
+        Some(&self.pose_grads)
+    }
+
+    fn frozen_ray_gradients(
+        &mut self,
+        rays: &RayBatch,
+        grid: &OccupancyGrid,
+        march: &MarchConfig,
+        loss: &LossWeights,
+    ) -> Result<Option<StepStats>, BackendError> {
+        self.frozen_pose_gradients(rays, grid, march, loss).map(Some)
     }
 
     fn flush(&mut self) -> Result<StepStats, BackendError> {

@@ -15,7 +15,7 @@ impl GpuBackend {
     ) -> Result<Vec<(&'static str, f64)>, BackendError> {
         self.ctx.check()?;
         let n = rays.len().min(self.ray_capacity);
-        self.prepare_step(rays, n, grid, march, loss, adam);
+        self.prepare_step(rays, n, grid, march, loss, adam, false);
         self.wait()?;
         let steps: Vec<(Kernel, Option<(u32, u32)>)> = vec![
             (Kernel::March, Some(groups_2d(n))),

@@ -228,6 +228,59 @@ fn renders_match_the_cpu() {
     }
 }
 
+/// Pose gradients per ray (pose refinement's input) of a frozen pass (test-time pose fitting)
+/// and of a training step equal the CPU backend's; the frozen pass leaves the model as it is.
+#[test]
+fn pose_gradients_match_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    let mut f = fixture(256);
+    // a water color that changes with the direction (it starts uniform)
+    let mut rng = Rng::new(4, 0);
+    let water = f.model.water_offset()..f.model.medium_offset();
+    f.state.params[water].iter_mut().for_each(|p| *p = rng.range(-0.5, 0.5) as f32);
+    let (mut cpu, mut gpu) = backends(&f, ctx);
+    let mut rays = f.rays.clone();
+    rays.pose_gradients = true;
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let flat = |g: &[[f32; 6]]| g.iter().flatten().copied().collect::<Vec<f32>>();
+    let compare_parts = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str, parts: &[std::ops::Range<usize>]| {
+        assert_eq!((c.len(), g.len()), (256, 256), "{what}");
+        for part in parts.iter().cloned() {
+            let pick = |v: &[[f32; 6]]| v.iter().flat_map(|r| r[part.clone()].to_vec()).collect::<Vec<f32>>();
+            let (pc, pg) = (pick(c), pick(g));
+            assert!(pc.iter().any(|v| v.abs() > 1e-6), "{what}: the CPU's gradients are zero");
+            let d = relative_difference(&pg, &pc);
+            assert!(d < 2e-3, "{what}, components {part:?}: relative difference {d}");
+        }
+    };
+    let compare = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str| compare_parts(c, g, what, &[0..3, 3..6]);
+    // rays that see only the water (a grid without cells): their direction reaches the loss
+    // through the water color alone, and their origin not at all
+    let empty = OccupancyGrid::new(f.cfg.occupancy.clone(), f.cfg.march.min_step_m);
+    cpu.frozen_ray_gradients(&rays, &empty, &f.cfg.march, &loss).unwrap();
+    gpu.frozen_ray_gradients(&rays, &empty, &f.cfg.march, &loss).unwrap();
+    compare_parts(cpu.ray_gradients().unwrap(), gpu.ray_gradients().unwrap(), "water only", &[3..6]);
+    assert!(gpu.ray_gradients().unwrap().iter().all(|g| g[..3] == [0.0; 3]));
+    let sc = cpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap().expect("the CPU takes them");
+    let sg = gpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap().expect("the GPU takes them");
+    compare(cpu.ray_gradients().unwrap(), gpu.ray_gradients().unwrap(), "frozen");
+    assert!((sc.mse - sg.mse).abs() <= 1e-4 * sc.mse.abs(), "mse {} vs {}", sc.mse, sg.mse);
+    assert!(!sg.skipped && sg.samples > 0, "{sg:?}");
+    let after = gpu.state().unwrap();
+    assert_eq!(after.adam_step, 0);
+    assert!(after.params.iter().zip(&f.state.params).all(|(a, b)| a.to_bits() == b.to_bits()), "the model moved");
+    cpu.train_step(&rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    gpu.train_step(&rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    gpu.flush().unwrap();
+    let (c, g) = (cpu.ray_gradients().unwrap().to_vec(), gpu.ray_gradients().unwrap().to_vec());
+    compare(&c, &g, "training step");
+    assert!(relative_difference(&flat(&g), &flat(&c)) < 2e-3);
+    // a step that does not ask for them has none
+    rays.pose_gradients = false;
+    gpu.train_step(&rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
+    assert!(gpu.ray_gradients().unwrap().is_empty());
+}
+
 /// A hardware adapter trains on the GPU batch, bounded by half what its buffers hold; a
 /// software one, or `gpu_samples_per_step` 0, on the CPU's.
 #[test]
