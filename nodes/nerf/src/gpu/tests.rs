@@ -561,6 +561,15 @@ fn a_gpu_trainer_learns_and_its_checkpoint_loads_on_the_cpu() {
     let rc = on_cpu.render(&all[0].pose, &all[0].intrinsics).unwrap();
     let worst = r.rgb.iter().flatten().zip(rc.rgb.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
     assert!(worst < 1e-3, "GPU and CPU renders of the same checkpoint differ by {worst}");
+    // test-time pose fitting through the GPU's pose gradients lands where the CPU's does
+    let start = nalgebra::Isometry3::translation(0.02, -0.015, 0.01) * all[0].pose;
+    let fit = crate::poses::PoseFitConfig { iterations: 10, ..Default::default() };
+    let on_gpu = t.fit_pose(&all[0].rgb, &all[0].intrinsics, &start, &fit, 7).unwrap();
+    let cpu_fit = on_cpu.fit_pose(&all[0].rgb, &all[0].intrinsics, &start, &fit, 7).unwrap();
+    assert!(on_gpu.steps > 0 && on_gpu.steps == cpu_fit.steps, "{on_gpu:?} vs {cpu_fit:?}");
+    let apart = (on_gpu.pose.translation.vector - cpu_fit.pose.translation.vector).norm();
+    let moved = (cpu_fit.pose.translation.vector - start.translation.vector).norm();
+    assert!(moved > 1e-4 && apart < 0.05 * moved, "moved {moved} m, {apart} m apart: {on_gpu:?} vs {cpu_fit:?}");
 }
 
 #[test]
