@@ -243,23 +243,23 @@ fn pose_gradients_match_the_cpu() {
     rays.pose_gradients = true;
     let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
     let flat = |g: &[[f32; 6]]| g.iter().flatten().copied().collect::<Vec<f32>>();
-    let compare_parts = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str, parts: &[std::ops::Range<usize>]| {
+    let compare_parts = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str, parts: &[(usize, usize)]| {
         assert_eq!((c.len(), g.len()), (256, 256), "{what}");
-        for part in parts.iter().cloned() {
-            let pick = |v: &[[f32; 6]]| v.iter().flat_map(|r| r[part.clone()].to_vec()).collect::<Vec<f32>>();
+        for &(from, to) in parts {
+            let pick = |v: &[[f32; 6]]| v.iter().flat_map(|r| r[from..to].to_vec()).collect::<Vec<f32>>();
             let (pc, pg) = (pick(c), pick(g));
             assert!(pc.iter().any(|v| v.abs() > 1e-6), "{what}: the CPU's gradients are zero");
             let d = relative_difference(&pg, &pc);
-            assert!(d < 2e-3, "{what}, components {part:?}: relative difference {d}");
+            assert!(d < 2e-3, "{what}, components {from}..{to}: relative difference {d}");
         }
     };
-    let compare = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str| compare_parts(c, g, what, &[0..3, 3..6]);
+    let compare = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str| compare_parts(c, g, what, &[(0, 3), (3, 6)]);
     // rays that see only the water (a grid without cells): their direction reaches the loss
     // through the water color alone, and their origin not at all
     let empty = OccupancyGrid::new(f.cfg.occupancy.clone(), f.cfg.march.min_step_m);
     cpu.frozen_ray_gradients(&rays, &empty, &f.cfg.march, &loss).unwrap();
     gpu.frozen_ray_gradients(&rays, &empty, &f.cfg.march, &loss).unwrap();
-    compare_parts(cpu.ray_gradients().unwrap(), gpu.ray_gradients().unwrap(), "water only", &[3..6]);
+    compare_parts(cpu.ray_gradients().unwrap(), gpu.ray_gradients().unwrap(), "water only", &[(3, 6)]);
     assert!(gpu.ray_gradients().unwrap().iter().all(|g| g[..3] == [0.0; 3]));
     let sc = cpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap().expect("the CPU takes them");
     let sg = gpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap().expect("the GPU takes them");
