@@ -400,6 +400,17 @@ impl GpuBackend {
         self.dispatch_per_sample(pass, Kernel::Forward);
     }
 
+    /// [`Self::encode_forward`], then compositing with the loss and the backward pass; with
+    /// `pose` each ray's pose gradient too.
+    fn encode_backward(&self, pass: &mut wgpu::ComputePass<'_>, n_rays: usize, pose: bool) {
+        self.encode_forward(pass, n_rays);
+        self.dispatch(pass, Kernel::CompositeTrain, groups_2d(n_rays));
+        self.dispatch_per_sample(pass, Kernel::Backward);
+        if pose {
+            self.dispatch(pass, Kernel::PoseGradients, groups_2d(n_rays));
+        }
+    }
+
     /// Copies the MLP weights from the parameters into their uniform buffer: in the first
     /// encoder of every call that runs the network (the parameters change only between calls).
     fn copy_weights(&self, enc: &mut wgpu::CommandEncoder) {
@@ -558,12 +569,7 @@ impl NerfBackend for GpuBackend {
         {
             let mut pass =
                 enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("step"), timestamp_writes: None });
-            self.encode_forward(&mut pass, n);
-            self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
-            self.dispatch_per_sample(&mut pass, Kernel::Backward);
-            if rays.pose_gradients {
-                self.dispatch(&mut pass, Kernel::PoseGradients, groups_2d(n));
-            }
+            self.encode_backward(&mut pass, n, rays.pose_gradients);
             self.dispatch(&mut pass, Kernel::WeightGrad, (weight_grad_groups(self.base.enc_dim), K_SPLITS));
             self.dispatch(&mut pass, Kernel::Reduce, (reduce_groups(&self.base), 1));
             self.dispatch(&mut pass, Kernel::AdamPrepare, (1, 1));

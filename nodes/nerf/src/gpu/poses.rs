@@ -3,7 +3,6 @@
 //! read back after the step that asked for them, and the frozen pass of test-time pose
 //! fitting (forward, compositing and backward with the model left as it is).
 
-use super::kernels::Kernel;
 use super::layout::*;
 use super::{BackendError, GpuBackend};
 use crate::backend::{AdamStep, LossWeights, RayBatch, StepStats};
@@ -51,10 +50,7 @@ impl GpuBackend {
         {
             let mut pass =
                 enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("frozen"), timestamp_writes: None });
-            self.encode_forward(&mut pass, n);
-            self.dispatch(&mut pass, Kernel::CompositeTrain, groups_2d(n));
-            self.dispatch_per_sample(&mut pass, Kernel::Backward);
-            self.dispatch(&mut pass, Kernel::PoseGradients, groups_2d(n));
+            self.encode_backward(&mut pass, n, true);
         }
         self.ctx.queue.submit([enc.finish()]);
         let rows = self.read_pose_gradients(n)?;
