@@ -1,28 +1,22 @@
 // The last kernel of an occupancy update, one workgroup: the mean estimate over the evaluated
-// cells (compensated sums per thread, then a tree), and from it the density above which a
-// cell is occupied, `min(cfg.occ_threshold, mean)`, into the buffer's header (as
+// cells from the partial sums of `occupancy_sums.wgsl`, and from it the density above which a
+// cell is occupied, `min(cfg.occ_threshold, mean)`, into the occupancy buffer's header (as
 // `OccupancyGrid::refresh_occupied`).
 
 @group(0) @binding(1) var<storage, read_write> occupancy: array<u32>;
+@group(0) @binding(2) var<storage, read> partials: array<f32>;
 
 var<workgroup> sums: array<f32, 64>;
 var<workgroup> counts: array<u32, 64>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_index) lid: u32) {
+    let groups = (cfg.occ_cells + OCC_SUM_CELLS - 1u) / OCC_SUM_CELLS;
     var sum = 0.0;
-    var carry = 0.0;
     var count = 0u;
-    for (var i = lid; i < cfg.occ_cells; i += 64u) {
-        let d = bitcast<f32>(occupancy[cfg.occ_cell_offset + i]);
-        if (d >= 0.0) {
-            // Kahan: the sum of millions of cells in f32 stays close to the host's f64
-            let y = d - carry;
-            let t = sum + y;
-            carry = (t - sum) - y;
-            sum = t;
-            count++;
-        }
+    for (var g = lid; g < groups; g += 64u) {
+        sum += partials[2u * g];
+        count += bitcast<u32>(partials[2u * g + 1u]);
     }
     sums[lid] = sum;
     counts[lid] = count;

@@ -7,6 +7,8 @@
 // where no keyframe saw it (NaN on the host, which WGSL cannot test for).
 
 const OCC_UNKNOWN: f32 = -1.0;
+// cells per workgroup of `occupancy_sums.wgsl` (`OCC_SUM_CELLS` in `gpu/layout.rs`)
+const OCC_SUM_CELLS: u32 = 1024u;
 const OCC_MISSING: f32 = -3.0;
 
 fn block_hash(b: vec3<i32>) -> u32 {

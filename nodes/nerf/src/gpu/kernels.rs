@@ -88,7 +88,7 @@ macro_rules! kernel {
 }
 
 /// Every kernel, in the order of [`Kernel`].
-pub const KERNELS: [KernelSpec; 18] = [
+pub const KERNELS: [KernelSpec; 19] = [
     kernel!("march", [OCCUPANCY, MARCH], [Occupancy, Rays, RaySamples, Samples, Control]),
     kernel!("dispatch_args", [], [Control]),
     kernel!("forward", [WEIGHTS, NETWORK], [Params, Rays, Samples, Control, Acts, Weights]),
@@ -105,7 +105,8 @@ pub const KERNELS: [KernelSpec; 18] = [
     kernel!("round_end", [], [Control], false, false),
     kernel!("occupancy_select", [OCCUPANCY], [Occupancy, Samples, Control]),
     kernel!("occupancy_fold", [OCCUPANCY, WEIGHTS, NETWORK], [Params, Samples, Acts, Weights, Occupancy, Control]),
-    kernel!("occupancy_limit", [OCCUPANCY], [Occupancy]),
+    kernel!("occupancy_sums", [OCCUPANCY], [Occupancy, Partials]),
+    kernel!("occupancy_limit", [OCCUPANCY], [Occupancy, Partials]),
     kernel!("pose_gradients", [], [Params, Rays, RaySamples, Samples, Dacts, RayGrads]),
 ];
 
@@ -145,6 +146,8 @@ pub enum Kernel {
     OccupancySelect,
     /// Occupancy update: σ at the points, folded into the cells' estimates.
     OccupancyFold,
+    /// Occupancy update: partial sums of the estimates.
+    OccupancySums,
     /// Occupancy update: the density above which a cell is occupied.
     OccupancyLimit,
     /// Each training ray's loss gradient with respect to its origin and direction.

@@ -84,6 +84,9 @@ pub(super) const CTRL_MSE: usize = 10;
 pub(super) const CTRL_DROPPED: usize = 11;
 /// Samples a render evaluated, summed over its rounds and chunks.
 pub(super) const CTRL_EVALUATED: usize = 13;
+/// Cells per workgroup of the occupancy update's partial sums (`OCC_SUM_CELLS` in
+/// `occupancy_lookup.wgsl`).
+pub(super) const OCC_SUM_CELLS: usize = 1024;
 /// Sample splits of the weight-gradient sums.
 pub(super) const K_SPLITS: u32 = 64;
 /// Widest encoding the kernels hold per thread (levels × features).

@@ -1,13 +1,14 @@
 //! The occupancy grid on the GPU: its copy of the host grid, and the update run on the device
-//! (`occupancy_select.wgsl`, `occupancy_fold.wgsl`, `occupancy_limit.wgsl`), whose estimates
-//! are read back without waiting and folded into the host grid a few steps later.
+//! (`occupancy_select.wgsl`, `occupancy_fold.wgsl`, `occupancy_sums.wgsl`,
+//! `occupancy_limit.wgsl`), whose estimates are read back without waiting and folded into the
+//! host grid a few steps later.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 
 use super::buffers::{map_buffer, map_for_read, storage, take_mapped};
 use super::kernels::Kernel;
-use super::layout::{GpuConfig, groups_2d};
+use super::layout::{GpuConfig, OCC_SUM_CELLS, groups_2d};
 use super::{GpuBackend, gpu_err};
 use crate::backend::{BackendError, GpuError};
 use crate::occupancy::OccupancyGrid;
@@ -93,6 +94,13 @@ impl GpuBackend {
             return Ok(());
         }
         let window = self.capacity as usize;
+        // the partial sums (two floats per workgroup) borrow the weight-gradient partials
+        let sums = 8 * n.div_ceil(OCC_SUM_CELLS) as u64;
+        if sums > self.bufs.partials.size() {
+            self.bufs.partials =
+                storage(&self.ctx.device, "partials", sums.next_power_of_two(), wgpu::BufferUsages::empty());
+            self.rebuild_bind_groups();
+        }
         let bytes = 4 * n as u64;
         let staging = match self.spare_estimates.take() {
             Some(b) if b.size() >= bytes => b,
@@ -117,6 +125,7 @@ impl GpuBackend {
                 self.dispatch(&mut pass, Kernel::DispatchArgs, (1, 1));
                 self.dispatch_per_sample(&mut pass, Kernel::OccupancyFold);
                 if last {
+                    self.dispatch(&mut pass, Kernel::OccupancySums, groups_2d(64 * n.div_ceil(OCC_SUM_CELLS)));
                     self.dispatch(&mut pass, Kernel::OccupancyLimit, (1, 1));
                 }
             }

@@ -329,7 +329,9 @@ fn occupancy_updates_on_the_gpu_match_the_cpu() {
     let before = f.grid.estimates();
     let redrawn = (0..n).filter(|&i| !f.grid.is_occupied(i) && !before[i].is_nan() && before[i] != c[i]).count();
     assert!(redrawn > 0, "no unoccupied cell was evaluated");
-    let (lc, lg) = (on_cpu.occupied_limit(), on_gpu.occupied_limit());
+    // the density above which the device's copy counts a cell occupied
+    let on_device = gpu.read_buffer(&gpu.bufs.occupancy, gpu.base.occ_keys_offset as u64 - 4, 1).unwrap()[0];
+    let (lc, lg) = (on_cpu.occupied_limit(), on_device);
     assert!((lc - lg).abs() <= 1e-4 * lc.abs().max(1e-6), "occupied above {lc} on the CPU, {lg} on the GPU");
     let (oc, og) = (on_cpu.occupied_count(), on_gpu.occupied_count());
     assert!(oc.abs_diff(og) <= n / 1000 + 1, "occupied cells: cpu {oc}, gpu {og}");
