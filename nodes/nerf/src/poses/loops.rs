@@ -10,7 +10,7 @@
 
 use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 /// Loop constraints (`NerfConfig::poses.loops`); they act only with pose refinement on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -145,24 +145,53 @@ pub(crate) struct Place {
 }
 
 /// The pairs (earlier id, later id) a loop may tie: for each keyframe, the nearest earlier one
-/// at least `min_gap_s` before it, within `max_distance_m` and `max_angle_rad`.
+/// at least `min_gap_s` before it, within `max_distance_m` and `max_angle_rad` (ties to the
+/// lowest id). The keyframes are binned in cubes of `max_distance_m`, so that each looks only
+/// at the 27 cubes around it: a long survey's thousands of keyframes cost about linear time,
+/// not quadratic.
 pub(crate) fn candidate_pairs(places: &[Place], config: &LoopClosureConfig) -> Vec<(u64, u64)> {
-    let gap_ns = (config.min_gap_s * 1e9) as u64;
-    let axis = |p: &Place| p.pose.rotation * Vector3::z();
+    let size = config.max_distance_m;
+    let cube = |p: &Place| p.pose.translation.vector.map(|v| (v / size).floor().clamp(-1e15, 1e15) as i64);
+    let mut cubes: HashMap<Vector3<i64>, Vec<usize>> = HashMap::new();
+    for (i, p) in places.iter().enumerate() {
+        cubes.entry(cube(p)).or_default().push(i);
+    }
     let mut pairs = Vec::new();
     for later in places {
-        let nearest = places
-            .iter()
-            .filter(|e| e.stamp_ns.saturating_add(gap_ns) <= later.stamp_ns)
-            .filter(|e| axis(e).dot(&axis(later)).clamp(-1.0, 1.0).acos() <= config.max_angle_rad)
-            .map(|e| ((e.pose.translation.vector - later.pose.translation.vector).norm(), e.id))
-            .filter(|(d, _)| *d <= config.max_distance_m)
-            .min_by(|a, b| a.0.total_cmp(&b.0));
-        if let Some((_, earlier)) = nearest {
+        let c = cube(later);
+        let mut near = Vec::new();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(v) = cubes.get(&(c + Vector3::new(dx, dy, dz))) {
+                        near.extend(v.iter().map(|&i| &places[i]));
+                    }
+                }
+            }
+        }
+        if let Some(earlier) = nearest_earlier(later, near.into_iter(), config) {
             pairs.push((earlier, later.id));
         }
     }
     pairs
+}
+
+/// The nearest of `others` that `later` may tie a loop to (at least `min_gap_s` before it,
+/// within `max_distance_m` and `max_angle_rad`), the lowest id among equally near ones.
+fn nearest_earlier<'a>(
+    later: &Place,
+    others: impl Iterator<Item = &'a Place>,
+    config: &LoopClosureConfig,
+) -> Option<u64> {
+    let gap_ns = (config.min_gap_s * 1e9) as u64;
+    let axis = |p: &Place| p.pose.rotation * Vector3::z();
+    others
+        .filter(|e| e.stamp_ns.saturating_add(gap_ns) <= later.stamp_ns)
+        .filter(|e| axis(e).dot(&axis(later)).clamp(-1.0, 1.0).acos() <= config.max_angle_rad)
+        .map(|e| ((e.pose.translation.vector - later.pose.translation.vector).norm(), e.id))
+        .filter(|(d, _)| *d <= config.max_distance_m)
+        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+        .map(|(_, id)| id)
 }
 
 /// Which of the `candidates` are due for a registration at `step`, in the order to register
@@ -306,5 +335,30 @@ mod tests {
         assert_eq!(pairs, vec![(2, 3), (1, 4), (0, 5)]);
         let strict = LoopClosureConfig { max_distance_m: 1.0, ..Default::default() };
         assert!(candidate_pairs(&places, &strict).is_empty());
+    }
+
+    /// The binned search finds what comparing every pair finds, on a random survey with
+    /// keyframes on both sides of cube borders.
+    #[test]
+    fn the_binned_search_finds_the_pairs_every_pair_finds() {
+        let mut rng = uw_common::Rng::new(3, 0);
+        let config = LoopClosureConfig::default();
+        let places: Vec<Place> = (0..400)
+            .map(|i| {
+                let tilt = UnitQuaternion::from_scaled_axis(Vector3::new(
+                    std::f64::consts::PI + rng.range(-0.4, 0.4),
+                    rng.range(-0.4, 0.4),
+                    rng.range(-3.0, 3.0),
+                ));
+                let at = Translation3::new(rng.range(-6.0, 6.0), rng.range(-6.0, 6.0), rng.range(1.0, 3.0));
+                Place { id: i, stamp_ns: i * 500_000_000, pose: Isometry3::from_parts(at, tilt) }
+            })
+            .collect();
+        let every_pair: Vec<(u64, u64)> = places
+            .iter()
+            .filter_map(|later| nearest_earlier(later, places.iter(), &config).map(|e| (e, later.id)))
+            .collect();
+        assert!(every_pair.len() > 100, "{} pairs", every_pair.len());
+        assert_eq!(candidate_pairs(&places, &config), every_pair);
     }
 }
