@@ -1,5 +1,5 @@
-//! The backend trait: what a compute backend (CPU here, GPU later) does for the trainer, call
-//! for call, so two backends can be compared on the same inputs.
+//! The backend trait: what a compute backend (the CPU's in `cpu.rs`, the GPU's in `gpu/`) does
+//! for the trainer, call for call, so two backends can be compared on the same inputs.
 
 use crate::config::TrainConfig;
 use crate::march::MarchConfig;
