@@ -80,7 +80,7 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
             for (var b = 0u; b < WIDTH; b++) {
                 v += h[b] * wt(c0 + (DENSITY_OUT + a) * WIDTH + b);
             }
-            dacts[dacts_pose() + i * POSE_FLOATS + 3u + a] = v;
+            dacts[dacts_pose() + i * POSE_FLOATS + 3u + a] = select(v * cfg.view_weight, v, a == 0u);
         }
     }
     // density MLP: 16 → 64 (through the ReLU of h1)
@@ -111,6 +111,8 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
             for (var b = 0u; b < WIDTH; b++) {
                 v += h1[b] * wt(a * WIDTH + b);
             }
+            // through the level's annealing weight to the level's own features
+            v *= level_weight(level);
             dv[k] = v;
             if (v != 0.0 && cfg.frozen == 0u) {
                 for (var j = 0u; j < 8u; j++) {

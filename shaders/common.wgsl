@@ -46,8 +46,10 @@ struct Config {
     // whether it leaves the model as it is (no hash gradient: test-time pose fitting)
     pose_gradients: u32,
     frozen: u32,
+    // coarse-to-fine annealing (BARF, `poses::Annealing`): the weight of the color input's
+    // view terms beyond the constant one, and (`level_weights`) of each level's features
+    view_weight: f32,
     pad0: u32,
-    pad1: u32,
     huber_delta: f32,
     transmittance_weight: f32,
     norm: f32,
@@ -64,6 +66,11 @@ struct Config {
     // the hash grid's scale per level, four to an element (at a multiple of 16 bytes, as a
     // uniform array must be: the fields above are 52 words)
     scales: array<vec4<f32>, 8>,
+    level_weights: array<vec4<f32>, 8>,
+}
+
+fn level_weight(level: u32) -> f32 {
+    return cfg.level_weights[level >> 2u][level & 3u];
 }
 
 @group(0) @binding(0) var<uniform> cfg: Config;

@@ -23,7 +23,8 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
     var x: array<f32, 32>;
     for (var k = 0u; k < DENSITY_OUT; k++) {
         x[k] = d[k];
-        x[DENSITY_OUT + k] = shv[k];
+        // the view terms beyond the constant one weighed by the annealing
+        x[DENSITY_OUT + k] = select(shv[k] * cfg.view_weight, shv[k], k == 0u);
     }
     for (var k = 0u; k < COLOR_IN; k++) {
         acts[acts_col_in() + i * COLOR_IN + k] = x[k];

@@ -28,7 +28,7 @@ fn encode_sample(i: u32) {
             for (var j = 0u; j < 8u; j++) {
                 a += c.w[j] * params[table + c.idx[j] * f + k];
             }
-            acts[row + level * f + k] = a;
+            acts[row + level * f + k] = a * level_weight(level);
         }
     }
 }

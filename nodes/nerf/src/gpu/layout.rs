@@ -46,8 +46,9 @@ pub struct GpuConfig {
     pub(super) occ_threshold: f32,
     pub(super) pose_gradients: u32,
     pub(super) frozen: u32,
+    pub(super) view_weight: f32,
     /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
-    pub(super) pad: [u32; 2],
+    pub(super) pad: u32,
     pub(super) huber_delta: f32,
     pub(super) transmittance_weight: f32,
     pub(super) norm: f32,
@@ -62,6 +63,7 @@ pub struct GpuConfig {
     pub(super) exposure_offset: u32,
     pub(super) exposure_slots: u32,
     pub(super) scales: [f32; 32],
+    pub(super) level_weights: [f32; 32],
 }
 
 /// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.

@@ -203,7 +203,8 @@ impl GpuBackend {
             occ_threshold: 0.0,
             pose_gradients: 0,
             frozen: 0,
-            pad: [0; 2],
+            view_weight: 1.0,
+            pad: 0,
             huber_delta: 0.0,
             transmittance_weight: 0.0,
             norm: 0.0,
@@ -218,6 +219,7 @@ impl GpuBackend {
             exposure_offset: model.exposure_offset() as u32,
             exposure_slots: model.exposure_slots as u32,
             scales,
+            level_weights: [1.0; 32],
         };
         let pipelines = kernels::Pipelines::new(device, ctx.float_atomics);
         let params = model.init::<f32>(seed);
@@ -376,7 +378,7 @@ impl GpuBackend {
             medium_lr_factor: adam.medium_lr_factor,
             pose_gradients: rays.pose_gradients as u32,
             frozen: frozen as u32,
-            ..self.march_config(march, grid, n)
+            ..annealed(self.march_config(march, grid, n), &rays.annealing)
         };
         self.write_config(&cfg);
     }
@@ -516,6 +518,15 @@ impl GpuBackend {
     }
 }
 
+/// `cfg` with the coarse-to-fine annealing of a batch (level and view weights; none: ones).
+fn annealed(cfg: GpuConfig, annealing: &crate::poses::Annealing) -> GpuConfig {
+    let mut level_weights = [1.0; 32];
+    for (w, &a) in level_weights.iter_mut().zip(&annealing.levels) {
+        *w = a;
+    }
+    GpuConfig { level_weights, view_weight: annealing.view.unwrap_or(1.0), ..cfg }
+}
+
 /// [`NerfBackend::step_batch`] on an adapter: a hardware one takes `gpu_samples_per_step`
 /// (and `gpu_max_rays_per_step`) up to half the `max_capacity` samples its buffers can hold,
 /// leaving room for a step that marches more than it aimed at; a software one, or
@@ -634,7 +645,7 @@ impl NerfBackend for GpuBackend {
             self.upload_rays(rays, lo..lo + chunk);
             let cfg = GpuConfig {
                 with_water: (view == MediumView::WithWater) as u32,
-                ..self.march_config(march, grid, chunk)
+                ..annealed(self.march_config(march, grid, chunk), &rays.annealing)
             };
             self.write_config(&cfg);
             let mut enc =

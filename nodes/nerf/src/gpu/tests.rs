@@ -281,6 +281,37 @@ fn pose_gradients_match_the_cpu() {
     assert!(gpu.ray_gradients().unwrap().is_empty());
 }
 
+/// Coarse-to-fine annealing (BARF) weighs the same levels and view terms on both backends: a
+/// training step's gradients, a render, and the pose gradients of a frozen pass agree.
+#[test]
+fn annealed_steps_renders_and_pose_gradients_match_the_cpu() {
+    let Some(ctx) = context(true) else { return };
+    let Some(second) = context(true) else { return };
+    let mut f = fixture(1024);
+    let levels = f.model.grid.levels();
+    f.rays.annealing = crate::poses::Annealing {
+        levels: (0..levels).map(|l| [1.0, 1.0, 0.5].get(l).copied().unwrap_or(0.0)).collect(),
+        view: Some(0.3),
+    };
+    one_step_matches_on(ctx, &f);
+    let (mut cpu, mut gpu) = backends(&f, second);
+    let n = f.rays.len();
+    let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
+    let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
+    cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_c, &mut d_c).unwrap();
+    gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_g, &mut d_g).unwrap();
+    let worst = rgb_c.iter().flatten().zip(rgb_g.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst < 2e-4, "annealed renders differ by {worst}");
+    let mut rays = f.rays.clone();
+    rays.pose_gradients = true;
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    cpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap();
+    gpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap();
+    let flat = |g: &[[f32; 6]]| g.iter().flatten().copied().collect::<Vec<f32>>();
+    let d = relative_difference(&flat(gpu.ray_gradients().unwrap()), &flat(cpu.ray_gradients().unwrap()));
+    assert!(d < 2e-3, "annealed pose gradients differ by {d} (relative)");
+}
+
 /// A hardware adapter trains on the GPU batch, bounded by half what its buffers hold; a
 /// software one, or `gpu_samples_per_step` 0, on the CPU's.
 #[test]
