@@ -6,32 +6,20 @@
 @group(0) @binding(1) var<storage, read_write> occupancy: array<u32>;
 @group(0) @binding(2) var<storage, read> partials: array<f32>;
 
-var<workgroup> sums: array<f32, 64>;
-var<workgroup> counts: array<u32, 64>;
-
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_index) lid: u32) {
     let groups = (cfg.occ_cells + OCC_SUM_CELLS - 1u) / OCC_SUM_CELLS;
     var sum = 0.0;
-    var count = 0u;
+    var count = 0.0;
     for (var g = lid; g < groups; g += 64u) {
         sum += partials[2u * g];
-        count += bitcast<u32>(partials[2u * g + 1u]);
+        count += partials[2u * g + 1u];
     }
-    sums[lid] = sum;
-    counts[lid] = count;
-    workgroupBarrier();
-    for (var half = 32u; half > 0u; half >>= 1u) {
-        if (lid < half) {
-            sums[lid] += sums[lid + half];
-            counts[lid] += counts[lid + half];
-        }
-        workgroupBarrier();
-    }
+    let total = workgroup_sum_count(lid, sum, count);
     if (lid == 0u) {
         var mean = 0.0;
-        if (counts[0] > 0u) {
-            mean = sums[0] / f32(counts[0]);
+        if (total.y > 0.0) {
+            mean = total.x / total.y;
         }
         occupancy[cfg.occ_keys_offset - 4u] = bitcast<u32>(min(cfg.occ_threshold, mean));
     }

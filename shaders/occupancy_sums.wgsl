@@ -1,12 +1,9 @@
 // The next to last kernel of an occupancy update: the sum and count of the evaluated cells'
 // estimates, one workgroup per OCC_SUM_CELLS cells (each thread a compensated sum, then a
-// tree), into `partials` (sum, then the count's bits) for `occupancy_limit.wgsl`.
+// tree), into `partials` (sum, then count) for `occupancy_limit.wgsl`.
 
 @group(0) @binding(1) var<storage, read> occupancy: array<u32>;
 @group(0) @binding(2) var<storage, read_write> partials: array<f32>;
-
-var<workgroup> sums: array<f32, 64>;
-var<workgroup> counts: array<u32, 64>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -26,18 +23,9 @@ fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: v
             count++;
         }
     }
-    sums[lid] = sum;
-    counts[lid] = count;
-    workgroupBarrier();
-    for (var half = 32u; half > 0u; half >>= 1u) {
-        if (lid < half) {
-            sums[lid] += sums[lid + half];
-            counts[lid] += counts[lid + half];
-        }
-        workgroupBarrier();
-    }
+    let total = workgroup_sum_count(lid, sum, f32(count));
     if (lid == 0u) {
-        partials[2u * group] = sums[0];
-        partials[2u * group + 1u] = bitcast<f32>(counts[0]);
+        partials[2u * group] = total.x;
+        partials[2u * group + 1u] = total.y;
     }
 }

@@ -44,6 +44,7 @@ pub enum Buf {
 
 const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
 const OCCUPANCY: &str = include_str!("../../../../shaders/occupancy_lookup.wgsl");
+const SUM_COUNT: &str = include_str!("../../../../shaders/sum_count.wgsl");
 const MARCH: &str = include_str!("../../../../shaders/march_lib.wgsl");
 const WEIGHTS: &str = include_str!("../../../../shaders/weights.wgsl");
 const NETWORK: &str = include_str!("../../../../shaders/network.wgsl");
@@ -105,8 +106,8 @@ pub const KERNELS: [KernelSpec; 19] = [
     kernel!("round_end", [], [Control], false, false),
     kernel!("occupancy_select", [OCCUPANCY], [Occupancy, Samples, Control]),
     kernel!("occupancy_fold", [OCCUPANCY, WEIGHTS, NETWORK], [Params, Samples, Acts, Weights, Occupancy, Control]),
-    kernel!("occupancy_sums", [OCCUPANCY], [Occupancy, Partials]),
-    kernel!("occupancy_limit", [OCCUPANCY], [Occupancy, Partials]),
+    kernel!("occupancy_sums", [OCCUPANCY, SUM_COUNT], [Occupancy, Partials]),
+    kernel!("occupancy_limit", [OCCUPANCY, SUM_COUNT], [Occupancy, Partials]),
     kernel!("pose_gradients", [], [Params, Rays, RaySamples, Samples, Dacts, RayGrads]),
 ];
 
