@@ -12,8 +12,9 @@ use crate::occupancy::OccupancyGrid;
 impl GpuBackend {
     /// Reads the pose gradients of the step just submitted (`n` rays) into `pose_grads`,
     /// waiting for it; none when its loss or a gradient is not finite (as on the CPU).
-    /// Returns the rows of per-ray results (loss and squared error at 54 and 55).
-    pub(super) fn read_pose_gradients(&mut self, n: usize) -> Result<Vec<f32>, BackendError> {
+    /// Returns the rows of per-ray results (loss and squared error at 54 and 55) and the
+    /// control words (as floats).
+    pub(super) fn read_pose_gradients(&mut self, n: usize) -> Result<(Vec<f32>, Vec<f32>), BackendError> {
         let rows = self.read_buffer(&self.bufs.ray_grads, 0, n * RAY_GRAD_STRIDE)?;
         let control = self.read_buffer(&self.bufs.control, 0, CONTROL_WORDS)?;
         self.pose_grads.clear();
@@ -23,7 +24,7 @@ impl GpuBackend {
         if flagged || self.pose_grads.iter().flatten().any(|g| !g.is_finite()) {
             self.pose_grads.clear();
         }
-        Ok(rows)
+        Ok((rows, control))
     }
 
     /// [`crate::backend::NerfBackend::frozen_ray_gradients`] on the device.
@@ -53,8 +54,7 @@ impl GpuBackend {
             self.encode_backward(&mut pass, n, true);
         }
         self.ctx.queue.submit([enc.finish()]);
-        let rows = self.read_pose_gradients(n)?;
-        let control = self.read_buffer(&self.bufs.control, 0, CONTROL_WORDS)?;
+        let (rows, control) = self.read_pose_gradients(n)?;
         let (total, dropped) = (control[CTRL_TOTAL].to_bits() as u64, control[CTRL_DROPPED].to_bits() as usize);
         self.grow_for(total, dropped);
         let norm = 1.0 / (3 * n) as f64;
