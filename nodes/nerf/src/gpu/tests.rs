@@ -106,6 +106,24 @@ fn backends(f: &Fixture, ctx: GpuContext) -> (CpuBackend, GpuBackend) {
     (cpu, gpu)
 }
 
+/// The fixture's rays rendered on both backends: per backend the colors, depths and samples
+/// evaluated.
+#[allow(clippy::type_complexity)]
+fn render_both(
+    f: &Fixture,
+    cpu: &mut CpuBackend,
+    gpu: &mut GpuBackend,
+    view: MediumView,
+) -> [(Vec<[f32; 3]>, Vec<f32>, usize); 2] {
+    let n = f.rays.len();
+    let on = |b: &mut dyn NerfBackend| {
+        let (mut rgb, mut depth) = (vec![[0.0; 3]; n], vec![0.0; n]);
+        let samples = b.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb, &mut depth).unwrap();
+        (rgb, depth, samples)
+    };
+    [on(cpu), on(gpu)]
+}
+
 /// ‖a − b‖ / ‖b‖ over a range.
 fn relative_difference(a: &[f32], b: &[f32]) -> f64 {
     let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
@@ -209,10 +227,7 @@ fn renders_match_the_cpu() {
     for mut gpu in [one_chunk, chunked] {
         for view in [MediumView::WithWater, MediumView::WaterFree] {
             let n = f.rays.len();
-            let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
-            let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
-            let on_cpu = cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_c, &mut d_c).unwrap();
-            let samples = gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb_g, &mut d_g).unwrap();
+            let [(rgb_c, d_c, on_cpu), (rgb_g, d_g, samples)] = render_both(&f, &mut cpu, &mut gpu, view);
             let capacity = gpu.sample_capacity();
             assert!(samples > n, "{samples} samples for {n} rays");
             // both march in rounds and stop each ray once it is opaque
@@ -295,11 +310,7 @@ fn annealed_steps_renders_and_pose_gradients_match_the_cpu() {
     };
     one_step_matches_on(ctx, &f);
     let (mut cpu, mut gpu) = backends(&f, second);
-    let n = f.rays.len();
-    let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
-    let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
-    cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_c, &mut d_c).unwrap();
-    gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_g, &mut d_g).unwrap();
+    let [(rgb_c, ..), (rgb_g, ..)] = render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater);
     let worst = rgb_c.iter().flatten().zip(rgb_g.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
     assert!(worst < 2e-4, "annealed renders differ by {worst}");
     let mut rays = f.rays.clone();
@@ -509,12 +520,8 @@ fn the_default_model_matches_the_cpu_with_the_medium_and_exposures_off_and_on() 
         let f = fixture_with(cfg, 512);
         assert_eq!((f.model.grid.levels(), f.model.grid.table_size()), (16, 1 << 19));
         let (mut cpu, mut gpu) = backends(&f, ctx);
-        let n = f.rays.len();
-        let (mut rgb_c, mut d_c) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        let (mut rgb_g, mut d_g) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        cpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_c, &mut d_c).unwrap();
-        gpu.render_rays(&f.rays, &f.grid, &f.cfg.march, MediumView::WithWater, &mut rgb_g, &mut d_g).unwrap();
-        for r in 0..n {
+        let [(rgb_c, ..), (rgb_g, ..)] = render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater);
+        for r in 0..f.rays.len() {
             for k in 0..3 {
                 let (a, b) = (rgb_c[r][k], rgb_g[r][k]);
                 assert!((a - b).abs() < 2e-4, "medium {medium}, exposure {exposure}, ray {r}: {a} vs {b}");
