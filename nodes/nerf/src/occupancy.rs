@@ -4,9 +4,9 @@
 //! they live in blocks of 8³ found through a hash map, so the world has no bounds. Each cell
 //! keeps a running density estimate (Instant-NGP: `max(decay·old, σ(random point in the
 //! cell))`; the cells and points come from a hash of the cell's index and a seed per update,
-//! the same on every backend) and is occupied while its optical thickness over one smallest marching step
-//! (Instant-NGP's measure) is above `min(threshold, mean over cells)`. Cells never evaluated yet are occupied. Ray marching skips cells
-//! that are missing or unoccupied.
+//! the same on every backend) and is occupied while its optical thickness over one smallest
+//! marching step (Instant-NGP's measure) is above `min(threshold, mean over cells)`. Cells
+//! never evaluated yet are occupied. Ray marching skips cells that are missing or unoccupied.
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
