@@ -60,12 +60,13 @@ nerf_node:
     water_fit_max_keyframes: 64
     # A water fit is used only when the NeRF's depth agrees between the keyframes (within 3 %)
     # at this share or more of the projections of its surface points into other keyframes,
-    # 0-1: a young model's depth disagrees, and a fit on it can restore worse than the NeRF's
-    # own water (on the bundled dive: 28-39 % in the first 80 s, 46-58 % later, 59-65 % for
-    # models trained 3-5 min). Occlusions lower it on rugged ground. A channel whose veiling
+    # 0-1, and when, fitted to half the keyframes, it predicts the other half better than the
+    # NeRF's own water (on the bundled dive the agreement is 28-39 % in the first 80 s, 46-58 %
+    # later; 17-28 % in turbid water, where fits still restored better than the NeRF's water).
+    # Occlusions lower it on rugged ground. A channel whose veiling
     # light ends at its bound (the ranges do not pin its saturation down) is restored only
     # within the ranges the fit saw (up to 1.5 times the farthest, with falling confidence).
-    water_fit_min_depth_agreement: 0.42
+    water_fit_min_depth_agreement: 0.15
     # With restore_water: model, divide each restored keyframe by its exposure relative to the
     # model first (one gain, fitted to a render through the water at its pose, within
     # [1/2, 2]), so that auto-exposure flicker is not restored with the scene. With fit, the

@@ -621,11 +621,12 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
                 if let Some(fit) = water.fit() {
                     log::info!(
                         "water refitted to {} keyframes ({} surface points, {} observations, depth agreement \
-                         {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+                         {:.0}%, {}): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
                         water.fitted_keyframes().len(),
                         fit.points.len(),
                         fit.observations,
                         100.0 * fit.depth_agreement,
+                        fit.held_out.map_or_else(|| "no held-out prediction".into(), |h| h.to_string()),
                         fit.medium.attenuation,
                         fit.medium.backscatter,
                         fit.water

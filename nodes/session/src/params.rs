@@ -56,7 +56,8 @@ pub struct NodeSettings {
     pub water_fit_max_keyframes: usize,
     /// A water fit is used only when the NeRF's depth agrees between the keyframes at least at
     /// this share of the fitted points' projections ([`uw_water::fit::WaterFit::depth_agreement`]),
-    /// 0–1. Default 0.42.
+    /// 0–1, and predicts the keyframes left out of it better than the NeRF's own water. Default
+    /// 0.15 ([`uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT`]).
     pub water_fit_min_depth_agreement: f32,
     /// With `restore_water: model`: restored frames are first divided by their exposure
     /// relative to the model (one gain, fitted to a render through the water at the keyframe's

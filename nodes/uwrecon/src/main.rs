@@ -250,9 +250,9 @@ struct RestoreArgs {
     #[arg(long, default_value = "fit", value_parser = parse_water)]
     water: uwrecon::restore::WaterSource,
     /// A water fit is used only when the NeRF's depth agrees between the frames (within 3 %) at
-    /// this share or more of its surface points' projections into other frames, in [0, 1]: a
-    /// model still learning the scene has a depth that disagrees, and a fit on it restores
-    /// worse than no fit. Below it, the NeRF's own water, and the reason is printed.
+    /// this share or more of its surface points' projections into other frames, in [0, 1], and
+    /// when, fitted to half the frames, it predicts the other half better than the NeRF's own
+    /// water. Otherwise the NeRF's own water, and the reason is printed.
     #[arg(long, default_value_t = uw_water::fit::DEFAULT_MIN_DEPTH_AGREEMENT)]
     min_depth_agreement: f32,
     /// With `--water model`: do not divide each frame by its exposure relative to the model
@@ -547,12 +547,13 @@ fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
     if let Some(w) = &s.water {
         match w.source {
             uwrecon::restore::WaterSource::Fit => println!(
-                "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}, depth agreement {:.0}%): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
+                "water fitted to {} frames ({} surface points, {} observations, rms {:.4?}, depth agreement {:.0}%, {}): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}",
                 w.fit_frames,
                 w.fit_points,
                 w.fit_observations,
                 w.fit_rms,
                 100.0 * w.fit_depth_agreement,
+                uwrecon::restore::held_out_summary(w.fit_held_out.as_ref()),
                 w.attenuation,
                 w.backscatter,
                 w.color

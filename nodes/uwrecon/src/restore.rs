@@ -84,6 +84,8 @@ pub struct WaterReport {
     pub fit_channels: Option<[uw_water::fit::ChannelFit; 3]>,
     /// The ranges the fit's curves were measured over ([`WaterFit::ranges_seen`]), metres.
     pub fit_ranges_seen_m: [f32; 2],
+    /// How well the fit predicted views left out of it ([`WaterFit::held_out`]).
+    pub fit_held_out: Option<uw_water::fit::HeldOutPrediction>,
     /// Why the fit was not used, when it failed or was not trusted ([`WaterFit::trust`]).
     pub fit_failed: Option<String>,
 }
@@ -151,6 +153,7 @@ impl WaterReport {
         self.fit_depth_agreement = fit.depth_agreement;
         self.fit_channels = Some(fit.channels());
         self.fit_ranges_seen_m = fit.ranges_seen;
+        self.fit_held_out = fit.held_out;
     }
 
     /// A refused fit's size and how sure it was, for the messages: `None` when the fit was used
@@ -158,15 +161,21 @@ impl WaterReport {
     pub fn refused_fit(&self) -> Option<String> {
         (self.source == WaterSource::Model && self.fit_channels.is_some()).then(|| {
             format!(
-                "the fit not used: {} frames, {} surface points, depth agreement {:.0} %, ranges seen {:.1}-{:.1} m",
+                "the fit not used: {} frames, {} surface points, depth agreement {:.0} %, {}, ranges seen {:.1}-{:.1} m",
                 self.fit_frames,
                 self.fit_points,
                 100.0 * self.fit_depth_agreement,
+                held_out_summary(self.fit_held_out.as_ref()),
                 self.fit_ranges_seen_m[0],
                 self.fit_ranges_seen_m[1],
             )
         })
     }
+}
+
+/// A fit's cross-validated prediction in words, for the messages.
+pub fn held_out_summary(held_out: Option<&uw_water::fit::HeldOutPrediction>) -> String {
+    held_out.map_or_else(|| "no held-out prediction (too few views or points)".into(), |h| h.to_string())
 }
 
 /// The NeRF's own water, as reported.
@@ -184,6 +193,7 @@ fn model_report(trainer: &Trainer) -> WaterReport {
         fit_depth_agreement: 0.0,
         fit_channels: None,
         fit_ranges_seen_m: [0.0; 2],
+        fit_held_out: None,
         fit_failed: None,
     }
 }

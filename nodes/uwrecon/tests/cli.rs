@@ -498,17 +498,22 @@ fn train_then_render_a_dense_dataset() {
     // restored frames: every frame of the bag in bag order, the frame's size, the water fitted to
     // the bag's frames printed
     let restored = dir.path().join("restored");
-    // a model this young: its depth disagrees between frames, and the fit is refused, saying why
+    // a model this young: its depth disagrees between frames, below what is asked here, and the
+    // fit is refused, saying why
     let restore_args =
         ["restore", s(&bag), "--model", s(&model), "--out", s(&restored), "--depth-scale", "0.25", "--quiet"];
-    let refused = ok(&restore_args);
+    let refused = ok(&[&restore_args[..], &["--min-depth-agreement", "0.99"]].concat());
     assert!(refused.contains("no fit used: the depth agrees between views at"), "{refused}");
+    // how the refused fit predicted the frames left out of it
+    assert!(refused.contains("held-out skill") || refused.contains("no held-out prediction"), "{refused}");
     // with what the refused fit found, per channel
     assert!(refused.contains("the fit not used: ") && refused.contains("  green attenuation"), "{refused}");
     assert!(!restored.join("water.json").exists(), "a refused fit is not kept");
     // that check waived, the fit is used
     let out = ok(&[&restore_args[..], &["--min-depth-agreement", "0"]].concat());
     assert!(out.contains("water fitted to") && out.contains("veiling light"), "{out}");
+    // judged on the frames left out of it, beside the NeRF's own water
+    assert!(out.contains("held-out skill") && out.contains("the water it would replace"), "{out}");
     // scored against the dive's water-free truth, every frame
     assert!(out.contains(&format!("against the water-free truth ({frames} frames)")), "{out}");
     let ssim_of = |name: &str| -> f64 {
@@ -765,6 +770,13 @@ fn run_writes_model_dataset_renders_report_and_recording() {
         "fit" => {
             assert!(w["fit_failed"].is_null() && w["fit_points"].as_u64().unwrap() >= 50, "{w}");
             assert_eq!(w["fit_channels"].as_array().map(Vec::len), Some(3), "{w}");
+            // a fit used predicted the frames left out of it better than the NeRF's water
+            let h = &w["fit_held_out"];
+            if !h.is_null() {
+                let square =
+                    |k: &str| h[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap().powi(2)).sum::<f64>();
+                assert!(square("rms") < square("fallback_rms"), "{w}");
+            }
             assert!(out.join("model/water.json").exists(), "the fit is kept with the model");
         }
         "model" => {

@@ -30,6 +30,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::WaterError;
+pub use holdout::HeldOutPrediction;
 use uw_nerf::Intrinsics;
 use uw_nerf::composite::Medium;
 
@@ -42,10 +43,11 @@ pub const MAX_VIEWS: usize = 1000;
 /// Largest veiling light `B∞` the fit gives.
 pub const MAX_VEILING_LIGHT: f64 = 1.5;
 
-/// Default fewest [`WaterFit::depth_agreement`] a fit needs to be used: the depth of a model
-/// still learning the scene disagrees between views, and a fit on it restores worse than no fit
-/// (docs/medium.md).
-pub const DEFAULT_MIN_DEPTH_AGREEMENT: f32 = 0.42;
+/// Default fewest [`WaterFit::depth_agreement`] a fit needs to be used, a floor for depth that
+/// hardly holds between views at all. Above it the held-out prediction
+/// ([`WaterFit::held_out`]) decides: fits at 17–46 % agreement, which the earlier 0.42 refused,
+/// restored better than the NeRF's own water (docs/medium.md, "Held-out prediction").
+pub const DEFAULT_MIN_DEPTH_AGREEMENT: f32 = 0.15;
 
 /// The z-depth of a render (along the optical axis, metres) at any resolution, read at the
 /// pixels of a frame of another size by bilinear interpolation (the nearest tap beside pixels
@@ -214,6 +216,9 @@ pub struct WaterFit {
     /// The 5th and 95th percentile of the observations' ranges, metres: where the fitted
     /// curves are measured rather than extrapolated.
     pub ranges_seen: [f32; 2],
+    /// How well the water fitted to half the views predicts the other half (two-fold
+    /// cross-validation); `None` with too few views or points to tell.
+    pub held_out: Option<HeldOutPrediction>,
 }
 
 /// One channel of a fit, as reported: the fitted water and how sure the fit is of it.
@@ -257,11 +262,12 @@ impl WaterFit {
         })
     }
 
-    /// Whether the fit can be used: `Ok` when its depth agreed between views at least at
-    /// `min_depth_agreement` of the points' projections and its water is finite, else why not.
-    /// A veiling light at its bound does not refuse the fit (its curve still explains the
-    /// ranges seen, docs/medium.md); restoration trusts that channel only within
-    /// [`WaterFit::ranges_seen`].
+    /// Whether the fit can be used: `Ok` when its water is finite, its depth agreed between
+    /// views at least at `min_depth_agreement` of the points' projections, and it predicts the
+    /// views left out of it better than the water it would replace ([`WaterFit::held_out`],
+    /// when that could be told), else why not. A veiling light at its bound does not refuse the
+    /// fit (its curve still explains the ranges seen, docs/medium.md); restoration trusts that
+    /// channel only within [`WaterFit::ranges_seen`].
     pub fn trust(&self, min_depth_agreement: f32) -> Result<(), String> {
         let finite = self.medium.attenuation.iter().chain(&self.medium.backscatter).chain(&self.water);
         if !finite.clone().all(|v| v.is_finite()) {
@@ -273,6 +279,16 @@ impl WaterFit {
                  (the model is still learning the scene, or its depth is wrong)",
                 100.0 * self.depth_agreement,
                 100.0 * min_depth_agreement
+            ));
+        }
+        if let Some(h) = &self.held_out
+            && h.beats_fallback() == Some(false)
+        {
+            return Err(format!(
+                "fitted to half the views, it predicts the other half worse than the water it would replace \
+                 (rms {:.4?} against {:.4?})",
+                h.rms,
+                h.fallback_rms.unwrap_or_default()
             ));
         }
         Ok(())
@@ -583,6 +599,23 @@ pub fn fit_water(
         view.depth.validate().map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
         uw_nerf::camera::validate_pose(&view.pose).map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
     }
+    let (mut fit, _) = fit_views(views, intrinsics, far, prior, options)?;
+    let fallback = prior.map(|(m, c)| (*m, *c));
+    fit.held_out = holdout::cross_validate(views, fallback, intrinsics, far, options, |fold| {
+        fit_views(fold, intrinsics, far, prior, options).ok()
+    });
+    Ok(fit)
+}
+
+/// The fit of `views` (already validated), without [`WaterFit::held_out`], and its points as
+/// the cross-validation scores them.
+fn fit_views(
+    views: &[FitView],
+    intrinsics: &Intrinsics,
+    far: f32,
+    prior: Option<(&Medium<f32>, &[f32; 3])>,
+    options: &WaterFitOptions,
+) -> Result<(WaterFit, Vec<holdout::FoldPoint>), WaterError> {
     let Correspondences { points, observations, projections, agreeing } =
         correspondences(views, intrinsics, far, options);
     if points.len() < options.min_points {
@@ -599,6 +632,9 @@ pub fn fit_water(
     let mut water = [0.0f32; 3];
     let mut rms = [0.0f32; 3];
     let mut colors = vec![[0.0f32; 3]; points.len()];
+    let mut seen = vec![[0.0f64; 3]; points.len()];
+    let mut seen_count = vec![0usize; points.len()];
+    observations.iter().for_each(|o| seen_count[o.point] += 1);
     let point: Vec<usize> = observations.iter().map(|o| o.point).collect();
     let range: Vec<f64> = observations.iter().map(|o| o.range).collect();
     for c in 0..3 {
@@ -609,6 +645,9 @@ pub fn fit_water(
             n_points: points.len(),
             prior: 0.0,
         };
+        for (&k, &y) in point.iter().zip(&data.value) {
+            seen[k][c] += y / seen_count[k] as f64;
+        }
         let mean = data.value.iter().sum::<f64>() / data.value.len().max(1) as f64;
         let mut starts = vec![[0.2, 0.2, mean]];
         if let Some((m, color)) = prior {
@@ -639,7 +678,20 @@ pub fn fit_water(
             color[c] = value as f32;
         }
     }
-    Ok(WaterFit {
+    let fallback = prior.map(|(m, veil)| fallback_colors(&observations, &log_gains, points.len(), m, veil));
+    let fold_points = points
+        .iter()
+        .enumerate()
+        .zip(&colors)
+        .zip(&seen)
+        .map(|(((k, &position), color), &seen)| holdout::FoldPoint {
+            position,
+            color: color.map(f64::from),
+            seen,
+            fallback: fallback.as_ref().map(|f| f[k]),
+        })
+        .collect();
+    let fit = WaterFit {
         medium,
         water,
         gains: log_gains.iter().map(|g| g.exp() as f32).collect(),
@@ -650,7 +702,31 @@ pub fn fit_water(
         rms,
         depth_agreement: agreeing as f32 / projections.max(1) as f32,
         ranges_seen: percentiles(&range, [0.05, 0.95]).map(|r| r as f32),
-    })
+        held_out: None,
+    };
+    Ok((fit, fold_points))
+}
+
+/// Each point's water-free color under the water `(medium, veil)`, solved in closed form from
+/// its observations (divided by their view's gain), as the fit solves it under its own water.
+fn fallback_colors(
+    observations: &[Observation],
+    log_gains: &[f64],
+    n_points: usize,
+    medium: &Medium<f32>,
+    veil: &[f32; 3],
+) -> Vec<[f64; 3]> {
+    let (mut num, mut den) = (vec![[0.0f64; 3]; n_points], vec![[0.0f64; 3]; n_points]);
+    for o in observations {
+        let g = log_gains[o.view].exp();
+        for c in 0..3 {
+            let a = (-f64::from(medium.attenuation[c]) * o.range).exp();
+            let b = f64::from(veil[c]) * (1.0 - (-f64::from(medium.backscatter[c]) * o.range).exp());
+            num[o.point][c] += a * (o.rgb[c] / g - b);
+            den[o.point][c] += a * a;
+        }
+    }
+    num.iter().zip(&den).map(|(n, d)| std::array::from_fn(|c| if d[c] > 0.0 { n[c] / d[c] } else { 0.0 })).collect()
 }
 
 /// The `q`-quantiles (nearest rank) of `values`; 0 when there are none.
@@ -690,6 +766,8 @@ impl WaterFit {
         (seen >= options.min_points && square > 1e-12 && gain.is_finite() && gain > 0.0).then_some(gain)
     }
 }
+
+mod holdout;
 
 #[cfg(test)]
 mod tests;

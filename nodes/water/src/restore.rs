@@ -665,6 +665,7 @@ mod tests {
             rms: [0.0; 3],
             depth_agreement: 1.0,
             ranges_seen,
+            held_out: None,
         }
     }
 

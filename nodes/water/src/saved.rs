@@ -8,7 +8,7 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use crate::WaterError;
-use crate::fit::{BETA_RANGE, FitPoint, MAX_VEILING_LIGHT, WaterFit};
+use crate::fit::{BETA_RANGE, FitPoint, HeldOutPrediction, MAX_VEILING_LIGHT, WaterFit};
 use uw_nerf::composite::Medium;
 
 /// The file's name inside a model folder.
@@ -37,6 +37,9 @@ pub struct SavedWater {
     pub depth_agreement: f32,
     /// [`WaterFit::ranges_seen`], metres.
     pub ranges_seen: [f32; 2],
+    /// [`WaterFit::held_out`] (absent in files written before it was kept).
+    #[serde(default)]
+    pub held_out: Option<HeldOutPrediction>,
     /// The surface points (x, y, z in odom, metres) and their water-free colors, for the
     /// exposure gain of a view ([`WaterFit::gain_of`]).
     pub points: Vec<[f32; 6]>,
@@ -63,6 +66,7 @@ impl SavedWater {
             rms: fit.rms,
             depth_agreement: fit.depth_agreement,
             ranges_seen: fit.ranges_seen,
+            held_out: fit.held_out,
             points: fit
                 .points
                 .iter()
@@ -92,6 +96,11 @@ impl SavedWater {
         if !finite.clone().all(|v| v.is_finite() && *v >= 0.0) {
             return bad("negative or non-finite rms, ranges or depth agreement".into());
         }
+        if let Some(h) = &self.held_out
+            && !(h.skill.iter().all(|v| v.is_finite() && *v <= 1.0) && h.rms.iter().all(|v| v.is_finite() && *v >= 0.0))
+        {
+            return bad(format!("held-out skill {:?} or rms {:?} out of range", h.skill, h.rms));
+        }
         if self.points.iter().flatten().any(|v| !v.is_finite()) {
             return bad("a point is not finite".into());
         }
@@ -113,6 +122,7 @@ impl SavedWater {
             rms: self.rms,
             depth_agreement: self.depth_agreement,
             ranges_seen: self.ranges_seen,
+            held_out: self.held_out,
         })
     }
 
@@ -159,6 +169,13 @@ mod tests {
             rms: [0.01, 0.02, 0.03],
             depth_agreement: 0.9,
             ranges_seen: [1.5, 4.0],
+            held_out: Some(HeldOutPrediction {
+                views: 2,
+                observations: 80,
+                skill: [0.5, 0.25, -0.1],
+                rms: [0.02; 3],
+                fallback_rms: Some([0.03; 3]),
+            }),
         }
     }
 
@@ -180,11 +197,12 @@ mod tests {
         let path = dir.path().join(FILE_NAME);
         let good = serde_json::to_value(SavedWater::of(&fit())).unwrap();
         type Change = Box<dyn Fn(&mut serde_json::Value)>;
-        let cases: [(&str, Change); 5] = [
+        let cases: [(&str, Change); 6] = [
             ("format version", Box::new(|v| v["version"] = 99.into())),
             ("coefficients", Box::new(|v| v["attenuation"][0] = 7.0.into())),
             ("veiling light", Box::new(|v| v["veiling_light"][1] = (-1.0).into())),
             ("depth agreement", Box::new(|v| v["depth_agreement"] = (-0.5).into())),
+            ("held-out skill", Box::new(|v| v["held_out"]["skill"][0] = 2.0.into())),
             ("missing field", Box::new(|v| drop(v.as_object_mut().unwrap().remove("points")))),
         ];
         for (what, change) in cases {

@@ -440,10 +440,11 @@ fn restoration_water_line(w: &crate::restore::WaterReport) -> String {
                 format!("; veiling light at its bound in {}: trusted within the ranges seen only", bound.join(", "))
             };
             format!(
-                "restored through the water fitted to {} frames ({} surface points, depth agreement {:.0} %, rms {:.4?}, ranges seen {:.1}-{:.1} m): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}{bound}",
+                "restored through the water fitted to {} frames ({} surface points, depth agreement {:.0} %, {}, rms {:.4?}, ranges seen {:.1}-{:.1} m): attenuation {:.3?} /m, backscatter {:.3?} /m, veiling light {:.3?}{bound}",
                 w.fit_frames,
                 w.fit_points,
                 100.0 * w.fit_depth_agreement,
+                crate::restore::held_out_summary(w.fit_held_out.as_ref()),
                 w.fit_rms,
                 w.fit_ranges_seen_m[0],
                 w.fit_ranges_seen_m[1],

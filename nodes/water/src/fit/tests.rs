@@ -95,6 +95,16 @@ fn fit_recovers_the_water_and_the_gains_of_a_survey() {
     let young = WaterFit { depth_agreement: 0.3, ..fit.clone() };
     let reason = young.trust(0.42).unwrap_err();
     assert!(reason.contains("depth agrees"), "{reason}");
+    let mut outpredicted = fit.clone();
+    outpredicted.held_out = Some(HeldOutPrediction {
+        views: 30,
+        observations: 900,
+        skill: [0.5; 3],
+        rms: [0.02; 3],
+        fallback_rms: Some([0.01; 3]),
+    });
+    let reason = outpredicted.trust(0.0).unwrap_err();
+    assert!(reason.contains("predicts the other half worse"), "{reason}");
     let mut wild = fit.clone();
     wild.medium.attenuation[0] = f32::NAN;
     assert!(wild.trust(0.0).is_err());
@@ -292,4 +302,39 @@ fn two_altitudes_pin_the_water_down_in_every_preset() {
             assert!((a - t).abs() < 0.1 * t + 0.005, "{preset:?} channel {c}: attenuation {a} vs {t}");
         }
     }
+}
+
+/// The cross-validated prediction: the water fitted to half the views predicts the other half
+/// far better than the points' colors with no water (exact depth: skill 0.81–0.99 per channel
+/// when written), and a wrong water (the folds' attenuation doubled) worse than no water; each
+/// beats the water it would replace only where it is the better one.
+#[test]
+fn held_out_views_tell_a_right_fit_from_a_wrong_one() {
+    let (views, _) = survey(&TRUE_MEDIUM, &TRUE_WATER);
+    let fv = fit_views(&views);
+    let (intr, options) = (intrinsics(), options());
+    let fit = fit_water(&fv, &intr, 20.0, None, &options).unwrap();
+    let right = fit.held_out.expect("30 views are enough to cross-validate");
+    assert_eq!(right.views, 30, "every view scored once");
+    assert!(right.observations > 10_000, "{right:?}");
+    assert!(right.skill.iter().all(|s| *s > 0.7) && right.rms.iter().all(|r| *r < 0.005), "{right:?}");
+    assert_eq!(right.fallback_rms, None, "no prior, nothing to replace");
+    assert_eq!(right.beats_fallback(), None);
+    let doubled = Medium { attenuation: TRUE_MEDIUM.attenuation.map(|a| 2.0 * a), ..TRUE_MEDIUM };
+    let replacing = fit_water(&fv, &intr, 20.0, Some((&doubled, &TRUE_WATER)), &options).unwrap();
+    let replacing = replacing.held_out.unwrap();
+    assert_eq!(replacing.beats_fallback(), Some(true), "{replacing:?}");
+    let wrong = holdout::cross_validate(&fv, Some((TRUE_MEDIUM, TRUE_WATER)), &intr, 20.0, &options, |fold| {
+        let (mut fit, points) =
+            super::fit_views(fold, &intr, 20.0, Some((&TRUE_MEDIUM, &TRUE_WATER)), &options).ok()?;
+        fit.medium.attenuation = fit.medium.attenuation.map(|a| 2.0 * a);
+        Some((fit, points))
+    })
+    .unwrap();
+    assert_eq!(wrong.observations, right.observations);
+    assert!(wrong.skill.iter().all(|s| *s < 0.0), "{wrong:?}");
+    assert_eq!(wrong.beats_fallback(), Some(false), "the true water predicts better: {wrong:?}");
+    assert!(holdout::cross_validate(&fv[..3], None, &intr, 20.0, &options, |_| None).is_none(), "3 views are too few");
+    let unfittable = holdout::cross_validate(&fv, None, &intr, 20.0, &options, |_| None);
+    assert!(unfittable.is_none(), "a fold that cannot be fitted: no prediction");
 }
