@@ -599,11 +599,19 @@ pub fn fit_water(
         view.depth.validate().map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
         uw_nerf::camera::validate_pose(&view.pose).map_err(|e| WaterError::Fit(format!("view {k}: {e}")))?;
     }
+    let started = std::time::Instant::now();
     let (mut fit, _) = fit_views(views, intrinsics, far, prior, options)?;
+    let fitted = started.elapsed();
     let fallback = prior.map(|(m, c)| (*m, *c));
     fit.held_out = holdout::cross_validate(views, fallback, intrinsics, far, options, |fold| {
         fit_views(fold, intrinsics, far, prior, options).ok()
     });
+    log::debug!(
+        "water fit of {} views: {:.2} s, its cross-validation {:.2} s more",
+        views.len(),
+        fitted.as_secs_f64(),
+        (started.elapsed() - fitted).as_secs_f64()
+    );
     Ok(fit)
 }
 
