@@ -626,7 +626,7 @@ impl<T: Clone, O: Observer<T>> Session<T, O> {
                         fit.points.len(),
                         fit.observations,
                         100.0 * fit.depth_agreement,
-                        fit.held_out.map_or_else(|| "no held-out prediction".into(), |h| h.to_string()),
+                        uw_water::fit::held_out_summary(fit.held_out.as_ref()),
                         fit.medium.attenuation,
                         fit.medium.backscatter,
                         fit.water

@@ -553,7 +553,7 @@ fn restore_command(a: RestoreArgs) -> anyhow::Result<()> {
                 w.fit_observations,
                 w.fit_rms,
                 100.0 * w.fit_depth_agreement,
-                uwrecon::restore::held_out_summary(w.fit_held_out.as_ref()),
+                uw_water::fit::held_out_summary(w.fit_held_out.as_ref()),
                 w.attenuation,
                 w.backscatter,
                 w.color

@@ -165,17 +165,12 @@ impl WaterReport {
                 self.fit_frames,
                 self.fit_points,
                 100.0 * self.fit_depth_agreement,
-                held_out_summary(self.fit_held_out.as_ref()),
+                uw_water::fit::held_out_summary(self.fit_held_out.as_ref()),
                 self.fit_ranges_seen_m[0],
                 self.fit_ranges_seen_m[1],
             )
         })
     }
-}
-
-/// A fit's cross-validated prediction in words, for the messages.
-pub fn held_out_summary(held_out: Option<&uw_water::fit::HeldOutPrediction>) -> String {
-    held_out.map_or_else(|| "no held-out prediction (too few views or points)".into(), |h| h.to_string())
 }
 
 /// The NeRF's own water, as reported.

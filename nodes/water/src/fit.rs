@@ -30,7 +30,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::WaterError;
-pub use holdout::HeldOutPrediction;
+pub use holdout::{HeldOutPrediction, summary as held_out_summary};
 use uw_nerf::Intrinsics;
 use uw_nerf::composite::Medium;
 

@@ -444,7 +444,7 @@ fn restoration_water_line(w: &crate::restore::WaterReport) -> String {
                 w.fit_frames,
                 w.fit_points,
                 100.0 * w.fit_depth_agreement,
-                crate::restore::held_out_summary(w.fit_held_out.as_ref()),
+                uw_water::fit::held_out_summary(w.fit_held_out.as_ref()),
                 w.fit_rms,
                 w.fit_ranges_seen_m[0],
                 w.fit_ranges_seen_m[1],

@@ -54,6 +54,11 @@ impl std::fmt::Display for HeldOutPrediction {
     }
 }
 
+/// A fit's held-out prediction in words, or why there is none, for the messages.
+pub fn summary(held_out: Option<&HeldOutPrediction>) -> String {
+    held_out.map_or_else(|| "no held-out prediction (too few views or points)".into(), |h| h.to_string())
+}
+
 /// A surface point of a fold's fit: where it is, its water-free color and its mean observed
 /// color (gain-normalised, every range together).
 pub(super) struct FoldPoint {
