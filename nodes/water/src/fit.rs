@@ -31,6 +31,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::WaterError;
 pub use holdout::{HeldOutPrediction, summary as held_out_summary};
+use holdout::{seen_in, through};
 use uw_nerf::Intrinsics;
 use uw_nerf::composite::Medium;
 
@@ -756,17 +757,14 @@ impl WaterFit {
         let to_camera = view.pose.inverse();
         let (mut cross, mut square, mut seen) = (0.0f64, 0.0f64, 0usize);
         for p in &self.points {
-            let Some((x, y, zc, range)) = project(&to_camera, intrinsics, &p.position) else { continue };
-            let Some(own) = view.depth.at(x as usize, y as usize, w, h, far) else { continue };
-            if (f64::from(own) - zc).abs() > options.depth_tolerance * zc {
+            let Some((x, y, range)) = seen_in(view, &to_camera, intrinsics, far, options, &p.position) else {
                 continue;
-            }
+            };
             let observed = sample(view.rgb, w, x, y);
-            for (c, o) in observed.iter().enumerate() {
-                let model = f64::from(p.color[c]) * (-f64::from(self.medium.attenuation[c]) * range).exp()
-                    + f64::from(self.water[c]) * (1.0 - (-f64::from(self.medium.backscatter[c]) * range).exp());
-                cross += o * model;
-                square += model * model;
+            let model = through(&p.color.map(f64::from), &self.medium, &self.water, range);
+            for (o, m) in observed.iter().zip(&model) {
+                cross += o * m;
+                square += m * m;
             }
             seen += 1;
         }

@@ -10,7 +10,7 @@
 //! replace (the NeRF's own) is scored the same way, each point's color solved under it, so that
 //! a fit is used only where it predicts frames it has not seen better than that water.
 
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3};
 
 use super::{FitView, WaterFit, WaterFitOptions, project, sample};
 use uw_nerf::Intrinsics;
@@ -82,8 +82,24 @@ struct Errors {
     observations: usize,
 }
 
-/// What a point shows at `range` through the water `(medium, veiling light)`.
-fn through(color: &[f64; 3], medium: &Medium<f32>, veil: &[f32; 3], range: f64) -> [f64; 3] {
+/// Where a fitted point at `position` is seen in `view` with the view's own depth agreeing:
+/// its image point and its range; `None` out of frame, hidden or without a surface there.
+pub(super) fn seen_in(
+    view: &FitView,
+    to_camera: &Isometry3<f64>,
+    intrinsics: &Intrinsics,
+    far: f32,
+    options: &WaterFitOptions,
+    position: &Point3<f64>,
+) -> Option<(f64, f64, f64)> {
+    let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+    let (x, y, zc, range) = project(to_camera, intrinsics, position)?;
+    let own = view.depth.at(x as usize, y as usize, w, h, far)?;
+    ((f64::from(own) - zc).abs() <= options.depth_tolerance * zc).then_some((x, y, range))
+}
+
+/// What a point of water-free `color` shows at `range` through the water `(medium, veil)`.
+pub(super) fn through(color: &[f64; 3], medium: &Medium<f32>, veil: &[f32; 3], range: f64) -> [f64; 3] {
     std::array::from_fn(|c| {
         color[c] * (-f64::from(medium.attenuation[c]) * range).exp()
             + f64::from(veil[c]) * (1.0 - (-f64::from(medium.backscatter[c]) * range).exp())
@@ -120,17 +136,15 @@ fn score(
     options: &WaterFitOptions,
     errors: &mut Errors,
 ) {
-    let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+    let w = intrinsics.width as usize;
     let mut seen: Vec<Predicted> = Vec::new();
     for view in views {
         let to_camera = view.pose.inverse();
         seen.clear();
         for p in points {
-            let Some((x, y, zc, range)) = project(&to_camera, intrinsics, &p.position) else { continue };
-            let Some(own) = view.depth.at(x as usize, y as usize, w, h, far) else { continue };
-            if (f64::from(own) - zc).abs() > options.depth_tolerance * zc {
+            let Some((x, y, range)) = seen_in(view, &to_camera, intrinsics, far, options, &p.position) else {
                 continue;
-            }
+            };
             let fallback = match (fallback, &p.fallback) {
                 (Some((medium, veil)), Some(color)) => through(color, medium, veil, range),
                 _ => [0.0; 3],
