@@ -7,7 +7,8 @@ sensor_msgs/Image image
 sensor_msgs/CameraInfo camera_info
 # Pose of camera_optical_frame in the world frame (x right, y down, z forward).
 geometry_msgs/Pose camera_pose
-# Variance of the Laplacian of the luminance (higher is sharper).
+# Variance of the Laplacian of the luminance over its squared mean (higher is sharper; the same
+# at any exposure).
 float64 sharpness
 # Normalized importance score used for selection (see DESIGN.md errata).
 float64 score

@@ -84,7 +84,7 @@ fn ssim_and_psnr_match_scikit_image() {
 }
 
 #[test]
-fn sharpness_matches_opencv_laplacian_variance() {
+fn sharpness_matches_opencv_laplacian_over_squared_mean() {
     let dir = tempfile::tempdir().unwrap();
     let data = uw_tests::workspace_root().join("tests/data");
     let mut paths = vec![data.join("underwater_160x120.png"), data.join("clean_160x120.png")];

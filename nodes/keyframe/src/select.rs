@@ -151,7 +151,8 @@ pub struct Frame {
     pub stamp_ns: u64,
     /// Camera-to-world pose (optical axes) in odom.
     pub camera_pose: Isometry3<f64>,
-    /// Laplacian-variance sharpness.
+    /// Sharpness ([`crate::sharpness::sharpness`]: the Laplacian variance over the squared mean
+    /// luminance).
     pub sharpness: f64,
 }
 

@@ -1,8 +1,15 @@
-//! Sharpness as the variance of the Laplacian of the luminance, the number
+//! Sharpness of a frame: the variance of the Laplacian of its luminance divided by the square of
+//! its mean luminance.
+//!
+//! The variance of the Laplacian ([`laplacian_variance`]) is the number
 //! `cv2.Laplacian(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), cv2.CV_64F).var()` gives:
 //! gray = OpenCV 4's fixed-point Rec. 601 luma `(9798·R + 19235·G + 3735·B + 2¹⁴) >> 15`, the
 //! 3×3 kernel [[0, 1, 0], [1, −4, 1], [0, 1, 0]] (OpenCV's `ksize = 1`) with reflected borders
-//! (BORDER_REFLECT_101), and the population variance over all pixels.
+//! (BORDER_REFLECT_101), and the population variance over all pixels. It grows with the square
+//! of the exposure, so selection by it prefers the brighter frames of a flickering camera (the
+//! keyframes of the bundled dives came out 3–4 % brighter than their frames, and so did the
+//! model's renders: docs/nerf.md, "Why the defaults"). Divided by the squared mean gray level it
+//! is the same at any exposure gain, and still falls with blur.
 
 /// Gray level of an rgb8 pixel exactly as OpenCV's `COLOR_RGB2GRAY` computes it.
 #[inline]
@@ -190,10 +197,26 @@ pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
     (sq as f64 / n - mean * mean).max(0.0)
 }
 
-/// Sharpness of an rgb8 frame (see the module docs); `gray` is a reusable buffer.
+/// Mean gray level of a gray image (`width × height`). 0 for an empty image.
+pub fn mean_gray(gray: &[u8], width: usize, height: usize) -> f64 {
+    let n = width * height;
+    if n == 0 || gray.len() < n {
+        return 0.0;
+    }
+    // exact: 255 · 2⁶⁴⁻⁸ pixels would be needed to overflow
+    let sum: u64 = gray[..n].iter().map(|&g| g as u64).sum();
+    sum as f64 / n as f64
+}
+
+/// Sharpness of an rgb8 frame (see the module docs): the Laplacian variance of its gray image
+/// over its squared mean gray level, 0 for a black or empty frame; `gray` is a reusable buffer.
 pub fn sharpness(rgb: &[u8], width: usize, height: usize, gray: &mut Vec<u8>) -> f64 {
     to_gray(rgb, gray);
-    laplacian_variance(gray, width, height)
+    let mean = mean_gray(gray, width, height);
+    if mean <= 0.0 {
+        return 0.0;
+    }
+    laplacian_variance(gray, width, height) / (mean * mean)
 }
 
 #[cfg(test)]
@@ -208,6 +231,36 @@ mod tests {
         let checker: Vec<u8> = (0..64).map(|i| if (i % 8 + i / 8) % 2 == 0 { 0 } else { 255 }).collect();
         let soft: Vec<u8> = (0..64).map(|i| (i % 8 * 10 + i / 8 * 10) as u8).collect();
         assert!(laplacian_variance(&checker, 8, 8) > 100.0 * laplacian_variance(&soft, 8, 8).max(1.0));
+    }
+
+    /// A frame and the same frame at 0.8× the exposure have the same sharpness (to the 8-bit
+    /// rounding), where the Laplacian variance alone falls by 0.64×; a blurred copy is less sharp.
+    #[test]
+    fn sharpness_ignores_the_exposure_but_not_blur() {
+        let (w, h) = (64usize, 48usize);
+        let texture = |x: usize, y: usize| 60.0 + 50.0 * ((x as f64 * 0.9).sin() * (y as f64 * 0.7).cos());
+        let frame = |gain: f64, blur: bool| -> Vec<u8> {
+            let v = |x: usize, y: usize| {
+                if blur {
+                    let n = |d: isize, m: usize| (x as isize + d).clamp(0, m as isize - 1) as usize;
+                    (texture(n(-1, w), y) + texture(x, y) + texture(n(1, w), y)) / 3.0
+                } else {
+                    texture(x, y)
+                }
+            };
+            (0..w * h).flat_map(|i| [(v(i % w, i / w) * gain).round() as u8; 3]).collect()
+        };
+        let mut gray = Vec::new();
+        let (bright, dim) =
+            (sharpness(&frame(1.0, false), w, h, &mut gray), sharpness(&frame(0.8, false), w, h, &mut gray));
+        assert!((dim / bright - 1.0).abs() < 0.03, "{dim} vs {bright}");
+        to_gray(&frame(0.8, false), &mut gray);
+        let dim_variance = laplacian_variance(&gray, w, h);
+        to_gray(&frame(1.0, false), &mut gray);
+        assert!((dim_variance / laplacian_variance(&gray, w, h) - 0.64).abs() < 0.03);
+        assert!(sharpness(&frame(1.0, true), w, h, &mut gray) < 0.8 * bright);
+        assert_eq!(sharpness(&[0; 12], 2, 2, &mut gray), 0.0);
+        assert_eq!(mean_gray(&[], 0, 0), 0.0);
     }
 
     /// The per-pixel definition, with no blocking: the fast paths must give the same numbers,

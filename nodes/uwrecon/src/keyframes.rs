@@ -63,7 +63,7 @@ pub struct FrameVerdict {
     pub frame_index: usize,
     /// Image stamp, ns.
     pub timestamp_ns: u64,
-    /// Laplacian-variance sharpness.
+    /// Sharpness (`uw_keyframe::sharpness::sharpness`).
     pub sharpness: f64,
     /// The first gate it failed, or `Candidate` (`AllFrames` with `--all-frames`).
     pub verdict: String,

@@ -102,7 +102,7 @@ pub const FIT_MAX_FRAMES: usize = 400;
 pub(crate) struct FitFrame {
     /// Number in the image stream.
     pub index: usize,
-    /// Variance of the Laplacian ([`uw_keyframe::sharpness::sharpness`]).
+    /// Sharpness ([`uw_keyframe::sharpness::sharpness`]).
     pub sharpness: f64,
     /// RGB8, the camera's size.
     pub rgb: Vec<u8>,

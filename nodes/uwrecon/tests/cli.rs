@@ -384,6 +384,20 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
         (centres[0] - first).norm() <= 0.5 && (centres[centres.len() - 1] - last).norm() <= 0.5,
         "dive ends not covered"
     );
+
+    // the raw frames flicker by 6 %: the keyframes taken from them are no brighter than the
+    // dive's frames (sharpness by the Laplacian variance alone made them 3.9 % brighter here)
+    let raw = dir.path().join("kf_raw");
+    ok(&["keyframes", s(&bag), "--out", s(&raw), "--no-enhance", "--quiet"]);
+    let tf: serde_json::Value = serde_json::from_slice(&std::fs::read(raw.join("transforms.json")).unwrap()).unwrap();
+    let log_gain = |i: usize| truth[i]["gain"].as_f64().unwrap().ln();
+    let keyframes: Vec<usize> =
+        tf["frames"].as_array().unwrap().iter().map(|f| f["frame_index"].as_u64().unwrap() as usize).collect();
+    let mean_log_gain = |frames: &[usize]| frames.iter().map(|&i| log_gain(i)).sum::<f64>() / frames.len() as f64;
+    let every: Vec<usize> = (0..truth.len()).collect();
+    let bias = (mean_log_gain(&keyframes) - mean_log_gain(&every)).exp();
+    eprintln!("raw keyframes' exposure over the dive's: {bias:.4}");
+    assert!((bias - 1.0).abs() < 0.02, "the raw keyframes' exposure is {bias} times the dive's");
 }
 
 #[test]
