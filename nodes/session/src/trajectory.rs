@@ -84,6 +84,24 @@ pub fn rigid_alignment(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometr
     Some(Isometry3::from_parts(Translation3::from(cb - rotation * ca), rotation))
 }
 
+/// The rigid transform `T` taking the cameras `a` onto `b` (pairs in the same order): the
+/// [`rigid_alignment`] of each camera's centre and the tips of its three unit axes, so that the
+/// cameras' orientations pin the rotation where their centres alone leave it loose (along a
+/// straight or narrow path a few millimetres of noise turn the centres' alignment by tenths of a
+/// degree, which shifts what a camera sees by centimetres). None as for [`rigid_alignment`].
+pub fn view_alignment(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> Option<Isometry3<f64>> {
+    let points = |poses: &[Isometry3<f64>]| -> Vec<Vector3<f64>> {
+        poses
+            .iter()
+            .flat_map(|p| {
+                let (c, r) = (p.translation.vector, p.rotation.to_rotation_matrix());
+                [c, c + r.matrix().column(0), c + r.matrix().column(1), c + r.matrix().column(2)]
+            })
+            .collect()
+    };
+    rigid_alignment(&points(a), &points(b))
+}
+
 /// The rotation nearest `m` (Frobenius): `U·D·Vᵀ` of its SVD `U·S·Vᵀ`, `D` flipping the last
 /// axis when `U·Vᵀ` is a reflection. None when the SVD fails or gives non-finite values.
 fn nearest_rotation(m: &Matrix3<f64>) -> Option<UnitQuaternion<f64>> {
@@ -214,6 +232,13 @@ mod tests {
         .angle()
         .to_degrees();
         assert!(positions_turn > 0.1, "the positions' alignment turns by {positions_turn}°");
+        // with the orientations, the cameras' alignment holds
+        let views_turn = view_alignment(&noisy, &truth).unwrap().rotation.angle().to_degrees();
+        assert!(views_turn < 0.25 * positions_turn, "the views' alignment turns by {views_turn}°");
+        let far =
+            Isometry3::from_parts(Translation3::new(3.0, -1.0, 0.5), UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3));
+        let aligned = view_alignment(&truth, &moved(&truth, |_| far)).unwrap();
+        assert!((aligned.to_homogeneous() - far.to_homogeneous()).abs().max() < 1e-9, "{aligned}");
         // a common turn of every orientation is no error; one that differs between poses is
         let turned: Vec<_> =
             truth.iter().map(|p| UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3) * p.rotation).collect();

@@ -59,8 +59,8 @@ pub(super) fn evaluate_all(
 
 /// The held-out rows at other poses than the system's, each its own row: fitted to each frame
 /// with the field frozen (with `fit`), and on a synthetic dive at the true poses, brought into
-/// the model's frame by the rigid alignment of the keyframes' true positions to their
-/// corrected ones.
+/// the model's frame by the rigid alignment of the keyframes' true camera poses to their
+/// corrected ones (centres and orientations: `uw_session::trajectory::view_alignment`).
 pub(super) fn evaluate_other_poses(
     session: &mut RunSession,
     bag_path: &Path,
@@ -75,11 +75,11 @@ pub(super) fn evaluate_other_poses(
     // (with tiles, the current tile's keyframes)
     for kf in model.trainer().keyframes() {
         if let Some(t) = kf.stamp_ns.and_then(|s| truth.get(&s)) {
-            exact.push(t.translation.vector);
-            corrected.push(kf.corrected_pose().translation.vector);
+            exact.push(*t);
+            corrected.push(kf.corrected_pose());
         }
     }
-    let Some(to_model) = uw_session::trajectory::rigid_alignment(&exact, &corrected) else { return Ok(()) };
+    let Some(to_model) = uw_session::trajectory::view_alignment(&exact, &corrected) else { return Ok(()) };
     let held: std::collections::HashMap<u64, Isometry3<f64>> =
         observer.held.frames().iter().filter_map(|f| Some((f.stamp_ns, to_model * truth.get(&f.stamp_ns)?))).collect();
     observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |_, _, _| Ok(()))?;
