@@ -6,10 +6,9 @@
 //! gray = OpenCV 4's fixed-point Rec. 601 luma `(9798·R + 19235·G + 3735·B + 2¹⁴) >> 15`, the
 //! 3×3 kernel [[0, 1, 0], [1, −4, 1], [0, 1, 0]] (OpenCV's `ksize = 1`) with reflected borders
 //! (BORDER_REFLECT_101), and the population variance over all pixels. It grows with the square
-//! of the exposure, so selection by it prefers the brighter frames of a flickering camera (the
-//! keyframes of the bundled dives came out 3–4 % brighter than their frames, and so did the
-//! model's renders: docs/nerf.md, "Why the defaults"). Divided by the squared mean gray level it
-//! is the same at any exposure gain, and still falls with blur.
+//! of the exposure, so selection by it alone prefers the brighter frames of a flickering camera,
+//! and the model's renders take on their exposure (docs/nerf.md, "Why the defaults"). Divided by
+//! the squared mean gray level it is the same at any exposure gain, and still falls with blur.
 
 /// Gray level of an rgb8 pixel exactly as OpenCV's `COLOR_RGB2GRAY` computes it.
 #[inline]

@@ -92,7 +92,8 @@ pub struct PosedImage<T> {
     pub pose_variance: Option<PoseVariance>,
     /// The camera.
     pub intrinsics: Intrinsics,
-    /// Sharpness (`uw_keyframe::sharpness::sharpness`, what selection compares; unused without selection).
+    /// Sharpness (`uw_keyframe::sharpness::sharpness`, what selection compares; unused
+    /// without selection).
     pub sharpness: f64,
     /// The pixels.
     pub image: RgbImage,
