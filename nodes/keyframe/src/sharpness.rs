@@ -134,8 +134,14 @@ mod ssse3 {
 
 /// Variance of the Laplacian of a gray image (`width × height`). 0 for an empty image.
 pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
+    laplacian_stats(gray, width, height).0
+}
+
+/// The variance of the Laplacian of a gray image and its mean gray level, in one pass over the
+/// rows; zeros for an empty image.
+fn laplacian_stats(gray: &[u8], width: usize, height: usize) -> (f64, f64) {
     if width == 0 || height == 0 || gray.len() < width * height {
-        return 0.0;
+        return (0.0, 0.0);
     }
     let reflect = |i: isize, n: usize| -> usize {
         if n == 1 {
@@ -148,10 +154,12 @@ pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
     };
     // exact integer sums: each Laplacian value is an integer in [−1020, 1020], so the sum of
     // squares of even a 16384² image fits in i64
-    let (mut sum, mut sq) = (0i64, 0i64);
+    let (mut sum, mut sq, mut level) = (0i64, 0i64, 0u64);
     for y in 0..height {
         let (ym, yp) = (reflect(y as isize - 1, height), reflect(y as isize + 1, height));
         let (up, row, down) = (&gray[ym * width..][..width], &gray[y * width..][..width], &gray[yp * width..][..width]);
+        // the row is in cache now: its gray levels too (exact: 255 · 2⁵⁶ pixels would overflow)
+        level += row.iter().map(|&g| g as u64).sum::<u64>();
         let mut acc = |l: i32| {
             sum += l as i64;
             sq += (l * l) as i64;
@@ -193,29 +201,18 @@ pub fn laplacian_variance(gray: &[u8], width: usize, height: usize) -> f64 {
     }
     let n = (width * height) as f64;
     let mean = sum as f64 / n;
-    (sq as f64 / n - mean * mean).max(0.0)
-}
-
-/// Mean gray level of a gray image (`width × height`). 0 for an empty image.
-pub fn mean_gray(gray: &[u8], width: usize, height: usize) -> f64 {
-    let n = width * height;
-    if n == 0 || gray.len() < n {
-        return 0.0;
-    }
-    // exact: 255 · 2⁶⁴⁻⁸ pixels would be needed to overflow
-    let sum: u64 = gray[..n].iter().map(|&g| g as u64).sum();
-    sum as f64 / n as f64
+    ((sq as f64 / n - mean * mean).max(0.0), level as f64 / n)
 }
 
 /// Sharpness of an rgb8 frame (see the module docs): the Laplacian variance of its gray image
 /// over its squared mean gray level, 0 for a black or empty frame; `gray` is a reusable buffer.
 pub fn sharpness(rgb: &[u8], width: usize, height: usize, gray: &mut Vec<u8>) -> f64 {
     to_gray(rgb, gray);
-    let mean = mean_gray(gray, width, height);
+    let (variance, mean) = laplacian_stats(gray, width, height);
     if mean <= 0.0 {
         return 0.0;
     }
-    laplacian_variance(gray, width, height) / (mean * mean)
+    variance / (mean * mean)
 }
 
 #[cfg(test)]
@@ -259,7 +256,7 @@ mod tests {
         assert!((dim_variance / laplacian_variance(&gray, w, h) - 0.64).abs() < 0.03);
         assert!(sharpness(&frame(1.0, true), w, h, &mut gray) < 0.8 * bright);
         assert_eq!(sharpness(&[0; 12], 2, 2, &mut gray), 0.0);
-        assert_eq!(mean_gray(&[], 0, 0), 0.0);
+        assert_eq!(sharpness(&[], 0, 0, &mut gray), 0.0);
     }
 
     /// The per-pixel definition, with no blocking: the fast paths must give the same numbers,
