@@ -49,9 +49,9 @@ struct Config {
     // coarse-to-fine annealing (BARF, `poses::Annealing`): the weight of the color input's
     // view terms beyond the constant one, and (`level_weights`) of each level's features
     view_weight: f32,
-    pad0: u32,
     huber_delta: f32,
     transmittance_weight: f32,
+    distortion_weight: f32,
     norm: f32,
     lr: f32,
     beta1: f32,

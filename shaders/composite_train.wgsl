@@ -1,7 +1,7 @@
 // Compositing, Huber loss and its backward per training ray (as `cpu.rs`'s `train_samples`
-// with `composite::backward` and `composite::transmittance_loss`): writes dL/dσ and dL/dc of
-// every sample, and per ray the gradient of the water weights and the medium, the loss and
-// the squared error (`ray_grads`, summed over rays by `reduce.wgsl`).
+// with `composite::backward`, `composite::transmittance_loss` and `composite::distortion_loss`):
+// writes dL/dσ and dL/dc of every sample, and per ray the gradient of the water weights and the
+// medium, the loss and the squared error (`ray_grads`, summed over rays by `reduce.wgsl`).
 
 @group(0) @binding(1) var<storage, read> params: array<f32>;
 @group(0) @binding(2) var<storage, read> rays: array<f32>;
@@ -36,6 +36,62 @@ fn sigma_at(i: u32) -> f32 {
 }
 fn dt_at(i: u32) -> f32 {
     return samples[i * SAMPLE_STRIDE + 4u];
+}
+
+fn t_at(i: u32) -> f32 {
+    return samples[i * SAMPLE_STRIDE + 3u];
+}
+
+// The distortion term's Σ_j w_j·|m_k − m_j| and ∂L/∂w_k at sample k, from the sums of w and
+// w·m before it and over the whole ray.
+fn distortion_slope(w: f32, m: f32, d: f32, before: vec2<f32>, total: vec2<f32>) -> vec2<f32> {
+    let after = total - before - vec2<f32>(w, w * m);
+    let spread = m * before.x - before.y + after.y - m * after.x;
+    return vec2<f32>(spread, 2.0 * spread + (2.0 / 3.0) * w * d);
+}
+
+// composite::distortion_loss over the ray's first `used` samples: adds the gradient to dL/dσ
+// (already written by the compositing's backward) and returns the weighted term.
+fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
+    var total = vec2<f32>(0.0);
+    var trans = 1.0;
+    for (var j = 0u; j < used; j++) {
+        let i = base + j;
+        let next = trans * exp(-sigma_at(i) * dt_at(i));
+        let w = trans - next;
+        total += vec2<f32>(w, w * (t_at(i) + 0.5 * dt_at(i)));
+        trans = next;
+    }
+    var loss = 0.0;
+    var gw_total = 0.0;
+    var before = vec2<f32>(0.0);
+    trans = 1.0;
+    for (var j = 0u; j < used; j++) {
+        let i = base + j;
+        let next = trans * exp(-sigma_at(i) * dt_at(i));
+        let w = trans - next;
+        let m = t_at(i) + 0.5 * dt_at(i);
+        let sg = distortion_slope(w, m, dt_at(i), before, total);
+        loss += w * sg.x + w * w * dt_at(i) / 3.0;
+        gw_total += sg.y * w;
+        before += vec2<f32>(w, w * m);
+        trans = next;
+    }
+    var through = 0.0;
+    before = vec2<f32>(0.0);
+    trans = 1.0;
+    for (var j = 0u; j < used; j++) {
+        let i = base + j;
+        let next = trans * exp(-sigma_at(i) * dt_at(i));
+        let w = trans - next;
+        let m = t_at(i) + 0.5 * dt_at(i);
+        let sg = distortion_slope(w, m, dt_at(i), before, total);
+        through += sg.y * w;
+        dacts[dacts_sigma() + i] = dacts[dacts_sigma() + i] + weight * dt_at(i) * (sg.y * next - (gw_total - through));
+        before += vec2<f32>(w, w * m);
+        trans = next;
+    }
+    return weight * loss;
 }
 
 @compute @workgroup_size(64)
@@ -150,6 +206,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             tr2 = tr2 * exp(-sigma_at(i) * dt_at(i));
         }
         loss += weight * tl / (3.0 * cfg.norm);
+    }
+    // mip-NeRF 360's distortion loss on the object weights (composite::distortion_loss)
+    if (cfg.distortion_weight > 0.0 && out.used > 0u) {
+        loss += distortion_loss(base, out.used, cfg.distortion_weight * 3.0 * cfg.norm) / (3.0 * cfg.norm);
     }
     // the water weights: d/dw[j·3+k] = SH_j · dC/dc_med[k] · c_med[k](1 − c_med[k])
     let g = r * RAY_GRAD_STRIDE;

@@ -191,6 +191,9 @@ nerf_node:
       # transmittance along each ray to 0 or 1, so the water is left to the medium instead of
       # being learnt as a fog (0: off).
       transmittance_loss: 0.0
+      # Weight of mip-NeRF 360's distortion loss on the object weights, >= 0 (per metre of
+      # spread): pulls each ray's object weights into a short stretch (0: off).
+      distortion_loss: 0.0
       # Most keyframes kept (1-100000); beyond, the most redundant one is evicted.
       max_keyframes: 300
       # Learn an exposure per keyframe (one gain per color channel on its training rays), so

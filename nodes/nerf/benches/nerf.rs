@@ -83,7 +83,7 @@ fn print_kernel_times(t: &Trainer) {
         rays.targets.push([0.3, 0.4, 0.5]);
         rays.jitter.push(rng.uniform_f32());
     }
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     let adam = AdamStep { lr: 1e-3, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
     for round in 0..2 {
         match gpu.profile_step(&rays, t.occupancy(), &t.config().march, &loss, &adam) {

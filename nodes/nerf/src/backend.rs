@@ -80,6 +80,8 @@ pub struct LossWeights {
     /// Weight of the transmittance loss per ray ([`crate::composite::transmittance_loss`],
     /// averaged over each ray's samples); 0 = none.
     pub transmittance: f32,
+    /// Weight of the distortion loss per ray ([`crate::composite::distortion_loss`]); 0 = none.
+    pub distortion: f32,
 }
 
 /// What a training step did.

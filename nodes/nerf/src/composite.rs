@@ -310,6 +310,65 @@ pub fn transmittance_loss<T: Real>(sigma: &[T], dt: &[T], used: usize, weight: T
     weight * loss
 }
 
+/// mip-NeRF 360's distortion loss on the object weights of one ray's first `used` samples:
+/// `Σ_i Σ_j w_i·w_j·|m_i − m_j| + ⅓·Σ_i w_i²·δ_i`, `m_i = s_i + δ_i/2` the middle of sample
+/// i's interval (metres). It is small when the weights gather in a short stretch of the ray and
+/// large when they spread along it, as a half-transparent layer's do. The medium is not in it:
+/// the water's share of a ray is integrated analytically, not carried by weights. Adds
+/// `weight ·` that to the loss: returns the term and adds its gradient to `d_sigma`.
+///
+/// With `g_k = ∂L/∂w_k = 2·Σ_j w_j·|m_k − m_j| + ⅔·w_k·δ_k` and `∂w_i/∂σ_k` (`δ_k·T_(k+1)` for
+/// i = k, `−δ_k·w_i` for i > k): `∂L/∂σ_k = δ_k·(g_k·T_(k+1) − Σ_(i>k) g_i·w_i)`. Three passes
+/// over the samples and no scratch memory (the GPU kernel follows the same passes).
+pub fn distortion_loss<T: Real>(sigma: &[T], t: &[T], dt: &[T], used: usize, weight: T, d_sigma: &mut [T]) -> T {
+    let used = used.min(sigma.len()).min(t.len()).min(dt.len()).min(d_sigma.len());
+    let third = T::c(1.0 / 3.0);
+    // first pass: Σ w and Σ w·m over the ray
+    let (mut w_total, mut wm_total) = (T::zero(), T::zero());
+    let mut trans = T::one();
+    for i in 0..used {
+        let next = trans * (-sigma[i] * dt[i]).exp();
+        let w = trans - next;
+        w_total = w_total + w;
+        wm_total = wm_total + w * (t[i] + T::c(0.5) * dt[i]);
+        trans = next;
+    }
+    // ∂L/∂w_k from the sums before and after k
+    let slope = |w: T, m: T, d: T, w_before: T, wm_before: T| {
+        let (w_after, wm_after) = (w_total - w_before - w, wm_total - wm_before - w * m);
+        let spread = m * w_before - wm_before + wm_after - m * w_after;
+        (spread, T::c(2.0) * spread + T::c(2.0) * third * w * d)
+    };
+    // second pass: the loss and Σ g_i·w_i
+    let (mut loss, mut gw_total) = (T::zero(), T::zero());
+    let (mut w_before, mut wm_before) = (T::zero(), T::zero());
+    let mut trans = T::one();
+    for i in 0..used {
+        let next = trans * (-sigma[i] * dt[i]).exp();
+        let (w, m) = (trans - next, t[i] + T::c(0.5) * dt[i]);
+        let (spread, g) = slope(w, m, dt[i], w_before, wm_before);
+        loss = loss + w * spread + third * w * w * dt[i];
+        gw_total = gw_total + g * w;
+        w_before = w_before + w;
+        wm_before = wm_before + w * m;
+        trans = next;
+    }
+    // third pass: the gradient
+    let (mut w_before, mut wm_before, mut gw_through) = (T::zero(), T::zero(), T::zero());
+    let mut trans = T::one();
+    for k in 0..used {
+        let next = trans * (-sigma[k] * dt[k]).exp();
+        let (w, m) = (trans - next, t[k] + T::c(0.5) * dt[k]);
+        let (_, g) = slope(w, m, dt[k], w_before, wm_before);
+        gw_through = gw_through + g * w;
+        d_sigma[k] = d_sigma[k] + weight * dt[k] * (g * next - (gw_total - gw_through));
+        w_before = w_before + w;
+        wm_before = wm_before + w * m;
+        trans = next;
+    }
+    weight * loss
+}
+
 /// ℓ(T) and ℓ'(T) of [`transmittance_loss`].
 #[inline]
 fn transmittance_term<T: Real>(t: T, s: T) -> (T, T) {
@@ -511,6 +570,44 @@ mod tests {
         let surface =
             transmittance_loss(&[0.0, 0.0, 0.0, 0.0, 500.0, 0.0, 0.0, 0.0], &[0.25; 8], 8, 1.0, &mut [0.0; 8]);
         assert!(surface < fog, "surface {surface} vs fog {fog}");
+    }
+
+    #[test]
+    fn distortion_loss_gradient_matches_finite_differences() {
+        let (sigma, _, t, dt) = ray();
+        // the double sum written out
+        let direct = |s: &[f64]| {
+            let mut trans = 1.0;
+            let w: Vec<f64> = (0..6)
+                .map(|i| {
+                    let next = trans * (-s[i] * dt[i]).exp();
+                    let w = trans - next;
+                    trans = next;
+                    w
+                })
+                .collect();
+            let m: Vec<f64> = (0..6).map(|i| t[i] + 0.5 * dt[i]).collect();
+            let pairs: f64 =
+                (0..6).flat_map(|i| (0..6).map(move |j| (i, j))).map(|(i, j)| w[i] * w[j] * (m[i] - m[j]).abs()).sum();
+            0.7 * (pairs + (0..6).map(|i| w[i] * w[i] * dt[i]).sum::<f64>() / 3.0)
+        };
+        let mut ds = vec![0.0; 7];
+        let l = distortion_loss(&sigma, &t, &dt, 6, 0.7, &mut ds);
+        assert!((l - direct(&sigma)).abs() < 1e-12, "{l} vs {}", direct(&sigma));
+        let h = 1e-6;
+        for i in 0..7 {
+            let (mut up, mut dn) = (sigma.clone(), sigma.clone());
+            up[i] += h;
+            dn[i] -= h;
+            let fd = (direct(&up) - direct(&dn)) / (2.0 * h);
+            assert!((fd - ds[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", ds[i]);
+        }
+        assert_eq!(ds[6], 0.0);
+        // the same opacity gathered in one sample costs less than spread over eight
+        let (ts, steps): (Vec<f64>, Vec<f64>) = ((0..8).map(|i| 1.0 + 0.25 * i as f64).collect(), vec![0.25; 8]);
+        let spread = distortion_loss(&[0.5; 8], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
+        let gathered = distortion_loss(&[0.0, 0.0, 0.0, 0.0, 16.0, 0.0, 0.0, 0.0], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
+        assert!(gathered < 0.5 * spread, "gathered {gathered} vs spread {spread}");
     }
 
     #[test]

@@ -58,6 +58,10 @@ pub struct TrainConfig {
     /// object transmittance along each ray to 0 or 1, so that the water is left to the medium
     /// instead of being learnt as a fog. Default 0.
     pub transmittance_loss: f64,
+    /// Weight of mip-NeRF 360's distortion loss per ray on the object weights, ≥ 0
+    /// (per metre of spread): it pulls each ray's object weights together into a short
+    /// stretch, against a seabed learnt as a half-transparent layer. Default 0.
+    pub distortion_loss: f64,
     /// Most keyframes kept (1..=100000); beyond, the most redundant (nearest in position and
     /// viewing angle to another keyframe) is evicted. Default 300.
     pub max_keyframes: usize,
@@ -90,6 +94,7 @@ impl Default for TrainConfig {
             lr_min_factor: 0.05,
             huber_delta: 0.1,
             transmittance_loss: 0.0,
+            distortion_loss: 0.0,
             max_keyframes: 300,
             exposure: true,
             seed: 0,
@@ -193,6 +198,9 @@ impl NerfConfig {
         }
         if !(t.transmittance_loss.is_finite() && t.transmittance_loss >= 0.0) {
             return Err(format!("train: transmittance_loss {} must be ≥ 0", t.transmittance_loss));
+        }
+        if !(t.distortion_loss.is_finite() && t.distortion_loss >= 0.0) {
+            return Err(format!("train: distortion_loss {} must be ≥ 0", t.distortion_loss));
         }
         if !(pos(t.huber_delta) && (1..=MAX_KEYFRAMES).contains(&t.max_keyframes)) {
             return Err(format!("train: huber_delta > 0 and max_keyframes in 1..={MAX_KEYFRAMES}"));

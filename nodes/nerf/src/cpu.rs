@@ -407,7 +407,12 @@ impl Block {
             if weights.transmittance > 0.0 && out.used > 0 {
                 // per ray: the mean over its samples, weighted like the color loss (3·norm per ray)
                 let w = weights.transmittance * 3.0 * norm / out.used as f32;
-                loss += composite::transmittance_loss(sig, dt, out.used, w, &mut self.d_sigma[s]) as f64
+                loss += composite::transmittance_loss(sig, dt, out.used, w, &mut self.d_sigma[s.clone()]) as f64
+                    / (3.0 * norm as f64);
+            }
+            if weights.distortion > 0.0 && out.used > 0 {
+                let w = weights.distortion * 3.0 * norm;
+                loss += composite::distortion_loss(sig, t, dt, out.used, w, &mut self.d_sigma[s.clone()]) as f64
                     / (3.0 * norm as f64);
             }
             Model::water_backward(&water, &shv, &d_medium.water, &mut self.grad_dense[water_off..medium_off]);

@@ -528,7 +528,11 @@ impl Trainer {
             epsilon: t.epsilon as f32,
             medium_lr_factor: if self.medium_held { 0.0 } else { t.medium_learning_rate_factor as f32 },
         };
-        let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: t.transmittance_loss as f32 };
+        let weights = LossWeights {
+            huber_delta: t.huber_delta as f32,
+            transmittance: t.transmittance_loss as f32,
+            distortion: t.distortion_loss as f32,
+        };
         let stats = self.backend.train_step(&self.batch, &self.grid, &self.config.march, &weights, &adam)?;
         self.take_stats(stats);
         if refine && !stats.skipped {

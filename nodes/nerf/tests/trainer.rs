@@ -159,8 +159,8 @@ fn a_nan_loss_is_skipped_without_poisoning_the_optimizer() {
         rays.jitter.push(0.5);
     }
     let adam = AdamStep { lr: 1e-2, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 10.0 };
-    // with the transmittance loss on, so that its gradient is also checked for poison
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
+    // with the transmittance and distortion losses on, so that their gradients is also checked for poison
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3, distortion: 1e-3 };
     let before = backend.state().unwrap();
     let s = backend.train_step(&rays, &grid, &cfg.march, &loss, &adam).unwrap();
     assert!(s.skipped && !s.loss.is_finite());
@@ -338,7 +338,7 @@ fn ray_gradients_match_finite_differences_of_the_loss() {
         rays.jitter.push(0.37);
     }
     let still = AdamStep { lr: 0.0, beta1: 0.9, beta2: 0.99, epsilon: 1e-15, medium_lr_factor: 0.0 };
-    let weights = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let weights = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     let backend = t.backend_mut();
     // the loss with every origin shifted by `shift` and every direction turned by `turn`
     // (axis × angle) about the camera centre

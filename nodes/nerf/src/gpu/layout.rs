@@ -47,10 +47,10 @@ pub struct GpuConfig {
     pub(super) pose_gradients: u32,
     pub(super) frozen: u32,
     pub(super) view_weight: f32,
-    /// `scales` starts at a multiple of 16 bytes, as a uniform array must.
-    pub(super) pad: u32,
     pub(super) huber_delta: f32,
     pub(super) transmittance_weight: f32,
+    /// Also what makes `scales` start at a multiple of 16 bytes, as a uniform array must.
+    pub(super) distortion_weight: f32,
     pub(super) norm: f32,
     pub(super) lr: f32,
     pub(super) beta1: f32,

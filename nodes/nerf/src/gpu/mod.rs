@@ -204,9 +204,9 @@ impl GpuBackend {
             pose_gradients: 0,
             frozen: 0,
             view_weight: 1.0,
-            pad: 0,
             huber_delta: 0.0,
             transmittance_weight: 0.0,
+            distortion_weight: 0.0,
             norm: 0.0,
             lr: 0.0,
             beta1: 0.0,
@@ -370,6 +370,7 @@ impl GpuBackend {
         let cfg = GpuConfig {
             huber_delta: loss.huber_delta,
             transmittance_weight: loss.transmittance,
+            distortion_weight: loss.distortion,
             norm: 1.0 / (3 * n.max(1)) as f32,
             lr: adam.lr,
             beta1: adam.beta1,

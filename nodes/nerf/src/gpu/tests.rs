@@ -256,7 +256,7 @@ fn pose_gradients_match_the_cpu() {
     let (mut cpu, mut gpu) = backends(&f, ctx);
     let mut rays = f.rays.clone();
     rays.pose_gradients = true;
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     let flat = |g: &[[f32; 6]]| g.iter().flatten().copied().collect::<Vec<f32>>();
     let compare_parts = |c: &[[f32; 6]], g: &[[f32; 6]], what: &str, parts: &[(usize, usize)]| {
         assert_eq!((c.len(), g.len()), (256, 256), "{what}");
@@ -315,7 +315,7 @@ fn annealed_steps_renders_and_pose_gradients_match_the_cpu() {
     assert!(worst < 2e-4, "annealed renders differ by {worst}");
     let mut rays = f.rays.clone();
     rays.pose_gradients = true;
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     cpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap();
     gpu.frozen_ray_gradients(&rays, &f.grid, &f.cfg.march, &loss).unwrap();
     let flat = |g: &[[f32; 6]]| g.iter().flatten().copied().collect::<Vec<f32>>();
@@ -390,7 +390,7 @@ fn one_step_matches(ctx: GpuContext) {
 /// the updates agree (the medium's and the exposures' gradients are zero where they are off).
 fn one_step_matches_on(ctx: GpuContext, f: &Fixture) {
     let (mut cpu, mut gpu) = backends(f, ctx);
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 1e-3, distortion: 1e-2 };
     let a = cpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
     gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
     let b = gpu.flush().unwrap();
@@ -445,7 +445,7 @@ fn a_step_beyond_the_sample_buffer_leaves_the_cut_rays_out_and_the_buffers_grow(
     let mut gpu = GpuBackend::with_initial_capacity(ctx, f.model.clone(), 0, 4096).unwrap();
     gpu.load_state(f.state.clone()).unwrap();
     gpu.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     gpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();
     let s = gpu.flush().unwrap();
     let words: Vec<u32> =
@@ -543,7 +543,7 @@ fn steps_follow_the_cpu_and_a_nan_loss_is_skipped() {
     let Some(ctx) = context(true) else { return };
     let mut f = fixture(512);
     let (mut cpu, mut gpu) = backends(&f, ctx);
-    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0 };
+    let loss = LossWeights { huber_delta: 0.1, transmittance: 0.0, distortion: 0.0 };
     let mut losses = Vec::new();
     for _ in 0..6 {
         let a = cpu.train_step(&f.rays, &f.grid, &f.cfg.march, &loss, &ADAM).unwrap();

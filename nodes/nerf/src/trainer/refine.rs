@@ -193,7 +193,7 @@ impl Trainer {
             )));
         }
         let t = &self.config.train;
-        let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: 0.0 };
+        let weights = LossWeights { huber_delta: t.huber_delta as f32, transmittance: 0.0, distortion: 0.0 };
         let mut rng = Rng::new(seed, 22);
         let mut learnt = LearntCorrection::new(PoseCorrection::default());
         let mut result = PoseFit { pose: *pose, correction: PoseCorrection::default(), mse: [f64::NAN; 2], steps: 0 };
