@@ -12,6 +12,7 @@
 @group(0) @binding(7) var<storage, read_write> ray_grads: array<f32>;
 
 const TRANSMITTANCE_LOSS_SCALE: f32 = 0.1;
+const DISTORTION_OPACITY_FLOOR: f32 = 0.1;
 
 // Huber loss and its derivative.
 fn huber(err: f32, delta: f32) -> vec2<f32> {
@@ -50,7 +51,7 @@ fn distortion_slope(w: f32, m: f32, d: f32, before: vec2<f32>, total: vec2<f32>)
     return vec2<f32>(spread, 2.0 * spread + (2.0 / 3.0) * w * d);
 }
 
-// composite::distortion_loss over the ray's first `used` samples: adds the gradient to dL/dσ
+// composite::distortion_loss (normalized by the ray's opacity) over its first `used` samples: adds the gradient to dL/dσ
 // (already written by the compositing's backward) and returns the weighted term.
 fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
     var total = vec2<f32>(0.0);
@@ -77,6 +78,10 @@ fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
         before += vec2<f32>(w, w * m);
         trans = next;
     }
+    // normalized by the opacity: h_k = g_k/D − c
+    let norm = total.x * total.x + DISTORTION_OPACITY_FLOOR * DISTORTION_OPACITY_FLOOR;
+    let c = 2.0 * total.x * loss / (norm * norm);
+    let hw_total = gw_total / norm - c * total.x;
     var through = 0.0;
     before = vec2<f32>(0.0);
     trans = 1.0;
@@ -86,12 +91,13 @@ fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
         let w = trans - next;
         let m = t_at(i) + 0.5 * dt_at(i);
         let sg = distortion_slope(w, m, dt_at(i), before, total);
-        through += sg.y * w;
-        dacts[dacts_sigma() + i] = dacts[dacts_sigma() + i] + weight * dt_at(i) * (sg.y * next - (gw_total - through));
+        let h = sg.y / norm - c;
+        through += h * w;
+        dacts[dacts_sigma() + i] = dacts[dacts_sigma() + i] + weight * dt_at(i) * (h * next - (hw_total - through));
         before += vec2<f32>(w, w * m);
         trans = next;
     }
-    return weight * loss;
+    return weight * loss / norm;
 }
 
 @compute @workgroup_size(64)

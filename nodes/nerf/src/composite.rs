@@ -310,15 +310,24 @@ pub fn transmittance_loss<T: Real>(sigma: &[T], dt: &[T], used: usize, weight: T
     weight * loss
 }
 
-/// mip-NeRF 360's distortion loss on the object weights of one ray's first `used` samples:
-/// `Σ_i Σ_j w_i·w_j·|m_i − m_j| + ⅓·Σ_i w_i²·δ_i`, `m_i = s_i + δ_i/2` the middle of sample
-/// i's interval (metres). It is small when the weights gather in a short stretch of the ray and
-/// large when they spread along it, as a half-transparent layer's do. The medium is not in it:
-/// the water's share of a ray is integrated analytically, not carried by weights. Adds
-/// `weight ·` that to the loss: returns the term and adds its gradient to `d_sigma`.
+/// Opacity below which [`distortion_loss`] stops being normalized by it (`ε` of `W² + ε²`), so
+/// that a ray through open water, with nearly no object weight, costs nearly nothing.
+pub const DISTORTION_OPACITY_FLOOR: f64 = 0.1;
+
+/// mip-NeRF 360's distortion loss on the object weights of one ray's first `used` samples,
+/// normalized by the ray's object opacity `W = Σ_i w_i`:
+/// `L = (Σ_i Σ_j w_i·w_j·|m_i − m_j| + ⅓·Σ_i w_i²·δ_i) / (W² + ε²)`, `m_i = s_i + δ_i/2` the
+/// middle of sample i's interval (metres), ε = [`DISTORTION_OPACITY_FLOOR`]. It is the spread of
+/// the ray's weights along it: small when they gather in a short stretch, large when they spread,
+/// as a half-transparent layer's do. Unnormalized (mip-NeRF 360's form, where every ray ends
+/// opaque) it is also lowered by thinning every weight, which here lets the water through
+/// instead: measured, it thinned the field and tripled the samples per ray (docs/nerf.md). The
+/// medium is not in it: the water's share of a ray is integrated analytically. Adds
+/// `weight · L` to the loss: returns that term and adds its gradient to `d_sigma`.
 ///
-/// With `g_k = ∂L/∂w_k = 2·Σ_j w_j·|m_k − m_j| + ⅔·w_k·δ_k` and `∂w_i/∂σ_k` (`δ_k·T_(k+1)` for
-/// i = k, `−δ_k·w_i` for i > k): `∂L/∂σ_k = δ_k·(g_k·T_(k+1) − Σ_(i>k) g_i·w_i)`. Three passes
+/// With `P` the double sum's numerator, `g_k = ∂P/∂w_k = 2·Σ_j w_j·|m_k − m_j| + ⅔·w_k·δ_k`,
+/// `D = W² + ε²` and `h_k = ∂L/∂w_k = g_k/D − 2·W·P/D²`; through `∂w_i/∂σ_k` (`δ_k·T_(k+1)` for
+/// i = k, `−δ_k·w_i` for i > k): `∂L/∂σ_k = δ_k·(h_k·T_(k+1) − Σ_(i>k) h_i·w_i)`. Three passes
 /// over the samples and no scratch memory (the GPU kernel follows the same passes).
 pub fn distortion_loss<T: Real>(sigma: &[T], t: &[T], dt: &[T], used: usize, weight: T, d_sigma: &mut [T]) -> T {
     let used = used.min(sigma.len()).min(t.len()).min(dt.len()).min(d_sigma.len());
@@ -353,20 +362,26 @@ pub fn distortion_loss<T: Real>(sigma: &[T], t: &[T], dt: &[T], used: usize, wei
         wm_before = wm_before + w * m;
         trans = next;
     }
+    // normalized by the opacity: h_k = g_k/D − c
+    let floor = T::c(DISTORTION_OPACITY_FLOOR);
+    let norm = w_total * w_total + floor * floor;
+    let c = T::c(2.0) * w_total * loss / (norm * norm);
+    let hw_total = gw_total / norm - c * w_total;
     // third pass: the gradient
-    let (mut w_before, mut wm_before, mut gw_through) = (T::zero(), T::zero(), T::zero());
+    let (mut w_before, mut wm_before, mut hw_through) = (T::zero(), T::zero(), T::zero());
     let mut trans = T::one();
     for k in 0..used {
         let next = trans * (-sigma[k] * dt[k]).exp();
         let (w, m) = (trans - next, t[k] + T::c(0.5) * dt[k]);
         let (_, g) = slope(w, m, dt[k], w_before, wm_before);
-        gw_through = gw_through + g * w;
-        d_sigma[k] = d_sigma[k] + weight * dt[k] * (g * next - (gw_total - gw_through));
+        let h = g / norm - c;
+        hw_through = hw_through + h * w;
+        d_sigma[k] = d_sigma[k] + weight * dt[k] * (h * next - (hw_total - hw_through));
         w_before = w_before + w;
         wm_before = wm_before + w * m;
         trans = next;
     }
-    weight * loss
+    weight * loss / norm
 }
 
 /// ℓ(T) and ℓ'(T) of [`transmittance_loss`].
@@ -589,7 +604,9 @@ mod tests {
             let m: Vec<f64> = (0..6).map(|i| t[i] + 0.5 * dt[i]).collect();
             let pairs: f64 =
                 (0..6).flat_map(|i| (0..6).map(move |j| (i, j))).map(|(i, j)| w[i] * w[j] * (m[i] - m[j]).abs()).sum();
-            0.7 * (pairs + (0..6).map(|i| w[i] * w[i] * dt[i]).sum::<f64>() / 3.0)
+            let opacity: f64 = w.iter().sum();
+            let norm = opacity * opacity + DISTORTION_OPACITY_FLOOR * DISTORTION_OPACITY_FLOOR;
+            0.7 * (pairs + (0..6).map(|i| w[i] * w[i] * dt[i]).sum::<f64>() / 3.0) / norm
         };
         let mut ds = vec![0.0; 7];
         let l = distortion_loss(&sigma, &t, &dt, 6, 0.7, &mut ds);
@@ -608,6 +625,12 @@ mod tests {
         let spread = distortion_loss(&[0.5; 8], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
         let gathered = distortion_loss(&[0.0, 0.0, 0.0, 0.0, 16.0, 0.0, 0.0, 0.0], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
         assert!(gathered < 0.5 * spread, "gathered {gathered} vs spread {spread}");
+        // thinning every weight alike barely lowers it (the unnormalized sum would fall with the
+        // square of the opacity), and a ray through open water costs next to nothing
+        let thin = distortion_loss(&[0.05; 8], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
+        assert!(thin > 0.5 * spread, "thin {thin} vs spread {spread}");
+        let water = distortion_loss(&[0.001; 8], &ts, &steps, 8, 1.0, &mut [0.0; 8]);
+        assert!(water < 0.01 * spread, "open water {water} vs spread {spread}");
     }
 
     #[test]

@@ -169,31 +169,33 @@ fn the_config_struct_matches_the_shaders() {
 #[test]
 fn the_shader_constants_match_the_rust_ones() {
     use wgpu::naga;
-    let src = KERNELS[Kernel::CompositeRender as usize].source(false);
-    let module = naga::front::wgsl::parse_str(&src).unwrap();
-    let value = |name: &str| {
+    let parse = |kernel: Kernel| naga::front::wgsl::parse_str(&KERNELS[kernel as usize].source(false)).unwrap();
+    let literal = |module: &naga::Module, name: &str| {
         let (_, c) = module.constants.iter().find(|(_, c)| c.name.as_deref() == Some(name)).unwrap();
-        match module.global_expressions[c.init] {
-            naga::Expression::Literal(naga::Literal::F32(v)) => v,
-            ref e => panic!("{name}: {e:?}"),
-        }
+        module.global_expressions[c.init].clone()
     };
-    assert_eq!(value("MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
-    assert_eq!(value("SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
-    assert_eq!(value("MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
-    let word = |name: &str| {
-        let (_, c) = module.constants.iter().find(|(_, c)| c.name.as_deref() == Some(name)).unwrap();
-        match module.global_expressions[c.init] {
-            naga::Expression::Literal(naga::Literal::U32(v)) => v,
-            ref e => panic!("{name}: {e:?}"),
-        }
+    let value = |module: &naga::Module, name: &str| match literal(module, name) {
+        naga::Expression::Literal(naga::Literal::F32(v)) => v,
+        e => panic!("{name}: {e:?}"),
     };
-    assert_eq!(word("RAY_DROPPED"), RAY_DROPPED);
-    assert_eq!(word("CTRL_DROPPED") as usize, CTRL_DROPPED);
-    assert_eq!(word("CTRL_EVALUATED") as usize, CTRL_EVALUATED);
-    assert_eq!(word("TILE") as usize, TILE);
-    assert_eq!(word("MAX_ENC") as usize, MAX_ENC);
-    assert_eq!(word("MLP_VEC4") as u64, MLP_VEC4);
+    let word = |module: &naga::Module, name: &str| match literal(module, name) {
+        naga::Expression::Literal(naga::Literal::U32(v)) => v,
+        e => panic!("{name}: {e:?}"),
+    };
+    let render = parse(Kernel::CompositeRender);
+    assert_eq!(value(&render, "MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
+    assert_eq!(value(&render, "SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
+    assert_eq!(value(&render, "MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
+    assert_eq!(word(&render, "RAY_DROPPED"), RAY_DROPPED);
+    assert_eq!(word(&render, "CTRL_DROPPED") as usize, CTRL_DROPPED);
+    assert_eq!(word(&render, "CTRL_EVALUATED") as usize, CTRL_EVALUATED);
+    assert_eq!(word(&render, "TILE") as usize, TILE);
+    assert_eq!(word(&render, "MAX_ENC") as usize, MAX_ENC);
+    assert_eq!(word(&render, "MLP_VEC4") as u64, MLP_VEC4);
+    // the training kernel's own
+    let train = parse(Kernel::CompositeTrain);
+    assert_eq!(value(&train, "TRANSMITTANCE_LOSS_SCALE"), crate::composite::TRANSMITTANCE_LOSS_SCALE as f32);
+    assert_eq!(value(&train, "DISTORTION_OPACITY_FLOOR"), crate::composite::DISTORTION_OPACITY_FLOOR as f32);
 }
 
 #[test]
