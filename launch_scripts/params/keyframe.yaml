@@ -36,8 +36,8 @@ keyframe_node:
       # (far enough from it) is taken.
       max_gap_m: 0.5
       max_gap_s: 2.0
-      # Candidates compared before the best becomes a keyframe, 1-100.
-      window: 3
+      # Candidates compared before the best becomes a keyframe, 1-100 (1: every candidate).
+      window: 1
       # Most keyframes per second, > 0.
       max_rate_hz: 5.0
       # Most keyframes in all, then selection stops (logged once); 0: no limit, selection goes

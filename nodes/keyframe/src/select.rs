@@ -61,7 +61,9 @@ pub struct SelectorConfig {
     /// Longest time without a keyframe, while the camera moves, before a blurred frame is taken,
     /// seconds, > 0. Default 2.
     pub max_gap_s: f64,
-    /// Candidates compared before one is chosen, 1–100. Default 3.
+    /// Candidates compared before one is chosen, 1–100. Default 1: every candidate becomes a
+    /// keyframe (3 left the NeRF a third fewer views and cost it 0.2–0.7 dB of held-out cSNR:
+    /// docs/nerf.md, "Why the defaults").
     pub window: usize,
     /// Most keyframes per second, > 0. Default 5.
     pub max_rate_hz: f64,
@@ -82,7 +84,7 @@ impl Default for SelectorConfig {
             history: 10,
             max_gap_m: 0.5,
             max_gap_s: 2.0,
-            window: 3,
+            window: 1,
             max_rate_hz: 5.0,
             max_keyframes: 0,
         }

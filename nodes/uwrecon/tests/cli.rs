@@ -323,7 +323,7 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
         nalgebra::Matrix4::from_fn(|r, c| v[r][c].as_f64().unwrap())
     };
     let gl_to_optical = nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
-    let (mut worst_t, mut worst_r, mut sum_t) = (0.0f64, 0.0f64, 0.0);
+    let (mut worst_t, mut worst_r, mut sum_t, mut sum_r) = (0.0f64, 0.0f64, 0.0, 0.0);
     let mut centres = Vec::new();
     for f in frames {
         let i = f["frame_index"].as_u64().unwrap() as usize;
@@ -338,6 +338,7 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
         worst_t = worst_t.max(dt);
         worst_r = worst_r.max(angle);
         sum_t += dt;
+        sum_r += angle;
         centres.push(gt.fixed_view::<3, 1>(0, 3).into_owned());
     }
     // selection.json: every frame's verdict; the blur test against the truth's motion blur
@@ -364,20 +365,22 @@ fn keyframes_are_sharp_accurate_and_cover_the_dive() {
     );
     assert!(sharp_rejected * 10 <= sharp, "{sharp_rejected} of {sharp} sharp frames rejected as blurred");
     let mean_t = sum_t / frames.len() as f64;
+    let mean_r = sum_r / frames.len() as f64;
     let gaps: Vec<f64> = centres.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
     let worst_gap = gaps.iter().cloned().fold(0.0, f64::max);
     let first = m4(&truth[0]["camera_to_world"]).fixed_view::<3, 1>(0, 3).into_owned();
     let last = m4(&truth[truth.len() - 1]["camera_to_world"]).fixed_view::<3, 1>(0, 3).into_owned();
     eprintln!(
-        "{} keyframes: translation error mean {:.4} m, max {worst_t:.4} m; rotation error max {worst_r:.3}°; largest gap {worst_gap:.3} m; ends {:.3} m / {:.3} m from the dive's ends",
+        "{} keyframes: translation error mean {:.4} m, max {worst_t:.4} m; rotation error mean {mean_r:.3}°, max {worst_r:.3}°; largest gap {worst_gap:.3} m; ends {:.3} m / {:.3} m from the dive's ends",
         frames.len(),
         mean_t,
         (centres[0] - first).norm(),
         (centres[centres.len() - 1] - last).norm()
     );
-    // odometry noise is 5 mm per axis in the synthetic dive: errors follow it
+    // odometry noise is 5 mm per axis and 0.002 rad (0.115°) of yaw in the synthetic dive:
+    // errors follow it (the largest rotation error within 4σ over the keyframes)
     assert!(mean_t < 0.01 && worst_t < 0.02, "translation error mean {mean_t}, max {worst_t}");
-    assert!(worst_r < 0.2, "rotation error {worst_r}°");
+    assert!(mean_r < 0.15 && worst_r < 0.46, "rotation error mean {mean_r}°, max {worst_r}°");
     // the coverage bound (max_gap_m 0.5) plus one frame's step (3 cm)
     assert!(worst_gap <= 0.5 + 0.05, "gap {worst_gap} m between keyframes");
     assert!(
