@@ -43,40 +43,47 @@ fn t_at(i: u32) -> f32 {
     return samples[i * SAMPLE_STRIDE + 3u];
 }
 
-// The distortion term's Σ_j w_j·|m_k − m_j| and ∂L/∂w_k at sample k, from the sums of w and
-// w·m before it and over the whole ray.
-fn distortion_slope(w: f32, m: f32, d: f32, before: vec2<f32>, total: vec2<f32>) -> vec2<f32> {
-    let after = total - before - vec2<f32>(w, w * m);
-    let spread = m * before.x - before.y + after.y - m * after.x;
-    return vec2<f32>(spread, 2.0 * spread + (2.0 / 3.0) * w * d);
+// One sample of the distortion loss's passes: the transmittance after it, its weight, its
+// interval's middle, Σ_j w_j·|m_k − m_j| and ∂P/∂w_k, from the sums of w and w·m before it and
+// over the whole ray.
+struct DistortionSample {
+    next: f32,
+    w: f32,
+    m: f32,
+    spread: f32,
+    slope: f32,
 }
 
-// composite::distortion_loss (normalized by the ray's opacity) over its first `used` samples: adds the gradient to dL/dσ
-// (already written by the compositing's backward) and returns the weighted term.
+fn distortion_sample(i: u32, trans: f32, before: vec2<f32>, total: vec2<f32>) -> DistortionSample {
+    let next = trans * exp(-sigma_at(i) * dt_at(i));
+    let w = trans - next;
+    let m = t_at(i) + 0.5 * dt_at(i);
+    let after = total - before - vec2<f32>(w, w * m);
+    let spread = m * before.x - before.y + after.y - m * after.x;
+    return DistortionSample(next, w, m, spread, 2.0 * spread + (2.0 / 3.0) * w * dt_at(i));
+}
+
+// composite::distortion_loss (normalized by the ray's opacity) over its first `used` samples:
+// adds the gradient to dL/dσ (already written by the compositing's backward) and returns the
+// weighted term.
 fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
     var total = vec2<f32>(0.0);
     var trans = 1.0;
     for (var j = 0u; j < used; j++) {
-        let i = base + j;
-        let next = trans * exp(-sigma_at(i) * dt_at(i));
-        let w = trans - next;
-        total += vec2<f32>(w, w * (t_at(i) + 0.5 * dt_at(i)));
-        trans = next;
+        let s = distortion_sample(base + j, trans, vec2<f32>(0.0), vec2<f32>(0.0));
+        total += vec2<f32>(s.w, s.w * s.m);
+        trans = s.next;
     }
     var loss = 0.0;
     var gw_total = 0.0;
     var before = vec2<f32>(0.0);
     trans = 1.0;
     for (var j = 0u; j < used; j++) {
-        let i = base + j;
-        let next = trans * exp(-sigma_at(i) * dt_at(i));
-        let w = trans - next;
-        let m = t_at(i) + 0.5 * dt_at(i);
-        let sg = distortion_slope(w, m, dt_at(i), before, total);
-        loss += w * sg.x + w * w * dt_at(i) / 3.0;
-        gw_total += sg.y * w;
-        before += vec2<f32>(w, w * m);
-        trans = next;
+        let s = distortion_sample(base + j, trans, before, total);
+        loss += s.w * s.spread + s.w * s.w * dt_at(base + j) / 3.0;
+        gw_total += s.slope * s.w;
+        before += vec2<f32>(s.w, s.w * s.m);
+        trans = s.next;
     }
     // normalized by the opacity: h_k = g_k/D − c
     let norm = total.x * total.x + DISTORTION_OPACITY_FLOOR * DISTORTION_OPACITY_FLOOR;
@@ -87,15 +94,12 @@ fn distortion_loss(base: u32, used: u32, weight: f32) -> f32 {
     trans = 1.0;
     for (var j = 0u; j < used; j++) {
         let i = base + j;
-        let next = trans * exp(-sigma_at(i) * dt_at(i));
-        let w = trans - next;
-        let m = t_at(i) + 0.5 * dt_at(i);
-        let sg = distortion_slope(w, m, dt_at(i), before, total);
-        let h = sg.y / norm - c;
-        through += h * w;
-        dacts[dacts_sigma() + i] = dacts[dacts_sigma() + i] + weight * dt_at(i) * (h * next - (hw_total - through));
-        before += vec2<f32>(w, w * m);
-        trans = next;
+        let s = distortion_sample(i, trans, before, total);
+        let h = s.slope / norm - c;
+        through += h * s.w;
+        dacts[dacts_sigma() + i] = dacts[dacts_sigma() + i] + weight * dt_at(i) * (h * s.next - (hw_total - through));
+        before += vec2<f32>(s.w, s.w * s.m);
+        trans = s.next;
     }
     return weight * loss / norm;
 }
