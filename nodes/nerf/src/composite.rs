@@ -565,20 +565,25 @@ mod tests {
         assert!(ds[out.used..].iter().all(|&v| v == 0.0));
     }
 
+    /// `grad` is `loss`'s gradient at `sigma` within 1e-7 of central differences.
+    fn assert_sigma_gradient(loss: impl Fn(&[f64]) -> f64, sigma: &[f64], grad: &[f64]) {
+        let h = 1e-6;
+        for i in 0..sigma.len() {
+            let (mut up, mut dn) = (sigma.to_vec(), sigma.to_vec());
+            up[i] += h;
+            dn[i] -= h;
+            let fd = (loss(&up) - loss(&dn)) / (2.0 * h);
+            assert!((fd - grad[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", grad[i]);
+        }
+    }
+
     #[test]
     fn transmittance_loss_gradient_matches_finite_differences() {
         let (sigma, _, _, dt) = ray();
         let loss = |s: &[f64]| transmittance_loss(s, &dt, 6, 0.7, &mut [0.0; 7]);
         let mut ds = vec![0.0; 7];
         transmittance_loss(&sigma, &dt, 6, 0.7, &mut ds);
-        let h = 1e-6;
-        for i in 0..7 {
-            let (mut up, mut dn) = (sigma.clone(), sigma.clone());
-            up[i] += h;
-            dn[i] -= h;
-            let fd = (loss(&up) - loss(&dn)) / (2.0 * h);
-            assert!((fd - ds[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", ds[i]);
-        }
+        assert_sigma_gradient(loss, &sigma, &ds);
         // samples after `used` are untouched, and a hard surface costs less than a fog
         assert_eq!(ds[6], 0.0);
         let fog = transmittance_loss(&[0.5; 8], &[0.25; 8], 8, 1.0, &mut [0.0; 8]);
@@ -611,14 +616,7 @@ mod tests {
         let mut ds = vec![0.0; 7];
         let l = distortion_loss(&sigma, &t, &dt, 6, 0.7, &mut ds);
         assert!((l - direct(&sigma)).abs() < 1e-12, "{l} vs {}", direct(&sigma));
-        let h = 1e-6;
-        for i in 0..7 {
-            let (mut up, mut dn) = (sigma.clone(), sigma.clone());
-            up[i] += h;
-            dn[i] -= h;
-            let fd = (direct(&up) - direct(&dn)) / (2.0 * h);
-            assert!((fd - ds[i]).abs() < 1e-7, "sigma {i}: fd {fd} vs {}", ds[i]);
-        }
+        assert_sigma_gradient(direct, &sigma, &ds);
         assert_eq!(ds[6], 0.0);
         // the same opacity gathered in one sample costs less than spread over eight
         let (ts, steps): (Vec<f64>, Vec<f64>) = ((0..8).map(|i| 1.0 + 0.25 * i as f64).collect(), vec![0.25; 8]);
