@@ -19,7 +19,7 @@ keyframe_node:
     world_frame: odom
     selection:
       # Minimum camera displacement from the last keyframe, metres, > 0.
-      min_translation: 0.1
+      min_translation: 0.05
       # Minimum viewing-axis rotation from the last keyframe, radians, > 0 (0.087 = 5 deg).
       min_rotation: 0.087
       # Score weights: w1 sharpness, w2 displacement, 1 - w1 - w2 rotation.

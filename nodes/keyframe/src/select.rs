@@ -40,8 +40,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SelectorConfig {
-    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.1 (0.25 left
-    /// gaps in the NeRF's coverage: docs/nerf.md, "Why the defaults").
+    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.05 (0.25 left
+    /// gaps in the NeRF's coverage, and the NeRF still gained from 0.1 to 0.05: docs/nerf.md,
+    /// "Why the defaults").
     pub min_translation: f64,
     /// Minimum viewing-axis rotation from the last keyframe, radians, > 0. Default 0.087 (≈ 5°).
     pub min_rotation: f64,
@@ -76,7 +77,7 @@ pub struct SelectorConfig {
 impl Default for SelectorConfig {
     fn default() -> Self {
         SelectorConfig {
-            min_translation: 0.1,
+            min_translation: 0.05,
             min_rotation: 0.087,
             w1: 0.5,
             w2: 0.3,
@@ -523,9 +524,9 @@ mod tests {
 
     #[test]
     fn a_blurred_stretch_still_gets_its_sharpest_frames() {
-        // frames 0.05 m apart, 40..76 all blurred (a long history keeps them blurred: most of
-        // their neighbours are sharp)
-        let cfg = SelectorConfig { history: 200, max_rate_hz: 100.0, ..Default::default() };
+        // frames 0.05 m apart, two per keyframe, 40..76 all blurred (a long history keeps them
+        // blurred: most of their neighbours are sharp)
+        let cfg = SelectorConfig { history: 200, max_rate_hz: 100.0, min_translation: 0.1, ..Default::default() };
         let blurred = |i: usize| (40..76).contains(&i);
         let chosen = select_over(cfg.clone(), 110, 0.05, blurred);
         let x = |k: &Selected| k.frame.camera_pose.translation.x;
