@@ -192,7 +192,8 @@ nerf_node:
       # being learnt as a fog (0: off).
       transmittance_loss: 0.0
       # Weight of mip-NeRF 360's distortion loss on the object weights, >= 0 (per metre of
-      # spread): pulls each ray's object weights into a short stretch (0: off).
+      # spread): pulls each ray's object weights into a short stretch (0: off; it scored worse
+      # on the bundled dive, docs/nerf.md).
       distortion_loss: 0.0
       # Most keyframes kept (1-100000); beyond, the most redundant one is evicted.
       max_keyframes: 300

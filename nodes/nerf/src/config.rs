@@ -60,7 +60,8 @@ pub struct TrainConfig {
     pub transmittance_loss: f64,
     /// Weight of mip-NeRF 360's distortion loss per ray on the object weights, ≥ 0
     /// (per metre of spread): it pulls each ray's object weights together into a short
-    /// stretch, against a seabed learnt as a half-transparent layer. Default 0.
+    /// stretch, against a seabed learnt as a half-transparent layer. Default 0 (it scored worse
+    /// on the bundled dive: docs/nerf.md, "Distortion loss").
     pub distortion_loss: f64,
     /// Most keyframes kept (1..=100000); beyond, the most redundant (nearest in position and
     /// viewing angle to another keyframe) is evicted. Default 300.
