@@ -234,6 +234,10 @@ nerf_node:
       # Sigma of that prior for keyframes (or axes) without a covariance.
       prior_translation_m: 0.3
       prior_rotation_rad: 0.05
+      # That prior counts in full once per this many seconds of trajectory; a keyframe with a
+      # shorter share of time (half the gaps to its neighbours) carries that fraction of it.
+      # 0: every keyframe carries all of it.
+      absolute_prior_interval_s: 1.0
       # Sigma per sqrt(second) of the change of the correction between keyframes.
       relative_translation_m: 0.02
       relative_rotation_rad: 0.005

@@ -17,7 +17,8 @@
 //! a few hundred rays leaves the correction near the optimum instead of random-walking. Each
 //! step is bounded. Two priors join the log-likelihood, weighted by `w`:
 //! - an absolute prior `½·w·(|τ|²/σ_t² + |ω|²/σ_r²)` holding it to odometry (σ from the
-//!   odometry's covariance where the keyframe has one);
+//!   odometry's covariance where the keyframe has one), scaled by the keyframe's share of the
+//!   trajectory's time so that its total does not grow with the keyframe density;
 //! - a relative prior `½·w·|x_k − x_j|²/(σ²·Δt)` between keyframes consecutive in time:
 //!   odometry is good over short spans, so corrections change slowly along the trajectory.
 //!
@@ -84,6 +85,12 @@ pub struct PoseRefineConfig {
     pub prior_translation_m: f64,
     /// σ of the absolute prior's rotation, radians, likewise. Default 0.05 (about 3°).
     pub prior_rotation_rad: f64,
+    /// The absolute prior counts in full once per this many seconds of trajectory: a keyframe
+    /// whose share of time (half the gaps to its neighbours in time) is shorter carries that
+    /// fraction of it. The odometry's error is one slowly drifting process, so keyframes
+    /// close in time are not independent witnesses of it, and denser keyframes must not hold
+    /// the trajectory harder. 0: every keyframe carries the whole prior. Default 1.
+    pub absolute_prior_interval_s: f64,
     /// σ of the change of the translation correction between keyframes, metres per √s.
     /// Default 0.02.
     pub relative_translation_m: f64,
@@ -119,6 +126,7 @@ impl Default for PoseRefineConfig {
             prior_from_covariance: true,
             prior_translation_m: 0.3,
             prior_rotation_rad: 0.05,
+            absolute_prior_interval_s: 1.0,
             relative_translation_m: 0.02,
             relative_rotation_rad: 0.005,
             max_odometry_speed_mps: 3.0,
@@ -155,7 +163,11 @@ impl PoseRefineConfig {
         if self.anneal_start_levels == 0 {
             return Err("poses: anneal_start_levels must be ≥ 1".into());
         }
-        for (name, v) in [("prior_weight", self.prior_weight), ("damping", self.damping)] {
+        for (name, v) in [
+            ("prior_weight", self.prior_weight),
+            ("damping", self.damping),
+            ("absolute_prior_interval_s", self.absolute_prior_interval_s),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("poses: {name} must be finite and ≥ 0"));
             }

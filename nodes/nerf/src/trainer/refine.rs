@@ -26,6 +26,43 @@ const UNSTAMPED_INTERVAL_S: f64 = 1.0;
 /// beside any prior (σ of 1 m gives 1).
 const CHAIN_REGULARISATION: f64 = 1e-9;
 
+/// Each keyframe's share of the trajectory's time, seconds, by keyframe index: half the gaps
+/// to its neighbours in time, or the whole gap where it has one neighbour (an end, or beside
+/// an odometry jump); None with no neighbour.
+fn time_shares(links: &[Link], keyframes: usize) -> Vec<Option<f64>> {
+    let mut halves = vec![(0.0, 0u8); keyframes];
+    for link in links.iter().filter(|l| !l.jump) {
+        let half = link.seconds.max(MIN_PRIOR_INTERVAL_S) / 2.0;
+        for k in [link.a, link.b] {
+            if let Some((sum, sides)) = halves.get_mut(k) {
+                *sum += half;
+                *sides += 1;
+            }
+        }
+    }
+    halves
+        .into_iter()
+        .map(|(sum, sides)| match sides {
+            0 => None,
+            1 => Some(2.0 * sum),
+            _ => Some(sum),
+        })
+        .collect()
+}
+
+/// The fraction of the absolute prior each keyframe carries (by keyframe index): its share of
+/// time over `interval_s`, at most 1; all of it for a keyframe without neighbours or with
+/// `interval_s` 0 ([`crate::PoseRefineConfig::absolute_prior_interval_s`]).
+fn absolute_prior_fractions(links: &[Link], keyframes: usize, interval_s: f64) -> Vec<f64> {
+    time_shares(links, keyframes)
+        .into_iter()
+        .map(|share| match share {
+            Some(s) if interval_s > 0.0 => (s / interval_s).min(1.0),
+            _ => 1.0,
+        })
+        .collect()
+}
+
 /// Two keyframes consecutive in time ([`Trainer::time_links`]).
 struct Link {
     a: usize,
@@ -254,9 +291,10 @@ impl Trainer {
             return coupling;
         }
         let w = p.prior_weight;
-        for kf in &mut self.keyframes {
+        let fractions = absolute_prior_fractions(&links, self.keyframes.len(), p.absolute_prior_interval_s);
+        for (kf, fraction) in self.keyframes.iter_mut().zip(fractions) {
             let absolute = p.absolute_sigma(kf.pose_variance.as_ref());
-            kf.learnt.add_prior(&[0.0; 6], w, &absolute);
+            kf.learnt.add_prior(&[0.0; 6], w * fraction, &absolute);
         }
         let (rr, rt) = (p.relative_rotation_rad, p.relative_translation_m);
         for (link, c) in links.into_iter().zip(&mut coupling) {
@@ -357,5 +395,42 @@ impl Trainer {
             self.sync_exposure_slots(&[])?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn link(a: usize, b: usize, seconds: f64, jump: bool) -> Link {
+        Link { a, b, seconds, jump }
+    }
+
+    #[test]
+    fn a_keyframe_shares_half_the_gaps_to_its_neighbours_in_time() {
+        // time order 2, 0, 1, 3 with an odometry jump between 1 and 3, and 4 alone
+        let links = [link(2, 0, 1.0, false), link(0, 1, 2.0, false), link(1, 3, 0.5, true)];
+        let shares = time_shares(&links, 5);
+        assert_eq!(shares, vec![Some(1.5), Some(2.0), Some(1.0), None, None]);
+        // keyframes at one stamp still share the shortest interval
+        assert_eq!(time_shares(&[link(0, 1, 0.0, false)], 2), vec![Some(MIN_PRIOR_INTERVAL_S); 2]);
+    }
+
+    #[test]
+    fn denser_keyframes_share_the_same_time() {
+        // 10 s of trajectory, keyframes every 1 s or every 0.25 s: the absolute prior's total
+        // stays within one end's gap; with the interval 0 each keyframe carries all of it
+        let total = |gap: f64, n: usize, interval: f64| -> f64 {
+            let links: Vec<Link> = (0..n - 1).map(|i| link(i, i + 1, gap, false)).collect();
+            absolute_prior_fractions(&links, n, interval).iter().sum()
+        };
+        let (sparse, dense) = (total(1.0, 11, 1.0), total(0.25, 41, 1.0));
+        assert!((sparse - 11.0).abs() < 1e-9, "{sparse}");
+        assert!((dense - 10.25).abs() < 1e-9, "{dense}");
+        assert_eq!(total(0.25, 41, 0.0), 41.0);
+        // sparser keyframes than the interval carry the whole prior, no more
+        assert_eq!(total(3.0, 5, 1.0), 5.0);
+        let lone = absolute_prior_fractions(&[link(0, 1, 0.5, true)], 2, 1.0);
+        assert_eq!(lone, vec![1.0, 1.0], "no neighbour across a jump");
     }
 }
