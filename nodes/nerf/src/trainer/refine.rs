@@ -52,7 +52,7 @@ fn time_shares(links: &[Link], keyframes: usize) -> Vec<Option<f64>> {
 
 /// The fraction of the absolute prior each keyframe carries (by keyframe index): its share of
 /// time over `interval_s`, at most 1; all of it for a keyframe without neighbours or with
-/// `interval_s` 0 ([`crate::PoseRefineConfig::absolute_prior_interval_s`]).
+/// `interval_s` 0 ([`crate::poses::PoseRefineConfig::absolute_prior_interval_s`]).
 fn absolute_prior_fractions(links: &[Link], keyframes: usize, interval_s: f64) -> Vec<f64> {
     time_shares(links, keyframes)
         .into_iter()
