@@ -279,3 +279,10 @@ nerf_node:
         # A registration moving the camera further than this is refused (m, rad).
         max_shift_m: 0.5
         max_turn_rad: 0.1
+        # Each pair is registered both ways and refused when the two disagree by more than
+        # this (m, rad; max_disagreement_m 0 = one way only, the default; 0.3 was measured).
+        max_disagreement_m: 0.0
+        max_disagreement_rad: 0.06
+        # Scale of a loop's robust (Cauchy) weight in the solve, in σ of the loop: a loop r σ
+        # from the current corrections keeps 1 / (1 + r²/c²) of its weight (0: full weight).
+        robust_scale: 3.0

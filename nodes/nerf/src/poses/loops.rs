@@ -71,6 +71,20 @@ pub struct LoopClosureConfig {
     pub max_shift_m: f64,
     /// Likewise for its rotation, radians. Default 0.1.
     pub max_turn_rad: f64,
+    /// Each pair is registered both ways (the later keyframe onto the earlier one's depth, and
+    /// the earlier onto the later one's), and refused as a false match when the two relative
+    /// poses lie further apart than this, metres (0: one way only, no check). Default 0: the
+    /// check takes out the worst false matches but refuses right loops too (docs/poses.md).
+    /// 0.3 is what was measured.
+    pub max_disagreement_m: f64,
+    /// Likewise for their rotations, radians (> 0). Default 0.06 (3.4°).
+    pub max_disagreement_rad: f64,
+    /// Scale of a loop's robust (Cauchy) weight in the pose solve, in σ of the loop: a loop
+    /// whose residual at the current corrections is r σ (Mahalanobis, over its six axes)
+    /// counts `1 / (1 + r²/c²)` of its information, so a false match that the odometry and
+    /// the other loops disagree with fades instead of bending the trajectory (0: every loop
+    /// at full weight). Default 3.
+    pub robust_scale: f64,
 }
 
 impl Default for LoopClosureConfig {
@@ -93,6 +107,9 @@ impl Default for LoopClosureConfig {
             max_step_rotation_rad: 0.02,
             max_shift_m: 0.5,
             max_turn_rad: 0.1,
+            max_disagreement_m: 0.0,
+            max_disagreement_rad: 0.06,
+            robust_scale: 3.0,
         }
     }
 }
@@ -109,9 +126,16 @@ impl LoopClosureConfig {
             self.max_step_rotation_rad,
             self.max_shift_m,
             self.max_turn_rad,
+            self.max_disagreement_rad,
         ];
         if !positive.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err("poses.loops: gaps, distances, angles, σ and bounds must be finite and > 0".into());
+        }
+        if !(self.max_disagreement_m.is_finite() && self.max_disagreement_m >= 0.0) {
+            return Err(format!("poses.loops: max_disagreement_m {} must be finite and ≥ 0", self.max_disagreement_m));
+        }
+        if !(self.robust_scale.is_finite() && self.robust_scale >= 0.0) {
+            return Err(format!("poses.loops: robust_scale {} must be finite and ≥ 0", self.robust_scale));
         }
         if !(0.0..=1.0).contains(&self.ray_weight) {
             return Err(format!("poses.loops: ray_weight {} outside [0, 1]", self.ray_weight));
@@ -132,6 +156,16 @@ impl LoopClosureConfig {
     pub(crate) fn information(&self) -> Vector6<f64> {
         let (r, t) = (1.0 / (self.rotation_rad * self.rotation_rad), 1.0 / (self.translation_m * self.translation_m));
         Vector6::new(r, r, r, t, t, t)
+    }
+
+    /// The share of its information a loop with this residual (rotation, translation) keeps
+    /// in the solve: its Cauchy weight at `robust_scale`, 1 when that is 0.
+    pub(crate) fn robust_weight(&self, residual: &Vector6<f64>) -> f64 {
+        if self.robust_scale <= 0.0 {
+            return 1.0;
+        }
+        let squared = residual.component_mul(residual).dot(&self.information());
+        1.0 / (1.0 + squared / (self.robust_scale * self.robust_scale))
     }
 }
 
@@ -235,6 +269,12 @@ pub(crate) struct LoopEdge {
     pub relative: Isometry3<f64>,
 }
 
+/// How far apart two estimates of the same relative pose lie: the distance between their
+/// translations (metres) and the angle between their rotations (radians).
+pub(crate) fn disagreement_between(one: &Isometry3<f64>, other: &Isometry3<f64>) -> (f64, f64) {
+    ((one.translation.vector - other.translation.vector).norm(), one.rotation.angle_to(&other.rotation))
+}
+
 /// A loop's residual and its Jacobians with respect to the two corrections.
 pub(crate) struct LoopTerm {
     /// Rotation (world, axis × angle) and translation of the later camera away from where the
@@ -287,6 +327,53 @@ mod tests {
         let as_vec = |c: &PoseCorrection| Vector6::from_iterator(c.rotation.iter().chain(&c.translation).copied());
         let predicted = term.d_earlier * as_vec(&de) + term.d_later * as_vec(&dl);
         assert!((moved.residual - predicted).norm() < 1e-4, "{} vs {}", moved.residual, predicted);
+    }
+
+    #[test]
+    fn two_estimates_disagree_by_their_distance_and_angle() {
+        let one =
+            Isometry3::from_parts(Translation3::new(0.3, -0.2, 0.1), UnitQuaternion::from_euler_angles(0.1, 0.0, 0.5));
+        assert_eq!(disagreement_between(&one, &one), (0.0, 0.0));
+        let other = Isometry3::from_parts(
+            Translation3::new(0.33, -0.24, 0.1),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.02) * one.rotation,
+        );
+        let (metres, radians) = disagreement_between(&one, &other);
+        assert!((metres - 0.05).abs() < 1e-12 && (radians - 0.02).abs() < 1e-12, "{metres} {radians}");
+        let (back_m, back_rad) = disagreement_between(&other, &one);
+        assert!((back_m - metres).abs() < 1e-12 && (back_rad - radians).abs() < 1e-12, "{back_m} {back_rad}");
+    }
+
+    #[test]
+    fn a_loop_keeps_less_of_its_weight_the_further_it_is_from_the_corrections() {
+        let off = LoopClosureConfig { robust_scale: 0.0, ..Default::default() };
+        let far = Vector6::new(0.0, 0.0, 0.1, 0.5, 0.0, 0.0);
+        assert_eq!(off.robust_weight(&far), 1.0);
+        let robust = LoopClosureConfig { robust_scale: 2.0, ..Default::default() };
+        assert_eq!(robust.robust_weight(&Vector6::zeros()), 1.0);
+        // two σ along one translation axis: r = c
+        let at_scale = Vector6::new(0.0, 0.0, 0.0, 0.0, 2.0 * robust.translation_m, 0.0);
+        assert!((robust.robust_weight(&at_scale) - 0.5).abs() < 1e-12);
+        // two σ of rotation and two of translation: r² = 2 c²
+        let both = Vector6::new(2.0 * robust.rotation_rad, 0.0, 0.0, 0.0, 0.0, 2.0 * robust.translation_m);
+        assert!((robust.robust_weight(&both) - 1.0 / 3.0).abs() < 1e-12);
+        // 4 σ of rotation and 6.25 of translation
+        let squared = 4.0f64.powi(2) + 6.25f64.powi(2);
+        assert!((robust.robust_weight(&far) - 1.0 / (1.0 + squared / 4.0)).abs() < 1e-12);
+        assert!(LoopClosureConfig { robust_scale: -1.0, ..Default::default() }.check().is_err());
+    }
+
+    #[test]
+    fn the_two_way_check_may_be_off_but_its_bounds_not_bad() {
+        assert!(LoopClosureConfig::default().check().is_ok());
+        assert!(LoopClosureConfig { max_disagreement_m: 0.3, ..Default::default() }.check().is_ok());
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            let config = LoopClosureConfig { max_disagreement_m: bad, ..Default::default() };
+            assert!(config.check().unwrap_err().contains("max_disagreement_m"), "{bad}");
+        }
+        for bad in [0.0, -0.01, f64::NAN] {
+            assert!(LoopClosureConfig { max_disagreement_rad: bad, ..Default::default() }.check().is_err(), "{bad}");
+        }
     }
 
     #[test]

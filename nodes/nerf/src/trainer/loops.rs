@@ -8,7 +8,7 @@ use crate::backend::MediumView;
 use crate::poses::chain::OffChain;
 use std::collections::BTreeSet;
 
-use crate::poses::loops::{LoopEdge, Place, candidate_pairs, due_pairs, polishing};
+use crate::poses::loops::{LoopEdge, Place, candidate_pairs, disagreement_between, due_pairs, polishing};
 use crate::poses::register::{self, RegisterConfig, View, register};
 
 /// What a registration found, for the log.
@@ -16,6 +16,9 @@ struct Found {
     overlap: f64,
     rms: [f64; 2],
     shift_m: f64,
+    /// How far the backward registration's relative pose lay from the forward one's (metres,
+    /// radians), when both ran.
+    disagreement: Option<(f64, f64)>,
     seconds: f64,
 }
 
@@ -45,8 +48,12 @@ impl Trainer {
             self.loop_edges.retain(|e| (e.earlier, e.later) != pair);
             match self.register_pair(pair) {
                 Ok((edge, found)) => {
+                    let agreed = found
+                        .disagreement
+                        .map(|(m, r)| format!(", directions {:.3} m {:.2}° apart", m, r.to_degrees()))
+                        .unwrap_or_default();
                     log::debug!(
-                        "pose refinement: loop between keyframes {} and {}: overlap {:.0} %, residual {:.4} → {:.4}, moved {:.3} m, in {:.0} ms",
+                        "pose refinement: loop between keyframes {} and {}: overlap {:.0} %, residual {:.4} → {:.4}, moved {:.3} m{agreed}, in {:.0} ms",
                         pair.0,
                         pair.1,
                         100.0 * found.overlap,
@@ -74,39 +81,63 @@ impl Trainer {
     }
 
     /// Registers the later keyframe of `pair` (ids) against the earlier one, lifted to 3-D by
-    /// the field's depth at its corrected pose.
+    /// the field's depth at its corrected pose, and, with `max_disagreement_m` above 0, the
+    /// earlier against the later one the same way: a false match of one rarely repeats in the
+    /// other, so the two must agree, and the loop holds their mean.
     fn register_pair(&mut self, (earlier, later): (u64, u64)) -> Result<(LoopEdge, Found), String> {
         let started = std::time::Instant::now();
         let index = |id: u64| self.keyframes.iter().position(|k| k.id == id).ok_or("keyframe gone");
         let (a, b) = (index(earlier)?, index(later)?);
         let config = self.config.poses.loops.clone();
-        let (pose_a, intrinsics_a) = (self.keyframes[a].corrected_pose(), self.keyframes[a].intrinsics);
+        let (pose_a, pose_b) = (self.keyframes[a].corrected_pose(), self.keyframes[b].corrected_pose());
+        let forward = self.register_onto(a, b)?;
+        let shift = (forward.pose.translation.vector - pose_b.translation.vector).norm();
+        let turn = forward.pose.rotation.angle_to(&pose_b.rotation);
+        if shift > config.max_shift_m || turn > config.max_turn_rad {
+            return Err(format!("it moved the camera {shift:.2} m and {:.1}°: a false match?", turn.to_degrees()));
+        }
+        let mut relative = pose_a.inverse() * forward.pose;
+        let mut disagreement = None;
+        if config.max_disagreement_m > 0.0 {
+            let backward = self.register_onto(b, a)?;
+            let reverse = backward.pose.inverse() * pose_b;
+            let (metres, radians) = disagreement_between(&relative, &reverse);
+            if metres > config.max_disagreement_m || radians > config.max_disagreement_rad {
+                return Err(format!(
+                    "the two directions disagree by {metres:.3} m and {:.2}°: a false match?",
+                    radians.to_degrees()
+                ));
+            }
+            relative = relative.lerp_slerp(&reverse, 0.5);
+            disagreement = Some((metres, radians));
+        }
+        let edge = LoopEdge { earlier, later, relative };
+        let seconds = started.elapsed().as_secs_f64();
+        Ok((edge, Found { overlap: forward.overlap, rms: forward.rms, shift_m: shift, disagreement, seconds }))
+    }
+
+    /// Registers keyframe `moving` (index) against keyframe `reference`, lifted to 3-D by the
+    /// field's depth at the reference's corrected pose, starting from the moving one's.
+    fn register_onto(&mut self, reference: usize, moving: usize) -> Result<register::Registration, String> {
+        let config = self.config.poses.loops.clone();
+        let (pose_r, intrinsics_r) = (self.keyframes[reference].corrected_pose(), self.keyframes[reference].intrinsics);
         let depth = self
-            .render_scaled(&pose_a, &intrinsics_a, config.depth_scale, MediumView::WithWater)
+            .render_scaled(&pose_r, &intrinsics_r, config.depth_scale, MediumView::WithWater)
             .map_err(|e| e.to_string())?;
         let far = 0.95 * self.config.march.far_m as f32;
         let (w, h) = (depth.width as usize, depth.height as usize);
         let radius = (config.depth_smoothing * w as f64).round() as usize;
         let smooth = register::smooth_depth(&depth.depth, w, h, radius, far);
-        let (ka, kb) = (&self.keyframes[a], &self.keyframes[b]);
-        let start = kb.corrected_pose();
-        let found = register(
-            &View { rgb: &ka.rgb, intrinsics: &ka.intrinsics, pose: pose_a },
+        let (kr, km) = (&self.keyframes[reference], &self.keyframes[moving]);
+        register(
+            &View { rgb: &kr.rgb, intrinsics: &kr.intrinsics, pose: pose_r },
             &smooth,
             &depth.camera,
             far,
-            &View { rgb: &kb.rgb, intrinsics: &kb.intrinsics, pose: start },
-            &RegisterConfig { prior_sigma: self.relative_sigma(a, b), ..Default::default() },
+            &View { rgb: &km.rgb, intrinsics: &km.intrinsics, pose: km.corrected_pose() },
+            &RegisterConfig { prior_sigma: self.relative_sigma(reference, moving), ..Default::default() },
         )
-        .map_err(|e| e.to_string())?;
-        let shift = (found.pose.translation.vector - start.translation.vector).norm();
-        let turn = found.pose.rotation.angle_to(&start.rotation);
-        if shift > config.max_shift_m || turn > config.max_turn_rad {
-            return Err(format!("it moved the camera {shift:.2} m and {:.1}°: a false match?", turn.to_degrees()));
-        }
-        let edge = LoopEdge { earlier, later, relative: pose_a.inverse() * found.pose };
-        let seconds = started.elapsed().as_secs_f64();
-        Ok((edge, Found { overlap: found.overlap, rms: found.rms, shift_m: shift, seconds }))
+        .map_err(|e| e.to_string())
     }
 
     /// σ of the odometry between keyframes `a` and `b` (indices), per axis: their absolute
@@ -138,6 +169,7 @@ impl Trainer {
             let (Some(a), Some(b)) = (position(edge.earlier), position(edge.later)) else { continue };
             let (ka, kb) = (&self.keyframes[order[a]], &self.keyframes[order[b]]);
             let term = edge.linearise(&ka.corrected_pose(), &kb.corrected_pose());
+            let information = information * p.loops.robust_weight(&term.residual);
             let (ja, jb) = (term.d_earlier, term.d_later);
             grad[a] += ja.transpose() * information * term.residual;
             grad[b] += jb.transpose() * information * term.residual;
