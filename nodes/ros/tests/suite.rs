@@ -688,6 +688,7 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
+    let output = PeerOutput::drain(&mut peer);
     let mut renders = std::collections::HashSet::new();
     let mut enhanced = std::collections::HashMap::new();
     let mut i = 0;
@@ -712,9 +713,8 @@ fn real_ros2_peer_exchanges_images_with_our_nodes() {
         enhance.assert_running();
         nerf.assert_running();
     };
-    let out = peer.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(status.success(), "rclpy peer failed ({status}):\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let (stdout, stderr) = output.finish();
+    assert!(status.success(), "rclpy peer failed ({status}):\n{stdout}\n{stderr}");
     let lines: Vec<serde_json::Value> = stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
 
     // rclpy → enhance_node: the output carries the rclpy frame's header, and its pixels are
@@ -778,6 +778,34 @@ fn chain_nodes(domain: u16, dir: &Path, extra: &[&str], nerf_extra: &[&str]) -> 
     ]
 }
 
+/// A peer's stdout and stderr, read on their own threads while it runs: a peer that prints more
+/// than a pipe holds before it exits would otherwise block on its next line and never finish.
+struct PeerOutput {
+    stdout: std::thread::JoinHandle<String>,
+    stderr: std::thread::JoinHandle<String>,
+}
+
+impl PeerOutput {
+    fn drain(peer: &mut std::process::Child) -> PeerOutput {
+        fn read_all(mut pipe: impl std::io::Read + Send + 'static) -> std::thread::JoinHandle<String> {
+            std::thread::spawn(move || {
+                let mut bytes = Vec::new();
+                let _ = pipe.read_to_end(&mut bytes);
+                String::from_utf8_lossy(&bytes).into_owned()
+            })
+        }
+        PeerOutput {
+            stdout: read_all(peer.stdout.take().expect("the peer's stdout is piped")),
+            stderr: read_all(peer.stderr.take().expect("the peer's stderr is piped")),
+        }
+    }
+
+    /// Everything the peer printed (stdout, stderr), once it has exited.
+    fn finish(self) -> (String, String) {
+        (self.stdout.join().unwrap(), self.stderr.join().unwrap())
+    }
+}
+
 /// Runs the real ROS 2 peer `tests/python/SCRIPT ARGS` (rclpy on Fast DDS) on `domain` until it
 /// exits, while `probe` (when given) sends synthetic keyframes, one every 300 ms, the first
 /// `keyframes` of them, and `nodes` keep running. Panics with the peer's output and the nodes'
@@ -800,6 +828,7 @@ fn run_rclpy_peer(
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("starting {python} {}: {e}", script.display()));
+    let output = PeerOutput::drain(&mut peer);
     let (t, mut sent) = (Instant::now(), 0);
     let status = loop {
         if let Some(s) = peer.try_wait().unwrap() {
@@ -815,10 +844,9 @@ fn run_rclpy_peer(
             p.assert_running();
         }
     };
-    let out = peer.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let (stdout, stderr) = output.finish();
     let procs: Vec<&mut Process> = nodes.iter_mut().collect();
-    let context = format!("{stdout}\n{}\n{}", String::from_utf8_lossy(&out.stderr), logs(&procs));
+    let context = format!("{stdout}\n{stderr}\n{}", logs(&procs));
     assert!(status.success(), "rclpy peer {} failed ({status}):\n{context}", script.display());
     (stdout.lines().filter_map(|l| serde_json::from_str(l).ok()).collect(), context)
 }
