@@ -91,8 +91,7 @@ impl Trainer {
         let config = self.config.poses.loops.clone();
         let (pose_a, pose_b) = (self.keyframes[a].corrected_pose(), self.keyframes[b].corrected_pose());
         let forward = self.register_onto(a, b)?;
-        let shift = (forward.pose.translation.vector - pose_b.translation.vector).norm();
-        let turn = forward.pose.rotation.angle_to(&pose_b.rotation);
+        let (shift, turn) = disagreement_between(&forward.pose, &pose_b);
         if shift > config.max_shift_m || turn > config.max_turn_rad {
             return Err(format!("it moved the camera {shift:.2} m and {:.1}°: a false match?", turn.to_degrees()));
         }
@@ -119,14 +118,13 @@ impl Trainer {
     /// Registers keyframe `moving` (index) against keyframe `reference`, lifted to 3-D by the
     /// field's depth at the reference's corrected pose, starting from the moving one's.
     fn register_onto(&mut self, reference: usize, moving: usize) -> Result<register::Registration, String> {
-        let config = self.config.poses.loops.clone();
+        let (scale, smoothing) = (self.config.poses.loops.depth_scale, self.config.poses.loops.depth_smoothing);
         let (pose_r, intrinsics_r) = (self.keyframes[reference].corrected_pose(), self.keyframes[reference].intrinsics);
-        let depth = self
-            .render_scaled(&pose_r, &intrinsics_r, config.depth_scale, MediumView::WithWater)
-            .map_err(|e| e.to_string())?;
+        let depth =
+            self.render_scaled(&pose_r, &intrinsics_r, scale, MediumView::WithWater).map_err(|e| e.to_string())?;
         let far = 0.95 * self.config.march.far_m as f32;
         let (w, h) = (depth.width as usize, depth.height as usize);
-        let radius = (config.depth_smoothing * w as f64).round() as usize;
+        let radius = (smoothing * w as f64).round() as usize;
         let smooth = register::smooth_depth(&depth.depth, w, h, radius, far);
         let (kr, km) = (&self.keyframes[reference], &self.keyframes[moving]);
         register(
