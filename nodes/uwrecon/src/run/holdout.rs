@@ -12,6 +12,7 @@ use uw_water::fit::{DepthImage, FitView};
 use uw_water::restore::{Restore, RestoreOptions, RestoreWater};
 
 use super::report::RestorationReport;
+use super::surface::{self, SurfaceReport};
 use super::{RunObserver, RunSession};
 use uw_session::evaluation::{EvalPoses, EvalRow, HeldFrame, Scores, score};
 
@@ -60,17 +61,19 @@ pub(super) fn evaluate_all(
 /// The held-out rows at other poses than the system's, each its own row: fitted to each frame
 /// with the field frozen (with `fit`), and on a synthetic dive at the true poses, brought into
 /// the model's frame by the rigid alignment of the keyframes' true camera poses to their
-/// corrected ones (centres and orientations: `uw_session::trajectory::view_alignment`).
+/// corrected ones (centres and orientations: `uw_session::trajectory::view_alignment`). There,
+/// the renders' depth is compared with the dive's true depth ([`SurfaceReport`]).
 pub(super) fn evaluate_other_poses(
     session: &mut RunSession,
     bag_path: &Path,
     fit: Option<&uw_nerf::poses::PoseFitConfig>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Option<SurfaceReport>> {
+    let far = session.trainer().config().march.far_m as f32;
     let (model, observer, clock) = session.flushed_parts()?;
     if let Some(fit) = fit {
         observer.held.evaluate(model, clock, None, EvalPoses::TestTime(fit), |_, _, _| Ok(()))?;
     }
-    let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return Ok(()) };
+    let Some(truth) = crate::synth::true_camera_poses(bag_path) else { return Ok(None) };
     let (mut exact, mut corrected) = (Vec::new(), Vec::new());
     // (with tiles, the current tile's keyframes)
     for kf in model.trainer().keyframes() {
@@ -79,11 +82,18 @@ pub(super) fn evaluate_other_poses(
             corrected.push(kf.corrected_pose());
         }
     }
-    let Some(to_model) = uw_session::trajectory::view_alignment(&exact, &corrected) else { return Ok(()) };
+    let Some(to_model) = uw_session::trajectory::view_alignment(&exact, &corrected) else { return Ok(None) };
     let held: std::collections::HashMap<u64, Isometry3<f64>> =
         observer.held.frames().iter().filter_map(|f| Some((f.stamp_ns, to_model * truth.get(&f.stamp_ns)?))).collect();
-    observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |_, _, _| Ok(()))?;
-    Ok(())
+    let depth_dir = crate::synth::truth_dir_for(bag_path).join("depth");
+    let mut surfaces = Vec::new();
+    observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |f, r, _| {
+        let compared = surface::true_depth_frame(&depth_dir, f.index, r.width, r.height)
+            .and_then(|t| surface::compare_frame(&r.depth, far, &t, r.samples));
+        surfaces.extend(compared);
+        Ok(())
+    })?;
+    Ok(surface::summarize(&surfaces))
 }
 
 /// Scores the held-out frames as they came, the oracle affine correction, the restored frames

@@ -12,6 +12,7 @@ mod holdout;
 mod recall;
 mod report;
 mod stream;
+mod surface;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -33,6 +34,7 @@ use uw_water::keyframes::KeyframeWaterSettings;
 use crate::dive::{DatasetWriter, Ingest, IngestLoop, Navigation};
 use holdout::{evaluate_all, evaluate_other_poses, restoration, true_water};
 pub use report::*;
+pub use surface::SurfaceReport;
 
 /// Every stage's parameters: one YAML with the nodes' sections (`enhance_node:`,
 /// `keyframe_node:`, `nerf_node:` with `ros__parameters:`) or plain `enhance:`, `keyframe:`,
@@ -472,7 +474,7 @@ pub fn run(bag_path: &Path, out: &Path, opts: &RunOptions) -> anyhow::Result<Run
         }
         real.finish(&nav.info, bag_path, &topic, &nav.world_frame)?;
         let finals = evaluate_all(&mut session, &holdout_dir, opts.progress, truth_dir.is_some())?;
-        evaluate_other_poses(&mut session, bag_path, opts.test_time_poses.as_ref())?;
+        report.nerf.surface = evaluate_other_poses(&mut session, bag_path, opts.test_time_poses.as_ref())?;
         if let Some(truth) = &truth_dir {
             let restored =
                 restoration(&mut session, truth, &intr, opts.enhance, &holdout_dir, &opts.interrupt, finals)?;

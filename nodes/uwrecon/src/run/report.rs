@@ -105,6 +105,9 @@ pub struct NerfReport {
     pub water_feedback: Vec<uw_session::water_feedback::FedBack>,
     /// Pose refinement (`--refine-poses`).
     pub poses: PoseReport,
+    /// On a synthetic dive: the held-out renders' surface at the true poses against the true
+    /// depth.
+    pub surface: Option<super::SurfaceReport>,
     /// The tiles, when the survey left its first one (the other figures here are the current
     /// tile's).
     pub tiles: Option<TilesReport>,
@@ -509,6 +512,9 @@ pub fn render_summary(r: &RunReport, out: &Path) -> String {
             "water true:   attenuation {:.3?} /m, backscatter {:.3?} /m, color {:.3?}\n",
             t.attenuation, t.backscatter, t.color
         );
+    }
+    if let Some(x) = &r.nerf.surface {
+        s += &super::surface::summary_line(x);
     }
     s += &tiles_line(&r.nerf.tiles);
     s += &recall_lines(&r.nerf.recall);
