@@ -140,6 +140,18 @@ fn bad_input_gets_clear_errors() {
     assert!(matches!(t.render(&v.pose, &intr), Err(NerfError::BadRequest(_))));
     assert!(matches!(t.render_preview(&v.pose, &v.intrinsics, 0.0), Err(NerfError::BadRequest(_))));
     assert!(t.render(&v.pose, &v.intrinsics).unwrap().rgb.iter().flatten().all(|c| c.is_finite()));
+    // a NaN pose is refused; one 10 km away, where nothing was trained, sees only water: an
+    // answer (no surface: +Inf for ROS), not a hang
+    let mut nan = v.pose;
+    nan.rotation = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 1.0));
+    assert!(matches!(t.render(&nan, &v.intrinsics), Err(NerfError::BadRequest(_))));
+    let mut away = v.pose;
+    away.translation.x += 1e4;
+    let far = t.config().march.far_m as f32;
+    let r = t.render(&away, &v.intrinsics).unwrap();
+    assert_eq!(r.samples, 0);
+    assert!(r.depth_rep118(far).iter().all(|d| *d == f32::INFINITY));
+    assert!(r.rgb.iter().flatten().all(|c| c.is_finite() && *c >= 0.0));
 }
 
 #[test]
