@@ -489,12 +489,24 @@ pub fn clean_truth_dir(bag: &Path) -> Option<PathBuf> {
 /// The water-free truth of frame `index` in `clean_dir` when it exists, decodes and is
 /// `width × height` (a damaged or mis-sized one is logged and skipped).
 pub fn clean_truth_frame(clean_dir: &Path, index: usize, width: u32, height: u32) -> Option<image::RgbImage> {
-    let path = clean_dir.join(format!("frame_{index:04}.png"));
+    truth_image(clean_dir, index, width, height).map(|img| img.into_rgb8())
+}
+
+/// The true z-depth of frame `index` in a synthetic dive's `depth_dir` (`NAME.gt/depth/`,
+/// millimetres, 0 = no surface) when it exists, decodes and is `width × height` (a damaged or
+/// mis-sized one is logged and skipped).
+pub fn true_depth_frame(depth_dir: &Path, index: usize, width: u32, height: u32) -> Option<Vec<u16>> {
+    truth_image(depth_dir, index, width, height).map(|img| img.into_luma16().into_raw())
+}
+
+/// `dir/frame_%04d.png` of frame `index` when it exists, decodes and is `width × height`.
+fn truth_image(dir: &Path, index: usize, width: u32, height: u32) -> Option<image::DynamicImage> {
+    let path = dir.join(format!("frame_{index:04}.png"));
     if !path.is_file() {
         return None;
     }
     match image::open(&path) {
-        Ok(img) if (img.width(), img.height()) == (width, height) => Some(img.into_rgb8()),
+        Ok(img) if (img.width(), img.height()) == (width, height) => Some(img),
         Ok(img) => {
             log::warn!("{}: {}x{}, not {width}x{height}: not scored", path.display(), img.width(), img.height());
             None

@@ -88,7 +88,7 @@ pub(super) fn evaluate_other_poses(
     let depth_dir = crate::synth::truth_dir_for(bag_path).join("depth");
     let mut surfaces = Vec::new();
     observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |f, r, _| {
-        let compared = surface::true_depth_frame(&depth_dir, f.index, r.width, r.height)
+        let compared = crate::synth::true_depth_frame(&depth_dir, f.index, r.width, r.height)
             .and_then(|t| surface::compare_frame(&r.depth, far, &t, r.samples));
         surfaces.extend(compared);
         Ok(())

@@ -2,8 +2,6 @@
 //! held-out frames' true poses: how far the rendered depth is from the seabed, where the render
 //! misses a surface or invents one, and how many samples a ray took.
 
-use std::path::Path;
-
 use serde::Serialize;
 
 /// The surface of the held-out renders at the true poses against the true depth.
@@ -114,27 +112,6 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
     }
     let k = ((v.len() - 1) as f64 * q).round() as usize;
     *v.select_nth_unstable_by(k, f64::total_cmp).1
-}
-
-/// The true z-depth of frame `index` in a synthetic dive's `depth_dir` (`NAME.gt/depth/`,
-/// millimetres, 0 = no surface) when it exists, decodes and is `width × height` (otherwise
-/// logged and skipped).
-pub fn true_depth_frame(depth_dir: &Path, index: usize, width: u32, height: u32) -> Option<Vec<u16>> {
-    let path = depth_dir.join(format!("frame_{index:04}.png"));
-    if !path.is_file() {
-        return None;
-    }
-    match image::open(&path) {
-        Ok(img) if (img.width(), img.height()) == (width, height) => Some(img.into_luma16().into_raw()),
-        Ok(img) => {
-            log::warn!("{}: {}x{}, not {width}x{height}: depth not scored", path.display(), img.width(), img.height());
-            None
-        }
-        Err(e) => {
-            log::warn!("{}: {e}: depth not scored", path.display());
-            None
-        }
-    }
 }
 
 /// The summary's line.
