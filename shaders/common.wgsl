@@ -88,10 +88,8 @@ const MLP_VEC4: u32 = 2864u;
 const MAX_LOG_DENSITY: f32 = 15.0;
 // composite::MIN_SURFACE_OPACITY (a test compares them)
 const MIN_SURFACE_OPACITY: f32 = 0.05;
-// composite::SURFACE_LEVELS and SURFACE_LEVEL_STEP (a test compares them): the object opacities
-// at which a rendered ray notes its distance, for the surface depth
-const SURFACE_LEVELS: u32 = 20u;
-const SURFACE_LEVEL_STEP: f32 = 0.025;
+// composite::SURFACE_OPACITY (a test compares them)
+const SURFACE_OPACITY: f32 = 0.25;
 // ln 10: the largest medium coefficient is 10 per metre
 const MAX_MEDIUM_LOG: f32 = 2.302585092994046;
 // floats per sample in the samples buffer: position, t, dt, ray index (bits)
@@ -113,10 +111,9 @@ const RAY_POSE: u32 = 62u;
 const POSE_FLOATS: u32 = 19u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
 // depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
-// (pending optical depth of the current cell, distance where the ray leaves it), where the
-// object opacity reached each of the SURFACE_LEVELS (negative: not yet) and the first not
-// reached yet
-const RAY_STATE_STRIDE: u32 = 35u;
+// (pending optical depth of the current cell, distance where the ray leaves it), and where the
+// object opacity first reached SURFACE_OPACITY (negative: not yet)
+const RAY_STATE_STRIDE: u32 = 15u;
 // samples per ray and round of a render (the CPU backend's RENDER_ROUND)
 const RENDER_ROUND: u32 = 24u;
 // control words

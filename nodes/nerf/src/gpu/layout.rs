@@ -72,7 +72,7 @@ pub(super) const SAMPLE_STRIDE: usize = 6;
 pub(super) const RAY_GRAD_STRIDE: usize = 68;
 /// Where a training ray's pose gradient (origin, direction) starts in its row of results.
 pub(super) const RAY_POSE: usize = 62;
-pub(super) const RAY_STATE_STRIDE: usize = 35;
+pub(super) const RAY_STATE_STRIDE: usize = 15;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 pub(super) const RENDER_ROUND: usize = 24;
 /// Control words (see `common.wgsl`).

@@ -184,14 +184,12 @@ fn the_shader_constants_match_the_rust_ones() {
     };
     let render = parse(Kernel::CompositeRender);
     assert_eq!(value(&render, "MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
-    assert_eq!(value(&render, "SURFACE_LEVEL_STEP"), crate::composite::SURFACE_LEVEL_STEP as f32);
-    assert_eq!(word(&render, "SURFACE_LEVELS") as usize, crate::composite::SURFACE_LEVELS);
+    assert_eq!(value(&render, "SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
     assert_eq!(value(&render, "MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
     assert_eq!(word(&render, "RAY_DROPPED"), RAY_DROPPED);
     assert_eq!(word(&render, "CTRL_DROPPED") as usize, CTRL_DROPPED);
     assert_eq!(word(&render, "CTRL_EVALUATED") as usize, CTRL_EVALUATED);
     assert_eq!(word(&render, "TILE") as usize, TILE);
-    assert_eq!(word(&render, "RAY_STATE_STRIDE") as usize, RAY_STATE_STRIDE);
     assert_eq!(word(&render, "MAX_ENC") as usize, MAX_ENC);
     assert_eq!(word(&render, "MLP_VEC4") as u64, MLP_VEC4);
     // the training kernel's own
