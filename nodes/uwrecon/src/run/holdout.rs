@@ -89,7 +89,7 @@ pub(super) fn evaluate_other_poses(
     let mut surfaces = Vec::new();
     observer.held.evaluate(model, clock, None, EvalPoses::Given(&held), |f, r, _| {
         let compared = crate::synth::true_depth_frame(&depth_dir, f.index, r.width, r.height)
-            .and_then(|t| surface::compare_frame(&r.depth, far, &t, r.samples));
+            .and_then(|t| surface::compare_frame(&r.depth_rep118(far), &t, r.samples));
         surfaces.extend(compared);
         Ok(())
     })?;

@@ -46,17 +46,18 @@ pub struct FrameSurface {
     pub samples_per_ray: f64,
 }
 
-/// Compares a render's z-depth (`rendered`, metres; no surface at `far_m` or beyond, or not a
-/// number) with the true z-depth (`truth_mm`, millimetres, 0 = no surface) of the same pixels;
-/// `samples` is what the render evaluated. `None` when the sizes differ or the frame is empty.
-pub fn compare_frame(rendered: &[f32], far_m: f32, truth_mm: &[u16], samples: usize) -> Option<FrameSurface> {
+/// Compares a render's z-depth as REP-118 has it (`rendered`, metres, [`uw_nerf::Rendered::depth_rep118`]:
+/// +Inf where there is no surface, NaN where invalid) with the true z-depth (`truth_mm`,
+/// millimetres, 0 = no surface) of the same pixels; `samples` is what the render evaluated.
+/// `None` when the sizes differ or the frame is empty.
+pub fn compare_frame(rendered: &[f32], truth_mm: &[u16], samples: usize) -> Option<FrameSurface> {
     if rendered.len() != truth_mm.len() || rendered.is_empty() {
         return None;
     }
     let (mut errors, mut signed) = (Vec::new(), Vec::new());
     let (mut surface_pixels, mut missed, mut open_pixels, mut spurious) = (0, 0, 0, 0);
     for (&d, &t) in rendered.iter().zip(truth_mm) {
-        let hit = d.is_finite() && d < 0.999 * far_m;
+        let hit = d.is_finite();
         if t == 0 {
             open_pixels += 1;
             spurious += usize::from(hit);
@@ -71,10 +72,12 @@ pub fn compare_frame(rendered: &[f32], far_m: f32, truth_mm: &[u16], samples: us
             }
         }
     }
+    errors.sort_by(f64::total_cmp);
+    signed.sort_by(f64::total_cmp);
     Some(FrameSurface {
-        median_error_m: quantile(&mut errors, 0.5),
-        p90_error_m: quantile(&mut errors, 0.9),
-        median_bias_m: quantile(&mut signed, 0.5),
+        median_error_m: quantile(&errors, 0.5),
+        p90_error_m: quantile(&errors, 0.9),
+        median_bias_m: quantile(&signed, 0.5),
         surface_pixels,
         missed,
         open_pixels,
@@ -90,7 +93,8 @@ pub fn summarize(frames: &[FrameSurface]) -> Option<SurfaceReport> {
     }
     let median_of = |f: fn(&FrameSurface) -> f64| {
         let mut v: Vec<f64> = frames.iter().map(f).filter(|x| x.is_finite()).collect();
-        quantile(&mut v, 0.5)
+        v.sort_by(f64::total_cmp);
+        quantile(&v, 0.5)
     };
     let share = |part: usize, whole: usize| if whole == 0 { 0.0 } else { part as f64 / whole as f64 };
     let sum = |f: fn(&FrameSurface) -> usize| frames.iter().map(f).sum::<usize>();
@@ -105,13 +109,9 @@ pub fn summarize(frames: &[FrameSurface]) -> Option<SurfaceReport> {
     })
 }
 
-/// The `q`-quantile of `v` (nearest rank; NaN when empty). Reorders `v`.
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let k = ((v.len() - 1) as f64 * q).round() as usize;
-    *v.select_nth_unstable_by(k, f64::total_cmp).1
+/// The nearest-rank `q`-quantile of sorted values, NaN when there are none.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    uw_common::stats::nearest_rank(sorted, q).unwrap_or(f64::NAN)
 }
 
 /// The summary's line.
@@ -135,17 +135,17 @@ mod tests {
 
     #[test]
     fn a_frame_is_scored_where_both_see_a_surface_and_counts_misses_and_inventions() {
-        // truth: 2 m, 2 m, 3 m, 3 m, open, open; render: 2.1, 1.8, far (missed), NaN (missed), 5 (invented), far
+        // truth: 2 m, 2 m, 3 m, 3 m, open, open; render: 2.1, 1.8, +Inf (missed), NaN (missed), 5 (invented), +Inf
         let truth = [2000u16, 2000, 3000, 3000, 0, 0];
-        let rendered = [2.1f32, 1.8, 20.0, f32::NAN, 5.0, 20.0];
-        let f = compare_frame(&rendered, 20.0, &truth, 30).unwrap();
+        let rendered = [2.1f32, 1.8, f32::INFINITY, f32::NAN, 5.0, f32::INFINITY];
+        let f = compare_frame(&rendered, &truth, 30).unwrap();
         assert_eq!((f.surface_pixels, f.missed, f.open_pixels, f.spurious), (4, 2, 2, 1));
         // errors 0.1 and 0.2 (nearest rank of two: the upper at 0.5 rounds to index 1)
         assert!((f.median_error_m - 0.2).abs() < 1e-6, "{f:?}");
         assert!((f.median_bias_m - 0.1).abs() < 1e-6, "{f:?}");
         assert!((f.samples_per_ray - 5.0).abs() < 1e-12);
-        assert!(compare_frame(&rendered[..5], 20.0, &truth, 30).is_none());
-        assert!(compare_frame(&[], 20.0, &[], 0).is_none());
+        assert!(compare_frame(&rendered[..5], &truth, 30).is_none());
+        assert!(compare_frame(&[], &[], 0).is_none());
     }
 
     #[test]
