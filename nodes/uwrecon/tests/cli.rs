@@ -748,6 +748,13 @@ fn run_writes_model_dataset_renders_report_and_recording() {
     assert!((at_truth - last["csnr_db"].as_f64().unwrap()).abs() < 1.0, "{eval:?}");
     assert_eq!(last["step"], 80);
     assert!(last["csnr_db"].as_f64().unwrap() > eval[0]["csnr_db"].as_f64().unwrap() + 1.0, "{eval:?}");
+    // and its surface there against the dive's true depth: every frame, a depth error, samples
+    let surface = &report["nerf"]["surface"];
+    assert_eq!(surface["frames"], 5, "{surface}");
+    let error = surface["median_error_m"].as_f64().unwrap();
+    assert!(error.is_finite() && error >= 0.0 && surface["p90_error_m"].as_f64().unwrap() >= error, "{surface}");
+    assert!((0.0..=1.0).contains(&surface["missed_fraction"].as_f64().unwrap()), "{surface}");
+    assert!(surface["samples_per_ray"].as_f64().unwrap() > 0.0, "{surface}");
     // the fitted water beside the dive's true one
     let water = &report["nerf"]["water"];
     assert!(water["backscatter"].as_array().unwrap().iter().all(|v| v.as_f64().unwrap() >= 0.0), "{water}");
