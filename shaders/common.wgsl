@@ -18,7 +18,8 @@ struct Config {
     medium_offset: u32,
     param_count: u32,
     medium_on: u32,
-    with_water: u32,
+    // RENDER_WATER | RENDER_FRONT_DEPTH
+    render_flags: u32,
     n_points: u32,
     log_density_offset: f32,
     near: f32,
@@ -88,8 +89,10 @@ const MLP_VEC4: u32 = 2864u;
 const MAX_LOG_DENSITY: f32 = 15.0;
 // composite::MIN_SURFACE_OPACITY (a test compares them)
 const MIN_SURFACE_OPACITY: f32 = 0.05;
-// composite::SURFACE_OPACITY (a test compares them)
-const SURFACE_OPACITY: f32 = 0.25;
+// composite::SURFACE_LEVELS and SURFACE_LEVEL_STEP (a test compares them): the object opacities
+// at which a rendered ray notes its distance, for the surface depth
+const SURFACE_LEVELS: u32 = 20u;
+const SURFACE_LEVEL_STEP: f32 = 0.025;
 // ln 10: the largest medium coefficient is 10 per metre
 const MAX_MEDIUM_LOG: f32 = 2.302585092994046;
 // floats per sample in the samples buffer: position, t, dt, ray index (bits)
@@ -111,9 +114,10 @@ const RAY_POSE: u32 = 62u;
 const POSE_FLOATS: u32 = 19u;
 // floats per ray of a render's state between rounds: marching (t, samples taken, optical
 // depth, done), compositing (rgb, backscattered, depth, transmittance), then marching again
-// (pending optical depth of the current cell, distance where the ray leaves it), and where the
-// object opacity first reached SURFACE_OPACITY (negative: not yet)
-const RAY_STATE_STRIDE: u32 = 15u;
+// (pending optical depth of the current cell, distance where the ray leaves it), where the
+// object opacity reached each of the SURFACE_LEVELS (negative: not yet) and the first not
+// reached yet
+const RAY_STATE_STRIDE: u32 = 35u;
 // samples per ray and round of a render (the CPU backend's RENDER_ROUND)
 const RENDER_ROUND: u32 = 24u;
 // control words
@@ -134,6 +138,12 @@ const CTRL_ROUND: u32 = 12u;
 const CTRL_EVALUATED: u32 = 13u;
 // the flag on a training ray's sample count in `ray_samples` when it was left out
 const RAY_DROPPED: u32 = 0x80000000u;
+// render_flags (gpu::layout's, a test compares them): through the water; the front of the
+// surface as depth (composite::Composited::front_depth) instead of the median
+const RENDER_WATER: u32 = 1u;
+const RENDER_FRONT_DEPTH: u32 = 2u;
+// composite::FRONT_LEVEL (a test compares them): the surface level of object opacity 0.25
+const FRONT_LEVEL: u32 = 9u;
 
 // Index of a thread in a dispatch of 64-wide workgroups laid out in x and y.
 fn thread_index(gid: vec3<u32>, groups: vec3<u32>) -> u32 {

@@ -11,7 +11,7 @@ struct Medium {
 
 fn medium_of_params() -> Medium {
     var m: Medium;
-    m.clear = cfg.medium_on == 0u || cfg.with_water == 0u;
+    m.clear = cfg.medium_on == 0u || (cfg.render_flags & RENDER_WATER) == 0u;
     if (m.clear) {
         m.attenuation = vec3<f32>(0.0);
         m.backscatter = vec3<f32>(0.0);
@@ -70,9 +70,24 @@ struct Accum {
     depth: f32,
     trans: f32,
     used: u32,
-    // distance of the first sample where the object opacity reached SURFACE_OPACITY; negative
-    // before
-    crossing: f32,
+    // where the object opacity reached each of the SURFACE_LEVELS, interpolated within the
+    // step (composite::Composited::levels; negative: not yet), and the first not reached yet
+    levels: array<f32, SURFACE_LEVELS>,
+    next_level: u32,
+}
+
+fn accum_clear() -> Accum {
+    var acc: Accum;
+    acc.rgb = vec3<f32>(0.0);
+    acc.backscattered = vec3<f32>(0.0);
+    acc.depth = 0.0;
+    acc.trans = 1.0;
+    acc.used = 0u;
+    for (var l = 0u; l < SURFACE_LEVELS; l++) {
+        acc.levels[l] = -1.0;
+    }
+    acc.next_level = 0u;
+    return acc;
 }
 
 // Adds the samples `base..base + count` to `acc`, stopping once the transmittance falls below
@@ -85,22 +100,37 @@ fn accumulate(acc: ptr<function, Accum>, base: u32, count: u32, m: Medium) {
         let i = base + j;
         let t = samples[i * SAMPLE_STRIDE + 3u];
         let dt = samples[i * SAMPLE_STRIDE + 4u];
-        let alpha = 1.0 - exp(-acts[acts_sigma() + i] * dt);
+        let sigma = acts[acts_sigma() + i];
+        let alpha = 1.0 - exp(-sigma * dt);
         let w = alpha * (*acc).trans;
         let tr = transmittances(m, t);
         (*acc).rgb += w * tr[0] * sample_rgb(i);
         (*acc).backscattered += w * tr[1];
         (*acc).depth += w * t;
+        let before = (*acc).trans;
         (*acc).trans = (*acc).trans * (1.0 - alpha);
         (*acc).used++;
-        if ((*acc).crossing < 0.0 && 1.0 - (*acc).trans >= SURFACE_OPACITY) {
-            (*acc).crossing = t;
+        loop {
+            if ((*acc).next_level >= SURFACE_LEVELS) {
+                break;
+            }
+            let level = SURFACE_LEVEL_STEP * f32((*acc).next_level + 1u);
+            if (1.0 - (*acc).trans < level) {
+                break;
+            }
+            // before·e^(−σ·x) = 1 − level within the step
+            var x = 0.0;
+            if (sigma > 0.0) {
+                x = clamp(log(before / (1.0 - level)) / sigma, 0.0, dt);
+            }
+            (*acc).levels[(*acc).next_level] = t - 0.5 * dt + x;
+            (*acc).next_level++;
         }
     }
 }
 
 fn composite_forward(base: u32, count: u32, m: Medium, water: vec3<f32>) -> Composited {
-    var acc = Accum(vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 1.0, 0u, -1.0);
+    var acc = accum_clear();
     accumulate(&acc, base, count, m);
     var out: Composited;
     out.rgb = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);

@@ -20,14 +20,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let m = medium_of_params();
     let k = r * RAY_STATE_STRIDE;
-    var acc = Accum(
-        vec3<f32>(ray_state[k + 4u], ray_state[k + 5u], ray_state[k + 6u]),
-        vec3<f32>(ray_state[k + 7u], ray_state[k + 8u], ray_state[k + 9u]),
-        ray_state[k + 10u],
-        ray_state[k + 11u],
-        0u,
-        ray_state[k + 14u],
-    );
+    var acc = accum_clear();
+    acc.rgb = vec3<f32>(ray_state[k + 4u], ray_state[k + 5u], ray_state[k + 6u]);
+    acc.backscattered = vec3<f32>(ray_state[k + 7u], ray_state[k + 8u], ray_state[k + 9u]);
+    acc.depth = ray_state[k + 10u];
+    acc.trans = ray_state[k + 11u];
+    for (var l = 0u; l < SURFACE_LEVELS; l++) {
+        acc.levels[l] = ray_state[k + 14u + l];
+    }
+    acc.next_level = bitcast<u32>(ray_state[k + 14u + SURFACE_LEVELS]);
     accumulate(&acc, ray_samples[2u * r], ray_samples[2u * r + 1u], m);
     ray_state[k + 4u] = acc.rgb.x;
     ray_state[k + 5u] = acc.rgb.y;
@@ -37,26 +38,42 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     ray_state[k + 9u] = acc.backscattered.z;
     ray_state[k + 10u] = acc.depth;
     ray_state[k + 11u] = acc.trans;
-    ray_state[k + 14u] = acc.crossing;
+    for (var l = 0u; l < SURFACE_LEVELS; l++) {
+        ray_state[k + 14u + l] = acc.levels[l];
+    }
+    ray_state[k + 14u + SURFACE_LEVELS] = bitcast<f32>(acc.next_level);
     var water = vec3<f32>(0.0);
-    if (cfg.with_water != 0u) {
+    if ((cfg.render_flags & RENDER_WATER) != 0u) {
         water = water_color(ray_dir(r));
     }
     var c = acc.rgb + water * (vec3<f32>(1.0) - acc.backscattered);
-    // the surface depth (composite::Composited::surface_depth): where the object opacity first
-    // reached SURFACE_OPACITY; for a fainter ray that reaches MIN_SURFACE_OPACITY the
-    // object-weighted mean distance (`acc.depth` is Σ w_i·s_i: the objects' part alone);
-    // exactly `far` otherwise
+    // the surface depth (composite::Composited::surface_depth): the median of the object
+    // weights, where the opacity reached half the ray's own (linearly between the noted levels
+    // around it), for a ray whose opacity reaches MIN_SURFACE_OPACITY; exactly `far` otherwise
     let opacity = 1.0 - acc.trans;
     var surface = cfg.far;
     if (opacity >= MIN_SURFACE_OPACITY) {
-        if (acc.crossing >= 0.0) {
-            surface = min(acc.crossing, cfg.far);
-        } else {
-            surface = min(acc.depth / opacity, cfg.far);
+        let at = min(opacity * (0.5 / SURFACE_LEVEL_STEP), f32(SURFACE_LEVELS));
+        let whole = floor(at);
+        let below = u32(clamp(whole, 1.0, f32(SURFACE_LEVELS))) - 1u;
+        let lo = acc.levels[below];
+        var hi = -1.0;
+        if (below + 1u < SURFACE_LEVELS) {
+            hi = acc.levels[below + 1u];
+        }
+        var d = lo;
+        if (hi >= 0.0 && lo >= 0.0) {
+            d = lo + (at - whole) * (hi - lo);
+        }
+        if (d >= 0.0) {
+            surface = min(d, cfg.far);
+        }
+        // the front (composite::Composited::front_depth) where the opacity reached 0.25
+        if ((cfg.render_flags & RENDER_FRONT_DEPTH) != 0u && acc.levels[FRONT_LEVEL] >= 0.0) {
+            surface = min(acc.levels[FRONT_LEVEL], cfg.far);
         }
     }
-    if (cfg.with_water == 0u) {
+    if ((cfg.render_flags & RENDER_WATER) == 0u) {
         // water-free: the surface color (composite::Composited::surface_color), black for none
         c = vec3<f32>(0.0);
         if (opacity >= MIN_SURFACE_OPACITY) {

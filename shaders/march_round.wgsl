@@ -21,12 +21,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     var st: MarchState;
     if (atomicLoad(&control[CTRL_ROUND]) == 0u) {
         st = march_start(rays[r * RAY_STRIDE + 9u]);
-        // compositing state: rgb, backscattered, depth, transmittance, surface crossing
+        // compositing state: rgb, backscattered, depth, transmittance, surface levels
         for (var j = 4u; j < 11u; j++) {
             ray_state[k + j] = 0.0;
         }
         ray_state[k + 11u] = 1.0;
-        ray_state[k + 14u] = -1.0;
+        for (var l = 0u; l < SURFACE_LEVELS; l++) {
+            ray_state[k + 14u + l] = -1.0;
+        }
+        ray_state[k + 14u + SURFACE_LEVELS] = 0.0;
     } else {
         st = MarchState(ray_state[k], bitcast<u32>(ray_state[k + 1u]), ray_state[k + 2u], ray_state[k + 12u], ray_state[k + 13u], ray_state[k + 3u] != 0.0);
     }

@@ -1,6 +1,7 @@
 //! The backend trait: what a compute backend (the CPU's in `cpu.rs`, the GPU's in `gpu/`) does
 //! for the trainer, call for call, so two backends can be compared on the same inputs.
 
+use crate::composite::SurfaceDepth;
 use crate::config::TrainConfig;
 use crate::march::MarchConfig;
 use crate::model::Model;
@@ -226,9 +227,9 @@ pub trait NerfBackend: Send {
     fn flush(&mut self) -> Result<StepStats, BackendError> {
         Ok(StepStats::default())
     }
-    /// Renders rays: color and the distance along the ray to the surface it sees
-    /// ([`crate::composite::Composited::surface_depth`]: exactly `far` for none). Returns the
-    /// samples evaluated.
+    /// Renders rays: color and the distance along the ray to the surface it sees, of the kind
+    /// `surface` asks for ([`crate::composite::Composited::depth_of`]: exactly `far` for none).
+    /// Returns the samples evaluated.
     #[allow(clippy::too_many_arguments)]
     fn render_rays(
         &mut self,
@@ -236,6 +237,7 @@ pub trait NerfBackend: Send {
         grid: &OccupancyGrid,
         march: &MarchConfig,
         view: MediumView,
+        surface: SurfaceDepth,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> Result<usize, BackendError>;

@@ -58,12 +58,29 @@ impl<T: Real> Medium<T> {
 /// through open water, whose opacity stays near 0, has none.
 pub const MIN_SURFACE_OPACITY: f64 = 0.05;
 
-/// Object opacity (`1 − T`) at which a ray meets its surface in
-/// [`Composited::surface_depth`]: the distance of the first sample where the opacity reaches
-/// it. A solid surface reaches it at its front; a half-transparent one (with density trailing
-/// behind it) would pull the weighted mean distance beyond the surface, so the first crossing is
-/// used (what it measured: docs/medium.md, "Surface depth").
-pub const SURFACE_OPACITY: f64 = 0.25;
+/// Object opacities at which a ray's compositing notes where it reached them, for
+/// [`Composited::surface_depth`]: `SURFACE_LEVEL_STEP`, twice that, … up to
+/// `SURFACE_LEVELS · SURFACE_LEVEL_STEP` = ½ (the half of the least opacity with a surface,
+/// [`MIN_SURFACE_OPACITY`], is the first).
+pub const SURFACE_LEVELS: usize = 20;
+/// See [`SURFACE_LEVELS`].
+pub const SURFACE_LEVEL_STEP: f64 = 0.025;
+/// Which of the [`Composited::levels`] is the front of a surface for
+/// [`Composited::front_depth`]: the object opacity 0.25 (`(FRONT_LEVEL + 1) · SURFACE_LEVEL_STEP`).
+pub const FRONT_LEVEL: usize = 9;
+
+/// Which distance along a ray a render gives as the surface it sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SurfaceDepth {
+    /// The median of the ray's object weights ([`Composited::surface_depth`]): the outputs'
+    /// depth (depth images, point clouds, restoration).
+    #[default]
+    Median,
+    /// Where the object opacity first reached 0.25 ([`Composited::front_depth`]): the front of
+    /// a half-transparent layer, which pose refinement's registrations lift images with (they
+    /// registered worse on the median: docs/medium.md, "Surface depth").
+    Front,
+}
 
 /// What a ray composites to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,30 +93,54 @@ pub struct Composited<T> {
     pub transmittance: T,
     /// Samples used before early termination.
     pub used: usize,
-    /// Distance of the first sample at which the object opacity reached [`SURFACE_OPACITY`];
-    /// negative when it never did.
-    pub crossing: T,
+    /// Where the object opacity reached each of the [`SURFACE_LEVELS`] (interpolated within
+    /// the step, its density taken as constant over `[t − δ/2, t + δ/2]`); negative for those it
+    /// never reached.
+    pub levels: [T; SURFACE_LEVELS],
 }
 
 impl<T: Real> Composited<T> {
-    /// Distance to what the ray sees: where the object opacity `Σ w_i = 1 − T` first reached
-    /// [`SURFACE_OPACITY`] ([`Composited::crossing`]); for a fainter ray whose opacity still
-    /// reaches [`MIN_SURFACE_OPACITY`], the mean sample distance weighted by the object weights,
-    /// `Σ w_i·s_i / Σ w_i`; exactly `far` (nothing within the visibility range) otherwise.
-    /// Unlike [`Composited::depth`] it does not count the transmittance left at `far`, so a
-    /// half-transparent surface (the water behind it filling in the rest of the color) keeps
-    /// its own distance instead of one pulled metres towards `far`.
+    /// Distance to what the ray sees: the median of its object weights, where the object
+    /// opacity `Σ w_i = 1 − T` reached half of the ray's own (between the two
+    /// [`Composited::levels`] around it, linearly), when that opacity reaches
+    /// [`MIN_SURFACE_OPACITY`]; exactly `far` (nothing within the visibility range) otherwise.
+    /// Unlike [`Composited::depth`] it does not count the transmittance left at `far`; unlike the
+    /// weighted mean it is not pulled behind a surface by density trailing it, nor, unlike a
+    /// fixed opacity, in front by fog or a thin layer; and unlike the weights' mode it does not
+    /// jump between neighbouring pixels (what it measured: docs/medium.md, "Surface depth").
     pub fn surface_depth(&self, far: T) -> T {
         let opacity = T::one() - self.transmittance;
-        // a NaN opacity fails the comparison too: no surface
-        if opacity >= T::c(MIN_SURFACE_OPACITY) {
-            if self.crossing >= T::zero() {
-                self.crossing.min(far)
-            } else {
-                ((self.depth - self.transmittance * far) / opacity).min(far)
-            }
+        // a NaN opacity has no surface either
+        if opacity.is_nan() || opacity < T::c(MIN_SURFACE_OPACITY) {
+            return far;
+        }
+        let at = (opacity * T::c(0.5 / SURFACE_LEVEL_STEP)).min(T::c(SURFACE_LEVELS as f64));
+        let (k, frac) = at.floor_frac();
+        let below = (k.max(1) as usize).min(SURFACE_LEVELS) - 1;
+        let lo = self.levels[below];
+        let hi = self.levels.get(below + 1).copied().unwrap_or(-T::one());
+        let d = if hi >= T::zero() && lo >= T::zero() { lo + frac * (hi - lo) } else { lo };
+        if d >= T::zero() { d.min(far) } else { far }
+    }
+
+    /// Distance to the front of what the ray sees: where the object opacity reached 0.25
+    /// ([`FRONT_LEVEL`]), when the ray has a surface; for a ray with a surface too faint to
+    /// reach it, [`Composited::surface_depth`]; exactly `far` without a surface.
+    pub fn front_depth(&self, far: T) -> T {
+        let front = self.levels[FRONT_LEVEL];
+        let opacity = T::one() - self.transmittance;
+        if front >= T::zero() && opacity >= T::c(MIN_SURFACE_OPACITY) {
+            front.min(far)
         } else {
-            far
+            self.surface_depth(far)
+        }
+    }
+
+    /// The depth of the kind asked for.
+    pub fn depth_of(&self, kind: SurfaceDepth, far: T) -> T {
+        match kind {
+            SurfaceDepth::Median => self.surface_depth(far),
+            SurfaceDepth::Front => self.front_depth(far),
         }
     }
 }
@@ -127,8 +168,10 @@ pub struct Accumulator<T> {
     depth: T,
     trans: T,
     used: usize,
-    /// See [`Composited::crossing`].
-    crossing: T,
+    /// See [`Composited::levels`].
+    levels: [T; SURFACE_LEVELS],
+    /// The first of them not reached yet.
+    next_level: usize,
 }
 
 impl<T: Real> Default for Accumulator<T> {
@@ -139,7 +182,8 @@ impl<T: Real> Default for Accumulator<T> {
             depth: T::zero(),
             trans: T::one(),
             used: 0,
-            crossing: -T::one(),
+            levels: [-T::one(); SURFACE_LEVELS],
+            next_level: 0,
         }
     }
 }
@@ -165,10 +209,17 @@ impl<T: Real> Accumulator<T> {
             self.backscattered[k] = self.backscattered[k] + w * bs[k];
         }
         self.depth = self.depth + w * t;
+        let before = self.trans;
         self.trans = self.trans * (T::one() - alpha);
         self.used += 1;
-        if self.crossing < T::zero() && T::one() - self.trans >= T::c(SURFACE_OPACITY) {
-            self.crossing = t;
+        while self.next_level < SURFACE_LEVELS
+            && T::one() - self.trans >= T::c(SURFACE_LEVEL_STEP * (self.next_level + 1) as f64)
+        {
+            // before·e^(−σ·x) = 1 − level within the step
+            let left = T::one() - T::c(SURFACE_LEVEL_STEP * (self.next_level + 1) as f64);
+            let x = if sigma > T::zero() { ((before / left).ln() / sigma).max(T::zero()).min(dt) } else { T::zero() };
+            self.levels[self.next_level] = t - T::c(0.5) * dt + x;
+            self.next_level += 1;
         }
     }
     /// The ray's result with the medium color `water` (zero for the water-free scene).
@@ -182,7 +233,7 @@ impl<T: Real> Accumulator<T> {
             depth: self.depth + self.trans * far,
             transmittance: self.trans,
             used: self.used,
-            crossing: self.crossing,
+            levels: self.levels,
         }
     }
 }
@@ -416,8 +467,8 @@ mod tests {
         (sigma, rgb, t.collect(), dt)
     }
 
-    /// A half-transparent layer keeps its own distance and color; a ray through (nearly) clear
-    /// water has no surface.
+    /// A half-transparent layer keeps its own distance and color, with fog in front of it or
+    /// density trailing behind; a ray through (nearly) clear water has no surface.
     #[test]
     fn surface_depth_ignores_the_transmittance_left() {
         let (far, none, bg) = (20.0f64, Medium::clear(), [0.0f64; 3]);
@@ -428,9 +479,10 @@ mod tests {
         let layer = forward(&sigma, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert!((layer.transmittance - 0.5).abs() < 1e-12);
         assert!(layer.depth > 10.0, "the expected depth counts the rest at far: {}", layer.depth);
-        // its first sample already holds 1 − √½ ≈ 0.29 of opacity (≥ SURFACE_OPACITY): the front
-        assert_eq!(layer.crossing, 2.0);
-        assert_eq!(layer.surface_depth(far), 2.0);
+        // the layer spans 1.975–2.075 m (each sample its step about it); its opacity reaches
+        // half of its 0.5 where e^(−σ·x) = 0.75
+        let median = 1.975 + (4.0f64 / 3.0).ln() / sigma[0];
+        assert!((layer.surface_depth(far) - median).abs() < 1e-9, "{}", layer.surface_depth(far));
         // below MIN_SURFACE_OPACITY: nothing, exactly `far`
         let faint = [0.5 * MIN_SURFACE_OPACITY / 0.1; 2];
         let thin = forward(&faint, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
@@ -438,24 +490,42 @@ mod tests {
         assert_eq!(thin.surface_depth(far), far);
         let clear = forward(&[0.0; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
         assert_eq!(clear.surface_depth(far), far);
-        // a layer too faint to reach SURFACE_OPACITY: the object-weighted mean distance
-        let weak = [0.15 / 0.1; 2]; // opacity 1 − e^(−0.15) ≈ 0.14
-        let weak = forward(&weak, &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
-        assert!(weak.crossing < 0.0);
-        let d = weak.surface_depth(far);
-        assert!(d > 2.0 && d < 2.05, "surface depth {d}");
+        // a faint layer (opacity 1 − e^(−0.15) ≈ 0.14): its median, between the noted opacities
+        let weak = forward(&[1.5; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
+        let half = 0.5 * (1.0 - weak.transmittance);
+        let median = 1.975 + (1.0 / (1.0 - half)).ln() / 1.5;
+        assert!((weak.surface_depth(far) - median).abs() < 1e-3, "{} against {median}", weak.surface_depth(far));
+        // it never reaches the front's 0.25: its front depth is its median; none without a surface
+        assert_eq!(weak.front_depth(far), weak.surface_depth(far));
+        assert_eq!(thin.front_depth(far), far);
+        // fog of 0.13 per metre from 0.2 m (opacity 0.3 by 3 m), then an opaque layer at 3 m:
+        // the layer, where an opacity of 0.25 is reached in the fog, 0.6 m in front of it
+        let ts: Vec<f64> = (0..58).map(|i| 0.2 + 0.05 * i as f64).collect();
+        let mut fog = vec![0.13; 58];
+        fog[56] = 30.0;
+        fog[57] = 30.0;
+        let fogged = forward(&fog, &vec![[0.5; 3]; 58], &ts, &[0.05; 58], &none, &bg, far, 1e-4);
+        let d = fogged.surface_depth(far);
+        assert!((2.975..3.025).contains(&d), "{d}");
+        assert!(fogged.levels[9] < 2.5, "opacity 0.25 in the fog: {:?}", fogged.levels);
+        // the front depth stops where the fog reached 0.25: 0.2 m + ln(4/3)/0.13 ≈ 2.41 m
+        let front = fogged.front_depth(far);
+        assert!((front - (0.175 + (4.0f64 / 3.0).ln() / 0.13)).abs() < 1e-6, "{front}");
+        assert_eq!(fogged.depth_of(SurfaceDepth::Front, far), front);
+        assert_eq!(fogged.depth_of(SurfaceDepth::Median, far), d);
         // a front surface with density trailing 3 m behind it: the front, where the weighted
         // mean would lie metres behind
         let ts: Vec<f64> = (0..61).map(|i| 2.0 + 0.05 * i as f64).collect();
         let mut trail = vec![0.3; 61];
         trail[0] = 10.0; // opacity 1 − e^(−0.5) ≈ 0.39 at 2.0 m
         let trailing = forward(&trail, &vec![[0.5; 3]; 61], &ts, &[0.05; 61], &none, &bg, far, 1e-4);
-        assert_eq!(trailing.surface_depth(far), 2.0);
+        let d = trailing.surface_depth(far);
+        assert!((1.975..2.025).contains(&d), "{d}");
         let mean = (trailing.depth - trailing.transmittance * far) / (1.0 - trailing.transmittance);
         assert!(mean > 2.5, "the weighted mean {mean} is pulled behind the front");
-        // an opaque hit: the expected depth and the surface depth agree
+        // an opaque hit: the front of its first step
         let hit = forward(&[1e4; 2], &[[0.5; 3]; 2], &t, &dt, &none, &bg, far, 1e-4);
-        assert!((hit.surface_depth(far) - hit.depth).abs() < 1e-9);
+        assert!((hit.surface_depth(far) - 1.975).abs() < 1e-3, "{}", hit.surface_depth(far));
         // the water-free color: the layer's own color, not half of it; black without a surface
         let c = [0.8, 0.4, 0.2];
         let layer = forward(&sigma, &[c; 2], &t, &dt, &none, &bg, far, 1e-4);

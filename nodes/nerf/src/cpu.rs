@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use crate::backend::{AdamStep, BackendError, BackendState, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
-use crate::composite::{self, Accumulator, Medium, huber};
+use crate::composite::{self, Accumulator, Medium, SurfaceDepth, huber};
 use crate::march::{MarchConfig, RayMarch, Samples, march_ray};
 use crate::model::{Activations, DENSITY_OUT, Model};
 use crate::occupancy::OccupancyGrid;
@@ -253,7 +253,7 @@ impl Block {
         params: &[f32],
         grid: &OccupancyGrid,
         march: &MarchConfig,
-        view: MediumView,
+        (view, surface): (MediumView, SurfaceDepth),
         rays: &RayBatch,
         range: std::ops::Range<usize>,
         rgb: &mut [[f32; 3]],
@@ -310,7 +310,7 @@ impl Block {
                 MediumView::WithWater => out.rgb,
                 MediumView::WaterFree => out.surface_color(),
             };
-            depth[k] = out.surface_depth(far);
+            depth[k] = out.depth_of(surface, far);
         }
         evaluated
     }
@@ -538,6 +538,7 @@ impl NerfBackend for CpuBackend {
         grid: &OccupancyGrid,
         march: &MarchConfig,
         view: MediumView,
+        surface: SurfaceDepth,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> Result<usize, BackendError> {
@@ -558,7 +559,7 @@ impl NerfBackend for CpuBackend {
                 .enumerate()
                 .map(|(b, ((blk, rgb), depth))| {
                     let first = lo + b * RAYS_PER_BLOCK;
-                    blk.render(model, params, grid, march, view, rays, first..first + rgb.len(), rgb, depth)
+                    blk.render(model, params, grid, march, (view, surface), rays, first..first + rgb.len(), rgb, depth)
                 })
                 .sum::<usize>();
         }

@@ -34,6 +34,7 @@ pub mod trainer;
 
 pub use backend::MediumView;
 pub use camera::Intrinsics;
+pub use composite::SurfaceDepth;
 pub use config::NerfConfig;
 pub use error::NerfError;
 pub use gpu::BackendChoice;

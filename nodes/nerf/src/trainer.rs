@@ -5,7 +5,7 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::backend::{AdamStep, LossWeights, MediumView, NerfBackend, RayBatch, StepStats};
 use crate::camera::{Camera, Intrinsics, validate_pose};
-use crate::composite::Medium;
+use crate::composite::{Medium, SurfaceDepth};
 use crate::config::NerfConfig;
 use crate::cpu::RAYS_PER_BLOCK;
 use crate::error::NerfError;
@@ -634,6 +634,17 @@ impl Trainer {
         intrinsics: &Intrinsics,
         view: MediumView,
     ) -> Result<Rendered, NerfError> {
+        self.render_with_depth(pose, intrinsics, view, SurfaceDepth::Median)
+    }
+
+    /// [`Trainer::render_view`] with the depth of the kind `surface` asks for.
+    pub fn render_with_depth(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        view: MediumView,
+        surface: SurfaceDepth,
+    ) -> Result<Rendered, NerfError> {
         let camera = self.requested_camera(pose, intrinsics)?;
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let mut rays = RayBatch::default();
@@ -647,7 +658,8 @@ impl Trainer {
         rays.annealing = self.annealing();
         let mut rgb = vec![[0.0; 3]; w * h];
         let mut depth = vec![0.0; w * h];
-        let samples = self.backend.render_rays(&rays, &self.grid, &self.config.march, view, &mut rgb, &mut depth)?;
+        let samples =
+            self.backend.render_rays(&rays, &self.grid, &self.config.march, view, surface, &mut rgb, &mut depth)?;
         let fwd = camera.forward();
         let far = self.config.march.far_m as f32;
         for (d, dir) in depth.iter_mut().zip(&rays.dirs) {
@@ -685,11 +697,23 @@ impl Trainer {
         scale: f64,
         view: MediumView,
     ) -> Result<Rendered, NerfError> {
+        self.render_scaled_with_depth(pose, intrinsics, scale, view, SurfaceDepth::Median)
+    }
+
+    /// [`Trainer::render_scaled`] with the depth of the kind `surface` asks for.
+    pub fn render_scaled_with_depth(
+        &mut self,
+        pose: &Isometry3<f64>,
+        intrinsics: &Intrinsics,
+        scale: f64,
+        view: MediumView,
+        surface: SurfaceDepth,
+    ) -> Result<Rendered, NerfError> {
         if !(scale > 0.0 && scale <= 1.0) {
             return Err(NerfError::BadRequest(format!("render scale {scale} outside (0, 1]")));
         }
         let scaled = if scale == 1.0 { *intrinsics } else { intrinsics.scaled(scale) };
-        self.render_view(pose, &scaled, view)
+        self.render_with_depth(pose, &scaled, view, surface)
     }
 }
 

@@ -23,7 +23,8 @@ pub struct GpuConfig {
     pub(super) medium_offset: u32,
     pub(super) param_count: u32,
     pub(super) medium_on: u32,
-    pub(super) with_water: u32,
+    /// [`RENDER_WATER`] and [`RENDER_FRONT_DEPTH`].
+    pub(super) render_flags: u32,
     pub(super) n_points: u32,
     pub(super) log_density_offset: f32,
     pub(super) near: f32,
@@ -66,13 +67,19 @@ pub struct GpuConfig {
     pub(super) level_weights: [f32; 32],
 }
 
+/// `render_flags`: the render goes through the water (training always does).
+pub(super) const RENDER_WATER: u32 = 1;
+/// `render_flags`: the render's depth is the front of the surface
+/// ([`crate::composite::SurfaceDepth::Front`]) instead of the median.
+pub(super) const RENDER_FRONT_DEPTH: u32 = 2;
+
 /// Floats per ray in the rays buffer, per sample in the samples buffer, per ray of results.
 pub(super) const RAY_STRIDE: usize = 11;
 pub(super) const SAMPLE_STRIDE: usize = 6;
 pub(super) const RAY_GRAD_STRIDE: usize = 68;
 /// Where a training ray's pose gradient (origin, direction) starts in its row of results.
 pub(super) const RAY_POSE: usize = 62;
-pub(super) const RAY_STATE_STRIDE: usize = 15;
+pub(super) const RAY_STATE_STRIDE: usize = 35;
 /// Samples per ray and round of a render (`RENDER_ROUND` in `common.wgsl`).
 pub(super) const RENDER_ROUND: usize = 24;
 /// Control words (see `common.wgsl`).

@@ -34,6 +34,7 @@ use layout::*;
 use crate::backend::{
     AdamStep, BackendError, BackendState, LossWeights, MediumView, NO_EXPOSURE, NerfBackend, RayBatch, StepStats,
 };
+use crate::composite::SurfaceDepth;
 use crate::config::TrainConfig;
 use crate::march::MarchConfig;
 use crate::model::Model;
@@ -180,7 +181,7 @@ impl GpuBackend {
             medium_offset: model.medium_offset() as u32,
             param_count: p as u32,
             medium_on: model.medium as u32,
-            with_water: 1,
+            render_flags: RENDER_WATER,
             n_points: 0,
             log_density_offset: model.log_density_offset as f32,
             near: 0.0,
@@ -624,6 +625,7 @@ impl NerfBackend for GpuBackend {
         grid: &OccupancyGrid,
         march: &MarchConfig,
         view: MediumView,
+        surface: SurfaceDepth,
         rgb: &mut [[f32; 3]],
         depth: &mut [f32],
     ) -> Result<usize, BackendError> {
@@ -645,7 +647,8 @@ impl NerfBackend for GpuBackend {
             let chunk = per_pass.min(n_rays - lo);
             self.upload_rays(rays, lo..lo + chunk);
             let cfg = GpuConfig {
-                with_water: (view == MediumView::WithWater) as u32,
+                render_flags: if view == MediumView::WithWater { RENDER_WATER } else { 0 }
+                    | if surface == SurfaceDepth::Front { RENDER_FRONT_DEPTH } else { 0 },
                 ..annealed(self.march_config(march, grid, chunk), &rays.annealing)
             };
             self.write_config(&cfg);

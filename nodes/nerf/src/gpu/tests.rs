@@ -114,11 +114,12 @@ fn render_both(
     cpu: &mut CpuBackend,
     gpu: &mut GpuBackend,
     view: MediumView,
+    surface: SurfaceDepth,
 ) -> [(Vec<[f32; 3]>, Vec<f32>, usize); 2] {
     let n = f.rays.len();
     let on = |b: &mut dyn NerfBackend| {
         let (mut rgb, mut depth) = (vec![[0.0; 3]; n], vec![0.0; n]);
-        let samples = b.render_rays(&f.rays, &f.grid, &f.cfg.march, view, &mut rgb, &mut depth).unwrap();
+        let samples = b.render_rays(&f.rays, &f.grid, &f.cfg.march, view, surface, &mut rgb, &mut depth).unwrap();
         (rgb, depth, samples)
     };
     [on(cpu), on(gpu)]
@@ -184,12 +185,17 @@ fn the_shader_constants_match_the_rust_ones() {
     };
     let render = parse(Kernel::CompositeRender);
     assert_eq!(value(&render, "MIN_SURFACE_OPACITY"), crate::composite::MIN_SURFACE_OPACITY as f32);
-    assert_eq!(value(&render, "SURFACE_OPACITY"), crate::composite::SURFACE_OPACITY as f32);
+    assert_eq!(value(&render, "SURFACE_LEVEL_STEP"), crate::composite::SURFACE_LEVEL_STEP as f32);
+    assert_eq!(word(&render, "SURFACE_LEVELS") as usize, crate::composite::SURFACE_LEVELS);
+    assert_eq!(word(&render, "FRONT_LEVEL") as usize, crate::composite::FRONT_LEVEL);
+    assert_eq!(word(&render, "RENDER_WATER"), RENDER_WATER);
+    assert_eq!(word(&render, "RENDER_FRONT_DEPTH"), RENDER_FRONT_DEPTH);
     assert_eq!(value(&render, "MAX_LOG_DENSITY"), crate::model::MAX_LOG_DENSITY as f32);
     assert_eq!(word(&render, "RAY_DROPPED"), RAY_DROPPED);
     assert_eq!(word(&render, "CTRL_DROPPED") as usize, CTRL_DROPPED);
     assert_eq!(word(&render, "CTRL_EVALUATED") as usize, CTRL_EVALUATED);
     assert_eq!(word(&render, "TILE") as usize, TILE);
+    assert_eq!(word(&render, "RAY_STATE_STRIDE") as usize, RAY_STATE_STRIDE);
     assert_eq!(word(&render, "MAX_ENC") as usize, MAX_ENC);
     assert_eq!(word(&render, "MLP_VEC4") as u64, MLP_VEC4);
     // the training kernel's own
@@ -214,8 +220,8 @@ fn densities_match_the_cpu() {
     }
 }
 
-/// Renders with and without the water, in one chunk and in several (a frame's chunks are
-/// submitted back to back and read back once).
+/// Renders with and without the water, with the median and the front of the surface as depth,
+/// in one chunk and in several (a frame's chunks are submitted back to back and read back once).
 #[test]
 fn renders_match_the_cpu() {
     let Some(ctx) = context(true) else { return };
@@ -226,10 +232,16 @@ fn renders_match_the_cpu() {
     let mut chunked = GpuBackend::with_initial_capacity(small, f.model.clone(), 0, 3072).unwrap();
     chunked.load_state(f.state.clone()).unwrap();
     chunked.set_exposure_slots(&FIXTURE_SLOTS, &[]).unwrap();
+    let kinds = [
+        (MediumView::WithWater, SurfaceDepth::Median),
+        (MediumView::WaterFree, SurfaceDepth::Median),
+        (MediumView::WithWater, SurfaceDepth::Front),
+    ];
     for mut gpu in [one_chunk, chunked] {
-        for view in [MediumView::WithWater, MediumView::WaterFree] {
+        let mut depths = Vec::new();
+        for (view, surface) in kinds {
             let n = f.rays.len();
-            let [(rgb_c, d_c, on_cpu), (rgb_g, d_g, samples)] = render_both(&f, &mut cpu, &mut gpu, view);
+            let [(rgb_c, d_c, on_cpu), (rgb_g, d_g, samples)] = render_both(&f, &mut cpu, &mut gpu, view, surface);
             let capacity = gpu.sample_capacity();
             assert!(samples > n, "{samples} samples for {n} rays");
             // both march in rounds and stop each ray once it is opaque
@@ -239,9 +251,14 @@ fn renders_match_the_cpu() {
                     let (c, g) = (rgb_c[r], rgb_g[r]);
                     assert!((c[k] - g[k]).abs() < 2e-4, "{view:?}, {capacity} samples, ray {r}: {c:?} vs {g:?}");
                 }
-                assert!((d_c[r] - d_g[r]).abs() < 2e-3, "{view:?} ray {r}: depth {} vs {}", d_c[r], d_g[r]);
+                assert!((d_c[r] - d_g[r]).abs() < 2e-3, "{view:?} {surface:?} ray {r}: depth {} vs {}", d_c[r], d_g[r]);
             }
+            depths.push(d_g);
         }
+        // the front and the median differ on the fixture's rays: the flag reached the kernel
+        let (median, front) = (&depths[0], &depths[2]);
+        let apart = median.iter().zip(front).filter(|(m, f)| (*f - **m).abs() > 0.01).count();
+        assert!(apart > 10, "{apart} of {} rays with the front apart from the median", median.len());
     }
 }
 
@@ -312,7 +329,7 @@ fn annealed_steps_renders_and_pose_gradients_match_the_cpu() {
     };
     one_step_matches_on(ctx, &f);
     let (mut cpu, mut gpu) = backends(&f, second);
-    let [(rgb_c, ..), (rgb_g, ..)] = render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater);
+    let [(rgb_c, ..), (rgb_g, ..)] = render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater, SurfaceDepth::Median);
     let worst = rgb_c.iter().flatten().zip(rgb_g.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
     assert!(worst < 2e-4, "annealed renders differ by {worst}");
     let mut rays = f.rays.clone();
@@ -522,7 +539,8 @@ fn the_default_model_matches_the_cpu_with_the_medium_and_exposures_off_and_on() 
         let f = fixture_with(cfg, 512);
         assert_eq!((f.model.grid.levels(), f.model.grid.table_size()), (16, 1 << 19));
         let (mut cpu, mut gpu) = backends(&f, ctx);
-        let [(rgb_c, ..), (rgb_g, ..)] = render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater);
+        let [(rgb_c, ..), (rgb_g, ..)] =
+            render_both(&f, &mut cpu, &mut gpu, MediumView::WithWater, SurfaceDepth::Median);
         for r in 0..f.rays.len() {
             for k in 0..3 {
                 let (a, b) = (rgb_c[r][k], rgb_g[r][k]);

@@ -5,6 +5,7 @@ use nalgebra::{Matrix6, Vector6};
 
 use super::Trainer;
 use crate::backend::MediumView;
+use crate::composite::SurfaceDepth;
 use crate::poses::chain::OffChain;
 use std::collections::BTreeSet;
 
@@ -120,8 +121,10 @@ impl Trainer {
     fn register_onto(&mut self, reference: usize, moving: usize) -> Result<register::Registration, String> {
         let (scale, smoothing) = (self.config.poses.loops.depth_scale, self.config.poses.loops.depth_smoothing);
         let (pose_r, intrinsics_r) = (self.keyframes[reference].corrected_pose(), self.keyframes[reference].intrinsics);
-        let depth =
-            self.render_scaled(&pose_r, &intrinsics_r, scale, MediumView::WithWater).map_err(|e| e.to_string())?;
+        // the front of the surface: the median of a half-transparent seabed registered worse
+        let depth = self
+            .render_scaled_with_depth(&pose_r, &intrinsics_r, scale, MediumView::WithWater, SurfaceDepth::Front)
+            .map_err(|e| e.to_string())?;
         let far = 0.95 * self.config.march.far_m as f32;
         let (w, h) = (depth.width as usize, depth.height as usize);
         let radius = (smoothing * w as f64).round() as usize;
