@@ -238,6 +238,11 @@ nerf_node:
       # shorter share of time (half the gaps to its neighbours) carries that fraction of it.
       # 0: every keyframe carries all of it.
       absolute_prior_interval_s: 1.0
+      # Keyframes that follow the last anchor in time by less than this (seconds) follow it:
+      # their correction is interpolated between the anchors around them instead of learnt,
+      # and only anchors carry priors and loops (dense keyframes, few unknowns). 0: every
+      # keyframe is an anchor.
+      anchor_interval_s: 0.0
       # Sigma per sqrt(second) of the change of the correction between keyframes.
       relative_translation_m: 0.02
       relative_rotation_rad: 0.005

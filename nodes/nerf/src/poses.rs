@@ -91,6 +91,13 @@ pub struct PoseRefineConfig {
     /// close in time are not independent witnesses of it, and denser keyframes must not hold
     /// the trajectory harder. 0: every keyframe carries the whole prior. Default 1.
     pub absolute_prior_interval_s: f64,
+    /// Keyframes that follow the last anchor in time by less than this (seconds) are
+    /// followers: their correction is interpolated between the anchors around them in time
+    /// instead of learnt, and the anchors alone carry the corrections, the priors and the loop
+    /// constraints. Dense keyframes then give the field more views without giving the solve
+    /// more unknowns than the loops can hold. A keyframe after an odometry jump, or without a
+    /// stamp, is always an anchor. 0: every keyframe is an anchor. Default 0.
+    pub anchor_interval_s: f64,
     /// σ of the change of the translation correction between keyframes, metres per √s.
     /// Default 0.02.
     pub relative_translation_m: f64,
@@ -127,6 +134,7 @@ impl Default for PoseRefineConfig {
             prior_translation_m: 0.3,
             prior_rotation_rad: 0.05,
             absolute_prior_interval_s: 1.0,
+            anchor_interval_s: 0.0,
             relative_translation_m: 0.02,
             relative_rotation_rad: 0.005,
             max_odometry_speed_mps: 3.0,
@@ -167,6 +175,7 @@ impl PoseRefineConfig {
             ("prior_weight", self.prior_weight),
             ("damping", self.damping),
             ("absolute_prior_interval_s", self.absolute_prior_interval_s),
+            ("anchor_interval_s", self.anchor_interval_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("poses: {name} must be finite and ≥ 0"));

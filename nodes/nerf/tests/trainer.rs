@@ -467,6 +467,55 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
     assert_eq!(t.correction_at(0), t.keyframes()[0].correction(), "held before the first keyframe");
 }
 
+/// With anchors 1.5 s apart on keyframes 1 s apart, every other keyframe follows: its
+/// correction is the one interpolated between the anchors around it (held after the last),
+/// and the anchors alone still take out some of the glide's bulge (a follower's rays move nothing).
+#[test]
+fn followers_take_the_correction_interpolated_between_their_anchors() {
+    let n = 10;
+    let all = views(n, 96, 72, 2.7);
+    let mut config = small_config();
+    config.poses = uw_nerf::poses::PoseRefineConfig {
+        anchor_interval_s: 1.5,
+        anneal_steps: 250,
+        anneal_start_levels: 2,
+        ..quick_refinement(20)
+    };
+    let mut t = Trainer::new(config).unwrap();
+    for (i, v) in all.iter().enumerate() {
+        let odometry = bulging_odometry(&v.pose, i, n, 0.3);
+        t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(1_000_000_000 * (i as u64 + 1)))
+            .unwrap();
+    }
+    for _ in 0..400 {
+        t.step().unwrap();
+    }
+    let c: Vec<_> = t.keyframes().iter().map(|k| k.correction()).collect();
+    assert!(c[2].translation_norm() > 1e-3, "the anchors learnt nothing: {:?}", c[2]);
+    for follower in [1, 3, 5, 7] {
+        let (a, b, f) = (&c[follower - 1], &c[follower + 1], &c[follower]);
+        for k in 0..3 {
+            let mid = 0.5 * (a.translation[k] + b.translation[k]);
+            assert!((f.translation[k] - mid).abs() < 1e-9, "keyframe {follower}: {f:?} between {a:?} and {b:?}");
+        }
+    }
+    assert_eq!(c[9], c[8], "held after the last anchor");
+    let spread = |corrected: bool| {
+        let offsets: Vec<_> = t
+            .keyframes()
+            .iter()
+            .zip(&all)
+            .map(|(kf, v)| {
+                (if corrected { kf.corrected_pose() } else { kf.pose }).translation.vector - v.pose.translation.vector
+            })
+            .collect();
+        let mean = offsets.iter().sum::<nalgebra::Vector3<f64>>() / n as f64;
+        (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
+    };
+    let (before, after) = (spread(false), spread(true));
+    assert!(after < 0.9 * before, "keyframe position error {before:.4} m → {after:.4} m");
+}
+
 /// A loop closure: the glide flown twice, the second pass 20 s after the first with its
 /// odometry 8 cm and 1° off. Each second-pass keyframe registers against its twin of the first
 /// pass through the field's depth, and the loops pull the passes together: the offset between

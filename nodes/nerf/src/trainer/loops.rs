@@ -33,10 +33,14 @@ impl Trainer {
             self.loop_edges.clear();
             return;
         }
+        // the anchors' corrections alone are learnt, so they alone are tied
+        let anchors = self.anchors();
         let places: Vec<Place> = self
             .keyframes
             .iter()
-            .filter_map(|k| Some(Place { id: k.id, stamp_ns: k.stamp_ns?, pose: k.corrected_pose() }))
+            .zip(&anchors)
+            .filter(|(_, a)| **a)
+            .filter_map(|(k, _)| Some(Place { id: k.id, stamp_ns: k.stamp_ns?, pose: k.corrected_pose() }))
             .collect();
         let candidates = candidate_pairs(&places, &config);
         let pairs: BTreeSet<(u64, u64)> = candidates.iter().copied().collect();

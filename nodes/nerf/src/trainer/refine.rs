@@ -165,7 +165,8 @@ impl Trainer {
         let coupling = self.add_pose_priors();
         let p = &self.config.poses;
         let (damping, max_step) = (p.damping, [p.max_step_rotation_rad, p.max_step_translation_m]);
-        let order = self.time_order();
+        // followers have no unknowns: their gathered gradients go with follow_anchors below
+        let order = self.anchor_order(&self.anchors());
         self.register_loops();
         let loops = &self.config.poses.loops;
         let (ray_weight, max_step) = if self.loop_edges.is_empty() || self.polishing() {
@@ -199,6 +200,7 @@ impl Trainer {
             self.counters.poses.skipped_updates += 1;
         }
         self.drop_diverged()?;
+        self.follow_anchors();
         let origin = self.origin.unwrap_or_default();
         for kf in &mut self.keyframes {
             kf.camera = Camera::from_pose(&kf.corrected_pose(), &origin);
@@ -292,7 +294,8 @@ impl Trainer {
         }
         let w = p.prior_weight;
         let fractions = absolute_prior_fractions(&links, self.keyframes.len(), p.absolute_prior_interval_s);
-        for (kf, fraction) in self.keyframes.iter_mut().zip(fractions) {
+        let anchors = self.anchors();
+        for ((kf, fraction), _) in self.keyframes.iter_mut().zip(fractions).zip(&anchors).filter(|(_, a)| **a) {
             let absolute = p.absolute_sigma(kf.pose_variance.as_ref());
             kf.learnt.add_prior(&[0.0; 6], w * fraction, &absolute);
         }
@@ -319,10 +322,60 @@ impl Trainer {
         order
     }
 
-    /// The keyframes consecutive in time ([`Trainer::time_order`]), with the time between them
+    /// Whether each keyframe (by index) is an anchor of the corrections
+    /// ([`crate::poses::PoseRefineConfig::anchor_interval_s`]): the first in time, and each one
+    /// at least the interval after the anchor before it, after an odometry jump from it, or
+    /// without a stamp.
+    pub(super) fn anchors(&self) -> Vec<bool> {
+        let interval = self.config.poses.anchor_interval_s;
+        let mut anchors = vec![true; self.keyframes.len()];
+        if interval <= 0.0 {
+            return anchors;
+        }
+        let mut last: Option<usize> = None;
+        for i in self.time_order() {
+            let Some(stamp) = self.keyframes[i].stamp_ns else { continue };
+            if let Some(a) = last {
+                let since = stamp.saturating_sub(self.keyframes[a].stamp_ns.unwrap_or(0)) as f64 * 1e-9;
+                if since < interval && !self.link(a, i).jump {
+                    anchors[i] = false;
+                    continue;
+                }
+            }
+            last = Some(i);
+        }
+        anchors
+    }
+
+    /// The anchors' indices in time order.
+    fn anchor_order(&self, anchors: &[bool]) -> Vec<usize> {
+        self.time_order().into_iter().filter(|&i| anchors.get(i).copied().unwrap_or(true)).collect()
+    }
+
+    /// Sets each follower's correction to the one interpolated between the anchors around it.
+    fn follow_anchors(&mut self) {
+        let anchors = self.anchors();
+        if anchors.iter().all(|a| *a) {
+            return;
+        }
+        let known: Vec<(u64, PoseCorrection)> = self
+            .keyframes
+            .iter()
+            .zip(&anchors)
+            .filter(|(_, a)| **a)
+            .filter_map(|(k, _)| Some((k.stamp_ns?, k.learnt.value)))
+            .collect();
+        for (kf, _) in self.keyframes.iter_mut().zip(&anchors).filter(|(_, a)| !**a) {
+            if let Some(stamp) = kf.stamp_ns {
+                kf.learnt = LearntCorrection::new(interpolate(&known, stamp));
+            }
+        }
+    }
+
+    /// The anchors consecutive in time ([`Trainer::anchor_order`]), with the time between them
     /// and whether the odometry jumped between them.
     fn time_links(&self) -> Vec<Link> {
-        self.time_order().windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
+        self.anchor_order(&self.anchors()).windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
     }
 
     fn link(&self, a: usize, b: usize) -> Link {
