@@ -420,6 +420,22 @@ fn bulging_odometry(pose: &nalgebra::Isometry3<f64>, i: usize, n: usize, amplitu
     nalgebra::Isometry3::translation(0.0, drift, 0.0) * pose
 }
 
+/// RMS position error of the keyframes' corrected poses (or their odometry) against the true
+/// poses of `truth`, after the best common offset (the gauge: the field can sit anywhere).
+fn position_error(t: &Trainer, truth: &[uw_nerf::synthetic::View], corrected: bool) -> f64 {
+    let offsets: Vec<_> = t
+        .keyframes()
+        .iter()
+        .zip(truth)
+        .map(|(kf, v)| {
+            (if corrected { kf.corrected_pose() } else { kf.pose }).translation.vector - v.pose.translation.vector
+        })
+        .collect();
+    let n = offsets.len().max(1) as f64;
+    let mean = offsets.iter().sum::<nalgebra::Vector3<f64>>() / n;
+    (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n).sqrt()
+}
+
 /// Pose refinement on a glide whose odometry bulges sideways (30 cm at the middle; after the
 /// mean offset, which the field takes up, 11 cm RMS): the corrected
 /// keyframes are closer to the truth (up to a common offset) than odometry put them, the
@@ -442,20 +458,7 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
     for _ in 0..400 {
         t.step().unwrap();
     }
-    // position error after the best common offset (the gauge: the field can sit anywhere)
-    let error = |corrected: bool| {
-        let offsets: Vec<_> = t
-            .keyframes()
-            .iter()
-            .zip(&all)
-            .map(|(kf, v)| {
-                (if corrected { kf.corrected_pose() } else { kf.pose }).translation.vector - v.pose.translation.vector
-            })
-            .collect();
-        let mean = offsets.iter().sum::<nalgebra::Vector3<f64>>() / n as f64;
-        (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
-    };
-    let (before, after) = (error(false), error(true));
+    let (before, after) = (position_error(&t, &all, false), position_error(&t, &all, true));
     assert!(after < 0.7 * before, "keyframe position error {before:.4} m → {after:.4} m");
     let sizes = t.correction_sizes();
     assert!(sizes.max_translation_m < 0.3 && sizes.keyframes == n, "{sizes:?}");
@@ -500,19 +503,7 @@ fn followers_take_the_correction_interpolated_between_their_anchors() {
         }
     }
     assert_eq!(c[9], c[8], "held after the last anchor");
-    let spread = |corrected: bool| {
-        let offsets: Vec<_> = t
-            .keyframes()
-            .iter()
-            .zip(&all)
-            .map(|(kf, v)| {
-                (if corrected { kf.corrected_pose() } else { kf.pose }).translation.vector - v.pose.translation.vector
-            })
-            .collect();
-        let mean = offsets.iter().sum::<nalgebra::Vector3<f64>>() / n as f64;
-        (offsets.iter().map(|o| (o - mean).norm_squared()).sum::<f64>() / n as f64).sqrt()
-    };
-    let (before, after) = (spread(false), spread(true));
+    let (before, after) = (position_error(&t, &all, false), position_error(&t, &all, true));
     assert!(after < 0.9 * before, "keyframe position error {before:.4} m → {after:.4} m");
 }
 
