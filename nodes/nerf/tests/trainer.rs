@@ -628,24 +628,33 @@ fn a_held_out_pose_fitted_to_its_image_moves_towards_the_truth() {
 fn an_odometry_jump_is_detected_and_unties_the_corrections_across_it() {
     use nalgebra::{Isometry3, Translation3};
     let all = views(8, 64, 48, 2.0);
-    let mut config = small_config();
-    config.poses = quick_refinement(50);
-    let mut t = Trainer::new(config).unwrap();
-    let reset = Isometry3::from_parts(Translation3::new(4.0, 0.0, 0.0), Default::default());
-    for (i, v) in all.iter().enumerate() {
-        // odometry reset after the fourth frame: the rest is reported 4 m off
-        let odometry = if i < 4 { v.pose } else { reset * v.pose };
-        t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, Some(1_000_000_000 * (i as u64 + 1)))
-            .unwrap();
+    // every keyframe an anchor, then anchors every other keyframe (the one after the jump too)
+    for anchor_interval_s in [0.0, 1.5] {
+        let mut config = small_config();
+        config.poses = uw_nerf::poses::PoseRefineConfig { anchor_interval_s, ..quick_refinement(50) };
+        let mut t = Trainer::new(config).unwrap();
+        let reset = Isometry3::from_parts(Translation3::new(4.0, 0.0, 0.0), Default::default());
+        for (i, v) in all.iter().enumerate() {
+            // odometry reset after the fourth frame: the rest is reported 4 m off
+            let odometry = if i < 4 { v.pose } else { reset * v.pose };
+            let stamp = Some(1_000_000_000 * (i as u64 + 1));
+            t.add_keyframe_at(KeyframeImage::Rgb8(&v.rgb), v.intrinsics, odometry, stamp).unwrap();
+        }
+        for _ in 0..150 {
+            t.step().unwrap();
+        }
+        let sizes = t.correction_sizes();
+        assert_eq!(sizes.odometry_jumps, 1, "{sizes:?}");
+        assert_eq!(sizes.keyframes, 8);
+        assert!(sizes.max_translation_m < 0.1, "{sizes:?}");
+        assert_eq!(t.counters().poses, Default::default());
+        if anchor_interval_s > 0.0 {
+            // the follower before the jump holds the anchor before it, not a blend across it
+            let k = t.keyframes();
+            assert_eq!(k[3].correction(), k[2].correction());
+            assert_ne!(k[2].correction(), Default::default(), "the anchors learnt nothing");
+        }
     }
-    for _ in 0..150 {
-        t.step().unwrap();
-    }
-    let sizes = t.correction_sizes();
-    assert_eq!(sizes.odometry_jumps, 1, "{sizes:?}");
-    assert_eq!(sizes.keyframes, 8);
-    assert!(sizes.max_translation_m < 0.1, "{sizes:?}");
-    assert_eq!(t.counters().poses, Default::default());
 }
 
 /// The odometry's covariance weights the prior: on a glide whose odometry bulges sideways,

@@ -324,7 +324,7 @@ impl Trainer {
 
     /// Whether each keyframe (by index) is an anchor of the corrections
     /// ([`crate::poses::PoseRefineConfig::anchor_interval_s`]): the first in time, and each one
-    /// at least the interval after the anchor before it, after an odometry jump from it, or
+    /// at least the interval after the anchor before it, right after an odometry jump, or
     /// without a stamp.
     pub(super) fn anchors(&self) -> Vec<bool> {
         let interval = self.config.poses.anchor_interval_s;
@@ -332,12 +332,14 @@ impl Trainer {
         if interval <= 0.0 {
             return anchors;
         }
-        let mut last: Option<usize> = None;
+        let (mut last, mut previous): (Option<usize>, Option<usize>) = (None, None);
         for i in self.time_order() {
             let Some(stamp) = self.keyframes[i].stamp_ns else { continue };
+            let jumped = previous.is_some_and(|p| self.link(p, i).jump);
+            previous = Some(i);
             if let Some(a) = last {
                 let since = stamp.saturating_sub(self.keyframes[a].stamp_ns.unwrap_or(0)) as f64 * 1e-9;
-                if since < interval && !self.link(a, i).jump {
+                if since < interval && !jumped {
                     anchors[i] = false;
                     continue;
                 }
@@ -352,30 +354,60 @@ impl Trainer {
         self.time_order().into_iter().filter(|&i| anchors.get(i).copied().unwrap_or(true)).collect()
     }
 
-    /// Sets each follower's correction to the one interpolated between the anchors around it.
+    /// Sets each follower's correction to the one interpolated between the anchors around it
+    /// in time; beside an odometry jump, where the anchor after it is not tied to the one
+    /// before, it holds the one before.
     fn follow_anchors(&mut self) {
         let anchors = self.anchors();
         if anchors.iter().all(|a| *a) {
             return;
         }
-        let known: Vec<(u64, PoseCorrection)> = self
-            .keyframes
-            .iter()
-            .zip(&anchors)
-            .filter(|(_, a)| **a)
-            .filter_map(|(k, _)| Some((k.stamp_ns?, k.learnt.value)))
-            .collect();
-        for (kf, _) in self.keyframes.iter_mut().zip(&anchors).filter(|(_, a)| !**a) {
-            if let Some(stamp) = kf.stamp_ns {
-                kf.learnt = LearntCorrection::new(interpolate(&known, stamp));
+        let order = self.time_order();
+        let jumps: std::collections::BTreeSet<(usize, usize)> =
+            self.time_links().into_iter().filter(|l| l.jump).map(|l| (l.a, l.b)).collect();
+        let mut updates = Vec::new();
+        for (at, &i) in order.iter().enumerate() {
+            let Some(stamp) = self.keyframes[i].stamp_ns else { continue };
+            if anchors[i] {
+                continue;
             }
+            let before = order[..at].iter().rev().copied().find(|&j| anchors[j]);
+            let after = order[at + 1..].iter().copied().find(|&j| anchors[j]);
+            let known: Vec<(u64, PoseCorrection)> = match (before, after) {
+                (Some(b), Some(a)) if jumps.contains(&(b, a)) => vec![(0, self.keyframes[b].learnt.value)],
+                _ => [before, after]
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|j| Some((self.keyframes[j].stamp_ns?, self.keyframes[j].learnt.value)))
+                    .collect(),
+            };
+            updates.push((i, interpolate(&known, stamp)));
+        }
+        for (i, correction) in updates {
+            self.keyframes[i].learnt = LearntCorrection::new(correction);
         }
     }
 
     /// The anchors consecutive in time ([`Trainer::anchor_order`]), with the time between them
     /// and whether the odometry jumped between them.
+    /// A link jumps where the odometry jumped between any two keyframes consecutive in time
+    /// between its anchors.
     fn time_links(&self) -> Vec<Link> {
-        self.anchor_order(&self.anchors()).windows(2).map(|pair| self.link(pair[0], pair[1])).collect()
+        let anchors = self.anchors();
+        let (mut links, mut last, mut previous, mut jumped) = (Vec::new(), None::<usize>, None::<usize>, false);
+        for i in self.time_order() {
+            jumped |= previous.is_some_and(|p| self.link(p, i).jump);
+            previous = Some(i);
+            if anchors[i] {
+                if let Some(a) = last {
+                    let link = self.link(a, i);
+                    links.push(Link { jump: link.jump || jumped, ..link });
+                }
+                last = Some(i);
+                jumped = false;
+            }
+        }
+        links
     }
 
     fn link(&self, a: usize, b: usize) -> Link {
