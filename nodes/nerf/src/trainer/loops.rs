@@ -26,19 +26,19 @@ struct Found {
 impl Trainer {
     /// Registers up to `registrations_per_solve` of the pairs a loop may tie that are due
     /// ([`due_pairs`]), and forgets the loops whose pair no longer qualifies (a keyframe gone,
-    /// or the corrections moved them apart).
-    pub(super) fn register_loops(&mut self) {
+    /// or the corrections moved them apart). Only `anchors` (by keyframe index,
+    /// [`Trainer::anchors`]) are tied.
+    pub(super) fn register_loops(&mut self, anchors: &[bool]) {
         let config = self.config.poses.loops.clone();
         if !config.enabled {
             self.loop_edges.clear();
             return;
         }
         // the anchors' corrections alone are learnt, so they alone are tied
-        let anchors = self.anchors();
         let places: Vec<Place> = self
             .keyframes
             .iter()
-            .zip(&anchors)
+            .zip(anchors)
             .filter(|(_, a)| **a)
             .filter_map(|(k, _)| Some(Place { id: k.id, stamp_ns: k.stamp_ns?, pose: k.corrected_pose() }))
             .collect();

@@ -124,7 +124,7 @@ impl Trainer {
     /// Sizes of the keyframes' corrections, and the odometry jumps between them.
     pub fn correction_sizes(&self) -> CorrectionSizes {
         let corrections: Vec<PoseCorrection> = self.keyframes.iter().map(|k| k.learnt.value).collect();
-        let jumps = self.time_links().iter().filter(|l| l.jump).count();
+        let jumps = self.time_links(&self.anchors()).iter().filter(|l| l.jump).count();
         let with_covariance = self.keyframes.iter().filter(|k| k.pose_variance.is_some()).count();
         CorrectionSizes {
             odometry_jumps: jumps,
@@ -162,12 +162,13 @@ impl Trainer {
     /// the priors ([`crate::poses::chain`]); a keyframe whose correction left its bounds is
     /// dropped.
     pub(super) fn solve_poses(&mut self) -> Result<(), NerfError> {
-        let coupling = self.add_pose_priors();
+        // followers have no unknowns: their gathered gradients go with follow_anchors below
+        let anchors = self.anchors();
+        let coupling = self.add_pose_priors(&anchors);
         let p = &self.config.poses;
         let (damping, max_step) = (p.damping, [p.max_step_rotation_rad, p.max_step_translation_m]);
-        // followers have no unknowns: their gathered gradients go with follow_anchors below
-        let order = self.anchor_order(&self.anchors());
-        self.register_loops();
+        let order = self.anchor_order(&anchors);
+        self.register_loops(&anchors);
         let loops = &self.config.poses.loops;
         let (ray_weight, max_step) = if self.loop_edges.is_empty() || self.polishing() {
             (1.0, max_step)
@@ -284,9 +285,10 @@ impl Trainer {
     /// The gradients and curvatures of the absolute prior (towards zero) and of the relative
     /// prior between keyframes consecutive in time (not across an odometry jump); returns the
     /// relative prior's curvature between each keyframe and the next in [`Trainer::time_order`]
-    /// (zero where they are not tied), the coupling of the joint solve.
-    fn add_pose_priors(&mut self) -> Vec<Vector6<f64>> {
-        let links = self.time_links();
+    /// (zero where they are not tied), the coupling of the joint solve. Only `anchors` (by
+    /// keyframe index, [`Trainer::anchors`]) carry them.
+    fn add_pose_priors(&mut self, anchors: &[bool]) -> Vec<Vector6<f64>> {
+        let links = self.time_links(anchors);
         let mut coupling = vec![Vector6::zeros(); links.len()];
         let p = &self.config.poses;
         if self.keyframes.is_empty() || p.prior_weight == 0.0 {
@@ -294,8 +296,7 @@ impl Trainer {
         }
         let w = p.prior_weight;
         let fractions = absolute_prior_fractions(&links, self.keyframes.len(), p.absolute_prior_interval_s);
-        let anchors = self.anchors();
-        for ((kf, fraction), _) in self.keyframes.iter_mut().zip(fractions).zip(&anchors).filter(|(_, a)| **a) {
+        for ((kf, fraction), _) in self.keyframes.iter_mut().zip(fractions).zip(anchors).filter(|(_, a)| **a) {
             let absolute = p.absolute_sigma(kf.pose_variance.as_ref());
             kf.learnt.add_prior(&[0.0; 6], w * fraction, &absolute);
         }
@@ -364,7 +365,7 @@ impl Trainer {
         }
         let order = self.time_order();
         let jumps: std::collections::BTreeSet<(usize, usize)> =
-            self.time_links().into_iter().filter(|l| l.jump).map(|l| (l.a, l.b)).collect();
+            self.time_links(&anchors).into_iter().filter(|l| l.jump).map(|l| (l.a, l.b)).collect();
         let mut updates = Vec::new();
         for (at, &i) in order.iter().enumerate() {
             let Some(stamp) = self.keyframes[i].stamp_ns else { continue };
@@ -392,8 +393,7 @@ impl Trainer {
     /// and whether the odometry jumped between them.
     /// A link jumps where the odometry jumped between any two keyframes consecutive in time
     /// between its anchors.
-    fn time_links(&self) -> Vec<Link> {
-        let anchors = self.anchors();
+    fn time_links(&self, anchors: &[bool]) -> Vec<Link> {
         let (mut links, mut last, mut previous, mut jumped) = (Vec::new(), None::<usize>, None::<usize>, false);
         for i in self.time_order() {
             jumped |= previous.is_some_and(|p| self.link(p, i).jump);
