@@ -341,6 +341,17 @@ pub fn interpolate(known: &[(u64, PoseCorrection)], stamp_ns: u64) -> PoseCorrec
     }
 }
 
+/// The weighted sum of corrections (weights summing to 1: a blend, as [`interpolate`] makes).
+pub(crate) fn blend(parts: &[(PoseCorrection, f64)]) -> PoseCorrection {
+    let mut sum = [0.0; 6];
+    for (c, w) in parts {
+        for (s, v) in sum.iter_mut().zip(c.as_array()) {
+            *s += w * v;
+        }
+    }
+    PoseCorrection::from_array(sum)
+}
+
 /// Rays a keyframe gathers before its correction takes a step: the 6×6 Gauss-Newton matrix is
 /// estimated from them.
 pub(crate) const MIN_RAYS_PER_SOLVE: u32 = 64;
@@ -368,7 +379,8 @@ pub(crate) struct LearntCorrection {
     outer: Matrix6<f64>,
     /// Σ of the mean squared error of the steps the rays came from.
     squared_error: f64,
-    rays: u32,
+    /// Rays gathered (a follower's rays count in their anchors by their shares).
+    rays: f64,
     /// The priors' gradient and (diagonal) curvature, added just before a solve.
     prior_grad: Vector6<f64>,
     prior_curvature: Vector6<f64>,
@@ -392,13 +404,38 @@ impl LearntCorrection {
         self.grad += q;
         self.outer += q * q.transpose();
         self.squared_error += mse;
-        self.rays += 1;
+        self.rays += 1.0;
     }
 
     /// Rays gathered since the last step.
     #[cfg(test)]
-    fn rays(&self) -> u32 {
+    fn rays(&self) -> f64 {
         self.rays
+    }
+
+    /// Takes the rays gathered since the last step, leaving the value and the priors.
+    pub(crate) fn take_rays(&mut self) -> LearntCorrection {
+        let rays = LearntCorrection {
+            grad: self.grad,
+            outer: self.outer,
+            squared_error: self.squared_error,
+            rays: self.rays,
+            ..LearntCorrection::new(self.value)
+        };
+        (self.grad, self.outer, self.squared_error, self.rays) = (Vector6::zeros(), Matrix6::zeros(), 0.0, 0.0);
+        rays
+    }
+
+    /// Adds `share` of the rays gathered by `other`, a keyframe whose correction is `share` of
+    /// this one's plus the rest from others: its gradient scaled by `share` (the chain rule),
+    /// and its outer products by `share` too (the row sum of its Gauss-Newton matrix's part
+    /// in this keyframe, lumped onto the diagonal block), so that a step which moves all of
+    /// `other`'s anchors alike moves it as its own rays ask.
+    pub(crate) fn add_rays_of(&mut self, other: &LearntCorrection, share: f64) {
+        self.grad += other.grad * share;
+        self.outer += other.outer * share;
+        self.squared_error += other.squared_error * share;
+        self.rays += other.rays * share;
     }
 
     /// Adds the prior `½·w·Σ (x_i − target_i)²/σ_i²`.
@@ -425,11 +462,11 @@ impl LearntCorrection {
         let (prior_grad, prior_curvature) =
             (std::mem::take(&mut self.prior_grad), std::mem::take(&mut self.prior_curvature));
         let priors = Matrix6::from_diagonal(&prior_curvature);
-        if self.rays < MIN_RAYS_PER_SOLVE {
+        if self.rays < MIN_RAYS_PER_SOLVE as f64 {
             return (priors, prior_grad, SolveOutcome::Waiting);
         }
         let gathered = std::mem::replace(self, LearntCorrection::new(self.value));
-        let s2 = (gathered.squared_error / gathered.rays as f64).max(1e-8);
+        let s2 = (gathered.squared_error / gathered.rays).max(1e-8);
         // squared-error log-likelihood of the rays at residual variance s²: its gradient is
         // Σ q / s², and E[q qᵀ] = s²·JᵀJ gives the Gauss-Newton matrix Σ q qᵀ / s⁴
         let mut h = gathered.outer * (ray_weight / (s2 * s2));
@@ -603,6 +640,34 @@ mod tests {
     }
 
     #[test]
+    fn a_followers_rays_handed_to_its_anchors_move_both_to_its_optimum() {
+        // a follower a quarter of the way from anchor A to anchor B, whose rays point at
+        // τx = 0.05: each anchor takes its share, and with nothing else (no rays of their own, a
+        // faint prior) each steps to where the follower's rays point, so the follower, their
+        // blend, lands there too; the rays are used up
+        let mut follower = LearntCorrection::new(PoseCorrection::default());
+        for _ in 0..400 {
+            let (d, g) = ray_of_line(3, 2.0, 2.0 * 0.05, 0.0);
+            follower.add_ray(&d, &g, 1.0, 0.01);
+        }
+        let rays = follower.take_rays();
+        assert_eq!((follower.rays(), rays.rays()), (0.0, 400.0));
+        for share in [0.75, 0.25] {
+            let mut anchor = LearntCorrection::new(PoseCorrection::default());
+            anchor.add_rays_of(&rays, share);
+            assert_eq!(anchor.rays(), 400.0 * share);
+            anchor.add_prior(&[0.0; 6], 1e-6, &[1.0; 6]);
+            assert_eq!(anchor.solve(0.0, [1.0, 1.0]), SolveOutcome::Moved);
+            assert!((anchor.value.translation[0] - 0.05).abs() < 1e-3, "share {share}: {:?}", anchor.value);
+        }
+        let blended = blend(&[
+            (PoseCorrection { translation: [0.04, 0.0, 0.0], ..Default::default() }, 0.75),
+            (PoseCorrection { translation: [0.08, 0.0, 0.0], ..Default::default() }, 0.25),
+        ]);
+        assert!((blended.translation[0] - 0.05).abs() < 1e-12, "{blended:?}");
+    }
+
+    #[test]
     fn steps_are_bounded_and_wait_for_rays_and_nan_moves_nothing() {
         let mut c = LearntCorrection::new(PoseCorrection::default());
         for _ in 0..MIN_RAYS_PER_SOLVE - 1 {
@@ -610,21 +675,21 @@ mod tests {
             c.add_ray(&d, &g, 1.0, 1.0);
         }
         assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Waiting);
-        assert_eq!(c.rays(), MIN_RAYS_PER_SOLVE - 1, "the rays are kept");
+        assert_eq!(c.rays(), (MIN_RAYS_PER_SOLVE - 1) as f64, "the rays are kept");
         let (d, g) = ray_of_line(3, 1.0, 1.0, 0.0);
         c.add_ray(&d, &g, 1.0, 1.0);
         c.add_prior(&[0.0; 6], 1e-6, &[1.0; 6]);
         assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Moved);
         // the optimum is 1 m away: one step of 1 cm
         assert!((c.value.translation_norm() - 0.01).abs() < 1e-9, "{:?}", c.value);
-        assert_eq!(c.rays(), 0);
+        assert_eq!(c.rays(), 0.0);
         // a NaN gradient changes nothing and its rays are dropped
         let kept = c.value;
         for _ in 0..MIN_RAYS_PER_SOLVE {
             c.add_ray(&[0.0, 0.0, 1.0], &[f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 1e-4);
         }
         assert_eq!(c.solve(0.0, [1e-3, 1e-2]), SolveOutcome::Rejected);
-        assert_eq!((c.value, c.rays()), (kept, 0));
+        assert_eq!((c.value, c.rays()), (kept, 0.0));
     }
 
     #[test]

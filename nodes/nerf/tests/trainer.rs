@@ -472,7 +472,8 @@ fn pose_refinement_pulls_drifted_keyframes_towards_the_truth() {
 
 /// With anchors 1.5 s apart on keyframes 1 s apart, every other keyframe follows: its
 /// correction is the one interpolated between the anchors around it (held after the last),
-/// and the anchors alone still take out some of the glide's bulge (a follower's rays move nothing).
+/// and the followers' rays, handed to their anchors, take out more of the glide's bulge than
+/// the anchors' own rays did.
 #[test]
 fn followers_take_the_correction_interpolated_between_their_anchors() {
     let n = 10;
@@ -504,7 +505,8 @@ fn followers_take_the_correction_interpolated_between_their_anchors() {
     }
     assert_eq!(c[9], c[8], "held after the last anchor");
     let (before, after) = (position_error(&t, &all, false), position_error(&t, &all, true));
-    assert!(after < 0.9 * before, "keyframe position error {before:.4} m → {after:.4} m");
+    // 0.1075 → 0.0715 m; with the followers' rays left out it was 0.088 m
+    assert!(after < 0.75 * before, "keyframe position error {before:.4} m → {after:.4} m");
 }
 
 /// A loop closure: the glide flown twice, the second pass 20 s after the first with its

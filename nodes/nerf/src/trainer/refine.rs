@@ -13,7 +13,7 @@ use crate::error::NerfError;
 use crate::poses::chain;
 use crate::poses::{
     Annealing, CorrectionSizes, LearntCorrection, MIN_RAYS_PER_SOLVE, PoseCorrection, PoseFit, PoseFitConfig,
-    SolveOutcome, interpolate,
+    SolveOutcome, blend, interpolate,
 };
 
 /// Shortest time between two keyframes the relative prior assumes, seconds (keyframes at one
@@ -162,8 +162,9 @@ impl Trainer {
     /// the priors ([`crate::poses::chain`]); a keyframe whose correction left its bounds is
     /// dropped.
     pub(super) fn solve_poses(&mut self) -> Result<(), NerfError> {
-        // followers have no unknowns: their gathered gradients go with follow_anchors below
+        // followers have no unknowns: their rays move their anchors
         let anchors = self.anchors();
+        self.spread_follower_rays(&anchors);
         let coupling = self.add_pose_priors(&anchors);
         let p = &self.config.poses;
         let (damping, max_step) = (p.damping, [p.max_step_rotation_rad, p.max_step_translation_m]);
@@ -355,37 +356,63 @@ impl Trainer {
         self.time_order().into_iter().filter(|&i| anchors.get(i).copied().unwrap_or(true)).collect()
     }
 
-    /// Sets each follower's correction to the one interpolated between the anchors around it
-    /// in time; beside an odometry jump, where the anchor after it is not tied to the one
-    /// before, it holds the one before.
-    fn follow_anchors(&mut self) {
-        let anchors = self.anchors();
+    /// Each follower (by keyframe index) with the anchors its correction follows and their
+    /// shares, summing to 1: the two around it in time, by where it falls between them; the
+    /// one before it beside an odometry jump (the anchor after is not tied to it); the only
+    /// one at the ends.
+    fn follower_shares(&self, anchors: &[bool]) -> Vec<(usize, Vec<(usize, f64)>)> {
         if anchors.iter().all(|a| *a) {
-            return;
+            return Vec::new();
         }
         let order = self.time_order();
         let jumps: std::collections::BTreeSet<(usize, usize)> =
-            self.time_links(&anchors).into_iter().filter(|l| l.jump).map(|l| (l.a, l.b)).collect();
-        let mut updates = Vec::new();
+            self.time_links(anchors).into_iter().filter(|l| l.jump).map(|l| (l.a, l.b)).collect();
+        let stamp = |j: usize| self.keyframes[j].stamp_ns;
+        let mut shares = Vec::new();
         for (at, &i) in order.iter().enumerate() {
-            let Some(stamp) = self.keyframes[i].stamp_ns else { continue };
+            let Some(s) = stamp(i) else { continue };
             if anchors[i] {
                 continue;
             }
             let before = order[..at].iter().rev().copied().find(|&j| anchors[j]);
             let after = order[at + 1..].iter().copied().find(|&j| anchors[j]);
-            let known: Vec<(u64, PoseCorrection)> = match (before, after) {
-                (Some(b), Some(a)) if jumps.contains(&(b, a)) => vec![(0, self.keyframes[b].learnt.value)],
-                _ => [before, after]
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|j| Some((self.keyframes[j].stamp_ns?, self.keyframes[j].learnt.value)))
-                    .collect(),
+            let parts = match (before, after) {
+                (Some(b), Some(a)) if jumps.contains(&(b, a)) => vec![(b, 1.0)],
+                (Some(b), Some(a)) => match (stamp(b), stamp(a)) {
+                    (Some(sb), Some(sa)) if sa > sb => {
+                        let f = (s.saturating_sub(sb) as f64 / (sa - sb) as f64).clamp(0.0, 1.0);
+                        vec![(b, 1.0 - f), (a, f)]
+                    }
+                    (Some(_), _) => vec![(b, 1.0)],
+                    (None, _) => vec![(a, 1.0)],
+                },
+                (Some(j), None) | (None, Some(j)) => vec![(j, 1.0)],
+                (None, None) => continue,
             };
-            updates.push((i, interpolate(&known, stamp)));
+            shares.push((i, parts));
         }
-        for (i, correction) in updates {
-            self.keyframes[i].learnt = LearntCorrection::new(correction);
+        shares
+    }
+
+    /// Hands each follower's rays gathered since the last solve to its anchors, each its share
+    /// ([`LearntCorrection::add_rays_of`]): a follower's correction is the blend of theirs, so
+    /// its rays tell them where to go, and dense keyframes give the solve all their views.
+    fn spread_follower_rays(&mut self, anchors: &[bool]) {
+        for (i, parts) in self.follower_shares(anchors) {
+            let rays = self.keyframes[i].learnt.take_rays();
+            for (j, share) in parts {
+                self.keyframes[j].learnt.add_rays_of(&rays, share);
+            }
+        }
+    }
+
+    /// Sets each follower's correction to the blend of its anchors' ([`Trainer::follower_shares`]).
+    fn follow_anchors(&mut self) {
+        let anchors = self.anchors();
+        for (i, parts) in self.follower_shares(&anchors) {
+            let parts: Vec<(PoseCorrection, f64)> =
+                parts.into_iter().map(|(j, share)| (self.keyframes[j].learnt.value, share)).collect();
+            self.keyframes[i].learnt = LearntCorrection::new(blend(&parts));
         }
     }
 
