@@ -19,7 +19,7 @@ keyframe_node:
     world_frame: odom
     selection:
       # Minimum camera displacement from the last keyframe, metres, > 0.
-      min_translation: 0.1
+      min_translation: 0.05
       # Minimum viewing-axis rotation from the last keyframe, radians, > 0 (0.087 = 5 deg).
       min_rotation: 0.087
       # Score weights: w1 sharpness, w2 displacement, 1 - w1 - w2 rotation.
@@ -37,7 +37,7 @@ keyframe_node:
       max_gap_m: 0.5
       max_gap_s: 2.0
       # Candidates compared before the best becomes a keyframe, 1-100 (1: every candidate).
-      window: 3
+      window: 1
       # Most keyframes per second, > 0.
       max_rate_hz: 5.0
       # Most keyframes in all, then selection stops (logged once); 0: no limit, selection goes

@@ -240,9 +240,9 @@ nerf_node:
       absolute_prior_interval_s: 1.0
       # Keyframes that follow the last anchor in time by less than this (seconds) follow it:
       # their correction is interpolated between the anchors around them instead of learnt,
-      # and only anchors carry priors and loops (dense keyframes, few unknowns). 0: every
-      # keyframe is an anchor.
-      anchor_interval_s: 0.0
+      # their rays move those anchors, and only anchors carry priors and loops (dense
+      # keyframes, few unknowns). 0: every keyframe is an anchor.
+      anchor_interval_s: 0.8
       # Sigma per sqrt(second) of the change of the correction between keyframes.
       relative_translation_m: 0.02
       relative_rotation_rad: 0.005

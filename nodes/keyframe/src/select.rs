@@ -40,9 +40,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SelectorConfig {
-    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.1 (0.25 left
-    /// gaps in the NeRF's coverage; 0.05 with `window` 1 scored better on the bundled dive and
-    /// worse on a drifting survey with pose refinement: docs/nerf.md, "Why the defaults").
+    /// Minimum camera displacement from the last keyframe, metres, > 0. Default 0.05 (0.25
+    /// left gaps in the NeRF's coverage; 0.05 with `window` 1 scores better than 0.1 with 3:
+    /// docs/nerf.md, "Why the defaults").
     pub min_translation: f64,
     /// Minimum viewing-axis rotation from the last keyframe, radians, > 0. Default 0.087 (≈ 5°).
     pub min_rotation: f64,
@@ -62,8 +62,8 @@ pub struct SelectorConfig {
     /// Longest time without a keyframe, while the camera moves, before a blurred frame is taken,
     /// seconds, > 0. Default 2.
     pub max_gap_s: f64,
-    /// Candidates compared before one is chosen, 1–100. Default 3 (1, every candidate a
-    /// keyframe, is the trade-off measured in docs/nerf.md, "Why the defaults").
+    /// Candidates compared before one is chosen, 1–100. Default 1: every frame that passes the
+    /// gates (blur, motion, rate) is a keyframe (docs/nerf.md, "Why the defaults").
     pub window: usize,
     /// Most keyframes per second, > 0. Default 5.
     pub max_rate_hz: f64,
@@ -76,7 +76,7 @@ pub struct SelectorConfig {
 impl Default for SelectorConfig {
     fn default() -> Self {
         SelectorConfig {
-            min_translation: 0.1,
+            min_translation: 0.05,
             min_rotation: 0.087,
             w1: 0.5,
             w2: 0.3,
@@ -84,7 +84,7 @@ impl Default for SelectorConfig {
             history: 10,
             max_gap_m: 0.5,
             max_gap_s: 2.0,
-            window: 3,
+            window: 1,
             max_rate_hz: 5.0,
             max_keyframes: 0,
         }

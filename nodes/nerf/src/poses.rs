@@ -93,10 +93,12 @@ pub struct PoseRefineConfig {
     pub absolute_prior_interval_s: f64,
     /// Keyframes that follow the last anchor in time by less than this (seconds) are
     /// followers: their correction is interpolated between the anchors around them in time
-    /// instead of learnt, and the anchors alone carry the corrections, the priors and the loop
-    /// constraints. Dense keyframes then give the field more views without giving the solve
-    /// more unknowns than the loops can hold. A keyframe after an odometry jump, or without a
-    /// stamp, is always an anchor. 0: every keyframe is an anchor. Default 0.
+    /// instead of learnt, their rays move those anchors (each by its share), and the anchors
+    /// alone carry the corrections, the priors and the loop constraints. Dense keyframes then
+    /// give the field and the solve more views without giving the solve more unknowns than the
+    /// loops can hold. A keyframe after an odometry jump, or without a stamp, is always an
+    /// anchor. 0: every keyframe is an anchor. Default 0.8 (about the spacing of keyframes
+    /// chosen as the best of three: docs/poses.md).
     pub anchor_interval_s: f64,
     /// σ of the change of the translation correction between keyframes, metres per √s.
     /// Default 0.02.
@@ -134,7 +136,7 @@ impl Default for PoseRefineConfig {
             prior_translation_m: 0.3,
             prior_rotation_rad: 0.05,
             absolute_prior_interval_s: 1.0,
-            anchor_interval_s: 0.0,
+            anchor_interval_s: 0.8,
             relative_translation_m: 0.02,
             relative_rotation_rad: 0.005,
             max_odometry_speed_mps: 3.0,
