@@ -13,7 +13,10 @@
 //! This keeps the frame's own detail (a render of the water-free field would be as sharp as the
 //! NeRF only). Pixels whose ray meets nothing within the visibility range (`far`) have no
 //! object to restore: they become black, as the water-free truth of a synthetic dive has them,
-//! and are counted; restored values outside [0, 1] are clamped and counted.
+//! and are counted; restored values outside [0, 1] are clamped and counted. Each pixel gets a
+//! confidence, the least over its channels of three: the gain `exp(β_a·r)` within
+//! [`RestoreOptions::max_gain`], the range within what a fit saw, and the direct signal's share
+//! of the observed light ([`MIN_DIRECT_SHARE`]); it is blended towards the observed frame by it.
 
 use nalgebra::Isometry3;
 use uw_enhance::denoise::{TvDenoiser, noise_sigma};
@@ -214,6 +217,25 @@ fn gain_confidence(gain: f32, max_gain: f32) -> f32 {
         (1.0 - (gain / max_gain).ln() / std::f32::consts::LN_2).clamp(0.0, 1.0)
     } else {
         0.0 // infinite or NaN: nothing to trust
+    }
+}
+
+/// Share of a channel's observed light that the water's veil must leave as the direct signal
+/// for full confidence. Below it, `J = (I − veil)·e^(β_a·r)` is mostly the veil's own error
+/// amplified; where the veil is all the light or more, the water does not describe the pixel
+/// (its restoration would be 0 or below).
+pub const MIN_DIRECT_SHARE: f32 = 0.2;
+
+/// A channel's confidence where it observed `observed` through a veil of `veil`: 1 while the
+/// direct signal `observed − veil` is at least [`MIN_DIRECT_SHARE`] of what was observed,
+/// falling linearly to 0 where the veil is all of it.
+fn signal_confidence(observed: f32, veil: f32) -> f32 {
+    if observed > 0.0 {
+        ((1.0 - veil / observed) / MIN_DIRECT_SHARE).clamp(0.0, 1.0)
+    } else if veil > 0.0 {
+        0.0
+    } else {
+        1.0 // black through no veil: black it is
     }
 }
 
@@ -470,7 +492,8 @@ impl Restore for Trainer {
                     continue; // stays black
                 }
                 let observed: [f32; 3] = std::array::from_fn(|c| rgb[(v * w + u) * 3 + c] as f32 / 255.0 / gain);
-                let (j, was_clamped) = restore_pixel(&observed, &water_color(&dir), &medium, range);
+                let water = water_color(&dir);
+                let (j, was_clamped) = restore_pixel(&observed, &water, &medium, range);
                 for (plane, value) in planes.iter_mut().zip(j) {
                     plane[v * w + u] = value;
                 }
@@ -479,7 +502,10 @@ impl Restore for Trainer {
                 let mut least = 1.0f32;
                 for c in 0..3 {
                     let gain = (medium.attenuation[c] * range).min(80.0).exp();
-                    let trust = gain_confidence(gain, options.max_gain).min(range_confidence(range, trusted_to[c]));
+                    let veil = water[c] * (1.0 - (-medium.backscatter[c] * range).exp());
+                    let trust = gain_confidence(gain, options.max_gain)
+                        .min(range_confidence(range, trusted_to[c]))
+                        .min(signal_confidence(observed[c], veil));
                     channel_sums[c] += f64::from(trust);
                     least = least.min(trust);
                 }
@@ -624,6 +650,11 @@ mod tests {
         assert_eq!(gain_confidence(f32::INFINITY, 8.0), 0.0);
         assert_eq!(gain_confidence(f32::NAN, 8.0), 0.0);
         assert_eq!(range_confidence(3.0, 4.0), 1.0);
+        // the veil a fifth of the light or less: full; half-way to all of it: half; all or more: none
+        assert_eq!(signal_confidence(0.5, 0.3), 1.0);
+        assert!((signal_confidence(0.5, 0.45) - 0.5).abs() < 1e-5);
+        assert_eq!(signal_confidence(0.5, 0.6), 0.0);
+        assert_eq!((signal_confidence(0.0, 0.1), signal_confidence(0.0, 0.0)), (0.0, 1.0));
         assert!((range_confidence(5.0, 4.0) - 0.5).abs() < 1e-5);
         assert_eq!(range_confidence(6.0, 4.0), 0.0);
         assert_eq!(range_confidence(100.0, f32::INFINITY), 1.0);
@@ -681,8 +712,8 @@ mod tests {
             let water = RestoreWater::Fitted { fit, gain: 1.0 };
             t.restore_through(rgb, &view.pose, &view.intrinsics, depth, water, &options)
         };
-        // a gain of e^0.2 = 1.2 at 2 m or more: restored everywhere
-        let mild = through(&mut t, &fit_with(0.1, 0.2, [0.5, 5.0]), &view.rgb, &depth).unwrap();
+        // a gain of e^0.2 = 1.2 at 2 m or more and no veil: restored everywhere
+        let mild = through(&mut t, &fit_with(0.1, 0.0, [0.5, 5.0]), &view.rgb, &depth).unwrap();
         assert!(mild.confidence.iter().all(|&k| k == 255) && mild.channel_confidence == [1.0; 3]);
         assert!(!mild.passed_through && mild.no_surface == 0);
         assert_ne!(mild.rgb, view.rgb);
@@ -690,6 +721,12 @@ mod tests {
         let wild = through(&mut t, &fit_with(2.0, 0.2, [0.5, 5.0]), &view.rgb, &depth).unwrap();
         assert!(wild.confidence.iter().all(|&k| k == 0) && wild.channel_confidence == [0.0; 3]);
         assert_eq!(wild.rgb, view.rgb);
+        // a veil brighter than a pixel's darkest channel (1.4·(1 − e^(−0.2·r)) ≥ 0.46 at 2 m or
+        // more): the water does not describe that pixel, which keeps its observed color
+        let veiled = through(&mut t, &fit_with(0.1, 1.4, [0.5, 5.0]), &view.rgb, &depth).unwrap();
+        let dark: Vec<usize> = (0..w * h).filter(|&i| view.rgb[i * 3..i * 3 + 3].iter().any(|&c| c < 117)).collect();
+        assert!(!dark.is_empty() && dark.iter().all(|&i| veiled.confidence[i] == 0), "{} dark pixels", dark.len());
+        assert!(dark.iter().all(|&i| veiled.rgb[i * 3..i * 3 + 3] == view.rgb[i * 3..i * 3 + 3]));
         // a veiling light at its bound is trusted only near the ranges seen (2 m is 2× of 1 m)
         let bounded = through(&mut t, &fit_with(0.1, 1.5, [0.5, 1.0]), &view.rgb, &depth).unwrap();
         assert!(bounded.confidence.iter().all(|&k| k == 0), "{:?}", &bounded.confidence[..4]);
