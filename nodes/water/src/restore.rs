@@ -249,12 +249,18 @@ fn range_confidence(range: f32, trusted_to: f32) -> f32 {
     }
 }
 
+/// The veil a channel of water color `water` and backscatter `backscatter` lays over a surface
+/// at `range`: `water·(1 − e^(−backscatter·range))`.
+fn veil_at(water: f32, backscatter: f32, range: f32) -> f32 {
+    water * (1.0 - (-backscatter * range).exp())
+}
+
 /// The water-free color of an observed color `i` (in [0, 1]) at distance `range` through
 /// `medium` with the water color `water`, clamped to [0, 1]; the flag says whether it was.
 pub fn restore_pixel(i: &[f32; 3], water: &[f32; 3], medium: &Medium<f32>, range: f32) -> ([f32; 3], bool) {
     let mut clamped = false;
     let j = std::array::from_fn(|c| {
-        let veil = water[c] * (1.0 - (-medium.backscatter[c] * range).exp());
+        let veil = veil_at(water[c], medium.backscatter[c], range);
         let j = (i[c] - veil) * (medium.attenuation[c] * range).exp();
         clamped |= !(0.0..=1.0).contains(&j);
         if j > 0.0 { j.min(1.0) } else { 0.0 } // NaN-free: NaN compares false and gives 0
@@ -502,7 +508,7 @@ impl Restore for Trainer {
                 let mut least = 1.0f32;
                 for c in 0..3 {
                     let gain = (medium.attenuation[c] * range).min(80.0).exp();
-                    let veil = water[c] * (1.0 - (-medium.backscatter[c] * range).exp());
+                    let veil = veil_at(water[c], medium.backscatter[c], range);
                     let trust = gain_confidence(gain, options.max_gain)
                         .min(range_confidence(range, trusted_to[c]))
                         .min(signal_confidence(observed[c], veil));
