@@ -249,19 +249,23 @@ fn range_confidence(range: f32, trusted_to: f32) -> f32 {
     }
 }
 
-/// The veil a channel of water color `water` and backscatter `backscatter` lays over a surface
-/// at `range`: `water·(1 − e^(−backscatter·range))`.
-fn veil_at(water: f32, backscatter: f32, range: f32) -> f32 {
-    water * (1.0 - (-backscatter * range).exp())
+/// The veil the water (color `water`, `medium`'s backscatter) lays over a surface at `range`,
+/// per channel: `water·(1 − e^(−β_b·range))`.
+fn veil_at(water: &[f32; 3], medium: &Medium<f32>, range: f32) -> [f32; 3] {
+    std::array::from_fn(|c| water[c] * (1.0 - (-medium.backscatter[c] * range).exp()))
 }
 
 /// The water-free color of an observed color `i` (in [0, 1]) at distance `range` through
 /// `medium` with the water color `water`, clamped to [0, 1]; the flag says whether it was.
 pub fn restore_pixel(i: &[f32; 3], water: &[f32; 3], medium: &Medium<f32>, range: f32) -> ([f32; 3], bool) {
+    restore_under_veil(i, &veil_at(water, medium, range), medium, range)
+}
+
+/// [`restore_pixel`] with the veil at `range` already known ([`veil_at`]).
+fn restore_under_veil(i: &[f32; 3], veil: &[f32; 3], medium: &Medium<f32>, range: f32) -> ([f32; 3], bool) {
     let mut clamped = false;
     let j = std::array::from_fn(|c| {
-        let veil = veil_at(water[c], medium.backscatter[c], range);
-        let j = (i[c] - veil) * (medium.attenuation[c] * range).exp();
+        let j = (i[c] - veil[c]) * (medium.attenuation[c] * range).exp();
         clamped |= !(0.0..=1.0).contains(&j);
         if j > 0.0 { j.min(1.0) } else { 0.0 } // NaN-free: NaN compares false and gives 0
     });
@@ -498,8 +502,8 @@ impl Restore for Trainer {
                     continue; // stays black
                 }
                 let observed: [f32; 3] = std::array::from_fn(|c| rgb[(v * w + u) * 3 + c] as f32 / 255.0 / gain);
-                let water = water_color(&dir);
-                let (j, was_clamped) = restore_pixel(&observed, &water, &medium, range);
+                let veil = veil_at(&water_color(&dir), &medium, range);
+                let (j, was_clamped) = restore_under_veil(&observed, &veil, &medium, range);
                 for (plane, value) in planes.iter_mut().zip(j) {
                     plane[v * w + u] = value;
                 }
@@ -508,10 +512,9 @@ impl Restore for Trainer {
                 let mut least = 1.0f32;
                 for c in 0..3 {
                     let gain = (medium.attenuation[c] * range).min(80.0).exp();
-                    let veil = veil_at(water[c], medium.backscatter[c], range);
                     let trust = gain_confidence(gain, options.max_gain)
                         .min(range_confidence(range, trusted_to[c]))
-                        .min(signal_confidence(observed[c], veil));
+                        .min(signal_confidence(observed[c], veil[c]));
                     channel_sums[c] += f64::from(trust);
                     least = least.min(trust);
                 }
