@@ -10,8 +10,8 @@
 //!   its core and renders across the border agree.
 //! - **Training** concentrates on the *current* tile: the one whose core holds the newest
 //!   keyframe's look point.
-//! - **Freezing.** Beyond `max_active_tiles` in memory, the least recently used tile (never the
-//!   current one) is written to `tile_X_Y.uwnerf` in the tile folder (atomically, as every
+//! - **Freezing.** Before a tile comes into memory beyond `max_active_tiles`, the least recently
+//!   used tile (never the current one) is written to `tile_X_Y.uwnerf` in the tile folder (atomically, as every
 //!   checkpoint) and dropped; it is loaded again when a keyframe or a view needs it. A tile
 //!   whose file cannot be written stays in memory and the failure is reported.
 //! - **Keyframes are archived** ([`archive`]) as they arrive, so a tile whose checkpoint is
@@ -110,6 +110,16 @@ pub struct TileSet {
     traffic: TileTraffic,
 }
 
+/// What a tile not in memory is when [`TileSet::activate`] brings it in.
+enum Incoming {
+    /// Written to its checkpoint.
+    Frozen,
+    /// Known from keyframes shared with it, never trained.
+    Pending,
+    /// Not known to this set.
+    Unseen,
+}
+
 /// How often tiles went to disk and came back.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TileTraffic {
@@ -118,6 +128,8 @@ pub struct TileTraffic {
     /// Tiles written to disk and dropped from memory (beyond the memory budget, or made from
     /// the archive only to be written at a checkpoint).
     pub freezes: u64,
+    /// Most tiles in memory at once (the current one included).
+    pub most_in_memory: usize,
 }
 
 impl std::fmt::Debug for TileSet {
@@ -201,7 +213,7 @@ impl TileSet {
 
     /// How often tiles went to disk and came back since the set was made.
     pub fn traffic(&self) -> TileTraffic {
-        self.traffic
+        TileTraffic { most_in_memory: self.traffic.most_in_memory.max(self.active_count()), ..self.traffic }
     }
 
     /// The tile whose core holds the look point of a view at `pose`, without loading anything
@@ -475,17 +487,25 @@ impl TileSet {
     }
 
     /// Brings `tile` into memory among the others: loaded when frozen, retrained from the
-    /// archive when its file is missing or unreadable, new when it never existed.
+    /// archive when its file is missing or unreadable, new when it never existed. Room is made
+    /// first (the least recently used tiles frozen), so that memory never holds more tiles than
+    /// the budget, not even while one comes in.
     fn activate(&mut self, current: &Trainer, tile: TileId) -> Result<Vec<TileProblem>, SubmapError> {
         let mut problems = Vec::new();
-        // (the trainer, whether it differs from its checkpoint)
-        let (trainer, dirty) = match self.others.get(&tile) {
+        let incoming = match self.others.get(&tile) {
             _ if tile == self.current => return Ok(problems),
             Some(Slot::Active { .. }) => {
                 self.touch(tile);
                 return Ok(problems);
             }
-            Some(Slot::Frozen) => match Trainer::load_on(&self.tile_path(tile), self.backend) {
+            Some(Slot::Frozen) => Incoming::Frozen,
+            Some(Slot::Pending) => Incoming::Pending,
+            None => Incoming::Unseen,
+        };
+        problems.extend(self.freeze_beyond(None, 1));
+        // (the trainer, whether it differs from its checkpoint)
+        let (trainer, dirty) = match incoming {
+            Incoming::Frozen => match Trainer::load_on(&self.tile_path(tile), self.backend) {
                 Ok(mut trainer) => {
                     // the keyframes shared with it while it was frozen
                     let from = trainer.next_id();
@@ -504,13 +524,13 @@ impl TileSet {
                     (trainer, true)
                 }
             },
-            Some(Slot::Pending) => {
+            Incoming::Pending => {
                 let mut trainer = self.new_trainer(current)?;
                 let (_, detail) = self.fill_from_archive(&mut trainer, tile, 0);
                 log::info!("{tile} made from the keyframes in its overlap ({detail})");
                 (trainer, true)
             }
-            None => {
+            Incoming::Unseen => {
                 // an earlier session may have archived keyframes for it
                 let mut trainer = self.new_trainer(current)?;
                 self.fill_from_archive(&mut trainer, tile, 0);
@@ -519,6 +539,7 @@ impl TileSet {
         };
         self.clock += 1;
         self.others.insert(tile, Slot::Active { trainer: Box::new(trainer), used: self.clock, dirty });
+        self.traffic.most_in_memory = self.traffic.most_in_memory.max(self.active_count());
         Ok(problems)
     }
 
@@ -583,6 +604,11 @@ impl TileSet {
     /// `max_active_tiles` are in memory. A tile that cannot be written stays in memory, and the
     /// budget is left exceeded until a later write succeeds.
     fn enforce_budget(&mut self, keep: Option<TileId>) -> Vec<TileProblem> {
+        self.freeze_beyond(keep, 0)
+    }
+
+    /// [`TileSet::enforce_budget`] leaving room for `incoming` more tiles.
+    fn freeze_beyond(&mut self, keep: Option<TileId>, incoming: usize) -> Vec<TileProblem> {
         let mut problems = Vec::new();
         let mut candidates: Vec<(u64, TileId)> = self
             .others
@@ -593,7 +619,7 @@ impl TileSet {
             })
             .collect();
         candidates.sort();
-        let mut excess = self.active_count().saturating_sub(self.config.max_active_tiles);
+        let mut excess = (self.active_count() + incoming).saturating_sub(self.config.max_active_tiles);
         for (_, tile) in candidates {
             if excess == 0 {
                 break;

@@ -1156,6 +1156,11 @@ fn a_survey_beyond_its_first_tile_is_cut_into_tiles_and_exported_across_them() {
     let made = tiles["tiles"].as_u64().unwrap_or_else(|| panic!("no tiles: {}", report["nerf"]));
     assert!(made >= 4, "{tiles}");
     assert!(tiles["in_memory"].as_u64().unwrap() <= 2, "the default budget: {tiles}");
+    assert_eq!(
+        tiles["most_in_memory"].as_u64(),
+        Some(2),
+        "never more than the budget, not even while a tile comes in: {tiles}"
+    );
     let (loads, freezes) = (tiles["loads"].as_u64().unwrap(), tiles["freezes"].as_u64().unwrap());
     assert!(freezes + 2 >= made, "more tiles than the budget holds were frozen: {tiles}");
     assert!(stdout.contains(&format!("{freezes} freezes, {loads} loads")), "{stdout}");

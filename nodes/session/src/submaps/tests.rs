@@ -326,3 +326,24 @@ fn an_evaluation_loads_each_frozen_tile_once_whatever_the_order_of_its_frames() 
     assert_eq!(row.frames, 4);
     assert_eq!(tiles.tiles().unwrap().traffic().loads - before.loads, 2, "each tile loaded once");
 }
+
+#[test]
+fn a_tile_coming_in_never_takes_memory_beyond_the_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    // four tiles in a row, visited out and back, and views of each on the way
+    let rows: Vec<Vec<View>> = [5.0, 15.0, 25.0, 35.0].iter().map(|&x| views_at(2, x, 5.0)).collect();
+    let mut tiles = open(tiling(2), dir.path(), &rows[0][0]);
+    let walk = [0usize, 1, 2, 3, 2, 1, 0];
+    for (k, &i) in walk.iter().enumerate() {
+        let v = &rows[i][k % 2];
+        assert!(add(&mut tiles, v).1.is_empty());
+        let (_, problems) = view(&mut tiles, &rows[(i + 2) % 4][0].pose);
+        assert!(problems.is_empty(), "{problems:?}");
+        let set = tiles.tiles().unwrap();
+        assert!(set.active_count() <= 2, "{}", set.active_count());
+    }
+    let traffic = tiles.tiles().unwrap().traffic();
+    assert!(traffic.loads >= 3 && traffic.freezes >= 3, "the walk moved tiles in and out: {traffic:?}");
+    // before a tile comes in, one goes out: never a third trainer, not even for a moment
+    assert_eq!(traffic.most_in_memory, 2, "{traffic:?}");
+}

@@ -702,6 +702,7 @@ fn report_model(report: &mut RunReport, session: &RunSession, bag_path: &Path) {
     report.nerf.tiles = session.model().tiles().map(|t| report::TilesReport {
         tiles: t.tiles().len(),
         in_memory: t.active_count(),
+        most_in_memory: t.traffic().most_in_memory,
         current: [t.current().x, t.current().y],
         tile_m: t.config().tile_m,
         folder: t.dir().display().to_string(),

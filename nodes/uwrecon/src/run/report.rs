@@ -169,6 +169,8 @@ pub struct TilesReport {
     pub tiles: usize,
     /// Of them, in memory at the end.
     pub in_memory: usize,
+    /// Most of them in memory at once during the run (the budget, `max_active_tiles`, bounds it).
+    pub most_in_memory: usize,
     /// The tile trained last, `(x, y)`.
     pub current: [i32; 2],
     /// Side of a tile, metres.
@@ -185,8 +187,8 @@ pub struct TilesReport {
 fn tiles_line(t: &Option<TilesReport>) -> String {
     match t {
         Some(t) => format!(
-            "tiles: {} of {} m ({} in memory at the end, {} freezes, {} loads), the last trained ({}, {}), in {}\n",
-            t.tiles, t.tile_m, t.in_memory, t.freezes, t.loads, t.current[0], t.current[1], t.folder
+            "tiles: {} of {} m ({} in memory at the end, at most {} at once, {} freezes, {} loads), the last trained ({}, {}), in {}\n",
+            t.tiles, t.tile_m, t.in_memory, t.most_in_memory, t.freezes, t.loads, t.current[0], t.current[1], t.folder
         ),
         None => String::new(),
     }
