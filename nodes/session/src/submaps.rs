@@ -11,9 +11,9 @@
 //! - **Training** concentrates on the *current* tile: the one whose core holds the newest
 //!   keyframe's look point.
 //! - **Freezing.** Before a tile comes into memory beyond `max_active_tiles`, the least recently
-//!   used tile (never the current one) is written to `tile_X_Y.uwnerf` in the tile folder (atomically, as every
-//!   checkpoint) and dropped; it is loaded again when a keyframe or a view needs it. A tile
-//!   whose file cannot be written stays in memory and the failure is reported.
+//!   used tile (never the current one) is written to `tile_X_Y.uwnerf` in the tile folder
+//!   (atomically, as every checkpoint) and dropped; it is loaded again when a keyframe or a view
+//!   needs it. A tile whose file cannot be written stays in memory and the failure is reported.
 //! - **Keyframes are archived** ([`archive`]) as they arrive, so a tile whose checkpoint is
 //!   missing or corrupt when it is needed again is retrained from its keyframes; the other
 //!   tiles are not touched.
